@@ -63,6 +63,8 @@ class GMR:
         self._mean_y_t = np.ascontiguousarray(self._mean_y.T)  # (D, C)
         sd = self._chol_x[:, 0, 0]
         self._inv_sd = (1.0 / sd)[:, None]  # (C, 1), used when there is one input
+        self._inv_sd_half = math.sqrt(0.5) * self._inv_sd
+        self._mean_coef_t = np.hstack([self._mean_y_t, self._gain[:, :, 0].T]) if self.n_inputs == 1 else None
         self._log_norm = (self._log_weights - np.log(sd) - 0.5 * np.log(2.0 * np.pi))[:, None]
         self._point = None  # per-component floats of the one-point path, built on first use
 
@@ -83,19 +85,26 @@ class GMR:
 
     # ------------------------------------------------------------------ pure computations on checked inputs
     # Internally the long axis (points) is last and contiguous: h is (C, N), component means (C, D, N).
-    def _resp_t(self, x: np.ndarray) -> np.ndarray:
-        """h_ℓ(x) (eq. 3), normalised in log space, shape (n_components, n_points)."""
+    def _joint_t(self, x: np.ndarray, dev: np.ndarray | None = None) -> np.ndarray:
+        """log π_ℓ N(x | μ^X_ℓ, Σ^X_ℓ), shape (C, N); with one input, ``dev`` (C, N) receives x − μ^X_ℓ."""
         if self.n_inputs == 1:  # the common case (time input): a handful of vectorised operations
-            z = x[:, 0] - self._mean_x
-            z *= self._inv_sd
-            z *= z
-            joint = self._log_norm - 0.5 * z  # log π_ℓ N(x | μ^X_ℓ, Σ^X_ℓ)
-        else:
-            joint = (log_gaussian(x, self._mean_x, self._chol_x) + self._log_weights).T
+            dev = np.subtract(x[:, 0], self._mean_x, out=dev)
+            joint = dev * self._inv_sd_half  # (x − μ^X) / (√2 σ^X)
+            np.square(joint, out=joint)
+            return np.subtract(self._log_norm, joint, out=joint)
+        return (log_gaussian(x, self._mean_x, self._chol_x) + self._log_weights).T
+
+    @staticmethod
+    def _normalise(joint: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """h_ℓ from the log joints (C, N), in log space; ``joint`` is overwritten."""
         joint -= joint.max(axis=0)
-        e = np.exp(joint, out=joint)  # never 0/0: the largest term of every column is exp(0) = 1
+        e = np.exp(joint, out=joint if out is None else out)  # never 0/0: the largest term of a column is 1
         e /= e.sum(axis=0)
         return e
+
+    def _resp_t(self, x: np.ndarray) -> np.ndarray:
+        """h_ℓ(x) (eq. 3), normalised in log space, shape (n_components, n_points)."""
+        return self._normalise(self._joint_t(x))
 
     def _resp_point(self, t: float) -> tuple[list[float], list[float]]:
         """h_ℓ(t) and t − μ^X_ℓ at one time, as Python floats (eq. 3; the one-point fast paths)."""
@@ -134,9 +143,13 @@ class GMR:
 
     def _mean_t(self, x: np.ndarray):
         """h (C, N) and the GMR mean (D, N) without forming the component means (eq. 2)."""
+        if self.n_inputs == 1:  # Σ_ℓ h_ℓ μ^Y_ℓ + Σ_ℓ (Σ^YX (Σ^X)⁻¹)_ℓ h_ℓ (x − μ^X_ℓ): one product with [h; h ∘ dev]
+            c = self.n_components
+            z = np.empty((2 * c, x.shape[0]))
+            h = self._normalise(self._joint_t(x, dev=z[c:]), out=z[:c])
+            z[c:] *= h
+            return h, self._mean_coef_t @ z
         h = self._resp_t(x)
-        if self.n_inputs == 1:  # Σ_ℓ h_ℓ μ^Y_ℓ + Σ_ℓ (Σ^YX (Σ^X)⁻¹)_ℓ h_ℓ (x − μ^X_ℓ)
-            return h, self._mean_y_t @ h + self._gain[:, :, 0].T @ (h * (x[:, 0] - self._mean_x))
         return h, (h[:, None, :] * self._component_means_t(x)).sum(axis=0)
 
     # ------------------------------------------------------------------ public API

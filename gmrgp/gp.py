@@ -13,6 +13,7 @@ Layout: a vector-valued function on N inputs is flattened time-major, entry ``n 
 
 from __future__ import annotations
 
+import threading
 import warnings
 from collections.abc import Sequence
 
@@ -28,7 +29,7 @@ from .kernels import Kernel, Stationary, _distance, make_kernel
 
 __all__ = ["GMRGP", "repeated_input_count"]
 
-_BLOCK = 512  # points per block in marginal predictions (fastest of 128 … 1024 here)
+_BLOCK = 2048  # points per block in marginal predictions: bounds the workspace (about 2 MB at V = 5, C = 6, D = 3)
 
 
 def repeated_input_count(x: np.ndarray) -> int:
@@ -125,6 +126,7 @@ class GMRGP:
         self.kernels = kernels
         self.noise_variance = positive_vector(noise_variance, "noise_variance", gmr.n_outputs)
         self.x_via = self.y_via = self.noise_via = None
+        self._local = threading.local()
         self._cov = gmr.conditional_covariances_  # Σ̂_ℓ, (C, D, D)
         self._cov_flat = self._cov.reshape(n_comp, -1)
         self._cov_flat_t = np.ascontiguousarray(self._cov_flat.T)  # (D², C)
@@ -173,9 +175,12 @@ class GMRGP:
         self._kernels = list(kernels)
         kinds = {type(k) for k in self._kernels}
         # the same stationary kernel type everywhere: evaluate all components in one vectorised call
-        self._inv_ls = None
+        self._inv_ls = self._sigma_scale = None
         if len(kinds) == 1 and issubclass(kinds.pop(), Stationary):
             self._inv_ls = np.array([1.0 / k.lengthscale for k in self._kernels])[:, None, None]
+            self._sigma_scale = (self._kernels[0]._neg_scale * self._inv_ls).reshape(1, -1, 1)  # (1, C, 1)
+        k0 = np.array([k.from_distance(np.zeros((1, 1)))[0, 0] for k in self._kernels])  # k_ℓ(x, x)
+        self._k0 = None if np.all(k0 == 1.0) else k0[:, None]
         self._point = None  # the one-point plan, rebuilt on demand
         self._point_path = self._inv_ls is not None and self.gmr.n_inputs == 1
 
@@ -200,12 +205,15 @@ class GMRGP:
         return w
 
     def _prior_t(self, x: np.ndarray):
-        """Prior mean (D, N), responsibilities (C, N) and marginal covariances Σ_ℓ h_ℓ² Σ̂_ℓ (D², N).
+        """Prior mean (D, N), responsibilities (C, N) and marginal covariances Σ_ℓ h_ℓ² k_ℓ(x, x) Σ̂_ℓ (D², N).
 
-        The points are the last, contiguous axis; k_ℓ(x, x) = 1.
+        The points are the last, contiguous axis. k_ℓ(x, x) = 1 except for sums of kernels.
         """
         h, mean = self.gmr._mean_t(x)
-        return mean, h, self._cov_flat_t @ (h * h)
+        hh = h * h
+        if self._k0 is not None:
+            hh *= self._k0
+        return mean, h, self._cov_flat_t @ hh
 
     # ------------------------------------------------------------------ conditioning
     def condition(
@@ -233,6 +241,7 @@ class GMRGP:
         new = object.__new__(GMRGP)
         new.__dict__.update(self.__dict__)
         new.x_via, new.y_via, new.noise_via = xv, yv, noise
+        new._local = threading.local()
         new._factorise()
         return new
 
@@ -258,6 +267,13 @@ class GMRGP:
         self._cov_gain = np.einsum("cde,vek->dkcv", self._cov, linv.T.reshape(v, d, v * d)).reshape(
             d * v * d, -1
         )  # rows (d, k) of Σ̂_ℓ L⁻ᵀ_v, (D · V D, C V)
+        # The marginal path takes the weights v-major, w_vℓ(x) / h_ℓ(x_v), with h_ℓ(x_v) folded in here. L⁻ᵀ is
+        # upper triangular, so its columns k of block g = k // D involve only via-points v <= g: block g of
+        # L⁻¹ K(x_v, x) is a product with the first (g + 1) C weight rows. The last block also gives the mean.
+        full = np.einsum("cde,vegk,cv->gdkvc", self._cov, linv.T.reshape(v, d, v, d), h_v)  # (V, D, D, V, C)
+        mean_gain = np.einsum("cde,ve,cv->dvc", self._cov, alpha.reshape(v, d), h_v).reshape(d, -1)
+        self._tri_gains = [np.ascontiguousarray(full[g, :, :, : g + 1].reshape(d * d, -1)) for g in range(v)]
+        self._tri_gains[-1] = np.vstack([self._tri_gains[-1], mean_gain])
 
     # ------------------------------------------------------------------ prediction
     def predict(
@@ -356,16 +372,63 @@ class GMRGP:
         w *= self._h_via
         return w.reshape(-1, x.shape[0])
 
+    def _workspace(self, n: int) -> dict[str, np.ndarray]:
+        """Scratch arrays for n points, kept per thread and reused across calls.
+
+        The weight and product arrays are large enough for fresh allocations to page-fault on every call (they
+        cost more than the arithmetic); reusing them avoids that. One set per thread keeps predictions thread-safe.
+        """
+        cache = self._local.__dict__
+        if n not in cache:
+            if len(cache) > 2:  # one block size and one tail in steady state
+                cache.clear()
+            v, c, d = self.x_via.shape[0], self.n_components, self.n_outputs
+            cache[n] = {"w": np.empty((v, c, n)), "work": np.empty((v, c, n)), "r": np.empty((v, n)),
+                        "b": np.empty((v * d * d + d, n)), "red": np.empty((d, d, n))}
+        return cache[n]
+
+    def _via_kernels_t(self, x: np.ndarray, h: np.ndarray, ws: dict[str, np.ndarray]) -> np.ndarray:
+        """h_ℓ(x) k_ℓ(x_v, x), v-major: shape (V C, N), row v C + ℓ."""
+        v, n = self.x_via.shape[0], x.shape[0]
+        if self._sigma_scale is not None:  # one stationary kernel type: in place on the workspace
+            r = ws["r"]
+            if x.shape[1] == 1:
+                np.subtract(self.x_via, x.T, out=r)
+                np.abs(r, out=r)
+            else:
+                r[...] = _distance(self.x_via, x)
+            sigma = np.multiply(r[:, None, :], self._sigma_scale, out=ws["w"])  # σ = scale · r / ℓ_ℓ, (V, C, N)
+            w = self._kernels[0]._k_inplace(sigma, ws["work"])
+        else:
+            r = _distance(self.x_via, x)
+            w = np.stack([k.from_distance(r) for k in self._kernels], axis=1)
+        w *= h
+        return w.reshape(v * self.n_components, n)
+
     def _marginals_t(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean (D, N) and marginal covariances (D², N) at checked inputs x (N, n_inputs)."""
         mean, h, cov = self._prior_t(x)
         if self.x_via is not None:
             d, n = mean.shape
-            w = self._via_weights(x, h)
-            mean += self._mean_gain @ w  # m(x) + K(x, x_v) (K_vv + Σ)⁻¹ (y_v − m(x_v)), eq. 5
-            b = (self._cov_gain @ w).reshape(d, -1, n)  # L⁻¹ K(x_v, x) for each output row, (D, V D, N)
-            cov -= np.einsum("dkn,ekn->den", b, b).reshape(d * d, n)  # eq. 6, marginals only
+            c, dd = self.n_components, d * d
+            ws = self._workspace(n)
+            w = self._via_kernels_t(x, h, ws)
+            b = ws["b"]  # rows (g, d, k): L⁻¹ K(x_v, x) for each output row d, then the mean correction
+            for g, gain in enumerate(self._tri_gains):
+                np.matmul(gain, w[: (g + 1) * c], out=b[g * dd: g * dd + gain.shape[0]])
+            mean += b[-d:]  # m(x) + K(x, x_v) (K_vv + Σ)⁻¹ (y_v − m(x_v)), eq. 5
+            g_rows = b[:-d].reshape(-1, d, d, n)
+            cov -= np.einsum("gdkn,gekn->den", g_rows, g_rows, out=ws["red"]).reshape(dd, n)  # eq. 6, marginals
         return mean, cov
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state.pop("_local", None)  # per-thread scratch arrays
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._local = threading.local()
 
     def sample(self, x: ArrayLike, n_samples: int = 1, random_state=None) -> np.ndarray:
         """Joint samples of the trajectory at x, shape (n_samples, n_points, n_outputs)."""

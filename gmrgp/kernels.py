@@ -96,6 +96,14 @@ class Stationary(Kernel):
     def _dk_dlog(self, s: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
+    # k is also written as a function of σ = _neg_scale · s (σ <= 0), evaluated in place on preallocated arrays
+    _neg_scale = -1.0
+
+    def _k_inplace(self, sigma: np.ndarray, work: np.ndarray) -> np.ndarray:
+        """k at σ = ``_neg_scale`` · r / ℓ, written over ``sigma`` when the subclass can (``work``: scratch of the
+        same shape); use the returned array."""
+        return self._k(sigma / self._neg_scale)
+
     @staticmethod
     def _weighted_floats(r: list[float], inv_ls: list[float], h: list[float], h_via: list[list[float]]) -> list[float]:
         """[h_c · h_via[c][v] · k(r_v / ℓ_c)] for every (c, v), flat, on Python floats.
@@ -129,6 +137,17 @@ class Matern52(Stationary):
     def _dk_dlog(self, s):
         return (5.0 / 3.0) * s * s * (1.0 + _SQRT5 * s) * np.exp(-_SQRT5 * s)
 
+    _neg_scale = -_SQRT5_F
+
+    def _k_inplace(self, sigma, work):
+        np.multiply(sigma, 1.0 / 3.0, out=work)  # σ = −√5 s: k = (1 − σ + σ²/3) e^σ
+        work -= 1.0
+        work *= sigma
+        work += 1.0
+        sigma = np.exp(sigma, out=sigma)
+        sigma *= work
+        return sigma
+
     @staticmethod
     def _weighted_floats(r, inv_ls, h, h_via):
         exp = math.exp
@@ -147,6 +166,14 @@ class Matern32(Stationary):
     def _dk_dlog(self, s):
         return 3.0 * s * s * np.exp(-_SQRT3 * s)
 
+    _neg_scale = -_SQRT3_F
+
+    def _k_inplace(self, sigma, work):
+        np.subtract(1.0, sigma, out=work)  # σ = −√3 s: k = (1 − σ) e^σ
+        sigma = np.exp(sigma, out=sigma)
+        sigma *= work
+        return sigma
+
     @staticmethod
     def _weighted_floats(r, inv_ls, h, h_via):
         exp = math.exp
@@ -164,6 +191,13 @@ class RBF(Stationary):
 
     def _dk_dlog(self, s):
         return s * s * np.exp(-0.5 * s * s)
+
+    _neg_scale = -math.sqrt(0.5)
+
+    def _k_inplace(self, sigma, work):
+        np.square(sigma, out=sigma)  # σ = −s / √2: k = exp(−σ²)
+        np.negative(sigma, out=sigma)
+        return np.exp(sigma, out=sigma)
 
     @staticmethod
     def _weighted_floats(r, inv_ls, h, h_via):

@@ -37,7 +37,7 @@ def test_gmr_batched_equals_looped(in_dims):
     np.testing.assert_allclose(mean, ref_mean, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(cov, ref_cov, rtol=1e-8, atol=1e-11)
     assert mean.shape == (25, 4 - len(in_dims)) and cov.shape == (25, 4 - len(in_dims), 4 - len(in_dims))
-    np.testing.assert_allclose(gmr.predict_mean(x), mean, rtol=1e-14)
+    np.testing.assert_allclose(gmr.predict_mean(x), mean, rtol=1e-13, atol=1e-14)
 
 
 def test_single_gaussian_gmr_is_gaussian_conditioning():

@@ -309,3 +309,102 @@ def test_one_point_fast_path_equals_the_batched_path(b_model, kernel):
                     np.testing.assert_allclose(cov[0], noisy[i], rtol=1e-10, atol=1e-13)
     with pytest.raises(ValueError, match="x contains 1 non-finite"):
         post.predict([[np.nan]])
+
+
+# ---------------------------------------------------------------- the marginal path (workspaces, triangular products)
+@pytest.mark.parametrize("kernel", [gmrgp.Matern52(0.3), gmrgp.Matern32(0.3), gmrgp.RBF(0.3)], ids=repr)
+def test_in_place_kernel_equals_kernel(kernel):
+    s = np.random.default_rng(1).uniform(0.0, 6.0, (4, 3, 50))
+    sigma, work = kernel._neg_scale * s, np.empty_like(s)
+    np.testing.assert_allclose(kernel._k_inplace(sigma, work), kernel._k(s), rtol=1e-14, atol=1e-300)
+
+    class Custom(gmrgp.kernels.Stationary):  # a user kernel without an in-place form falls back to _k
+        def _k(self, s):
+            return 1.0 / (1.0 + s * s)
+
+    np.testing.assert_allclose(Custom(1.0)._k_inplace(-s, work), 1.0 / (1.0 + s * s), rtol=1e-15)
+
+
+def marginal_blocks(full, d):
+    return np.array([full[d * i:d * i + d, d * i:d * i + d] for i in range(full.shape[0] // d)])
+
+
+@pytest.mark.parametrize("kernel", KERNELS[3:], ids=repr)
+def test_posterior_marginals_with_composite_kernels(b_model, kernel):
+    """Composite kernels take the general weight path; the marginals equal the joint covariance's blocks."""
+    _, _, _, gmr = b_model
+    post = gmrgp.GMRGP(gmr, kernels=kernel).condition([[1.2], [0.1], [1.9], [0.6]],
+                                                      [[1.0, 1.5], [-5.0, -10.0], [-3.0, -9.0], [0.0, 4.0]])
+    t = np.linspace(0, 2, 23)[:, None]
+    mean, full = post.predict(t, full_cov=True)
+    ref_mean, ref_cov = dense_posterior(post, t, post.x_via, post.y_via, post.noise_via)
+    np.testing.assert_allclose(mean, ref_mean, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(full, ref_cov, rtol=1e-8, atol=1e-9)
+    m, marg = post.predict(t)
+    np.testing.assert_allclose(m, mean, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(marg, marginal_blocks(full, 2), rtol=1e-9, atol=1e-12)
+
+
+def test_posterior_does_not_depend_on_the_order_of_via_points(b_model):
+    """The triangular products follow the order of the via-points; any order gives the same posterior."""
+    _, _, _, gmr = b_model
+    gp = gmrgp.GMRGP(gmr, lengthscales=np.linspace(0.15, 0.4, 6))
+    tv = np.array([[0.1], [0.5], [0.9], [1.3], [1.9]])
+    yv = np.array([[-5.0, -10.0], [2.0, 3.0], [1.0, 1.5], [4.0, 0.0], [-3.0, -9.0]])
+    t = np.linspace(-0.2, 2.2, 101)[:, None]
+    ref = gp.condition(tv, yv).predict(t)
+    for seed in range(3):
+        perm = np.random.default_rng(seed).permutation(5)
+        for a, b in zip(gp.condition(tv[perm], yv[perm]).predict(t), ref):
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-12)
+
+
+def test_marginals_in_blocks_equal_point_by_point(b_model):
+    """More points than one block (and an uneven tail), unsorted: each equals its own one-point prediction."""
+    _, _, _, gmr = b_model
+    post = gmrgp.GMRGP(gmr, lengthscales=0.25).condition([[0.2], [1.0], [1.8]], [[-4.0, -9.0], [0.5, 1.0], [-3, -9]])
+    t = np.random.default_rng(2).uniform(-0.5, 2.5, 2 * gmrgp.gp._BLOCK + 37)
+    mean, cov = post.predict(t[:, None])
+    assert mean.shape == (t.size, 2) and cov.shape == (t.size, 2, 2)
+    for i in np.linspace(0, t.size - 1, 40).astype(int):
+        m1, c1 = post.predict([[t[i]]])
+        np.testing.assert_allclose(mean[i], m1[0], rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(cov[i], c1[0], rtol=1e-10, atol=1e-13)
+    first = post.predict(t[:100, None])  # a different size reuses nothing stale
+    np.testing.assert_allclose(first[1], cov[:100], rtol=1e-13, atol=1e-15)
+
+
+def test_multi_input_posterior_marginals():
+    """Two inputs: distances are Euclidean; the marginal path equals dense conditioning."""
+    rng = np.random.default_rng(3)
+    x = rng.uniform(-1, 1, (400, 2))
+    y = np.column_stack([np.sin(2 * x[:, 0]) + x[:, 1], np.cos(x[:, 1]) * x[:, 0]])
+    y += 0.05 * rng.standard_normal((400, 2))
+    gmr = gmrgp.GMR(gmrgp.GaussianMixture(3, init="kmeans", random_state=0).fit(np.hstack([x, y])), 2)
+    gp = gmrgp.GMRGP(gmr, lengthscales=[0.5, 0.7, 0.9])
+    xv, yv = rng.uniform(-1, 1, (4, 2)), rng.standard_normal((4, 2))
+    post = gp.condition(xv, yv)
+    xq = rng.uniform(-1.2, 1.2, (30, 2))
+    mean, cov = post.predict(xq)
+    ref_mean, ref_cov = dense_posterior(gp, xq, xv, yv, post.noise_via)
+    np.testing.assert_allclose(mean, ref_mean, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(cov, marginal_blocks(ref_cov, 2), rtol=1e-8, atol=1e-10)
+
+
+def test_predictions_are_thread_safe_and_models_pickle(b_model):
+    """Each thread has its own scratch arrays; a pickled posterior predicts identically."""
+    import pickle
+    from concurrent.futures import ThreadPoolExecutor
+
+    _, _, _, gmr = b_model
+    post = gmrgp.GMRGP(gmr, lengthscales=0.3).condition([[0.2], [1.0], [1.8]], [[-4.0, -9.0], [0.5, 1.0], [-3, -9]])
+    grids = [np.linspace(0, 2, 300 + 50 * i)[:, None] for i in range(8)]
+    serial = [post.predict(g) for g in grids]
+    with ThreadPoolExecutor(4) as pool:
+        for _ in range(5):
+            for (m, c), (ms, cs) in zip(pool.map(post.predict, grids), serial):
+                np.testing.assert_array_equal(m, ms)
+                np.testing.assert_array_equal(c, cs)
+    clone = pickle.loads(pickle.dumps(post))
+    for a, b in zip(clone.predict(grids[3]), serial[3]):
+        np.testing.assert_array_equal(a, b)
