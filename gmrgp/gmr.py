@@ -62,8 +62,7 @@ class GMR:
             self._log_weights = np.log(gmm.weights_)
         self._mean_y_t = np.ascontiguousarray(self._mean_y.T)  # (D, C)
         sd = self._chol_x[:, 0, 0]
-        self._inv_sd = (1.0 / sd)[:, None]  # (C, 1), used when there is one input
-        self._inv_sd_half = math.sqrt(0.5) * self._inv_sd
+        self._inv_sd_half = (math.sqrt(0.5) / sd)[:, None]  # 1 / (√2 σ^X), (C, 1), used when there is one input
         self._mean_coef_t = np.hstack([self._mean_y_t, self._gain[:, :, 0].T]) if self.n_inputs == 1 else None
         self._log_norm = (self._log_weights - np.log(sd) - 0.5 * np.log(2.0 * np.pi))[:, None]
         self._point = None  # per-component floats of the one-point path, built on first use
@@ -109,13 +108,13 @@ class GMR:
     def _resp_point(self, t: float) -> tuple[list[float], list[float]]:
         """h_ℓ(t) and t − μ^X_ℓ at one time, as Python floats (eq. 3; the one-point fast paths)."""
         if self._point is None:
-            self._point = list(zip(self._mean_x[:, 0].tolist(), self._inv_sd[:, 0].tolist(),
+            self._point = list(zip(self._mean_x[:, 0].tolist(), self._inv_sd_half[:, 0].tolist(),
                                    self._log_norm[:, 0].tolist()))
         joint, u = [], []
-        for mu, inv_sd, log_norm in self._point:
+        for mu, inv_sd_half, log_norm in self._point:
             dt = t - mu
             u.append(dt)
-            joint.append(log_norm - 0.5 * (dt * inv_sd) ** 2)  # log π_ℓ N(t | μ^X_ℓ, Σ^X_ℓ)
+            joint.append(log_norm - (dt * inv_sd_half) ** 2)  # log π_ℓ N(t | μ^X_ℓ, Σ^X_ℓ)
         top = max(joint)
         e = [math.exp(j - top) for j in joint]
         norm = 1.0 / sum(e)

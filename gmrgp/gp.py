@@ -259,17 +259,12 @@ class GMRGP:
         )
         linv = solve_triangular(chol, np.eye(v * d), lower=True, check_finite=False)  # L⁻¹
         alpha = linv.T @ (linv @ (self.y_via - mean_v.T).ravel())  # (K_vv + Σ)⁻¹ (y_v − m(x_v))
-        # K(x, x_v) = Σ_ℓ w_ℓv(x) Σ̂_ℓ with scalar weights w_ℓv(x) = h_ℓ(x) h_ℓ(x_v) k_ℓ(x, x_v). Folding Σ̂_ℓ into
-        # the solved factors once makes a query two products with the (C V, N) weight matrix.
-        self._h_via = h_v[:, :, None]  # (C, V, 1)
+        # K(x, x_v) = Σ_ℓ h_ℓ(x) k_ℓ(x, x_v) h_ℓ(x_v) Σ̂_ℓ: the weights w_vℓ(x) = h_ℓ(x) k_ℓ(x, x_v) go v-major, and
+        # h_ℓ(x_v) and Σ̂_ℓ are folded into the solved factors once, so a query is products with the (V C, N) weights.
+        # L⁻ᵀ is upper triangular: its column block g (columns k with k // D = g) involves only via-points v <= g, so
+        # block g of L⁻¹ K(x_v, x) is a product with the first (g + 1) C weight rows. The last block also gives the
+        # mean correction Σ̂ α.
         self._point = None
-        self._mean_gain = np.einsum("cde,ve->dcv", self._cov, alpha.reshape(v, d)).reshape(d, -1)  # (D, C V)
-        self._cov_gain = np.einsum("cde,vek->dkcv", self._cov, linv.T.reshape(v, d, v * d)).reshape(
-            d * v * d, -1
-        )  # rows (d, k) of Σ̂_ℓ L⁻ᵀ_v, (D · V D, C V)
-        # The marginal path takes the weights v-major, w_vℓ(x) / h_ℓ(x_v), with h_ℓ(x_v) folded in here. L⁻ᵀ is
-        # upper triangular, so its columns k of block g = k // D involve only via-points v <= g: block g of
-        # L⁻¹ K(x_v, x) is a product with the first (g + 1) C weight rows. The last block also gives the mean.
         full = np.einsum("cde,vegk,cv->gdkvc", self._cov, linv.T.reshape(v, d, v, d), h_v)  # (V, D, D, V, C)
         mean_gain = np.einsum("cde,ve,cv->dvc", self._cov, alpha.reshape(v, d), h_v).reshape(d, -1)
         self._tri_gains = [np.ascontiguousarray(full[g, :, :, : g + 1].reshape(d * d, -1)) for g in range(v)]
@@ -306,10 +301,10 @@ class GMRGP:
             mean, h, _ = self._prior_t(x)
             cov = self._blocks(self._cross_weights(x, h, x, h)).reshape(n * d, n * d)
             if self.x_via is not None:
-                w = self._via_weights(x, h)
-                mean += self._mean_gain @ w  # eq. 5
-                b = (self._cov_gain @ w).reshape(d, -1, n).transpose(2, 0, 1).reshape(n * d, -1)
-                cov -= b @ b.T  # eq. 6
+                b = self._via_products(x, h)
+                mean += b[-d:]  # eq. 5
+                g_rows = b[:-d].reshape(-1, d, d, n).transpose(3, 1, 0, 2).reshape(n * d, -1)  # rows (n, d)
+                cov -= g_rows @ g_rows.T  # eq. 6
             if include_noise:
                 cov[np.diag_indices(n * d)] += np.tile(self.noise_variance, n)
             return np.ascontiguousarray(mean.T), cov
@@ -331,16 +326,18 @@ class GMRGP:
         """
         g = self.gmr
         d, c = self.n_outputs, self.n_components
-        n_w = 0 if self.x_via is None else self._mean_gain.shape[1]
-        mean_mat = np.zeros((d, 3 * c + n_w))  # A = [μ^Y | Σ^YX (Σ^X)⁻¹ | 0 | Σ̂ α]
+        v = 0 if self.x_via is None else self.x_via.shape[0]
+        mean_mat = np.zeros((d, 3 * c + v * c))  # A = [μ^Y | Σ^YX (Σ^X)⁻¹ | 0 | Σ̂ α]
         mean_mat[:, :c], mean_mat[:, c:2 * c] = g._mean_y_t, g._gain[:, :, 0].T
-        cov_mat = np.zeros((d * d + (0 if n_w == 0 else self._cov_gain.shape[0]), c + n_w))  # B = diag(Σ̂, Σ̂ L⁻ᵀ)
+        cov_mat = np.zeros((d * d + v * d * d, c + v * c))  # B = diag(Σ̂, Σ̂ L⁻ᵀ), the triangular blocks made dense
         cov_mat[: d * d, :c] = self._cov_flat_t
         via = None
-        if n_w:
-            mean_mat[:, 3 * c:] = self._mean_gain
-            cov_mat[d * d:, c:] = self._cov_gain
-            via = (self.x_via[:, 0].tolist(), self._inv_ls.ravel().tolist(), self._h_via[:, :, 0].tolist())
+        if v:
+            mean_mat[:, 3 * c:] = self._tri_gains[-1][-d:]
+            dense = cov_mat[d * d:, c:].reshape(d, v, d, v * c)  # rows (d, g, k): b = y[D²:].reshape(D, V D)
+            for blk, gain in enumerate(self._tri_gains):
+                dense[:, blk, :, : gain.shape[1]] = gain[: d * d].reshape(d, d, -1)
+            via = (self.x_via[:, 0].tolist(), self._inv_ls.ravel().tolist())
         self._point = (mean_mat, cov_mat, via, type(self.kernels[0])._weighted_floats, d)
         return self._point
 
@@ -354,8 +351,8 @@ class GMRGP:
         h, u = self.gmr._resp_point(t)  # eq. 3
         z = h + [hc * uc for hc, uc in zip(h, u)] + [hc * hc for hc in h]
         if via is not None:
-            xv, inv_ls, h_via = via
-            z += weighted([abs(t - tv) for tv in xv], inv_ls, h, h_via)  # w_ℓv(t) = h_ℓ(t) h_ℓ(t_v) k_ℓ(t, t_v)
+            xv, inv_ls = via
+            z += weighted([abs(t - tv) for tv in xv], inv_ls, h)  # w_vℓ(t) = h_ℓ(t) k_ℓ(t, t_v), v-major
         z = np.array(z)
         mean = mean_mat @ z  # eqs. 2 and 5
         y = cov_mat @ z[2 * len(h):]
@@ -364,13 +361,6 @@ class GMRGP:
             b = y[d * d:].reshape(d, -1)
             cov -= b @ b.T  # eq. 6
         return mean, cov
-
-    def _via_weights(self, x: np.ndarray, h: np.ndarray) -> np.ndarray:
-        """w_ℓv(x) = h_ℓ(x) h_ℓ(x_v) k_ℓ(x_v, x), shape (C V, N)."""
-        w = self._scalar_kernels(_distance(self.x_via, x))
-        w *= h[:, None, :]
-        w *= self._h_via
-        return w.reshape(-1, x.shape[0])
 
     def _workspace(self, n: int) -> dict[str, np.ndarray]:
         """Scratch arrays for n points, kept per thread and reused across calls.
@@ -405,20 +395,27 @@ class GMRGP:
         w *= h
         return w.reshape(v * self.n_components, n)
 
+    def _via_products(self, x: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """L⁻¹ K(x_v, x) in rows (g, d, k) (block g, output row d, column k of the block), then the mean
+        correction K(x, x_v) (K_vv + Σ)⁻¹ (y_v − m(x_v)) in the last D rows: shape (V D² + D, N), a workspace array."""
+        n, c, dd = x.shape[0], self.n_components, self.n_outputs ** 2
+        ws = self._workspace(n)
+        w = self._via_kernels_t(x, h, ws)
+        b = ws["b"]
+        for g, gain in enumerate(self._tri_gains):
+            np.matmul(gain, w[: (g + 1) * c], out=b[g * dd: g * dd + gain.shape[0]])
+        return b
+
     def _marginals_t(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mean (D, N) and marginal covariances (D², N) at checked inputs x (N, n_inputs)."""
         mean, h, cov = self._prior_t(x)
         if self.x_via is not None:
             d, n = mean.shape
-            c, dd = self.n_components, d * d
-            ws = self._workspace(n)
-            w = self._via_kernels_t(x, h, ws)
-            b = ws["b"]  # rows (g, d, k): L⁻¹ K(x_v, x) for each output row d, then the mean correction
-            for g, gain in enumerate(self._tri_gains):
-                np.matmul(gain, w[: (g + 1) * c], out=b[g * dd: g * dd + gain.shape[0]])
+            b = self._via_products(x, h)
             mean += b[-d:]  # m(x) + K(x, x_v) (K_vv + Σ)⁻¹ (y_v − m(x_v)), eq. 5
             g_rows = b[:-d].reshape(-1, d, d, n)
-            cov -= np.einsum("gdkn,gekn->den", g_rows, g_rows, out=ws["red"]).reshape(dd, n)  # eq. 6, marginals
+            red = np.einsum("gdkn,gekn->den", g_rows, g_rows, out=self._workspace(n)["red"])
+            cov -= red.reshape(d * d, n)  # eq. 6, marginals only
         return mean, cov
 
     def __getstate__(self) -> dict:

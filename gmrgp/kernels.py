@@ -105,8 +105,8 @@ class Stationary(Kernel):
         return self._k(sigma / self._neg_scale)
 
     @staticmethod
-    def _weighted_floats(r: list[float], inv_ls: list[float], h: list[float], h_via: list[list[float]]) -> list[float]:
-        """[h_c · h_via[c][v] · k(r_v / ℓ_c)] for every (c, v), flat, on Python floats.
+    def _weighted_floats(r: list[float], inv_ls: list[float], h: list[float]) -> list[float]:
+        """[h_c · k(r_v / ℓ_c)] for every (v, c), v-major and flat, on Python floats.
 
         The one-point fast path of the GMR-based GP: C · V kernel values without numpy's per-call overhead.
         """
@@ -149,10 +149,9 @@ class Matern52(Stationary):
         return sigma
 
     @staticmethod
-    def _weighted_floats(r, inv_ls, h, h_via):
-        exp = math.exp
-        return [hc * hv * (1.0 + (a := c * ri) * (1.0 + a / 3.0)) * exp(-a)
-                for c, hc, hvs in zip([_SQRT5_F * il for il in inv_ls], h, h_via) for ri, hv in zip(r, hvs)]
+    def _weighted_floats(r, inv_ls, h):
+        exp, scaled = math.exp, [_SQRT5_F * il for il in inv_ls]
+        return [hc * (1.0 + (a := c * ri) * (1.0 + a / 3.0)) * exp(-a) for ri in r for c, hc in zip(scaled, h)]
 
 
 class Matern32(Stationary):
@@ -175,10 +174,9 @@ class Matern32(Stationary):
         return sigma
 
     @staticmethod
-    def _weighted_floats(r, inv_ls, h, h_via):
-        exp = math.exp
-        return [hc * hv * (1.0 + (a := c * ri)) * exp(-a)
-                for c, hc, hvs in zip([_SQRT3_F * il for il in inv_ls], h, h_via) for ri, hv in zip(r, hvs)]
+    def _weighted_floats(r, inv_ls, h):
+        exp, scaled = math.exp, [_SQRT3_F * il for il in inv_ls]
+        return [hc * (1.0 + (a := c * ri)) * exp(-a) for ri in r for c, hc in zip(scaled, h)]
 
 
 class RBF(Stationary):
@@ -200,10 +198,9 @@ class RBF(Stationary):
         return np.exp(sigma, out=sigma)
 
     @staticmethod
-    def _weighted_floats(r, inv_ls, h, h_via):
-        exp = math.exp
-        return [hc * hv * exp(c * ri * ri)
-                for c, hc, hvs in zip([-0.5 * il * il for il in inv_ls], h, h_via) for ri, hv in zip(r, hvs)]
+    def _weighted_floats(r, inv_ls, h):
+        exp, scaled = math.exp, [-0.5 * il * il for il in inv_ls]
+        return [hc * exp(c * ri * ri) for ri in r for c, hc in zip(scaled, h)]
 
 
 class _Pair(Kernel):
