@@ -19,7 +19,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from contextlib import nullcontext
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import numpy as np
@@ -125,6 +125,7 @@ class SimulationLog:
     wall_time: float
     pushes: tuple = field(default=())
     panda: Panda | None = field(default=None, repr=False)
+    contacts: object = field(default=None, repr=False)  # robots.contact.ContactLog of a physical (MuJoCo) run
 
     @cached_property
     def task_inertia(self) -> np.ndarray:
@@ -184,6 +185,7 @@ def simulate(
     single_thread_blas: bool = True,
     reuse_acceleration: bool = True,
     callback: Callable[[int, float, np.ndarray, np.ndarray], None] | None = None,
+    plant: object = "pinocchio",
 ) -> SimulationLog:
     """Simulate the Panda tracking ``plan``.
 
@@ -221,6 +223,11 @@ def simulate(
         ``callback(k, t, q, dq)`` at every control instant ``k`` (time ``t``), before the controller; the state
         arrays must not be modified. It may switch the controller's plan from step ``k`` on
         (:meth:`OperationalSpaceController.set_plan`).
+    plant : {"pinocchio", "mujoco"} or robots.physics.MujocoPlant, default "pinocchio"
+        The simulated world: Pinocchio's ABA (no contact; ``sim_dt``, ``joint_damping`` apply), or MuJoCo with
+        contacts (``"mujoco"``: the robot over a table; a ``MujocoPlant`` carries its scene, bore and extras; its
+        own time step; the default controller then compensates the plant's damping and armature). The log of a
+        MuJoCo run carries ``contacts`` (:class:`robots.contact.ContactLog`).
 
     Returns
     -------
@@ -233,9 +240,17 @@ def simulate(
     ValueError
         For configurations of the wrong size, non-finite inputs or inconsistent step sizes.
     """
+    physical = not (isinstance(plant, str) and plant == "pinocchio")
+    if physical:  # the MuJoCo plant (robots.physics): its own step, the same setup and log
+        from .physics import plant_controller, resolve_plant
+
+        plant = resolve_plant(plant, panda)
+        controller = plant_controller(panda, plant) if controller is None else controller
     setup = _setup(panda, plan, controller, q0, dq0, sim_dt, control_dt, duration, push, joint_damping)
     if callback is not None and not callable(callback):
         raise TypeError(f"callback must be callable, got {type(callback).__name__}")
+    if physical:
+        return _run_plant(panda, setup, plant, callback)
     setup.reuse = bool(reuse_acceleration) and setup.controller.model is panda.model and np.array_equal(
         setup.controller.joint_damping, setup.b)
     blas = threadpool_limits(limits=1, user_api="blas") if single_thread_blas and threadpool_limits else nullcontext()
@@ -402,6 +417,17 @@ def _run(panda: Panda, s: _Setup, callback) -> SimulationLog:
                 log = _make_log(panda, s, rows, sat, sat_joint, k + 1, time.perf_counter() - start)
                 raise _diverged(dq, i, float(t_ctrl[0]) + i * s.sim_dt, log)
     return _make_log(panda, s, rows, sat, sat_joint, n_ctrl + 1, time.perf_counter() - start)
+
+
+def _run_plant(panda: Panda, s: _Setup, plant, callback) -> SimulationLog:
+    """A run on an external plant (``plant.run``: the MuJoCo loop of robots.physics), logged as :func:`_run` logs."""
+    controller = s.controller
+    step = controller.start(s.samples)
+    rows, sat, sat_joint, n_rows, wall, contacts = plant.run(
+        panda, s.q, s.dq, step, len(s.t_ctrl) - 1, s.control_dt, s.ext[:: s.sub], s.active[:: s.sub],
+        panda.torque_limits, callback, s.t_ctrl, lambda: controller.tool_position)
+    log = _make_log(panda, s, rows, sat, sat_joint, n_rows, wall)
+    return replace(log, sim_dt=float(plant.model.opt.timestep), contacts=contacts)
 
 
 def _not_a_step_result(out) -> TypeError:
