@@ -10,6 +10,12 @@ pose, via-point jitter) and writes
   displacement under a standard push (10 N for 0.2 s), torque saturation; and every run's raw numbers;
 - ``DIR/trajectories_3d.png``, ``DIR/outputs_vs_time.png``, ``DIR/stiffness.png`` (seed 0);
 - ``DIR/peg_in_hole.html``: the meshcat scene with the reproductions, to open in a browser with no server.
+
+With ``--plant mujoco`` (the default) every reproduction also runs on the MuJoCo plant of the same scene (a bore of
+0.5 mm radial clearance with a 2 mm chamfer, friction 0.3; ``robots.physics``) and is judged physically
+(``robots.contact``: insertion at >= 90 % of the depth, jam, contact with the box; contact forces): metrics.json
+gains ``physical`` (per method, with the agreement rate of the kinematic and physical verdicts) and the table its
+physical columns. ``--plant pinocchio``: the kinematic judge alone, as before.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from threadpoolctl import threadpool_limits
 import control
 import gmrgp
 import robots
+import robots.contact_task  # noqa: F401  (issue 19: robots.contact_task.*, robots.physics.*)
 from robots import peg_in_hole as task
 
 METHODS = ("GMR-based GP", "MOGP", "MOGP + above-hole", "GMR")
@@ -124,26 +131,32 @@ class SeedRun:
     draw: task.SeedDraw | None = field(default=None, repr=False)
     models: Models | None = field(default=None, repr=False)
     posteriors: dict[str, object] | None = field(default=None, repr=False)
+    physical: dict[str, robots.contact_task.PhysicalEvaluation] | None = None  # issue 19: the MuJoCo judge
 
     def to_dict(self) -> dict:
-        return {"seed": self.seed, "start": self.start.tolist(), "via_points": self.via.to_dict(),
-                "push_times": self.push_times,
-                "methods": {name: e.to_dict() for name, e in self.evaluations.items()}}
+        out = {"seed": self.seed, "start": self.start.tolist(), "via_points": self.via.to_dict(),
+               "push_times": self.push_times,
+               "methods": {name: e.to_dict() for name, e in self.evaluations.items()}}
+        if self.physical is not None:
+            out["physical"] = {name: e.to_dict() for name, e in self.physical.items()}
+        return out
 
     def light(self) -> SeedRun:
         """The numbers only (no logs, plans, models): what crosses a process boundary."""
         evaluations = {k: replace(e, plan=None, log=None) for k, e in self.evaluations.items()}
-        return replace(self, evaluations=evaluations, draw=None, models=None, posteriors=None)
+        physical = None if self.physical is None else {k: replace(e, log=None) for k, e in self.physical.items()}
+        return replace(self, evaluations=evaluations, draw=None, models=None, posteriors=None, physical=physical)
 
 
 def run_seed(spec: task.SeedSpec, panda: robots.Panda, settings: PlanSettings = PlanSettings(),
              push: task.PushSpec | None = task.PushSpec(), methods=METHODS, keep: bool = False, *,
              scene: robots.PegInHoleScene | None = None, variability: task.DemoVariability = task.DemoVariability(),
-             obstacle_out_time: float | None = None, mogp_mean: str = "constant") -> SeedRun:
+             obstacle_out_time: float | None = None, mogp_mean: str = "constant", plant: str = "pinocchio") -> SeedRun:
     """One robustness run: demos -> models -> via-points -> every method's reproduction and metrics.
 
     The keywords describe the situation (defaults: the paper's, ``task.new_situation_scene()``); ``keep`` keeps the
-    logs, plans, models and posteriors (else :meth:`SeedRun.light`).
+    logs, plans, models and posteriors (else :meth:`SeedRun.light`). ``plant="mujoco"`` also runs every plan on the
+    MuJoCo plant of the scene and judges it physically (``SeedRun.physical``).
     """
     draw = task.draw_seed(spec, variability)
     models = fit_models(draw.demos, mogp_mean=mogp_mean)
@@ -155,6 +168,16 @@ def run_seed(spec: task.SeedSpec, panda: robots.Panda, settings: PlanSettings = 
     evaluations = {name: task.evaluate(panda, scene, plan_for(posts[name], draw.start, settings), via, push, push_at)
                    for name in methods}
     run = SeedRun(spec.seed, draw.start, via, push_at, evaluations, draw, models, posts)
+    # ---- issue 19: the physical judge (MuJoCo plant of the same scene, one compiled model for every method)
+    if plant == "mujoco":
+        import robots.contact_task  # in the worker process too
+
+        world = robots.physics.MujocoPlant(panda, scene)
+        run.physical = {name: robots.contact_task.evaluate_physical(panda, scene, e.plan, plant=world, keep_log=keep)
+                        for name, e in evaluations.items()}
+    elif plant != "pinocchio":
+        raise ValueError(f"plant must be 'mujoco' or 'pinocchio', got {plant!r}")
+    # ----
     return run if keep else run.light()
 
 
@@ -175,7 +198,7 @@ def config_dict(settings: PlanSettings, push: task.PushSpec, spec: task.SeedSpec
 
 def run(out: Path, n_seeds: int = 20, workers: int = 2, settings: PlanSettings = PlanSettings(),
         push: task.PushSpec = task.PushSpec(), spec: task.SeedSpec = task.SeedSpec(), figures: bool = True,
-        html: bool = True, progress: bool = True) -> dict:
+        html: bool = True, progress: bool = True, plant: str = "mujoco") -> dict:
     """Run the experiment and write its outputs to ``out``; returns the metrics written to metrics.json.
 
     Every seed runs on ``workers`` joblib processes (``workers == 1``: here, one after the other); seed 0 comes back
@@ -189,7 +212,7 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, settings: PlanSettings =
     specs = [spec] + [replace(spec, seed=s) for s in range(1, n_seeds)]
     bar = tqdm(total=n_seeds, desc="seeds", unit="seed", disable=not progress, file=sys.stderr)
     jobs = Parallel(n_jobs=min(workers, n_seeds), return_as="generator_unordered")(
-        delayed(run_seed_in_process)(sp, settings, push, keep=sp is spec) for sp in specs)
+        delayed(run_seed_in_process)(sp, settings, push, keep=sp is spec, plant=plant) for sp in specs)
     runs = []
     for r in jobs:
         runs.append(r)
@@ -201,6 +224,10 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, settings: PlanSettings =
     metrics = {"config": config_dict(settings, push, spec), "n_seeds": n_seeds,
                "summary": {name: task.summarise([r.evaluations[name] for r in runs]) for name in METHODS},
                "runs": [r.to_dict() for r in runs]}
+    if plant == "mujoco":  # issue 19: physical verdicts and forces, and their agreement with the kinematic judge
+        metrics["physical"] = {name: robots.contact_task.summarise_physical(
+            [r.physical[name] for r in runs], [r.evaluations[name].success for r in runs]) for name in METHODS}
+        metrics["config"]["plant"] = robots.contact_task.plant_config()
     if figures:
         metrics["figures"] = make_figures(first, out)
     if html:
@@ -366,8 +393,24 @@ def print_table(metrics: dict) -> None:
                      *(f"{100 * push[p]['median']:.1f}" if p in push else "-" for p in ("free", "via-point")),
                      f"{e['rim_speed']['median']:.2f}" if e["rim_speed"] else "-",
                      f"{e['torque_saturation']['median']:.0f}"))
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     print(f"\n{metrics['n_seeds']} seeds in {metrics['wall_time_s']:.1f} s (medians over seeds)")
+    _print_rows(rows)
+    if "physical" in metrics:  # issue 19: the physical columns, the kinematic verdict beside them
+        rows = [("method", "kinematic", "physical", "agree", "jam", "box contact", "peak N", "RMS N", "impulse N s",
+                 "wall N", "box N", "t insert s")]
+        for name, p in metrics["physical"].items():
+            med = [p[f"median_{k}"] for k in ("peak_force_N", "rms_force_N", "impulse_Ns", "max_wall_force_N",
+                                              "box_force_N", "time_to_insert_s")]
+            rows.append((name, f"{metrics['summary'][name]['success_rate']:.0%}", f"{p['insertion_rate']:.0%}",
+                         f"{p['agreement_rate']:.0%}", f"{p['jam_rate']:.0%}", f"{p['collision_rate']:.0%}",
+                         *("-" if v is None else f"{v:.1f}" if i != 2 else f"{v:.3f}" for i, v in enumerate(med))))
+        print("\nphysical judge (MuJoCo; bore clearance {clearance_mm} mm, chamfer {chamfer_mm} mm, friction "
+              "{friction}):".format(**metrics["config"]["plant"]))
+        _print_rows(rows)
+
+
+def _print_rows(rows) -> None:
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     for r in rows:
         print("  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))))
 
@@ -378,9 +421,12 @@ def main(argv=None) -> dict:
     parser.add_argument("--seeds", type=positive_int, default=20, help="number of robustness runs (default 20)")
     parser.add_argument("--workers", type=positive_int, default=2, help="processes (default 2)")
     parser.add_argument("--no-html", action="store_true", help="skip the meshcat page")
+    parser.add_argument("--plant", choices=("mujoco", "pinocchio"), default="mujoco",
+                        help="mujoco (default): also judge every run physically, with contact; pinocchio: kinematic "
+                             "judge only")
     args = parser.parse_args(argv)
     check_outputs(parser, folders={"--out": args.out})
-    metrics = run(args.out, args.seeds, args.workers, html=not args.no_html)
+    metrics = run(args.out, args.seeds, args.workers, html=not args.no_html, plant=args.plant)
     print_table(metrics)
     print(f"wrote {args.out / 'metrics.json'} and the figures in {args.out}")
     return metrics

@@ -1,0 +1,246 @@
+"""What compliance buys in contact: plan to the perceived hole, insert into the true one, in MuJoCo.
+
+    python examples/contact_compliance.py --out DIR [--seeds 20] [--workers 2] [--backend loky|dask]
+                                          [--scheduler ADDRESS] [--quick]
+
+The peg-in-hole task of ``robots.peg_in_hole`` (new situation: the hole 20 cm lower, a box in the way) with the
+models of ``peg_in_hole.py``. Perception puts the hole ``e`` away from where it is, in a horizontal direction drawn
+per seed; every method plans to the perceived hole and its plan runs on the MuJoCo plant of the true scene
+(``robots.physics``: a bore of the given radial clearance with a 2 mm 45° chamfer, friction 0.3) and is judged
+physically (``robots.contact``). The grid crosses
+
+- the lateral perception error e: 0, 0.5, 1, 2, 4 mm;
+- the radial clearance: 0.2, 0.5, 1 mm;
+- the precision scale (Q_t = scale · Σ_t⁻¹): 0.1, 1, 10;
+- the methods: GMR-based GP, MOGP, and the GMR-based GP's reference tracked with a constant stiffness, at the
+  GMR-based GP's and at the MOGP's median stiffness (of the plan at that scale);
+
+over ``--seeds`` seeds (demonstrations, start, via-point jitter, error direction). Writes
+
+- ``DIR/contact.json``: ``{"cells": [{"hole_error_mm", "clearance_mm", "precision_scale", "n_seeds", "methods":
+  {name: {"insertion", "jam", "peak_force_N", "impulse_Ns", ...}}}], ...}`` (rates and medians over the seeds);
+- ``DIR/contact_runs/seed_NNN.json``: every run's numbers, one file per seed (the run resumes from them);
+- ``DIR/contact_success.png`` and ``DIR/contact_force.png``: insertion (and jam) rate and median peak force against
+  the error, per method, one panel per clearance and scale.
+
+The seeds run as joblib processes (``--backend loky``, ``--workers``) or on a Dask cluster (``--backend dask``,
+``--scheduler``). ``--quick``: 2 seeds of errors 0 and 2 mm, clearance 0.5 mm, scale 1 (tests).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from _cli import check_outputs, positive_int, save_figure, write_json
+from peg_in_hole import METHOD_COLORS, PlanSettings, fit_models, plan_for, posteriors
+from threadpoolctl import threadpool_limits
+
+import robots
+from robots import contact_task
+from robots import peg_in_hole as task
+
+ERRORS_MM = (0.0, 0.5, 1.0, 2.0, 4.0)
+CLEARANCES_MM = (0.2, 0.5, 1.0)
+SCALES = (0.1, 1.0, 10.0)
+LEARNED = ("GMR-based GP", "MOGP")
+METHODS = LEARNED + tuple(contact_task.CONSTANT_METHODS)
+COLORS = {**{m: METHOD_COLORS[m] for m in LEARNED}, "constant K (GMR-based GP median)": "tab:olive",
+          "constant K (MOGP median)": "tab:red"}
+STYLES = {"constant K (GMR-based GP median)": "--", "constant K (MOGP median)": "--"}
+DIRECTION_STREAM = 19  # the error direction's generator: SeedSequence([seed, 19]), apart from the seed's draws
+
+
+def grid(quick: bool = False) -> dict:
+    """The grid's axes (errors and clearances in mm)."""
+    if quick:
+        return {"errors_mm": [0.0, 2.0], "clearances_mm": [0.5], "scales": [1.0]}
+    return {"errors_mm": list(ERRORS_MM), "clearances_mm": list(CLEARANCES_MM), "scales": list(SCALES)}
+
+
+def run_seed(seed: int, axes: dict) -> dict:
+    """One seed over the whole grid: fit once, then every (error, scale) plan on every clearance's plant."""
+    t0, c0 = time.perf_counter(), time.process_time()
+    with threadpool_limits(1):
+        panda = robots.Panda()
+        draw = task.draw_seed(task.SeedSpec(seed))
+        models = fit_models(draw.demos)
+        scene = task.new_situation_scene()
+
+        def plans_for(perceived, scale):
+            via = task.via_point_rule(models.gmr.predict_mean, draw.start, perceived, jitter=draw.via_jitter)
+            posts = posteriors(models, via)
+            return {m: plan_for(posts[m], draw.start, PlanSettings(scale=scale)) for m in LEARNED}
+
+        direction = contact_task.error_direction(np.random.SeedSequence([seed, DIRECTION_STREAM]))
+        records = contact_task.compliance_runs(
+            panda, scene, plans_for, [e / 1000 for e in axes["errors_mm"]], [c / 1000 for c in axes["clearances_mm"]],
+            axes["scales"], direction)
+    return {"seed": seed, "direction": direction.tolist(), "axes": axes, "records": records,
+            "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}
+
+
+def _seed_path(out: Path, seed: int) -> Path:
+    return out / "contact_runs" / f"seed_{seed:03d}.json"
+
+
+def _done(out: Path, seed: int, axes: dict) -> dict | None:
+    path = _seed_path(out, seed)
+    if not path.exists():
+        return None
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = json.load(f)
+    except (OSError, ValueError):
+        return None
+    return data if data.get("axes") == axes else None
+
+
+def run(out: Path, n_seeds: int = 20, workers: int = 2, backend: str = "loky", quick: bool = False,
+        progress: bool = True) -> dict:
+    """Run the seeds not yet in ``out/contact_runs`` (each written when it finishes), then write contact.json."""
+    from joblib import Parallel, delayed, parallel_config
+    from tqdm import tqdm
+
+    axes = grid(quick)
+    (out / "contact_runs").mkdir(parents=True, exist_ok=True)
+    results = {s: r for s in range(n_seeds) if (r := _done(out, s, axes)) is not None}
+    todo = [s for s in range(n_seeds) if s not in results]
+    t0 = time.perf_counter()
+    if todo:
+        bar = tqdm(total=len(todo), desc="seeds", unit="seed", disable=not progress, file=sys.stderr)
+        with parallel_config(backend=backend, n_jobs=workers if backend == "loky" else -1):
+            for r in Parallel(return_as="generator_unordered")(delayed(run_seed)(s, axes) for s in todo):
+                write_json(_seed_path(out, r["seed"]), r)
+                results[r["seed"]] = r
+                bar.update()
+        bar.close()
+    records = [rec for s in sorted(results) for rec in results[s]["records"]]
+    data = {"cells": contact_task.compliance_cells(records), "methods": list(METHODS), "axes": axes,
+            "n_seeds": n_seeds, "plant": contact_task.plant_config(),
+            "run": {"backend": backend, "workers": workers, "seeds_run": len(todo),
+                    "wall_time_s": time.perf_counter() - t0,
+                    "worker_cpu_s": sum(results[s]["cpu_s"] for s in todo),
+                    "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None},
+            "notes": {"insertion": "tip inside the true bore at >= 90 % of the planned depth at the end (rate)",
+                      "jam": "not inserted, stalled (< 2 mm/s over the last 0.1 s) while touching the bore (rate)",
+                      "peak_force_N": "median over seeds of the largest total contact force on the peg once the tip "
+                                      "is below rim + 1 cm",
+                      "impulse_Ns": "median over seeds of the integral of that force's magnitude",
+                      "precision_scale": "Q_t = scale * Sigma_t^-1 (stiffness ~ sqrt(scale))",
+                      "constant K": "the GMR-based GP's reference, K_p = (median of the named plan's K_p) I"}}
+    write_json(out / "contact.json", data)
+    return data
+
+
+# ---------------------------------------------------------------------------------------------------- figures
+def make_figures(data: dict, out: Path) -> list[str]:
+    """Insertion/jam rate and median peak force against the error: one panel per (clearance, scale)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    axes_ = data["axes"]
+    cl, sc = axes_["clearances_mm"], axes_["scales"]
+    cells = {(c["clearance_mm"], c["precision_scale"], c["hole_error_mm"]): c for c in data["cells"]}
+    paths = []
+    for kind, fname in (("success", "contact_success.png"), ("force", "contact_force.png")):
+        fig, axs = plt.subplots(len(cl), len(sc), figsize=(4.2 * len(sc), 3.3 * len(cl)), sharex=True, sharey=True,
+                                squeeze=False)
+        for i, c in enumerate(cl):
+            for j, s in enumerate(sc):
+                ax = axs[i, j]
+                errs = [e for e in axes_["errors_mm"] if (c, s, e) in cells]
+                for m in data["methods"]:
+                    ms = [cells[(c, s, e)]["methods"].get(m) for e in errs]
+                    if kind == "success":
+                        ax.plot(errs, [x["insertion"] for x in ms], marker="o", color=COLORS[m],
+                                ls=STYLES.get(m, "-"), label=f"{m}: inserted")
+                        ax.plot(errs, [x["jam"] for x in ms], marker="x", color=COLORS[m], ls=":", lw=0.8,
+                                label=f"{m}: jammed")
+                    else:
+                        ax.semilogy(errs, [max(x["peak_force_N"] or 0.0, 0.1) for x in ms], marker="o",
+                                    color=COLORS[m], ls=STYLES.get(m, "-"), label=m)
+                ax.set_title(f"clearance {c:g} mm, scale {s:g}", fontsize=9)
+                ax.axvline(c + 2.0, color="0.6", lw=0.6, ls=":")  # clearance + chamfer width
+                if i == len(cl) - 1:
+                    ax.set_xlabel("perception error [mm]")
+                if j == 0:
+                    ax.set_ylabel("rate over seeds" if kind == "success" else "median peak force [N] (0 → 0.1)")
+        if kind == "success":
+            axs[0, 0].set_ylim(-0.05, 1.05)
+        handles, labels = axs[0, 0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=7, frameon=False)
+        what = "insertion (o, solid/dashed) and jam (x, dotted) rates" if kind == "success" else "median peak force"
+        fig.suptitle(f"Plan to the perceived hole, insert into the true one: {what} ({data['n_seeds']} seeds; "
+                     "dotted grey: clearance + 2 mm chamfer)", fontsize=10)
+        fig.tight_layout(rect=(0, 0.08 if kind == "success" else 0.05, 1, 0.96))
+        paths.append(str(save_figure(fig, out / fname, dpi=100)))
+        plt.close(fig)
+    return paths
+
+
+def print_table(data: dict) -> None:
+    """Insertion / jam rate and median peak force per cell and method on stdout."""
+    short = {m: m.replace("constant K ", "K=").replace(" median", "") for m in data["methods"]}
+    print(f"{'e mm':>5} {'c mm':>5} {'scale':>5} | " + " | ".join(f"{short[m]:^26}" for m in data["methods"]))
+    for c in data["cells"]:
+        cols = [f"{x['insertion']:4.0%} jam {x['jam']:4.0%} {x['peak_force_N'] or 0:7.0f} N"
+                for x in (c["methods"][m] for m in data["methods"])]
+        print(f"{c['hole_error_mm']:5.1f} {c['clearance_mm']:5.1f} {c['precision_scale']:5g} | " + " | ".join(cols))
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, default=Path("contact"), help="output folder (default: contact)")
+    parser.add_argument("--seeds", type=positive_int, default=None, help="seeds (default 20; 2 with --quick)")
+    parser.add_argument("--workers", type=positive_int, default=2, help="joblib processes (default 2)")
+    parser.add_argument("--backend", choices=("loky", "dask"), default="loky",
+                        help="loky: processes here (default); dask: a Dask cluster")
+    parser.add_argument("--scheduler", default=None,
+                        help="with --backend dask: the scheduler's address (default: a local cluster of --workers)")
+    parser.add_argument("--quick", action="store_true", help="2 seeds, errors 0 and 2 mm, clearance 0.5 mm, scale 1")
+    parser.add_argument("--no-figures", action="store_true", help="skip the figures")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = parser.parse_args(argv)
+    if args.scheduler is not None and args.backend != "dask":
+        parser.error("argument --scheduler: only with --backend dask")
+    check_outputs(parser, folders={"--out": args.out})
+    n_seeds = args.seeds or (2 if args.quick else 20)
+    client = cluster = None
+    if args.backend == "dask":
+        try:
+            from dask.distributed import Client, LocalCluster
+        except ImportError:
+            parser.error('argument --backend: dask needs dask.distributed (pip install "gmrgp[cluster]")')
+        try:
+            if args.scheduler is None:
+                cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1)
+                client = Client(cluster)
+            else:
+                client = Client(args.scheduler, timeout="10s")
+        except (OSError, ValueError, TimeoutError) as exc:
+            parser.error(f"argument --scheduler: cannot reach {args.scheduler!r}: {exc}")
+    try:
+        data = run(args.out, n_seeds, args.workers, args.backend, args.quick, progress=not args.no_progress)
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    if not args.no_figures:
+        data["figures"] = make_figures(data, args.out)
+        write_json(args.out / "contact.json", data)
+    print_table(data)
+    print(f"{data['run']['seeds_run']} seeds run in {data['run']['wall_time_s']:.1f} s; wrote {args.out / 'contact.json'}")
+    return data
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,259 @@
+"""The peg-in-hole task judged physically: a plan run on the MuJoCo plant, its verdict and force numbers, and the
+pieces of the compliance experiment (perceived vs true hole, constant-stiffness controls, per-cell summaries).
+
+Plans arrive as :class:`~robots.CartesianPlan` (robots never imports a model library). The physical run lasts the
+plan's duration plus ``SETTLE`` seconds (the plan holds its last sample), so a peg still sliding down at the end of
+the plan is given the time to arrive; the verdict is :func:`robots.contact.judge` with the planned depth
+``INSERT_DEPTH``, against the *true* bore (the plant's scene).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ._checks import as_array, critical_damping, positive
+from .contact import force_metrics, judge
+from .panda import Panda
+from .peg_in_hole import INSERT_DEPTH, moved_scene
+from .physics import Bore, ContactModel, MujocoPlant, PlantExtras
+from .plan import CartesianPlan
+from .scene import PegInHoleScene
+from .simulation import SimulationLog, simulate
+
+__all__ = ["SETTLE", "PhysicalEvaluation", "evaluate_physical", "summarise_physical", "constant_stiffness_plan",
+           "median_stiffness", "perceived_scene", "error_direction", "cell_entry", "physical_plants", "plant_config",
+           "CONSTANT_METHODS", "REFERENCE_METHOD", "compliance_runs", "compliance_cells"]
+
+#: Seconds simulated after the plan's end, s.
+SETTLE = 0.5
+
+
+@dataclass(eq=False)
+class PhysicalEvaluation:
+    """The physical outcome of one reproduction (see :func:`evaluate_physical`); :meth:`to_dict` gives the numbers.
+
+    Forces in N, impulse in N s, times in s, lengths in m; ``time_to_insert_s`` is ``None`` when never inserted.
+    """
+
+    inserted: bool
+    jammed: bool
+    collided: bool
+    depth: float
+    radial_offset: float
+    peak_force_N: float
+    rms_force_N: float
+    impulse_Ns: float
+    max_wall_force_N: float
+    box_force_N: float
+    time_to_insert_s: float | None
+    reasons: list = field(default_factory=list)
+    log: SimulationLog | None = field(default=None, repr=False)
+
+    def to_dict(self) -> dict:
+        """The numbers as a JSON-ready dict (without the log)."""
+        return {k: getattr(self, k) for k in _FIELDS}
+
+
+_FIELDS = ("inserted", "jammed", "collided", "depth", "radial_offset", "peak_force_N", "rms_force_N", "impulse_Ns",
+           "max_wall_force_N", "box_force_N", "time_to_insert_s", "reasons")
+
+
+def evaluate_physical(panda: Panda, scene: PegInHoleScene, plan: CartesianPlan, bore: Bore = Bore(), *,
+                      contact: ContactModel = ContactModel(), extras: PlantExtras = PlantExtras(),
+                      plant: MujocoPlant | None = None, settle: float = SETTLE, depth: float = INSERT_DEPTH,
+                      keep_log: bool = False) -> PhysicalEvaluation:
+    """Run ``plan`` on the MuJoCo plant of ``scene`` and judge it physically.
+
+    Parameters
+    ----------
+    panda : Panda
+    scene : PegInHoleScene
+        The true scene (the bore stands at its cylinder's axis and base, with its height).
+    plan : CartesianPlan
+    bore, contact, extras
+        The plant's parameters (ignored when ``plant`` is given).
+    plant : MujocoPlant, optional
+        A prebuilt plant of ``scene`` (reused across runs: its model is compiled once).
+    settle : float, default SETTLE
+        Seconds simulated after the plan's end.
+    depth : float, default INSERT_DEPTH
+        The planned depth below the rim, m.
+    keep_log : bool, default False
+        Keep the simulation log (with its contacts) in ``log``.
+    """
+    if not isinstance(plan, CartesianPlan):
+        raise TypeError(f"plan must be a robots.CartesianPlan (use CartesianPlan.from_lqr), got {type(plan).__name__}")
+    if plant is None:
+        plant = MujocoPlant(panda, scene, bore, contact, extras)
+    elif not isinstance(plant, MujocoPlant):
+        raise TypeError(f"plant must be a robots.physics.MujocoPlant, got {type(plant).__name__}")
+    settle = positive(settle, "settle", allow_zero=True)
+    log = simulate(panda, plan, plant=plant, duration=plan.duration + settle)
+    c = plant.scene.cylinder
+    verdict = judge(log.t, log.tool_position, log.contacts, c.base_center[:2], c.rim_height, plant.bore_radius, depth)
+    f = force_metrics(log.t, log.tool_position, log.contacts, c.rim_height, depth)
+    return PhysicalEvaluation(verdict.inserted, verdict.jammed, verdict.collided, verdict.depth, verdict.radial_offset,
+                              f.peak_force_N, f.rms_force_N, f.impulse_Ns, f.max_wall_force_N, f.box_force_N,
+                              f.time_to_insert_s, list(verdict.reasons), log if keep_log else None)
+
+
+def _median(values) -> float | None:
+    v = np.asarray([np.nan if x is None else x for x in values], float)
+    v = v[np.isfinite(v)]
+    return float(np.median(v)) if v.size else None
+
+
+def summarise_physical(evaluations: Sequence[PhysicalEvaluation], kinematic_success: Sequence[bool] | None = None
+                       ) -> dict:
+    """Rates and medians of one method's physical evaluations over seeds, and the agreement with the kinematic judge.
+
+    Parameters
+    ----------
+    evaluations : sequence of PhysicalEvaluation
+    kinematic_success : sequence of bool, optional
+        The kinematic verdicts of the same runs (``robots.peg_in_hole.Evaluation.success``): adds
+        ``agreement_rate``, the fraction of runs where both judges agree.
+    """
+    rs = list(evaluations)
+    if not rs:
+        raise ValueError("evaluations is empty, expected at least one PhysicalEvaluation")
+    out = {"insertion_rate": float(np.mean([r.inserted for r in rs])), "jam_rate": float(np.mean([r.jammed for r in rs])),
+           "collision_rate": float(np.mean([r.collided for r in rs]))}
+    for name in ("peak_force_N", "rms_force_N", "impulse_Ns", "max_wall_force_N", "box_force_N", "time_to_insert_s"):
+        out[f"median_{name}"] = _median([getattr(r, name) for r in rs])
+    if kinematic_success is not None:
+        k = [bool(v) for v in kinematic_success]
+        if len(k) != len(rs):
+            raise ValueError(f"kinematic_success has {len(k)} verdicts for {len(rs)} evaluations")
+        out["agreement_rate"] = float(np.mean([a == r.inserted for a, r in zip(k, rs)]))
+    return out
+
+
+def cell_entry(evaluations: Sequence[PhysicalEvaluation]) -> dict:
+    """One method's entry of a compliance cell: ``{"insertion", "jam", "peak_force_N", "impulse_Ns"}`` (rates,
+    medians over the seeds) plus the collision rate and median largest wall force."""
+    s = summarise_physical(evaluations)
+    return {"insertion": s["insertion_rate"], "jam": s["jam_rate"], "peak_force_N": s["median_peak_force_N"],
+            "impulse_Ns": s["median_impulse_Ns"], "collision": s["collision_rate"],
+            "max_wall_force_N": s["median_max_wall_force_N"]}
+
+
+def plant_config(bore: Bore = Bore(), contact: ContactModel = ContactModel(), extras: PlantExtras = PlantExtras(),
+                 settle: float = SETTLE) -> dict:
+    """The plant's parameters, JSON-ready (lengths in mm where named so)."""
+    return {"clearance_mm": 1000 * bore.clearance, "chamfer_mm": 1000 * bore.chamfer,
+            "chamfer_angle_deg": bore.chamfer_angle_deg, "bore_segments": bore.n_segments,
+            "friction": contact.friction, "timestep_s": contact.timestep, "solref": list(contact.solref),
+            "solimp": list(contact.solimp), "integrator": contact.integrator,
+            "joint_damping_Nms_per_rad": extras.joint_damping.tolist(), "armature_kgm2": extras.armature.tolist(),
+            "frictionloss_Nm": extras.frictionloss.tolist(), "settle_s": settle}
+
+
+# ---------------------------------------------------------------------------------------------------- experiment
+def median_stiffness(plan: CartesianPlan) -> float:
+    """Median over the plan's intervals of the mean eigenvalue of ``K_p`` (trace / 3), 1/s²."""
+    if not isinstance(plan, CartesianPlan):
+        raise TypeError(f"plan must be a robots.CartesianPlan, got {type(plan).__name__}")
+    return float(np.median(np.trace(plan.stiffness, axis1=1, axis2=2) / 3.0))
+
+
+def constant_stiffness_plan(plan: CartesianPlan, stiffness: float) -> CartesianPlan:
+    """``plan``'s reference and feedforward tracked with constant isotropic gains: ``K_p = stiffness I`` (1/s²),
+    ``K_d = 2 sqrt(stiffness) I`` (critical damping)."""
+    k = positive(stiffness, "stiffness")
+    kp = np.broadcast_to(k * np.eye(3), plan.stiffness.shape).copy()
+    return CartesianPlan(plan.times, plan.position, plan.velocity, plan.acceleration, kp, critical_damping(kp))
+
+
+def error_direction(random_state: int | np.random.Generator | None) -> np.ndarray:
+    """A horizontal unit vector of uniform angle, (3,): the direction of a perception error."""
+    angle = np.random.default_rng(random_state).uniform(0.0, 2.0 * np.pi)
+    return np.array([np.cos(angle), np.sin(angle), 0.0])
+
+
+def perceived_scene(scene: PegInHoleScene, error: float, direction: np.ndarray) -> PegInHoleScene:
+    """``scene`` with its hole (cylinder and pedestal) moved by ``error`` (m) along ``direction`` (3,): where
+    perception puts the hole when the true one is in ``scene``."""
+    d = as_array(direction, (3,), "direction", "unit vector")
+    return moved_scene(scene, hole_by=positive(error, "error", allow_zero=True) * d / np.linalg.norm(d))
+
+
+def physical_plants(panda: Panda, scene: PegInHoleScene, clearances: Sequence[float],
+                    bore: Bore = Bore(), **options) -> Mapping[float, MujocoPlant]:
+    """One plant per clearance (m) of the true ``scene`` (``options``: ``contact``, ``extras``)."""
+    from dataclasses import replace
+
+    return {float(c): MujocoPlant(panda, scene, replace(bore, clearance=float(c)), **options) for c in clearances}
+
+
+
+#: The two constant-stiffness controls of the compliance experiment: the GMR-based GP's reference tracked with
+#: the median stiffness of the named method's plan.
+CONSTANT_METHODS = {"constant K (GMR-based GP median)": "GMR-based GP", "constant K (MOGP median)": "MOGP"}
+#: The plan whose reference the constant-stiffness controls track.
+REFERENCE_METHOD = "GMR-based GP"
+
+
+def compliance_runs(panda: Panda, scene: PegInHoleScene, plans_for: Callable[[PegInHoleScene, float],
+                    Mapping[str, CartesianPlan]], errors: Sequence[float], clearances: Sequence[float],
+                    scales: Sequence[float], direction: np.ndarray, bore: Bore = Bore(), **plant_options) -> list[dict]:
+    """One seed of the compliance experiment: plan to the perceived hole, insert into the true one.
+
+    For every perception error ``e`` (m) the hole is perceived ``e`` along ``direction`` from where it is
+    (:func:`perceived_scene`); ``plans_for(perceived, scale)`` gives the learned methods' plans (at least
+    :data:`REFERENCE_METHOD` and the methods named in :data:`CONSTANT_METHODS`); the constant-stiffness controls are
+    added (:func:`constant_stiffness_plan` at :func:`median_stiffness`); every plan runs on the true scene's plant
+    of every clearance (m) and is judged physically.
+
+    Returns
+    -------
+    list of dict
+        One record per (error, scale, clearance, method): ``hole_error_mm``, ``clearance_mm``,
+        ``precision_scale``, ``method``, ``stiffness_per_s2`` (the plan's median) and
+        :meth:`PhysicalEvaluation.to_dict`.
+    """
+    if not callable(plans_for):
+        raise TypeError(f"plans_for must be callable, got {type(plans_for).__name__}")
+    plants = physical_plants(panda, scene, clearances, bore, **plant_options)
+    records = []
+    for e in errors:
+        perceived = perceived_scene(scene, e, direction)
+        for s in scales:
+            plans = dict(plans_for(perceived, float(s)))
+            missing = {REFERENCE_METHOD, *CONSTANT_METHODS.values()} - set(plans)
+            if missing:
+                raise ValueError(f"plans_for returned no plan for {sorted(missing)}")
+            for name, source in CONSTANT_METHODS.items():
+                plans[name] = constant_stiffness_plan(plans[REFERENCE_METHOD], median_stiffness(plans[source]))
+            for c, plant in plants.items():
+                for name, plan in plans.items():
+                    ev = evaluate_physical(panda, scene, plan, plant=plant)
+                    records.append({"hole_error_mm": round(1000 * float(e), 6), "clearance_mm": round(1000 * c, 6),
+                                    "precision_scale": float(s), "method": name,
+                                    "stiffness_per_s2": median_stiffness(plan), **ev.to_dict()})
+    return records
+
+
+def compliance_cells(records: Sequence[dict]) -> list[dict]:
+    """Records of :func:`compliance_runs` (all seeds) -> the cells of ``contact.json``.
+
+    Each cell: ``{"hole_error_mm", "clearance_mm", "precision_scale", "n_seeds", "methods": {name:
+    {"insertion", "jam", "peak_force_N", "impulse_Ns", ...}}}`` with rates and medians over the seeds
+    (:func:`cell_entry`, and the median plan stiffness ``stiffness_per_s2``).
+    """
+    groups: dict = {}
+    for r in records:
+        key = (r["hole_error_mm"], r["clearance_mm"], r["precision_scale"])
+        groups.setdefault(key, {}).setdefault(r["method"], []).append(r)
+    cells = []
+    for (e, c, s), methods in sorted(groups.items()):
+        entry = {}
+        for name, rs in methods.items():
+            evs = [PhysicalEvaluation(**{k: r[k] for k in _FIELDS}) for r in rs]
+            entry[name] = {**cell_entry(evs), "stiffness_per_s2": _median([r["stiffness_per_s2"] for r in rs])}
+        n = min(len(rs) for rs in methods.values())
+        cells.append({"hole_error_mm": e, "clearance_mm": c, "precision_scale": s, "n_seeds": n, "methods": entry})
+    return cells
