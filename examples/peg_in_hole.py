@@ -371,7 +371,13 @@ def save_scene_html(first: SeedRun, panda: robots.Panda, path: Path) -> Path:
     mean, cov = first.posteriors["GMR-based GP"].predict(t[:, None])
     viewer.add_covariance_tube("GMR-based GP tube", mean, cov, color=rgb["GMR-based GP"], every=10)
     viewer.add_via_points(first.via.positions)
-    viewer.animate(first.evaluations["GMR-based GP"].log, fps=30)
+    physical = (first.physical or {}).get("GMR-based GP")
+    if physical is not None and physical.log is not None:  # issue 19: the physical run, its forces, the bore seen through
+        viewer.add_bore(robots.physics.MujocoPlant(panda, task.new_situation_scene()))
+        viewer.animate(physical.log, fps=30)
+        viewer.add_contact_forces(physical.log, fps=30)
+    else:
+        viewer.animate(first.evaluations["GMR-based GP"].log, fps=30)
     if "MOGP" in first.evaluations:
         viewer.animate(first.evaluations["MOGP"].log, fps=30, robot="MOGP")
     viewer.save_html(path)

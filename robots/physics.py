@@ -364,7 +364,6 @@ class MujocoPlant:
         spec.option.timestep = c.timestep
         spec.option.integrator = getattr(mujoco.mjtIntegrator, f"mjINT_{c.integrator.upper()}")
         spec.option.iterations = c.iterations
-        spec.option.enableflags |= int(mujoco.mjtEnableBit.mjENBL_ENERGY)
         labels = {}
         if self.panda is not None:
             self._robot(spec, mujoco, labels)

@@ -440,8 +440,7 @@ class SceneViewer:
             self._animation = self._mc.animation.Animation(default_framerate=fps)
         elif self._animation.default_framerate != fps:
             raise ValueError(f"fps is {fps}, but the page's animation runs at {self._animation.default_framerate}")
-        frames = np.arange(t[0], t[-1] + 0.5 / fps, 1.0 / fps)
-        idx = np.clip(np.searchsorted(t, frames), 0, len(t) - 1)
+        frames, idx = _frames(t, fps)
         anim, tf = self._animation, self._mc.transformations
         for f, (i, t_frame) in enumerate(zip(idx, frames)):
             transforms = self._link_transforms(q[i], root)
@@ -465,6 +464,77 @@ class SceneViewer:
             if box is not None:
                 out[f"scene/{name}"] = tf.translation_matrix(box.center)
         return out
+
+    # ------------------------------------------------------------------ contact (a MuJoCo run)
+    def add_bore(self, plant: object, opacity: float = 0.3, color: ArrayLike = (0.20, 0.45, 0.75)) -> None:
+        """Draw the physical bore of ``plant`` (a ``robots.physics.MujocoPlant``: its boxes, chamfer included)
+        transparent, in place of the scene's kinematic cylinder (hidden), so the peg shows inside the hole."""
+        from .physics import bore_boxes
+
+        if self.scene is None or getattr(plant, "scene", None) is None:
+            raise ValueError("add_bore needs a viewer made with a scene and a plant with one")
+        g, c = self._mc.geometry, plant.scene.cylinder
+        material = g.MeshLambertMaterial(color=rgb_to_hex(color), opacity=positive(opacity, "opacity"),
+                                         transparent=True, depthWrite=False)
+        self.set_visible("scene/cylinder", False)
+        boxes = bore_boxes(c.base_center[:2], float(c.base_center[2]), c.height, plant.bore_radius, plant.bore)
+        for i, b in enumerate(boxes):
+            path = f"scene/bore/{i}"
+            self.vis[path].set_object(g.Box((2.0 * b["half"]).tolist()), material)
+            w, x, y, z = b["quat"]
+            T = pin.SE3(pin.Quaternion(w, x, y, z).toRotationMatrix(), np.asarray(b["pos"], float)).homogeneous
+            self.vis[path].set_transform(T)
+
+    def add_contact_forces(self, log: object, fps: float = 30.0, newtons_per_metre: float = 2000.0,
+                           max_length: float = 0.2, color: ArrayLike = (0.90, 0.10, 0.10)) -> int:
+        """Animate the contact forces of a MuJoCo run as arrows, one per pair of bodies, with the robot.
+
+        Each arrow starts at the pair's contact point (force-weighted mean) and points along the force on the robot
+        part, ``|F| / newtons_per_metre`` long (2000 N/m: 20 N is 1 cm), at most ``max_length``; it vanishes
+        without contact. Call it with the ``fps`` of :meth:`animate` (the frames are the same).
+
+        Parameters
+        ----------
+        log : SimulationLog
+            With ``contacts`` (a run of ``robots.simulate(..., plant=...)``).
+
+        Returns
+        -------
+        int
+            Number of arrows (pairs).
+        """
+        contacts = getattr(log, "contacts", None)
+        if contacts is None:
+            raise ValueError("log has no contacts: simulate with plant='mujoco' or a MujocoPlant")
+        fps, k = positive(fps, "fps"), 1.0 / positive(newtons_per_metre, "newtons_per_metre")
+        max_length = positive(max_length, "max_length")
+        if self._animation is None:
+            self._animation = self._mc.animation.Animation(default_framerate=fps)
+        elif self._animation.default_framerate != fps:
+            raise ValueError(f"fps is {fps}, but the page's animation runs at {self._animation.default_framerate}")
+        g, tf = self._mc.geometry, self._mc.transformations
+        material = g.MeshLambertMaterial(color=rgb_to_hex(color))
+        _, idx = _frames(np.asarray(log.t, float), fps)
+        anim = self._animation
+        for n, pair in enumerate(sorted(contacts.forces)):
+            base = f"contacts/{_clean(pair[0])}-{_clean(pair[1])}".replace(" ", "_")
+            self.vis[f"{base}/shaft"].set_object(g.Cylinder(0.8, 0.0025), material)  # along y, unit length
+            self.vis[f"{base}/shaft"].set_transform(tf.translation_matrix([0.0, 0.4, 0.0]))
+            self.vis[f"{base}/head"].set_object(g.Cylinder(0.2, 0.0, radiusTop=0.0, radiusBottom=0.007), material)
+            self.vis[f"{base}/head"].set_transform(tf.translation_matrix([0.0, 0.9, 0.0]))
+            force, point = contacts.forces[pair], contacts.points[pair]
+            for f, i in enumerate(idx):
+                F = force[i]
+                size = float(np.linalg.norm(F))
+                length = min(size * k, max_length)
+                with anim.at_frame(self.vis, f) as frame:
+                    if size == 0.0 or not np.all(np.isfinite(point[i])):
+                        frame[base].set_property("scale", "vector3", [1e-6, 1e-6, 1e-6])
+                        continue
+                    frame[base].set_transform(pin.SE3(_y_to(F / size), point[i]).homogeneous)
+                    frame[base].set_property("scale", "vector3", [1.0, length, 1.0])
+        self.vis.set_animation(anim, play=True)
+        return len(contacts.forces)
 
     # ------------------------------------------------------------------ output
     def static_html(self) -> str:
@@ -495,6 +565,17 @@ class SceneViewer:
                 proc.kill()
                 proc.wait()
             self._server = None
+
+
+def _frames(t: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Animation frame times at ``fps`` over ``t``'s span and the sample shown at each (the first at or after)."""
+    frames = np.arange(t[0], t[-1] + 0.5 / fps, 1.0 / fps)
+    return frames, np.clip(np.searchsorted(t, frames), 0, len(t) - 1)
+
+
+def _y_to(direction: np.ndarray) -> np.ndarray:
+    """A rotation taking the y axis to the unit vector ``direction`` (3, 3)."""
+    return pin.Quaternion.FromTwoVectors(np.array([0.0, 1.0, 0.0]), np.asarray(direction, float)).toRotationMatrix()
 
 
 def _clean(name: str) -> str:
