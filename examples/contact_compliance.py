@@ -151,7 +151,8 @@ def make_figures(data: dict, out: Path) -> list[str]:
     cells = {(c["clearance_mm"], c["precision_scale"], c["hole_error_mm"]): c for c in data["cells"]}
     paths = []
     for kind, fname in (("success", "contact_success.png"), ("force", "contact_force.png")):
-        fig, axs = plt.subplots(len(cl), len(sc), figsize=(4.2 * len(sc), 3.3 * len(cl)), sharex=True, sharey=True,
+        fig, axs = plt.subplots(len(cl), len(sc), figsize=(max(4.2 * len(sc), 10.0), 3.3 * len(cl) + 1.0),
+                                sharex=True, sharey=True,
                                 squeeze=False)
         for i, c in enumerate(cl):
             for j, s in enumerate(sc):
@@ -176,11 +177,11 @@ def make_figures(data: dict, out: Path) -> list[str]:
         if kind == "success":
             axs[0, 0].set_ylim(-0.05, 1.05)
         handles, labels = axs[0, 0].get_legend_handles_labels()
-        fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=7, frameon=False)
+        fig.legend(handles, labels, loc="lower center", ncol=4 if kind == "success" else 2, fontsize=7, frameon=False)
         what = "insertion (o, solid/dashed) and jam (x, dotted) rates" if kind == "success" else "median peak force"
-        fig.suptitle(f"Plan to the perceived hole, insert into the true one: {what} ({data['n_seeds']} seeds; "
+        fig.suptitle(f"Plan to the perceived hole, insert into the true one: {what}\n({data['n_seeds']} seeds; "
                      "dotted grey: clearance + 2 mm chamfer)", fontsize=10)
-        fig.tight_layout(rect=(0, 0.08 if kind == "success" else 0.05, 1, 0.96))
+        fig.tight_layout(rect=(0, 0.1 if kind == "success" else 0.07, 1, 0.93))
         paths.append(str(save_figure(fig, out / fname, dpi=100)))
         plt.close(fig)
     return paths

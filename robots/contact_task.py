@@ -28,7 +28,7 @@ __all__ = ["SETTLE", "PhysicalEvaluation", "evaluate_physical", "summarise_physi
            "CONSTANT_METHODS", "REFERENCE_METHOD", "compliance_runs", "compliance_cells"]
 
 #: Seconds simulated after the plan's end, s.
-SETTLE = 0.5
+SETTLE = 0.3
 
 
 @dataclass(eq=False)

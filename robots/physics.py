@@ -75,15 +75,17 @@ class Bore:
         Angle of the chamfer from the vertical, degrees (its height is ``chamfer / tan(angle)``).
     wall_thickness : float, default 0.01
         Radial thickness of the wall, m.
-    n_segments : int, default 32
-        Number of wall boxes around the axis (the polygon's inscribed circle is the bore).
+    n_segments : int, default 24
+        Number of wall boxes around the axis (the polygon's inscribed circle is the bore: the clearance is exact at
+        the faces and 0.07 mm larger at the vertices for the 8 mm peg; the cost of a step with the peg in the bore
+        grows with the number of boxes).
     """
 
     clearance: float = 5e-4
     chamfer: float = 2e-3
     chamfer_angle_deg: float = 45.0
     wall_thickness: float = 0.01
-    n_segments: int = 32
+    n_segments: int = 24
 
     def __post_init__(self):
         object.__setattr__(self, "clearance", positive(self.clearance, "clearance", allow_zero=True))
