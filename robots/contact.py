@@ -39,6 +39,9 @@ _WALL = ("bore wall", "bore chamfer")
 class ContactLog:
     """Contact forces per pair at the control instants.
 
+    Row k holds the contacts of the MuJoCo step that ended at ``t[k]`` (MuJoCo computes them from the state at the
+    step's start, ``t[k-1]``; row 0 is empty unless the run starts in contact).
+
     Attributes
     ----------
     t : numpy.ndarray, shape (N,)

@@ -56,8 +56,10 @@ def test_same_torques_same_tip_motion_without_extras(panda):
     for tau in ref.tau[:-1]:
         d.qfrc_applied[:7] = tau
         mujoco.mj_step(m, d)
+        mujoco.mj_kinematics(m, d)  # mj_step leaves the kinematics of the state before the step
         tips.append(d.site("peg_tip").xpos.copy())
     assert np.abs(np.array(tips) - ref.tool_position[1:]).max() <= 1e-3
+    assert np.abs(np.array(tips) - ref.tool_position[1:]).max() <= 1e-9  # in fact the same integrator
     assert ref.t[-1] == pytest.approx(0.5)
 
 
@@ -105,6 +107,7 @@ def _drop(scene, bore, peg, friction, seconds=1.5):
     rec, tips = ContactRecorder(plant, n), np.empty((n, 3))
     for k in range(n):
         mujoco.mj_step(m, d)
+        mujoco.mj_kinematics(m, d)
         rec.record(k, d)
         tips[k] = d.site("peg_tip").xpos
     t = np.arange(1, n + 1) * m.opt.timestep
