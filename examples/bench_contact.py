@@ -5,13 +5,14 @@ with a 2 mm chamfer; 1 ms time step, so one control step is one ``mj_step``):
 
 - ``free``: a 1.5 s minimum-jerk motion from the demonstration start towards the hole, no contact;
 - ``insertion``: 1.5 s down into the bore from 3 cm above its rim, 1 mm off its axis, so the peg meets the chamfer
-  and slides along the wall (contacts on most steps).
+  and slides down the bore (contact with the chamfer, then the peg inside the bore's boxes: MuJoCo tests the peg
+  against every box whose bounding box it overlaps on every step, contact or not).
 
 Per motion: ``robots.simulate(..., plant=...)`` (the operational-space controller, the plant, the contact log, the
 simulation log) in µs per 1 ms step and as a real-time factor; and, in the same run, the reference: bare ``mj_step``
 calls on the same model at the logged states with the logged torques (the same contacts, nothing else; the cost of
-setting the state is timed apart and subtracted). The issue's goals: plant + controller <= 3x the bare step, and >= 20x real time. Each row is the best
-of ``--repeats``. BLAS on one thread.
+setting the state is timed apart and subtracted). The issue's goals: plant + controller <= 3x the bare step, and >= 20x
+real time. Each row is the best of ``--repeats``. BLAS on one thread.
 
 Usage: python examples/bench_contact.py [--repeats 5] [--json bench_contact.json]
 """
@@ -84,7 +85,8 @@ def main(argv=None) -> dict:
                          "ratio_to_bare": us / us_bare, "real_time_factor": 1e-3 / (us * 1e-6),
                          "contact_steps": int(np.count_nonzero(log.contacts.n_contacts)),
                          "max_contacts": int(log.contacts.n_contacts.max())})
-    print(f"{'motion':<10} {'µs/step':>8} {'bare mj_step µs':>16} {'ratio':>6} {'× real time':>12} {'contact steps':>14}")
+    print(f"{'motion':<10} {'µs/step':>8} {'bare mj_step µs':>16} {'ratio':>6} {'× real time':>12} "
+          f"{'contact steps':>14}")
     for r in rows:
         print(f"{r['motion']:<10} {r['us_per_step']:>8.1f} {r['bare_mj_step_us']:>16.1f} {r['ratio_to_bare']:>6.2f} "
               f"{r['real_time_factor']:>12.1f} {r['contact_steps']:>8}/{r['steps']}")

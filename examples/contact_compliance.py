@@ -239,7 +239,8 @@ def main(argv=None) -> dict:
         data["figures"] = make_figures(data, args.out)
         write_json(args.out / "contact.json", data)
     print_table(data)
-    print(f"{data['run']['seeds_run']} seeds run in {data['run']['wall_time_s']:.1f} s; wrote {args.out / 'contact.json'}")
+    print(f"{data['run']['seeds_run']} seeds run in {data['run']['wall_time_s']:.1f} s; "
+          f"wrote {args.out / 'contact.json'}")
     return data
 
 

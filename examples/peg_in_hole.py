@@ -355,7 +355,9 @@ def save_scene_html(first: SeedRun, panda: robots.Panda, path: Path) -> Path:
     reproducing the motion side by side in time, the GMR-based GP's (green) and the MOGP's (orange).
 
     Each robot is an entry of the meshcat controls (``robot``: GMR-based GP, ``robot_MOGP``): tick one off to
-    compare them as the paper's snapshots do. Collision meshes keep the two-robot page small (~2 MB).
+    compare them as the paper's snapshots do. Collision meshes keep the two-robot page small (~2 MB). With a physical
+    run (``--plant mujoco``) the GMR-based GP's robot plays its MuJoCo run, the bore is drawn transparent and the
+    contact forces are arrows.
     """
     from matplotlib.colors import to_rgb
 
@@ -372,7 +374,7 @@ def save_scene_html(first: SeedRun, panda: robots.Panda, path: Path) -> Path:
     viewer.add_covariance_tube("GMR-based GP tube", mean, cov, color=rgb["GMR-based GP"], every=10)
     viewer.add_via_points(first.via.positions)
     physical = (first.physical or {}).get("GMR-based GP")
-    if physical is not None and physical.log is not None:  # issue 19: the physical run, its forces, the bore seen through
+    if physical is not None and physical.log is not None:  # issue 19: the physical run, forces, the bore seen through
         viewer.add_bore(robots.physics.MujocoPlant(panda, task.new_situation_scene()))
         viewer.animate(physical.log, fps=30)
         viewer.add_contact_forces(physical.log, fps=30)

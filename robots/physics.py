@@ -138,7 +138,8 @@ class ContactModel:
         object.__setattr__(self, "solref", tuple(as_array(self.solref, (2,), "solref").tolist()))
         object.__setattr__(self, "solimp", tuple(as_array(self.solimp, (5,), "solimp").tolist()))
         if self.integrator not in ("Euler", "implicitfast", "implicit", "RK4"):
-            raise ValueError(f"integrator must be 'Euler', 'implicitfast', 'implicit' or 'RK4', got {self.integrator!r}")
+            raise ValueError("integrator must be 'Euler', 'implicitfast', 'implicit' or 'RK4', got "
+                             f"{self.integrator!r}")
         object.__setattr__(self, "iterations", count(self.iterations, "iterations"))
 
 
@@ -258,8 +259,8 @@ def bore_boxes(axis_xy: np.ndarray, base_z: float, height: float, inner_radius: 
         q_z = np.array([np.cos(th / 2), 0.0, 0.0, np.sin(th / 2)])  # box x axis radial, y tangential
         wall_top = rim - h
         radial = 0.5 * bore.wall_thickness
-        boxes.append({"label": "bore wall", "pos": np.r_[axis_xy + (inner_radius + radial) * u, 0.5 * (base_z + wall_top)],
-                      "quat": q_z, "half": np.array([radial, half_t, 0.5 * (wall_top - base_z)])})
+        boxes.append({"label": "bore wall",
+                      "pos": np.r_[axis_xy + (inner_radius + radial) * u, 0.5 * (base_z + wall_top)], "quat": q_z, "half": np.array([radial, half_t, 0.5 * (wall_top - base_z)])})
         if h > 0:
             # chamfer slab: local x along the inward-up normal rotated into the box frame; the slab's inner face is
             # the chamfer plane, the box extends outward/down into the wall by its half-thickness
