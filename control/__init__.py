@@ -42,6 +42,7 @@ from .posterior import (
     plan_from_posterior,
     precision_from_covariance,
 )
+from .settings import PlanSettings
 from .receding import ConditionableModel, CycleTimings, PlanStatus, RecedingPlanner, ReplanResult
 from .systems import DoubleIntegrator, LinearSystem
 
@@ -57,6 +58,7 @@ __all__ = [
     "LinearSystem",
     "plan_from_mean_covariance",
     "plan_from_posterior",
+    "PlanSettings",
     "PlanStatus",
     "Posterior",
     "precision_from_covariance",

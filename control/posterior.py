@@ -13,6 +13,7 @@ from numpy.typing import ArrayLike
 
 from ._checks import float_array, integer, real
 from .lqr import DEFAULT_CONTROL_WEIGHT, TrackingLQR, TrackingPlan
+from .settings import _UNSET, DEFAULT_MAX_PRECISION, DEFAULT_MIN_VARIANCE, PlanSettings, resolve_settings
 from .systems import DoubleIntegrator
 
 # the building blocks (uniform_times, predict_pair, checked_prediction, tracking_plan) are public to the package's
@@ -26,12 +27,6 @@ __all__ = [
     "plan_from_posterior",
     "precision_from_covariance",
 ]
-
-DEFAULT_MIN_VARIANCE = 1e-6
-"""Smallest covariance eigenvalue used (m²): a standard deviation of 1 mm."""
-
-DEFAULT_MAX_PRECISION = 1e6
-"""Largest eigenvalue of the position precision (1/m²), applied after ``scale``."""
 
 COVARIANCE_RTOL = 1e-9
 """Eigenvalues of a covariance trajectory down to −COVARIANCE_RTOL times its largest entry are rounding (zero)."""
@@ -273,10 +268,10 @@ def predict_pair(posterior: Posterior, x: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def plan_from_posterior(posterior: Posterior, times: ArrayLike, x0: ArrayLike | None = None, *,
-                        R: ArrayLike = DEFAULT_CONTROL_WEIGHT, scale: float = 1.0,
-                        min_variance: float = DEFAULT_MIN_VARIANCE, max_precision: float = DEFAULT_MAX_PRECISION,
-                        velocity_precision: float = 0.0, terminal_weight: ArrayLike | str | None = None,
-                        order: int = 2, jit: bool | None = None) -> TrackingPlan:
+                        settings: PlanSettings | None = None, R: ArrayLike = _UNSET, scale: float = _UNSET,
+                        min_variance: float = _UNSET, max_precision: float = _UNSET,
+                        velocity_precision: float = _UNSET, terminal_weight: ArrayLike | str | None = _UNSET,
+                        order: int = _UNSET, jit: bool | None = _UNSET) -> TrackingPlan:
     """Predict, turn the covariance into precision, and plan, in one call.
 
     Calls ``posterior.predict(times.reshape(-1, 1))`` once, at all T+1 times (times[0] gives the default x0
@@ -289,17 +284,26 @@ def plan_from_posterior(posterior: Posterior, times: ArrayLike, x0: ArrayLike | 
         ``x`` of shape (N, 1) (time), mean (N, D), cov (N, D, D).
     times : array-like, shape (T+1,) or (T+1, 1)
         Uniformly spaced times (s).
-    x0, R, scale, min_variance, max_precision, velocity_precision, terminal_weight, order, jit
+    x0 : array-like, shape (order · D,), optional
         See :func:`plan_from_mean_covariance`.
+    settings : PlanSettings, optional
+        All the settings at once (the same object a :class:`~control.RecedingPlanner` takes); then none of the
+        keywords below may be given.
+    R, scale, min_variance, max_precision, velocity_precision, terminal_weight, order, jit
+        See :func:`plan_from_mean_covariance`; a keyword not given takes :class:`PlanSettings`' default.
 
     Returns
     -------
     TrackingPlan
     """
+    s = resolve_settings(settings, {"R": R, "scale": scale, "min_variance": min_variance,
+                                    "max_precision": max_precision, "velocity_precision": velocity_precision,
+                                    "terminal_weight": terminal_weight, "order": order, "jit": jit},
+                         "plan_from_posterior")
     if not callable(getattr(posterior, "predict", None)):
         raise TypeError(f"posterior is a {type(posterior).__name__} without a predict(x) method")
     times, _ = uniform_times(times)
     mean, cov = predict_pair(posterior, times.reshape(-1, 1))
-    return plan_from_mean_covariance(times, mean, cov, x0, R=R, scale=scale, min_variance=min_variance,
-                                     max_precision=max_precision, velocity_precision=velocity_precision,
-                                     terminal_weight=terminal_weight, order=order, jit=jit)
+    return plan_from_mean_covariance(times, mean, cov, x0, R=s.R, scale=s.scale, min_variance=s.min_variance,
+                                     max_precision=s.max_precision, velocity_precision=s.velocity_precision,
+                                     terminal_weight=s.terminal_weight, order=s.order, jit=s.jit)

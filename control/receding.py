@@ -57,6 +57,7 @@ from .posterior import (
     tracking_plan,
     uniform_times,
 )
+from .settings import _UNSET, PlanSettings, renamed_keyword, resolve_settings
 from .systems import DoubleIntegrator
 
 __all__ = ["ConditionableModel", "CycleTimings", "PlanStatus", "RecedingPlanner", "ReplanResult"]
@@ -67,13 +68,13 @@ _PAST_RTOL = 1e-9  # a via-point earlier than t − _PAST_RTOL · dt is in the p
 class ConditionableModel(Protocol):
     """What :class:`RecedingPlanner` needs of a model (e.g. ``gmrgp.GMRGP``, ``gmrgp.MOGP``).
 
-    ``condition(x_via (V, 1), y_via (V, D), noise_variance)`` returns a new posterior with ``predict(x (N, 1)) ->
+    ``condition(x_via (V, 1), y_via (V, D), via_variance)`` returns a new posterior with ``predict(x (N, 1)) ->
     (mean (N, D), cov (N, D, D))``. Optionally the posterior has ``replace_via_point(index, x_via (1, 1),
-    y_via (1, D), noise_variance)`` returning a new posterior in which via-point ``index`` moved (to the end of
+    y_via (1, D), via_variance)`` returning a new posterior in which via-point ``index`` moved (to the end of
     its list); then ``condition`` on a posterior adds via-points to those it holds.
     """
 
-    def condition(self, x_via: np.ndarray, y_via: np.ndarray, noise_variance=None): ...
+    def condition(self, x_via: np.ndarray, y_via: np.ndarray, via_variance=None): ...
 
     def predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
@@ -153,10 +154,14 @@ class RecedingPlanner:
         posteriors have it, ``replace_via_point`` (see :class:`ConditionableModel`).
     times : array-like, shape (T+1,) or (T+1, 1)
         Uniform time grid of the whole task (s); the plans end at ``times[-1]`` (to within dt / 2).
-    noise_variance : float, optional
-        Variance of every via-point (m²), passed to ``condition``; None: the model's default.
+    settings : PlanSettings, optional
+        The plan settings (the same object :func:`~control.plan_from_posterior` takes); then none of ``R`` ...
+        ``jit`` may be given.
+    via_variance : float, optional
+        Variance of every via-point (m²), passed to ``condition``; None: the model's default. (Formerly
+        ``noise_variance``, which still works with a DeprecationWarning.)
     R, scale, min_variance, max_precision, velocity_precision, terminal_weight, order, jit
-        As in :func:`~control.plan_from_posterior`; ``terminal_weight`` defaults to "hold".
+        As in :func:`~control.plan_from_posterior`; without ``settings``, ``terminal_weight`` defaults to "hold".
     horizons : sequence of int, optional
         Horizon lengths (steps) to compile; a cycle with T' steps left uses the smallest length >= T', padded.
         Default: (T,), one compiled function. More lengths make late cycles cheaper but cost one compilation each
@@ -187,28 +192,36 @@ class RecedingPlanner:
         Cycles run.
     """
 
-    def __init__(self, model: ConditionableModel, times: ArrayLike, *, noise_variance: float | None = None,
-                 R: ArrayLike = DEFAULT_CONTROL_WEIGHT, scale: float = 1.0, min_variance: float = DEFAULT_MIN_VARIANCE,
-                 max_precision: float = DEFAULT_MAX_PRECISION, velocity_precision: float = 0.0,
-                 terminal_weight: ArrayLike | str | None = "hold", order: int = 2,
+    def __init__(self, model: ConditionableModel, times: ArrayLike, *, settings: PlanSettings | None = None,
+                 via_variance: float | None = None, R: ArrayLike = _UNSET, scale: float = _UNSET,
+                 min_variance: float = _UNSET, max_precision: float = _UNSET, velocity_precision: float = _UNSET,
+                 terminal_weight: ArrayLike | str | None = _UNSET, order: int = _UNSET,
                  horizons: tuple[int, ...] | None = None,
                  reachable: Callable[[np.ndarray], ArrayLike] | None = None, min_lead: float = 0.0,
-                 max_incremental: int = 0, jit: bool | None = None):
+                 max_incremental: int = 0, jit: bool | None = _UNSET, noise_variance: float | None = _UNSET):
+        via_variance = renamed_keyword("noise_variance", "via_variance", noise_variance, via_variance,
+                                       "RecedingPlanner")
         for method in ("condition", "predict"):
             if not callable(getattr(model, method, None)):
                 raise TypeError(f"model is a {type(model).__name__} without a {method} method")
         if reachable is not None and not callable(reachable):
             raise TypeError(f"reachable is a {type(reachable).__name__}, expected a callable or None")
+        given = {"R": R, "scale": scale, "min_variance": min_variance, "max_precision": max_precision,
+                 "velocity_precision": velocity_precision, "terminal_weight": terminal_weight, "order": order,
+                 "jit": jit}
+        if settings is None and terminal_weight is _UNSET:
+            given["terminal_weight"] = "hold"  # the re-planner's default: stay stiff at the end
+        self.settings = settings = resolve_settings(settings, given, "RecedingPlanner")
         self.model = model
         self.times, self.dt = uniform_times(times)
         T = self.times.shape[0] - 1
-        self.noise_variance = None if noise_variance is None else real(noise_variance, "noise_variance",
-                                                                        non_negative=True)
-        precision_from_covariance(np.ones((1, 1, 1)), scale, min_variance, max_precision,
-                                  velocity_precision=velocity_precision, order=order)  # validates the settings
-        self.R, self.scale, self.min_variance, self.max_precision = R, scale, min_variance, max_precision
-        self.velocity_precision, self.terminal_weight = velocity_precision, terminal_weight
-        self.order = integer(order, "order", minimum=1)
+        self.via_variance = None if via_variance is None else real(via_variance, "via_variance", non_negative=True)
+        precision_from_covariance(np.ones((1, 1, 1)), settings.scale, settings.min_variance, settings.max_precision,
+                                  velocity_precision=settings.velocity_precision, order=settings.order)  # validates
+        self.R, self.scale, self.min_variance = settings.R, settings.scale, settings.min_variance
+        self.max_precision, self.velocity_precision = settings.max_precision, settings.velocity_precision
+        self.terminal_weight = settings.terminal_weight
+        self.order = integer(settings.order, "order", minimum=1)
         if horizons is None:
             horizons = (T,)
         if isinstance(horizons, (str, bytes)) or not hasattr(horizons, "__iter__"):
@@ -219,7 +232,7 @@ class RecedingPlanner:
         self.reachable = reachable
         self.min_lead = real(min_lead, "min_lead", non_negative=True)
         self.max_incremental = integer(max_incremental, "max_incremental", minimum=0)
-        self.jit = jit
+        self.jit = settings.jit
         self.plan_: TrackingPlan | None = None
         self.posterior_ = None
         self.x_via_: np.ndarray | None = None
@@ -231,6 +244,15 @@ class RecedingPlanner:
         self._model_index: list[int] = []  # accepted via-point i is via-point _model_index[i] of posterior_
         self._hold_cache: dict = {}
         self._last_update_time: float | None = None
+
+    @property
+    def noise_variance(self) -> float | None:
+        """Deprecated name of :attr:`via_variance`."""
+        import warnings
+
+        warnings.warn("RecedingPlanner.noise_variance is deprecated, use via_variance", DeprecationWarning,
+                      stacklevel=2)
+        return self.via_variance
 
     # ------------------------------------------------------------------ set-up
     def prepare(self) -> RecedingPlanner:
@@ -441,7 +463,7 @@ class RecedingPlanner:
 
     def _posterior(self, xv: np.ndarray, yv: np.ndarray):
         """The posterior for the via-points: reused, updated incrementally when the model can, or from scratch."""
-        noise = self.noise_variance
+        noise = self.via_variance
         previous = self.posterior_
         try:
             if previous is not None and self.x_via_ is not None:

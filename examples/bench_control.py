@@ -89,7 +89,7 @@ def replanning_cycle(repeat: int, jit: bool, max_incremental: int = 0) -> dict:
     every 20 ms with the obstacle via-points perceived with 2 mm of noise, as ratios to the period and to one LQR
     solve of the full horizon measured in the same run."""
     model, times, x_via, y_via = replanning_problem()
-    planner = control.RecedingPlanner(model, times, noise_variance=1e-8, R=0.1, max_precision=1e6, jit=jit,
+    planner = control.RecedingPlanner(model, times, via_variance=1e-8, R=0.1, max_precision=1e6, jit=jit,
                                       max_incremental=max_incremental).prepare()
     rng = np.random.default_rng(1)
     state = np.r_[y_via[0], 0.0, 0.0, 0.0]

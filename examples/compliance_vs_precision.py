@@ -32,13 +32,17 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
+import _peg
 import numpy as np
 from _cli import check_outputs, non_negative_int, positive_float, save_figure, write_json
-from peg_in_hole import METHOD_COLORS, METHODS, PlanSettings, fit_models, plan_for, posteriors, shade_phases
+from _plots import METHOD_COLORS, shade_phases
 from threadpoolctl import threadpool_limits
 
 import robots
+from robots import experiment
 from robots import peg_in_hole as task
+
+METHODS = tuple(experiment.METHODS)
 
 # half-decades; below ~0.1 the 10 N push moves the softest plans by 20-70 cm and saturates the joint torques, so
 # the displacement stops measuring the compliance (flagged by ``push_saturated_steps``, crosses in tradeoff.png)
@@ -73,9 +77,10 @@ def measure(panda: robots.Panda, scene: robots.PegInHoleScene, posterior, via: t
     Returns the metrics and the simulation log of the unpushed run.
     """
     try:
-        e = task.evaluate(panda, scene, plan_for(posterior, start, PlanSettings(scale=scale)), via, push, push_times)
+        e = task.evaluate(panda, scene, experiment.plan_reproduction(_peg.planner(scale), posterior, start), via,
+                            push, push_times)
         r, log = e.to_dict(), e.log
-    except robots.SimulationDiverged as exc:
+    except robots.SimulationDivergedError as exc:
         nan = dict.fromkeys(push_times, np.nan)
         return {"diverged": str(exc), "via_point_error_max": np.nan, "via_point_error_mean": np.nan,
                 "model_error_max": np.nan, "push_displacement": nan, "push_saturated_steps": nan}, None
@@ -99,7 +104,7 @@ def run(out: Path, scales=DEFAULT_SCALES, via_noises=DEFAULT_VIA_NOISES, methods
     via_noises = sorted({float(v) for v in via_noises})
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
-        raise ValueError(f"methods {unknown} are not in peg_in_hole.METHODS {METHODS}")
+        raise ValueError(f"methods {unknown} are not in robots.experiment.METHODS {METHODS}")
     for name, values in (("scales", scales), ("via_noises", via_noises)):
         if not values or not all(np.isfinite(v) and v > 0 for v in values):
             raise ValueError(f"{name} is {values}, expected a non-empty list of positive numbers")
@@ -110,11 +115,12 @@ def run(out: Path, scales=DEFAULT_SCALES, via_noises=DEFAULT_VIA_NOISES, methods
     scene = task.new_situation_scene()
     draw = task.draw_seed(task.SeedSpec(seed))
     start = draw.start
-    models = fit_models(draw.demos)  # once: only the conditioning and the controller change below
-    vias = {v: task.via_point_rule(models.gmr.predict_mean, start, scene, noise=v, jitter=draw.via_jitter)
+    models, _ = experiment.fit_learners(draw.demos, _peg.learners())  # once: only the conditioning and the
+    prior = models[experiment.PRIOR]  # controller change below
+    vias = {v: task.via_point_rule(prior.predict_mean, start, scene, via_variance=v, jitter=draw.via_jitter)
             for v in via_noises}
     via = vias[via_noises[0]]  # the positions and times do not depend on the noise
-    push_times = task.push_times(lambda x: models.gmr.predict(x)[1], via)
+    push_times = task.push_times(lambda x: prior.predict(x)[1], via)
     k_noise, k_scales = stiffness_noise(via_noises), stiffness_scales(scales)
 
     rows, traces = [], []
@@ -122,7 +128,7 @@ def run(out: Path, scales=DEFAULT_SCALES, via_noises=DEFAULT_VIA_NOISES, methods
     bar = tqdm(total=len(via_noises) * len(scales) * len(methods), desc="sweep", unit="run", disable=not progress,
                file=sys.stderr)
     for noise in via_noises:
-        posts = posteriors(models, vias[noise])
+        posts = experiment.posteriors(models, vias[noise])
         for method in methods:
             for scale in scales:
                 if method == "GMR" and scale in gmr_cache:
@@ -142,7 +148,7 @@ def run(out: Path, scales=DEFAULT_SCALES, via_noises=DEFAULT_VIA_NOISES, methods
 
     result = {
         "config": {"scales": scales, "via_noises_m2": via_noises, "methods": list(methods), "seed": seed,
-                   "controller": {k: v for k, v in asdict(PlanSettings()).items() if k != "scale"},
+                   "controller": {k: v for k, v in _peg.plan_settings().to_dict().items() if k not in ("scale", "max_precision")},
                    "push": asdict(push), "duration_s": task.DURATION, "plan_dt_s": task.PLAN_DT,
                    "stiffness_figure": {"via_noise_m2": k_noise, "scales": k_scales}},
         "start": start.tolist(),

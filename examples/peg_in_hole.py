@@ -17,165 +17,24 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-import warnings
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 
+import _peg
 import numpy as np
 from _cli import check_outputs, positive_int, save_figure, write_json
-from threadpoolctl import threadpool_limits
+from _plots import METHOD_COLORS, plot_stiffness, shade_phases
 
-import control
-import gmrgp
 import robots
+from robots import experiment
 from robots import peg_in_hole as task
+from robots.experiment import SeedRun
 
-METHODS = ("GMR-based GP", "MOGP", "MOGP + above-hole", "GMR")
-METHOD_COLORS = {"GMR-based GP": "tab:green", "MOGP": "tab:orange", "MOGP + above-hole": "tab:purple",
-                 "GMR": "tab:blue"}  # matplotlib colour names, one per method in every figure
-
-
-# ---------------------------------------------------------------------------------------------------- models
-@dataclass
-class Models:
-    """The models learned from one set of demonstrations."""
-
-    gmr: gmrgp.GMR
-    gp: gmrgp.GMRGP
-    mogp: gmrgp.MOGP
+METHODS = tuple(experiment.METHODS)
 
 
-def fit_models(demos: list[np.ndarray], n_components: int = 4, mogp_iterations: int = 40,
-               mogp_mean: str = "constant") -> Models:
-    """GMM (C = 4) and GMR; GMR-based GP (MLE); MOGP with Q = C Matérn 5/2 kernels (MLE), conditioned on the demos.
-
-    Lengthscales are bounded to [0.05, 5] s and noise variances to [1e-8, 1e-4] m² (the paper's bounds, scaled to
-    a task in metres). The MOGP's optimisation is capped at ``mogp_iterations`` L-BFGS-B iterations (its
-    likelihood changes by < 0.1 % beyond 30 here), which keeps the 20-seed study within a minute.
-    """
-    x, y = gmrgp.stack_demos(demos, dt=task.DEMO_DT)
-    # explicit settings, not the library's data-derived defaults: the task keeps the paper's bounds scaled to metres
-    # (above) and reg at the former absolute default, so the study's results stay as they were
-    gmm = gmrgp.GaussianMixture(n_components, max_iter=500, reg=1e-8).fit(np.hstack([x, y]), n_demos=len(demos))
-    gmr = gmrgp.GMR(gmm, 1)
-    bounds = {"lengthscale_bounds": (0.05, 5.0), "noise_bounds": (1e-8, 1e-4)}
-    with warnings.catch_warnings():  # the noise ends on the task's bound (fit_result_.at_bounds records it)
-        warnings.simplefilter("ignore", gmrgp.BoundWarning)
-        gp = gmrgp.GMRGP(gmr, lengthscales=0.5, noise_variance=1e-6).fit(x, y, **bounds)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", gmrgp.BoundWarning)
-        warnings.filterwarnings("ignore", "hyperparameter optimisation did not converge", RuntimeWarning)
-        mogp = gmrgp.MOGP(n_kernels=n_components, mean=mogp_mean, lengthscales=0.5, noise_variance=1e-6).fit(
-            x, y, random_state=0, max_iter=mogp_iterations, **bounds)
-    return Models(gmr, gp, mogp)
-
-
-def posteriors(models: Models, via: task.ViaPoints) -> dict[str, object]:
-    """Every method's model of the new situation, each with ``predict(x) -> (mean (n, 3), cov (n, 3, 3))``.
-
-    GMR-based GP and MOGP get the same via-points (start, obstacle, end); "MOGP + above-hole" adds the
-    supplementary via-point above the hole; GMR has none (its mean is the GMR-based GP's prior mean).
-    """
-    base = via.without("above-hole")
-    return {
-        "GMR-based GP": models.gp.condition(base.times[:, None], base.positions, base.noise),
-        "MOGP": models.mogp.condition(base.times[:, None], base.positions, base.noise),
-        "MOGP + above-hole": models.mogp.condition(via.times[:, None], via.positions, via.noise),
-        "GMR": models.gmr,
-    }
-
-
-@dataclass(frozen=True)
-class PlanSettings:
-    """How a posterior becomes a plan: Q_t = scale · Σ_t⁻¹ with Σ's eigenvalues clipped to ``min_variance``.
-
-    With R = r I (r = ``control_weight``, s⁴/m²) the position stiffness is about √(scale / (σ² r)): 1 cm of
-    standard deviation gives ~100 s⁻², 1 mm gives ~1000 s⁻² (times the task inertia, ~3 kg, in N/m).
-    """
-
-    scale: float = 1.0
-    control_weight: float = 0.1
-    min_variance: float = 1e-6  # m², 1 mm standard deviation
-    velocity_precision: float = 0.0
-
-
-def plan_for(posterior, start: np.ndarray, settings: PlanSettings = PlanSettings()) -> robots.CartesianPlan:
-    """The reproduction's Cartesian plan: ``control.plan_from_posterior`` from rest at ``start``, stiff at the end."""
-    plan = control.plan_from_posterior(
-        posterior, task.plan_times(), np.r_[start, 0.0, 0.0, 0.0], R=settings.control_weight, scale=settings.scale,
-        min_variance=settings.min_variance, max_precision=settings.scale / settings.min_variance,
-        velocity_precision=settings.velocity_precision, terminal_weight="hold")  # stay stiff at the end
-    return robots.CartesianPlan.from_lqr(plan)
-
-
-# ---------------------------------------------------------------------------------------------------- one seed
-@dataclass(eq=False)
-class SeedRun:
-    """One robustness run: its situation and every method's :class:`robots.peg_in_hole.Evaluation`.
-
-    ``draw``, ``models`` and ``posteriors`` are kept only when asked for (the figures of seed 0).
-    """
-
-    seed: int
-    start: np.ndarray
-    via: task.ViaPoints
-    push_times: dict[str, float] | None
-    evaluations: dict[str, task.Evaluation]
-    draw: task.SeedDraw | None = field(default=None, repr=False)
-    models: Models | None = field(default=None, repr=False)
-    posteriors: dict[str, object] | None = field(default=None, repr=False)
-
-    def to_dict(self) -> dict:
-        return {"seed": self.seed, "start": self.start.tolist(), "via_points": self.via.to_dict(),
-                "push_times": self.push_times,
-                "methods": {name: e.to_dict() for name, e in self.evaluations.items()}}
-
-    def light(self) -> SeedRun:
-        """The numbers only (no logs, plans, models): what crosses a process boundary."""
-        evaluations = {k: replace(e, plan=None, log=None) for k, e in self.evaluations.items()}
-        return replace(self, evaluations=evaluations, draw=None, models=None, posteriors=None)
-
-
-def run_seed(spec: task.SeedSpec, panda: robots.Panda, settings: PlanSettings = PlanSettings(),
-             push: task.PushSpec | None = task.PushSpec(), methods=METHODS, keep: bool = False, *,
-             scene: robots.PegInHoleScene | None = None, variability: task.DemoVariability = task.DemoVariability(),
-             obstacle_out_time: float | None = None, mogp_mean: str = "constant") -> SeedRun:
-    """One robustness run: demos -> models -> via-points -> every method's reproduction and metrics.
-
-    The keywords describe the situation (defaults: the paper's, ``task.new_situation_scene()``); ``keep`` keeps the
-    logs, plans, models and posteriors (else :meth:`SeedRun.light`).
-    """
-    draw = task.draw_seed(spec, variability)
-    models = fit_models(draw.demos, mogp_mean=mogp_mean)
-    scene = task.new_situation_scene() if scene is None else scene
-    via = task.via_point_rule(models.gmr.predict_mean, draw.start, scene, jitter=draw.via_jitter,
-                              obstacle_out_time=obstacle_out_time)
-    posts = posteriors(models, via)
-    push_at = task.push_times(lambda x: models.gmr.predict(x)[1], via) if push is not None else None
-    evaluations = {name: task.evaluate(panda, scene, plan_for(posts[name], draw.start, settings), via, push, push_at)
-                   for name in methods}
-    run = SeedRun(spec.seed, draw.start, via, push_at, evaluations, draw, models, posts)
-    return run if keep else run.light()
-
-
-def run_seed_in_process(spec: task.SeedSpec, settings: PlanSettings = PlanSettings(),
-                        push: task.PushSpec | None = task.PushSpec(), *, keep: bool = False,
-                        **situation) -> SeedRun:
-    """:func:`run_seed` with its own Panda and one BLAS thread: the unit of work of a joblib process."""
-    with threadpool_limits(1):  # small dense problems: one BLAS thread per process
-        return run_seed(spec, robots.Panda(), settings, push, keep=keep, **situation)  # a Panda is cheap to build
-
-
-def config_dict(settings: PlanSettings, push: task.PushSpec, spec: task.SeedSpec) -> dict:
-    box = task.new_situation_scene().obstacle
-    return {"controller": asdict(settings), "push": asdict(push), "robustness": asdict(spec),
-            "duration_s": task.DURATION, "plan_dt_s": task.PLAN_DT, "demo_dt_s": task.DEMO_DT,
-            "via_noise_m2": task.VIA_NOISE, "obstacle": {"center": box.center.tolist(), "size": box.size.tolist()}}
-
-
-def run(out: Path, n_seeds: int = 20, workers: int = 2, settings: PlanSettings = PlanSettings(),
-        push: task.PushSpec = task.PushSpec(), spec: task.SeedSpec = task.SeedSpec(), figures: bool = True,
-        html: bool = True, progress: bool = True) -> dict:
+def run(out: Path, n_seeds: int = 20, workers: int = 2, push: task.PushSpec = task.PushSpec(),
+        spec: task.SeedSpec = task.SeedSpec(), figures: bool = True, html: bool = True, progress: bool = True) -> dict:
     """Run the experiment and write its outputs to ``out``; returns the metrics written to metrics.json.
 
     Every seed runs on ``workers`` joblib processes (``workers == 1``: here, one after the other); seed 0 comes back
@@ -187,9 +46,10 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, settings: PlanSettings =
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     specs = [spec] + [replace(spec, seed=s) for s in range(1, n_seeds)]
+    learners, planner = _peg.learners(), _peg.planner()
     bar = tqdm(total=n_seeds, desc="seeds", unit="seed", disable=not progress, file=sys.stderr)
     jobs = Parallel(n_jobs=min(workers, n_seeds), return_as="generator_unordered")(
-        delayed(run_seed_in_process)(sp, settings, push, keep=sp is spec) for sp in specs)
+        delayed(experiment.run_seed_in_process)(sp, learners, planner, push=push, keep=sp is spec) for sp in specs)
     runs = []
     for r in jobs:
         runs.append(r)
@@ -198,7 +58,7 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, settings: PlanSettings =
     first = next(r for r in runs if r.seed == spec.seed)  # kept: the figures' seed
     runs = [r.light() for r in runs]
     runs.sort(key=lambda r: r.seed)
-    metrics = {"config": config_dict(settings, push, spec), "n_seeds": n_seeds,
+    metrics = {"config": _peg.config(push, spec), "n_seeds": n_seeds,
                "summary": {name: task.summarise([r.evaluations[name] for r in runs]) for name in METHODS},
                "runs": [r.to_dict() for r in runs]}
     if figures:
@@ -211,15 +71,6 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, settings: PlanSettings =
 
 
 # ---------------------------------------------------------------------------------------------------- figures
-def shade_phases(ax, phases: dict[str, tuple[float, float]], via_times, fontsize: float = 8) -> None:
-    """Shade and name the task's phases on a time axis and mark the via-point times (dotted red)."""
-    for (name, (a, b)), shade in zip(phases.items(), ("0.95", "0.88", "0.95", "0.88")):
-        ax.axvspan(a, b, color=shade, lw=0)
-        ax.text((a + b) / 2, 1.01, name, transform=ax.get_xaxis_transform(), ha="center", fontsize=fontsize)
-    for tv in via_times:
-        ax.axvline(tv, color="red", lw=0.6, ls=":")
-
-
 def _box_edges(lower, upper):
     c = np.array([[x, y, z] for x in (lower[0], upper[0]) for y in (lower[1], upper[1]) for z in (lower[2], upper[2])])
     pairs = [(i, j) for i in range(8) for j in range(i + 1, 8) if np.sum(c[i] != c[j]) == 1]
@@ -289,15 +140,6 @@ def _outputs_vs_time(plt, first: SeedRun, path: Path) -> Path:
     save_figure(fig, path, dpi=100)
     plt.close(fig)
     return path
-
-
-def plot_stiffness(ax, logs: dict[str, robots.SimulationLog], colors: dict[str, str], **line) -> None:
-    """The Cartesian stiffness along each log (mean eigenvalue of Λ K_p, log scale), labelled axes and a legend."""
-    for name, log in logs.items():
-        ax.semilogy(log.t, np.trace(log.stiffness_physical, axis1=1, axis2=2) / 3, color=colors[name], label=name,
-                    **line)
-    ax.set(xlabel="t [s]", ylabel="stiffness Λ K_p, mean eigenvalue [N/m]", xlim=(0, task.DURATION))
-    ax.legend(fontsize=8, loc="lower right")
 
 
 def _stiffness(plt, first: SeedRun, path: Path) -> Path:

@@ -19,7 +19,7 @@ from .scene import (
     InsertionResult,
     PegInHoleScene,
 )
-from .simulation import Push, SimulationDiverged, SimulationLog, simulate
+from .simulation import Push, SimulationDivergedError, SimulationLog, simulate
 
 __all__ = [
     "CYLINDER_XY",
@@ -37,7 +37,7 @@ __all__ = [
     "PlanSamples",
     "Push",
     "Q_HOME",
-    "SimulationDiverged",
+    "SimulationDivergedError",
     "SimulationLog",
     "TorqueController",
     "VERTICAL_ROTATION",
@@ -46,3 +46,11 @@ __all__ = [
     "panda_urdf_path",
     "simulate",
 ]
+
+
+def __getattr__(name: str):
+    if name == "SimulationDiverged":  # the former name, for one release (warns)
+        from . import simulation
+
+        return simulation.__getattr__(name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -11,12 +11,18 @@ def as_array(x: ArrayLike, shape: tuple, name: str, what: str = "") -> np.ndarra
 
     Raises
     ------
+    TypeError
+        Naming ``name`` when ``x`` is not array-like of numbers (a string, an object, text entries).
     ValueError
-        Naming ``name`` when the shape is wrong or a value is not finite.
+        Naming ``name`` when the shape is wrong (ragged included) or a value is not finite.
     """
     try:
         arr = np.array(x, dtype=float)
-    except (TypeError, ValueError) as exc:
+    except TypeError as exc:
+        raise TypeError(f"{name} must be array-like of numbers, got {type(x).__name__}: {exc}") from None
+    except ValueError as exc:
+        if isinstance(x, (str, bytes)) or _has_text(x):
+            raise TypeError(f"{name} must be array-like of numbers, got text: {exc}") from None
         raise ValueError(f"{name} could not be converted to a float array: {exc}") from None
     ok = arr.ndim == len(shape) and all(s == -1 or s == n for s, n in zip(shape, arr.shape))
     if not ok:
@@ -27,6 +33,15 @@ def as_array(x: ArrayLike, shape: tuple, name: str, what: str = "") -> np.ndarra
         bad = np.argwhere(~np.isfinite(arr))[0]
         raise ValueError(f"{name} contains a non-finite value at index {tuple(int(i) for i in bad)}")
     return arr
+
+
+def _has_text(x) -> bool:
+    """True when ``x`` holds strings (a wrong type), False for a ragged sequence of numbers (a wrong value)."""
+    try:
+        return np.asarray(x).dtype.kind in "USO" and any(isinstance(v, (str, bytes)) for v in np.ravel(
+            np.asarray(x, dtype=object)))
+    except (TypeError, ValueError):
+        return False
 
 
 def positive(x: float, name: str, allow_zero: bool = False) -> float:

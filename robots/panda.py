@@ -18,8 +18,9 @@ import pinocchio as pin
 from numpy.typing import ArrayLike
 
 from ._checks import as_array, count, positive
+from ._deprecation import UNSET, renamed
 
-__all__ = ["IKError", "Panda", "panda_urdf_path", "VERTICAL_ROTATION", "Q_HOME"]
+__all__ = ["IKError", "Panda", "panda_urdf_path", "VERTICAL_ROTATION", "Q_HOME", "REACH", "SHOULDER"]
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -31,6 +32,12 @@ VERTICAL_ROTATION = np.diag([1.0, -1.0, -1.0])
 #: rounded). The 6x7 tool Jacobian's condition number there is about 9 and every joint is at least
 #: 0.87 rad from its limits.
 Q_HOME = np.array([0.0, -0.3467, 0.0, -2.2, 0.0, 1.8533, 0.7854])
+
+#: The Panda's second joint, m: the centre of its reachable sphere (joint 1 turns about the base's z axis).
+SHOULDER = np.array([0.0, 0.0, 0.333])
+
+#: Reach of the Panda from :data:`SHOULDER`, m (Franka's data sheet: 855 mm); :meth:`Panda.reachable` uses it.
+REACH = 0.85
 
 _FINGER_JOINTS = ("panda_finger_joint1", "panda_finger_joint2")
 _FINGER_MAX = 0.04  # m, URDF upper limit of each finger joint
@@ -265,7 +272,7 @@ class Panda:
     def inverse_kinematics(
         self, position: ArrayLike, rotation: ArrayLike | None = None, q0: ArrayLike | None = None, *,
         tol: float = 1e-6, rotation_tol: float = 1e-5, max_iter: int = 200, restarts: int = 8,
-        damping: float = 1e-6, seed: int = 0,
+        damping: float = 1e-6, random_state: int = 0, seed: int = UNSET,
     ) -> np.ndarray:
         """Joint configuration placing the tool at ``position`` (and ``rotation``) within the joint limits.
 
@@ -291,8 +298,9 @@ class Panda:
             Number of extra random starts.
         damping : float
             λ² of the damped least squares, m².
-        seed : int
-            Seed of the random restarts (the result is deterministic).
+        random_state : int, default 0
+            Seed of the random restarts (the result is deterministic). (Formerly ``seed``, which still works with
+            a DeprecationWarning.)
 
         Returns
         -------
@@ -308,14 +316,15 @@ class Panda:
         damping = positive(damping, "damping", allow_zero=True)
         max_iter = count(max_iter, "max_iter")
         restarts = count(restarts, "restarts", minimum=0)
-        seed = count(seed, "seed", minimum=0)
+        random_state = count(renamed("seed", "random_state", seed, random_state, "Panda.inverse_kinematics", 0),
+                             "random_state", minimum=0)
         target_p = as_array(position, (3,), "position", "tool position, m")
         target_R = None
         if rotation is not None:
             target_R = as_array(rotation, (3, 3), "rotation", "rotation matrix")
             if not np.allclose(target_R @ target_R.T, np.eye(3), atol=1e-6) or np.linalg.det(target_R) < 0:
                 raise ValueError("rotation is not a rotation matrix (orthonormal with determinant +1)")
-        starts = self._ik_starts(q0, restarts, seed)
+        starts = self._ik_starts(q0, restarts, random_state)
 
         best = (np.inf, np.inf, starts[0])
         for q_start in starts:
@@ -330,11 +339,32 @@ class Panda:
             f"joint limits from {len(starts)} starts: best residual {best[0]:.3g} m"
             + (f", {best[1]:.3g} rad" if target_R is not None else "")
             + f" (tolerance {tol:g} m). The target is probably outside the Panda's workspace "
-            "(reach about 0.85 m from joint 2 at z = 0.333 m, minus the peg).",
+            f"(reach about {REACH:g} m from joint 2 at z = {SHOULDER[2]:g} m, minus the peg).",
             best[0],
             best[1] if target_R is not None else 0.0,
             best[2],
         )
+
+    def reachable(self, points: ArrayLike) -> np.ndarray:
+        """Which points are within :data:`REACH` of :data:`SHOULDER` and not below the base (z >= 0).
+
+        Parameters
+        ----------
+        points : array-like, shape (n_points, 3)
+            Positions in the base frame, m (e.g. via-points of the peg tip).
+
+        Returns
+        -------
+        numpy.ndarray of bool, shape (n_points,)
+        """
+        p = as_array(points, (-1, 3), "points", "positions, m")
+        return (np.linalg.norm(p - SHOULDER, axis=1) <= REACH) & (p[:, 2] >= 0.0)
+
+    def tool_state(self, q: ArrayLike, dq: ArrayLike) -> np.ndarray:
+        """The tool's [position, linear velocity], shape (6,), from the joint state (``q`` (7,), ``dq`` (7,))."""
+        q = self.check_configuration(q)
+        dq = as_array(dq, (self.nq,), "dq", "joint velocities, rad/s")
+        return np.r_[self.tool_positions(q[None])[0], self.tool_jacobian(q)[:3] @ dq]
 
     def _ik_starts(self, q0, restarts: int, seed: int) -> list[np.ndarray]:
         """``q0`` (if given), ``q_home``, then ``restarts`` seeded random configurations inside the limits."""

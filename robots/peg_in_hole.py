@@ -19,12 +19,15 @@ frame at the Panda's base on the table (z = 0).
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+import warnings
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from ._checks import as_array, positive
+from ._deprecation import UNSET, renamed
 from .panda import Panda
 from .plan import CartesianPlan
 from .scene import CYLINDER_XY, START_POSITION, Box, HollowCylinder, PegInHoleScene
@@ -33,10 +36,10 @@ from .simulation import Push, SimulationLog, simulate
 __all__ = [
     "DURATION", "DEMO_DT", "PLAN_DT", "ALIGN_TIME", "PRE_INSERT", "INSERT_DEPTH", "CLEARANCE", "FOOTPRINT_MARGIN",
     "VIA_NOISE", "OBSTACLE_XY", "OBSTACLE_SIZE", "HOLE_OFFSET", "PEDESTAL_HEIGHT",
-    "demonstration_scene", "new_situation_scene", "moved_scene", "route_point", "rim",
+    "demonstration_scene", "new_situation_scene", "situation_scene", "moved_scene", "route_point", "rim",
     "DemoVariability", "demo_times", "plan_times", "make_demos", "check_feasible",
-    "ViaPoints", "via_point_rule", "phases", "PushSpec", "push_times", "SeedSpec", "SeedDraw", "draw_seed",
-    "Evaluation", "evaluate", "measure", "summarise", "APPROACH_HEIGHT", "approach_metrics",
+    "ViaPoints", "ViaTriple", "via_point_rule", "phases", "PushSpec", "push_times", "SeedSpec", "SeedDraw", "draw_seed",
+    "Evaluation", "evaluate", "measure", "summarise", "APPROACH_HEIGHT", "approach_metrics", "alignment_metrics",
 ]
 
 DURATION = 3.0  # s, every demonstration and every reproduction
@@ -120,6 +123,29 @@ def new_situation_scene(
     return PegInHoleScene(**kwargs)
 
 
+def situation_scene(obstacle_fraction: float | None = None, hole_lateral: float = 0.0,
+                    hole_drop: float = PEDESTAL_HEIGHT, **overrides: object) -> PegInHoleScene:
+    """A new situation placed along the demonstrated route (:func:`new_situation_scene` by route coordinates).
+
+    Parameters
+    ----------
+    obstacle_fraction : float, optional
+        The box's centre this fraction of the way from the start to the demonstrated hole (:func:`route_point`);
+        ``None``: the paper's box at ``OBSTACLE_XY``.
+    hole_lateral : float, default 0
+        The hole moved sideways, perpendicular to the route (positive: to the left facing the hole), m.
+    hole_drop : float, default ``PEDESTAL_HEIGHT``
+        The hole moved down by this much, m (the paper's 20 cm: onto the table).
+    **overrides
+        :func:`new_situation_scene` keywords (``obstacle_size``, :class:`PegInHoleScene` fields).
+    """
+    xy = OBSTACLE_XY if obstacle_fraction is None else route_point(obstacle_fraction)
+    lateral = float(as_array(hole_lateral, (), "hole_lateral"))
+    drop = float(as_array(hole_drop, (), "hole_drop"))
+    offset = np.r_[route_point(1.0, lateral) - route_point(1.0), -drop]
+    return new_situation_scene(obstacle_xy=xy, hole_offset=offset, **overrides)
+
+
 def moved_scene(scene: PegInHoleScene, obstacle_by: ArrayLike = (0.0, 0.0, 0.0),
                 hole_by: ArrayLike = (0.0, 0.0, 0.0)) -> PegInHoleScene:
     """``scene`` with its obstacle moved by ``obstacle_by`` and its cylinder (with its pedestal) by ``hole_by``, m.
@@ -198,21 +224,23 @@ def plan_times() -> np.ndarray:
     return PLAN_DT * np.arange(int(round(DURATION / PLAN_DT)) + 1)
 
 
-def make_demos(n_demos: int = 3, rng: int | np.random.Generator | None = 0,
+def make_demos(n_demos: int = 3, random_state: int | np.random.Generator | None = 0,
                variability: DemoVariability = DemoVariability(),
-               scene: PegInHoleScene | None = None) -> list[np.ndarray]:
+               scene: PegInHoleScene | None = None, *, rng: object = UNSET) -> list[np.ndarray]:
     """Time-aligned demonstrations of the peg-tip position, each (100, 3) at ``DEMO_DT`` (times :func:`demo_times`).
 
     Free motion from the start to ``PRE_INSERT`` above the rim (0 ≤ t ≤ ``ALIGN_TIME``: a minimum-jerk transport
     with a random sideways and upward arc and a random time warp), then a vertical minimum-jerk insertion to
     ``INSERT_DEPTH`` below the rim. Variability is large in the free motion and millimetric near the hole.
-    ``scene`` defaults to :func:`demonstration_scene`.
+    ``scene`` defaults to :func:`demonstration_scene`. ``random_state``: a seed or a generator (formerly
+    ``rng``, which still works with a DeprecationWarning).
     """
+    random_state = renamed("rng", "random_state", rng, random_state, "make_demos", 0)
     if isinstance(n_demos, bool) or not isinstance(n_demos, (int, np.integer)) or n_demos < 1:
         raise ValueError(f"n_demos must be a positive integer, got {n_demos!r}")
     if not isinstance(variability, DemoVariability):
         raise TypeError(f"variability must be a robots.peg_in_hole.DemoVariability, got {type(variability).__name__}")
-    rng = np.random.default_rng(rng)
+    rng = np.random.default_rng(random_state)
     top = rim(demonstration_scene() if scene is None else scene)
     t = demo_times()
     free = t <= ALIGN_TIME
@@ -249,19 +277,49 @@ def check_feasible(panda: Panda, path: np.ndarray, every: int = 5) -> np.ndarray
 
 
 # ---------------------------------------------------------------------------------------------------- via-points
+class ViaTriple(NamedTuple):
+    """Via-points as every model's ``condition(x_via, y_via, via_variance)`` takes them: ``model.condition(*via)``.
+
+    x : (V, 1) times, s; y : (V, D) positions, m; via_variance : (V,) variances, m².
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    via_variance: np.ndarray
+
+
 @dataclass
 class ViaPoints:
-    """Via-points of a situation: times (V,), positions (V, 3), labels and noise variances (V,)."""
+    """Via-points of a situation: times (V,), positions (V, 3), labels and variances (V,).
+
+    Unpacks as a :class:`ViaTriple` into any model's ``condition``: ``model.condition(*via)``, or
+    ``model.condition(*via.without("above-hole"))``; the labels stay alongside.
+    """
 
     times: np.ndarray
     positions: np.ndarray
     labels: list[str]
-    noise: np.ndarray
+    via_variance: np.ndarray
+
+    @property
+    def triple(self) -> ViaTriple:
+        """(x (V, 1), y (V, 3), via_variance (V,)): the arguments of ``condition``."""
+        return ViaTriple(self.times[:, None], self.positions, self.via_variance)
+
+    def __iter__(self):
+        return iter(self.triple)
+
+    @property
+    def noise(self) -> np.ndarray:
+        """Deprecated name of :attr:`via_variance`."""
+        warnings.warn("ViaPoints.noise is deprecated, use ViaPoints.via_variance", DeprecationWarning, stacklevel=2)
+        return self.via_variance
 
     def without(self, label: str) -> ViaPoints:
         """The via-points without those labelled ``label``."""
         keep = [i for i, lab in enumerate(self.labels) if lab != label]
-        return ViaPoints(self.times[keep], self.positions[keep], [self.labels[i] for i in keep], self.noise[keep])
+        return ViaPoints(self.times[keep], self.positions[keep], [self.labels[i] for i in keep],
+                         self.via_variance[keep])
 
     def time_of(self, label: str) -> float:
         """Time of the via-point labelled ``label`` (``ValueError`` when absent)."""
@@ -275,8 +333,8 @@ class ViaPoints:
 
 
 def via_point_rule(prior_mean: Callable[[np.ndarray], np.ndarray], start: np.ndarray, scene: PegInHoleScene,
-                   noise: float = VIA_NOISE, jitter: np.ndarray | None = None, *, start_time: float = 0.0,
-                   obstacle_out_time: float | None = None) -> ViaPoints:
+                   via_variance: float = VIA_NOISE, jitter: np.ndarray | None = None, *, start_time: float = 0.0,
+                   obstacle_out_time: float | None = None, noise: float = UNSET) -> ViaPoints:
     """The via-point rule, computed from the scene and the prior, the same for every method.
 
     1. ``start`` (t = ``start_time``, 0 before the motion): the robot's peg-tip position.
@@ -294,8 +352,9 @@ def via_point_rule(prior_mean: Callable[[np.ndarray], np.ndarray], start: np.nda
     start : array-like, shape (3,)
     scene : PegInHoleScene
         The situation (or the perceived one).
-    noise : float
-        Variance of every via-point, m² (``VIA_NOISE``: 0.1 mm standard deviation).
+    via_variance : float
+        Variance of every via-point, m² (``VIA_NOISE``: 0.1 mm standard deviation). Formerly ``noise``, which
+        still works with a DeprecationWarning.
     jitter : array-like, shape (2, 3), optional
         Offsets added to the two obstacle via-points (robustness runs).
     start_time : float, default 0
@@ -304,7 +363,8 @@ def via_point_rule(prior_mean: Callable[[np.ndarray], np.ndarray], start: np.nda
         Moves the ``obstacle-out`` via-point to this time (the prior's position then, lifted over the obstacle).
     """
     start = as_array(start, (3,), "start", "peg-tip position, m")
-    noise = positive(noise, "noise", allow_zero=True)
+    via_variance = positive(renamed("noise", "via_variance", noise, via_variance, "via_point_rule", VIA_NOISE),
+                            "via_variance", allow_zero=True)
     start_time = positive(start_time, "start_time", allow_zero=True)
     if start_time >= ALIGN_TIME:
         raise ValueError(f"start_time={start_time} s is not before the alignment time {ALIGN_TIME} s")
@@ -329,7 +389,7 @@ def via_point_rule(prior_mean: Callable[[np.ndarray], np.ndarray], start: np.nda
     times += [ALIGN_TIME, DURATION]
     points += [top + [0.0, 0.0, PRE_INSERT], top - [0.0, 0.0, INSERT_DEPTH]]
     labels += ["above-hole", "end"]
-    return ViaPoints(np.array(times), np.array(points), labels, np.full(len(times), float(noise)))
+    return ViaPoints(np.array(times), np.array(points), labels, np.full(len(times), via_variance))
 
 
 def phases(via: ViaPoints) -> dict[str, tuple[float, float]]:
@@ -418,6 +478,8 @@ class Evaluation:
     push_saturation: dict[str, int] | None = None
     approach_angle_deg: float | None = None  # see approach_metrics; None: never descends through the rim's plane
     axis_distance_above_rim: float | None = None  # m, see approach_metrics
+    height_above_rim_at_alignment: float | None = None  # m, see alignment_metrics
+    axis_distance_at_alignment: float | None = None  # m, see alignment_metrics
     plan: CartesianPlan | None = field(default=None, repr=False)
     log: SimulationLog | None = field(default=None, repr=False)
 
@@ -432,7 +494,7 @@ class Evaluation:
 _METRIC_FIELDS = ("success", "task_success", "insertion_reasons", "entered_from_top", "wall_contact",
                   "obstacle_collision", "obstacle_clearance", "min_clearance", "via_point_error", "stiffness",
                   "torque_saturation", "peak_speed", "rim_speed", "tracking_rms", "approach_angle_deg",
-                  "axis_distance_above_rim")
+                  "axis_distance_above_rim", "height_above_rim_at_alignment", "axis_distance_at_alignment")
 
 
 def _mean_eig(k: np.ndarray) -> np.ndarray:
@@ -481,6 +543,7 @@ def measure(scene: PegInHoleScene, log: SimulationLog, via: ViaPoints, plan: Car
                for lab, t, p in zip(via.labels, via.times, via.positions)}
     collision = scene.collides_with_obstacle(tip)
     angle, axis_distance = approach_metrics(scene, log.t, tip)
+    height_at_align, distance_at_align = alignment_metrics(scene, log.t, tip)
     return Evaluation(
         success=bool(insertion.success), task_success=bool(insertion.success and not collision),
         insertion_reasons=list(insertion.reasons), entered_from_top=bool(insertion.entered_from_top),
@@ -489,7 +552,9 @@ def measure(scene: PegInHoleScene, log: SimulationLog, via: ViaPoints, plan: Car
         via_point_error=via_err, stiffness=_phase_stiffness(plan, log, via), torque_saturation=int(log.n_saturated),
         peak_speed=float(speed.max()), rim_speed=float(speed[below[0]]) if below.size else None,
         tracking_rms=float(np.sqrt(np.mean(np.sum((tip - log.reference) ** 2, axis=1)))),
-        approach_angle_deg=angle, axis_distance_above_rim=axis_distance, plan=plan, log=log)
+        approach_angle_deg=angle, axis_distance_above_rim=axis_distance,
+        height_above_rim_at_alignment=height_at_align, axis_distance_at_alignment=distance_at_align, plan=plan,
+        log=log)
 
 
 def _last_descent(z: np.ndarray, level: float, until: int | None = None) -> int | None:
@@ -543,6 +608,31 @@ def approach_metrics(scene: PegInHoleScene, t: ArrayLike, tip_path: ArrayLike) -
     return angle, distance
 
 
+def alignment_metrics(scene: PegInHoleScene, t: ArrayLike, tip_path: ArrayLike) -> tuple[float, float]:
+    """Where the tip is at ``ALIGN_TIME``, when the demonstrator is aligned above the hole (linear interpolation).
+
+    Parameters
+    ----------
+    scene : PegInHoleScene
+    t : array-like, shape (n_samples,)
+        Sample times, s (increasing).
+    tip_path : array-like, shape (n_samples, 3)
+        Peg-tip positions, m.
+
+    Returns
+    -------
+    height_above_rim : float
+        The tip's height above the rim's centre, m (negative: below the rim).
+    axis_distance : float
+        Its horizontal distance from the hole's axis, m.
+    """
+    tip = as_array(tip_path, (-1, 3), "tip_path", "peg-tip positions, m")
+    t = as_array(t, (tip.shape[0],), "t", "sample times, s")
+    at = np.array([np.interp(ALIGN_TIME, t, tip[:, i]) for i in range(3)])
+    top = rim(scene)
+    return float(at[2] - top[2]), float(np.linalg.norm(at[:2] - top[:2]))
+
+
 def _phase_stiffness(plan: CartesianPlan | None, log: SimulationLog, via: ViaPoints) -> dict[str, dict[str, float]]:
     k_gain, t_gain = (_mean_eig(plan.stiffness), plan.times[:-1]) if plan is not None else (
         _mean_eig(log.stiffness), log.t)  # (T,), 1/s²
@@ -578,11 +668,12 @@ def _stats(values) -> dict[str, float] | None:
     if v.size == 0:
         return None
     return {"mean": float(v.mean()), "std": float(v.std()), "min": float(v.min()), "median": float(np.median(v)),
-            "max": float(v.max())}
+            "max": float(v.max()), "n": int(v.size)}
 
 
 def summarise(evaluations: Sequence[Evaluation]) -> dict:
-    """Success rates and metric distributions (mean, std, min, median, max) of one method over robustness runs."""
+    """Success rates and metric distributions (mean, std, min, median, max, and n: the runs where the metric is
+    defined) of one method over robustness runs."""
     rs = list(evaluations)
     if not rs:
         raise ValueError("evaluations is empty, expected at least one Evaluation")
@@ -601,6 +692,8 @@ def summarise(evaluations: Sequence[Evaluation]) -> dict:
         "rim_speed": _stats([r.rim_speed for r in rs]),
         "approach_angle_deg": _stats([r.approach_angle_deg for r in rs]),
         "axis_distance_above_rim": _stats([r.axis_distance_above_rim for r in rs]),
+        "height_above_rim_at_alignment": _stats([r.height_above_rim_at_alignment for r in rs]),
+        "axis_distance_at_alignment": _stats([r.axis_distance_at_alignment for r in rs]),
     }
     if rs[0].push_displacement is not None:
         entry["push_displacement"] = {k: _stats([r.push_displacement[k] for r in rs]) for k in rs[0].push_displacement}

@@ -2,7 +2,7 @@
 
 Generic (no model or planner library): the world is a callable ``truth(t) -> {name: position (3,)}`` (e.g. the
 centres of the objects of a scene at time t) and a report is what a vision system would deliver. A report is
-*taken* at ``t_k = k / rate`` (k = 0, 1, …), perturbed by Gaussian noise of ``noise`` metres per axis, and
+*taken* at ``t_k = k / rate`` (k = 0, 1, …), perturbed by Gaussian noise of ``noise_std`` metres per axis, and
 *delivered* ``latency`` seconds later; :meth:`PerceptionStub.poll` returns the newest report delivered by the
 current time (or None when nothing new arrived). Faults:
 
@@ -10,7 +10,7 @@ current time (or None when nothing new arrived). Faults:
 - ``outliers``: ``(t_from, t_to, name, offset)``: the reports taken in [t_from, t_to) put object ``name`` at its
   true position plus ``offset`` (a ghost detection, e.g. far out of reach).
 
-The noise of report k is drawn from its own generator (seeded by ``(seed, k)``), so the reports do not depend on
+The noise of report k is drawn from its own generator (seeded by ``(random_state, k)``), so the reports do not depend on
 how often, or whether, the stub is polled.
 """
 
@@ -18,12 +18,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._checks import as_array, positive
+from ._checks import as_array, count, positive
+from ._deprecation import UNSET, renamed
 
 __all__ = ["PerceptionReport", "PerceptionStub", "PiecewiseMotion", "piecewise_motion"]
 
@@ -41,7 +42,7 @@ class PerceptionReport:
 
 @dataclass
 class PerceptionStub:
-    """Reports ``truth(t)`` at ``rate`` Hz with ``noise`` m of Gaussian noise per axis, ``latency`` s late.
+    """Reports ``truth(t)`` at ``rate`` Hz with ``noise_std`` m of Gaussian noise per axis, ``latency`` s late.
 
     Parameters
     ----------
@@ -49,15 +50,17 @@ class PerceptionStub:
         True positions of the objects at time t (s).
     rate : float, default 30
         Reports per second (taken at k / rate).
-    noise : float, default 0.003
-        Standard deviation of the noise added to every coordinate, m.
+    noise_std : float, default 0.003
+        Standard deviation of the noise added to every coordinate, m (formerly ``noise``).
     latency : float, default 0.05
         Delay between taking a report and delivering it, s.
     dropouts : sequence of (float, float)
         Delivery-time intervals [start, end) with no report.
     outliers : sequence of (float, float, str, array-like (3,))
         Reports taken in [t_from, t_to) put object ``name`` ``offset`` m away from its true position.
-    seed : int, default 0
+    random_state : int, default 0
+        Seed of the noise (formerly ``seed``). The old keywords ``noise`` and ``seed`` still work with a
+        DeprecationWarning.
 
     Attributes
     ----------
@@ -67,20 +70,24 @@ class PerceptionStub:
 
     truth: Callable[[float], Mapping[str, ArrayLike]]
     rate: float = 30.0
-    noise: float = 0.003
+    noise_std: float = 0.003
     latency: float = 0.05
     dropouts: Sequence[tuple[float, float]] = ()
     outliers: Sequence[tuple[float, float, str, ArrayLike]] = ()
-    seed: int = 0
+    random_state: int = 0
+    noise: InitVar[float] = field(default=UNSET, kw_only=True)  # deprecated names
+    seed: InitVar[int] = field(default=UNSET, kw_only=True)
     n_polled_: int = field(default=0, init=False)
     n_delivered_: int = field(default=0, init=False)
     _last: int = field(default=-1, init=False, repr=False)
 
-    def __post_init__(self):
+    def __post_init__(self, noise=UNSET, seed=UNSET):
+        self.noise_std = renamed("noise", "noise_std", noise, self.noise_std, "PerceptionStub", 0.003)
+        self.random_state = renamed("seed", "random_state", seed, self.random_state, "PerceptionStub", 0)
         if not callable(self.truth):
             raise TypeError(f"truth must be callable t -> {{name: position}}, got {type(self.truth).__name__}")
         self.rate = positive(self.rate, "rate")
-        self.noise = positive(self.noise, "noise", allow_zero=True)
+        self.noise_std = positive(self.noise_std, "noise_std", allow_zero=True)
         self.latency = positive(self.latency, "latency", allow_zero=True)
         drops = []
         for i, d in enumerate(self.dropouts):
@@ -95,7 +102,7 @@ class PerceptionStub:
                 raise TypeError(f"outliers[{i}] must be (t_from, t_to, name, offset (3,))")
             outs.append((float(o[0]), float(o[1]), o[2], as_array(o[3], (3,), f"outliers[{i}] offset", "m")))
         self.outliers = tuple(outs)
-        self.seed = int(self.seed)
+        self.random_state = count(self.random_state, "random_state", minimum=0)
 
     @property
     def period(self) -> float:
@@ -105,10 +112,10 @@ class PerceptionStub:
     def report(self, k: int) -> PerceptionReport:
         """Report ``k`` (taken at k / rate), whether or not it is delivered."""
         taken = k / self.rate
-        rng = np.random.default_rng((self.seed, k))
+        rng = np.random.default_rng((self.random_state, k))
         positions, outlier = {}, False
         for name, p in sorted(self.truth(taken).items()):
-            p = as_array(p, (3,), f"truth({taken:g})[{name!r}]", "position, m") + self.noise * rng.standard_normal(3)
+            p = as_array(p, (3,), f"truth({taken:g})[{name!r}]", "position, m") + self.noise_std * rng.standard_normal(3)
             for t_from, t_to, which, offset in self.outliers:
                 if which == name and t_from <= taken < t_to:
                     p, outlier = p + offset, True

@@ -35,7 +35,7 @@ try:
 except ImportError:  # optional: only affects speed
     threadpool_limits = None
 
-__all__ = ["Push", "SimulationLog", "SimulationDiverged", "push_schedule", "simulate"]
+__all__ = ["Push", "SimulationLog", "SimulationDivergedError", "push_schedule", "simulate"]
 
 #: |q̇|² beyond which the state is declared diverged even if finite, (rad/s)².
 _DIVERGED_SPEED2 = 1e8
@@ -149,7 +149,7 @@ class SimulationLog:
         return float((self.t[-1] - self.t[0]) / self.wall_time) if self.wall_time > 0 else np.inf
 
 
-class SimulationDiverged(RuntimeError):
+class SimulationDivergedError(RuntimeError):
     """The simulated state became non-finite (or beyond 10⁴ rad/s).
 
     Attributes
@@ -228,7 +228,7 @@ def simulate(
 
     Raises
     ------
-    SimulationDiverged
+    SimulationDivergedError
         When the state becomes non-finite, with the step index and time.
     ValueError
         For configurations of the wrong size, non-finite inputs or inconsistent step sizes.
@@ -409,9 +409,9 @@ def _not_a_step_result(out) -> TypeError:
                      "(see robots.TorqueController)")
 
 
-def _diverged(dq: np.ndarray, i: int, t: float, log: SimulationLog) -> SimulationDiverged:
+def _diverged(dq: np.ndarray, i: int, t: float, log: SimulationLog) -> SimulationDivergedError:
     what = "non-finite" if not np.all(np.isfinite(dq)) else "larger than 1e4 rad/s"
-    return SimulationDiverged(
+    return SimulationDivergedError(
         f"simulation diverged at step {i} (t = {t:.4f} s): the joint velocity became {what}; reduce sim_dt or the "
         "gains, or check the plan for non-physical values", i, t, log)
 
@@ -444,3 +444,13 @@ def _make_log(panda: Panda, s: _Setup, rows, sat, sat_joint, n_rows: int, wall: 
         pushes=s.pushes,
         panda=panda,
     )
+
+
+def __getattr__(name: str):
+    if name == "SimulationDiverged":  # the former name, for one release
+        import warnings
+
+        warnings.warn("robots.SimulationDiverged is deprecated, use robots.SimulationDivergedError",
+                      DeprecationWarning, stacklevel=2)
+        return SimulationDivergedError
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

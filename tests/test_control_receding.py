@@ -69,7 +69,7 @@ def scene(model, shift=None):
 
 
 def planner(model, **kwargs):
-    return control.RecedingPlanner(model, TIMES, noise_variance=1e-8, jit=kwargs.pop("jit", False),
+    return control.RecedingPlanner(model, TIMES, via_variance=1e-8, jit=kwargs.pop("jit", False),
                                    **SETTINGS, **kwargs)
 
 
@@ -129,7 +129,7 @@ def test_no_build_or_compilation_after_prepare(model):
 
 @pytest.mark.skipif(not HAS_COMPILER, reason="no C compiler: JIT not available")
 def test_no_jit_compilation_inside_the_loop(model, monkeypatch):
-    p = control.RecedingPlanner(model, DT * np.arange(101), noise_variance=1e-8, jit=True, **SETTINGS).prepare()
+    p = control.RecedingPlanner(model, DT * np.arange(101), via_variance=1e-8, jit=True, **SETTINGS).prepare()
     assert p.riccati_functions_[0].jit
     compiled = []
     original = _riccati._make_function
@@ -293,7 +293,7 @@ def test_gmrgp_posterior_cycle_equals_a_fresh_plan(letter_model, max_incremental
     x_via = np.array([[0.0], [0.4], [0.7], [1.0]])
     mean, _ = letter_model.predict(x_via)
     y_via = mean + np.array([[0, 0], [0.5, -0.3], [0.2, 0.4], [0, 0]])
-    p = control.RecedingPlanner(letter_model, times, noise_variance=1e-6, R=0.1, jit=False,
+    p = control.RecedingPlanner(letter_model, times, via_variance=1e-6, R=0.1, jit=False,
                                 max_incremental=max_incremental).prepare()
     p.update(0.0, np.r_[y_via[0], 0, 0], x_via, y_via)
     moved = y_via.copy()
@@ -334,8 +334,8 @@ def test_bad_arguments_name_the_argument(model):
         control.RecedingPlanner(model, TIMES, scale=-1.0)
     with pytest.raises(ValueError, match="^min_lead "):
         control.RecedingPlanner(model, TIMES, min_lead=-0.1)
-    with pytest.raises(ValueError, match="^noise_variance "):
-        control.RecedingPlanner(model, TIMES, noise_variance=-1.0)
+    with pytest.raises(ValueError, match="^via_variance "):
+        control.RecedingPlanner(model, TIMES, via_variance=-1.0)
     p = planner(model)
     with pytest.raises(ValueError, match="^state has shape"):
         p.update(0.0, np.zeros(3))
@@ -360,7 +360,7 @@ def test_mogp_posterior_cycle_equals_a_fresh_plan():
     times = np.linspace(0.0, 1.0, 101)
     x_via = np.array([[0.0], [0.5], [1.0]])
     y_via = model.predict(x_via)[0] + [[0, 0], [0.3, 0.2], [0, 0]]
-    p = control.RecedingPlanner(model, times, noise_variance=1e-6, R=0.1, jit=False)
+    p = control.RecedingPlanner(model, times, via_variance=1e-6, R=0.1, jit=False)
     first = p.update(0.0, np.r_[y_via[0], 0, 0], x_via, y_via)
     moved = y_via + [[0, 0], [0.05, 0], [0, 0]]
     result = p.update(0.2, first.plan.states[20], x_via, moved)

@@ -123,7 +123,7 @@ def test_divergence_is_detected_with_the_step(panda):
             return step
 
     plan = robots.CartesianPlan.hold(P0, 0.05, stiffness=100.0)
-    with pytest.raises(robots.SimulationDiverged) as info:
+    with pytest.raises(robots.SimulationDivergedError) as info:
         robots.simulate(panda, plan, controller=Exploding(panda), q0=panda.q_home)
     err = info.value
     assert err.step == 4 and err.time == pytest.approx(0.004)
