@@ -4,7 +4,7 @@
     python examples/situations.py --out DIR --backend dask --scheduler tcp://HOST:8786
 
 Two parts, every cell repeated over ``--seeds`` robustness runs (demonstrations, start, via-point jitter) with the
-four methods of ``examples/peg_in_hole.py`` (no pushes):
+four methods of ``robots.experiment.METHODS`` (no pushes):
 
 - the map, crossed fully: the obstacle's position along the demonstrated route (a fraction of the way from the
   start to the demonstrated hole) x the hole's displacement (20 cm down, as in the paper, and moved sideways,
@@ -25,8 +25,10 @@ methods' behaviour (the demonstrations' spread, the prior's and the posteriors' 
 lengthscales), medians over the seeds, in the paper's setting and with the hole also 20 cm sideways.
 
 The seeds run in parallel through joblib: processes on this machine (``--workers``), or a Dask cluster
-(``--backend dask``; needs ``pip install "gmrgp[cluster]"``, and on every Dask worker this project installed with
-its ``examples`` folder importable, e.g. on ``PYTHONPATH``).
+(``--backend dask``; needs ``pip install "gmrgp[cluster]"`` here and this project installed on the scheduler and
+every worker: the tasks reference its packages only, never this folder). A broken cluster stops the run with an
+error (exit status 1): a seed that fails there at once, and no seed finishing within ``--timeout`` seconds
+(default 120; also the wait to connect to ``--scheduler``).
 """
 
 from __future__ import annotations
@@ -40,10 +42,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from _cli import check_outputs, positive_int, save_figure, write_json
-from peg_in_hole import METHOD_COLORS, METHODS, run_seed_in_process
+from _cli import check_outputs, positive_float, positive_int, save_figure, write_json
+import _peg
+from _plots import METHOD_COLORS
 
+from robots import experiment
 from robots import peg_in_hole as task
+
+METHODS = tuple(experiment.METHODS)
+DEFAULT_TIMEOUT = 120.0  # s, --timeout: the Dask client's wait to connect, and for the next seed to finish
 
 HOLE_DROP = -task.HOLE_OFFSET[2]  # m, the paper's 20 cm
 FRACTIONS = (0.2, 0.4, 0.6, 0.8)  # obstacle positions along the route, start -> demonstrated hole
@@ -59,10 +66,11 @@ def situation(obstacle_fraction: float | None = None, hole_lateral: float = 0.0,
               obstacle_out_time: float | None = None, variability: float = 1.0,
               mogp_mean: str = PAPER_MOGP_MEAN, part: str = "map") -> dict:
     """One cell's coordinates, JSON-ready; ``obstacle_fraction=None`` is the paper's obstacle (``OBSTACLE_XY``)."""
-    xy = task.OBSTACLE_XY if obstacle_fraction is None else task.route_point(obstacle_fraction)
-    offset = np.r_[task.route_point(1.0, hole_lateral) - task.route_point(1.0), -hole_drop]
-    return {"part": part, "obstacle_fraction": obstacle_fraction, "obstacle_xy_m": np.round(xy, 6).tolist(),
-            "hole_lateral_m": hole_lateral, "hole_drop_m": hole_drop, "hole_offset_m": np.round(offset, 6).tolist(),
+    scene = task.situation_scene(obstacle_fraction, hole_lateral, hole_drop)
+    offset = scene.cylinder.base_center - task.demonstration_scene().cylinder.base_center
+    return {"part": part, "obstacle_fraction": obstacle_fraction,
+            "obstacle_xy_m": np.round(scene.obstacle.center[:2], 6).tolist(), "hole_lateral_m": hole_lateral,
+            "hole_drop_m": hole_drop, "hole_offset_m": np.round(offset, 6).tolist(),
             "obstacle_out_time_s": obstacle_out_time, "variability": variability, "mogp_mean": mogp_mean}
 
 
@@ -85,67 +93,63 @@ def cell_key(sit: dict) -> str:
 
 
 def situation_kwargs(sit: dict) -> dict:
-    """The :func:`peg_in_hole.run_seed` keywords of a cell."""
-    return {"scene": task.new_situation_scene(obstacle_xy=sit["obstacle_xy_m"], hole_offset=sit["hole_offset_m"]),
+    """The :func:`robots.experiment.run_seed` keywords of a cell (the learners and the planner included)."""
+    return {"learners": _peg.learners(sit["mogp_mean"]), "planner": _peg.planner(),
+            # the coordinates the cell records (rounded to the micrometre): what is simulated is what the JSON says
+            "scene": task.new_situation_scene(obstacle_xy=sit["obstacle_xy_m"], hole_offset=sit["hole_offset_m"]),
             "variability": task.DemoVariability().scaled(sit["variability"]),
-            "obstacle_out_time": sit["obstacle_out_time_s"], "mogp_mean": sit["mogp_mean"]}
+            "obstacle_out_time": sit["obstacle_out_time_s"], "push": None, "describe": _peg.describe()}
 
 
-# ---------------------------------------------------------------------------------------------------- one seed
-def run_one(sit: dict, seed: int) -> dict:
-    """One robustness run of one cell, reduced to its numbers (the unit of work of a joblib/Dask worker)."""
-    wall, cpu = time.perf_counter(), time.process_time()
-    kwargs = situation_kwargs(sit)
-    run = run_seed_in_process(task.SeedSpec(seed=seed), push=None, keep=True, **kwargs)
-    scene = kwargs["scene"]
-    rim = task.rim(scene)
-    methods = {}
-    for name, e in run.evaluations.items():
-        at_align = np.array([np.interp(task.ALIGN_TIME, e.log.t, e.log.tool_position[:, i]) for i in range(3)])
-        methods[name] = {
-            "insertion": e.success, "task": e.task_success, "entered_from_top": e.entered_from_top,
-            "obstacle_collision": e.obstacle_collision, "approach_angle_deg": e.approach_angle_deg,
-            "axis_distance_above_rim_m": e.axis_distance_above_rim,
-            "height_above_rim_at_alignment_m": float(at_align[2] - rim[2]),
-            "axis_distance_at_alignment_m": float(np.linalg.norm(at_align[:2] - rim[:2])),
-            "end_error_m": e.via_point_error["end"]}
-    mogp = run.models.mogp
-    return {"seed": seed, "via_points": run.via.to_dict(), "methods": methods,
-            "mogp": {"lengthscales_s": sorted(float(k.lengthscale) for k in mogp.kernels_),
-                     "noise_variance_m2": [float(v) for v in mogp.noise_variance_]},
-            "wall_s": time.perf_counter() - wall, "cpu_s": time.process_time() - cpu}
+def seed_record(run: experiment.SeedRun) -> dict:
+    """One robustness run of a cell reduced to the numbers situations.json keeps per seed."""
+    methods = {name: {"insertion": e.success, "task": e.task_success, "entered_from_top": e.entered_from_top,
+                      "obstacle_collision": e.obstacle_collision, "approach_angle_deg": e.approach_angle_deg,
+                      "axis_distance_above_rim_m": e.axis_distance_above_rim,
+                      "height_above_rim_at_alignment_m": e.height_above_rim_at_alignment,
+                      "axis_distance_at_alignment_m": e.axis_distance_at_alignment,
+                      "end_error_m": e.via_point_error["end"]} for name, e in run.evaluations.items()}
+    mogp = run.fit_summaries["mogp"]
+    upper = {h["name"] for h in mogp["at_bounds"] if h["side"] == "upper"}
+    return {"seed": run.seed, "via_points": run.via.to_dict(), "methods": methods,
+            "mogp": {"lengthscales_s": mogp["lengthscales"], "noise_variance_m2": mogp["noise_variance"],
+                     "noise_at_upper_bound": [f"noise_variance_[{j}]" in upper
+                                              for j in range(len(mogp["noise_variance"]))]},
+            "wall_s": run.wall_s, "cpu_s": run.cpu_s}
 
 
-def _median(values) -> float | None:
-    v = [x for x in values if x is not None]
-    return float(np.median(v)) if v else None
+def _median(stats: dict | None) -> float | None:
+    return None if stats is None else stats["median"]
 
 
-def summarise_cell(sit: dict, runs: list[dict]) -> dict:
-    """A cell of situations.json: rates and medians per method over its seeds, the per-seed numbers beside."""
-    runs = sorted(runs, key=lambda r: r["seed"])
-    ls = np.array([r["mogp"]["lengthscales_s"] for r in runs])
-    noise = np.array([r["mogp"]["noise_variance_m2"] for r in runs])
+def summarise_cell(sit: dict, runs: list[experiment.SeedRun]) -> dict:
+    """A cell of situations.json: rates and medians per method over its seeds (``robots.peg_in_hole.summarise``),
+    the per-seed numbers beside."""
+    runs = sorted(runs, key=lambda r: r.seed)
+    records = [seed_record(r) for r in runs]
+    ls = np.array([r["mogp"]["lengthscales_s"] for r in records])
+    noise = np.array([r["mogp"]["noise_variance_m2"] for r in records])
     mogp_fit = {"lengthscales_s_median": np.median(ls, axis=0).tolist(),
                 "lengthscales_s_range": [float(ls.min()), float(ls.max())],
                 "noise_variance_m2_median": np.median(noise, axis=0).tolist(),
-                "noise_at_upper_bound_rate": float(np.mean(noise >= 1e-4 * (1 - 1e-6)))}
+                "noise_at_upper_bound_rate": float(np.mean([r["mogp"]["noise_at_upper_bound"] for r in records]))}
     methods = {}
     for name in METHODS:
-        rs = [r["methods"][name] for r in runs]
-        m = {k: float(np.mean([r[k] for r in rs])) for k in ("insertion", "task", "entered_from_top",
-                                                              "obstacle_collision")}
-        for k in ("approach_angle_deg", "axis_distance_above_rim_m", "height_above_rim_at_alignment_m",
-                  "axis_distance_at_alignment_m", "end_error_m"):
-            m[k] = _median(r[k] for r in rs)
-        m["n_crossed_rim"] = sum(r["approach_angle_deg"] is not None for r in rs)
+        s = task.summarise([r.evaluations[name] for r in runs])
+        m = {"insertion": s["success_rate"], "task": s["task_success_rate"],
+             "entered_from_top": s["entered_from_top_rate"], "obstacle_collision": s["obstacle_collision_rate"],
+             "approach_angle_deg": _median(s["approach_angle_deg"]),
+             "axis_distance_above_rim_m": _median(s["axis_distance_above_rim"]),
+             "height_above_rim_at_alignment_m": _median(s["height_above_rim_at_alignment"]),
+             "axis_distance_at_alignment_m": _median(s["axis_distance_at_alignment"]),
+             "end_error_m": _median(s["via_point_error"]["end"]),
+             "n_crossed_rim": 0 if s["approach_angle_deg"] is None else s["approach_angle_deg"]["n"]}
         if name.startswith("MOGP"):
             m.update(mogp_fit)
         methods[name] = m
-    out_times = [r["via_points"]["times"][r["via_points"]["labels"].index("obstacle-out")]
-                 for r in runs if "obstacle-out" in r["via_points"]["labels"]]
+    out_times = [r.via.time_of("obstacle-out") for r in runs if "obstacle-out" in r.via.labels]
     return {"situation": sit, "n_seeds": len(runs), "methods": methods,
-            "obstacle_out_time_s_median": _median(out_times), "seeds": runs}
+            "obstacle_out_time_s_median": float(np.median(out_times)) if out_times else None, "seeds": records}
 
 
 # ---------------------------------------------------------------------------------------------------- the run
@@ -166,14 +170,60 @@ def load(path: Path) -> dict:
     return {"cells": [], "runs": []}
 
 
+class ClusterError(RuntimeError):
+    """A Dask cluster that failed a run or made no progress within the timeout."""
+
+
+def _loky_results(jobs: list[tuple[dict, int]], workers: int):
+    """(index, run) of every job, on ``workers`` joblib processes here (in order)."""
+    from joblib import Parallel, delayed
+
+    calls = (delayed(experiment.run_seed_in_process)(task.SeedSpec(seed=seed), **situation_kwargs(sit))
+             for sit, seed in jobs)
+    yield from enumerate(Parallel(n_jobs=workers, return_as="generator")(calls))
+
+
+def _dask_results(jobs: list[tuple[dict, int]], client, timeout: float):
+    """(index, run) of every job as it finishes on the Dask cluster of ``client`` (``distributed``'s public API).
+
+    The tasks reference installed packages only (``robots.experiment.run_seed_in_process`` with ``gmrgp`` learners
+    and a ``control`` planner), so the workers need the packages, not this folder. Raises :class:`ClusterError` when
+    a task fails (e.g. a worker cannot import a package, the scheduler cannot deserialise a task) or when no task
+    finishes within ``timeout`` seconds (no worker, workers lost); the other tasks are cancelled.
+    """
+    from distributed import wait
+
+    futures = {}
+    for i, (sit, seed) in enumerate(jobs):
+        fut = client.submit(experiment.run_seed_in_process, task.SeedSpec(seed=seed), **situation_kwargs(sit),
+                            key=f"situation-seed-{i}-{seed}", pure=False)
+        futures[fut] = i
+    pending = set(futures)
+    try:
+        while pending:
+            try:
+                done, pending = wait(pending, timeout=timeout, return_when="FIRST_COMPLETED")
+            except TimeoutError:
+                raise ClusterError(f"no seed finished within {timeout:g} s ({len(pending)} of {len(jobs)} waiting): "
+                                   "does the cluster have workers, with this project installed? (--timeout)") from None
+            for fut in done:
+                if fut.status != "finished":
+                    exc = fut.exception()
+                    raise ClusterError(f"a seed failed on the cluster ({type(exc).__name__}: {exc}); check that "
+                                       "the scheduler and every worker have this project and its dependencies "
+                                       "installed") from exc
+                yield futures[fut], fut.result()
+    finally:
+        client.cancel(list(pending))
+
+
 def run(out: Path, cells: list[dict], n_seeds: int = 20, workers: int = 2, backend: str = "loky",
-        progress: bool = True) -> dict:
+        progress: bool = True, client=None, timeout: float = DEFAULT_TIMEOUT) -> dict:
     """Run the cells not yet in ``out/situations.json`` and write it after every finished cell; returns it.
 
-    ``backend`` is a joblib backend name: ``"loky"`` (processes on this machine) or ``"dask"`` (the current
-    ``dask.distributed`` client's cluster).
+    ``backend``: ``"loky"`` (joblib processes on this machine) or ``"dask"`` (the cluster of the
+    ``distributed.Client`` ``client``, waiting at most ``timeout`` s for each next seed: :func:`_dask_results`).
     """
-    from joblib import Parallel, delayed, parallel_config
     from tqdm import tqdm
 
     path = out / "situations.json"
@@ -193,20 +243,20 @@ def run(out: Path, cells: list[dict], n_seeds: int = 20, workers: int = 2, backe
 
     if todo:
         jobs = [(s, seed) for s in todo for seed in range(n_seeds)]
-        pending: dict[str, list[dict]] = {cell_key(s): [] for s in todo}
+        pending: dict[str, list] = {cell_key(s): [] for s in todo}
         finished = dict(done)
         bar = tqdm(total=len(jobs), desc=f"{len(todo)} cells", unit="seed", disable=not progress, file=sys.stderr)
-        with parallel_config(backend=backend, n_jobs=workers if backend == "loky" else -1):
-            results = Parallel(return_as="generator_unordered")(delayed(_job)(s, seed) for s, seed in jobs)
-            for key, result in results:
-                pending[key].append(result)
-                stats.worker_wall_s += result["wall_s"]
-                stats.worker_cpu_s += result["cpu_s"]
-                bar.update()
-                if len(pending[key]) == n_seeds:
-                    sit = json.loads(key)
-                    finished[key] = summarise_cell(sit, pending.pop(key))
-                    save(finished)
+        results = (_dask_results(jobs, client, timeout) if backend == "dask"
+                   else _loky_results(jobs, min(workers, len(jobs))))
+        for i, result in results:
+            key = cell_key(jobs[i][0])
+            pending[key].append(result)
+            stats.worker_wall_s += result.wall_s
+            stats.worker_cpu_s += result.cpu_s
+            bar.update()
+            if len(pending[key]) == n_seeds:
+                finished[key] = summarise_cell(jobs[i][0], pending.pop(key))
+                save(finished)
         bar.close()
     stats.wall_time_s = time.perf_counter() - t0
     data["runs"].append({"backend": backend, "workers": workers, "n_seeds": n_seeds, "grid": list(cells),
@@ -232,10 +282,6 @@ def run(out: Path, cells: list[dict], n_seeds: int = 20, workers: int = 2, backe
     return data
 
 
-def _job(sit: dict, seed: int) -> tuple[str, dict]:
-    return cell_key(sit), run_one(sit, seed)
-
-
 # ---------------------------------------------------------------------------------------------------- mechanism
 def mechanism_one(seed: int, hole_lateral: float = 0.0) -> dict:
     """The numbers behind the methods' behaviour in one run of the paper's setting (or the hole moved sideways).
@@ -246,7 +292,7 @@ def mechanism_one(seed: int, hole_lateral: float = 0.0) -> dict:
     """
     sit = situation(hole_lateral=hole_lateral, part="sweep")
     kwargs = situation_kwargs(sit)
-    run = run_seed_in_process(task.SeedSpec(seed=seed), push=None, keep=True, **kwargs)
+    run = experiment.run_seed_in_process(task.SeedSpec(seed=seed), keep=True, **kwargs)
     scene, old = kwargs["scene"], task.demonstration_scene()
     rim, old_rim = task.rim(scene), task.rim(old)
     t = task.plan_times()
@@ -259,10 +305,10 @@ def mechanism_one(seed: int, hole_lateral: float = 0.0) -> dict:
            "demo_sd_at_alignment_m": spread[i_align].tolist(), "demo_time_at_alignment_s": float(td[i_align]),
            "demo_range_at_alignment_m": np.ptp(demos[:, i_align], axis=0).tolist(),
            "demo_sd_free_max_m": float(np.linalg.norm(spread[free], axis=1).max()),
-           "gp_lengthscales_s": [float(v) for v in run.models.gp.lengthscales_],
-           "mogp_lengthscales_s": sorted(float(k.lengthscale) for k in run.models.mogp.kernels_),
-           "mogp_noise_variance_m2": [float(v) for v in run.models.mogp.noise_variance_]}
-    prior_mean, prior_cov = run.models.gmr.predict(t[:, None])
+           "gp_lengthscales_s": [float(v) for v in run.models["gp"].lengthscales_],
+           "mogp_lengthscales_s": sorted(float(k.lengthscale) for k in run.models["mogp"].kernels_),
+           "mogp_noise_variance_m2": [float(v) for v in run.models["mogp"].noise_variance_]}
+    prior_mean, prior_cov = run.models[experiment.PRIOR].predict(t[:, None])
     prior_sd = np.sqrt(np.diagonal(prior_cov, axis1=1, axis2=2))
     k_align = int(np.argmin(np.abs(t - task.ALIGN_TIME)))
     out["prior_sd_at_alignment_m"] = prior_sd[k_align].tolist()
@@ -570,6 +616,9 @@ def main(argv=None) -> dict:
                         help="loky: processes here (default); dask: a Dask cluster")
     parser.add_argument("--scheduler", default=None,
                         help="with --backend dask: the scheduler's address (default: a local cluster of --workers)")
+    parser.add_argument("--timeout", type=positive_float, default=DEFAULT_TIMEOUT,
+                        help="with --backend dask: seconds to wait for the scheduler, and for the next seed to "
+                             f"finish, before stopping with an error (default {DEFAULT_TIMEOUT:g})")
     parser.add_argument("--quick", action="store_true", help="a 2 x 2 map and one sweep cell (tests)")
     parser.add_argument("--no-figures", action="store_true", help="skip the figures")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -602,11 +651,14 @@ def main(argv=None) -> dict:
                 cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1)
                 client = Client(cluster)
             else:
-                client = Client(args.scheduler, timeout="10s")
+                client = Client(args.scheduler, timeout=args.timeout)
         except (OSError, ValueError, TimeoutError) as exc:
-            parser.error(f"argument --scheduler: cannot reach {args.scheduler!r}: {exc}")
+            parser.error(f"argument --scheduler: cannot reach {args.scheduler!r} within {args.timeout:g} s: {exc}")
     try:
-        data = run(args.out, grid(args.quick), n_seeds, args.workers, args.backend, progress=not args.no_progress)
+        data = run(args.out, grid(args.quick), n_seeds, args.workers, args.backend, progress=not args.no_progress,
+                   client=client, timeout=args.timeout)
+    except ClusterError as exc:
+        sys.exit(f"situations.py: error: {exc}")
     finally:
         if client is not None:
             client.close()

@@ -20,6 +20,7 @@ instead of being shown: a library does not print, and a worker's warnings would 
 
 from __future__ import annotations
 
+import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -74,6 +75,8 @@ class SeedRun:
     evaluations: dict[str, task.Evaluation]
     fit_warnings: tuple[str, ...] = ()
     fit_summaries: dict[str, dict] = field(default_factory=dict)
+    wall_s: float = float("nan")  # the run's wall-clock and CPU time in the process that ran it, s
+    cpu_s: float = float("nan")
     draw: task.SeedDraw | None = field(default=None, repr=False)
     models: dict[str, object] | None = field(default=None, repr=False)
     posteriors: dict[str, object] | None = field(default=None, repr=False)
@@ -152,6 +155,7 @@ def run_seed(spec: task.SeedSpec, learners: Mapping[str, Callable], planner: Cal
     keep : bool
         Keep the logs, plans, demonstrations, models and posteriors (else :meth:`SeedRun.light`).
     """
+    wall, cpu = time.perf_counter(), time.process_time()
     if not isinstance(spec, task.SeedSpec):
         raise TypeError(f"spec must be a robots.peg_in_hole.SeedSpec, got {type(spec).__name__}")
     if not callable(planner):
@@ -173,7 +177,8 @@ def run_seed(spec: task.SeedSpec, learners: Mapping[str, Callable], planner: Cal
     evaluations = {name: task.evaluate(panda, scene, plan_reproduction(planner, posts[name], draw.start), via, push,
                                        push_at) for name in methods}
     summaries = {name: describe_model(models[name]) for name, describe_model in (describe or {}).items()}
-    run = SeedRun(spec.seed, draw.start, via, push_at, evaluations, caught, summaries, draw, models, posts)
+    run = SeedRun(spec.seed, draw.start, via, push_at, evaluations, caught, summaries,
+                  time.perf_counter() - wall, time.process_time() - cpu, draw, models, posts)
     return run if keep else run.light()
 
 
