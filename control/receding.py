@@ -47,10 +47,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._checks import float_array, integer, real
-from .lqr import DEFAULT_CONTROL_WEIGHT, RiccatiFunctionInfo, TrackingLQR, TrackingPlan
+from .lqr import RiccatiFunctionInfo, TrackingLQR, TrackingPlan
 from .posterior import (
-    DEFAULT_MAX_PRECISION,
-    DEFAULT_MIN_VARIANCE,
     checked_prediction,
     precision_from_covariance,
     predict_pair,

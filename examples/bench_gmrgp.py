@@ -28,8 +28,8 @@ import numpy as np
 from _cli import check_outputs, positive_int, write_json
 from _common import PAPER_BOUNDS, timeit
 from _letters import via_points
-from compare_methods import format_table1, one_point_times
-from compare_methods import table1 as baseline_table1
+from _timing import format_table1, one_point_times
+from _timing import table1 as baseline_table1
 from threadpoolctl import threadpool_limits
 
 import gmrgp

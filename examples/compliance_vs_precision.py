@@ -3,7 +3,7 @@
     python examples/compliance_vs_precision.py --out DIR [--scales 0.1 0.3 1 ... 100] [--via-noise 1e-8 1e-6 1e-4]
                                                [--methods "GMR-based GP" MOGP ...]
 
-The peg-in-hole task of ``robots.peg_in_hole`` with the models of ``peg_in_hole.py`` (the new situation: cylinder
+The peg-in-hole task of ``robots.peg_in_hole`` with the models of ``examples/_peg.py`` (the new situation: cylinder
 20 cm lower, a box in the way). The models are fitted once (seed 0) and reused; only the conditioning (via-point
 noise) and the controller (the ``scale`` in Q_t = scale · Σ_t⁻¹) change. For every method, scale and via-point
 noise the reproduction is simulated on the Panda and measured:
@@ -148,7 +148,8 @@ def run(out: Path, scales=DEFAULT_SCALES, via_noises=DEFAULT_VIA_NOISES, methods
 
     result = {
         "config": {"scales": scales, "via_noises_m2": via_noises, "methods": list(methods), "seed": seed,
-                   "controller": {k: v for k, v in _peg.plan_settings().to_dict().items() if k not in ("scale", "max_precision")},
+                   "controller": {k: v for k, v in _peg.plan_settings().to_dict().items()
+                                  if k not in ("scale", "max_precision")},
                    "push": asdict(push), "duration_s": task.DURATION, "plan_dt_s": task.PLAN_DT,
                    "stiffness_figure": {"via_noise_m2": k_noise, "scales": k_scales}},
         "start": start.tolist(),

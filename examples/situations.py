@@ -41,9 +41,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import _peg
 import numpy as np
 from _cli import check_outputs, positive_float, positive_int, save_figure, write_json
-import _peg
 from _plots import METHOD_COLORS
 
 from robots import experiment

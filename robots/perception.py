@@ -10,8 +10,8 @@ current time (or None when nothing new arrived). Faults:
 - ``outliers``: ``(t_from, t_to, name, offset)``: the reports taken in [t_from, t_to) put object ``name`` at its
   true position plus ``offset`` (a ghost detection, e.g. far out of reach).
 
-The noise of report k is drawn from its own generator (seeded by ``(random_state, k)``), so the reports do not depend on
-how often, or whether, the stub is polled.
+The noise of report k is drawn from its own generator (seeded by ``(random_state, k)``), so the reports do not
+depend on how often, or whether, the stub is polled.
 """
 
 from __future__ import annotations
@@ -115,7 +115,8 @@ class PerceptionStub:
         rng = np.random.default_rng((self.random_state, k))
         positions, outlier = {}, False
         for name, p in sorted(self.truth(taken).items()):
-            p = as_array(p, (3,), f"truth({taken:g})[{name!r}]", "position, m") + self.noise_std * rng.standard_normal(3)
+            p = (as_array(p, (3,), f"truth({taken:g})[{name!r}]", "position, m")
+                 + self.noise_std * rng.standard_normal(3))
             for t_from, t_to, which, offset in self.outliers:
                 if which == name and t_from <= taken < t_to:
                     p, outlier = p + offset, True
