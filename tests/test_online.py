@@ -34,8 +34,8 @@ def short(tmp_path_factory):
 # ------------------------------------------------------------------ perception stub
 def test_perception_rate_latency_noise_and_faults():
     truth = piecewise_motion([0.5, 0.0, 0.2], [(1.0, 0.0, [0.0, 0.1, 0.0])])  # a jump of 10 cm at t = 1 s
-    stub = PerceptionStub(lambda t: {"box": truth(t)}, rate=30.0, noise=0.003, latency=0.05,
-                          dropouts=[(2.0, 2.3)], outliers=[(2.5, 2.6, "box", [1.0, 0.0, 0.0])], seed=3)
+    stub = PerceptionStub(lambda t: {"box": truth(t)}, rate=30.0, noise_std=0.003, latency=0.05,
+                          dropouts=[(2.0, 2.3)], outliers=[(2.5, 2.6, "box", [1.0, 0.0, 0.0])], random_state=3)
     polled = {}
     for k in range(1, 3001):  # polled at 1 kHz
         t = k / 1000

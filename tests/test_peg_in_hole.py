@@ -36,7 +36,7 @@ def _two_segment_plan(start, scene, stiffness=900.0):
 
 
 def test_demonstrations_are_feasible_and_vary_where_the_task_is_free(panda):
-    demos = task.make_demos(3, rng=4)
+    demos = task.make_demos(3, random_state=4)
     t = task.demo_times()
     spread = np.linalg.norm(np.std(np.stack(demos), axis=0), axis=1)
     free, insertion = (t > 0.5) & (t < 1.5), t >= task.ALIGN_TIME
@@ -56,7 +56,7 @@ def test_demonstrations_are_feasible_and_vary_where_the_task_is_free(panda):
 
 def test_variability_scales_the_spread_of_the_demonstrations():
     base = task.DemoVariability()
-    spreads = [np.std(np.stack(task.make_demos(20, rng=0, variability=base.scaled(f))), axis=0).max()
+    spreads = [np.std(np.stack(task.make_demos(20, random_state=0, variability=base.scaled(f))), axis=0).max()
                for f in (0.5, 1.0, 2.0)]
     np.testing.assert_allclose(np.array(spreads[1:]) / spreads[:-1], 2.0, rtol=0.05)  # the same draws, scaled
     assert base.scaled(0.0).lateral == 0.0
@@ -72,7 +72,7 @@ def test_the_default_situation_is_the_papers():
     np.testing.assert_allclose(scene.obstacle.size, task.OBSTACLE_SIZE)
     assert scene.obstacle.lower[2] == pytest.approx(0.0) and scene.pedestal is None  # the box stands on the table
     # tall enough to block the demonstrated route: every demonstration runs into it
-    assert all(scene.collides_with_obstacle(d) for d in task.make_demos(3, rng=0))
+    assert all(scene.collides_with_obstacle(d) for d in task.make_demos(3, random_state=0))
 
 
 def test_situations_are_built_from_their_parameters():
@@ -93,7 +93,7 @@ def test_situations_are_built_from_their_parameters():
 
 def test_via_point_rule_follows_the_scene():
     scene = task.new_situation_scene()
-    prior = _demo_mean(task.make_demos(3, rng=1))
+    prior = _demo_mean(task.make_demos(3, random_state=1))
     start = np.array([0.36, -0.34, 0.39])
     via = task.via_point_rule(prior, start, scene)
     assert via.labels == ["start", "obstacle-in", "obstacle-out", "above-hole", "end"]
@@ -116,7 +116,7 @@ def test_via_point_rule_follows_the_scene():
 
 def test_via_point_rule_mid_motion_and_retimed():
     scene = task.new_situation_scene()
-    prior = _demo_mean(task.make_demos(3, rng=1))
+    prior = _demo_mean(task.make_demos(3, random_state=1))
     full = task.via_point_rule(prior, robots.START_POSITION, scene)
     t_in, t_out = full.time_of("obstacle-in"), full.time_of("obstacle-out")
     here = prior(np.array([[0.5 * (t_in + t_out)]]))[0]
@@ -146,7 +146,7 @@ def test_evaluate_measures_a_plan_with_the_scenes_checks(panda):
     """A straight plan inserts (no obstacle); with the box in the way it still inserts but the task fails."""
     free = task.new_situation_scene(obstacle_xy=None)
     plan = _two_segment_plan(robots.START_POSITION, free)
-    via = task.via_point_rule(_demo_mean(task.make_demos(3, rng=0)), robots.START_POSITION, task.new_situation_scene())
+    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0)), robots.START_POSITION, task.new_situation_scene())
     clear = task.evaluate(panda, free, plan, via, push=None)
     assert clear.success and clear.task_success and clear.entered_from_top and not clear.wall_contact
     assert clear.via_point_error["end"] < 1e-3 and clear.push_displacement is None
@@ -163,7 +163,7 @@ def test_evaluate_measures_a_plan_with_the_scenes_checks(panda):
 
 def test_stiffer_plans_are_pushed_less(panda):
     scene = task.new_situation_scene(obstacle_xy=None)
-    via = task.via_point_rule(_demo_mean(task.make_demos(3, rng=0)), robots.START_POSITION, task.new_situation_scene())
+    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0)), robots.START_POSITION, task.new_situation_scene())
     at = {"free": 0.8}
     soft, stiff = (task.evaluate(panda, scene, _two_segment_plan(robots.START_POSITION, scene, k), via,
                                  task.PushSpec(), at) for k in (400.0, 1600.0))
@@ -200,7 +200,7 @@ def test_end_to_end_one_seed(tmp_path):
 def test_measure_of_a_log_agrees_with_evaluate(panda):
     """``measure`` on the log alone (the gains it applied) gives evaluate's numbers; the gain from either source."""
     scene = task.new_situation_scene(obstacle_xy=None)
-    via = task.via_point_rule(_demo_mean(task.make_demos(3, rng=0)), robots.START_POSITION, task.new_situation_scene())
+    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0)), robots.START_POSITION, task.new_situation_scene())
     full = task.evaluate(panda, scene, _two_segment_plan(robots.START_POSITION, scene), via, push=None)
     alone = task.measure(scene, full.log, via)
     a, b = full.to_dict(), alone.to_dict()

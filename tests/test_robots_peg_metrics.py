@@ -81,7 +81,7 @@ def test_evaluate_reports_the_approach_of_a_vertical_insertion():
     u = np.vstack([robots.CartesianPlan.minimum_jerk(robots.START_POSITION, above, 2.0, 900.0).acceleration,
                    robots.CartesianPlan.minimum_jerk(above, end, 1.0, 900.0).acceleration])
     plan = robots.CartesianPlan.from_accelerations(robots.START_POSITION, np.zeros(3), u, task.PLAN_DT, 900.0)
-    demos = task.make_demos(3, rng=0)
+    demos = task.make_demos(3, random_state=0)
     t, mean = task.demo_times(), np.mean(demos, axis=0)
     via = task.via_point_rule(lambda x: np.stack([np.interp(np.ravel(x), t, mean[:, i]) for i in range(3)], 1),
                               robots.START_POSITION, task.new_situation_scene())
