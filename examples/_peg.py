@@ -26,14 +26,14 @@ CONTROL_WEIGHT = 0.1  # R = r I, s⁴/m²
 MIN_VARIANCE = 1e-6  # m², 1 mm standard deviation
 
 
-def learners(mogp_mean: str = "constant") -> dict:
+def learners(mogp_mean: str = "constant", mogp_iterations: int = MOGP_ITERATIONS) -> dict:
     """GMM (C = 4) and GMR; GMR-based GP (MLE); MOGP with Q = C Matérn 5/2 kernels (MLE, capped at
     ``MOGP_ITERATIONS``), within ``BOUNDS``: ``robots.experiment``'s learners, picklable."""
     return {"prior": partial(pipeline.fit_gmr, n_components=N_COMPONENTS, gmm_options=GMM_OPTIONS),
             "gp": partial(pipeline.fit_gmrgp, n_components=N_COMPONENTS, gmm_options=GMM_OPTIONS,
                           fit_options=BOUNDS, **INITIAL),
             "mogp": partial(pipeline.fit_mogp, n_kernels=N_COMPONENTS, mean=mogp_mean,
-                            fit_options={**BOUNDS, "random_state": MOGP_SEED, "max_iter": MOGP_ITERATIONS},
+                            fit_options={**BOUNDS, "random_state": MOGP_SEED, "max_iter": mogp_iterations},
                             **INITIAL)}
 
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import platform
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -149,16 +148,16 @@ def numpy_reference(iterations: int, evaluations: int) -> dict:
 # ---------------------------------------------------------------------------------------------- Table 1
 def peg_models() -> dict[str, object]:
     """GMR, MOGP and the GMR-based GP of the peg-in-hole experiment (seed 0), conditioned as in the experiment."""
-    import peg_in_hole as peg  # the experiment's wiring (robots, control): imported only here
+    import _peg  # the experiment's wiring (robots, control): imported only here
 
+    from robots import experiment
     from robots import peg_in_hole as task
 
     draw = task.draw_seed(task.SeedSpec(0))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        models = peg.fit_models(draw.demos)
-    via = task.via_point_rule(models.gmr.predict_mean, draw.start, task.new_situation_scene(), jitter=draw.via_jitter)
-    posts = peg.posteriors(models, via)
+    models, _ = experiment.fit_learners(draw.demos, _peg.learners())  # the fit's warnings are recorded, not shown
+    via = task.via_point_rule(models[experiment.PRIOR].predict_mean, draw.start, task.new_situation_scene(),
+                              jitter=draw.via_jitter)
+    posts = experiment.posteriors(models, via)
     return {"GMR": posts["GMR"], "MOGP": posts["MOGP"], "GMR-based GP": posts["GMR-based GP"]}
 
 

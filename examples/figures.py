@@ -319,18 +319,20 @@ def appendix_kmp_1d(out: Path) -> Path:
 
 def fig5a(out: Path, opts) -> list[Path]:
     """The peg-in-hole demonstrations over time with the GMM's C = 4 components (top) and GMR, MOGP and GMR-based GP
-    in the new situation, overlaid per output (bottom); seed 0 of examples/peg_in_hole.py."""
-    import peg_in_hole as peg  # the experiment's wiring (robots, control): only this figure needs it
+    in the new situation, overlaid per output (bottom); seed 0 of examples/peg_in_hole.py (its wiring, _peg.py)."""
+    import _peg  # the experiment's wiring (robots, control): only this figure needs it
 
+    from robots import experiment
     from robots import peg_in_hole as task
 
     draw = task.draw_seed(task.SeedSpec(0))
-    models = peg.fit_models(draw.demos, mogp_iterations=5 if opts.quick else 40)
-    via = task.via_point_rule(models.gmr.predict_mean, draw.start, task.new_situation_scene(), jitter=draw.via_jitter)
-    posts = peg.posteriors(models, via)
+    models, _ = experiment.fit_learners(draw.demos, _peg.learners(mogp_iterations=5 if opts.quick else 40))
+    prior = models[experiment.PRIOR]
+    via = task.via_point_rule(prior.predict_mean, draw.start, task.new_situation_scene(), jitter=draw.via_jitter)
+    posts = experiment.posteriors(models, via)
     base = via.without("above-hole")
     td, t = task.demo_times(), task.plan_times()
-    gmm = models.gmr.gmm
+    gmm = prior.gmm
     fig, axes = plt.subplots(2, 3, figsize=(14, 7.5), constrained_layout=True, sharex=True)
     for i, label in enumerate("xyz"):
         ax = axes[0, i]

@@ -27,8 +27,9 @@ lengthscales), medians over the seeds, in the paper's setting and with the hole 
 The seeds run in parallel through joblib: processes on this machine (``--workers``), or a Dask cluster
 (``--backend dask``; needs ``pip install "gmrgp[cluster]"`` here and this project installed on the scheduler and
 every worker: the tasks reference its packages only, never this folder). A broken cluster stops the run with an
-error (exit status 1): a seed that fails there at once, and no seed finishing within ``--timeout`` seconds
-(default 120; also the wait to connect to ``--scheduler``).
+error (exit status 1): a seed that fails there (e.g. the scheduler cannot deserialise it) at once, and no seed
+finishing within ``--timeout`` seconds (default 120; no worker, or workers that stopped because they cannot import
+the packages); ``--timeout`` is also the wait to connect to ``--scheduler``.
 """
 
 from __future__ import annotations
@@ -204,12 +205,15 @@ def _dask_results(jobs: list[tuple[dict, int]], client, timeout: float):
             try:
                 done, pending = wait(pending, timeout=timeout, return_when="FIRST_COMPLETED")
             except TimeoutError:
-                raise ClusterError(f"no seed finished within {timeout:g} s ({len(pending)} of {len(jobs)} waiting): "
-                                   "does the cluster have workers, with this project installed? (--timeout)") from None
+                workers = len(client.scheduler_info().get("workers", {}))
+                raise ClusterError(f"no seed finished within {timeout:g} s ({len(pending)} of {len(jobs)} waiting, "
+                                   f"{workers} workers connected; a worker that cannot import this project's packages "
+                                   "stops): check that every worker has the project installed (--timeout)") from None
             for fut in done:
                 if fut.status != "finished":
                     exc = fut.exception()
-                    raise ClusterError(f"a seed failed on the cluster ({type(exc).__name__}: {exc}); check that "
+                    what = " ".join(str(exc).split())  # one line
+                    raise ClusterError(f"a seed failed on the cluster ({type(exc).__name__}: {what}); check that "
                                        "the scheduler and every worker have this project and its dependencies "
                                        "installed") from exc
                 yield futures[fut], fut.result()

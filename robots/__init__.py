@@ -1,9 +1,13 @@
 """robots: the Franka Panda through Pinocchio — kinematics, operational-space impedance control driven by
 Cartesian (LQR) plans, forward-dynamics simulation, the peg-in-hole scene and task (``robots.peg_in_hole``:
-demonstrations, via-point rule, evaluation) and its meshcat visualisation.
+demonstrations, via-point rule, evaluation), the experiment's runs (``robots.experiment``: one robustness run from
+the learners and the planner it is given; ``robots.replanning``: a moving scene and re-planning during the motion)
+and its meshcat visualisation.
 
 The package never imports ``gmrgp`` or ``control``: plans arrive as plain arrays
-(:class:`CartesianPlan`, :meth:`CartesianPlan.from_lqr`). ``robots.viz`` imports meshcat lazily.
+(:class:`CartesianPlan`, :meth:`CartesianPlan.from_lqr`), learners and planners as callables. ``robots.viz``
+imports meshcat lazily. Errors: a wrong type raises ``TypeError``, a wrong value ``ValueError``, both naming the
+argument.
 """
 
 from .controller import GravityCompensation, OperationalSpaceController, TorqueController

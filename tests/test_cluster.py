@@ -133,12 +133,9 @@ def test_a_scheduler_address_with_nothing_behind_it_is_an_error_within_the_timeo
     assert seconds < 3 + 30  # the timeout plus the interpreter's and the imports' start-up
 
 
-@pytest.mark.parametrize("broken", ["worker", "scheduler"])
-def test_a_cluster_without_the_packages_is_an_error_not_a_hang(tmp_path, broken):
-    """A worker (or the scheduler) that cannot import the packages fails the tasks: an error, at once."""
-    empty = str(tmp_path / "nothing")  # a PYTHONPATH without the project
-    address, procs = _cluster(tmp_path, empty if broken == "scheduler" else str(ROOT),
-                              empty if broken == "worker" else str(ROOT))
+def test_a_scheduler_without_the_packages_is_an_error_at_once(tmp_path):
+    """The scheduler cannot deserialise the tasks: the run stops with that error, well before the timeout."""
+    address, procs = _cluster(tmp_path, str(tmp_path / "nothing"), str(ROOT))  # the scheduler's path: no project
     try:
         r, seconds = _situations("--out", str(tmp_path / "out"), "--quick", "--seeds", "1", "--no-progress",
                                  "--backend", "dask", "--scheduler", address, "--timeout", "60", cwd=tmp_path,
@@ -147,9 +144,26 @@ def test_a_cluster_without_the_packages_is_an_error_not_a_hang(tmp_path, broken)
         _stop(*procs)
     assert r.returncode == 1, r.stderr
     last = r.stderr.strip().splitlines()[-1]
-    assert last.startswith("situations.py: error:") and "installed" in last
+    assert last.startswith("situations.py: error: a seed failed on the cluster") and "deserializ" in last
     assert "Traceback" not in r.stderr
-    assert seconds < 60  # reported as the task fails, well before the 60 s timeout
+    assert seconds < 60  # reported as the task fails, before the 60 s timeout
+
+
+def test_a_worker_without_the_packages_is_an_error_after_the_timeout(tmp_path):
+    """A worker that cannot import the packages stops (distributed closes it on the undecodable task): then no seed
+    finishes, and the run stops with an error after --timeout seconds."""
+    address, procs = _cluster(tmp_path, str(ROOT), str(tmp_path / "nothing"))
+    try:
+        r, seconds = _situations("--out", str(tmp_path / "out"), "--quick", "--seeds", "1", "--no-progress",
+                                 "--backend", "dask", "--scheduler", address, "--timeout", "10", cwd=tmp_path,
+                                 timeout=300)
+    finally:
+        _stop(*procs)
+    assert r.returncode == 1, r.stderr
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("situations.py: error: no seed finished within 10 s") and "installed" in last
+    assert "Traceback" not in r.stderr
+    assert 10 <= seconds < 10 + 40  # the timeout plus the start-up
 
 
 def test_a_cluster_without_workers_is_an_error_after_the_timeout(tmp_path):
