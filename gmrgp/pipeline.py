@@ -2,8 +2,8 @@
 
 Each function takes the demonstrations (a sequence of equal-length arrays (n_points, n_outputs), sampled every
 ``dt`` seconds from ``dt``), stacks them with a time input (:func:`gmrgp.stack_demos`) and returns the fitted model.
-Bound with :func:`functools.partial` they are picklable learners that refer only to this installed package, e.g.
-for ``robots.experiment.run_seed``::
+Bound with :func:`functools.partial` they are picklable learners that refer only to this installed package (a
+parallel worker unpickles them with gmrgp installed and nothing else), e.g.::
 
     learners = {"prior": partial(fit_gmr, n_components=4),
                 "gp": partial(fit_gmrgp, n_components=4, fit_options={"max_iter": 100})}

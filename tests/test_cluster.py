@@ -131,6 +131,7 @@ def test_a_scheduler_address_with_nothing_behind_it_is_an_error_within_the_timeo
     assert lines[-1].startswith("situations.py: error: argument --scheduler") and lines[0].startswith("usage:")
     assert sum("error" in line for line in lines) == 1
     assert seconds < 3 + 30  # the timeout plus the interpreter's and the imports' start-up
+    print(f"unreachable scheduler, --timeout 3: error after {seconds:.1f} s")
 
 
 def test_a_scheduler_without_the_packages_is_an_error_at_once(tmp_path):
@@ -147,6 +148,7 @@ def test_a_scheduler_without_the_packages_is_an_error_at_once(tmp_path):
     assert last.startswith("situations.py: error: a seed failed on the cluster") and "deserializ" in last
     assert "Traceback" not in r.stderr
     assert seconds < 60  # reported as the task fails, before the 60 s timeout
+    print(f"scheduler without the packages: error after {seconds:.1f} s")
 
 
 def test_a_worker_without_the_packages_is_an_error_after_the_timeout(tmp_path):
@@ -164,6 +166,7 @@ def test_a_worker_without_the_packages_is_an_error_after_the_timeout(tmp_path):
     assert last.startswith("situations.py: error: no seed finished within 10 s") and "installed" in last
     assert "Traceback" not in r.stderr
     assert 10 <= seconds < 10 + 40  # the timeout plus the start-up
+    print(f"worker without the packages, --timeout 10: error after {seconds:.1f} s")
 
 
 def test_a_cluster_without_workers_is_an_error_after_the_timeout(tmp_path):
@@ -177,3 +180,4 @@ def test_a_cluster_without_workers_is_an_error_after_the_timeout(tmp_path):
     assert r.returncode == 1, r.stderr
     assert "no seed finished within 5 s" in r.stderr and "Traceback" not in r.stderr
     assert 5 <= seconds < 5 + 40
+    print(f"no worker, --timeout 5: error after {seconds:.1f} s")
