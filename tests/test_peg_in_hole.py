@@ -146,7 +146,8 @@ def test_evaluate_measures_a_plan_with_the_scenes_checks(panda):
     """A straight plan inserts (no obstacle); with the box in the way it still inserts but the task fails."""
     free = task.new_situation_scene(obstacle_xy=None)
     plan = _two_segment_plan(robots.START_POSITION, free)
-    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0)), robots.START_POSITION, task.new_situation_scene())
+    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0)), robots.START_POSITION,
+                              task.new_situation_scene())
     clear = task.evaluate(panda, free, plan, via, push=None)
     assert clear.success and clear.task_success and clear.entered_from_top and not clear.wall_contact
     assert clear.via_point_error["end"] < 1e-3 and clear.push_displacement is None
@@ -163,7 +164,8 @@ def test_evaluate_measures_a_plan_with_the_scenes_checks(panda):
 
 def test_stiffer_plans_are_pushed_less(panda):
     scene = task.new_situation_scene(obstacle_xy=None)
-    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0)), robots.START_POSITION, task.new_situation_scene())
+    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0)), robots.START_POSITION,
+                              task.new_situation_scene())
     at = {"free": 0.8}
     soft, stiff = (task.evaluate(panda, scene, _two_segment_plan(robots.START_POSITION, scene, k), via,
                                  task.PushSpec(), at) for k in (400.0, 1600.0))
@@ -200,7 +202,8 @@ def test_end_to_end_one_seed(tmp_path):
 def test_measure_of_a_log_agrees_with_evaluate(panda):
     """``measure`` on the log alone (the gains it applied) gives evaluate's numbers; the gain from either source."""
     scene = task.new_situation_scene(obstacle_xy=None)
-    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0)), robots.START_POSITION, task.new_situation_scene())
+    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0)), robots.START_POSITION,
+                              task.new_situation_scene())
     full = task.evaluate(panda, scene, _two_segment_plan(robots.START_POSITION, scene), via, push=None)
     alone = task.measure(scene, full.log, via)
     a, b = full.to_dict(), alone.to_dict()
