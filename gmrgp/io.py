@@ -137,20 +137,34 @@ def atomic_write(path: str | os.PathLike, mode: str = "wb", encoding: str | None
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
     tmp = os.path.join(folder, f".{os.path.basename(path)}.{uuid.uuid4().hex}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
+    except OSError as exc:
+        raise _named(path, exc) from None
     try:
         with os.fdopen(fd, mode, encoding=(encoding or "utf-8") if mode == "w" else None) as f:
             yield f
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         try:
             os.unlink(tmp)
         except OSError:
             pass
+        if isinstance(exc, OSError):
+            raise _named(path, exc) from None
         raise
     _fsync_folder(folder)
+
+
+def _named(path: str, exc: OSError) -> OSError:
+    """``exc`` (raised writing the temporary file of ``path``, or renaming it) as the same kind of OSError naming
+    ``path``, the file the caller asked for, not the temporary file (an implementation detail)."""
+    if exc.errno is None:
+        return exc
+    err = OSError(exc.errno, exc.strerror, path)  # the errno's subclass (FileNotFoundError, PermissionError, ...)
+    return err if isinstance(err, type(exc)) else exc
 
 
 # ---------------------------------------------------------------------------------------------------- file -> model

@@ -336,6 +336,24 @@ def test_a_fitted_mixture_with_an_empty_component_saves_and_loads(tmp_path):
     np.testing.assert_array_equal(gmrgp.load(tmp_path / "g.npz").score_samples(x), gmm.score_samples(x))
 
 
+@pytest.mark.parametrize("where", ["missing-folder", "proc"])
+def test_a_failed_save_names_the_callers_path_not_the_temporary_file(tmp_path, where):
+    gmm = gmrgp.GaussianMixture.from_params([1.0], [[0.0, 0.0]], [np.eye(2)])
+    if where == "proc":
+        if not os.path.isdir("/proc/self"):
+            pytest.skip("needs /proc, a folder that refuses new files")
+        path = "/proc/x.npz"
+    else:
+        path = str(tmp_path / "no-such-folder" / "x.npz")
+    with pytest.raises(OSError) as info:
+        gmrgp.save(gmm, path)
+    assert info.value.filename == path and path in str(info.value), str(info.value)
+    assert ".tmp" not in str(info.value)
+    with pytest.raises(type(info.value), match="x.npz"):  # the same for any writer of the layer
+        with gmrgp.io.atomic_write(path, "w") as f:
+            f.write("never")
+
+
 def test_atomic_write_keeps_the_previous_file_when_the_block_fails(tmp_path):
     from gmrgp.io import atomic_write
 
