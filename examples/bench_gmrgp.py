@@ -190,7 +190,7 @@ def numpy_posterior(post: gmrgp.GMRGP, x: np.ndarray) -> tuple[np.ndarray, np.nd
     for c, kern in enumerate(post.kernels_):
         k_vv += (hv[:, c, None] * kern(xv, xv) * hv[None, :, c])[:, None, :, None] * cov_c[c][None, :, None, :]
     k_vv = k_vv.reshape(v * d, v * d)
-    k_vv += np.einsum("vde,vw->vdwe", post.noise_via_, np.eye(v)).reshape(v * d, v * d)
+    k_vv += np.einsum("vde,vw->vdwe", post.via_variance_, np.eye(v)).reshape(v * d, v * d)
     chol = np.linalg.cholesky(k_vv)
     resid = (post.y_via_ - gmr.predict_mean(xv)).ravel()
     alpha = np.linalg.solve(chol.T, np.linalg.solve(chol, resid))

@@ -18,6 +18,7 @@ from scipy.optimize import minimize
 
 from . import _scales
 from ._checks import as_points, float_array, integer, positive_vector
+from ._deprecation import renamed_keywords
 from ._linalg import cholesky, distance, gaussian_log_likelihood, single_thread_blas
 from .kernels import Kernel, make_kernel
 
@@ -280,7 +281,7 @@ class GPConditioning:
     and ``_n_fixed`` (points of the set that are not via-points, which come first: MOGP's demonstrations).
     """
 
-    _remedy = "raise noise_variance of the via-points"
+    _remedy = "raise via_variance (the via-points' noise)"
     _what = "the via-point kernel matrix"
 
     # ------------------------------------------------------------------ likelihood of demonstrations
@@ -460,7 +461,8 @@ class GPConditioning:
             via = held.then(append) if len(append) else held
         return self._with_via(via, _factor=factor, _x_obs=x_obs, _unchanged=unchanged)
 
-    def condition(self, x_via: ArrayLike, y_via: ArrayLike, noise_variance: ArrayLike | None = None):
+    @renamed_keywords(noise_variance="via_variance")
+    def condition(self, x_via: ArrayLike, y_via: ArrayLike, via_variance: ArrayLike | None = None):
         """A new model conditioned on via-points (and on those this model already holds).
 
         Incremental: the Cholesky factor L of the conditioning set (n rows) is extended by a block,
@@ -472,17 +474,18 @@ class GPConditioning:
         ----------
         x_via : array-like, shape (n_via, n_inputs)
         y_via : array-like, shape (n_via, n_outputs)
-        noise_variance : None, float, array-like of shape (n_via,) or (n_via, n_outputs, n_outputs)
-            Observation noise of each via-point: None uses the model's Σ_ε; a scalar or one variance per point gives
+        via_variance : None, float, array-like of shape (n_via,) or (n_via, n_outputs, n_outputs)
+            Observation noise variance of each via-point (formerly ``noise_variance``, deprecated): None uses the model's Σ_ε; a scalar or one variance per point gives
             σ² I; a covariance per point allows any shape (zero makes a point exact).
 
         Returns
         -------
         The posterior, a new model; ``predict``, ``sample``, ``condition`` and ``replace_via_point`` work on it.
         """
-        return super().condition(x_via, y_via, noise_variance)
+        return super().condition(x_via, y_via, via_variance)
 
-    def replace_via_point(self, index: int, x_via, y_via, noise_variance=None):
+    @renamed_keywords(noise_variance="via_variance")
+    def replace_via_point(self, index: int, x_via, y_via, via_variance=None):
         """A new model in which via-point ``index`` is moved to (x_via, y_via) with a new noise.
 
         The factor is updated, not recomputed: the point's block is deleted (the rows after it are refactorised,
@@ -495,7 +498,7 @@ class GPConditioning:
             Index into ``x_via_`` (negative counts from the end).
         x_via : array-like, shape (1, n_inputs)
         y_via : array-like, shape (1, n_outputs)
-        noise_variance : None, float or array-like
+        via_variance : None, float or array-like
             As in :meth:`condition` (None: the model's default rule).
         """
         from ._checks import integer
@@ -504,7 +507,7 @@ class GPConditioning:
         i = integer(index, "index")
         if not -n <= i < n:
             raise ValueError(f"index must lie in [{-n}, {n - 1}] (the model holds {n} via-points), got {index}")
-        new = self._checked_via(x_via, y_via, noise_variance)
+        new = self._checked_via(x_via, y_via, via_variance)
         if len(new) != 1:
             raise ValueError(f"x_via must hold one via-point to move via-point {i} to, got {len(new)}")
         return self._conditioned(*self._plan(new, drop=i % n))

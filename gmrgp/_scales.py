@@ -10,6 +10,12 @@ initial lengthscale               the inputs' standard deviation (root mean of t
 noise-variance bounds             [1e-6 · var(y_d), var(y_d)] for each output d
 initial noise variance            1e-3 · var(y_d)
 GMM regularisation R              1e-6 · diag(var(x_j)) for each feature j (GaussianMixture ``reg=None``)
+variance floor                    in the three rows above, the var(·) of a constant column is replaced by
+                                  1e-6 · the data's overall variance (the mean variance of its non-constant
+                                  columns; when every column is constant, their mean square; 1 when all are
+                                  zero): a constant column (planar demonstrations recorded in 3-D, every
+                                  sample identical) gets a small positive regularisation and noise box instead
+                                  of none; every other column keeps its own variance
 ================================  ==========================================================================
 
 var and standard deviation are over all samples (every demonstration). GMRGP takes the initial values from its
@@ -22,6 +28,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._checks import FLAT_RTOL
+
 #: lower lengthscale bound, in sampling steps
 LENGTHSCALE_LOW = 1.0
 #: upper lengthscale bound, in input extents
@@ -30,6 +38,8 @@ LENGTHSCALE_HIGH = 5.0
 NOISE_LOW, NOISE_HIGH, NOISE_INIT = 1e-6, 1.0, 1e-3
 #: GMM regularisation, as a fraction of each feature's variance
 GMM_REG = 1e-6
+#: floor of a column's variance in the defaults, as a fraction of the data's overall variance
+VARIANCE_FLOOR = 1e-6
 
 
 def _distinct(x: np.ndarray) -> np.ndarray:
@@ -59,14 +69,30 @@ def initial_lengthscale(input_cov: np.ndarray) -> float:
     return float(np.sqrt(np.trace(cov) / cov.shape[0]))
 
 
+def floored_variances(a: np.ndarray) -> np.ndarray:
+    """Variance of each column of ``a`` (n, k); a constant column's floored at VARIANCE_FLOOR times the data's
+    overall variance.
+
+    The overall variance is the mean variance of the non-constant columns; a column counts as constant when its
+    variance is at most ``FLAT_RTOL`` times its mean squared (what rounding leaves of a constant, judged as
+    :func:`gmrgp._checks.singular_covariances` judges it). When every column is constant (every sample identical) it
+    is their mean square, and 1 when they are all zero. Only constant columns are floored: the others keep their
+    variance exactly, however small, so the rule stays unit-free for them.
+    """
+    var = np.var(a, axis=0)
+    square = np.square(np.mean(a, axis=0))
+    live = var > FLAT_RTOL * square
+    if live.any():
+        overall = float(var[live].mean())
+    else:
+        overall = float(square.mean()) if square.any() else 1.0
+    return np.where(live, var, np.maximum(var, VARIANCE_FLOOR * overall))
+
+
 def output_variances(y: np.ndarray, name: str = "y") -> np.ndarray:
-    """Variance of each output column (n_outputs,); ValueError naming the column when one is constant."""
-    var = np.var(y, axis=0)
-    flat = np.flatnonzero(~(var > 0))
-    if flat.size:
-        raise ValueError(f"{name} column(s) {flat.tolist()} are constant: noise bounds cannot be derived from them; "
-                         "give noise_bounds (and noise_variance)")
-    return var
+    """Variance of each output column (n_outputs,), floored (:func:`floored_variances`: positive even for a
+    constant output, whose noise box then lies far below the other outputs' variances)."""
+    return floored_variances(y)
 
 
 def noise_bounds(var: np.ndarray) -> np.ndarray:
@@ -80,8 +106,9 @@ def initial_noise(var: np.ndarray) -> np.ndarray:
 
 
 def gmm_regularisation(x: np.ndarray) -> np.ndarray:
-    """GMM_REG · var(x_j) for each feature j, shape (n_features,) (zero for a constant feature)."""
-    return GMM_REG * np.var(x, axis=0)
+    """GMM_REG · var(x_j) for each feature j, shape (n_features,), the variances floored (:func:`floored_variances`),
+    so a constant feature gets a positive regularisation relative to the data's overall scale."""
+    return GMM_REG * floored_variances(x)
 
 
 def mixture_moments(weights: np.ndarray, means: np.ndarray, covs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

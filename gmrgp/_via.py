@@ -2,7 +2,7 @@
 
 The five conditioning models (GMRGP, MOGP, ProMP, KMP, GMRViaPoints) derive from :class:`ViaPointModel`.
 
-Default noise of via-points (one rule for every model): ``noise_variance=None`` uses the model's observation noise
+Default noise of via-points (one rule for every model): ``via_variance=None`` uses the model's observation noise
 Σ_ε when it has one (GMRGP and MOGP: the fitted noise; ProMP: the regression residual ``noise_variance_``), and
 makes the via-points exact (zero noise) in the models without an observation noise (KMP, GMRViaPoints).
 
@@ -22,6 +22,7 @@ from numpy.typing import ArrayLike
 
 from ._checks import as_points, float_array, integer
 from ._checks import random_state as checked_random_state
+from ._deprecation import renamed_attribute, renamed_keywords
 from ._linalg import IllConditionedError
 
 __all__ = ["ViaPointModel", "ViaPoints", "merge_via_points", "via_points", "X_RTOL", "NOISE_RTOL"]
@@ -59,36 +60,36 @@ def _noise_blocks(noise: ArrayLike | None, default: np.ndarray, n_via: int, n_ou
         out = np.zeros((n_via, n_out, n_out))
         np.einsum("vii->vi", out)[...] = default  # Σ_ε on every diagonal
         return out
-    arr = float_array(noise, "noise_variance")
+    arr = float_array(noise, "via_variance")
     if not np.isfinite(arr).all():
-        raise ValueError("noise_variance contains non-finite value(s) (NaN or inf)")
+        raise ValueError("via_variance contains non-finite value(s) (NaN or inf)")
     if arr.ndim == 0:
         arr = np.full(n_via, float(arr))
     if arr.shape == (n_via,):
         if (arr < 0).any():
-            raise ValueError(f"noise_variance must be non-negative, got {arr}")
+            raise ValueError(f"via_variance must be non-negative, got {arr}")
         return arr[:, None, None] * np.eye(n_out)
     if arr.shape == (n_via, n_out, n_out):
         if not np.allclose(arr, np.swapaxes(arr, 1, 2)):
-            raise ValueError("noise_variance covariances must be symmetric")
+            raise ValueError("via_variance covariances must be symmetric")
         scale = max(float(np.abs(arr).max()), 1e-300)
         if (np.linalg.eigvalsh(arr) < -1e-12 * scale).any():
-            raise ValueError("noise_variance covariances must be positive semi-definite")
+            raise ValueError("via_variance covariances must be positive semi-definite")
         return arr.copy()
     raise ValueError(
-        f"noise_variance must be None, a scalar, shape ({n_via},) (one variance per via-point) or "
+        f"via_variance must be None, a scalar, shape ({n_via},) (one variance per via-point) or "
         f"({n_via}, {n_out}, {n_out}) (one covariance per via-point), got shape {arr.shape}"
     )
 
 
-def via_points(x_via: ArrayLike, y_via: ArrayLike, noise_variance: ArrayLike | None, n_inputs: int | None,
+def via_points(x_via: ArrayLike, y_via: ArrayLike, via_variance: ArrayLike | None, n_inputs: int | None,
                n_outputs: int, default_noise: np.ndarray, input_name: str = "input dimensions") -> ViaPoints:
     """Checked via-points of any model: x (V, n_inputs), y (V, n_outputs) and noise covariances (V, D, D)."""
     xv = as_points(float_array(x_via, "x_via"), "x_via", n_inputs, input_name)
     yv = as_points(float_array(y_via, "y_via"), "y_via", n_outputs, "output dimensions")
     if yv.shape[0] != xv.shape[0]:
         raise ValueError(f"y_via has {yv.shape[0]} rows but x_via has {xv.shape[0]} (one per via-point)")
-    return ViaPoints(xv, yv, _noise_blocks(noise_variance, default_noise, xv.shape[0], n_outputs))
+    return ViaPoints(xv, yv, _noise_blocks(via_variance, default_noise, xv.shape[0], n_outputs))
 
 
 def _fuse(y1, n1, y2, n2, scale: float, names: tuple[str, str], x) -> tuple[np.ndarray, np.ndarray]:
@@ -100,7 +101,7 @@ def _fuse(y1, n1, y2, n2, scale: float, names: tuple[str, str], x) -> tuple[np.n
     if null.size and np.abs(null.T @ diff).max() > Y_RTOL * max(1.0, np.abs(y1).max(), np.abs(y2).max()):
         raise IllConditionedError(
             f"{names[0]} and {names[1]} share the input x = {np.round(x, 12).tolist()} but ask for different values "
-            f"{y1.tolist()} and {y2.tolist()} with (near) zero total noise: give them a positive noise_variance, "
+            f"{y1.tolist()} and {y2.tolist()} with (near) zero total noise: give them a positive via_variance, "
             "or remove one of them"
         )
     inv = np.where(vals > NOISE_RTOL * scale, 1.0 / np.where(vals > 0, vals, 1.0), 0.0)
@@ -165,14 +166,15 @@ def merge_via_points(old: ViaPoints | None, new: ViaPoints, scale: float = 1.0) 
 class ViaPointModel:
     """Base of the models that condition on via-points: validation, merging, copies and joint samples.
 
-    Subclasses set ``x_via_``, ``y_via_``, ``noise_via_`` (None before any via-point) and define
+    Subclasses set ``x_via_``, ``y_via_``, ``via_variance_`` (None before any via-point) and define
     :meth:`_conditioned` and, when they have one, :meth:`_default_via_noise`; ``n_inputs`` and ``n_outputs`` are
     those of the attribute ``gmr`` unless a subclass defines them.
     """
 
     x_via_: np.ndarray | None = None
     y_via_: np.ndarray | None = None
-    noise_via_: np.ndarray | None = None
+    via_variance_: np.ndarray | None = None
+    noise_via_ = renamed_attribute("noise_via_", "via_variance_")
     _input_name = "input dimensions"
     _joint = True  # predict(x, full_cov=True) exists: joint samples
 
@@ -209,7 +211,7 @@ class ViaPointModel:
     @property
     def via(self) -> ViaPoints | None:
         """The via-points the model holds (None for none)."""
-        return None if self.x_via_ is None else ViaPoints(self.x_via_, self.y_via_, self.noise_via_)
+        return None if self.x_via_ is None else ViaPoints(self.x_via_, self.y_via_, self.via_variance_)
 
     def _replace(self, **changes) -> ViaPointModel:
         """A shallow copy with some attributes changed (the arrays are shared: models never modify them).
@@ -225,11 +227,11 @@ class ViaPointModel:
     def _with_via(self, via: ViaPoints | None, **changes) -> ViaPointModel:
         """:meth:`_replace` that also sets the via-point attributes."""
         if via is None or len(via) == 0:
-            return self._replace(x_via_=None, y_via_=None, noise_via_=None, **changes)
-        return self._replace(x_via_=via.x, y_via_=via.y, noise_via_=via.noise, **changes)
+            return self._replace(x_via_=None, y_via_=None, via_variance_=None, **changes)
+        return self._replace(x_via_=via.x, y_via_=via.y, via_variance_=via.noise, **changes)
 
-    def _checked_via(self, x_via, y_via, noise_variance) -> ViaPoints:
-        return via_points(x_via, y_via, noise_variance, self.n_inputs, self.n_outputs, self._default_via_noise(),
+    def _checked_via(self, x_via, y_via, via_variance) -> ViaPoints:
+        return via_points(x_via, y_via, via_variance, self.n_inputs, self.n_outputs, self._default_via_noise(),
                           self._input_name)
 
     def _plan(self, new: ViaPoints, drop: int | None = None) -> tuple[np.ndarray, ViaPoints]:
@@ -241,15 +243,17 @@ class ViaPointModel:
             return np.delete(np.arange(len(self.via)), drop)[keep], append
         return merge_via_points(old, new, self._via_scale())
 
-    def condition(self, x_via: ArrayLike, y_via: ArrayLike, noise_variance: ArrayLike | None = None):
+    @renamed_keywords(noise_variance="via_variance")
+    def condition(self, x_via: ArrayLike, y_via: ArrayLike, via_variance: ArrayLike | None = None):
         """A new model conditioned on via-points (and on those this model already holds).
 
         Parameters
         ----------
         x_via : array-like, shape (n_via, n_inputs)
         y_via : array-like, shape (n_via, n_outputs)
-        noise_variance : None, float, array-like of shape (n_via,) or (n_via, n_outputs, n_outputs)
-            Noise of each via-point: None follows the default rule of :mod:`gmrgp._via` (the model's observation
+        via_variance : None, float, array-like of shape (n_via,) or (n_via, n_outputs, n_outputs)
+            Noise variance of each via-point (formerly ``noise_variance``, still accepted with a
+            DeprecationWarning): None follows the default rule of :mod:`gmrgp._via` (the model's observation
             noise, or exact); a scalar or one variance per point gives σ² I; a covariance per point allows any shape
             (zero makes a point exact). Duplicated inputs are merged (product of Gaussians).
 
@@ -258,18 +262,18 @@ class ViaPointModel:
         The conditioned model (a new object; this one is unchanged).
         """
         self._check_ready()
-        return self._conditioned(*self._plan(self._checked_via(x_via, y_via, noise_variance)))
+        return self._conditioned(*self._plan(self._checked_via(x_via, y_via, via_variance)))
 
     def sample(self, x: ArrayLike, n_samples: int = 1, random_state=None) -> np.ndarray:
         """Joint samples of the trajectory at x, shape (n_samples, n_points, n_outputs).
 
         Drawn from ``predict(x, full_cov=True)`` with a symmetric square root (robust to a rank-deficient
-        covariance, e.g. at exact via-points).
+        covariance, e.g. at exact via-points). ``random_state`` None: the model's ``random_state`` if it has one.
         """
         if not self._joint:
             raise TypeError(f"{type(self).__name__} predicts marginal distributions only: it has no joint samples")
         n = integer(n_samples, "n_samples", minimum=1)
-        rng = checked_random_state(random_state)
+        rng = checked_random_state(getattr(self, "random_state", None) if random_state is None else random_state)
         mean, cov = self.predict(x, full_cov=True)
         vals, vecs = np.linalg.eigh(cov)
         root = vecs * np.sqrt(np.clip(vals, 0.0, None))  # cov = root rootᵀ

@@ -10,6 +10,7 @@ from scipy.interpolate import make_interp_spline
 
 from . import _checks
 from ._checks import demo_list
+from ._deprecation import renamed_keywords
 
 __all__ = ["stack_demos", "resample_demos", "make_letter_b", "time_input"]
 
@@ -95,9 +96,10 @@ def _with_min_gaps(t: np.ndarray, floor: float) -> np.ndarray:
     return out
 
 
+@renamed_keywords(spatial_noise="spatial_std", timing_noise="timing_std")
 def make_letter_b(
-    n_demos: int = 5, n_points: int = 200, random_state=None, spatial_noise: float = 0.6,
-    timing_noise: float = 0.04,
+    n_demos: int = 5, n_points: int = 200, random_state=None, spatial_std: float = 0.6,
+    timing_std: float = 0.04,
 ) -> list[np.ndarray]:
     """Synthetic handwritten demonstrations of the letter "B".
 
@@ -110,10 +112,11 @@ def make_letter_b(
     n_demos, n_points : int
         Number of demonstrations and samples per demonstration (dt = 0.01 s in the paper's convention).
     random_state : int, numpy Generator or None
-    spatial_noise : float
-        Amplitude of the smooth deformation (coordinate units; the letter spans about ±12), >= 0.
-    timing_noise : float
-        Amplitude of the time warp and of the shifts of the cusp times, as a fraction of the duration, in
+    spatial_std : float
+        Standard deviation of the smooth deformation's amplitude (coordinate units; the letter spans about ±12),
+        >= 0 (formerly ``spatial_noise``, still accepted with a DeprecationWarning).
+    timing_std : float
+        Standard deviation (formerly ``timing_noise``) of the time warp and of the shifts of the cusp times, as a fraction of the duration, in
         [0, 0.5]. Every stroke segment keeps at least a quarter of its nominal duration, so the stroke never
         jumps (and the output is never NaN) whatever the seed.
 
@@ -124,8 +127,8 @@ def make_letter_b(
     n_demos = _checks.integer(n_demos, "n_demos", minimum=1)
     n_points = _checks.integer(n_points, "n_points", minimum=10)
     rng = _checks.random_state(random_state)
-    spatial_noise = _checks.real(spatial_noise, "spatial_noise", low=0.0)
-    timing_noise = _checks.real(timing_noise, "timing_noise", low=0.0, high=_MAX_TIMING_NOISE)
+    spatial_std = _checks.real(spatial_std, "spatial_std", low=0.0)
+    timing_std = _checks.real(timing_std, "timing_std", low=0.0, high=_MAX_TIMING_NOISE)
     chord = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(_B_KNOTS, axis=0), axis=1))]
     path = make_interp_spline(chord / chord[-1], _B_KNOTS, k=3)
     # slow down at the two cusps (top of the spine, middle of the B): time spent ∝ a bump at each segment
@@ -134,10 +137,10 @@ def make_letter_b(
     demos = []
     for _ in range(n_demos):
         tau = np.linspace(0.0, 1.0, n_points)
-        warp = tau + timing_noise * np.sin(np.pi * tau) * rng.standard_normal()
+        warp = tau + timing_std * np.sin(np.pi * tau) * rng.standard_normal()
         warp = np.clip(np.maximum.accumulate(warp), 0.0, 1.0)
         # minimum-jerk-like progress within each segment between cusps
-        seg_t = np.linspace(0.0, 1.0, n_seg + 1) + np.r_[0, timing_noise * rng.standard_normal(n_seg - 1), 0]
+        seg_t = np.linspace(0.0, 1.0, n_seg + 1) + np.r_[0, timing_std * rng.standard_normal(n_seg - 1), 0]
         seg_t = _with_min_gaps(np.sort(np.clip(seg_t, 0, 1)), _MIN_SEGMENT / n_seg)
         k = np.clip(np.searchsorted(seg_t, warp, side="right") - 1, 0, n_seg - 1)
         u = (warp - seg_t[k]) / (seg_t[k + 1] - seg_t[k])
@@ -146,7 +149,7 @@ def make_letter_b(
         xy = path(s)
         scale = 1.0 + 0.04 * rng.standard_normal(2)
         offset = 0.4 * rng.standard_normal(2)
-        deform = np.column_stack([_smooth_noise(rng, s, 4, spatial_noise) for _ in range(2)])
+        deform = np.column_stack([_smooth_noise(rng, s, 4, spatial_std) for _ in range(2)])
         demos.append(xy * scale + offset + deform)
     return demos
 

@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._checks import as_points, float_array, real
+from ._deprecation import renamed_keywords
 from ._linalg import IllConditionedError, distance
 from ._via import ViaPointModel, ViaPoints
 from .gmr import GMR
@@ -35,9 +36,9 @@ class GMRViaPoints(ViaPointModel):
 
     Attributes
     ----------
-    x_via_, y_via_, noise_via_ : ndarray or None, shapes (n_via, n_inputs), (n_via, n_outputs),
+    x_via_, y_via_, via_variance_ : ndarray or None, shapes (n_via, n_inputs), (n_via, n_outputs),
         (n_via, n_outputs, n_outputs)
-        The via-points (duplicated inputs merged); ``noise_variance=None`` makes them exact.
+        The via-points (duplicated inputs merged); ``via_variance=None`` makes them exact.
     """
 
     _joint = False  # each time step is adapted on its own: no joint distribution over several inputs
@@ -46,7 +47,7 @@ class GMRViaPoints(ViaPointModel):
         if not isinstance(gmr, GMR):
             raise TypeError(f"gmr must be a GMR, got {type(gmr).__name__}")
         self.gmr, self.window = gmr, real(window, "window", low=0.0)
-        self.x_via_ = self.y_via_ = self.noise_via_ = None
+        self.x_via_ = self.y_via_ = self.via_variance_ = None
 
     def _via_scale(self) -> float:
         return float(np.diagonal(self.gmr.conditional_covariances_, axis1=1, axis2=2).max())
@@ -61,7 +62,7 @@ class GMRViaPoints(ViaPointModel):
             if (r <= 2 * self.window).any():
                 raise ValueError(
                     "two exact (zero-noise) via-points have overlapping windows: give them a positive "
-                    "noise_variance or a smaller window"
+                    "via_variance or a smaller window"
                 )
         return self._with_via(via)
 
@@ -90,11 +91,11 @@ class GMRViaPoints(ViaPointModel):
                 continue
             s = cov[idx]
             try:
-                gain = np.linalg.solve(s + self.noise_via_[v], s).transpose(0, 2, 1)  # G = Σ (Σ + Σ_v)⁻¹
+                gain = np.linalg.solve(s + self.via_variance_[v], s).transpose(0, 2, 1)  # G = Σ (Σ + Σ_v)⁻¹
             except np.linalg.LinAlgError:
                 raise IllConditionedError(
                     f"the GMR covariance plus the covariance of via-point {v} is singular; give the via-point a "
-                    "positive noise_variance"
+                    "positive via_variance"
                 ) from None
             mean[idx] += np.einsum("nde,ne->nd", gain, self.y_via_[v] - mean[idx])
             new = s - gain @ s
@@ -106,8 +107,10 @@ class GMRViaPoints(ViaPointModel):
         return f"GMRViaPoints(window={self.window:g}, {via})"
 
 
+@renamed_keywords(noise_variance="via_variance")
 def condition_gmr(
-    gmr: GMR, x_via: ArrayLike, y_via: ArrayLike, noise_variance: ArrayLike | None = None, window: float = 0.1
+    gmr: GMR, x_via: ArrayLike, y_via: ArrayLike, via_variance: ArrayLike | None = None, window: float = 0.1
 ) -> GMRViaPoints:
-    """GMR fused with via-points step by step: ``GMRViaPoints(gmr, window).condition(x_via, y_via, noise)``."""
-    return GMRViaPoints(gmr, window).condition(x_via, y_via, noise_variance)
+    """GMR fused with via-points step by step: ``GMRViaPoints(gmr, window).condition(x_via, y_via, via_variance)``
+    (``noise_variance=``, the former name of ``via_variance``, still works with a DeprecationWarning)."""
+    return GMRViaPoints(gmr, window).condition(x_via, y_via, via_variance)

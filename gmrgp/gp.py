@@ -67,7 +67,7 @@ class GMRGP(GPConditioning, ViaPointModel):
         Σ_ε: the constructor's, then the maximum-likelihood one after :meth:`fit`.
     x_via_, y_via_ : ndarray or None, shapes (n_via, n_inputs), (n_via, n_outputs)
         The via-points this model is conditioned on (None for the prior), duplicates merged.
-    noise_via_ : ndarray or None, shape (n_via, n_outputs, n_outputs)
+    via_variance_ : ndarray or None, shape (n_via, n_outputs, n_outputs)
     fit_result_ : scipy.optimize.OptimizeResult
         Set by :meth:`fit`; its ``at_bounds`` is a tuple of :class:`gmrgp.BoundHit` (name, side, bound), one for
         every hyperparameter that ended on a bound (empty when none did).
@@ -93,7 +93,7 @@ class GMRGP(GPConditioning, ViaPointModel):
             raise TypeError(f"gmr must be a GMR, got {type(gmr).__name__}")
         self.gmr = gmr
         self.lengthscales, self.noise_variance, self.kernels = lengthscales, noise_variance, kernels
-        self.x_via_ = self.y_via_ = self.noise_via_ = None
+        self.x_via_ = self.y_via_ = self.via_variance_ = None
         if lengthscales is None or noise_variance is None:  # the data's scales, from the mixture (gmrgp._scales)
             _, cov = _scales.mixture_moments(gmr.gmm.weights_, gmr.gmm.means_, gmr.gmm.covariances_)
             if lengthscales is None:

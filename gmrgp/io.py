@@ -64,7 +64,7 @@ def _model_state(model) -> tuple[dict, dict]:
         gmm = model.gmr.gmm
         meta = {"kind": "GMRGP", "kernels": [k.spec() for k in model.kernels_]}  # fitted hyperparameters
         extra = {"in_dims": model.gmr.in_dims, "noise_variance": model.noise_variance_}
-        via = {"x_via": model.x_via_, "y_via": model.y_via_, "noise_via": model.noise_via_}  # fitted via-points
+        via = {"x_via": model.x_via_, "y_via": model.y_via_, "noise_via": model.via_variance_}  # fitted via-points
         if via["x_via"] is not None:
             extra.update(via)
     else:

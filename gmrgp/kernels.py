@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike
 from ._checks import real
 from ._linalg import distance
 
-__all__ = ["Kernel", "Stationary", "Matern52", "Matern32", "RBF", "Sum", "Product", "make_kernel", "kernel_from_spec"]
+__all__ = ["Kernel", "Stationary", "PolynomialExponential", "Matern52", "Matern32", "RBF", "Sum", "Product", "make_kernel", "kernel_from_spec"]
 
 _SQRT3 = np.sqrt(3.0)
 _SQRT5 = np.sqrt(5.0)
@@ -83,7 +83,26 @@ class Stationary(Kernel):
         a function of σ = ``neg_scale`` · s, evaluated in place on preallocated arrays;
         ``weighted_values(r, inv_ls, h)``: the values h_c · k(r_v / ℓ_c) on Python floats.
 
-    The built-in kernels write their formula in ``profile_inplace`` (``profile`` is then the generic form).
+    A kernel of the form P(a) e^(−a), a = c · s or c · s² (the Matérn family with half-integer order, the RBF),
+    subclasses :class:`PolynomialExponential` instead and only states c, the power and P's coefficients: all the
+    forms above, and ``profile_dlog``, are evaluated from them (that is how the built-in kernels write their
+    formula once).
+
+    Example
+    -------
+    >>> import numpy as np
+    >>> from gmrgp import Stationary
+    >>> class Cauchy(Stationary):
+    ...     name = "cauchy"
+    ...     def profile(self, s):
+    ...         return 1.0 / (1.0 + np.square(s))
+    ...     def profile_dlog(self, s):
+    ...         return 2.0 * np.square(s) / np.square(1.0 + np.square(s))
+    >>> Cauchy(0.5)(np.zeros((1, 1)), np.ones((1, 1)))
+    array([[0.2]])
+
+    Pass an instance (or one per component) as ``kernels=`` of :class:`gmrgp.GMRGP` or ``kernel=`` of
+    :class:`gmrgp.MOGP`. Saving a model needs ``spec`` (:mod:`gmrgp.io` rebuilds only the built-in kernels).
     """
 
     name = "stationary"
@@ -142,69 +161,106 @@ class Stationary(Kernel):
         return f"{type(self).__name__}(lengthscale={self.lengthscale:.6g})"
 
 
-class Matern52(Stationary):
-    """Matérn 5/2: k(s) = (1 + √5 s + 5 s²/3) exp(−√5 s), s = r / ℓ."""
+class PolynomialExponential(Stationary):
+    """Stationary kernel k(s) = P(a) e^(−a), a = ``scale`` · s^``power`` (s = r / ℓ), P a polynomial.
+
+    The built-in kernels are of this family: their formula is written once, as the class attributes ``scale``,
+    ``power`` (1 or 2) and ``coefficients`` (of P, constant term first), and every form is evaluated from them:
+    :meth:`profile_inplace` (numpy, in place, Horner's rule), :meth:`weighted_values` (Python floats, the expression
+    compiled once per class from the coefficients), :meth:`profile` and the log-lengthscale derivative
+    :meth:`profile_dlog` = −s k'(s) = ``power`` · a (P(a) − P'(a)) e^(−a).
+
+    The argument of :meth:`profile_inplace` is σ = ``neg_scale`` · s with ``neg_scale`` = −``scale``^(1/``power``):
+    σ = −a for ``power`` 1 (then P(a) = Q(σ), Q the polynomial with alternating signs) and σ² = a for ``power`` 2.
+    A user's kernel of this family subclasses it and sets the three attributes.
+    """
+
+    name = "polynomial-exponential"
+    scale: float = 1.0
+    power: int = 1
+    coefficients: tuple[float, ...] = (1.0,)
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if cls.power not in (1, 2):
+            raise TypeError(f"{cls.__name__}.power must be 1 or 2, got {cls.power!r}")
+        q = tuple(float(c) for c in cls.coefficients)
+        cls.neg_scale = -float(cls.scale) ** (1.0 / cls.power)
+        # coefficients in the variable of profile_inplace once it holds −a: Q(σ) = P(−σ)
+        cls._horner = tuple(c * (-1.0) ** k for k, c in enumerate(q))
+        # d/da: P − P', constant term first
+        cls._dlog = tuple(c - (k + 1) * q[k + 1] if k + 1 < len(q) else c for k, c in enumerate(q))
+        cls._floats = staticmethod(_float_values(cls._horner, cls.power))
+
+    # ------------------------------------------------------------------ the formula, from its coefficients
+    def profile_inplace(self, sigma, work):
+        q = self._horner
+        if self.power == 2:
+            np.square(sigma, out=sigma)  # a = σ²
+            np.negative(sigma, out=sigma)  # σ ← −a, as for power 1
+        if len(q) == 1:  # k = q0 e^σ
+            sigma = np.exp(sigma, out=sigma)
+            if q[0] != 1.0:
+                sigma *= q[0]
+            return sigma
+        if q[-1] == -1.0:  # Horner's rule, the leading step without a multiplication when it can
+            np.subtract(q[-2], sigma, out=work)
+        elif q[-1] == 1.0:
+            np.add(sigma, q[-2], out=work)
+        else:
+            np.multiply(sigma, q[-1], out=work)
+            work += q[-2]
+        for c in q[-3::-1]:
+            work *= sigma
+            work += c
+        sigma = np.exp(sigma, out=sigma)  # e^σ = e^(−a)
+        sigma *= work
+        return sigma
+
+    def profile_dlog(self, s):
+        a = self.scale * np.asarray(s, dtype=float) ** self.power
+        return self.power * a * np.polynomial.polynomial.polyval(a, self._dlog) * np.exp(-a)
+
+    def weighted_values(self, r, inv_ls, h):
+        c = -self.scale
+        scaled = [c * il for il in inv_ls] if self.power == 1 else [c * il * il for il in inv_ls]
+        return self._floats(r, scaled, h, math.exp)
+
+
+def _float_values(q: tuple[float, ...], power: int):
+    """[h_c · Q(b) e^b] with b = c · r_v^power, c = −scale / ℓ_c^power (so b = −a and Q(b) = P(a)), v-major, as one
+    list comprehension compiled from Q's coefficients: Python floats without a call per value (one-point path)."""
+    b = "c * rv" if power == 1 else "c * rv * rv"
+    if len(q) == 1:
+        value = "exp(b := " + b + ")" if q[0] == 1.0 else f"{q[0]!r} * exp(b := {b})"
+    else:
+        poly = repr(q[-1])
+        for c in q[-2::-1]:  # Horner's rule: q0 + b · (q1 + b · (...)), evaluated left to right
+            poly = f"({c!r} + b * {poly})"
+        value = f"{poly} * exp(b)".replace("b", f"(b := {b})", 1)  # b assigned where first evaluated
+    source = f"lambda r, scaled, h, exp: [hc * {value} for rv in r for c, hc in zip(scaled, h)]"
+    return eval(source, {"__builtins__": {}, "zip": zip})  # noqa: S307 (the source is built from floats only)
+
+
+class Matern52(PolynomialExponential):
+    """Matérn 5/2: k(s) = (1 + √5 s + 5 s²/3) exp(−√5 s), s = r / ℓ; with a = √5 s, (1 + a + a²/3) e^(−a)."""
 
     name = "matern52"
-    neg_scale = -_SQRT5_F
-
-    def profile_inplace(self, sigma, work):
-        np.multiply(sigma, 1.0 / 3.0, out=work)  # σ = −√5 s: k = (1 − σ + σ²/3) e^σ
-        work -= 1.0
-        work *= sigma
-        work += 1.0
-        sigma = np.exp(sigma, out=sigma)
-        sigma *= work
-        return sigma
-
-    def profile_dlog(self, s):
-        return (5.0 / 3.0) * s * s * (1.0 + _SQRT5 * s) * np.exp(-_SQRT5 * s)
-
-    @staticmethod
-    def weighted_values(r, inv_ls, h):  # the formula of profile_inplace on floats, a = √5 s = −σ
-        exp, scaled = math.exp, [_SQRT5_F * il for il in inv_ls]
-        return [hc * (1.0 + (a := c * ri) * (1.0 + a / 3.0)) * exp(-a) for ri in r for c, hc in zip(scaled, h)]
+    scale, power, coefficients = _SQRT5_F, 1, (1.0, 1.0, 1.0 / 3.0)
 
 
-class Matern32(Stationary):
-    """Matérn 3/2: k(s) = (1 + √3 s) exp(−√3 s), s = r / ℓ."""
+class Matern32(PolynomialExponential):
+    """Matérn 3/2: k(s) = (1 + √3 s) exp(−√3 s), s = r / ℓ; with a = √3 s, (1 + a) e^(−a)."""
 
     name = "matern32"
-    neg_scale = -_SQRT3_F
-
-    def profile_inplace(self, sigma, work):
-        np.subtract(1.0, sigma, out=work)  # σ = −√3 s: k = (1 − σ) e^σ
-        sigma = np.exp(sigma, out=sigma)
-        sigma *= work
-        return sigma
-
-    def profile_dlog(self, s):
-        return 3.0 * s * s * np.exp(-_SQRT3 * s)
-
-    @staticmethod
-    def weighted_values(r, inv_ls, h):  # the formula of profile_inplace on floats, a = √3 s = −σ
-        exp, scaled = math.exp, [_SQRT3_F * il for il in inv_ls]
-        return [hc * (1.0 + (a := c * ri)) * exp(-a) for ri in r for c, hc in zip(scaled, h)]
+    scale, power, coefficients = _SQRT3_F, 1, (1.0, 1.0)
 
 
-class RBF(Stationary):
-    """Squared exponential: k(s) = exp(−s²/2), s = r / ℓ."""
+class RBF(PolynomialExponential):
+    """Squared exponential: k(s) = exp(−s²/2), s = r / ℓ; with a = s²/2, e^(−a)."""
 
     name = "rbf"
-    neg_scale = -math.sqrt(0.5)
-
-    def profile_inplace(self, sigma, work):
-        np.square(sigma, out=sigma)  # σ = −s / √2: k = exp(−σ²)
-        np.negative(sigma, out=sigma)
-        return np.exp(sigma, out=sigma)
-
-    def profile_dlog(self, s):
-        return s * s * np.exp(-0.5 * s * s)
-
-    @staticmethod
-    def weighted_values(r, inv_ls, h):  # the formula of profile_inplace on floats, −σ² = −s²/2
-        exp, scaled = math.exp, [-0.5 * il * il for il in inv_ls]
-        return [hc * exp(c * ri * ri) for ri in r for c, hc in zip(scaled, h)]
+    scale, power, coefficients = 0.5, 2, (1.0,)
 
 
 class _Pair(Kernel):

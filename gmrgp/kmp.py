@@ -36,6 +36,7 @@ from numpy.typing import ArrayLike
 from scipy.linalg import cho_solve, solve_triangular
 
 from ._checks import as_points, float_array, real
+from ._deprecation import renamed_keywords
 from ._linalg import cholesky, distance, single_thread_blas
 from ._via import X_RTOL, ViaPointModel, ViaPoints
 from .gmr import GMR
@@ -67,7 +68,7 @@ class KMP(ViaPointModel):
     ----------
     x_db_, mean_db_, cov_db_ : ndarray, shapes (N, n_inputs), (N, n_outputs), (N, n_outputs, n_outputs)
         The (updated) reference database.
-    x_via_, y_via_, noise_via_ : ndarray or None
+    x_via_, y_via_, via_variance_ : ndarray or None
         The via-points (duplicated inputs merged).
     """
 
@@ -94,7 +95,7 @@ class KMP(ViaPointModel):
         mean, cov = gmr.predict(x_ref)
         self.x_ref = x_ref
         self.x_db_, self.mean_db_, self.cov_db_ = x_ref, mean, cov
-        self.x_via_ = self.y_via_ = self.noise_via_ = None
+        self.x_via_ = self.y_via_ = self.via_variance_ = None
         self._factorise()
     def _block_matrix(self, lam: float) -> np.ndarray:
         """K + λ Σ, time-major (N D, N D)."""
@@ -105,7 +106,7 @@ class KMP(ViaPointModel):
         return a
 
     def _factorise(self) -> None:
-        remedy = "raise lambda_mean / lambda_cov, the via-point noise_variance, or remove duplicated via-points"
+        remedy = "raise lambda_mean / lambda_cov, the via_variance of the via-points, or remove duplicated via-points"
         with single_thread_blas():
             chol_m = cholesky(self._block_matrix(self.lambda_mean), "the KMP matrix K + λΣ", remedy)
             self._alpha = cho_solve((chol_m, True), self.mean_db_.ravel(), check_finite=False).reshape(
@@ -144,11 +145,12 @@ class KMP(ViaPointModel):
     def _via_scale(self) -> float:
         return float(np.diagonal(self.cov_db_, axis1=1, axis2=2).max())
 
+    @renamed_keywords(noise_variance="via_variance")
     def condition(
         self,
         x_via: ArrayLike,
         y_via: ArrayLike,
-        noise_variance: ArrayLike | None = None,
+        via_variance: ArrayLike | None = None,
         replace_radius: float | None = None,
     ) -> KMP:
         """A new KMP whose reference database holds the via-points (desired points with a small covariance).
@@ -162,8 +164,8 @@ class KMP(ViaPointModel):
         ----------
         x_via : array-like, shape (n_via, n_inputs)
         y_via : array-like, shape (n_via, n_outputs)
-        noise_variance : None, float, array-like of shape (n_via,) or (n_via, n_outputs, n_outputs)
-            Covariance of the desired points in the database; None (the default rule of KMP, which has no
+        via_variance : None, float, array-like of shape (n_via,) or (n_via, n_outputs, n_outputs)
+            (Formerly ``noise_variance``, deprecated.) Covariance of the desired points in the database; None (the default rule of KMP, which has no
             observation noise) makes them exact. Huang et al. use 1e-6.
         replace_radius : float, optional
         """
@@ -173,7 +175,7 @@ class KMP(ViaPointModel):
             replace_radius = 0.5 * float(r.min()) if self.x_ref.shape[0] > 1 else 0.0
         else:
             replace_radius = real(replace_radius, "replace_radius", low=0.0)
-        keep, append = self._plan(self._checked_via(x_via, y_via, noise_variance))
+        keep, append = self._plan(self._checked_via(x_via, y_via, via_variance))
         return self._conditioned(keep, append, replace_radius)
 
     def _conditioned(self, keep: np.ndarray, append: ViaPoints, replace_radius: float = 0.0) -> KMP:

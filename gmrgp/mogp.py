@@ -26,6 +26,7 @@ from . import _checks as checks
 from . import _gp_engine as engine
 from . import _scales
 from ._checks import NotFittedError, check_finite, choice, float_array, integer, positive_vector
+from ._deprecation import renamed_keywords, warn_deprecated
 from ._gp_engine import Factor, GPConditioning, kron_blocks
 from ._linalg import distance, single_thread_blas
 from ._via import ViaPointModel, ViaPoints
@@ -60,6 +61,9 @@ class MOGP(GPConditioning, ViaPointModel):
         Fixed or initial κ_q (positive). Defaults to 1e-2 times the mean diagonal of W_q W_qᵀ.
     mean_value : array-like, shape (n_outputs,), optional
         Initial constant mean (``mean="constant"`` only).
+    random_state : int, numpy Generator or None
+        Seed of the random perturbation of the initial W_q in :meth:`fit` (formerly a keyword of :meth:`fit`), and
+        of :meth:`sample` when none is given there.
 
     Attributes
     ----------
@@ -72,7 +76,7 @@ class MOGP(GPConditioning, ViaPointModel):
         The demonstrations the model is conditioned on (set by :meth:`fit`).
     n_repeats_ : int
         Number M of demonstrations sharing their inputs (1 when the inputs do not repeat).
-    x_via_, y_via_, noise_via_ : ndarray or None
+    x_via_, y_via_, via_variance_ : ndarray or None
         The via-points this model is conditioned on (duplicates merged).
     fit_result_ : scipy.optimize.OptimizeResult
         Set by :meth:`fit`; ``at_bounds`` as for :class:`gmrgp.GMRGP`.
@@ -103,12 +107,16 @@ class MOGP(GPConditioning, ViaPointModel):
         W: ArrayLike | None = None,
         kappa: ArrayLike | None = None,
         mean_value: ArrayLike | None = None,
+        random_state=None,
     ):
         q = integer(n_kernels, "n_kernels", minimum=1)
         self.n_kernels, self.rank, self.mean = q, integer(rank, "rank", minimum=1), choice(mean, "mean",
                                                                                           ("zero", "constant"))
         self.kernel, self.lengthscales = kernel, lengthscales
         self.noise_variance, self.W, self.kappa, self.mean_value = noise_variance, W, kappa, mean_value
+        if random_state is not None:
+            checks.random_state(random_state)  # a bad seed is reported here, not at fit time
+        self.random_state = random_state
         self.kernels_ = engine.kernel_list(kernel, q, "kernel", 1.0 if lengthscales is None else lengthscales,
                                            "scalar kernel (n_kernels)")
         noise = float_array(1e-2 if noise_variance is None else noise_variance, "noise_variance")
@@ -127,7 +135,7 @@ class MOGP(GPConditioning, ViaPointModel):
             raise ValueError("kappa and mean_value need W (they fix the number of outputs together)")
         self.x_train_ = self.y_train_ = None
         self.n_repeats_ = 1
-        self.x_via_ = self.y_via_ = self.noise_via_ = None
+        self.x_via_ = self.y_via_ = self.via_variance_ = None
         self._factor, self._x_obs, self._n_fixed = Factor.empty(), None, 0
 
     def _set_outputs(self, d: int, w: np.ndarray, kappa, mean_value, noise=None) -> None:
@@ -314,7 +322,8 @@ class MOGP(GPConditioning, ViaPointModel):
             Box constraints on every lengthscale and noise variance. None (default): from the data, by the rule of
             :meth:`gmrgp.GMRGP.fit` (:mod:`gmrgp._scales`).
         random_state : int, numpy Generator or None
-            Seed of the random perturbation of the initial W_q.
+            Deprecated (removed in the next release): give ``random_state`` to the constructor. When given, it
+            is used instead of the constructor's.
 
         Returns
         -------
@@ -329,8 +338,10 @@ class MOGP(GPConditioning, ViaPointModel):
         """
         x, y = self._data(x, y)
         box = self._fit_box(x, y, lengthscale_bounds, noise_bounds)
+        if random_state is not None:
+            warn_deprecated("MOGP.fit(random_state=...)", "MOGP(random_state=...)")
         if self.W_ is None:
-            self._initialise(y, checks.random_state(random_state), x)
+            self._initialise(y, checks.random_state(self.random_state if random_state is None else random_state), x)
         q, d, r = self.W_.shape
         n_kernel = sum(k.theta.size for k in self.kernels_)
         scale = max(float(np.var(y, axis=0).max()), 1e-12)
@@ -353,7 +364,7 @@ class MOGP(GPConditioning, ViaPointModel):
 
     # ------------------------------------------------------------------ conditioning
     _what = "the kernel matrix of the data and via-points"
-    _remedy = "raise noise_variance of the via-points, or raise the model's noise"
+    _remedy = "raise via_variance (the via-points' noise), or raise the model's noise"
 
     def _condition_on_demos(self, x: np.ndarray, y: np.ndarray) -> None:
         """Posterior given the demonstrations: their mean with noise Σ_ε / M when the M inputs repeat (exact).
@@ -366,23 +377,24 @@ class MOGP(GPConditioning, ViaPointModel):
         d = self.n_outputs
         noise = np.broadcast_to(np.diag(self.noise_variance_ / m), (x0.shape[0], d, d))
         self.x_train_, self.y_train_, self.n_repeats_ = x, y, m
-        self.x_via_ = self.y_via_ = self.noise_via_ = None
+        self.x_via_ = self.y_via_ = self.via_variance_ = None
         self._factor, self._x_obs = self._extended(Factor.empty(), None, ViaPoints(x0, ybar, noise))
         self._n_fixed = x0.shape[0]
 
-    def condition(self, x_via: ArrayLike, y_via: ArrayLike, noise_variance: ArrayLike | None = None) -> MOGP:
+    @renamed_keywords(noise_variance="via_variance")
+    def condition(self, x_via: ArrayLike, y_via: ArrayLike, via_variance: ArrayLike | None = None) -> MOGP:
         """A new model conditioned additionally on via-points (a block extension of the factor; see Notes).
 
         Parameters
         ----------
         x_via : array-like, shape (n_via, n_inputs)
         y_via : array-like, shape (n_via, n_outputs)
-        noise_variance : None, float, array-like of shape (n_via,) or (n_via, n_outputs, n_outputs)
-            None uses Σ_ε; a scalar or one variance per point gives σ² I; one covariance per point (zero is exact).
+        via_variance : None, float, array-like of shape (n_via,) or (n_via, n_outputs, n_outputs)
+            The via-points' noise variance (formerly ``noise_variance``, deprecated): None uses Σ_ε; a scalar or one variance per point gives σ² I; one covariance per point (zero is exact).
             Duplicated inputs are merged (product of Gaussians).
         """
         with single_thread_blas():
-            return super().condition(x_via, y_via, noise_variance)
+            return super().condition(x_via, y_via, via_variance)
 
     # ------------------------------------------------------------------ prediction
     def _predict_joint(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

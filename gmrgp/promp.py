@@ -64,7 +64,7 @@ class ProMP(ViaPointModel):
         (t₀, t₁), the demonstrations' time range mapped to [0, 1].
     centres_, width_ : ndarray, float
         Centres and width of the basis functions in normalised time.
-    x_via_, y_via_, noise_via_ : ndarray or None
+    x_via_, y_via_, via_variance_ : ndarray or None
         The via-points (duplicated inputs merged).
     """
 
@@ -74,7 +74,7 @@ class ProMP(ViaPointModel):
         self.n_basis = integer(n_basis, "n_basis", minimum=2)
         self.width = None if width is None else real(width, "width", low=0.0, low_open=True)
         self.reg = real(reg, "reg", low=0.0)
-        self.x_via_ = self.y_via_ = self.noise_via_ = None
+        self.x_via_ = self.y_via_ = self.via_variance_ = None
 
     # ------------------------------------------------------------------ basis
     def _check_ready(self) -> None:
@@ -154,7 +154,7 @@ class ProMP(ViaPointModel):
         self.weight_cov_ = 0.5 * (cov + cov.T) + self.reg * np.eye(d * nb)
         self.noise_variance_ = np.maximum(sq / count, self.reg)
         self._prior_weights = (self.weight_mean_, self.weight_cov_)
-        self.x_via_ = self.y_via_ = self.noise_via_ = None
+        self.x_via_ = self.y_via_ = self.via_variance_ = None
         return self
 
     def fit_demos(self, demos: Sequence[ArrayLike], dt: float = 0.01) -> ProMP:
@@ -182,7 +182,7 @@ class ProMP(ViaPointModel):
             s = h @ cov0 @ h.T
             s.reshape(v, d, v, d)[np.arange(v), :, np.arange(v), :] += via.noise  # H Σ_w Hᵀ + blockdiag(Σ_v)
             chol = cholesky(0.5 * (s + s.T), "the via-point covariance of the ProMP",
-                            "raise noise_variance of the via-points")
+                            "raise via_variance (the via-points' noise)")
             hs = h @ cov0  # H Σ_w
             gain = cho_solve((chol, True), hs, check_finite=False).T  # Σ_w Hᵀ S⁻¹
             mean = mean0 + gain @ (via.y.ravel() - h @ mean0)

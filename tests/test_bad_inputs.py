@@ -193,7 +193,7 @@ CASES = [
     case("gmrgp-condition-x_via-nan", lambda: gp().condition([[np.nan]], [[0.0, 1.0]]), V, "x_via"),
     case("gmrgp-condition-y_via-columns", lambda: gp().condition([[0.5]], [[0.0, 1.0, 2.0]]), V, "y_via"),
     case("gmrgp-condition-rows", lambda: gp().condition(XV, [[0.0, 1.0]]), V, "y_via"),
-    case("gmrgp-condition-noise-negative", lambda: gp().condition(XV, YV, -1.0), V, "noise_variance"),
+    case("gmrgp-condition-noise-negative", lambda: gp().condition(XV, YV, -1.0), V, "via_variance"),
     case("gmrgp-predict-columns", lambda: gp().predict(np.zeros((3, 2))), V, "x"),
     case("gmrgp-sample-0", lambda: gp().sample([[0.5]], n_samples=0), V, "n_samples"),
     case("gmrgp-fit-bounds", lambda: gp().fit(np.zeros((4, 1)), np.zeros((4, 2)), lengthscale_bounds=(0.0, 1.0)),
@@ -237,12 +237,12 @@ CASES = [
     case("resample_demos-n_points-1", lambda: gmrgp.resample_demos([np.zeros((5, 2))], 1), V, "n_points"),
     case("time_input-n_points-0", lambda: gmrgp.time_input(0), V, "n_points"),
     case("time_input-dt-negative", lambda: gmrgp.time_input(10, dt=-0.01), V, "dt"),
-    case("make_letter_b-timing_noise-negative", lambda: gmrgp.make_letter_b(2, 50, timing_noise=-0.1), V,
-         "timing_noise"),
-    case("make_letter_b-timing_noise-nan", lambda: gmrgp.make_letter_b(2, 50, timing_noise=np.nan), V,
-         "timing_noise"),
-    case("make_letter_b-spatial_noise-nan", lambda: gmrgp.make_letter_b(2, 50, spatial_noise=np.nan), V,
-         "spatial_noise"),
+    case("make_letter_b-timing_std-negative", lambda: gmrgp.make_letter_b(2, 50, timing_std=-0.1), V,
+         "timing_std"),
+    case("make_letter_b-timing_std-nan", lambda: gmrgp.make_letter_b(2, 50, timing_std=np.nan), V,
+         "timing_std"),
+    case("make_letter_b-spatial_std-nan", lambda: gmrgp.make_letter_b(2, 50, spatial_std=np.nan), V,
+         "spatial_std"),
     case("make_letter_b-n_demos-0", lambda: gmrgp.make_letter_b(0, 50), V, "n_demos"),
     # ------------------------------------------------------------------ alignment, model selection, reading
     case("dtw-window-negative", lambda: gmrgp.dtw(_demo(), _demo(), window=-1), V, "window"),
@@ -470,15 +470,15 @@ def test_reg_zero_with_a_constant_column_is_caught_at_fit_time(tmp_path):
     gmrgp.load(path)
 
 
-@pytest.mark.parametrize("timing_noise", [0.15, 0.3])
-def test_make_letter_b_is_never_nan(timing_noise):
+@pytest.mark.parametrize("timing_std", [0.15, 0.3])
+def test_make_letter_b_is_never_nan(timing_std):
     for seed in range(200):
-        demos = gmrgp.make_letter_b(5, 200, random_state=seed, timing_noise=timing_noise)
-        assert all(np.isfinite(d).all() for d in demos), f"NaN at random_state={seed}, timing_noise={timing_noise}"
+        demos = gmrgp.make_letter_b(5, 200, random_state=seed, timing_std=timing_std)
+        assert all(np.isfinite(d).all() for d in demos), f"NaN at random_state={seed}, timing_std={timing_std}"
 
 
 def test_make_letter_b_issue_example_is_finite():
-    demos = gmrgp.make_letter_b(5, 200, random_state=26, timing_noise=0.15)
+    demos = gmrgp.make_letter_b(5, 200, random_state=26, timing_std=0.15)
     assert all(np.isfinite(d).all() for d in demos)
 
 

@@ -136,10 +136,10 @@ def test_mogp_via_points_after_demos_equal_naive_and_noise_free_ones_are_exact()
 
 def test_mogp_fit_raises_likelihood_and_keeps_the_demonstrations():
     x, y = small_demos(n=20)
-    model = gmrgp.MOGP(2, mean="constant", lengthscales=0.5)
+    model = gmrgp.MOGP(2, mean="constant", lengthscales=0.5, random_state=0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # few iterations: may stop before convergence
-        fitted = model.fit(x, y, random_state=0, max_iter=60)
+        fitted = model.fit(x, y, max_iter=60)
     assert fitted is model and np.array_equal(model.x_train_, x) and model.n_repeats_ == 3
     start = gmrgp.MOGP(2, mean="constant", lengthscales=0.5)
     start._initialise(y, np.random.default_rng(0))
@@ -397,7 +397,7 @@ BAD = [
     (lambda: gmrgp.MOGP().fit(*small_demos(), noise_bounds=(0.1, 0.01)), "noise_bounds"),
     (lambda: _fitted()[0].condition([[0.1]], [[1.0, 2.0, 3.0]]), "y_via"),
     (lambda: _fitted()[0].condition([[0.1], [0.2]], [[1.0, 2.0]]), "y_via"),
-    (lambda: _fitted()[0].condition([[0.1]], [[1.0, 2.0]], -1.0), "noise_variance"),
+    (lambda: _fitted()[0].condition([[0.1]], [[1.0, 2.0]], -1.0), "via_variance"),
     (lambda: _fitted()[0].predict([[0.1, 0.2]]), "x"),
     (lambda: _fitted()[0].predict([[np.nan]]), "x"),
     (lambda: gmrgp.ProMP(n_basis=1), "n_basis"),
@@ -406,7 +406,7 @@ BAD = [
     (lambda: gmrgp.ProMP().fit([[0.0, 1.0], [1.0, 2.0]], [[0.0], [1.0]]), "x"),
     (lambda: gmrgp.ProMP().fit([[1.0], [1.0]], [[0.0], [1.0]]), "x"),
     (lambda: _fitted()[1].condition([[0.1]], [[1.0]]), "y_via"),
-    (lambda: _fitted()[1].condition([[0.1]], [[1.0, 2.0]], np.ones((2, 2, 2))), "noise_variance"),
+    (lambda: _fitted()[1].condition([[0.1]], [[1.0, 2.0]], np.ones((2, 2, 2))), "via_variance"),
     (lambda: gmrgp.KMP(fig3_gmr(), [[0.0], [0.0]]), "x_ref"),
     (lambda: gmrgp.KMP(fig3_gmr(), [[0.0], [1.0]], lambda_mean=0.0), "lambda_mean"),
     (lambda: gmrgp.KMP(fig3_gmr(), [[0.0], [1.0]], lambda_cov=-1.0), "lambda_cov"),
@@ -415,7 +415,7 @@ BAD = [
     (lambda: _fitted()[2].condition([[0.1]], [[1.0]], replace_radius=-1.0), "replace_radius"),
     (lambda: gmrgp.GMRViaPoints(fig3_gmr(), window=-0.1), "window"),
     (lambda: _fitted()[3].condition([[0.1], [0.2]], [[1.0]]), "y_via"),
-    (lambda: _fitted()[3].condition([[0.1], [0.2]], [[1.0], [0.5]], 0.0), "noise_variance"),
+    (lambda: _fitted()[3].condition([[0.1], [0.2]], [[1.0], [0.5]], 0.0), "via_variance"),
 ]
 
 
@@ -451,7 +451,7 @@ def test_unfitted_promp_and_numerical_failures_say_what_to_do():
             unfitted.predict([[0.0]])
     # two exact via-points at the same input: a singular kernel matrix (exactly, with these round numbers)
     mogp = gmrgp.MOGP(1, W=[[[1.0]]], kappa=[[3.0]])  # Υ = 4
-    with pytest.raises(gmrgp.IllConditionedError, match="noise_variance"):
+    with pytest.raises(gmrgp.IllConditionedError, match="via_variance"):
         mogp.condition([[0.5], [0.5]], [[0.0], [1.0]], 0.0)
     kmp = gmrgp.KMP(fig3_gmr(), np.linspace(0, 2, 20), kernel="rbf", lengthscale=0.01)
     with pytest.raises(gmrgp.IllConditionedError, match="via-point"):
@@ -491,7 +491,7 @@ def test_mogp_contradictory_exact_via_points_raise_and_pivots_are_checked():
     x, y = small_demos()
     model = make_mogp()
     model._condition_on_demos(x, y)
-    with pytest.raises(gmrgp.IllConditionedError, match=r"via-point 0 and via-point 1.*noise_variance"):
+    with pytest.raises(gmrgp.IllConditionedError, match=r"via-point 0 and via-point 1.*via_variance"):
         model.condition([[0.5], [0.5]], [[1, 2], [3, 4]], 0.0)
     same = model.condition([[0.5], [0.5]], [[1, 2], [1, 2]], 0.0)  # equal values: one exact via-point
     assert same.x_via_.shape == (1, 1)
@@ -533,6 +533,6 @@ def test_every_model_merges_duplicated_via_points_the_same_way():
                       (gmr_via, [[1.0]] * 2), (gp, [[1.0]] * 2)):
         post = model.condition([[0.55], [0.55]], yv, [0.02, 0.02])
         assert post.x_via_.shape == (1, 1), type(model).__name__
-        np.testing.assert_allclose(post.noise_via_[0], 0.01 * np.eye(len(yv[0])))  # (1/0.02 + 1/0.02)⁻¹
+        np.testing.assert_allclose(post.via_variance_[0], 0.01 * np.eye(len(yv[0])))  # (1/0.02 + 1/0.02)⁻¹
         with pytest.raises(gmrgp.IllConditionedError, match="via-point 0 and via-point 1"):
             model.condition([[0.55], [0.55]], [yv[0], [v + 1.0 for v in yv[0]]], 0.0)

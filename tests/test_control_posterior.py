@@ -182,7 +182,7 @@ def test_noise_free_posterior_plans(b_model):
     x, y, gmm, gmr = b_model
     model = gmrgp.GMRGP(gmr)
     x_via = np.array([[0.37], [0.9]])
-    posterior = model.condition(x_via, gmr.predict_mean(x_via) + 0.1, noise_variance=0.0)
+    posterior = model.condition(x_via, gmr.predict_mean(x_via) + 0.1, via_variance=0.0)
     times = np.linspace(0.0, 1.0, 101)
     mean, cov = posterior.predict(times[:, None])
     variances = np.linalg.eigvalsh(cov)

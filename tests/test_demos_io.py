@@ -96,10 +96,10 @@ def test_corrupt_or_foreign_files_raise(tmp_path, models):
 
 
 # ---------------------------------------------------------------------------------------------- demos: never NaN
-@pytest.mark.parametrize("timing_noise", [0.15, 0.3, 0.5])
-def test_letter_b_is_finite_and_continuous_for_every_seed(timing_noise):
+@pytest.mark.parametrize("timing_std", [0.15, 0.3, 0.5])
+def test_letter_b_is_finite_and_continuous_for_every_seed(timing_std):
     def max_step(n_points, seed):
-        stack = np.stack(gmrgp.make_letter_b(3, n_points, random_state=seed, timing_noise=timing_noise))
+        stack = np.stack(gmrgp.make_letter_b(3, n_points, random_state=seed, timing_std=timing_std))
         assert np.isfinite(stack).all(), f"random_state={seed}"
         assert np.abs(stack).max() < 20, f"random_state={seed}"  # still the letter's box
         return np.linalg.norm(np.diff(stack, axis=1), axis=2).max()
@@ -133,9 +133,9 @@ def test_min_gaps_is_the_identity_when_the_gaps_are_wide_enough():
 @pytest.mark.parametrize(
     "kwargs, exc, name",
     [
-        ({"timing_noise": 0.6}, ValueError, "timing_noise"), ({"timing_noise": -0.1}, ValueError, "timing_noise"),
-        ({"timing_noise": "0.1"}, TypeError, "timing_noise"), ({"spatial_noise": -1.0}, ValueError, "spatial_noise"),
-        ({"spatial_noise": np.inf}, ValueError, "spatial_noise"), ({"n_points": 5}, ValueError, "n_points"),
+        ({"timing_std": 0.6}, ValueError, "timing_std"), ({"timing_std": -0.1}, ValueError, "timing_std"),
+        ({"timing_std": "0.1"}, TypeError, "timing_std"), ({"spatial_std": -1.0}, ValueError, "spatial_std"),
+        ({"spatial_std": np.inf}, ValueError, "spatial_std"), ({"n_points": 5}, ValueError, "n_points"),
         ({"n_points": 50.5}, TypeError, "n_points"), ({"n_demos": 0}, ValueError, "n_demos"),
         ({"random_state": "x"}, TypeError, "random_state"), ({"random_state": 1.5}, TypeError, "random_state"),
     ],

@@ -157,7 +157,7 @@ def test_conditioning_twice_equals_conditioning_once_and_per_point_noise(b_model
     np.testing.assert_allclose(cov[0], 0.0, atol=1e-9)
     assert np.all(np.abs(mean[1] - yv[1]) > 1e-3)  # a loose mid-point is not interpolated
     scalar = gp.condition(tv, yv, [0.0, 0.3, 1e-3])
-    np.testing.assert_allclose(scalar.noise_via_[1], 0.3 * np.eye(2))
+    np.testing.assert_allclose(scalar.via_variance_[1], 0.3 * np.eye(2))
 
 
 def test_samples_follow_the_posterior(b_model):
@@ -266,9 +266,9 @@ def test_bad_input_names_the_argument(b_model):
         gmrgp.GMRGP(gmr, lengthscales=[1.0, 2.0])
     with pytest.raises(ValueError, match="noise_variance must be positive"):
         gmrgp.GMRGP(gmr, noise_variance=0.0)
-    with pytest.raises(ValueError, match="noise_variance must be non-negative"):
+    with pytest.raises(ValueError, match="via_variance must be non-negative"):
         gp.condition([[0.5]], [[1.0, 2.0]], -1.0)
-    with pytest.raises(ValueError, match="noise_variance must be None, a scalar"):
+    with pytest.raises(ValueError, match="via_variance must be None, a scalar"):
         gp.condition([[0.5]], [[1.0, 2.0]], np.ones((2, 2)))
     with pytest.raises(ValueError, match=r"x has 2 columns, expected 1 \(input dimensions\)"):
         gp.predict(np.zeros((3, 2)))
@@ -286,7 +286,7 @@ def test_ill_conditioned_via_points_report_a_remedy(b_model):
     """Contradictory exact via-points are detected before any factorisation (the same answer on every CPU)."""
     _, _, _, gmr = b_model
     gp = gmrgp.GMRGP(gmr, lengthscales=5.0)
-    with pytest.raises(gmrgp.IllConditionedError, match=r"via-point 0 and via-point 1 .*noise_variance") as info:
+    with pytest.raises(gmrgp.IllConditionedError, match=r"via-point 0 and via-point 1 .*via_variance") as info:
         gp.condition([[1.0], [1.0]], [[0.0, 0.0], [1.0, 1.0]], 0.0)
     assert isinstance(info.value, ValueError)
     # within the relative input tolerance, and against a via-point the model already holds
@@ -388,7 +388,7 @@ def test_posterior_marginals_with_composite_kernels(b_model, kernel):
                                                       [[1.0, 1.5], [-5.0, -10.0], [-3.0, -9.0], [0.0, 4.0]])
     t = np.linspace(0, 2, 23)[:, None]
     mean, full = post.predict(t, full_cov=True)
-    ref_mean, ref_cov = dense_posterior(post, t, post.x_via_, post.y_via_, post.noise_via_)
+    ref_mean, ref_cov = dense_posterior(post, t, post.x_via_, post.y_via_, post.via_variance_)
     np.testing.assert_allclose(mean, ref_mean, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(full, ref_cov, rtol=1e-8, atol=1e-9)
     m, marg = post.predict(t)
@@ -437,7 +437,7 @@ def test_multi_input_posterior_marginals():
     post = gp.condition(xv, yv)
     xq = rng.uniform(-1.2, 1.2, (30, 2))
     mean, cov = post.predict(xq)
-    ref_mean, ref_cov = dense_posterior(gp, xq, xv, yv, post.noise_via_)
+    ref_mean, ref_cov = dense_posterior(gp, xq, xv, yv, post.via_variance_)
     np.testing.assert_allclose(mean, ref_mean, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(cov, marginal_blocks(ref_cov, 2), rtol=1e-8, atol=1e-10)
 
@@ -509,7 +509,7 @@ def test_moving_a_via_point_equals_conditioning_from_scratch(b_model, index):
     t = np.linspace(-0.2, 2.2, 41)[:, None]
     assert_same_posterior(moved, scratch, t)
     assert moved.x_via_.shape == (4, 1) and post.x_via_[index % 4, 0] == tv[index % 4, 0]  # a new model
-    ref_mean, ref_cov = dense_posterior(gp, t, scratch.x_via_, scratch.y_via_, scratch.noise_via_)
+    ref_mean, ref_cov = dense_posterior(gp, t, scratch.x_via_, scratch.y_via_, scratch.via_variance_)
     mean, marg = moved.predict(t)
     np.testing.assert_allclose(mean, ref_mean, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(marg, marginal_blocks(ref_cov, 2), rtol=1e-8, atol=1e-10)

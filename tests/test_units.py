@@ -98,8 +98,6 @@ def test_explicit_values_reproduce_the_former_defaults():
 def test_scales_refuse_what_they_cannot_derive():
     with pytest.raises(ValueError, match="single distinct input.*lengthscale_bounds"):
         _scales.lengthscale_bounds(np.zeros((5, 1)))
-    with pytest.raises(ValueError, match=r"column\(s\) \[1\] are constant.*noise_bounds"):
-        _scales.output_variances(np.column_stack([np.arange(5.0), np.ones(5)]))
 
 
 def test_lengthscale_bounds_of_several_inputs_use_the_nearest_neighbour_and_the_box_diagonal():
@@ -112,7 +110,7 @@ def _fit_mogp(time_scale: float, out_scale: float):
     x, y = gmrgp.stack_demos([d[::2] * out_scale for d in DEMOS], dt=0.04 * time_scale)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # κ on its lower bound; few iterations
-        return gmrgp.MOGP(2).fit(x, y, random_state=0, max_iter=300)
+        return gmrgp.MOGP(2, random_state=0).fit(x, y, max_iter=300)
 
 
 @pytest.mark.parametrize("time_scale, out_scale", [(1000.0, 1.0), (1.0, 1000.0), (1e-3, 1e-3)])
@@ -157,7 +155,7 @@ def test_gmrgp_fit_names_every_hyperparameter_on_a_bound():
 def test_mogp_fit_names_its_noise_on_a_bound():
     x, y, _ = _small_letter()
     with pytest.warns(gmrgp.BoundWarning, match=r"noise_variance_\[\d\] on its upper bound 0\.05"):
-        mogp = gmrgp.MOGP(1).fit(x, y, noise_bounds=(1e-3, 0.05), random_state=0, max_iter=200)
+        mogp = gmrgp.MOGP(1, random_state=0).fit(x, y, noise_bounds=(1e-3, 0.05), max_iter=200)
     assert any(h.name.startswith("noise_variance_") and h.side == "upper" for h in mogp.fit_result_.at_bounds)
     assert all(np.isclose(mogp.noise_variance_[int(h.name[-2])], 0.05, rtol=1e-5)
                for h in mogp.fit_result_.at_bounds if h.name.startswith("noise"))
@@ -170,3 +168,82 @@ def test_a_fixed_hyperparameter_is_not_reported():
         gp = gmrgp.GMRGP(gmr, noise_variance=2.0).fit(x, y, lengthscale_bounds=(1e-3, 1e3), noise_bounds=(2.0, 2.0))
     np.testing.assert_allclose(gp.noise_variance_, 2.0)
     assert all(not h.name.startswith("noise") for h in gp.fit_result_.at_bounds)
+
+
+# ---------------------------------------------------------------------------------------------- constant features
+# The default regularisation and noise box are relative to each column's variance, floored relative to the data's
+# overall variance: a constant column (planar demonstrations recorded in 3-D, a constant input, every sample
+# identical) fits with the defaults and is predicted as the constant it is.
+Z_CONSTANT = 0.75
+
+
+def _planar_in_3d():
+    demos = [np.column_stack([d, np.full(len(d), Z_CONSTANT)]) for d in DEMOS[:3]]
+    return gmrgp.stack_demos(demos, dt=0.02)
+
+
+def test_the_variance_floor_is_relative_to_the_overall_variance_and_leaves_other_columns_exact():
+    rng = np.random.default_rng(0)
+    a = np.column_stack([rng.standard_normal(50), 3.0 * rng.standard_normal(50), np.full(50, 7.0)])
+    var = np.var(a, axis=0)
+    floored = _scales.floored_variances(a)
+    np.testing.assert_array_equal(floored[:2], var[:2])  # non-constant columns: their variance, unchanged
+    tiny = a * [1.0, 1e-6, 1.0]  # however small (unit-free)
+    np.testing.assert_array_equal(_scales.floored_variances(tiny)[1], np.var(tiny[:, 1]))
+    np.testing.assert_allclose(floored[2], _scales.VARIANCE_FLOOR * var[:2].mean(), rtol=1e-12)
+    for scale in (1e-3, 1e3):  # relative to the data's scale
+        np.testing.assert_allclose(_scales.floored_variances(scale * a), scale ** 2 * floored, rtol=1e-12)
+    same = np.tile([[2.0, -4.0]], (10, 1))  # every sample identical: the mean square
+    np.testing.assert_allclose(_scales.floored_variances(same), _scales.VARIANCE_FLOOR * 10.0, rtol=1e-12)
+    np.testing.assert_array_equal(_scales.floored_variances(np.zeros((4, 2))), _scales.VARIANCE_FLOOR)
+
+
+def test_a_constant_output_fits_with_the_defaults_and_is_predicted_exactly():
+    x, y = _planar_in_3d()
+    gmm = gmrgp.GaussianMixture(5).fit(np.hstack([x, y]), n_demos=3)
+    var = np.var(np.hstack([x, y[:, :2]]), axis=0)  # z: 1e-6 of the floor, 1e-6 of the others' mean variance
+    np.testing.assert_allclose(gmm.reg_, 1e-6 * np.r_[var, 1e-6 * var.mean()], rtol=1e-12)
+    gmr = gmrgp.GMR(gmm, 1)
+    t = np.linspace(-0.5, 2.5, 61)[:, None]  # inside and outside the demonstrations
+    mean, cov = gmr.predict(t)
+    np.testing.assert_allclose(mean[:, 2], Z_CONSTANT, rtol=1e-13)
+    assert np.isfinite(cov).all() and (cov[:, 2, 2] > 0).all() and (cov[:, 2, 2] < 1e-9).all()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", gmrgp.BoundWarning)  # the noise of z ends on its (floored) lower bound
+        gp = gmrgp.GMRGP(gmr).fit(x, y)
+    xv, yv = np.array([[0.3], [1.2]]), np.array([[-10.0, -9.0, Z_CONSTANT], [0.0, -1.0, Z_CONSTANT]])
+    for model in (gp, gp.condition(xv, yv), gp.condition(xv, yv, via_variance=0.0)):
+        mean, cov = model.predict(t)
+        np.testing.assert_allclose(mean[:, 2], Z_CONSTANT, rtol=1e-12)
+        assert np.isfinite(cov).all() and (cov[:, 2, 2] >= -1e-12 * np.abs(cov).max()).all() and (cov[:, 2, 2] < 1e-9).all()
+        joint_mean, joint_cov = model.predict(t[:20], full_cov=True)
+        np.testing.assert_allclose(joint_mean[:, 2], Z_CONSTANT, rtol=1e-12)
+        assert np.isfinite(joint_cov).all()
+
+
+def test_a_constant_input_column_fits_and_regresses_as_without_it():
+    x, y = gmrgp.stack_demos(DEMOS[:3], dt=0.02)
+    with_column = gmrgp.GaussianMixture(4).fit(np.hstack([x, np.full_like(x, 3.0), y]), n_demos=3)
+    without = gmrgp.GaussianMixture(4).fit(np.hstack([x, y]), n_demos=3)
+    t = np.linspace(0.0, 2.0, 41)[:, None]
+    mean, cov = gmrgp.GMR(with_column, [0, 1]).predict(np.hstack([t, np.full_like(t, 3.0)]))
+    ref_mean, ref_cov = gmrgp.GMR(without, 1).predict(t)
+    scale = np.abs(ref_mean).max()
+    np.testing.assert_allclose(mean, ref_mean, rtol=0, atol=1e-10 * scale)
+    np.testing.assert_allclose(cov, ref_cov, rtol=0, atol=1e-10 * np.abs(ref_cov).max())
+
+
+@pytest.mark.parametrize("init", ["kbins", "kmeans"])
+def test_every_sample_identical_fits_and_predicts_the_sample(init):
+    z = np.tile([[0.5, 1.0, -2.0]], (40, 1))
+    gmm = gmrgp.GaussianMixture(2, init=init, random_state=0).fit(z)
+    assert (gmm.reg_ > 0).all()
+    mean, cov = gmrgp.GMR(gmm, 1).predict([[0.5], [0.7]])
+    np.testing.assert_allclose(mean, [[1.0, -2.0]] * 2, rtol=1e-13)
+    assert np.isfinite(cov).all() and (np.linalg.eigvalsh(cov) > 0).all()
+
+
+def test_reg_zero_still_refuses_a_constant_column_with_its_remedy():
+    x, y = _planar_in_3d()
+    with pytest.raises(gmrgp.IllConditionedError, match="constant column.*raise reg"):
+        gmrgp.GaussianMixture(5, reg=0.0).fit(np.hstack([x, y]), n_demos=3)
