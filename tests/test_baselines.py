@@ -444,7 +444,7 @@ def test_wrong_types_raise_type_errors_naming_the_argument(call, word):
 
 
 def test_unfitted_promp_and_numerical_failures_say_what_to_do():
-    from gmrgp._checks import NotFittedError
+    NotFittedError = gmrgp.NotFittedError
 
     for unfitted in (gmrgp.ProMP(), gmrgp.MOGP()):
         with pytest.raises(NotFittedError, match="fit"):

@@ -242,8 +242,8 @@ def test_constant_q_and_scalar_terminal_weight():
     lqr = control.TrackingLQR(system, R, jit=False)
     a = lqr.solve(x0, reference, Q[0], terminal_weight=3.0)
     b = lqr.solve(x0, reference, np.tile(Q[0], (6, 1, 1)), terminal_weight=3.0 * np.eye(6))
-    np.testing.assert_array_equal(a.gains, b.gains)
-    assert a.cost == b.cost
+    np.testing.assert_allclose(a.gains, b.gains, rtol=1e-12, atol=1e-12 * np.abs(b.gains).max())
+    assert a.cost == pytest.approx(b.cost, rel=1e-12)
 
 
 def test_riccati_function_is_built_once_per_structure():

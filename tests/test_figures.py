@@ -210,7 +210,9 @@ def test_bench_reports_table1_on_both_data_sets_and_the_numpy_ratio(tmp_path):
     for times in result["table1_seconds_per_test_point"].values():
         assert set(times) == {"GMR", "MOGP", "GMR-based GP"} and all(t["mean_s"] > 0 for t in times.values())
     ref, pipe = result["numpy_reference"], result["pipeline"]
-    assert ref["em_iterations"] == pipe["em_iterations"] and ref["mle_evaluations"] == pipe["mle_evaluations"]
+    # the reference repeats the pipeline's (median) counts: equal up to the rounding of a median to an integer
+    assert ref["em_iterations"] == pytest.approx(pipe["em_iterations"], abs=1)
+    assert ref["mle_evaluations"] == pytest.approx(pipe["mle_evaluations"], abs=1)
     ratio = result["pipeline_over_reference"]["total_s"]
     assert ratio == pytest.approx(pipe["total_s"] / ref["total_s"])
     assert set(result["machine"]["cpu_flags"]) == {"avx2", "avx512f"}

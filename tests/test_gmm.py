@@ -5,7 +5,7 @@ import pytest
 from scipy.stats import multivariate_normal
 
 import gmrgp
-from gmrgp._checks import NotFittedError
+
 from gmrgp.gmm import kbins_labels, log_gaussian
 
 
@@ -147,9 +147,9 @@ def test_unfitted_mixture_raises_not_fitted_and_reports_it():
     assert not gmm.is_fitted
     for call in (gmm.check_fitted, lambda: gmm.score(np.zeros((3, 2))), lambda: gmm.sample(3),
                  lambda: gmm.n_features, lambda: gmrgp.save(gmm, "never-written.npz")):
-        with pytest.raises(NotFittedError, match="not fitted"):
+        with pytest.raises(gmrgp.NotFittedError, match="not fitted"):
             call()
-    assert issubclass(NotFittedError, RuntimeError)
+    assert issubclass(gmrgp.NotFittedError, RuntimeError)
     fitted = gmm.fit(np.random.default_rng(0).standard_normal((40, 2)))
     assert fitted is gmm and gmm.is_fitted
     gmm.check_fitted()

@@ -89,7 +89,7 @@ def test_one_point_fast_path_equals_the_batched_path():
 
 
 def test_gmr_arguments_of_the_wrong_type_raise_type_errors():
-    from gmrgp._checks import NotFittedError
+    NotFittedError = gmrgp.NotFittedError
 
     gmm = random_gmm(np.random.default_rng(3), 2, 3)
     for bad in ([0.5], 0.5, "0", [0, "1"], [True]):
