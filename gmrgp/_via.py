@@ -207,6 +207,9 @@ class ViaPointModel:
     def _fresh(self) -> None:
         """Reset per-object caches of a copy (see :meth:`_replace`)."""
 
+    def _ensure_derived(self) -> None:
+        """Compute what the model derives from its constructor's arguments on first use (:mod:`gmrgp._derived`)."""
+
     # ------------------------------------------------------------------ shared
     @property
     def via(self) -> ViaPoints | None:
@@ -218,6 +221,7 @@ class ViaPointModel:
 
         The one place where models are copied; :meth:`_fresh` then resets the copy's own caches.
         """
+        self._ensure_derived()  # a copy holds the values derived from the arguments, never derives them again
         new = object.__new__(type(self))
         new.__dict__.update(self.__dict__)
         new.__dict__.update(changes)

@@ -152,7 +152,7 @@ def kmeans_labels(x: np.ndarray, n_components: int, rng: np.random.Generator, ma
     about it is silenced. Measured against the former hand-written loop on the letter B (1000 × 3, 6 clusters,
     20 seeds): same mean inertia at 20 iterations, in less time.
     """
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), np.errstate(invalid="ignore"):  # identical samples: k-means++ divides 0 by 0
         warnings.filterwarnings("ignore", message="One of the clusters is empty")
         try:
             _, labels = kmeans2(x, n_components, iter=max_iter, minit="++", rng=rng, check_finite=False)

@@ -10,12 +10,32 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._checks import as_points, float_array, integer, single_time
+from ._deprecation import renamed_attribute
+from ._derived import Derived
 from .gmm import GaussianMixture, log_gaussian, logsumexp
 
 __all__ = ["GMR"]
 
 
-class GMR:
+def input_indices(in_dims, d: int) -> np.ndarray:
+    """The checked indices of the input dimensions of a d-D mixture, from ``in_dims`` as :class:`GMR` takes it."""
+    if isinstance(in_dims, (str, bytes)) or (np.ndim(in_dims) == 0 and not isinstance(in_dims, numbers.Real)):
+        raise TypeError(f"in_dims must be an integer or a sequence of integers, got {in_dims!r}")
+    given = in_dims
+    if np.ndim(in_dims) == 0:
+        in_dims = list(range(integer(in_dims, "in_dims", minimum=1)))
+    flat = np.asarray(in_dims, dtype=object).ravel().tolist()
+    in_idx = np.array([integer(i, f"in_dims[{k}]") for k, i in enumerate(flat)], dtype=int)
+    if in_idx.size == 0 or in_idx.size >= d or len(set(in_idx.tolist())) != in_idx.size:
+        raise ValueError(
+            f"in_dims must name between 1 and {d - 1} distinct dimensions of the {d}-D mixture, got {given}"
+        )
+    if (in_idx < 0).any() or (in_idx >= d).any():
+        raise ValueError(f"in_dims must lie in [0, {d - 1}], got {in_idx.tolist()}")
+    return in_idx
+
+
+class GMR(Derived):
     """Gaussian mixture regression of the output dimensions on the input dimensions of a GMM.
 
     Parameters
@@ -24,10 +44,15 @@ class GMR:
         A fitted mixture on the joint [input, output] space.
     in_dims : int or sequence of int
         Indices of the input dimensions (an int ``k`` means the first ``k`` dimensions). The other dimensions,
-        in their order, are the outputs.
+        in their order, are the outputs. Kept as given; the indices are ``in_dims_``.
+
+    The constructor only checks and stores its arguments; the conditional terms below are computed from the
+    mixture on first use (a mixture refitted afterwards needs a new GMR).
 
     Attributes
     ----------
+    in_dims_, out_dims_ : ndarray of int
+        Indices of the input and output dimensions (``out_dims`` is a deprecated alias of ``out_dims_``).
     conditional_covariances_ : ndarray, shape (n_components, n_outputs, n_outputs)
         Σ̂_ℓ = Σ_ℓ^Y − Σ_ℓ^YX (Σ_ℓ^X)⁻¹ Σ_ℓ^XY.
     mean_coefficients_ : ndarray, shape (n_outputs, 2 n_components) or None
@@ -38,23 +63,20 @@ class GMR:
         if not isinstance(gmm, GaussianMixture):
             raise TypeError(f"gmm must be a GaussianMixture, got {type(gmm).__name__}")
         gmm.check_fitted()
-        d = gmm.n_features
-        if isinstance(in_dims, (str, bytes)) or (np.ndim(in_dims) == 0 and not isinstance(in_dims, numbers.Real)):
-            raise TypeError(f"in_dims must be an integer or a sequence of integers, got {in_dims!r}")
-        if np.ndim(in_dims) == 0:
-            in_dims = list(range(integer(in_dims, "in_dims", minimum=1)))
-        flat = np.asarray(in_dims, dtype=object).ravel().tolist()
-        in_idx = np.array([integer(i, f"in_dims[{k}]") for k, i in enumerate(flat)], dtype=int)
-        if in_idx.size == 0 or in_idx.size >= d or len(set(in_idx.tolist())) != in_idx.size:
-            raise ValueError(
-                f"in_dims must name between 1 and {d - 1} distinct dimensions of the {d}-D mixture, got {in_dims}"
-            )
-        if (in_idx < 0).any() or (in_idx >= d).any():
-            raise ValueError(f"in_dims must lie in [0, {d - 1}], got {in_idx.tolist()}")
+        input_indices(in_dims, gmm.n_features)  # validated here, used from the first prediction on
         self.gmm = gmm
-        self.in_dims = in_idx
-        self.out_dims = np.setdiff1d(np.arange(d), in_idx)
-        i, o = self.in_dims, self.out_dims
+        self.in_dims = in_dims
+
+    _derived_names = frozenset({
+        "in_dims_", "out_dims_", "_mean_x", "_mean_y", "_chol_x", "_gain", "conditional_covariances_",
+        "_log_weights", "_mean_y_t", "_inv_sd_half", "_mean_coef_t", "mean_coefficients_", "_log_norm", "_point"})
+
+    def _derive(self) -> None:
+        """The conditional terms of the mixture (eqs. 2–3), computed once, on first use."""
+        gmm = self.gmm
+        d = gmm.n_features
+        self.in_dims_ = i = input_indices(self.in_dims, d)
+        self.out_dims_ = o = np.setdiff1d(np.arange(d), i)
         cov = gmm.covariances_
         cov_x = cov[:, i][:, :, i]
         cov_yx = cov[:, o][:, :, i]
@@ -69,10 +91,12 @@ class GMR:
         self._mean_y_t = np.ascontiguousarray(self._mean_y.T)  # (D, C)
         sd = self._chol_x[:, 0, 0]
         self._inv_sd_half = (math.sqrt(0.5) / sd)[:, None]  # 1 / (√2 σ^X), (C, 1), used when there is one input
-        self._mean_coef_t = np.hstack([self._mean_y_t, self._gain[:, :, 0].T]) if self.n_inputs == 1 else None
+        self._mean_coef_t = np.hstack([self._mean_y_t, self._gain[:, :, 0].T]) if i.size == 1 else None
         self.mean_coefficients_ = self._mean_coef_t
         self._log_norm = (self._log_weights - np.log(sd) - 0.5 * np.log(2.0 * np.pi))[:, None]
         self._point = None  # per-component floats of the one-point path, built on first use
+
+    out_dims = renamed_attribute("out_dims", "out_dims_")
 
     @property
     def n_components(self) -> int:
@@ -80,11 +104,11 @@ class GMR:
 
     @property
     def n_inputs(self) -> int:
-        return self.in_dims.size
+        return self.in_dims_.size
 
     @property
     def n_outputs(self) -> int:
-        return self.out_dims.size
+        return self.out_dims_.size
 
     def _inputs(self, x: ArrayLike, name: str = "x") -> np.ndarray:
         return as_points(float_array(x, name), name, self.n_inputs, "input dimensions")
@@ -212,4 +236,4 @@ class GMR:
         return mean.T, cov.T.reshape(-1, d, d)
 
     def __repr__(self) -> str:
-        return f"GMR(n_components={self.n_components}, in_dims={self.in_dims.tolist()})"
+        return f"GMR(n_components={self.n_components}, in_dims={self.in_dims_.tolist()})"

@@ -47,7 +47,6 @@ class GMRViaPoints(ViaPointModel):
         if not isinstance(gmr, GMR):
             raise TypeError(f"gmr must be a GMR, got {type(gmr).__name__}")
         self.gmr, self.window = gmr, real(window, "window", low=0.0)
-        self.x_via_ = self.y_via_ = self.via_variance_ = None
 
     def _via_scale(self) -> float:
         return float(np.diagonal(self.gmr.conditional_covariances_, axis1=1, axis2=2).max())

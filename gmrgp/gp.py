@@ -20,6 +20,7 @@ from numpy.typing import ArrayLike
 
 from . import _scales
 from ._checks import float_array, positive_vector, single_time
+from ._derived import Derived
 from ._gp_engine import (
     BLOCK,
     Factor,
@@ -39,7 +40,7 @@ from .kernels import Kernel, Stationary
 __all__ = ["GMRGP"]
 
 
-class GMRGP(GPConditioning, ViaPointModel):
+class GMRGP(Derived, GPConditioning, ViaPointModel):
     """Multi-output GP whose prior mean and kernel come from a GMR (the GMR-based GP).
 
     Parameters
@@ -62,7 +63,8 @@ class GMRGP(GPConditioning, ViaPointModel):
     ----------
     kernels_ : list of Kernel
         The scalar kernels k_ℓ (their lengthscales ``lengthscales_``, shape (n_components,)): built from the
-        constructor's arguments, then the maximum-likelihood ones after :meth:`fit`.
+        constructor's arguments on first use (the constructor only checks and stores them), then the
+        maximum-likelihood ones after :meth:`fit`.
     noise_variance_ : ndarray, shape (n_outputs,)
         Σ_ε: the constructor's, then the maximum-likelihood one after :meth:`fit`.
     x_via_, y_via_ : ndarray or None, shapes (n_via, n_inputs), (n_via, n_outputs)
@@ -91,20 +93,35 @@ class GMRGP(GPConditioning, ViaPointModel):
     ):
         if not isinstance(gmr, GMR):
             raise TypeError(f"gmr must be a GMR, got {type(gmr).__name__}")
+        if lengthscales is not None or kernels is not None:  # validated here, built on first use
+            kernel_list(kernels, gmr.n_components, "kernels", 1.0 if lengthscales is None else lengthscales)
+        if noise_variance is not None:
+            positive_vector(float_array(noise_variance, "noise_variance"), "noise_variance", gmr.n_outputs)
         self.gmr = gmr
         self.lengthscales, self.noise_variance, self.kernels = lengthscales, noise_variance, kernels
-        self.x_via_ = self.y_via_ = self.via_variance_ = None
-        if lengthscales is None or noise_variance is None:  # the data's scales, from the mixture (gmrgp._scales)
+
+    _derived_names = frozenset({"_kernels", "noise_variance_", "_inv_ls", "_sigma_scale", "_k0", "_point",
+                                "_point_path", "_factor", "_x_obs", "_local", "_cov", "_cov_flat", "_cov_flat_t"})
+
+    def _derive(self) -> None:
+        """The initial kernels and noise from the constructor's arguments (the data's scales, from the GMR's
+        mixture, for those left None: :mod:`gmrgp._scales`), and the GMR's covariances in the layouts used."""
+        gmr, lengthscales, noise_variance = self.gmr, self.lengthscales, self.noise_variance
+        if lengthscales is None or noise_variance is None:
             _, cov = _scales.mixture_moments(gmr.gmm.weights_, gmr.gmm.means_, gmr.gmm.covariances_)
             if lengthscales is None:
-                lengthscales = _scales.initial_lengthscale(cov[np.ix_(gmr.in_dims, gmr.in_dims)])
+                lengthscales = _scales.initial_lengthscale(cov[np.ix_(gmr.in_dims_, gmr.in_dims_)])
             if noise_variance is None:
-                noise_variance = _scales.initial_noise(np.diag(cov)[gmr.out_dims])
-        self.kernels_ = kernel_list(kernels, gmr.n_components, "kernels", lengthscales)
-        self.noise_variance_ = positive_vector(float_array(noise_variance, "noise_variance"), "noise_variance",
-                                               gmr.n_outputs)
-        self._factor, self._x_obs = Factor.empty(), None
-        self._local = threading.local()
+                noise_variance = _scales.initial_noise(np.diag(cov)[gmr.out_dims_])
+        state = self.__dict__
+        if "_kernels" not in state:  # values set since (fitted ones) win
+            self.kernels_ = kernel_list(self.kernels, gmr.n_components, "kernels", lengthscales)
+        if "noise_variance_" not in state:
+            self.noise_variance_ = positive_vector(float_array(noise_variance, "noise_variance"), "noise_variance",
+                                                   gmr.n_outputs)
+        state.setdefault("_factor", Factor.empty())
+        state.setdefault("_x_obs", None)
+        state.setdefault("_local", threading.local())
         self._cov = gmr.conditional_covariances_  # Σ̂_ℓ, (C, D, D)
         self._cov_flat = self._cov.reshape(gmr.n_components, -1)
         self._cov_flat_t = np.ascontiguousarray(self._cov_flat.T)  # (D², C)

@@ -59,11 +59,11 @@ def _model_state(model) -> tuple[dict, dict]:
         model.check_fitted()
         gmm, extra, meta = model, {}, {"kind": "GaussianMixture"}
     elif isinstance(model, GMR):
-        gmm, extra, meta = model.gmm, {"in_dims": model.in_dims}, {"kind": "GMR"}
+        gmm, extra, meta = model.gmm, {"in_dims": model.in_dims_}, {"kind": "GMR"}
     elif isinstance(model, GMRGP):
         gmm = model.gmr.gmm
         meta = {"kind": "GMRGP", "kernels": [k.spec() for k in model.kernels_]}  # fitted hyperparameters
-        extra = {"in_dims": model.gmr.in_dims, "noise_variance": model.noise_variance_}
+        extra = {"in_dims": model.gmr.in_dims_, "noise_variance": model.noise_variance_}
         via = {"x_via": model.x_via_, "y_via": model.y_via_, "noise_via": model.via_variance_}  # fitted via-points
         if via["x_via"] is not None:
             extra.update(via)

@@ -36,6 +36,7 @@ from numpy.typing import ArrayLike
 from scipy.linalg import cho_solve, solve_triangular
 
 from ._checks import as_points, float_array, real
+from ._derived import Derived
 from ._deprecation import renamed_keywords
 from ._linalg import cholesky, distance, single_thread_blas
 from ._via import X_RTOL, ViaPointModel, ViaPoints
@@ -45,7 +46,15 @@ from .kernels import Kernel, make_kernel
 __all__ = ["KMP"]
 
 
-class KMP(ViaPointModel):
+def _reference_inputs(x_ref: ArrayLike, n_inputs: int) -> np.ndarray:
+    """``x_ref`` checked: distinct finite rows (n_ref, n_inputs)."""
+    x_ref = as_points(float_array(x_ref, "x_ref"), "x_ref", n_inputs, "input dimensions")
+    if np.unique(x_ref, axis=0).shape[0] != x_ref.shape[0]:
+        raise ValueError("x_ref has repeated rows: give distinct reference inputs")
+    return x_ref
+
+
+class KMP(Derived, ViaPointModel):
     """Kernelized movement primitive with a GMR reference trajectory.
 
     Parameters
@@ -64,8 +73,15 @@ class KMP(ViaPointModel):
         Lengthscale of the named kernel (in input units; Huang et al. use an RBF of lengthscale ≈ 0.3 s for 2 s
         demonstrations).
 
+    The constructor only checks and stores its arguments (as given); the reference database and its factors are
+    computed on first use.
+
     Attributes
     ----------
+    kernel_ : Kernel
+        The scalar kernel built from ``kernel`` and ``lengthscale``.
+    x_ref_ : ndarray, shape (n_ref, n_inputs)
+        The checked reference inputs.
     x_db_, mean_db_, cov_db_ : ndarray, shapes (N, n_inputs), (N, n_outputs), (N, n_outputs, n_outputs)
         The (updated) reference database.
     x_via_, y_via_, via_variance_ : ndarray or None
@@ -85,22 +101,30 @@ class KMP(ViaPointModel):
     ):
         if not isinstance(gmr, GMR):
             raise TypeError(f"gmr must be a GMR, got {type(gmr).__name__}")
+        real(lambda_mean, "lambda_mean", low=0.0, low_open=True)  # validated here, used on first use
+        real(lambda_cov, "lambda_cov", low=0.0, low_open=True)
+        make_kernel(kernel, real(lengthscale, "lengthscale", low=0.0, low_open=True))
+        _reference_inputs(x_ref, gmr.n_inputs)
         self.gmr = gmr
-        self.lambda_mean = real(lambda_mean, "lambda_mean", low=0.0, low_open=True)
-        self.lambda_cov = real(lambda_cov, "lambda_cov", low=0.0, low_open=True)
-        self.kernel = make_kernel(kernel, real(lengthscale, "lengthscale", low=0.0, low_open=True))
-        x_ref = as_points(float_array(x_ref, "x_ref"), "x_ref", gmr.n_inputs, "input dimensions")
-        if np.unique(x_ref, axis=0).shape[0] != x_ref.shape[0]:
-            raise ValueError("x_ref has repeated rows: give distinct reference inputs")
-        mean, cov = gmr.predict(x_ref)
-        self.x_ref = x_ref
-        self.x_db_, self.mean_db_, self.cov_db_ = x_ref, mean, cov
-        self.x_via_ = self.y_via_ = self.via_variance_ = None
+        self.x_ref, self.lambda_mean, self.lambda_cov = x_ref, lambda_mean, lambda_cov
+        self.kernel, self.lengthscale = kernel, lengthscale
+
+    _derived_names = frozenset({"kernel_", "x_ref_", "x_db_", "mean_db_", "cov_db_", "_alpha", "_linv_t",
+                                "_lambda_mean", "_lambda_cov"})
+
+    def _derive(self) -> None:
+        """The reference database (the GMR at ``x_ref``) and its factors, on first use."""
+        self.kernel_ = make_kernel(self.kernel, real(self.lengthscale, "lengthscale"))
+        self._lambda_mean, self._lambda_cov = real(self.lambda_mean, "lambda_mean"), real(self.lambda_cov, "lambda_cov")
+        self.x_ref_ = _reference_inputs(self.x_ref, self.gmr.n_inputs)
+        mean, cov = self.gmr.predict(self.x_ref_)
+        self.x_db_, self.mean_db_, self.cov_db_ = self.x_ref_, mean, cov
         self._factorise()
+
     def _block_matrix(self, lam: float) -> np.ndarray:
         """K + λ Σ, time-major (N D, N D)."""
         n, d = self.mean_db_.shape
-        k = self.kernel(self.x_db_)
+        k = self.kernel_(self.x_db_)
         a = np.kron(k, np.eye(d))
         a.reshape(n, d, n, d)[np.arange(n), :, np.arange(n), :] += lam * self.cov_db_
         return a
@@ -108,10 +132,10 @@ class KMP(ViaPointModel):
     def _factorise(self) -> None:
         remedy = "raise lambda_mean / lambda_cov, the via_variance of the via-points, or remove duplicated via-points"
         with single_thread_blas():
-            chol_m = cholesky(self._block_matrix(self.lambda_mean), "the KMP matrix K + λΣ", remedy)
+            chol_m = cholesky(self._block_matrix(self._lambda_mean), "the KMP matrix K + λΣ", remedy)
             self._alpha = cho_solve((chol_m, True), self.mean_db_.ravel(), check_finite=False).reshape(
                 self.mean_db_.shape)  # (K + λΣ)⁻¹ μ
-            chol_c = cholesky(self._block_matrix(self.lambda_cov), "the KMP matrix K + λ_c Σ", remedy)
+            chol_c = cholesky(self._block_matrix(self._lambda_cov), "the KMP matrix K + λ_c Σ", remedy)
             n = self.x_db_.shape[0] * self.n_outputs
             self._linv_t = solve_triangular(chol_c, np.eye(n), lower=True, check_finite=False).T  # L⁻ᵀ
 
@@ -133,13 +157,13 @@ class KMP(ViaPointModel):
         x = as_points(float_array(x, "x"), "x", self.n_inputs, "input dimensions")
         n_db, d = self.mean_db_.shape
         with single_thread_blas():
-            ks = self.kernel(x, self.x_db_)  # k(x*, x_n), (n, N)
+            ks = self.kernel_(x, self.x_db_)  # k(x*, x_n), (n, N)
             mean = ks @ self._alpha  # k* (K + λΣ)⁻¹ μ
             # b[i, d, :] = (k*(x_i) ⊗ I)[d, :] L⁻ᵀ, so b bᵀ = k* (K + λ_c Σ)⁻¹ k*ᵀ
             b = (ks @ self._linv_t.reshape(n_db, d * n_db * d)).reshape(x.shape[0], d, n_db * d)
-            k0 = self.kernel.from_distance(np.zeros((1, 1)))[0, 0]
+            k0 = self.kernel_.from_distance(np.zeros((1, 1)))[0, 0]
             # N/λ_c (k** − k*(K + λ_c Σ)⁻¹ k*ᵀ)
-            cov = (n_db / self.lambda_cov) * (k0 * np.eye(d) - b @ b.transpose(0, 2, 1))
+            cov = (n_db / self._lambda_cov) * (k0 * np.eye(d) - b @ b.transpose(0, 2, 1))
         return mean, 0.5 * (cov + cov.transpose(0, 2, 1))
 
     def _via_scale(self) -> float:
@@ -170,9 +194,9 @@ class KMP(ViaPointModel):
         replace_radius : float, optional
         """
         if replace_radius is None:
-            r = distance(self.x_ref, self.x_ref)
+            r = distance(self.x_ref_, self.x_ref_)
             r[np.diag_indices_from(r)] = np.inf
-            replace_radius = 0.5 * float(r.min()) if self.x_ref.shape[0] > 1 else 0.0
+            replace_radius = 0.5 * float(r.min()) if self.x_ref_.shape[0] > 1 else 0.0
         else:
             replace_radius = real(replace_radius, "replace_radius", low=0.0)
         keep, append = self._plan(self._checked_via(x_via, y_via, via_variance))
@@ -198,5 +222,5 @@ class KMP(ViaPointModel):
 
     def __repr__(self) -> str:
         via = "" if self.x_via_ is None else f", {self.x_via_.shape[0]} via-points"
-        return (f"KMP({self.kernel!r}, lambda_mean={self.lambda_mean:g}, lambda_cov={self.lambda_cov:g}, "
+        return (f"KMP({self.kernel_!r}, lambda_mean={self._lambda_mean:g}, lambda_cov={self._lambda_cov:g}, "
                 f"N={self.x_db_.shape[0]}{via})")

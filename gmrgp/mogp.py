@@ -27,6 +27,7 @@ from . import _gp_engine as engine
 from . import _scales
 from ._checks import NotFittedError, check_finite, choice, float_array, integer, positive_vector
 from ._deprecation import renamed_keywords, warn_deprecated
+from ._derived import Derived
 from ._gp_engine import Factor, GPConditioning, kron_blocks
 from ._linalg import distance, single_thread_blas
 from ._via import ViaPointModel, ViaPoints
@@ -35,7 +36,7 @@ from .kernels import Kernel
 __all__ = ["MOGP"]
 
 
-class MOGP(GPConditioning, ViaPointModel):
+class MOGP(Derived, GPConditioning, ViaPointModel):
     """Multi-output GP with the linear model of coregionalisation k(x, x') = Σ_q Υ_q k_q(x, x').
 
     Parameters
@@ -117,26 +118,38 @@ class MOGP(GPConditioning, ViaPointModel):
         if random_state is not None:
             checks.random_state(random_state)  # a bad seed is reported here, not at fit time
         self.random_state = random_state
-        self.kernels_ = engine.kernel_list(kernel, q, "kernel", 1.0 if lengthscales is None else lengthscales,
-                                           "scalar kernel (n_kernels)")
-        noise = float_array(1e-2 if noise_variance is None else noise_variance, "noise_variance")
+        probe = object.__new__(type(self))  # the other arguments are checked as they will be used (tiny arrays)
+        probe.__dict__.update(self.__dict__)
+        probe._derive()
+
+    _derived_names = frozenset({"kernels_", "_noise0", "W_", "kappa_", "noise_variance_", "mean_value_", "x_train_",
+                                "y_train_", "n_repeats_", "_factor", "_x_obs", "_n_fixed"})
+
+    def _derive(self) -> None:
+        """The initial kernels, noise and (with ``W``) coregionalisation from the constructor's arguments."""
+        q, state = self.n_kernels, self.__dict__
+        if "kernels_" not in state:  # values set since (fitted ones) win
+            self.kernels_ = engine.kernel_list(self.kernel, q, "kernel",
+                                               1.0 if self.lengthscales is None else self.lengthscales,
+                                               "scalar kernel (n_kernels)")
+        noise = float_array(1e-2 if self.noise_variance is None else self.noise_variance, "noise_variance")
         if noise.ndim > 1:
             raise ValueError(f"noise_variance must be a scalar or have shape (n_outputs,), got shape {noise.shape}")
         self._noise0 = positive_vector(noise, "noise_variance", max(noise.size, 1))  # broadcast once D is known
-        self.W_ = self.kappa_ = self.noise_variance_ = self.mean_value_ = None
-        if W is not None:
-            w = float_array(W, "W")
-            if w.ndim != 3 or w.shape[0] != q or w.shape[2] != self.rank:
-                raise ValueError(f"W must have shape ({q}, n_outputs, {self.rank}) (n_kernels, n_outputs, rank), "
-                                 f"got {w.shape}")
-            check_finite(w, "W")
-            self._set_outputs(w.shape[1], w, kappa, mean_value)
-        elif kappa is not None or mean_value is not None:
-            raise ValueError("kappa and mean_value need W (they fix the number of outputs together)")
-        self.x_train_ = self.y_train_ = None
-        self.n_repeats_ = 1
-        self.x_via_ = self.y_via_ = self.via_variance_ = None
-        self._factor, self._x_obs, self._n_fixed = Factor.empty(), None, 0
+        if "W_" not in state:
+            self.W_ = self.kappa_ = self.noise_variance_ = self.mean_value_ = None
+            if self.W is not None:
+                w = float_array(self.W, "W")
+                if w.ndim != 3 or w.shape[0] != q or w.shape[2] != self.rank:
+                    raise ValueError(f"W must have shape ({q}, n_outputs, {self.rank}) (n_kernels, n_outputs, rank), "
+                                     f"got {w.shape}")
+                check_finite(w, "W")
+                self._set_outputs(w.shape[1], w, self.kappa, self.mean_value)
+            elif self.kappa is not None or self.mean_value is not None:
+                raise ValueError("kappa and mean_value need W (they fix the number of outputs together)")
+        for name, value in (("x_train_", None), ("y_train_", None), ("n_repeats_", 1), ("_factor", Factor.empty()),
+                            ("_x_obs", None), ("_n_fixed", 0)):
+            state.setdefault(name, value)
 
     def _set_outputs(self, d: int, w: np.ndarray, kappa, mean_value, noise=None) -> None:
         q = self.n_kernels

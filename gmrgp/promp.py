@@ -74,7 +74,6 @@ class ProMP(ViaPointModel):
         self.n_basis = integer(n_basis, "n_basis", minimum=2)
         self.width = None if width is None else real(width, "width", low=0.0, low_open=True)
         self.reg = real(reg, "reg", low=0.0)
-        self.x_via_ = self.y_via_ = self.via_variance_ = None
 
     # ------------------------------------------------------------------ basis
     def _check_ready(self) -> None:

@@ -401,7 +401,7 @@ def test_contradictory_exact_duplicates_raise_naming_both_indices(model):
         prior.condition(x_via, y_via, 0.0)
     msg = str(info.value)
     assert _names_indices(msg, 1, 3), f"the message does not name via-points 1 and 3: {msg}"
-    assert "noise_variance" in msg, f"the message gives no remedy: {msg}"
+    assert "via_variance" in msg, f"the message gives no remedy: {msg}"
 
 
 @pytest.mark.parametrize("model", ["GMRGP", "MOGP"])

@@ -217,13 +217,13 @@ def test_promp_log_marginal_likelihood_is_the_sum_over_demonstrations():
 def kmp_by_hand(kmp, xs):
     """KMP mean k*(K + λΣ)⁻¹μ and covariance N/λ_c (k** − k*(K + λ_cΣ)⁻¹k*ᵀ) with dense inverses."""
     n, d = kmp.mean_db_.shape
-    k = np.kron(kmp.kernel(kmp.x_db_), np.eye(d))
+    k = np.kron(kmp.kernel_(kmp.x_db_), np.eye(d))
     sig = np.zeros_like(k)
     for i in range(n):
         sig[i * d:(i + 1) * d, i * d:(i + 1) * d] = kmp.cov_db_[i]
     means, covs = [], []
     for x in xs:
-        ks = np.kron(kmp.kernel(x[None], kmp.x_db_), np.eye(d))
+        ks = np.kron(kmp.kernel_(x[None], kmp.x_db_), np.eye(d))
         means.append(ks @ np.linalg.inv(k + kmp.lambda_mean * sig) @ kmp.mean_db_.ravel())
         covs.append(n / kmp.lambda_cov * (np.eye(d) - ks @ np.linalg.inv(k + kmp.lambda_cov * sig) @ ks.T))
     return np.array(means), np.array(covs)

@@ -195,11 +195,10 @@ def test_degenerate_data_with_reg_fits_and_regresses(kind):
         np.testing.assert_allclose(mean[:, 1], 2.5, atol=1e-9)
 
 
-def test_singular_covariances_is_scale_invariant_and_far_from_rounding():
-    """Flags rank-deficient and constant-variable matrices, whatever the variables' units; never flags a matrix
-    of moderate condition number, however its variables are scaled."""
-    from gmrgp._checks import singular_covariances
-
+def test_singular_covariances_are_refused_whatever_the_units_and_far_from_rounding():
+    """from_params refuses rank-deficient and constant-variable covariances, whatever the variables' units, and never
+    a matrix of moderate condition number, however its variables are scaled (judged relative to each matrix's
+    scale, not by whether a factorisation happens to succeed)."""
     rng = np.random.default_rng(3)
     d = 4
     q, _ = np.linalg.qr(rng.standard_normal((d, d)))
@@ -208,17 +207,15 @@ def test_singular_covariances_is_scale_invariant_and_far_from_rounding():
     rank_deficient = a @ a.T
     constant = good.copy()
     constant[2, :] = constant[:, 2] = 0.0
-    rounded = good.copy()  # a constant variable of value 3 whose mean carried a rounding error of 1e-16 · 3
-    rounded[2, :] = rounded[:, 2] = 0.0
-    rounded[2, 2] = (3e-16) ** 2
-    stack = np.stack([good, rank_deficient, constant, rounded])
-    means = np.tile([1.0, -2.0, 3.0, 0.5], (4, 1))
     for scales in (np.ones(d), np.array([1e-6, 1.0, 1e3, 1e6])):
-        scaled = stack * scales[:, None] * scales[None, :]
-        np.testing.assert_array_equal(singular_covariances(scaled, means * scales), [1, 2, 3])
-        np.testing.assert_array_equal(singular_covariances(scaled), [1, 2])  # without means, the rounded one is PD
-    with pytest.raises(ValueError, match="positive definite"):
-        gmrgp.GaussianMixture.from_params([0.5, 0.5], np.zeros((2, d)), stack[:2])
+        def scaled(m):
+            return (m * scales[:, None] * scales[None, :])[None]
+
+        gmm = gmrgp.GaussianMixture.from_params([1.0], np.zeros((1, d)), scaled(good))
+        assert np.isfinite(gmm.score_samples(np.zeros((1, d)))).all()
+        for bad in (rank_deficient, constant):
+            with pytest.raises(ValueError, match=r"covariances must be positive definite: covariances\[0\]"):
+                gmrgp.GaussianMixture.from_params([1.0], np.zeros((1, d)), scaled(bad))
 
 
 # ---------------------------------------------------------------------------------------------- argument checks

@@ -116,3 +116,62 @@ def test_public_fast_path_terms_equal_the_checked_api():
     np.testing.assert_allclose(gmr.mean_coefficients_ @ np.r_[h[:, 4], h[:, 4] * (t[4, 0] - gmm.means_[:, 0])],
                                mean[:, 4], rtol=1e-12)
     assert gmr.mean_coefficients_.shape == (2, 2 * c)
+
+
+# ---------------------------------------------------------------------------------------------- scikit-learn rule
+def _constructed():
+    """Every estimator of gmrgp, built with non-default arguments, and the arguments it was given."""
+    x, y = gmrgp.stack_demos(gmrgp.make_letter_b(3, 40, random_state=0))
+    gmm = gmrgp.GaussianMixture(2, max_iter=300).fit(np.hstack([x, y]), n_demos=3)
+    gmr = gmrgp.GMR(gmm, [0])
+    args = {
+        gmrgp.GaussianMixture: dict(n_components=3, init="kmeans", reg=1e-7, tol=1e-4, max_iter=50, min_iter=2,
+                                    random_state=5),
+        gmrgp.GMR: dict(gmm=gmm, in_dims=1),
+        gmrgp.GMRGP: dict(gmr=gmr, lengthscales=[0.2, 0.3], noise_variance=1e-3, kernels="matern32"),
+        gmrgp.MOGP: dict(n_kernels=2, kernel="rbf", rank=1, mean="constant", lengthscales=0.4, noise_variance=0.1,
+                         W=np.ones((2, 2, 1)), kappa=None, mean_value=[0.1, 0.2], random_state=3),
+        gmrgp.ProMP: dict(n_basis=7, width=0.2, reg=1e-5),
+        gmrgp.KMP: dict(gmr=gmr, x_ref=np.linspace(0, 0.4, 9)[:, None], lambda_mean=0.5, lambda_cov=30.0,
+                        kernel="rbf", lengthscale=0.2),
+        gmrgp.GMRViaPoints: dict(gmr=gmr, window=0.05),
+    }
+    return [(cls, kw, cls(**kw)) for cls, kw in args.items()], x
+
+
+def test_init_only_stores_its_arguments_as_given():
+    """scikit-learn's rule: after __init__ a model holds exactly its constructor's arguments, under their names and
+    as given (nothing computed from them, no fitted attribute); what follows from them is computed on first use."""
+    import inspect
+
+    for cls, kw, model in _constructed()[0]:
+        names = set(inspect.signature(cls).parameters)
+        assert set(vars(model)) == names, f"{cls.__name__}: {sorted(set(vars(model)) ^ names)}"
+        for name, value in kw.items():
+            held = getattr(model, name)
+            assert held is value or (np.ndim(value) == 0 and held == value), f"{cls.__name__}.{name}: {held!r}"
+
+
+def test_the_values_derived_on_first_use_equal_the_eager_ones():
+    (models, x) = _constructed()
+    by_class = {cls: model for cls, _, model in models}
+    gmr = by_class[gmrgp.GMR]
+    mean, cov = gmr.predict(x[:5])
+    assert gmr.in_dims == 1 and gmr.in_dims_.tolist() == [0] and gmr.out_dims_.tolist() == [1, 2]
+    with pytest.warns(DeprecationWarning, match="out_dims_"):
+        assert gmr.out_dims is gmr.out_dims_
+    gp = by_class[gmrgp.GMRGP]
+    np.testing.assert_allclose(gp.lengthscales_, [0.2, 0.3], rtol=0)
+    assert all(isinstance(k, gmrgp.Matern32) for k in gp.kernels_)
+    kmp = by_class[gmrgp.KMP]
+    assert kmp.kernel == "rbf" and isinstance(kmp.kernel_, gmrgp.RBF) and kmp.kernel_.lengthscale == 0.2
+    ref_mean, ref_cov = kmp.gmr.predict(kmp.x_ref)
+    np.testing.assert_allclose(kmp.mean_db_, ref_mean, rtol=0)
+    mogp = by_class[gmrgp.MOGP]
+    np.testing.assert_array_equal(mogp.W_, np.ones((2, 2, 1)))
+    assert mogp.predict(x[:3])[0].shape == (3, 2)
+    # a value set before first use is kept (e.g. kernels set by hand), the rest derived around it
+    fresh = gmrgp.GMRGP(gp.gmr)
+    fresh.kernels_ = [gmrgp.RBF(0.7), gmrgp.RBF(0.9)]
+    np.testing.assert_allclose(fresh.lengthscales_, [0.7, 0.9], rtol=0)
+    assert fresh.noise_variance_.shape == (2,) and fresh.predict(x[:2])[0].shape == (2, 2)

@@ -3,7 +3,6 @@ import pytest
 from scipy.stats import multivariate_normal
 
 import gmrgp
-from gmrgp._linalg import distance
 
 KERNELS = [gmrgp.Matern52(0.7), gmrgp.Matern32(0.4), gmrgp.RBF(1.3),
            gmrgp.Matern52(0.5) + gmrgp.RBF(2.0), gmrgp.Matern32(0.6) * gmrgp.RBF(1.1)]
@@ -55,10 +54,13 @@ def test_kernel_is_positive_semidefinite(kernel):
         np.testing.assert_allclose(np.diag(k), 1.0)
 
 
-def test_distance_matches_direct():
+def test_kernels_of_several_inputs_use_the_euclidean_distance():
     rng = np.random.default_rng(1)
     a, b = rng.standard_normal((6, 3)), rng.standard_normal((4, 3))
-    np.testing.assert_allclose(distance(a, b), np.linalg.norm(a[:, None] - b[None], axis=-1), atol=1e-12)
+    r = np.linalg.norm(a[:, None] - b[None], axis=-1)  # independent of the library's distance
+    np.testing.assert_allclose(gmrgp.RBF(0.7)(a, b), np.exp(-0.5 * (r / 0.7) ** 2), rtol=1e-12, atol=1e-15)
+    s = np.sqrt(5.0) * r / 1.3
+    np.testing.assert_allclose(gmrgp.Matern52(1.3)(a, b), (1 + s + s * s / 3) * np.exp(-s), rtol=1e-12, atol=1e-15)
 
 
 # ---------------------------------------------------------------- prior
@@ -585,18 +587,25 @@ def test_fit_keeps_the_constructor_arguments_and_sets_the_fitted_attributes(b_mo
     np.testing.assert_allclose(gp.theta, np.log(np.concatenate([gp.lengthscales_, gp.noise_variance_])))
 
 
-@pytest.mark.parametrize("value", ["0.5", [True], True, ["a"], [[0.1, 0.2], [0.3]], object(), None, np.nan])
-def test_single_time_is_none_for_anything_but_one_finite_number(value):
-    from gmrgp._checks import single_time
-
-    assert single_time(value) is None
+@pytest.mark.parametrize("value", ["0.5", ["a"], [[0.1, 0.2], [0.3]], object(), None, np.nan])
+def test_a_bad_single_time_gets_the_checked_paths_error(b_model, value):
+    """The one-point fast path takes only one finite number: anything else goes through the checked path, whose
+    error names the argument."""
+    gp = gmrgp.GMRGP(b_model[3], lengthscales=0.3)
+    post = gp.condition([[0.5]], [[0.0, 0.0]])
+    with pytest.raises((TypeError, ValueError), match="^x"):
+        post.predict(value)
 
 
 @pytest.mark.parametrize("value", [0.5, 2, np.float32(0.25), [0.5], [[0.5]], np.array([[3]])])
-def test_single_time_reads_one_number(value):
-    from gmrgp._checks import single_time
-
-    assert single_time(value) == float(np.asarray(value).item())
+def test_one_number_takes_the_fast_path_with_the_checked_paths_result(b_model, value):
+    gp = gmrgp.GMRGP(b_model[3], lengthscales=0.3)
+    post = gp.condition([[0.5], [1.5]], [[0.0, 0.0], [1.0, -1.0]])
+    t = float(np.asarray(value).item())
+    mean, cov = post.predict(value)
+    ref_mean, ref_cov = post.predict(np.array([[t], [t + 1.0]]))  # two points: the checked, vectorised path
+    np.testing.assert_allclose(mean, ref_mean[:1], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(cov, ref_cov[:1], rtol=1e-10, atol=1e-12 * np.abs(ref_cov).max())
 
 
 def test_single_thread_blas_limits_and_restores_every_blas_library():

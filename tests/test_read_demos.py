@@ -4,7 +4,7 @@ from conftest import letter_b_path
 from scipy.io import savemat
 
 import gmrgp
-from gmrgp.data import DemoFileError
+
 
 
 def _demos(lengths=(50, 60, 55), n_outputs=2, seed=0):
@@ -94,7 +94,7 @@ def test_npz_natural_key_order_and_stacked_with_lengths(tmp_path):
     for d, g in zip(demos, got.demos):
         np.testing.assert_array_equal(g, d)
     np.savez(tmp_path / "badlen.npz", data=stacked, lengths=np.array([3, 4]))
-    with pytest.raises(DemoFileError, match="lengths"):
+    with pytest.raises(gmrgp.DemoFileError, match="lengths"):
         gmrgp.read_demos(tmp_path / "badlen.npz")
 
 
@@ -110,7 +110,7 @@ def test_mat_letter_layout(tmp_path):
         np.testing.assert_array_equal(g, d)
     vel = gmrgp.read_demos(tmp_path / "B.mat", field="vel")
     np.testing.assert_allclose(vel.demos[0], np.gradient(demos[0], axis=0))
-    with pytest.raises(DemoFileError, match="no field 'acc'.*'pos', 'vel'"):
+    with pytest.raises(gmrgp.DemoFileError, match="no field 'acc'.*'pos', 'vel'"):
         gmrgp.read_demos(tmp_path / "B.mat", field="acc")
 
 
@@ -123,39 +123,39 @@ def test_real_letter_file(real_b_demos):
 
 def test_missing_column_names_the_available_ones(tmp_path):
     _write_csv(tmp_path / "a.csv", ["t", "x", "y"], [[0, 1, 2], [1, 2, 3]])
-    with pytest.raises(DemoFileError, match=r"no column 'z' \(outputs\).*\['t', 'x', 'y'\]"):
+    with pytest.raises(gmrgp.DemoFileError, match=r"no column 'z' \(outputs\).*\['t', 'x', 'y'\]"):
         gmrgp.read_demos(tmp_path / "a.csv", outputs=["x", "z"])
-    with pytest.raises(DemoFileError, match="no column 'id'"):
+    with pytest.raises(gmrgp.DemoFileError, match="no column 'id'"):
         gmrgp.read_demos(tmp_path / "a.csv", demo_id="id")
-    with pytest.raises(DemoFileError, match="no column 'time'"):
+    with pytest.raises(gmrgp.DemoFileError, match="no column 'time'"):
         gmrgp.read_demos(tmp_path / "a.csv", time="time")
 
 
 def test_nan_rows_give_file_and_line(tmp_path):
     _write_csv(tmp_path / "ok.csv", ["x", "y"], [[0, 1], [1, 2], [2, 3]])
     _write_csv(tmp_path / "bad.csv", ["x", "y"], [[0, 1], [1, 2], [2, "nan"], [3, ""]])
-    with pytest.raises(DemoFileError, match=r"bad\.csv, line 4: .*\['y'\].*2 such row"):
+    with pytest.raises(gmrgp.DemoFileError, match=r"bad\.csv, line 4: .*\['y'\].*2 such row"):
         gmrgp.read_demos([tmp_path / "ok.csv", tmp_path / "bad.csv"])
     # a NaN in a column that is not read is harmless
     got = gmrgp.read_demos(tmp_path / "bad.csv", outputs="x")
     assert got.demos[0].shape == (4, 1)
     _write_csv(tmp_path / "text.csv", ["x"], [[0], ["abc"]])
-    with pytest.raises(DemoFileError, match=r"text\.csv, line 3"):
+    with pytest.raises(gmrgp.DemoFileError, match=r"text\.csv, line 3"):
         gmrgp.read_demos(tmp_path / "text.csv")
     arr = np.ones((5, 2))
     arr[3, 1] = np.nan
     np.savez(tmp_path / "n.npz", first=np.ones((4, 2)), second=arr)
-    with pytest.raises(DemoFileError, match=r"n\.npz\[second\], row 4"):
+    with pytest.raises(gmrgp.DemoFileError, match=r"n\.npz\[second\], row 4"):
         gmrgp.read_demos(tmp_path / "n.npz")
 
 
 def test_mixed_dimensions(tmp_path):
     _write_csv(tmp_path / "a.csv", ["x", "y"], [[0, 1], [1, 2]])
     _write_csv(tmp_path / "b.csv", ["x", "y", "z"], [[0, 1, 2], [1, 2, 3]])
-    with pytest.raises(DemoFileError, match="mixed dimensions.*a.csv: 2 outputs.*b.csv: 3 outputs"):
+    with pytest.raises(gmrgp.DemoFileError, match="mixed dimensions.*a.csv: 2 outputs.*b.csv: 3 outputs"):
         gmrgp.read_demos([tmp_path / "a.csv", tmp_path / "b.csv"])
     np.savez(tmp_path / "m.npz", np.ones((4, 2)), np.ones((4, 3)))
-    with pytest.raises(DemoFileError, match="mixed dimensions"):
+    with pytest.raises(gmrgp.DemoFileError, match="mixed dimensions"):
         gmrgp.read_demos(tmp_path / "m.npz")
 
 
@@ -173,7 +173,7 @@ def test_mixed_dimensions(tmp_path):
 def test_empty_unknown_and_malformed_files(tmp_path, name, content, match):
     if content is not None:
         (tmp_path / name).write_bytes(content)
-    with pytest.raises(DemoFileError, match=match):
+    with pytest.raises(gmrgp.DemoFileError, match=match):
         gmrgp.read_demos(str(tmp_path / name))
 
 
@@ -200,5 +200,5 @@ def test_csv_without_header_with_bom_and_comments(tmp_path):
     got = gmrgp.read_demos(tmp_path / "plain.csv", header=False, time=0, outputs=[2])
     assert got.output_names == ("2",) and got.time_name == "0"
     np.testing.assert_array_equal(got.demos[0][:, 0], [3.0, 6.0])
-    with pytest.raises(DemoFileError, match="column 5 .* out of range"):
+    with pytest.raises(gmrgp.DemoFileError, match="column 5 .* out of range"):
         gmrgp.read_demos(tmp_path / "plain.csv", header=False, outputs=5)
