@@ -40,14 +40,16 @@ def renamed_keywords(**renames: str) -> Callable[[Callable], Callable]:
     """
 
     def decorate(func: Callable) -> Callable:
+        where = func.__qualname__.removesuffix(".__init__")  # a constructor reads as the class: ProMP(width=...)
+
         @functools.wraps(func)
         def wrapper(*args: Any, **kwargs: Any) -> Any:
             if kwargs:
                 for old, new in renames.items():
                     if old in kwargs:
                         if new in kwargs:
-                            raise TypeError(f"{func.__qualname__}() got both {new!r} and its deprecated name {old!r}")
-                        warn_deprecated(f"{func.__qualname__}({old}=...)", f"{new}=...")
+                            raise TypeError(f"{where}() got both {new!r} and its deprecated name {old!r}")
+                        warn_deprecated(f"{where}({old}=...)", f"{new}=...")
                         kwargs[new] = kwargs.pop(old)
             return func(*args, **kwargs)
 

@@ -19,6 +19,7 @@ from numpy.typing import ArrayLike
 from scipy.linalg import cho_solve, solve_triangular
 
 from ._checks import NotFittedError, as_points, demo_list, float_array, integer, real
+from ._deprecation import renamed_attribute, renamed_keywords
 from ._gp_engine import repeated_input_count
 from ._linalg import cholesky, gaussian_log_likelihood, single_thread_blas
 from ._via import ViaPointModel, ViaPoints
@@ -45,7 +46,7 @@ class ProMP(ViaPointModel):
     ----------
     n_basis : int
         Number N of basis functions (centres evenly spaced on [0, 1] in normalised time).
-    width : float, optional
+    basis_std : float, optional
         Standard deviation of every basis function in normalised time; default the spacing of the centres.
     reg : float
         Ridge added to ΦᵀΦ in the per-demonstration regressions, to the diagonal of Σ_w, and floor of the fitted
@@ -62,17 +63,20 @@ class ProMP(ViaPointModel):
         Mean squared residual of the regressions (the default noise of via-points).
     time_range_ : (float, float)
         (t₀, t₁), the demonstrations' time range mapped to [0, 1].
-    centres_, width_ : ndarray, float
-        Centres and width of the basis functions in normalised time.
+    centres_, basis_std_ : ndarray, float
+        Centres and standard deviation of the basis functions in normalised time (``width_`` is a deprecated alias
+        of ``basis_std_``).
     x_via_, y_via_, via_variance_ : ndarray or None
         The via-points (duplicated inputs merged).
     """
 
     _input_name = "time"
+    width_ = renamed_attribute("width_", "basis_std_")
 
-    def __init__(self, n_basis: int = 20, width: float | None = None, reg: float = 1e-6):
+    @renamed_keywords(width="basis_std")
+    def __init__(self, n_basis: int = 20, basis_std: float | None = None, reg: float = 1e-6):
         self.n_basis = integer(n_basis, "n_basis", minimum=2)
-        self.width = None if width is None else real(width, "width", low=0.0, low_open=True)
+        self.basis_std = None if basis_std is None else real(basis_std, "basis_std", low=0.0, low_open=True)
         self.reg = real(reg, "reg", low=0.0)
 
     # ------------------------------------------------------------------ basis
@@ -92,7 +96,7 @@ class ProMP(ViaPointModel):
     def _phi(self, t: np.ndarray) -> np.ndarray:
         t0, t1 = self.time_range_
         z = (t[:, 0] - t0) / (t1 - t0)
-        log_b = -0.5 * ((z[:, None] - self.centres_[None]) / self.width_) ** 2
+        log_b = -0.5 * ((z[:, None] - self.centres_[None]) / self.basis_std_) ** 2
         return np.exp(log_b - logsumexp(log_b, axis=1)[:, None])  # normalised: Σ_i φ_i(t) = 1
 
     def basis(self, x: ArrayLike) -> np.ndarray:
@@ -134,7 +138,7 @@ class ProMP(ViaPointModel):
             raise ValueError("x spans no time: the demonstrations need at least two distinct times")
         self.time_range_ = (t0, t1)
         self.centres_ = np.linspace(0.0, 1.0, self.n_basis)
-        self.width_ = 1.0 / (self.n_basis - 1) if self.width is None else self.width
+        self.basis_std_ = 1.0 / (self.n_basis - 1) if self.basis_std is None else self.basis_std
         d, nb = y.shape[1], self.n_basis
         weights, sq, count = [], np.zeros(d), 0
         with single_thread_blas():
@@ -242,4 +246,4 @@ class ProMP(ViaPointModel):
         state = "unfitted" if not hasattr(self, "weight_mean_") else f"{self.n_demos_} demonstrations"
         if self.x_via_ is not None:
             state += f", {self.x_via_.shape[0]} via-points"
-        return f"ProMP(n_basis={self.n_basis}, width={self.width!r}, {state})"
+        return f"ProMP(n_basis={self.n_basis}, basis_std={self.basis_std!r}, {state})"

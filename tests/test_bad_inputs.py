@@ -211,7 +211,7 @@ CASES = [
     # ------------------------------------------------------------------ ProMP
     case("promp-n_basis-1", lambda: gmrgp.ProMP(n_basis=1), V, "n_basis"),
     case("promp-n_basis-fractional", lambda: gmrgp.ProMP(n_basis=2.5), T, "n_basis"),
-    case("promp-width-0", lambda: gmrgp.ProMP(width=0.0), V, "width"),
+    case("promp-basis_std-0", lambda: gmrgp.ProMP(basis_std=0.0), V, "basis_std"),
     case("promp-reg-negative", lambda: gmrgp.ProMP(reg=-1.0), V, "reg"),
     case("promp-fit_demos-dt-0", lambda: gmrgp.ProMP().fit_demos(letter_b()[0], dt=0.0), V, "dt"),
     case("promp-fit_demos-dt-inf", lambda: gmrgp.ProMP().fit_demos(letter_b()[0], dt=np.inf), V, "dt"),

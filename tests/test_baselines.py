@@ -401,7 +401,7 @@ BAD = [
     (lambda: _fitted()[0].predict([[0.1, 0.2]]), "x"),
     (lambda: _fitted()[0].predict([[np.nan]]), "x"),
     (lambda: gmrgp.ProMP(n_basis=1), "n_basis"),
-    (lambda: gmrgp.ProMP(width=0.0), "width"),
+    (lambda: gmrgp.ProMP(basis_std=0.0), "basis_std"),
     (lambda: gmrgp.ProMP(reg=-1.0), "reg"),
     (lambda: gmrgp.ProMP().fit([[0.0, 1.0], [1.0, 2.0]], [[0.0], [1.0]]), "x"),
     (lambda: gmrgp.ProMP().fit([[1.0], [1.0]], [[0.0], [1.0]]), "x"),

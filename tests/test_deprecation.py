@@ -96,16 +96,27 @@ def test_make_letter_b_std_keywords():
 
 @pytest.mark.parametrize("func", [gmrgp.GMRGP.condition, gmrgp.MOGP.condition, gmrgp.KMP.condition,
                                   gmrgp.ProMP.condition, gmrgp.GMRViaPoints.condition, gmrgp.GMRGP.replace_via_point,
-                                  gmrgp.condition_gmr, gmrgp.make_letter_b])
+                                  gmrgp.condition_gmr, gmrgp.make_letter_b, gmrgp.ProMP])
 def test_renamed_functions_keep_their_documented_signature(func):
     import inspect
 
     params = inspect.signature(func).parameters  # what the API reference shows: the new names only
-    assert not {"noise_variance", "spatial_noise", "timing_noise"} & set(params)
-    assert {"via_variance"} <= set(params) or {"spatial_std", "timing_std"} <= set(params)
-    assert func.__doc__ and ("via_variance" in func.__doc__ or "spatial_std" in func.__doc__)
+    assert not {"noise_variance", "spatial_noise", "timing_noise", "width"} & set(params)
+    assert {"via_variance"} <= set(params) or {"spatial_std", "timing_std"} <= set(params) or "basis_std" in params
+    assert func.__doc__ and any(n in func.__doc__ for n in ("via_variance", "spatial_std", "basis_std"))
 
 
 def test_stationary_is_public_for_user_kernels():
     assert gmrgp.Stationary is gmrgp.kernels.Stationary and "Stationary" in gmrgp.__all__
     assert issubclass(gmrgp.Matern52, gmrgp.Stationary)
+
+
+def test_promp_width_is_basis_std():
+    x, y = gmrgp.stack_demos(DEMOS)
+    new = gmrgp.ProMP(8, basis_std=0.1).fit(x, y)
+    old, message = _deprecated(lambda: gmrgp.ProMP(8, width=0.1), "ProMP(width=...)")
+    assert "basis_std" in message and old.basis_std == 0.1
+    old.fit(x, y)
+    np.testing.assert_array_equal(old.predict(x[:5])[0], new.predict(x[:5])[0])
+    held, _ = _deprecated(lambda: new.width_, "width_")
+    assert held == new.basis_std_ == 0.1

@@ -131,7 +131,7 @@ def _constructed():
         gmrgp.GMRGP: dict(gmr=gmr, lengthscales=[0.2, 0.3], noise_variance=1e-3, kernels="matern32"),
         gmrgp.MOGP: dict(n_kernels=2, kernel="rbf", rank=1, mean="constant", lengthscales=0.4, noise_variance=0.1,
                          W=np.ones((2, 2, 1)), kappa=None, mean_value=[0.1, 0.2], random_state=3),
-        gmrgp.ProMP: dict(n_basis=7, width=0.2, reg=1e-5),
+        gmrgp.ProMP: dict(n_basis=7, basis_std=0.2, reg=1e-5),
         gmrgp.KMP: dict(gmr=gmr, x_ref=np.linspace(0, 0.4, 9)[:, None], lambda_mean=0.5, lambda_cov=30.0,
                         kernel="rbf", lengthscale=0.2),
         gmrgp.GMRViaPoints: dict(gmr=gmr, window=0.05),
