@@ -40,13 +40,17 @@ def renamed_keywords(**renames: str) -> Callable[[Callable], Callable]:
     """
 
     def decorate(func: Callable) -> Callable:
-        where = func.__qualname__.removesuffix(".__init__")  # a constructor reads as the class: ProMP(width=...)
+        method = "." in func.__qualname__
 
         @functools.wraps(func)
         def wrapper(*args: Any, **kwargs: Any) -> Any:
             if kwargs:
                 for old, new in renames.items():
                     if old in kwargs:
+                        where = func.__qualname__
+                        if method and args:  # named after the caller's class: GMRGP.condition, ProMP(width=...)
+                            cls = type(args[0]).__name__
+                            where = cls if func.__name__ == "__init__" else f"{cls}.{func.__name__}"
                         if new in kwargs:
                             raise TypeError(f"{where}() got both {new!r} and its deprecated name {old!r}")
                         warn_deprecated(f"{where}({old}=...)", f"{new}=...")

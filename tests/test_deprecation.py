@@ -42,7 +42,7 @@ def test_condition_accepts_noise_variance_with_a_warning_and_the_same_result(nam
     t = np.linspace(0.0, 0.6, 7)[:, None]
     new = model.condition(XV, YV, via_variance=1e-3)
     old, message = _deprecated(lambda: model.condition(XV, YV, noise_variance=1e-3), "noise_variance")
-    assert "via_variance" in message
+    assert f"{name}.condition(noise_variance=...)" in message and "via_variance" in message
     for a, b in zip(new.predict(t), old.predict(t)):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(new.via_variance_, model.condition(XV, YV, 1e-3).via_variance_, rtol=0)  # positional

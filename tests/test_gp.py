@@ -378,6 +378,33 @@ def test_accelerated_kernel_forms_equal_the_textbook_formula(kernel):
     np.testing.assert_allclose(generic, 1.0 / (1.0 + np.multiply.outer(r, inv_ls) ** 2) * h, rtol=1e-15)
 
 
+class Matern72(gmrgp.kernels.PolynomialExponential):
+    """A user's kernel stated once, by its coefficients: a = √7 s, (1 + a + 2a²/5 + a³/15) e^(−a)."""
+
+    name = "matern72"
+    scale, power, coefficients = np.sqrt(7.0), 1, (1.0, 1.0, 0.4, 1.0 / 15.0)
+
+
+def test_a_polynomial_exponential_kernel_gets_every_form_from_its_coefficients(b_model):
+    s = np.random.default_rng(2).uniform(0.0, 6.0, (3, 2, 40))
+    a = np.sqrt(7.0) * s
+    textbook = (1 + a + 2 * a**2 / 5 + a**3 / 15) * np.exp(-a)
+    k = Matern72(0.4)
+    np.testing.assert_allclose(k.profile(s), textbook, rtol=1e-13, atol=1e-300)
+    np.testing.assert_allclose(k.profile_inplace(k.neg_scale * s, np.empty_like(s)), textbook, rtol=1e-13)
+    r, inv_ls, h = [0.0, 0.4, 2.5], [1.0 / 0.3, 1.0 / 0.7], [0.25, 0.75]
+    a = np.sqrt(7.0) * np.multiply.outer(r, inv_ls)
+    np.testing.assert_allclose(np.array(k.weighted_values(r, inv_ls, h)).reshape(3, 2),
+                               (1 + a + 2 * a**2 / 5 + a**3 / 15) * np.exp(-a) * h, rtol=1e-13)
+    eps = 1e-6  # −s k'(s), against a central difference of the textbook formula in log ℓ
+    x = np.linspace(0.0, 2.0, 9)[:, None]
+    numeric = (Matern72(0.4 * np.exp(eps))(x) - Matern72(0.4 * np.exp(-eps))(x)) / (2 * eps)
+    np.testing.assert_allclose(k.gradient(x)[..., 0], numeric, rtol=1e-7, atol=1e-9)
+    post = gmrgp.GMRGP(b_model[3], kernels=k).condition([[0.5], [1.2]], [[0.0, 0.0], [1.0, -1.0]])
+    one, batch = post.predict([[0.8]]), post.predict(np.array([[0.8], [1.0]]))  # float path = array path
+    np.testing.assert_allclose(one[1], batch[1][:1], rtol=1e-10, atol=1e-12 * np.abs(batch[1]).max())
+
+
 def marginal_blocks(full, d):
     return np.array([full[d * i:d * i + d, d * i:d * i + d] for i in range(full.shape[0] // d)])
 
