@@ -175,9 +175,12 @@ class GaussianMixture:
     reg : float or None
         The regularisation R added to every covariance (see Notes). None (default): R = 1e-6 · diag(var(X_j)),
         relative to each feature's variance (:mod:`gmrgp._scales`), so the mixture does not depend on the units of
-        the data; a float: R = ``reg`` · I, >= 0, in the data's units (the former default was 1e-8). With ``reg=0``
-        on degenerate data (a constant column, linearly dependent columns) :meth:`fit` raises
-        ``IllConditionedError``: raise ``reg``.
+        the data; a constant feature's variance is floored at 1e-6 times the data's overall variance (the mean
+        variance of the non-constant features; their mean square when every feature is constant), so planar
+        demonstrations recorded in 3-D, a constant input or identical samples fit, and GMR predicts the constant.
+        A float: R = ``reg`` · I, >= 0, in the data's units (the former default was 1e-8). With ``reg=0`` on
+        degenerate data (a constant column, linearly dependent columns) :meth:`fit` raises ``IllConditionedError``:
+        raise ``reg``.
     tol : float
         EM stops when the average log-likelihood per sample gains less than ``tol``.
     max_iter, min_iter : int

@@ -423,7 +423,7 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         lengthscale_bounds, noise_bounds : (low, high) or None
             Box constraints on every lengthscale and noise variance. None (default): from the data
             (:mod:`gmrgp._scales`): lengthscales in [sampling step, 5 × input extent], the noise variance of output
-            d in [1e-6, 1] × var(y_d). The paper's bounds for the letter B were (0.01, 10) and (1e-3, 0.05).
+            d in [1e-6, 1] × var(y_d) (a constant output's variance floored as for the GMM's regularisation). The paper's bounds for the letter B were (0.01, 10) and (1e-3, 0.05).
 
         Warns
         -----
