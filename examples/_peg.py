@@ -32,9 +32,8 @@ def learners(mogp_mean: str = "constant", mogp_iterations: int = MOGP_ITERATIONS
     return {"prior": partial(pipeline.fit_gmr, n_components=N_COMPONENTS, gmm_options=GMM_OPTIONS),
             "gp": partial(pipeline.fit_gmrgp, n_components=N_COMPONENTS, gmm_options=GMM_OPTIONS,
                           fit_options=BOUNDS, **INITIAL),
-            "mogp": partial(pipeline.fit_mogp, n_kernels=N_COMPONENTS, mean=mogp_mean,
-                            fit_options={**BOUNDS, "random_state": MOGP_SEED, "max_iter": mogp_iterations},
-                            **INITIAL)}
+            "mogp": partial(pipeline.fit_mogp, n_kernels=N_COMPONENTS, mean=mogp_mean, random_state=MOGP_SEED,
+                            fit_options={**BOUNDS, "max_iter": mogp_iterations}, **INITIAL)}
 
 
 def plan_settings(scale: float = 1.0) -> control.PlanSettings:

@@ -36,7 +36,7 @@ def _learners(max_iter=15):
             "gp": partial(pipeline.fit_gmrgp, n_components=3, gmm_options={"reg": 1e-8},
                           fit_options={**BOUNDS, "max_iter": max_iter}, lengthscales=0.5, noise_variance=1e-6),
             "mogp": partial(pipeline.fit_mogp, n_kernels=2, mean="constant", lengthscales=0.5, noise_variance=1e-6,
-                            fit_options={**BOUNDS, "max_iter": max_iter, "random_state": 0})}
+                            random_state=0, fit_options={**BOUNDS, "max_iter": max_iter})}
 
 
 # ------------------------------------------------------------------ gmrgp.pipeline
@@ -59,7 +59,7 @@ def test_fit_summary_reports_the_fits_own_bound_hits(demos):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         mogp = pipeline.fit_mogp(demos, task.DEMO_DT, 2, mean="constant", lengthscales=0.5, noise_variance=1e-6,
-                                 fit_options={**BOUNDS, "max_iter": 15, "random_state": 0})
+                                 random_state=0, fit_options={**BOUNDS, "max_iter": 15})
     s = pipeline.fit_summary(mogp)
     assert s["noise_variance"] == pytest.approx(list(mogp.noise_variance_), rel=1e-12)
     assert [(h["name"], h["side"]) for h in s["at_bounds"]] == [(h.name, h.side) for h in mogp.fit_result_.at_bounds]
