@@ -4,8 +4,8 @@
                                           [--scheduler ADDRESS] [--quick]
 
 The peg-in-hole task of ``robots.peg_in_hole`` (new situation: the hole 20 cm lower, a box in the way) with the
-models of ``peg_in_hole.py``. Perception puts the hole ``e`` away from where it is, in a horizontal direction drawn
-per seed; every method plans to the perceived hole and its plan runs on the MuJoCo plant of the true scene
+learners and planners of ``examples/_peg.py``. Perception puts the hole ``e`` away from where it is, in a horizontal
+direction drawn per seed; every method plans to the perceived hole and its plan runs on the MuJoCo plant of the true scene
 (``robots.physics``: a bore of the given radial clearance with a 2 mm 45° chamfer, friction 0.3) and is judged
 physically (``robots.contact``). The grid crosses
 
@@ -36,14 +36,11 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
+import _peg
 from _cli import check_outputs, positive_int, save_figure, write_json
-from peg_in_hole import METHOD_COLORS, PlanSettings, fit_models, plan_for, posteriors
-from threadpoolctl import threadpool_limits
+from _plots import METHOD_COLORS
 
-import robots
 from robots import contact_task
-from robots import peg_in_hole as task
 
 ERRORS_MM = (0.0, 0.5, 1.0, 2.0, 4.0)
 CLEARANCES_MM = (0.2, 0.5, 1.0)
@@ -53,7 +50,6 @@ METHODS = LEARNED + tuple(contact_task.CONSTANT_METHODS)
 COLORS = {**{m: METHOD_COLORS[m] for m in LEARNED}, "constant K (GMR-based GP median)": "tab:olive",
           "constant K (MOGP median)": "tab:red"}
 STYLES = {"constant K (GMR-based GP median)": "--", "constant K (MOGP median)": "--"}
-DIRECTION_STREAM = 19  # the error direction's generator: SeedSequence([seed, 19]), apart from the seed's draws
 
 
 def grid(quick: bool = False) -> dict:
@@ -63,26 +59,12 @@ def grid(quick: bool = False) -> dict:
     return {"errors_mm": list(ERRORS_MM), "clearances_mm": list(CLEARANCES_MM), "scales": list(SCALES)}
 
 
-def run_seed(seed: int, axes: dict) -> dict:
-    """One seed over the whole grid: fit once, then every (error, scale) plan on every clearance's plant."""
-    t0, c0 = time.perf_counter(), time.process_time()
-    with threadpool_limits(1):
-        panda = robots.Panda()
-        draw = task.draw_seed(task.SeedSpec(seed))
-        models = fit_models(draw.demos)
-        scene = task.new_situation_scene()
-
-        def plans_for(perceived, scale):
-            via = task.via_point_rule(models.gmr.predict_mean, draw.start, perceived, jitter=draw.via_jitter)
-            posts = posteriors(models, via)
-            return {m: plan_for(posts[m], draw.start, PlanSettings(scale=scale)) for m in LEARNED}
-
-        direction = contact_task.error_direction(np.random.SeedSequence([seed, DIRECTION_STREAM]))
-        records = contact_task.compliance_runs(
-            panda, scene, plans_for, [e / 1000 for e in axes["errors_mm"]], [c / 1000 for c in axes["clearances_mm"]],
-            axes["scales"], direction)
-    return {"seed": seed, "direction": direction.tolist(), "axes": axes, "records": records,
-            "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}
+def jobs(axes: dict, seeds) -> list:
+    """``(function, args)`` per seed: ``robots.contact_task.compliance_seed`` with the experiment's learners and
+    planners (``_peg``'s partials of installed packages), picklable by reference (a worker needs no examples)."""
+    planners = {float(s): _peg.planner(s) for s in axes["scales"]}
+    return [(contact_task.compliance_seed, (seed, _peg.learners(), planners, axes["errors_mm"], axes["clearances_mm"],
+                                            LEARNED)) for seed in seeds]
 
 
 def _seed_path(out: Path, seed: int) -> Path:
@@ -115,7 +97,8 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, backend: str = "loky", q
     if todo:
         bar = tqdm(total=len(todo), desc="seeds", unit="seed", disable=not progress, file=sys.stderr)
         with parallel_config(backend=backend, n_jobs=workers if backend == "loky" else -1):
-            for r in Parallel(return_as="generator_unordered")(delayed(run_seed)(s, axes) for s in todo):
+            for r in Parallel(return_as="generator_unordered")(delayed(f)(*a) for f, a in jobs(axes, todo)):
+                r["axes"] = axes
                 write_json(_seed_path(out, r["seed"]), r)
                 results[r["seed"]] = r
                 bar.update()

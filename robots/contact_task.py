@@ -25,7 +25,8 @@ from .simulation import SimulationLog, simulate
 
 __all__ = ["SETTLE", "PhysicalEvaluation", "evaluate_physical", "summarise_physical", "constant_stiffness_plan",
            "median_stiffness", "perceived_scene", "error_direction", "cell_entry", "physical_plants", "plant_config",
-           "CONSTANT_METHODS", "REFERENCE_METHOD", "compliance_runs", "compliance_cells"]
+           "CONSTANT_METHODS", "REFERENCE_METHOD", "compliance_runs", "compliance_cells", "compliance_seed",
+           "DIRECTION_STREAM"]
 
 #: Seconds simulated after the plan's end, s.
 SETTLE = 0.3
@@ -257,3 +258,52 @@ def compliance_cells(records: Sequence[dict]) -> list[dict]:
         n = min(len(rs) for rs in methods.values())
         cells.append({"hole_error_mm": e, "clearance_mm": c, "precision_scale": s, "n_seeds": n, "methods": entry})
     return cells
+
+
+#: The error direction's generator of a seed: ``SeedSequence([seed, DIRECTION_STREAM])``, apart from the seed's draws.
+DIRECTION_STREAM = 19
+
+
+def compliance_seed(seed: int, learners: Mapping[str, Callable], planners: Mapping[float, Callable],
+                    errors_mm: Sequence[float], clearances_mm: Sequence[float],
+                    methods: Sequence[str] = (REFERENCE_METHOD, "MOGP")) -> dict:
+    """One seed of the compliance experiment, the unit of work of a process or a cluster worker.
+
+    The seed's demonstrations, start and via-point jitter (:func:`robots.peg_in_hole.draw_seed`), the models of
+    ``learners`` (:func:`robots.experiment.fit_learners`), and for every perception error and precision scale the
+    plans of ``methods`` to the perceived hole (``planners[scale]``: the planner of
+    :func:`robots.experiment.plan_reproduction`), run by :func:`compliance_runs` on the true scene (the paper's new
+    situation) for every clearance. Learners and planners are picklable pieces of installed packages.
+
+    Returns
+    -------
+    dict
+        ``seed``, ``direction`` (the error's unit vector), ``records`` (:func:`compliance_runs`), ``wall_s``, ``cpu_s``.
+    """
+    import time
+
+    from . import experiment
+    from .peg_in_hole import SeedSpec, draw_seed, new_situation_scene, via_point_rule
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - optional
+        from contextlib import nullcontext as threadpool_limits
+    with threadpool_limits(1):
+        panda = Panda()
+        draw = draw_seed(SeedSpec(seed))
+        models, _ = experiment.fit_learners(draw.demos, learners)
+        chosen = {m: experiment.METHODS[m] for m in methods}
+        prior = experiment.prior_mean(models[experiment.PRIOR])
+
+        def plans_for(perceived: PegInHoleScene, scale: float) -> dict:
+            via = via_point_rule(prior, draw.start, perceived, jitter=draw.via_jitter)
+            posts = experiment.posteriors(models, via, chosen)
+            return {m: experiment.plan_reproduction(planners[scale], posts[m], draw.start) for m in chosen}
+
+        direction = error_direction(np.random.SeedSequence([seed, DIRECTION_STREAM]))
+        records = compliance_runs(panda, new_situation_scene(), plans_for, [e / 1000 for e in errors_mm],
+                                  [c / 1000 for c in clearances_mm], list(planners), direction)
+    return {"seed": int(seed), "direction": direction.tolist(), "records": records,
+            "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}

@@ -535,9 +535,9 @@ class MujocoPlant:
             q, dq = q.copy(), dq.copy()
             v = dq.tolist()
             if not sum(vi * vi for vi in v) < 1e8:  # also catches NaN
-                from .simulation import SimulationDiverged
+                from .simulation import SimulationDivergedError
 
-                raise SimulationDiverged(f"the MuJoCo plant diverged at control step {k + 1}: reduce the gains or "
+                raise SimulationDivergedError(f"the MuJoCo plant diverged at control step {k + 1}: reduce the gains or "
                                          "the contact stiffness", k + 1, float(t_ctrl[k + 1]), None)
         return rows, sat, sat_joint, n_ctrl + 1, time.perf_counter() - start, recorder.log(t_ctrl)
 

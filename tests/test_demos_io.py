@@ -96,10 +96,10 @@ def test_corrupt_or_foreign_files_raise(tmp_path, models):
 
 
 # ---------------------------------------------------------------------------------------------- demos: never NaN
-@pytest.mark.parametrize("timing_noise", [0.15, 0.3, 0.5])
-def test_letter_b_is_finite_and_continuous_for_every_seed(timing_noise):
+@pytest.mark.parametrize("timing_std", [0.15, 0.3, 0.5])
+def test_letter_b_is_finite_and_continuous_for_every_seed(timing_std):
     def max_step(n_points, seed):
-        stack = np.stack(gmrgp.make_letter_b(3, n_points, random_state=seed, timing_noise=timing_noise))
+        stack = np.stack(gmrgp.make_letter_b(3, n_points, random_state=seed, timing_std=timing_std))
         assert np.isfinite(stack).all(), f"random_state={seed}"
         assert np.abs(stack).max() < 20, f"random_state={seed}"  # still the letter's box
         return np.linalg.norm(np.diff(stack, axis=1), axis=2).max()
@@ -133,9 +133,9 @@ def test_min_gaps_is_the_identity_when_the_gaps_are_wide_enough():
 @pytest.mark.parametrize(
     "kwargs, exc, name",
     [
-        ({"timing_noise": 0.6}, ValueError, "timing_noise"), ({"timing_noise": -0.1}, ValueError, "timing_noise"),
-        ({"timing_noise": "0.1"}, TypeError, "timing_noise"), ({"spatial_noise": -1.0}, ValueError, "spatial_noise"),
-        ({"spatial_noise": np.inf}, ValueError, "spatial_noise"), ({"n_points": 5}, ValueError, "n_points"),
+        ({"timing_std": 0.6}, ValueError, "timing_std"), ({"timing_std": -0.1}, ValueError, "timing_std"),
+        ({"timing_std": "0.1"}, TypeError, "timing_std"), ({"spatial_std": -1.0}, ValueError, "spatial_std"),
+        ({"spatial_std": np.inf}, ValueError, "spatial_std"), ({"n_points": 5}, ValueError, "n_points"),
         ({"n_points": 50.5}, TypeError, "n_points"), ({"n_demos": 0}, ValueError, "n_demos"),
         ({"random_state": "x"}, TypeError, "random_state"), ({"random_state": 1.5}, TypeError, "random_state"),
     ],
@@ -334,6 +334,24 @@ def test_a_fitted_mixture_with_an_empty_component_saves_and_loads(tmp_path):
         gmm = gmrgp.GaussianMixture(4, init="kmeans", random_state=0).fit(x)
     gmrgp.save(gmm, tmp_path / "g.npz")
     np.testing.assert_array_equal(gmrgp.load(tmp_path / "g.npz").score_samples(x), gmm.score_samples(x))
+
+
+@pytest.mark.parametrize("where", ["missing-folder", "proc"])
+def test_a_failed_save_names_the_callers_path_not_the_temporary_file(tmp_path, where):
+    gmm = gmrgp.GaussianMixture.from_params([1.0], [[0.0, 0.0]], [np.eye(2)])
+    if where == "proc":
+        if not os.path.isdir("/proc/self"):
+            pytest.skip("needs /proc, a folder that refuses new files")
+        path = "/proc/x.npz"
+    else:
+        path = str(tmp_path / "no-such-folder" / "x.npz")
+    with pytest.raises(OSError) as info:
+        gmrgp.save(gmm, path)
+    assert info.value.filename == path and path in str(info.value), str(info.value)
+    assert ".tmp" not in str(info.value)
+    with pytest.raises(type(info.value), match="x.npz"):  # the same for any writer of the layer
+        with gmrgp.io.atomic_write(path, "w") as f:
+            f.write("never")
 
 
 def test_atomic_write_keeps_the_previous_file_when_the_block_fails(tmp_path):

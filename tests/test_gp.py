@@ -3,7 +3,6 @@ import pytest
 from scipy.stats import multivariate_normal
 
 import gmrgp
-from gmrgp._linalg import distance
 
 KERNELS = [gmrgp.Matern52(0.7), gmrgp.Matern32(0.4), gmrgp.RBF(1.3),
            gmrgp.Matern52(0.5) + gmrgp.RBF(2.0), gmrgp.Matern32(0.6) * gmrgp.RBF(1.1)]
@@ -55,10 +54,13 @@ def test_kernel_is_positive_semidefinite(kernel):
         np.testing.assert_allclose(np.diag(k), 1.0)
 
 
-def test_distance_matches_direct():
+def test_kernels_of_several_inputs_use_the_euclidean_distance():
     rng = np.random.default_rng(1)
     a, b = rng.standard_normal((6, 3)), rng.standard_normal((4, 3))
-    np.testing.assert_allclose(distance(a, b), np.linalg.norm(a[:, None] - b[None], axis=-1), atol=1e-12)
+    r = np.linalg.norm(a[:, None] - b[None], axis=-1)  # independent of the library's distance
+    np.testing.assert_allclose(gmrgp.RBF(0.7)(a, b), np.exp(-0.5 * (r / 0.7) ** 2), rtol=1e-12, atol=1e-15)
+    s = np.sqrt(5.0) * r / 1.3
+    np.testing.assert_allclose(gmrgp.Matern52(1.3)(a, b), (1 + s + s * s / 3) * np.exp(-s), rtol=1e-12, atol=1e-15)
 
 
 # ---------------------------------------------------------------- prior
@@ -157,7 +159,7 @@ def test_conditioning_twice_equals_conditioning_once_and_per_point_noise(b_model
     np.testing.assert_allclose(cov[0], 0.0, atol=1e-9)
     assert np.all(np.abs(mean[1] - yv[1]) > 1e-3)  # a loose mid-point is not interpolated
     scalar = gp.condition(tv, yv, [0.0, 0.3, 1e-3])
-    np.testing.assert_allclose(scalar.noise_via_[1], 0.3 * np.eye(2))
+    np.testing.assert_allclose(scalar.via_variance_[1], 0.3 * np.eye(2))
 
 
 def test_samples_follow_the_posterior(b_model):
@@ -266,9 +268,9 @@ def test_bad_input_names_the_argument(b_model):
         gmrgp.GMRGP(gmr, lengthscales=[1.0, 2.0])
     with pytest.raises(ValueError, match="noise_variance must be positive"):
         gmrgp.GMRGP(gmr, noise_variance=0.0)
-    with pytest.raises(ValueError, match="noise_variance must be non-negative"):
+    with pytest.raises(ValueError, match="via_variance must be non-negative"):
         gp.condition([[0.5]], [[1.0, 2.0]], -1.0)
-    with pytest.raises(ValueError, match="noise_variance must be None, a scalar"):
+    with pytest.raises(ValueError, match="via_variance must be None, a scalar"):
         gp.condition([[0.5]], [[1.0, 2.0]], np.ones((2, 2)))
     with pytest.raises(ValueError, match=r"x has 2 columns, expected 1 \(input dimensions\)"):
         gp.predict(np.zeros((3, 2)))
@@ -286,7 +288,7 @@ def test_ill_conditioned_via_points_report_a_remedy(b_model):
     """Contradictory exact via-points are detected before any factorisation (the same answer on every CPU)."""
     _, _, _, gmr = b_model
     gp = gmrgp.GMRGP(gmr, lengthscales=5.0)
-    with pytest.raises(gmrgp.IllConditionedError, match=r"via-point 0 and via-point 1 .*noise_variance") as info:
+    with pytest.raises(gmrgp.IllConditionedError, match=r"via-point 0 and via-point 1 .*via_variance") as info:
         gp.condition([[1.0], [1.0]], [[0.0, 0.0], [1.0, 1.0]], 0.0)
     assert isinstance(info.value, ValueError)
     # within the relative input tolerance, and against a via-point the model already holds
@@ -376,6 +378,33 @@ def test_accelerated_kernel_forms_equal_the_textbook_formula(kernel):
     np.testing.assert_allclose(generic, 1.0 / (1.0 + np.multiply.outer(r, inv_ls) ** 2) * h, rtol=1e-15)
 
 
+class Matern72(gmrgp.kernels.PolynomialExponential):
+    """A user's kernel stated once, by its coefficients: a = √7 s, (1 + a + 2a²/5 + a³/15) e^(−a)."""
+
+    name = "matern72"
+    scale, power, coefficients = np.sqrt(7.0), 1, (1.0, 1.0, 0.4, 1.0 / 15.0)
+
+
+def test_a_polynomial_exponential_kernel_gets_every_form_from_its_coefficients(b_model):
+    s = np.random.default_rng(2).uniform(0.0, 6.0, (3, 2, 40))
+    a = np.sqrt(7.0) * s
+    textbook = (1 + a + 2 * a**2 / 5 + a**3 / 15) * np.exp(-a)
+    k = Matern72(0.4)
+    np.testing.assert_allclose(k.profile(s), textbook, rtol=1e-13, atol=1e-300)
+    np.testing.assert_allclose(k.profile_inplace(k.neg_scale * s, np.empty_like(s)), textbook, rtol=1e-13)
+    r, inv_ls, h = [0.0, 0.4, 2.5], [1.0 / 0.3, 1.0 / 0.7], [0.25, 0.75]
+    a = np.sqrt(7.0) * np.multiply.outer(r, inv_ls)
+    np.testing.assert_allclose(np.array(k.weighted_values(r, inv_ls, h)).reshape(3, 2),
+                               (1 + a + 2 * a**2 / 5 + a**3 / 15) * np.exp(-a) * h, rtol=1e-13)
+    eps = 1e-6  # −s k'(s), against a central difference of the textbook formula in log ℓ
+    x = np.linspace(0.0, 2.0, 9)[:, None]
+    numeric = (Matern72(0.4 * np.exp(eps))(x) - Matern72(0.4 * np.exp(-eps))(x)) / (2 * eps)
+    np.testing.assert_allclose(k.gradient(x)[..., 0], numeric, rtol=1e-7, atol=1e-9)
+    post = gmrgp.GMRGP(b_model[3], kernels=k).condition([[0.5], [1.2]], [[0.0, 0.0], [1.0, -1.0]])
+    one, batch = post.predict([[0.8]]), post.predict(np.array([[0.8], [1.0]]))  # float path = array path
+    np.testing.assert_allclose(one[1], batch[1][:1], rtol=1e-10, atol=1e-12 * np.abs(batch[1]).max())
+
+
 def marginal_blocks(full, d):
     return np.array([full[d * i:d * i + d, d * i:d * i + d] for i in range(full.shape[0] // d)])
 
@@ -388,7 +417,7 @@ def test_posterior_marginals_with_composite_kernels(b_model, kernel):
                                                       [[1.0, 1.5], [-5.0, -10.0], [-3.0, -9.0], [0.0, 4.0]])
     t = np.linspace(0, 2, 23)[:, None]
     mean, full = post.predict(t, full_cov=True)
-    ref_mean, ref_cov = dense_posterior(post, t, post.x_via_, post.y_via_, post.noise_via_)
+    ref_mean, ref_cov = dense_posterior(post, t, post.x_via_, post.y_via_, post.via_variance_)
     np.testing.assert_allclose(mean, ref_mean, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(full, ref_cov, rtol=1e-8, atol=1e-9)
     m, marg = post.predict(t)
@@ -437,7 +466,7 @@ def test_multi_input_posterior_marginals():
     post = gp.condition(xv, yv)
     xq = rng.uniform(-1.2, 1.2, (30, 2))
     mean, cov = post.predict(xq)
-    ref_mean, ref_cov = dense_posterior(gp, xq, xv, yv, post.noise_via_)
+    ref_mean, ref_cov = dense_posterior(gp, xq, xv, yv, post.via_variance_)
     np.testing.assert_allclose(mean, ref_mean, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(cov, marginal_blocks(ref_cov, 2), rtol=1e-8, atol=1e-10)
 
@@ -509,7 +538,7 @@ def test_moving_a_via_point_equals_conditioning_from_scratch(b_model, index):
     t = np.linspace(-0.2, 2.2, 41)[:, None]
     assert_same_posterior(moved, scratch, t)
     assert moved.x_via_.shape == (4, 1) and post.x_via_[index % 4, 0] == tv[index % 4, 0]  # a new model
-    ref_mean, ref_cov = dense_posterior(gp, t, scratch.x_via_, scratch.y_via_, scratch.noise_via_)
+    ref_mean, ref_cov = dense_posterior(gp, t, scratch.x_via_, scratch.y_via_, scratch.via_variance_)
     mean, marg = moved.predict(t)
     np.testing.assert_allclose(mean, ref_mean, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(marg, marginal_blocks(ref_cov, 2), rtol=1e-8, atol=1e-10)
@@ -585,18 +614,25 @@ def test_fit_keeps_the_constructor_arguments_and_sets_the_fitted_attributes(b_mo
     np.testing.assert_allclose(gp.theta, np.log(np.concatenate([gp.lengthscales_, gp.noise_variance_])))
 
 
-@pytest.mark.parametrize("value", ["0.5", [True], True, ["a"], [[0.1, 0.2], [0.3]], object(), None, np.nan])
-def test_single_time_is_none_for_anything_but_one_finite_number(value):
-    from gmrgp._checks import single_time
-
-    assert single_time(value) is None
+@pytest.mark.parametrize("value", ["0.5", ["a"], [[0.1, 0.2], [0.3]], object(), None, np.nan])
+def test_a_bad_single_time_gets_the_checked_paths_error(b_model, value):
+    """The one-point fast path takes only one finite number: anything else goes through the checked path, whose
+    error names the argument."""
+    gp = gmrgp.GMRGP(b_model[3], lengthscales=0.3)
+    post = gp.condition([[0.5]], [[0.0, 0.0]])
+    with pytest.raises((TypeError, ValueError), match="^x"):
+        post.predict(value)
 
 
 @pytest.mark.parametrize("value", [0.5, 2, np.float32(0.25), [0.5], [[0.5]], np.array([[3]])])
-def test_single_time_reads_one_number(value):
-    from gmrgp._checks import single_time
-
-    assert single_time(value) == float(np.asarray(value).item())
+def test_one_number_takes_the_fast_path_with_the_checked_paths_result(b_model, value):
+    gp = gmrgp.GMRGP(b_model[3], lengthscales=0.3)
+    post = gp.condition([[0.5], [1.5]], [[0.0, 0.0], [1.0, -1.0]])
+    t = float(np.asarray(value).item())
+    mean, cov = post.predict(value)
+    ref_mean, ref_cov = post.predict(np.array([[t], [t + 1.0]]))  # two points: the checked, vectorised path
+    np.testing.assert_allclose(mean, ref_mean[:1], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(cov, ref_cov[:1], rtol=1e-10, atol=1e-12 * np.abs(ref_cov).max())
 
 
 def test_single_thread_blas_limits_and_restores_every_blas_library():
