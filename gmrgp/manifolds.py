@@ -1,0 +1,252 @@
+"""Unit quaternions as points of S³: products, exp/log maps at a base point, parallel transport, the double cover.
+
+Small pure functions, vectorised over leading axes (``q`` of shape (..., 4), tangent vectors of shape (..., 3)), in
+the spirit of pbdlib and geomstats; the pose models of :mod:`gmrgp.pose` and anyone else (task-parameterised
+models, a controller) build on them.
+
+Conventions (stated once, used everywhere in gmrgp):
+
+- A quaternion is stored **(w, x, y, z)**, scalar first (:data:`CONVENTION`), as in the Baxter data.
+- q and −q are one orientation (the double cover of SO(3) by S³). Every function here is invariant to the sign of
+  its quaternion arguments, except :func:`quaternion_product` and :func:`canonical` / :func:`continuous`, which
+  choose a sign.
+- Tangent vectors are **rotation vectors in world (spatial) coordinates** at the base point: ``exp_map(u, base)``
+  is the rotation by |u| radians about u/|u| applied after ``base``, i.e. ``Exp(u) ⊗ base``. They are the
+  coordinates of S³'s tangent space T_base S³ in the orthonormal basis E_i(base) = (0, e_i) ⊗ base, times 2: the
+  geodesic distance on S³ is half the rotation angle, so a covariance of rotation vectors (rad²) is 4 times the
+  covariance of S³ tangent coordinates. The geometry is that of the round sphere (Calinon, "Gaussians on Riemannian
+  manifolds", RAM 2020): :func:`log_map` / :func:`exp_map` are its Riemannian log and exp, and
+  :func:`transport_matrix` its Levi-Civita parallel transport along the shortest geodesic.
+- Rotating the world by r (q ↦ r ⊗ q for every quaternion) maps every tangent vector u to R(r) u and every
+  transport matrix P to R P Rᵀ: the functions are equivariant.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+__all__ = [
+    "CONVENTION",
+    "UNIT_ATOL",
+    "canonical",
+    "check_unit_quaternions",
+    "continuous",
+    "exp_map",
+    "frechet_mean",
+    "geodesic_angle",
+    "log_map",
+    "matrix_from_quaternion",
+    "quaternion_conjugate",
+    "quaternion_from_matrix",
+    "quaternion_mean",
+    "quaternion_product",
+    "transport",
+    "transport_matrix",
+]
+
+#: storage order of a quaternion's four numbers
+CONVENTION = "wxyz"
+#: largest | |q| − 1 | accepted as a unit quaternion (recorded data is normalised to about 1e-6)
+UNIT_ATOL = 1e-4
+
+
+def check_unit_quaternions(q: ArrayLike, name: str, atol: float = UNIT_ATOL) -> np.ndarray:
+    """``q`` (..., 4) as a float array normalised to unit length, or ValueError naming ``name``.
+
+    A quaternion whose norm differs from 1 by more than ``atol`` (a non-unit quaternion, a zero row) is refused,
+    not silently normalised: it is a sign of a wrong column order or of data that are not orientations.
+    """
+    arr = np.asarray(q, dtype=float)
+    if arr.ndim == 0 or arr.shape[-1] != 4:
+        raise ValueError(f"{name} must hold quaternions (w, x, y, z) in its last axis of length 4, got shape "
+                         f"{arr.shape}")
+    if not np.isfinite(arr).all():
+        raise ValueError(f"{name} contains non-finite value(s) (NaN or inf)")
+    norm = np.linalg.norm(arr, axis=-1)
+    bad = np.abs(norm - 1.0) > atol
+    if bad.any():
+        idx = np.unravel_index(int(np.argmax(bad)), bad.shape)
+        raise ValueError(f"{name} holds non-unit quaternion(s): {int(bad.sum())} with | |q| - 1 | > {atol:g}, e.g. "
+                         f"{name}[{', '.join(map(str, idx))}] has norm {norm[idx]:.6g} (quaternions are (w, x, y, z), "
+                         "unit length)")
+    return arr / norm[..., None]
+
+
+def quaternion_product(q1: ArrayLike, q2: ArrayLike) -> np.ndarray:
+    """Hamilton product q1 ⊗ q2 of (w, x, y, z) quaternions, broadcast over leading axes: shape (..., 4)."""
+    a, b = np.asarray(q1, dtype=float), np.asarray(q2, dtype=float)
+    w1, v1 = a[..., :1], a[..., 1:]
+    w2, v2 = b[..., :1], b[..., 1:]
+    w = w1 * w2 - np.sum(v1 * v2, axis=-1, keepdims=True)
+    v = w1 * v2 + w2 * v1 + np.cross(v1, v2)
+    return np.concatenate([w, v], axis=-1)
+
+
+def quaternion_conjugate(q: ArrayLike) -> np.ndarray:
+    """q* = (w, −x, −y, −z): the inverse of a unit quaternion."""
+    out = np.array(q, dtype=float)
+    out[..., 1:] *= -1.0
+    return out
+
+
+def canonical(q: ArrayLike) -> np.ndarray:
+    """q with the sign that makes w >= 0 (rows with w = 0 unchanged): one representative of ±q."""
+    arr = np.asarray(q, dtype=float)
+    return np.where(arr[..., :1] < 0, -arr, arr)
+
+
+def continuous(q: ArrayLike) -> np.ndarray:
+    """A trajectory (n, 4) with signs chosen so that consecutive rows have q_i · q_{i-1} >= 0, the first canonical.
+
+    The rotations are unchanged; only the representative of ±q flips (for plotting, or for a Euclidean baseline).
+    """
+    arr = canonical(np.asarray(q, dtype=float))
+    if arr.ndim != 2 or arr.shape[0] < 2:
+        return arr
+    flips = np.sum(arr[1:] * arr[:-1], axis=-1) < 0
+    sign = np.concatenate([[1.0], np.where(np.cumsum(flips) % 2 == 1, -1.0, 1.0)])
+    return arr * sign[:, None]
+
+
+def exp_map(u: ArrayLike, base: ArrayLike) -> np.ndarray:
+    """The point Exp(u) ⊗ base of S³ reached from ``base`` (..., 4) along the rotation vector u (..., 3), rad.
+
+    Exp(u) = (cos(|u|/2), sin(|u|/2) u/|u|), without a branch at u = 0 (``np.sinc``).
+    """
+    u = np.asarray(u, dtype=float)
+    theta = np.linalg.norm(u, axis=-1, keepdims=True)
+    step = np.concatenate([np.cos(0.5 * theta), 0.5 * np.sinc(theta / (2.0 * np.pi)) * u], axis=-1)
+    return quaternion_product(step, base)
+
+
+def log_map(q: ArrayLike, base: ArrayLike) -> np.ndarray:
+    """The rotation vector u (..., 3), |u| <= π, with exp_map(u, base) = ±q: the Riemannian log of S³ at ``base``.
+
+    Invariant to the signs of q and base (the shorter of the two geodesics to ±q is taken).
+    """
+    rel = quaternion_product(q, quaternion_conjugate(base))  # q ⊗ base*
+    rel = canonical(rel)
+    w, v = rel[..., :1], rel[..., 1:]
+    s = np.linalg.norm(v, axis=-1, keepdims=True)
+    small = s < 1e-8
+    factor = np.where(small, 2.0 / np.where(w > 0, w, 1.0), 2.0 * np.arctan2(s, w) / np.where(small, 1.0, s))
+    return factor * v
+
+
+def geodesic_angle(q1: ArrayLike, q2: ArrayLike) -> np.ndarray:
+    """Rotation angle (rad, in [0, π]) between the orientations q1 and q2: |log_map(q1, q2)|."""
+    return np.linalg.norm(log_map(q1, q2), axis=-1)
+
+
+def _basis(q: np.ndarray) -> np.ndarray:
+    """The orthonormal basis E_i(q) = (0, e_i) ⊗ q of T_q S³ as columns, shape (..., 4, 3).
+
+    (0, e) ⊗ (w, v) = (−e·v, w e + e × v): the first row is −vᵀ, the block below w I − [v]×.
+    """
+    w, v = q[..., 0], q[..., 1:]
+    out = np.empty(q.shape[:-1] + (4, 3))
+    out[..., 0, :] = -v
+    out[..., 1:, :] = w[..., None, None] * np.eye(3)
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    out[..., 1, 1] += z  # −[v]× = [[0, z, −y], [−z, 0, x], [y, −x, 0]]
+    out[..., 1, 2] -= y
+    out[..., 2, 0] -= z
+    out[..., 2, 2] += x
+    out[..., 3, 0] += y
+    out[..., 3, 1] -= x
+    return out
+
+
+def transport_matrix(base_from: ArrayLike, base_to: ArrayLike) -> np.ndarray:
+    """Levi-Civita parallel transport on S³ from ``base_from`` to ``base_to`` along the shortest geodesic, as the
+    matrix (..., 3, 3) acting on rotation vectors: u_to = P u_from.
+
+    On the unit sphere, with c = q₀ · q₁ >= 0 (base_to's sign flipped into base_from's hemisphere), a tangent vector
+    v at q₀ moves to v − (q₀ + q₁)(q₁ · v)/(1 + c) (no division by a vanishing sine). In the bases E(q):
+    P = E(q₁)ᵀ E(q₀) − (E(q₁)ᵀ q₀)(q₁ᵀ E(q₀))/(1 + c). P is a rotation; P(q, q) = I; P(q₁, q₀) = P(q₀, q₁)ᵀ.
+    """
+    q0 = np.asarray(base_from, dtype=float)
+    q1 = np.asarray(base_to, dtype=float)
+    q0, q1 = np.broadcast_arrays(q0, q1)
+    c = np.sum(q0 * q1, axis=-1)
+    q1 = np.where(c[..., None] < 0, -q1, q1)
+    c = np.abs(c)
+    e0, e1 = _basis(q0), _basis(q1)
+    first = np.einsum("...ki,...kj->...ij", e1, e0)
+    a = np.einsum("...ki,...k->...i", e1, q0)
+    b = np.einsum("...k,...kj->...j", q1, e0)
+    return first - a[..., :, None] * b[..., None, :] / (1.0 + c)[..., None, None]
+
+
+def transport(u: ArrayLike, base_from: ArrayLike, base_to: ArrayLike) -> np.ndarray:
+    """Rotation vectors u (..., 3) at ``base_from`` parallel-transported to ``base_to`` (:func:`transport_matrix`)."""
+    return np.einsum("...ij,...j->...i", transport_matrix(base_from, base_to), np.asarray(u, dtype=float))
+
+
+def quaternion_mean(q: ArrayLike, weights: ArrayLike | None = None) -> np.ndarray:
+    """The chordal (eigenvector) mean of quaternions (n, 4): the unit eigenvector of Σ_i w_i q_i q_iᵀ with the
+    largest eigenvalue, canonical sign. Exactly invariant to the sign of every q_i; a starting point of
+    :func:`frechet_mean`."""
+    q = np.asarray(q, dtype=float)
+    w = np.ones(q.shape[0]) if weights is None else np.asarray(weights, dtype=float)
+    m = np.einsum("n,ni,nj->ij", w, q, q)
+    vecs = np.linalg.eigh(0.5 * (m + m.T))[1]
+    return canonical(vecs[:, -1])
+
+
+def frechet_mean(q: ArrayLike, weights: ArrayLike | None = None, start: ArrayLike | None = None,
+                 max_iter: int = 50, tol: float = 1e-13) -> np.ndarray:
+    """Weighted Fréchet (Karcher) mean of quaternions (n, 4) on S³, canonical sign.
+
+    Gauss-Newton on the manifold (Calinon 2020, eq. 7): μ ← exp_μ(Σ_i w_i log_μ(q_i) / Σ_i w_i), from ``start``
+    (default :func:`quaternion_mean`), until the step is below ``tol`` rad.
+    """
+    q = np.asarray(q, dtype=float)
+    w = np.ones(q.shape[0]) if weights is None else np.asarray(weights, dtype=float)
+    w = w / w.sum()
+    mu = quaternion_mean(q, w) if start is None else np.asarray(start, dtype=float)
+    for _ in range(max_iter):
+        step = w @ log_map(q, mu)
+        mu = exp_map(step, mu)
+        if np.linalg.norm(step) < tol:
+            break
+    return canonical(mu)
+
+
+def matrix_from_quaternion(q: ArrayLike) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4) (w, x, y, z)."""
+    q = np.asarray(q, dtype=float)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    out = np.empty(q.shape[:-1] + (3, 3))
+    out[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    out[..., 0, 1] = 2 * (x * y - w * z)
+    out[..., 0, 2] = 2 * (x * z + w * y)
+    out[..., 1, 0] = 2 * (x * y + w * z)
+    out[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    out[..., 1, 2] = 2 * (y * z - w * x)
+    out[..., 2, 0] = 2 * (x * z - w * y)
+    out[..., 2, 1] = 2 * (y * z + w * x)
+    out[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return out
+
+
+def quaternion_from_matrix(rot: ArrayLike) -> np.ndarray:
+    """Unit quaternions (..., 4) (w, x, y, z), canonical sign, of rotation matrices (..., 3, 3).
+
+    The eigenvector of the symmetric 4 × 4 matrix of Bar-Itzhack (2000): robust for every angle, including π.
+    """
+    r = np.asarray(rot, dtype=float)
+    k = np.empty(r.shape[:-2] + (4, 4))
+    k[..., 0, 0] = r[..., 0, 0] + r[..., 1, 1] + r[..., 2, 2]
+    k[..., 1, 1] = r[..., 0, 0] - r[..., 1, 1] - r[..., 2, 2]
+    k[..., 2, 2] = -r[..., 0, 0] + r[..., 1, 1] - r[..., 2, 2]
+    k[..., 3, 3] = -r[..., 0, 0] - r[..., 1, 1] + r[..., 2, 2]
+    k[..., 0, 1] = k[..., 1, 0] = r[..., 2, 1] - r[..., 1, 2]
+    k[..., 0, 2] = k[..., 2, 0] = r[..., 0, 2] - r[..., 2, 0]
+    k[..., 0, 3] = k[..., 3, 0] = r[..., 1, 0] - r[..., 0, 1]
+    k[..., 1, 2] = k[..., 2, 1] = r[..., 0, 1] + r[..., 1, 0]
+    k[..., 1, 3] = k[..., 3, 1] = r[..., 0, 2] + r[..., 2, 0]
+    k[..., 2, 3] = k[..., 3, 2] = r[..., 1, 2] + r[..., 2, 1]
+    vecs = np.linalg.eigh(k / 3.0)[1]
+    return canonical(vecs[..., :, -1])

@@ -1,0 +1,814 @@
+"""Poses as outputs: GMM, GMR and the GMR-based GP on R^d × S³ (position and unit quaternion).
+
+Layout of a data row: ``[inputs (n_inputs), Euclidean outputs (e.g. x, y, z), quaternion (w, x, y, z)]``; the
+quaternion convention is :data:`gmrgp.manifolds.CONVENTION`, stated once there. Tangent vectors are
+``[Euclidean differences, rotation vector (rad, world coordinates)]``: 6 numbers for a pose (3 + 3).
+
+The geometry is Calinon's ("Gaussians on Riemannian manifolds", RAM 2020), on top of the pure functions of
+:mod:`gmrgp.manifolds`:
+
+- :class:`PoseGMM`: each component ℓ has a weight, a mean (Euclidean part and a base quaternion μ_ℓ) and a
+  covariance in the tangent space at its mean. EM: the E-step evaluates N(Log_μℓ(z) | 0, Σ_ℓ); the M-step's
+  quaternion mean is the weighted Fréchet mean (Gauss-Newton on S³) and Σ_ℓ the weighted scatter of the tangent
+  vectors at it, plus the regularisation. The parameters in tangent coordinates are an ordinary
+  :class:`gmrgp.GaussianMixture` (``mixture_``; its quaternion block has mean 0) with the base points
+  ``orientations_``.
+- :class:`PoseGMR`: the Euclidean GMR of that mixture gives h_ℓ(x), the components' conditional means in their own
+  tangent spaces and Σ̂_ℓ; the mean pose ŷ(x) solves Σ_ℓ h_ℓ ξ_ℓ = 0 in T_ŷ, with
+  ξ_ℓ = Log_ŷ(μ_ℓ) + P_ℓ g_ℓ(x) (P_ℓ the parallel transport from μ_ℓ to ŷ, g_ℓ the component's conditional offset),
+  by Gauss-Newton iterations; the covariance is Σ_ℓ h_ℓ (P_ℓ Σ̂_ℓ P_ℓᵀ + ξ_ℓ ξ_ℓᵀ) in T_ŷ.
+- :class:`PoseGMRGP`: a GP on the tangent residual r(x) = Log_ŷ(x)(y(x)) around the GMR's mean pose, with kernel
+  k(x, x') = Σ_ℓ h_ℓ(x) h_ℓ(x') k_ℓ(x, x') A_ℓ(x) Σ̂_ℓ A_ℓ(x')ᵀ, A_ℓ(x) = diag(I, P_ℓ(x)): each Σ̂_ℓ lives in the
+  tangent space of its component and is transported to the tangent spaces of both times, so the kernel is positive
+  semi-definite and consistent between times. Via-poses are residuals at their times; the posterior mean pose is
+  Exp_ŷ(r̄) and its covariance is transported from T_ŷ to the tangent space at that mean.
+
+Double cover: every map is invariant to the sign of every quaternion of the data (q and −q give bit-identical
+models); predicted quaternions are returned with continuous signs along the rows, the first with w >= 0.
+
+Equivariance: rotating the world by r (positions p ↦ R p, quaternions q ↦ r ⊗ q, via-poses likewise, via-point
+noise Σ ↦ diag(R, R) Σ diag(R, R)ᵀ) rotates every prediction (mean pose likewise, tangent covariance by
+diag(R, R)) exactly, up to rounding, when the regularisation and the noise are isotropic within the position and
+the rotation blocks: the defaults (``reg=None``: 1e-6 times the block's mean variance; ``isotropic_noise=True``:
+one noise variance per block) are. A per-axis noise (``isotropic_noise=False``) breaks it on purpose. The
+maximum-likelihood hyperparameters optimise an invariant objective, so they agree to the optimiser's tolerance.
+
+Without a quaternion block (``orientation=False``) every model is the Euclidean one: :class:`PoseGMM` is
+:class:`gmrgp.GaussianMixture`, :class:`PoseGMR` predicts :class:`gmrgp.GMR`'s mean and covariance, and
+:class:`PoseGMRGP` with ``isotropic_noise=False`` has :class:`gmrgp.GMRGP`'s likelihood and posterior.
+"""
+
+from __future__ import annotations
+
+import threading
+import warnings
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from . import _checks, _scales
+from ._checks import NotFittedError, as_points, float_array, positive_vector
+from ._gp_engine import Factor, FitBox, GPConditioning, kernel_list, kernel_theta_names, kron_blocks, repeated_inputs
+from ._gp_engine import repeated_lml
+from ._linalg import IllConditionedError, distance, single_thread_blas
+from ._via import ViaPointModel, ViaPoints
+from .gmm import GaussianMixture, kbins_labels, log_gaussian, log_penalty, logsumexp
+from .gmr import GMR
+from .kernels import Kernel
+from .manifolds import (
+    check_unit_quaternions,
+    continuous,
+    exp_map,
+    frechet_mean,
+    log_map,
+    transport_matrix,
+)
+
+__all__ = ["PoseGMM", "PoseGMR", "PoseGMRGP", "pose_log", "pose_exp"]
+
+
+# ---------------------------------------------------------------------------------------------- pure helpers
+def pose_log(z: np.ndarray, base: np.ndarray, n_euclidean: int) -> np.ndarray:
+    """Tangent vectors of points z (..., n_euclidean + 4) at ``base`` (same shape, broadcast): shape
+    (..., n_euclidean + 3), [Euclidean difference, rotation vector Log_base(q)]."""
+    e = z[..., :n_euclidean] - base[..., :n_euclidean]
+    return np.concatenate([e, log_map(z[..., n_euclidean:], base[..., n_euclidean:])], axis=-1)
+
+
+def pose_exp(u: np.ndarray, base: np.ndarray, n_euclidean: int) -> np.ndarray:
+    """Points Exp_base(u) (..., n_euclidean + 4) of tangent vectors u (..., n_euclidean + 3) at ``base``."""
+    e = base[..., :n_euclidean] + u[..., :n_euclidean]
+    return np.concatenate([e, exp_map(u[..., n_euclidean:], base[..., n_euclidean:])], axis=-1)
+
+
+def _rotate_block(cov: np.ndarray, p: np.ndarray, start: int) -> np.ndarray:
+    """diag(I, P) C diag(I, P)ᵀ for covariances C (..., D, D) and rotations P (..., 3, 3) of the last 3 dims."""
+    shape = np.broadcast_shapes(cov.shape[:-2], p.shape[:-2]) + cov.shape[-2:]
+    a = np.broadcast_to(np.eye(cov.shape[-1]), shape).copy()
+    a[..., start:, start:] = p
+    return a @ cov @ np.swapaxes(a, -1, -2)
+
+
+def _check_pose_rows(y, name: str, n_cols: int | None, orientation: bool, n_rows: int | None = None) -> np.ndarray:
+    """y (n, n_cols) finite, its last 4 columns unit quaternions (normalised) when ``orientation``."""
+    arr = as_points(float_array(y, name), name, n_cols, "columns: Euclidean, then a quaternion (w, x, y, z)"
+                    if orientation else "")
+    if n_rows is not None and arr.shape[0] != n_rows:
+        raise ValueError(f"{name} has {arr.shape[0]} rows, expected {n_rows}")
+    if orientation:
+        if arr.shape[1] < 4:
+            raise ValueError(f"{name} has {arr.shape[1]} columns: a pose needs a quaternion (w, x, y, z) in the last 4")
+        arr = arr.copy()
+        arr[:, -4:] = check_unit_quaternions(arr[:, -4:], f"{name}[:, -4:]")
+    return arr
+
+
+# ---------------------------------------------------------------------------------------------- GMM
+class PoseGMM:
+    """Gaussian mixture on R^d × S³, fitted by EM in the tangent spaces of its components (Calinon 2020).
+
+    Parameters
+    ----------
+    n_components : int
+    n_inputs : int
+        Number of leading input columns (time: 1). They and the following Euclidean columns form the R^d part.
+    orientation : bool
+        True (default): the last 4 columns are a unit quaternion (w, x, y, z). False: all columns are Euclidean
+        and the mixture is :class:`gmrgp.GaussianMixture` (same fit, same default ``reg``).
+    reg : float or None
+        Regularisation added to every covariance in tangent coordinates. None (default): 1e-6 times the variance of
+        each input column, and 1e-6 times the mean variance of the Euclidean outputs and of the rotation vectors
+        (at the data's Fréchet mean) on their blocks (isotropic within each block, so that EM is equivariant to a
+        rotation of the world); a float: ``reg`` · I.
+    tol, max_iter, min_iter
+        As :class:`gmrgp.GaussianMixture` (k-bins initialisation).
+
+    Attributes
+    ----------
+    mixture_ : GaussianMixture
+        The parameters in tangent coordinates ([inputs, Euclidean outputs, rotation vector]); the rotation block of
+        every mean is 0 (the component's base point is ``orientations_[ℓ]``).
+    orientations_ : ndarray, shape (n_components, 4) or None
+        The base quaternion μ_ℓ of every component, w >= 0 (None without orientation).
+    reg_ : ndarray, shape (n_tangent,)
+    converged_, n_iter_, log_likelihood_history_
+        As :class:`gmrgp.GaussianMixture` (the penalised log-likelihood of the tangent Gaussians).
+    """
+
+    def __init__(self, n_components: int, *, n_inputs: int = 1, orientation: bool = True, reg: float | None = None,
+                 tol: float = 1e-5, max_iter: int = 100, min_iter: int = 5):
+        self.n_components = _checks.integer(n_components, "n_components", minimum=1)
+        self.n_inputs = _checks.integer(n_inputs, "n_inputs", minimum=1)
+        if not isinstance(orientation, (bool, np.bool_)):
+            raise TypeError(f"orientation must be a bool, got {type(orientation).__name__}")
+        self.orientation = bool(orientation)
+        self.reg = None if reg is None else _checks.real(reg, "reg", low=0.0)
+        self.tol = _checks.real(tol, "tol", low=0.0, low_open=True)
+        self.max_iter = _checks.integer(max_iter, "max_iter", minimum=1)
+        self.min_iter = _checks.integer(min_iter, "min_iter", minimum=0)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_params(cls, mixture: GaussianMixture, orientations: ArrayLike | None, n_inputs: int = 1) -> PoseGMM:
+        """A mixture from tangent-coordinate parameters and base quaternions (no fitting; used by :mod:`gmrgp.io`)."""
+        if not isinstance(mixture, GaussianMixture):
+            raise TypeError(f"mixture must be a GaussianMixture, got {type(mixture).__name__}")
+        mixture.check_fitted()
+        model = cls(mixture.n_components, n_inputs=n_inputs, orientation=orientations is not None, reg=mixture.reg)
+        if orientations is not None:
+            ori = check_unit_quaternions(orientations, "orientations")
+            if ori.shape != (mixture.n_components, 4):
+                raise ValueError(f"orientations must have shape ({mixture.n_components}, 4), got {ori.shape}")
+            if mixture.n_features < n_inputs + 3 or np.abs(mixture.means_[:, -3:]).max() > 0:
+                raise ValueError("mixture's means must have a zero rotation block (the last 3 tangent dimensions)")
+            model.orientations_ = ori
+        else:
+            model.orientations_ = None
+        model.mixture_ = mixture
+        model.reg_ = getattr(mixture, "reg_", None)
+        model.converged_, model.n_iter_, model.log_likelihood_history_ = True, 0, np.empty(0)
+        return model
+
+    @property
+    def is_fitted(self) -> bool:
+        return hasattr(self, "mixture_")
+
+    def check_fitted(self) -> None:
+        if not self.is_fitted:
+            raise NotFittedError("this PoseGMM is not fitted yet: call fit or use from_params")
+
+    @property
+    def n_euclidean(self) -> int:
+        """Number of Euclidean columns (inputs included) of a data row."""
+        self.check_fitted()
+        return self.mixture_.n_features - (3 if self.orientation else 0)
+
+    @property
+    def n_features(self) -> int:
+        """Number of columns of a data row (a quaternion counts 4)."""
+        return self.n_euclidean + (4 if self.orientation else 0)
+
+    # ------------------------------------------------------------------ fitting
+    def _regularisation(self, x: np.ndarray, tangent: np.ndarray) -> np.ndarray:
+        d = tangent.shape[1]
+        if self.reg is not None:
+            return np.full(d, self.reg)
+        var = np.var(tangent, axis=0)
+        ni, ne = self.n_inputs, d - 3
+        out = _scales.GMM_REG * var
+        out[ni:ne] = _scales.GMM_REG * var[ni:ne].mean() if ne > ni else out[ni:ne]
+        out[ne:] = _scales.GMM_REG * var[ne:].mean()
+        return out
+
+    def fit(self, X: ArrayLike, n_demos: int | None = None) -> PoseGMM:
+        """Fit by EM on the manifold (k-bins start) and return the fitted model.
+
+        Parameters
+        ----------
+        X : array-like, shape (n_samples, n_features)
+            Rows [inputs, Euclidean outputs, quaternion (w, x, y, z)]; ``n_demos`` equal-length demonstrations
+            stacked one after the other. Quaternions must be unit (to 1e-4; they are normalised) and may have
+            either sign.
+        n_demos : int, optional
+            Number of demonstrations (default 1).
+
+        Raises
+        ------
+        ValueError
+            A non-unit quaternion (naming ``X``), a bad shape.
+        IllConditionedError
+            A fitted covariance is singular relative to its scale: raise ``reg``.
+        """
+        if not self.orientation:
+            gmm = GaussianMixture(self.n_components, reg=self.reg, tol=self.tol, max_iter=self.max_iter,
+                                  min_iter=self.min_iter).fit(X, n_demos)
+            self.mixture_, self.orientations_, self.reg_ = gmm, None, gmm.reg_
+            self.converged_, self.n_iter_, self.log_likelihood_history_ = (gmm.converged_, gmm.n_iter_,
+                                                                          gmm.log_likelihood_history_)
+            return self
+        z = _check_pose_rows(X, "X", None, True)
+        n, c = z.shape[0], self.n_components
+        ne = z.shape[1] - 4
+        if ne < self.n_inputs:
+            raise ValueError(f"X has {z.shape[1]} columns: fewer than n_inputs={self.n_inputs} plus a quaternion")
+        n_demos = 1 if n_demos is None else _checks.integer(n_demos, "n_demos", minimum=1)
+        if n % n_demos or n // n_demos < c:
+            raise ValueError(f"X has {n} samples, which does not split into n_demos={n_demos} demonstrations of equal "
+                             f"length of at least n_components={c} samples")
+        xe, q = z[:, :ne], z[:, ne:]
+        centre = frechet_mean(q)
+        tangent_all = np.hstack([xe - xe.mean(0), log_map(q, centre)])
+        reg = self.reg_ = self._regularisation(xe, tangent_all)
+        d = reg.size
+        labels = kbins_labels(n, n_demos, c)
+        weights, means_e, bases, covs = np.empty(c), np.empty((c, ne)), np.empty((c, 4)), np.empty((c, d, d))
+        global_cov = np.cov(tangent_all.T) + np.diag(reg)
+        for k in range(c):
+            m = labels == k
+            weights[k] = m.sum()
+            means_e[k] = xe[m].mean(0)
+            bases[k] = frechet_mean(q[m])
+            u = np.hstack([xe[m] - means_e[k], log_map(q[m], bases[k])])
+            covs[k] = u.T @ u / max(m.sum() - 1, 1) + np.diag(reg)
+            if m.sum() <= d:
+                covs[k] = 0.5 * (covs[k] + global_cov)
+        weights /= weights.sum()
+        history, self.converged_ = [], False
+        with single_thread_blas():
+            log_resp, ll = self._estep(xe, q, weights, means_e, bases, covs, reg)
+            history.append(ll)
+            for it in range(1, self.max_iter + 1):
+                weights, means_e, bases, covs = self._mstep(xe, q, log_resp, reg, means_e, bases, covs)
+                log_resp, ll = self._estep(xe, q, weights, means_e, bases, covs, reg)
+                history.append(ll)
+                if it >= self.min_iter and abs(history[-1] - history[-2]) < self.tol:
+                    self.converged_ = True
+                    break
+        self.n_iter_, self.log_likelihood_history_ = it, np.asarray(history)
+        bad = _checks.singular_covariances(covs)
+        if bad.size:
+            raise IllConditionedError(f"the tangent covariance of component {int(bad[0])} is singular relative to its "
+                                      f"scale: raise reg (now {self.reg})")
+        if not self.converged_:
+            warnings.warn(f"EM did not converge in {self.max_iter} iterations; raise max_iter or tol", RuntimeWarning,
+                          stacklevel=2)
+        means = np.hstack([means_e, np.zeros((c, 3))])
+        self.mixture_ = GaussianMixture.from_params(weights, means, 0.5 * (covs + np.swapaxes(covs, 1, 2)),
+                                                    reg=self.reg)
+        self.mixture_.reg_ = reg
+        self.orientations_ = bases
+        return self
+
+    @staticmethod
+    def _estep(xe, q, weights, means_e, bases, covs, reg):
+        """Log-responsibilities (n, C) and the mean penalised log-likelihood of the tangent Gaussians."""
+        chols = np.linalg.cholesky(covs)
+        zero = np.zeros((1, covs.shape[1]))
+        joint = np.empty((xe.shape[0], weights.size))
+        with np.errstate(divide="ignore"):
+            logw = np.log(weights)
+        for k in range(weights.size):  # loop over components, vectorised over samples
+            u = np.hstack([xe - means_e[k], log_map(q, bases[k])])  # Log_μℓ(z), Calinon 2020 eq. 10
+            joint[:, k] = log_gaussian(u, zero, chols[k:k + 1])[:, 0] + logw[k]
+        joint += log_penalty(chols, reg)
+        norm = logsumexp(joint, axis=1)
+        return joint - norm[:, None], float(norm.mean())
+
+    @staticmethod
+    def _mstep(xe, q, log_resp, reg, means_e, bases, covs):
+        n = xe.shape[0]
+        resp = np.exp(log_resp)
+        nk = resp.sum(0)
+        alive = nk > 10 * np.finfo(float).eps * n
+        means_e, bases, covs = means_e.copy(), bases.copy(), covs.copy()
+        for k in np.flatnonzero(alive):
+            means_e[k] = resp[:, k] @ xe / nk[k]
+            bases[k] = frechet_mean(q, resp[:, k], start=bases[k])  # weighted Fréchet mean, Calinon 2020 eq. 7
+            u = np.hstack([xe - means_e[k], log_map(q, bases[k])])
+            covs[k] = (resp[:, k, None] * u).T @ u / nk[k] + np.diag(reg)
+        return np.maximum(nk, 0.0) / n, means_e, bases, 0.5 * (covs + np.swapaxes(covs, 1, 2))
+
+    def __repr__(self) -> str:
+        return f"PoseGMM(n_components={self.n_components}, n_inputs={self.n_inputs}, orientation={self.orientation})"
+
+
+# ---------------------------------------------------------------------------------------------- GMR
+class PoseGMR:
+    """Gaussian mixture regression of the pose on the inputs of a :class:`PoseGMM` (Calinon 2020, Section IV).
+
+    Parameters
+    ----------
+    gmm : PoseGMM
+        Fitted; its first ``gmm.n_inputs`` columns are the inputs.
+    max_iter : int
+        Gauss-Newton iterations of the mean quaternion (default 30).
+    tol : float
+        They stop when the update is below ``tol`` rad at every input (default 1e-13).
+
+    Attributes
+    ----------
+    gmr : GMR
+        The Euclidean GMR of the tangent-coordinate mixture: h_ℓ(x), the components' conditional means in their own
+        tangent spaces, Σ̂_ℓ (``conditional_covariances_``).
+    """
+
+    def __init__(self, gmm: PoseGMM, max_iter: int = 30, tol: float = 1e-13):
+        if not isinstance(gmm, PoseGMM):
+            raise TypeError(f"gmm must be a PoseGMM, got {type(gmm).__name__}")
+        gmm.check_fitted()
+        self.gmm = gmm
+        self.max_iter = _checks.integer(max_iter, "max_iter", minimum=1)
+        self.tol = _checks.real(tol, "tol", low=0.0, low_open=True)
+        self.gmr = GMR(gmm.mixture_, gmm.n_inputs)
+
+    @property
+    def n_components(self) -> int:
+        return self.gmm.n_components
+
+    @property
+    def n_inputs(self) -> int:
+        return self.gmm.n_inputs
+
+    @property
+    def orientation(self) -> bool:
+        return self.gmm.orientation
+
+    @property
+    def n_euclidean_outputs(self) -> int:
+        return self.gmm.n_euclidean - self.n_inputs
+
+    @property
+    def n_outputs(self) -> int:
+        """Columns of a predicted mean (a quaternion counts 4)."""
+        return self.n_euclidean_outputs + (4 if self.orientation else 0)
+
+    @property
+    def n_tangent(self) -> int:
+        """Dimension of the output's tangent space (a quaternion counts 3)."""
+        return self.gmr.n_outputs
+
+    def _inputs(self, x: ArrayLike, name: str = "x") -> np.ndarray:
+        return as_points(float_array(x, name), name, self.n_inputs, "input dimensions")
+
+    def terms(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+        """For checked inputs x (N, n_inputs): h (C, N), the mean pose ŷ (N, n_outputs), the transports P_ℓ from the
+        components' base quaternions to ŷ (C, N, 3, 3) (None without orientation) and the component means ξ_ℓ in
+        T_ŷ minus their weighted mean (C, N, n_tangent)."""
+        h = self.gmr.responsibilities(x).T  # (C, N), eq. 3
+        comp = self.gmr.component_means(x).transpose(1, 0, 2)  # (C, N, D), each in its component's tangent space
+        ne = self.n_euclidean_outputs
+        mean_e = np.einsum("cn,cnd->nd", h, comp[:, :, :ne])  # eq. 2
+        if not self.orientation:
+            return h, mean_e, None, comp - mean_e
+        bases = self.gmm.orientations_[:, None, :]  # (C, 1, 4)
+        offset = comp[:, :, ne:]  # g_ℓ(x), the conditional offset in T_μℓ
+        best = np.argmax(h, axis=0)
+        idx = np.arange(x.shape[0])
+        mean_q = exp_map(offset[best, idx], bases[best, 0])  # start: the most responsible component's conditional
+        for _ in range(self.max_iter):  # Gauss-Newton on S³: Σ_ℓ h_ℓ ξ_ℓ = 0 in T_ŷ
+            p = transport_matrix(bases, mean_q[None])
+            xi = log_map(bases, mean_q[None]) + np.einsum("cnij,cnj->cni", p, offset)
+            step = np.einsum("cn,cni->ni", h, xi)
+            mean_q = exp_map(step, mean_q)
+            if np.abs(step).max() < self.tol:
+                break
+        p = transport_matrix(bases, mean_q[None])
+        xi = log_map(bases, mean_q[None]) + np.einsum("cnij,cnj->cni", p, offset)
+        xi -= np.einsum("cn,cni->ni", h, xi)  # the residual of the iteration (below tol)
+        dev = np.concatenate([comp[:, :, :ne] - mean_e, xi], axis=-1)
+        return h, np.hstack([mean_e, continuous(mean_q)]), p, dev
+
+    def component_covariances(self, p: np.ndarray | None) -> np.ndarray:
+        """Σ̂_ℓ transported to the tangent spaces of the mean: A_ℓ Σ̂_ℓ A_ℓᵀ, shape (C, N, D, D)."""
+        cov = self.gmr.conditional_covariances_
+        if p is None:
+            return cov[:, None]
+        return _rotate_block(cov[:, None], p, self.n_euclidean_outputs)
+
+    def predict(self, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Mean pose and tangent covariance.
+
+        Parameters
+        ----------
+        x : array-like, shape (n_points, n_inputs)
+
+        Returns
+        -------
+        mean : ndarray, shape (n_points, n_outputs)
+            [Euclidean mean, quaternion (w, x, y, z)] (continuous signs, the first with w >= 0).
+        cov : ndarray, shape (n_points, n_tangent, n_tangent)
+            Σ_ℓ h_ℓ (A_ℓ Σ̂_ℓ A_ℓᵀ + ξ_ℓ ξ_ℓᵀ) in the tangent space at the mean (law of total covariance).
+        """
+        if not self.orientation:
+            return self.gmr.predict(x)
+        h, mean, p, dev = self.terms(self._inputs(x))
+        cov = np.einsum("cn,cnde->nde", h, self.component_covariances(p))
+        cov += np.einsum("cn,cnd,cne->nde", h, dev, dev)
+        return mean, cov
+
+    def __repr__(self) -> str:
+        return f"PoseGMR(n_components={self.n_components}, orientation={self.orientation})"
+
+
+# ---------------------------------------------------------------------------------------------- GMR-based GP
+class PoseGMRGP(GPConditioning, ViaPointModel):
+    """The GMR-based GP on poses: a GP on the tangent residual around the GMR's mean pose.
+
+    Parameters
+    ----------
+    gmr : PoseGMR
+    lengthscales : None, float or array-like, shape (n_components,)
+        Of the scalar kernels k_ℓ (None: the inputs' standard deviation, from the mixture).
+    noise_variance : None, float or array-like
+        The demonstrations' observation noise Σ_ε in tangent coordinates (m², rad²): with ``isotropic_noise`` one
+        variance per block (Euclidean, rotation), shape (2,) (or (1,) without orientation), else one per tangent
+        dimension. None: 1e-3 times the block's (or the dimension's) mean prior variance.
+    kernels : None, str, Kernel or sequence of Kernel
+        As :class:`gmrgp.GMRGP`.
+    isotropic_noise : bool
+        One noise variance per block (default; keeps the model equivariant to a rotation of the world) or one per
+        tangent dimension (as :class:`gmrgp.GMRGP`).
+
+    Attributes
+    ----------
+    kernels_, noise_variance_ (shape (n_tangent,), the diagonal of Σ_ε), fit_result_
+        As :class:`gmrgp.GMRGP`.
+    x_via_ : ndarray or None, shape (n_via, n_inputs)
+    y_via_ : ndarray or None, shape (n_via, n_tangent)
+        The via-poses as tangent residuals Log_ŷ(x_v)(y_v) at the prior mean; :attr:`pose_via_` gives the poses.
+    noise_via_ : ndarray or None, shape (n_via, n_tangent, n_tangent)
+        Their noise, in the tangent space of the prior mean.
+    """
+
+    _n_fixed = 0
+    _input_name = "input dimensions"
+
+    def __init__(self, gmr: PoseGMR, lengthscales: None | float | ArrayLike = None,
+                 noise_variance: None | float | ArrayLike = None,
+                 kernels: None | str | Kernel | Sequence[Kernel] = None, isotropic_noise: bool = True):
+        if not isinstance(gmr, PoseGMR):
+            raise TypeError(f"gmr must be a PoseGMR, got {type(gmr).__name__}")
+        if not isinstance(isotropic_noise, (bool, np.bool_)):
+            raise TypeError(f"isotropic_noise must be a bool, got {type(isotropic_noise).__name__}")
+        self.gmr = gmr
+        self.lengthscales, self.noise_variance, self.kernels = lengthscales, noise_variance, kernels
+        self.isotropic_noise = bool(isotropic_noise)
+        self.x_via_ = self.y_via_ = self.noise_via_ = None
+        self._factor, self._x_obs = Factor.empty(), None
+        _, cov = _scales.mixture_moments(gmr.gmm.mixture_.weights_, gmr.gmm.mixture_.means_,
+                                         gmr.gmm.mixture_.covariances_)
+        ni = gmr.n_inputs
+        if lengthscales is None:
+            lengthscales = _scales.initial_lengthscale(cov[:ni, :ni])
+        self.kernels_ = kernel_list(kernels, gmr.n_components, "kernels", lengthscales)
+        var = np.diag(cov)[ni:]
+        if noise_variance is None:
+            noise_variance = _scales.initial_noise(self._block_means(var) if self.isotropic_noise else var)
+        self.noise_variance_ = self._expand(positive_vector(float_array(noise_variance, "noise_variance"),
+                                                            "noise_variance", self._n_noise))
+        self._local = threading.local()
+
+    # ------------------------------------------------------------------ blocks of the noise
+    @property
+    def n_outputs(self) -> int:
+        """Tangent dimension of the output (the GP's output dimension)."""
+        return self.gmr.n_tangent
+
+    @property
+    def n_components(self) -> int:
+        return self.gmr.n_components
+
+    @property
+    def _blocks(self) -> list[slice]:
+        ne = self.gmr.n_euclidean_outputs
+        blocks = [slice(0, ne)] if ne else []
+        return blocks + ([slice(ne, ne + 3)] if self.gmr.orientation else [])
+
+    @property
+    def _n_noise(self) -> int:
+        return len(self._blocks) if self.isotropic_noise else self.n_outputs
+
+    def _block_means(self, v: np.ndarray) -> np.ndarray:
+        return np.array([v[b].mean() for b in self._blocks])
+
+    def _expand(self, noise: np.ndarray) -> np.ndarray:
+        if not self.isotropic_noise:
+            return noise
+        out = np.empty(self.n_outputs)
+        for b, s in zip(self._blocks, noise):
+            out[b] = s
+        return out
+
+    @property
+    def theta(self) -> np.ndarray:
+        """The kernels' log hyperparameters, then the log noise variances (one per block or per dimension)."""
+        noise = self._block_means(self.noise_variance_) if self.isotropic_noise else self.noise_variance_
+        return np.concatenate([k.theta for k in self.kernels_] + [np.log(noise)])
+
+    def _with_theta(self, theta: np.ndarray) -> PoseGMRGP:
+        new = self._replace()
+        sizes = np.cumsum([0] + [k.theta.size for k in self.kernels_])
+        new.kernels_ = [k.with_theta(theta[a:b]) for k, a, b in zip(self.kernels_, sizes[:-1], sizes[1:])]
+        new.noise_variance_ = self._expand(np.exp(theta[sizes[-1]:]))
+        return new
+
+    @property
+    def lengthscales_(self) -> np.ndarray:
+        return np.array([getattr(k, "lengthscale", np.nan) for k in self.kernels_])
+
+    # ------------------------------------------------------------------ kernel pieces
+    def _transports(self, p: np.ndarray | None, n: int) -> np.ndarray:
+        """A_ℓ(x) = diag(I, P_ℓ(x)), shape (C, N, D, D)."""
+        d = self.n_outputs
+        a = np.broadcast_to(np.eye(d), (self.n_components, n, d, d)).copy()
+        if p is not None:
+            a[:, :, d - 3:, d - 3:] = p
+        return a
+
+    def _pose_terms(self, x: np.ndarray):
+        """h (C, N), prior mean pose (N, n_outputs_pose) and A_ℓ (C, N, D, D) at checked inputs."""
+        h, mean, p, _ = self.gmr.terms(x)
+        return h, mean, self._transports(p, x.shape[0])
+
+    def _points(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rows [x | h(x)ᵀ | A_ℓ(x) flattened] of the conditioning set, and the prior mean of the residual (zero)."""
+        h, _, a = self._pose_terms(x)
+        n = x.shape[0]
+        rows = np.hstack([x, h.T, a.transpose(1, 0, 2, 3).reshape(n, -1)])
+        return rows, np.zeros((n, self.n_outputs))
+
+    def _split(self, rows: np.ndarray):
+        i, c, d = self.gmr.n_inputs, self.n_components, self.n_outputs
+        return rows[:, :i], rows[:, i:i + c].T, rows[:, i + c:].reshape(-1, c, d, d).transpose(1, 0, 2, 3)
+
+    def _scalar_kernels(self, r: np.ndarray) -> np.ndarray:
+        return np.stack([k.from_distance(r) for k in self.kernels_])
+
+    def _cross_cov(self, p1: np.ndarray, p2: np.ndarray) -> np.ndarray:
+        """K(x1, x2) = Σ_ℓ h_ℓ h_ℓ' k_ℓ A_ℓ(x1) Σ̂_ℓ A_ℓ(x2)ᵀ, time-major (n1 D, n2 D)."""
+        x1, h1, a1 = self._split(p1)
+        x2, h2, a2 = self._split(p2)
+        w = self._scalar_kernels(distance(x1, x2)) * h1[:, :, None] * h2[:, None, :]
+        return self._kernel(w, a1, a2)
+
+    def _kernel(self, w: np.ndarray, a1: np.ndarray, a2: np.ndarray) -> np.ndarray:
+        """Σ_ℓ A_ℓ(x1) (w_ℓ ⊗ Σ̂_ℓ) A_ℓ(x2)ᵀ for weights w (C, n1, n2)."""
+        cov = self.gmr.gmr.conditional_covariances_
+        n1, n2, d = w.shape[1], w.shape[2], self.n_outputs
+        out = np.zeros((n1, d, n2, d))
+        for c in range(self.n_components):  # short axis
+            s1 = a1[c] @ cov[c]  # A_ℓ(x1) Σ̂_ℓ, (n1, D, D)
+            out += np.einsum("nm,nab,mcb->namc", w[c], s1, a2[c], optimize=True)
+        return out.reshape(n1 * d, n2 * d)
+
+    def _default_via_noise(self) -> np.ndarray:
+        return self.noise_variance_
+
+    def _via_scale(self) -> float:
+        return float(np.diagonal(self.gmr.gmr.conditional_covariances_, axis1=1, axis2=2).max())
+
+    # ------------------------------------------------------------------ via-poses
+    def _checked_via(self, x_via, y_via, noise_variance) -> ViaPoints:
+        """Via-poses as tangent residuals at the prior mean, their noise transported there."""
+        gmr = self.gmr
+        xv = as_points(float_array(x_via, "x_via"), "x_via", gmr.n_inputs, "input dimensions")
+        yv = _check_pose_rows(y_via, "y_via", gmr.n_outputs, gmr.orientation, xv.shape[0])
+        _, mean, p, _ = gmr.terms(xv)
+        resid = pose_log(yv, mean, gmr.n_euclidean_outputs) if gmr.orientation else yv - mean
+        from ._via import via_points
+
+        via = via_points(xv, resid, noise_variance, gmr.n_inputs, self.n_outputs, self._default_via_noise())
+        if gmr.orientation and noise_variance is not None:  # given at the via-pose: moved to the prior mean's space
+            back = transport_matrix(yv[:, -4:], mean[:, -4:])
+            via = ViaPoints(via.x, via.y, _rotate_block(via.noise, back, gmr.n_euclidean_outputs))
+        return via
+
+    def condition(self, x_via: ArrayLike, y_via: ArrayLike, via_variance: ArrayLike | None = None) -> PoseGMRGP:
+        """A new model conditioned on via-poses (and on those this model holds).
+
+        Parameters
+        ----------
+        x_via : array-like, shape (n_via, n_inputs)
+        y_via : array-like, shape (n_via, n_outputs)
+            Poses [Euclidean, quaternion (w, x, y, z)], unit quaternions of either sign.
+        via_variance : None, float, array-like of shape (n_via,) or (n_via, D, D)
+            Tangent noise of each via-pose (m², rad²; D = 6 for a pose), in the tangent space at the via-pose
+            (transported to the prior mean's). None: the model's Σ_ε.
+        """
+        return ViaPointModel.condition(self, x_via, y_via, via_variance)
+
+    @property
+    def pose_via_(self) -> np.ndarray | None:
+        """The via-poses (n_via, n_outputs) (Exp of the residuals at the prior mean)."""
+        if self.x_via_ is None:
+            return None
+        _, mean, _, _ = self.gmr.terms(self.x_via_)
+        return self._retract(self.y_via_, mean)
+
+    def _retract(self, r: np.ndarray, mean: np.ndarray) -> np.ndarray:
+        if not self.gmr.orientation:
+            return mean + r
+        out = pose_exp(r, mean, self.gmr.n_euclidean_outputs)
+        return np.concatenate([out[..., :-4], continuous(out[..., -4:]) if out.ndim == 2 else out[..., -4:]], -1)
+
+    # ------------------------------------------------------------------ prediction
+    def _fresh(self) -> None:
+        GPConditioning._fresh(self)
+        self._local = threading.local()
+        if self.x_via_ is not None:
+            self._gains()
+
+    def _gains(self) -> None:
+        """G_ℓv = h_ℓ(x_v) Σ̂_ℓ A_ℓ(x_v)ᵀ folded with L⁻¹ and α, built once per conditioned model."""
+        xv, hv, av = self._split(self._x_obs)
+        cov = self.gmr.gmr.conditional_covariances_
+        v, d = self.y_via_.shape
+        g = np.einsum("cv,cab,cvdb->cvad", hv, cov, av)  # (C, V, D, D)
+        alpha = self._factor.alpha.reshape(v, d)
+        linv = self._factor.inv.reshape(v * d, v, d)  # L⁻¹ columns by via-point
+        self._mean_gain = np.einsum("cvad,vd->cva", g, alpha)  # (C, V, D)
+        self._cov_gain = np.einsum("kve,cvae->cvka", linv, g)  # L⁻¹[:, v] G_ℓvᵀ, (C, V, V D, D)
+
+    def _residual_marginals(self, x: np.ndarray):
+        """Residual mean (N, D), covariance (N, D, D) and the prior mean pose at checked inputs."""
+        h, mean_pose, a = self._pose_terms(x)
+        cov_l = self.gmr.gmr.conditional_covariances_
+        k0 = np.stack([k.from_distance(np.zeros((1, 1)))[0, 0] for k in self.kernels_])
+        s = np.einsum("cnab,cbe,cnfe->cnaf", a, cov_l, a)  # A Σ̂ Aᵀ
+        cov = np.einsum("c,cn,cnaf->naf", k0, h * h, s)
+        n, d = x.shape[0], self.n_outputs
+        mean = np.zeros((n, d))
+        if self.x_via_ is not None:
+            w = self._scalar_kernels(distance(x, self.x_via_)) * h[:, :, None]  # h_ℓ(x) k_ℓ(x, x_v), (C, N, V)
+            z = np.einsum("cnv,cva->cna", w, self._mean_gain)
+            mean = np.einsum("cnab,cnb->na", a, z)  # eq. 5 on the residual
+            m = np.einsum("cnv,cvka->cnka", w, self._cov_gain)  # (C, N, V D, D)
+            b = np.einsum("cnka,cnba->nkb", m, a)  # L⁻¹ K(x_v, x), (N, V D, D)
+            cov -= np.einsum("nka,nkb->nab", b, b)  # eq. 6
+        return mean, cov, mean_pose
+
+    def predict(self, x: ArrayLike, full_cov: bool = False,
+                include_noise: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Mean pose and tangent covariance of the GP (prior, or posterior given its via-poses).
+
+        Parameters
+        ----------
+        x : array-like, shape (n_points, n_inputs)
+        full_cov : bool
+            True: the joint covariance of the residual (n_points D, n_points D), time-major, in the tangent spaces
+            of the prior mean (for samples); the mean is still the pose.
+        include_noise : bool
+            Add Σ_ε.
+
+        Returns
+        -------
+        mean : ndarray, shape (n_points, n_outputs)
+            [Euclidean, quaternion (w, x, y, z)], continuous signs (first row w >= 0).
+        cov : ndarray, shape (n_points, D, D)
+            In the tangent space at the predicted mean pose (D = 6 for a pose: position m², rotation vector rad²).
+        """
+        x = as_points(float_array(x, "x"), "x", self.gmr.n_inputs, "input dimensions")
+        if full_cov:
+            mean_r, cov_r, prior = self._residual_joint(x)
+        else:
+            mean_r, cov_r, prior = self._residual_marginals(x)
+        if include_noise:
+            if full_cov:
+                cov_r[np.diag_indices(cov_r.shape[0])] += np.tile(self.noise_variance_, x.shape[0])
+            else:
+                cov_r += np.diag(self.noise_variance_)
+        mean = self._retract(mean_r, prior)
+        if self.gmr.orientation and not full_cov:
+            cov_r = _rotate_block(cov_r, transport_matrix(prior[:, -4:], mean[:, -4:]), self.gmr.n_euclidean_outputs)
+        return mean, cov_r
+
+    def _residual_joint(self, x: np.ndarray):
+        pts, _ = self._points(x)
+        k = self._cross_cov(pts, pts)
+        d = self.n_outputs
+        mean = np.zeros(x.shape[0] * d)
+        if self.x_via_ is not None:
+            kxv = self._cross_cov(pts, self._x_obs)
+            b = self._factor.inv @ kxv.T
+            mean = kxv @ self._factor.alpha
+            k -= b.T @ b
+        _, prior, _, _ = self.gmr.terms(x)
+        return mean.reshape(-1, d), 0.5 * (k + k.T), prior
+
+    def sample(self, x: ArrayLike, n_samples: int = 1, random_state=None) -> np.ndarray:
+        """Joint samples of the pose trajectory at x, shape (n_samples, n_points, n_outputs): Gaussian residuals in
+        the tangent spaces of the prior mean, mapped by Exp."""
+        n = _checks.integer(n_samples, "n_samples", minimum=1)
+        rng = _checks.random_state(random_state)
+        x = as_points(float_array(x, "x"), "x", self.gmr.n_inputs, "input dimensions")
+        mean, cov, prior = self._residual_joint(x)
+        vals, vecs = np.linalg.eigh(cov)
+        root = vecs * np.sqrt(np.clip(vals, 0.0, None))
+        r = mean[None] + (rng.standard_normal((n, cov.shape[0])) @ root.T).reshape(n, *mean.shape)
+        return np.stack([self._retract(ri, prior) for ri in r])
+
+    # ------------------------------------------------------------------ likelihood and fitting
+    def residuals(self, x: ArrayLike, y: ArrayLike) -> np.ndarray:
+        """Tangent residuals Log_ŷ(x)(y) of poses y (n, n_outputs) at the prior mean, shape (n, D)."""
+        x = as_points(float_array(x, "x"), "x", self.gmr.n_inputs, "input dimensions")
+        y = _check_pose_rows(y, "y", self.gmr.n_outputs, self.gmr.orientation, x.shape[0])
+        _, mean, _, _ = self.gmr.terms(x)
+        return pose_log(y, mean, self.gmr.n_euclidean_outputs) if self.gmr.orientation else y - mean
+
+    def _likelihood_terms(self, x: np.ndarray, resid: np.ndarray):
+        data = repeated_inputs(x, resid)
+        h, _, a = self._pose_terms(data.x0)
+        return data, data.ybar, h[:, :, None] * h[:, None, :], a
+
+    def _lml(self, terms, need_grad: bool = True):
+        data, rbar, hh, a = terms
+        w = self._scalar_kernels(data.r) * hh
+        k = self._kernel(w, a, a)
+        value, w4, _, noise_grad = repeated_lml(k, self.noise_variance_, data, rbar, need_grad)
+        if not need_grad:
+            return value, np.empty(0)
+        n, d = rbar.shape
+        wmat = w4.reshape(n, n, d, d)
+        cov = self.gmr.gmr.conditional_covariances_
+        grads = []
+        for c, kern in enumerate(self.kernels_):  # ½ M Σ_ij tr(A_iᵀ W_ij A_j Σ̂ᵀ) h_i h_j dk_ij
+            t = np.einsum("iba,ijbc,jcd,ad->ij", a[c], wmat, a[c], cov[c], optimize=True)
+            dk = kern.gradient_from_distance(data.r) * hh[c][:, :, None]
+            grads.append(0.5 * data.m * (t.ravel() @ dk.reshape(n * n, -1)))
+        if self.isotropic_noise:
+            noise_grad = np.array([noise_grad[b].sum() for b in self._blocks])
+        return value, np.concatenate(grads + [noise_grad])
+
+    def log_marginal_likelihood(self, x: ArrayLike, y: ArrayLike, eval_gradient: bool = False):
+        """log p(residuals of the poses y | x) under the prior (see :meth:`gmrgp.GMRGP.log_marginal_likelihood`)."""
+        x = as_points(float_array(x, "x"), "x", self.gmr.n_inputs, "input dimensions")
+        value, grad = self._lml(self._likelihood_terms(x, self.residuals(x, y)), eval_gradient)
+        return (value, grad) if eval_gradient else value
+
+    def fit(self, x: ArrayLike, y: ArrayLike, lengthscale_bounds: tuple[float, float] | None = None,
+            noise_bounds: tuple[float, float] | None = None, max_iter: int = 200) -> PoseGMRGP:
+        """Maximum-likelihood lengthscales and noise (L-BFGS-B) on the demonstrations' tangent residuals.
+
+        Parameters
+        ----------
+        x : array-like, shape (n_points, n_inputs)
+        y : array-like, shape (n_points, n_outputs)
+            Poses (unit quaternions of either sign).
+        lengthscale_bounds, noise_bounds
+            As :meth:`gmrgp.GMRGP.fit`; None: from the data (noise: [1e-6, 1] times each block's mean residual
+            variance, so the box is rotation invariant).
+        """
+        if self.x_via_ is not None:
+            raise ValueError("fit the prior model before conditioning it on via-poses")
+        x = as_points(float_array(x, "x"), "x", self.gmr.n_inputs, "input dimensions")
+        resid = self.residuals(x, y)
+        ls = _scales.lengthscale_bounds(x) if lengthscale_bounds is None else lengthscale_bounds
+        from ._gp_engine import bounds_pair
+
+        ls = bounds_pair(ls, "lengthscale_bounds")
+        var = _scales.output_variances(resid, "y residuals")
+        if noise_bounds is None:
+            noise = _scales.noise_bounds(self._block_means(var) if self.isotropic_noise else var)
+        else:
+            noise = np.tile(bounds_pair(noise_bounds, "noise_bounds"), (self._n_noise, 1))
+        box = FitBox(np.log(ls), np.log(noise))
+        n_kernel = self.theta.size - self._n_noise
+        bounds = [tuple(box.lengthscales)] * n_kernel + [tuple(b) for b in box.noise]
+        names = kernel_theta_names(self.kernels_) + [f"noise_variance_[{d}]" for d in range(self._n_noise)]
+        fitted, self.fit_result_ = self._maximise(self._likelihood_terms(x, resid), bounds, names, max_iter, box)
+        self.kernels_, self.noise_variance_ = fitted.kernels_, fitted.noise_variance_
+        return self
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state.pop("_local", None)
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._local = threading.local()
+
+    def __repr__(self) -> str:
+        via = "prior" if self.x_via_ is None else f"{self.x_via_.shape[0]} via-poses"
+        return f"PoseGMRGP(n_components={self.n_components}, orientation={self.gmr.orientation}, {via})"
