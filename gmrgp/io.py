@@ -8,6 +8,11 @@ File layout (format version 1): a NumPy ``.npz`` archive holding
 - ``in_dims`` (int array) for GMR and GMRGP;
 - ``noise_variance`` (D,) for GMRGP, and when it is conditioned ``x_via`` (V, n_inputs), ``y_via`` (V, D),
   ``noise_via`` (V, D, D).
+- The pose models (kinds "PoseGMM", "PoseGMR", "PoseGMRGP", :mod:`gmrgp.pose`): the mixture in tangent
+  coordinates as above, ``orientations`` (C, 4) (the components' base quaternions, (w, x, y, z)) when meta's
+  ``orientation`` is true, meta ``n_inputs``; for the GMR ``max_iter`` and ``tol``; for the GP the kernel specs,
+  ``isotropic_noise``, ``noise_variance`` (D,) and the via-points as tangent residuals at the prior mean
+  (``y_via`` (V, D), ``noise_via`` (V, D, D)).
 
 :func:`save` writes atomically (a temporary file in the same folder, fsync, ``os.replace``): a failed write leaves
 the previous file as it was. It also rebuilds the model from what it is about to write, so a model that saves
@@ -35,6 +40,7 @@ from .gmm import GaussianMixture
 from .gmr import GMR
 from .gp import GMRGP
 from .kernels import kernel_from_spec
+from .pose import PoseGMM, PoseGMR, PoseGMRGP
 
 __all__ = ["save", "load", "atomic_write", "ModelFileError", "FORMAT_VERSION"]
 
@@ -44,6 +50,11 @@ _KINDS = {
     "GaussianMixture": {"weights", "means", "covariances"},
     "GMR": {"weights", "means", "covariances", "in_dims"},
     "GMRGP": {"weights", "means", "covariances", "in_dims", "noise_variance"},
+    # the pose models (gmrgp.pose): the mixture in tangent coordinates, plus the components' base quaternions
+    # ``orientations`` (C, 4) when there is an orientation; meta holds ``n_inputs`` and ``orientation``
+    "PoseGMM": {"weights", "means", "covariances"},
+    "PoseGMR": {"weights", "means", "covariances"},
+    "PoseGMRGP": {"weights", "means", "covariances", "noise_variance"},
 }
 _VIA = ("x_via", "y_via", "noise_via")  # optional arrays of a conditioned GMRGP (all three or none)
 
@@ -67,11 +78,64 @@ def _model_state(model) -> tuple[dict, dict]:
         via = {"x_via": model.x_via_, "y_via": model.y_via_, "noise_via": model.noise_via_}  # fitted via-points
         if via["x_via"] is not None:
             extra.update(via)
+    elif isinstance(model, (PoseGMM, PoseGMR, PoseGMRGP)):
+        return _pose_state(model)
     else:
-        raise TypeError(f"model must be a GaussianMixture, GMR or GMRGP, got {type(model).__name__}")
+        raise TypeError(f"model must be a GaussianMixture, GMR, GMRGP or a pose model, got {type(model).__name__}")
     meta = {"format": "gmrgp", "version": FORMAT_VERSION, **meta, "reg": gmm.reg}
     arrays = {"weights": gmm.weights_, "means": gmm.means_, "covariances": gmm.covariances_, **extra}
     return meta, {k: np.asarray(v) for k, v in arrays.items()}
+
+
+def _pose_state(model) -> tuple[dict, dict]:
+    """(meta, arrays) of a pose model: its tangent mixture, base quaternions, and for the GP its hyperparameters and
+    via-points as tangent residuals at the prior mean (``y_via`` (V, D), ``noise_via`` (V, D, D))."""
+    gmr = model.gmr if isinstance(model, PoseGMRGP) else model if isinstance(model, PoseGMR) else None
+    pose_gmm = model if isinstance(model, PoseGMM) else gmr.gmm
+    pose_gmm.check_fitted()
+    gmm = pose_gmm.mixture_
+    meta = {"kind": type(model).__name__, "n_inputs": pose_gmm.n_inputs, "orientation": pose_gmm.orientation}
+    extra = {} if pose_gmm.orientations_ is None else {"orientations": pose_gmm.orientations_}
+    if gmr is not None:
+        meta.update(max_iter=gmr.max_iter, tol=gmr.tol)
+    if isinstance(model, PoseGMRGP):
+        meta.update(kernels=[k.spec() for k in model.kernels_], isotropic_noise=model.isotropic_noise)
+        extra["noise_variance"] = model.noise_variance_
+        if model.x_via_ is not None:
+            extra.update(x_via=model.x_via_, y_via=model.y_via_, noise_via=model.noise_via_)
+    meta = {"format": "gmrgp", "version": FORMAT_VERSION, **meta, "reg": gmm.reg}
+    arrays = {"weights": gmm.weights_, "means": gmm.means_, "covariances": gmm.covariances_, **extra}
+    return meta, {k: np.asarray(v) for k, v in arrays.items()}
+
+
+def _build_pose(meta: dict, data: dict, gmm: GaussianMixture, has_via: bool, where: str):
+    """A pose model from its validated mixture and the rest of ``meta`` / ``data``."""
+    kind, orientation = meta["kind"], meta.get("orientation")
+    n_inputs = meta.get("n_inputs")
+    if not isinstance(orientation, bool) or isinstance(n_inputs, bool) or not isinstance(n_inputs, int):
+        raise ModelFileError(f"{where}: a {kind} needs a boolean 'orientation' and an integer 'n_inputs' in meta")
+    if orientation != ("orientations" in data):
+        raise ModelFileError(f"{where}: 'orientations' must be present exactly when meta's orientation is true")
+    ori = _float_array(data, "orientations", 2, where) if orientation else None
+    pose_gmm = PoseGMM.from_params(gmm, ori, n_inputs)
+    if kind == "PoseGMM":
+        return pose_gmm
+    max_iter, tol = meta.get("max_iter", 30), meta.get("tol", 1e-13)
+    gmr = PoseGMR(pose_gmm, max_iter=max_iter, tol=tol)
+    if kind == "PoseGMR":
+        return gmr
+    specs = meta.get("kernels")
+    if not isinstance(specs, list):
+        raise ModelFileError(f"{where}: 'kernels' must be a JSON list of kernel specs, got {specs!r}")
+    iso = meta.get("isotropic_noise")
+    if not isinstance(iso, bool):
+        raise ModelFileError(f"{where}: 'isotropic_noise' must be a boolean, got {iso!r}")
+    noise = _float_array(data, "noise_variance", 1, where)
+    model = PoseGMRGP(gmr, kernels=[_kernel_spec(s, where) for s in specs], isotropic_noise=iso,
+                      noise_variance=noise)
+    if has_via:
+        model = model.condition_residuals(*(_float_array(data, k, n, where) for k, n in zip(_VIA, (2, 2, 3))))
+    return model
 
 
 def _fsync_folder(folder: str) -> None:
@@ -87,8 +151,9 @@ def _fsync_folder(folder: str) -> None:
         os.close(fd)
 
 
-def save(model: GaussianMixture | GMR | GMRGP, path: str | os.PathLike) -> None:
-    """Write a fitted GaussianMixture, GMR or GMRGP (prior or conditioned) to ``path`` (.npz), atomically.
+def save(model: GaussianMixture | GMR | GMRGP | PoseGMM | PoseGMR | PoseGMRGP, path: str | os.PathLike) -> None:
+    """Write a fitted GaussianMixture, GMR or GMRGP (prior or conditioned), or a pose model, to ``path`` (.npz),
+    atomically.
 
     The archive is written to a temporary file in the same folder, flushed to disk, and renamed over ``path``:
     if anything fails (disk full, interruption), ``path`` keeps its previous content and no temporary file stays.
@@ -231,7 +296,9 @@ def _build(meta: dict, data: dict, where: str) -> GaussianMixture | GMR | GMRGP:
         raise ModelFileError(f"{where}: unknown model kind {kind!r} (expected one of {sorted(_KINDS)})")
     names = set(data) - {"meta"}
     has_via = bool(names & set(_VIA))
-    expected = _KINDS[kind] | (set(_VIA) if kind == "GMRGP" and has_via else set())
+    expected = _KINDS[kind] | (set(_VIA) if kind in ("GMRGP", "PoseGMRGP") and has_via else set())
+    if kind.startswith("Pose") and meta.get("orientation") is True:
+        expected = expected | {"orientations"}
     if names != expected:
         missing, extra = sorted(expected - names), sorted(names - expected)
         raise ModelFileError(f"{where} is corrupt or incomplete for a {kind}: missing {missing}, unexpected {extra}")
@@ -246,6 +313,8 @@ def _build(meta: dict, data: dict, where: str) -> GaussianMixture | GMR | GMRGP:
         )
         if kind == "GaussianMixture":
             return gmm
+        if kind.startswith("Pose"):
+            return _build_pose(meta, data, gmm, has_via, where)
         in_dims = data["in_dims"]
         if in_dims.dtype.kind not in "iu" or in_dims.ndim != 1:
             raise ModelFileError(f"{where}: 'in_dims' must be a 1-D integer array, got {in_dims.dtype} {in_dims!r}")

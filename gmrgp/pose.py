@@ -49,8 +49,8 @@ from numpy.typing import ArrayLike
 
 from . import _checks, _scales
 from ._checks import NotFittedError, as_points, float_array, positive_vector
-from ._gp_engine import Factor, FitBox, GPConditioning, kernel_list, kernel_theta_names, kron_blocks, repeated_inputs
-from ._gp_engine import repeated_lml
+from ._gp_engine import (Factor, FitBox, GPConditioning, bounds_pair, kernel_list, kernel_theta_names, repeated_inputs,
+                          repeated_lml)
 from ._linalg import IllConditionedError, distance, single_thread_blas
 from ._via import ViaPointModel, ViaPoints
 from .gmm import GaussianMixture, kbins_labels, log_gaussian, log_penalty, logsumexp
@@ -157,7 +157,8 @@ class PoseGMM:
         mixture.check_fitted()
         model = cls(mixture.n_components, n_inputs=n_inputs, orientation=orientations is not None, reg=mixture.reg)
         if orientations is not None:
-            ori = check_unit_quaternions(orientations, "orientations")
+            check_unit_quaternions(orientations, "orientations")
+            ori = np.array(orientations, dtype=float)  # kept as given (unit to UNIT_ATOL): a file reloads exactly
             if ori.shape != (mixture.n_components, 4):
                 raise ValueError(f"orientations must have shape ({mixture.n_components}, 4), got {ori.shape}")
             if mixture.n_features < n_inputs + 3 or np.abs(mixture.means_[:, -3:]).max() > 0:
@@ -485,8 +486,13 @@ class PoseGMRGP(GPConditioning, ViaPointModel):
         var = np.diag(cov)[ni:]
         if noise_variance is None:
             noise_variance = _scales.initial_noise(self._block_means(var) if self.isotropic_noise else var)
-        self.noise_variance_ = self._expand(positive_vector(float_array(noise_variance, "noise_variance"),
-                                                            "noise_variance", self._n_noise))
+        noise = float_array(noise_variance, "noise_variance")
+        if self.isotropic_noise and noise.shape == (self.n_outputs,) and self.n_outputs != self._n_noise:
+            if any(np.ptp(noise[b]) > 0 for b in self._blocks):  # the full diagonal: constant on every block
+                raise ValueError(f"noise_variance must be one variance per block ({self._n_noise}) with "
+                                 f"isotropic_noise=True, or constant on each block, got {noise}")
+            noise = self._block_means(noise)
+        self.noise_variance_ = self._expand(positive_vector(noise, "noise_variance", self._n_noise))
         self._local = threading.local()
 
     # ------------------------------------------------------------------ blocks of the noise
@@ -617,6 +623,22 @@ class PoseGMRGP(GPConditioning, ViaPointModel):
             (transported to the prior mean's). None: the model's Σ_ε.
         """
         return ViaPointModel.condition(self, x_via, y_via, via_variance)
+
+    def condition_residuals(self, x_via: ArrayLike, r_via: ArrayLike, noise_via: ArrayLike) -> PoseGMRGP:
+        """A new model conditioned on via-points given as tangent residuals at the prior mean (what ``y_via_`` and
+        ``noise_via_`` hold; :mod:`gmrgp.io` reloads a model this way).
+
+        Parameters
+        ----------
+        x_via : array-like, shape (n_via, n_inputs)
+        r_via : array-like, shape (n_via, D)
+        noise_via : array-like, shape (n_via, D, D)
+            In the tangent space of the prior mean.
+        """
+        from ._via import via_points
+
+        via = via_points(x_via, r_via, noise_via, self.gmr.n_inputs, self.n_outputs, self._default_via_noise())
+        return self._conditioned(*self._plan(via))
 
     @property
     def pose_via_(self) -> np.ndarray | None:
@@ -783,16 +805,16 @@ class PoseGMRGP(GPConditioning, ViaPointModel):
             raise ValueError("fit the prior model before conditioning it on via-poses")
         x = as_points(float_array(x, "x"), "x", self.gmr.n_inputs, "input dimensions")
         resid = self.residuals(x, y)
-        ls = _scales.lengthscale_bounds(x) if lengthscale_bounds is None else lengthscale_bounds
-        from ._gp_engine import bounds_pair
-
-        ls = bounds_pair(ls, "lengthscale_bounds")
-        var = _scales.output_variances(resid, "y residuals")
-        if noise_bounds is None:
-            noise = _scales.noise_bounds(self._block_means(var) if self.isotropic_noise else var)
-        else:
-            noise = np.tile(bounds_pair(noise_bounds, "noise_bounds"), (self._n_noise, 1))
-        box = FitBox(np.log(ls), np.log(noise))
+        if self.isotropic_noise:  # the noise box per block: rotation invariant
+            ls = _scales.lengthscale_bounds(x) if lengthscale_bounds is None else lengthscale_bounds
+            ls = bounds_pair(ls, "lengthscale_bounds")
+            if noise_bounds is None:
+                noise = _scales.noise_bounds(self._block_means(_scales.output_variances(resid, "y residuals")))
+            else:
+                noise = np.tile(bounds_pair(noise_bounds, "noise_bounds"), (self._n_noise, 1))
+            box = FitBox(np.log(ls), np.log(noise))
+        else:  # per dimension: GMRGP's box and standardised objective
+            box = self._fit_box(x, resid, lengthscale_bounds, noise_bounds)
         n_kernel = self.theta.size - self._n_noise
         bounds = [tuple(box.lengthscales)] * n_kernel + [tuple(b) for b in box.noise]
         names = kernel_theta_names(self.kernels_) + [f"noise_variance_[{d}]" for d in range(self._n_noise)]
