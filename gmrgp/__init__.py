@@ -33,7 +33,7 @@ from .kmp import KMP
 from .mogp import MOGP
 from .promp import ProMP
 from .selection import ComponentSelection, select_n_components
-from . import manifolds
+from . import manifolds, pose_eval
 from .pose import PoseGMM, PoseGMR, PoseGMRGP
 from .struct_demos import read_struct_demos
 

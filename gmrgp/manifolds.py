@@ -41,6 +41,7 @@ __all__ = [
     "quaternion_from_matrix",
     "quaternion_mean",
     "quaternion_product",
+    "tangent_basis",
     "transport",
     "transport_matrix",
 ]
@@ -139,11 +140,13 @@ def geodesic_angle(q1: ArrayLike, q2: ArrayLike) -> np.ndarray:
     return np.linalg.norm(log_map(q1, q2), axis=-1)
 
 
-def _basis(q: np.ndarray) -> np.ndarray:
+def tangent_basis(q: ArrayLike) -> np.ndarray:
     """The orthonormal basis E_i(q) = (0, e_i) ⊗ q of T_q S³ as columns, shape (..., 4, 3).
 
-    (0, e) ⊗ (w, v) = (−e·v, w e + e × v): the first row is −vᵀ, the block below w I − [v]×.
+    (0, e) ⊗ (w, v) = (−e·v, w e + e × v): the first row is −vᵀ, the block below w I − [v]×. A rotation vector u at
+    q is the S³ tangent vector E(q) u / 2.
     """
+    q = np.asarray(q, dtype=float)
     w, v = q[..., 0], q[..., 1:]
     out = np.empty(q.shape[:-1] + (4, 3))
     out[..., 0, :] = -v
@@ -172,7 +175,7 @@ def transport_matrix(base_from: ArrayLike, base_to: ArrayLike) -> np.ndarray:
     c = np.sum(q0 * q1, axis=-1)
     q1 = np.where(c[..., None] < 0, -q1, q1)
     c = np.abs(c)
-    e0, e1 = _basis(q0), _basis(q1)
+    e0, e1 = tangent_basis(q0), tangent_basis(q1)
     first = np.einsum("...ki,...kj->...ij", e1, e0)
     a = np.einsum("...ki,...k->...i", e1, q0)
     b = np.einsum("...k,...kj->...j", q1, e0)

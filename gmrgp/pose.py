@@ -65,7 +65,7 @@ from .manifolds import (
     transport_matrix,
 )
 
-__all__ = ["PoseGMM", "PoseGMR", "PoseGMRGP", "pose_log", "pose_exp"]
+__all__ = ["PoseGMM", "PoseGMR", "PoseGMRGP", "pose_log", "pose_exp", "rotate_tangent_block"]
 
 
 # ---------------------------------------------------------------------------------------------- pure helpers
@@ -82,8 +82,9 @@ def pose_exp(u: np.ndarray, base: np.ndarray, n_euclidean: int) -> np.ndarray:
     return np.concatenate([e, exp_map(u[..., n_euclidean:], base[..., n_euclidean:])], axis=-1)
 
 
-def _rotate_block(cov: np.ndarray, p: np.ndarray, start: int) -> np.ndarray:
-    """diag(I, P) C diag(I, P)ᵀ for covariances C (..., D, D) and rotations P (..., 3, 3) of the last 3 dims."""
+def rotate_tangent_block(cov: np.ndarray, p: np.ndarray, start: int) -> np.ndarray:
+    """diag(I, P) C diag(I, P)ᵀ for covariances C (..., D, D) and rotations P (..., 3, 3) acting on dims
+    ``start`` … D − 1 (the rotation vector): a tangent covariance moved by the transport P."""
     shape = np.broadcast_shapes(cov.shape[:-2], p.shape[:-2]) + cov.shape[-2:]
     a = np.broadcast_to(np.eye(cov.shape[-1]), shape).copy()
     a[..., start:, start:] = p
@@ -405,7 +406,7 @@ class PoseGMR:
         cov = self.gmr.conditional_covariances_
         if p is None:
             return cov[:, None]
-        return _rotate_block(cov[:, None], p, self.n_euclidean_outputs)
+        return rotate_tangent_block(cov[:, None], p, self.n_euclidean_outputs)
 
     def predict(self, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Mean pose and tangent covariance.
@@ -607,7 +608,7 @@ class PoseGMRGP(GPConditioning, ViaPointModel):
         via = via_points(xv, resid, noise_variance, gmr.n_inputs, self.n_outputs, self._default_via_noise())
         if gmr.orientation and noise_variance is not None:  # given at the via-pose: moved to the prior mean's space
             back = transport_matrix(yv[:, -4:], mean[:, -4:])
-            via = ViaPoints(via.x, via.y, _rotate_block(via.noise, back, gmr.n_euclidean_outputs))
+            via = ViaPoints(via.x, via.y, rotate_tangent_block(via.noise, back, gmr.n_euclidean_outputs))
         return via
 
     def condition(self, x_via: ArrayLike, y_via: ArrayLike, via_variance: ArrayLike | None = None) -> PoseGMRGP:
@@ -722,7 +723,7 @@ class PoseGMRGP(GPConditioning, ViaPointModel):
                 cov_r += np.diag(self.noise_variance_)
         mean = self._retract(mean_r, prior)
         if self.gmr.orientation and not full_cov:
-            cov_r = _rotate_block(cov_r, transport_matrix(prior[:, -4:], mean[:, -4:]), self.gmr.n_euclidean_outputs)
+            cov_r = rotate_tangent_block(cov_r, transport_matrix(prior[:, -4:], mean[:, -4:]), self.gmr.n_euclidean_outputs)
         return mean, cov_r
 
     def _residual_joint(self, x: np.ndarray):

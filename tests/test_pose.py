@@ -100,7 +100,7 @@ def test_transport_agrees_with_numerical_transport_along_the_geodesic():
     rng = np.random.default_rng(2)
     q0 = _unit(rng.normal(size=4))
     q1 = M.exp_map(np.array([1.1, -0.7, 0.9]), q0)  # a rotation of 1.6 rad away
-    basis0 = M._basis(q0) if hasattr(M, "_basis") else None
+    basis0 = M.tangent_basis(q0) if hasattr(M, "_basis") else None
     u = np.array([0.3, -0.2, 0.5])
     v = 0.5 * basis0 @ u  # the S³ tangent vector of the rotation vector u
     steps = 20000
@@ -109,7 +109,7 @@ def test_transport_agrees_with_numerical_transport_along_the_geodesic():
     for q in path[1:]:
         v = v - (v @ q) * q
         v *= length / np.linalg.norm(v)
-    moved = 2.0 * M._basis(path[-1]).T @ v
+    moved = 2.0 * M.tangent_basis(path[-1]).T @ v
     np.testing.assert_allclose(M.transport(u, q0, q1), moved, atol=2e-4)
     p = M.transport_matrix(q0, q1)
     np.testing.assert_allclose(p @ p.T, np.eye(3), atol=1e-12)
@@ -267,7 +267,7 @@ def test_posterior_agrees_with_dense_conditioning_and_its_samples():
     np.testing.assert_allclose(dense_mean[:, :3], mean[:, :3], atol=1e-10)
     blocks = np.stack([r_cov[6 * i:6 * i + 6, 6 * i:6 * i + 6] for i in range(9)])
     p = M.transport_matrix(prior_mean[:9, 3:], mean[:, 3:])
-    np.testing.assert_allclose(gmrgp.pose._rotate_block(blocks, p, 3), cov, atol=1e-12)
+    np.testing.assert_allclose(gmrgp.pose.rotate_tangent_block(blocks, p, 3), cov, atol=1e-12)
     # samples
     draws = post.sample(t, 20000, random_state=0)
     for i in (2, 5, 8):
