@@ -34,7 +34,7 @@ from .mogp import MOGP
 from .promp import ProMP
 from .selection import ComponentSelection, select_n_components
 from . import manifolds, pose_eval
-from .pose import PoseGMM, PoseGMR, PoseGMRGP
+from .pose import PoseChart, PoseGMM, PoseGMR, PoseGMRGP
 from .struct_demos import read_struct_demos
 
 __all__ += ["KMP", "MOGP", "GMRViaPoints", "ProMP", "condition_gmr"]
@@ -42,4 +42,4 @@ __all__ += ["read_demos", "Demonstrations", "DemoFileError"]
 __all__ += ["align_demos", "Alignment", "dtw"]
 __all__ += ["select_n_components", "ComponentSelection"]
 # poses as outputs (R^d × S³, quaternions (w, x, y, z)): gmrgp.manifolds has the exp/log maps and transports
-__all__ += ["manifolds", "PoseGMM", "PoseGMR", "PoseGMRGP", "read_struct_demos"]
+__all__ += ["manifolds", "PoseChart", "PoseGMM", "PoseGMR", "PoseGMRGP", "read_struct_demos"]

@@ -75,7 +75,7 @@ class NaiveQuaternionGP:
         self.reference_ = frechet_mean(check_unit_quaternions(y[:, 3:], "y[:, 3:]"))
         for m in range(n_demos):
             y[m * n:(m + 1) * n, 3:] = _hemisphere(y[m * n:(m + 1) * n, 3:], self.reference_)
-        gmm = GaussianMixture(self.n_components, reg=self.reg).fit(np.hstack([x, y]), n_demos=n_demos)
+        gmm = GaussianMixture(self.n_components, reg=self.reg, max_iter=500).fit(np.hstack([x, y]), n_demos=n_demos)
         keep = np.concatenate([np.arange(m * n, (m + 1) * n, gp_stride) for m in range(n_demos)])
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # bound hits are reported by the pose model's fit, not the baseline's
@@ -181,7 +181,7 @@ def fit_pose_methods(x: np.ndarray, y: np.ndarray, n_demos: int, n_components: i
     mixtures on all of them). Returns {method: model with condition / predict}; "gmr_prior" is the PoseGMR (it
     ignores via-poses).
     """
-    gmm = PoseGMM(n_components).fit(np.hstack([x, y]), n_demos=n_demos)
+    gmm = PoseGMM(n_components, max_iter=500).fit(np.hstack([x, y]), n_demos=n_demos)
     gmr = PoseGMR(gmm)
     n = x.shape[0] // n_demos
     keep = np.concatenate([np.arange(m * n, (m + 1) * n, gp_stride) for m in range(n_demos)])

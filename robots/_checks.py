@@ -58,25 +58,27 @@ def count(x: int, name: str, minimum: int = 1) -> int:
     return int(x)
 
 
-def gain_matrices(k: ArrayLike, n: int, name: str, symmetric: bool = False) -> np.ndarray:
-    """Broadcast a gain to ``(n, 3, 3)``.
+def gain_matrices(k: ArrayLike, n: int, name: str, symmetric: bool = False, size: int = 3) -> np.ndarray:
+    """Broadcast a gain to ``(n, size, size)`` (size 3: position; 6: the pose's [position, rotation]).
 
-    Accepts a scalar (isotropic), ``(3,)`` (diagonal), ``(3, 3)`` (constant) or ``(n, 3, 3)``
+    Accepts a scalar (isotropic), ``(size,)`` (diagonal), ``(size, size)`` (constant) or ``(n, size, size)``
     (time-varying). With ``symmetric=True`` the matrices must be symmetric positive semi-definite (LQR gains
     of a coupled cost need not be symmetric, so plans only require finite values).
     """
     arr = np.asarray(k, dtype=float)
+    d = size
     if arr.ndim == 0:
-        mats = np.broadcast_to(arr * np.eye(3), (n, 3, 3))
-    elif arr.shape == (3,):
-        mats = np.broadcast_to(np.diag(arr), (n, 3, 3))
-    elif arr.shape == (3, 3):
-        mats = np.broadcast_to(arr, (n, 3, 3))
-    elif arr.shape == (n, 3, 3):
+        mats = np.broadcast_to(arr * np.eye(d), (n, d, d))
+    elif arr.shape == (d,):
+        mats = np.broadcast_to(np.diag(arr), (n, d, d))
+    elif arr.shape == (d, d):
+        mats = np.broadcast_to(arr, (n, d, d))
+    elif arr.shape == (n, d, d):
         mats = arr
     else:
         raise ValueError(
-            f"{name} has shape {arr.shape}, expected a scalar, (3,), (3, 3) or ({n}, 3, 3) (one matrix per step)"
+            f"{name} has shape {arr.shape}, expected a scalar, ({d},), ({d}, {d}) or ({n}, {d}, {d}) (one matrix per "
+            "step)"
         )
     mats = np.array(mats, dtype=float)
     if not np.all(np.isfinite(mats)):

@@ -116,7 +116,9 @@ class GravityCompensation(TorqueController):
 
 
 class OperationalSpaceController(TorqueController):
-    """Cartesian impedance via operational-space control: plan-driven position, constant-gain orientation.
+    """Cartesian impedance via operational-space control: plan-driven position, constant-gain orientation; or, for
+    a pose plan (:attr:`robots.CartesianPlan.rotation`), the plan's orientation with its time-varying 6 × 6 (coupled)
+    stiffness and damping in place of ``orientation_stiffness`` / ``orientation_damping`` and ``rotation``.
 
     Parameters
     ----------
@@ -197,12 +199,7 @@ class OperationalSpaceController(TorqueController):
         # [p; e_o] = G vec(oMf.homogeneous)  (row-major vec of the 4x4 pose)
         G = np.zeros((6, 16))
         G[0, 3], G[1, 7], G[2, 11] = 1.0, 1.0, 1.0
-        for i in range(3):
-            for j in range(3):
-                E = np.zeros((3, 3))
-                E[i, j] = 1.0
-                A = E @ self.rotation.T
-                G[3:, 4 * i + j] = 0.5 * np.array([A[2, 1] - A[1, 2], A[0, 2] - A[2, 0], A[1, 0] - A[0, 1]])
+        G[3:] = _orientation_rows(self.rotation[None])[0]
         self._G = G
 
     # ------------------------------------------------------------------ protocol
@@ -278,20 +275,38 @@ class OperationalSpaceController(TorqueController):
         ``_X``) to ``[γ; τ_in; p]`` (:meth:`_template`) is formed once per run of samples of one plan interval.
         """
         n = len(samples.t)
-        c6 = np.zeros((n, 6))
-        c6[:, :3] = (
-            samples.acceleration
-            + np.einsum("nij,nj->ni", samples.stiffness, samples.position)
-            + np.einsum("nij,nj->ni", samples.damping, samples.velocity)
-        )
         segment = samples.segment
         change = segment[1:] != segment[:-1]  # runs of one plan interval (its gains)
         first = np.concatenate(([0], np.flatnonzero(change) + 1))
         run = np.concatenate(([0], np.cumsum(change)))
         A = np.empty((len(first), 16, _X["size"]))
         A[...] = self._A_template  # the parts that do not depend on the plan (see _template)
+        if samples.rotation is not None:  # a pose plan: 6 × 6 gains on [p − p*; e_o(R, R*)] and [v − v*; ω − ω*]
+            return self._pose_step_maps(samples, first, run, A)
+        c6 = np.zeros((n, 6))
+        c6[:, :3] = (
+            samples.acceleration
+            + np.einsum("nij,nj->ni", samples.stiffness, samples.position)
+            + np.einsum("nij,nj->ni", samples.damping, samples.velocity)
+        )
         A[:, :3, _X["pose"]] = np.einsum("sij,jk->sik", samples.stiffness[first], self._G[:3])
         A[:, :3, _X["velocity"].start:_X["velocity"].start + 3] = samples.damping[first]
+        return list(c6), [A[s] for s in run]
+
+    def _pose_step_maps(self, samples: PlanSamples, first: np.ndarray, run: np.ndarray, A: np.ndarray):
+        """:meth:`_step_maps` of a pose plan: the plan's K_p, K_d (6 × 6) replace the constant orientation gains.
+
+        a = u* − K_p [p − p*; e_o] − K_d [v − v*; ω − ω*] = c − K_p [G_p; G_o(R*)] vec(oMf) − K_d J q̇ with
+        c = u* + K_p[:, :3] p* + K_d [v*; ω*], e_o = G_o(R*) vec(oMf) linear in the pose for the interval's R*.
+        """
+        kp, kd = samples.stiffness, samples.damping
+        u = np.concatenate([samples.acceleration, samples.angular_acceleration], axis=1)
+        c6 = (u + np.einsum("nij,nj->ni", kp[:, :, :3], samples.position)
+              + np.einsum("nij,nj->ni", kd, np.concatenate([samples.velocity, samples.angular_velocity], axis=1)))
+        rows = np.concatenate([np.broadcast_to(self._G[:3], (len(first), 3, 16)),
+                               _orientation_rows(samples.rotation[first])], axis=1)  # [G_p; G_o(R*)], (S, 6, 16)
+        A[:, :6, _X["pose"]] = kp[first] @ rows
+        A[:, :6, _X["velocity"]] = kd[first]
         return list(c6), [A[s] for s in run]
 
     def _template(self) -> np.ndarray:
@@ -412,6 +427,22 @@ class OperationalSpaceController(TorqueController):
         return step
 
 
+def _orientation_rows(rotation: np.ndarray) -> np.ndarray:
+    """G_o(R*) (S, 3, 16): e_o = ½ vee(R R*ᵀ − R* Rᵀ) = G_o vec(oMf.homogeneous) for reference rotations R* (S, 3, 3).
+
+    e_o is linear in the entries R_ij of the tool rotation: column 4 i + j is ½ vee(A − Aᵀ) with A = E_ij R*ᵀ, whose
+    row i is column j of R* (the other rows zero).
+    """
+    out = np.zeros((rotation.shape[0], 3, 16))
+    for i in range(3):
+        for j in range(3):
+            a = np.zeros((rotation.shape[0], 3, 3))
+            a[:, i, :] = rotation[:, :, j]
+            out[:, :, 4 * i + j] = 0.5 * np.stack([a[:, 2, 1] - a[:, 1, 2], a[:, 0, 2] - a[:, 2, 0],
+                                                   a[:, 1, 0] - a[:, 0, 1]], axis=1)
+    return out
+
+
 #: Layout of the per-step vector x of :meth:`OperationalSpaceController._make_step` (slices into x).
 _X = {
     "pose": slice(0, 16),  # vec(oMf.homogeneous), row-major
@@ -461,8 +492,9 @@ class _StepLaw:
 
 
 def _sliced(samples: PlanSamples, a: int, b: int) -> PlanSamples:
-    """Steps ``a..b-1`` of ``samples``."""
-    return PlanSamples(*(getattr(samples, f.name)[a:b] for f in fields(PlanSamples)))
+    """Steps ``a..b-1`` of ``samples`` (a position plan's absent orientation fields stay None)."""
+    return PlanSamples(*(None if getattr(samples, f.name) is None else getattr(samples, f.name)[a:b]
+                         for f in fields(PlanSamples)))
 
 
 def _spliced(samples: PlanSamples, switches: list[tuple[int, CartesianPlan]]) -> PlanSamples:
@@ -476,7 +508,11 @@ def _spliced(samples: PlanSamples, switches: list[tuple[int, CartesianPlan]]) ->
         piece = plan.sample(t[a:b])
         pieces.append(replace(piece, segment=piece.segment + top))  # distinct from the earlier plans' intervals
         top = int(pieces[-1].segment.max()) + 1 if b > a else top
-    return PlanSamples(*(np.concatenate([getattr(p, f.name) for p in pieces]) for f in fields(PlanSamples)))
+    kinds = {p.rotation is None for p in pieces if len(p.t)}
+    if len(kinds) > 1:
+        raise ValueError("a switch between a position plan and a pose plan is not supported: give plans of one kind")
+    return PlanSamples(*(None if getattr(pieces[0], f.name) is None else
+                         np.concatenate([getattr(p, f.name) for p in pieces]) for f in fields(PlanSamples)))
 
 
 def _joint_vector(x, name: str) -> np.ndarray:

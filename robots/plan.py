@@ -12,6 +12,13 @@ reference trajectory under the held feedforward, so the simulator (1 kHz) sees a
 the plan (100 Hz typically) between samples. The feedback is applied at the controller rate against that
 continuous reference (not only at the plan samples). After ``times[-1]`` the reference holds the final
 position at rest, with zero feedforward and the last gains.
+
+A pose plan (``rotation`` given) also carries the tool's orientation: the reference rotation ``R*_t`` (held over
+each interval: the controller's orientation error is linear in the tool pose for a given R*), the angular velocity
+``ω*`` and feedforward angular acceleration, and 6 × 6 gains acting on ``[p − p*; e_o]`` and ``[v − v*; ω − ω*]``
+with ``e_o = vee(skew(R R*ᵀ))`` (the rotation-vector error in world coordinates, to first order):
+
+    [u_pos; u_rot] = u*_t - K_p,t [p - p*; e_o] - K_d,t [v - v*; ω - ω*]     (6 × 6 gains, coupled)
 """
 
 from __future__ import annotations
@@ -39,8 +46,12 @@ class PlanSamples:
         Feedforward ``u*`` (m/s²).
     segment : numpy.ndarray of int, shape (n,)
         Index of the plan interval whose gains apply.
-    stiffness, damping : numpy.ndarray, shape (n, 3, 3)
+    stiffness, damping : numpy.ndarray, shape (n, 3, 3), or (n, 6, 6) for a pose plan
         ``K_p`` (1/s²) and ``K_d`` (1/s) at each sample.
+    rotation : numpy.ndarray, shape (n, 3, 3), or None
+        A pose plan's reference tool rotation (held over each interval); None for a position plan.
+    angular_velocity, angular_acceleration : numpy.ndarray, shape (n, 3), or None
+        A pose plan's reference ``ω*`` (rad/s) and feedforward angular acceleration (rad/s²).
     """
 
     t: np.ndarray
@@ -50,6 +61,9 @@ class PlanSamples:
     segment: np.ndarray
     stiffness: np.ndarray
     damping: np.ndarray
+    rotation: np.ndarray | None = None
+    angular_velocity: np.ndarray | None = None
+    angular_acceleration: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,6 +83,13 @@ class CartesianPlan:
         Not required to be symmetric (LQR gains of a coupled cost are not).
     damping : array-like, shape (T, 3, 3)
         Acceleration damping ``K_d,t`` (1/s), broadcast likewise.
+    rotation : array-like, shape (T+1, 3, 3), optional
+        Reference tool rotation per sample time (a pose plan; see the module notes). The gains are then 6 × 6
+        (``(T, 6, 6)`` or broadcast) on [position, rotation-vector error].
+    angular_velocity : array-like, shape (T+1, 3), optional
+        Reference angular velocity (rad/s, world frame); default zero.
+    angular_acceleration : array-like, shape (T, 3), optional
+        Feedforward angular acceleration per interval (rad/s²); default zero.
 
     Notes
     -----
@@ -84,6 +105,9 @@ class CartesianPlan:
     acceleration: np.ndarray
     stiffness: np.ndarray
     damping: np.ndarray
+    rotation: np.ndarray | None = None
+    angular_velocity: np.ndarray | None = None
+    angular_acceleration: np.ndarray | None = None
 
     def __post_init__(self):
         times = as_array(self.times, (-1,), "times", "sample times, s")
@@ -92,21 +116,39 @@ class CartesianPlan:
             raise ValueError(f"times has {len(times)} samples, expected at least 2")
         if np.any(np.diff(times) <= 0):
             raise ValueError("times must be strictly increasing")
+        size = 3 if self.rotation is None else 6
         fields = {
             "times": times,
             "position": as_array(self.position, (n + 1, 3), "position", "reference position per sample time, m"),
             "velocity": as_array(self.velocity, (n + 1, 3), "velocity", "reference velocity per sample time"),
             "acceleration": as_array(self.acceleration, (n, 3), "acceleration", "feedforward per interval"),
-            "stiffness": gain_matrices(self.stiffness, n, "stiffness"),
-            "damping": gain_matrices(self.damping, n, "damping"),
+            "stiffness": gain_matrices(self.stiffness, n, "stiffness", size=size),
+            "damping": gain_matrices(self.damping, n, "damping", size=size),
         }
+        if self.rotation is not None:
+            rot = as_array(self.rotation, (n + 1, 3, 3), "rotation", "reference tool rotation per sample time")
+            if (np.abs(rot @ np.swapaxes(rot, 1, 2) - np.eye(3)).max() > 1e-6
+                    or np.linalg.det(rot).min() < 0):
+                raise ValueError("rotation holds a matrix that is not a rotation (orthonormal, determinant +1)")
+            fields["rotation"] = rot
+            fields["angular_velocity"] = (np.zeros((n + 1, 3)) if self.angular_velocity is None else as_array(
+                self.angular_velocity, (n + 1, 3), "angular_velocity", "reference angular velocity, rad/s"))
+            fields["angular_acceleration"] = (np.zeros((n, 3)) if self.angular_acceleration is None else as_array(
+                self.angular_acceleration, (n, 3), "angular_acceleration", "feedforward per interval, rad/s²"))
+        elif self.angular_velocity is not None or self.angular_acceleration is not None:
+            raise ValueError("angular_velocity and angular_acceleration need a rotation (a pose plan)")
         for key, value in fields.items():
             value.setflags(write=False)
             object.__setattr__(self, key, value)
 
+    @property
+    def has_orientation(self) -> bool:
+        """True for a pose plan (reference rotations and 6 × 6 gains)."""
+        return self.rotation is not None
+
     # ------------------------------------------------------------------ constructors
     @classmethod
-    def from_lqr(cls, plan: object) -> CartesianPlan:
+    def from_lqr(cls, plan: object, base_rotation: ArrayLike | None = None) -> CartesianPlan:
         """Read a plan of the control package (duck-typed).
 
         Parameters
@@ -114,7 +156,11 @@ class CartesianPlan:
         plan : object
             With ``times`` (T+1,), ``states`` (T+1, 6) = [position, velocity], ``controls`` (T, 3) = the
             optimal accelerations ``u*_t`` and ``gains`` (T, 3, 6) with ``K_p = gains[:, :, :3]`` and
-            ``K_d = gains[:, :, 3:]``.
+            ``K_d = gains[:, :, 3:]``. A pose plan (``base_rotation`` given) has 12 states [position, rotation
+            vector ω in the chart at ``base_rotation``, velocity, ω̇], 6 controls and gains (T, 6, 12).
+        base_rotation : array-like, shape (3, 3), optional
+            The chart's base: the reference rotation is R*_t = Exp(ω_t) base_rotation (world-frame rotation
+            vector), its angular velocity ω̇_t (first order in |ω|).
 
         Returns
         -------
@@ -125,6 +171,16 @@ class CartesianPlan:
             raise ValueError(f"plan lacks attribute(s) {missing} (expected times, states, controls, gains)")
         times = as_array(plan.times, (-1,), "plan.times")
         n = len(times) - 1
+        if base_rotation is not None:
+            import pinocchio as pin
+
+            base = as_array(base_rotation, (3, 3), "base_rotation", "rotation of the chart's base")
+            states = as_array(plan.states, (n + 1, 12), "plan.states", "[position, ω, velocity, ω̇] per time")
+            controls = as_array(plan.controls, (n, 6), "plan.controls", "optimal accelerations per interval")
+            gains = as_array(plan.gains, (n, 6, 12), "plan.gains", "[K_p, K_d] per interval")
+            rotation = np.array([pin.exp3(w) @ base for w in states[:, 3:6]])
+            return cls(times, states[:, :3], states[:, 6:9], controls[:, :3], gains[:, :, :6], gains[:, :, 6:],
+                       rotation=rotation, angular_velocity=states[:, 9:], angular_acceleration=controls[:, 3:])
         states = as_array(plan.states, (n + 1, 6), "plan.states", "[position, velocity] per time")
         controls = as_array(plan.controls, (n, 3), "plan.controls", "optimal acceleration per interval")
         gains = as_array(plan.gains, (n, 3, 6), "plan.gains", "[K_p, K_d] per interval")
@@ -233,4 +289,11 @@ class CartesianPlan:
             pos[before], vel[before], acc[before] = self.position[0], 0.0, 0.0
         if after.any():
             pos[after], vel[after], acc[after] = self.position[-1], 0.0, 0.0
-        return PlanSamples(t, pos, vel, acc, k, self.stiffness[k], self.damping[k])
+        if self.rotation is None:
+            return PlanSamples(t, pos, vel, acc, k, self.stiffness[k], self.damping[k])
+        rot = self.rotation[k].copy()  # held over each interval (see the module notes)
+        omega = (1.0 - s) * self.angular_velocity[k] + s * self.angular_velocity[k + 1]
+        alpha = self.angular_acceleration[k].copy()
+        rot[before], omega[before], alpha[before] = self.rotation[0], 0.0, 0.0
+        rot[after], omega[after], alpha[after] = self.rotation[-1], 0.0, 0.0
+        return PlanSamples(t, pos, vel, acc, k, self.stiffness[k], self.damping[k], rot, omega, alpha)

@@ -83,8 +83,10 @@ class SimulationLog:
         Peg-tip position, m.
     reference, reference_velocity : numpy.ndarray, shape (N, 3)
         Plan reference ``p*`` (m) and ``v*`` (m/s).
-    stiffness, damping : numpy.ndarray, shape (N, 3, 3)
+    stiffness, damping : numpy.ndarray, shape (N, 3, 3), or (N, 6, 6) for a pose plan
         Plan gains ``K_p`` (1/s²) and ``K_d`` (1/s).
+    tool_rotation : numpy.ndarray, shape (N, 3, 3)
+        Tool rotation (computed on first access from ``q``).
     task_inertia : numpy.ndarray, shape (N, 3, 3)
         Translational task inertia ``Λ_pos = ((J M⁻¹ Jᵀ)_pp)⁻¹`` (kg) along the trajectory (computed on first
         access from ``q``, outside the timed loop).
@@ -135,8 +137,15 @@ class SimulationLog:
 
     @cached_property
     def stiffness_physical(self) -> np.ndarray:
-        """``Λ_pos K_p`` (N, 3, 3), N/m."""
-        return self.task_inertia @ self.stiffness
+        """``Λ_pos K_p`` (N, 3, 3), N/m (the position block of a pose plan's 6 × 6 ``K_p``)."""
+        return self.task_inertia @ self.stiffness[:, :3, :3]
+
+    @cached_property
+    def tool_rotation(self) -> np.ndarray:
+        """Tool rotation (N, 3, 3) along the trajectory, from ``q`` (computed on first access)."""
+        if self.panda is None:
+            return np.full((len(self.t), 3, 3), np.nan)
+        return np.array([self.panda.forward_kinematics(q).rotation for q in self.q])
 
     @property
     def tracking_error(self) -> np.ndarray:
@@ -294,13 +303,14 @@ def _setup(panda, plan, controller, q0, dq0, sim_dt, control_dt, duration, push,
 
 
 def _initial_state(panda: Panda, plan: CartesianPlan, controller: TorqueController, q0, dq0):
-    rotation = getattr(controller, "rotation", panda.vertical_rotation)
+    rotation = plan.rotation[0] if plan.has_orientation else getattr(controller, "rotation", panda.vertical_rotation)
     if q0 is None:
         q0 = panda.inverse_kinematics(plan.position[0], rotation, panda.q_home)
     q = panda.check_configuration(q0, "q0").copy()
     if dq0 is None:
         J0 = panda.tool_jacobian(q)
-        dq = np.linalg.lstsq(J0, np.concatenate([plan.velocity[0], np.zeros(3)]), rcond=None)[0]
+        omega = plan.angular_velocity[0] if plan.has_orientation else np.zeros(3)
+        dq = np.linalg.lstsq(J0, np.concatenate([plan.velocity[0], omega]), rcond=None)[0]
     else:
         dq = as_array(dq0, (7,), "dq0", "joint velocity, rad/s").copy()
     return q, dq

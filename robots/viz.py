@@ -388,6 +388,31 @@ class SceneViewer:
             self.vis[f"{base}/{j}"].set_object(g.Ellipsoid(radii[t].tolist()), material)
             self.vis[f"{base}/{j}"].set_transform(T)
 
+    def add_bore(self, name: str, rim: ArrayLike, axis: ArrayLike, inner_radius: float, depth: float,
+                 wall_thickness: float = 0.01, color: ArrayLike = (0.20, 0.45, 0.75)) -> None:
+        """A straight bore of any orientation (e.g. :class:`robots.tilted_hole.TiltedBore`): a hollow cylinder
+        whose top opening is centred at ``rim`` (3,) and whose axis points out of it along ``axis`` (3,)."""
+        rim = as_array(rim, (3,), "rim", "centre of the opening, m")
+        axis = as_array(axis, (3,), "axis", "unit vector out of the bore")
+        n = np.linalg.norm(axis)
+        if not n > 0:
+            raise ValueError("axis must be non-zero")
+        axis = axis / n
+        tilt = np.cross([0.0, 0.0, 1.0], axis)
+        angle = float(np.arctan2(np.linalg.norm(tilt), axis[2]))
+        rot = pin.exp3(np.zeros(3) if angle == 0.0 else tilt / np.linalg.norm(tilt) * angle)
+        depth = positive(depth, "depth")
+        r_in = positive(inner_radius, "inner_radius")
+        vertices, faces = _tube_mesh(r_in, r_in + positive(wall_thickness, "wall_thickness"), depth)
+        g = self._mc.geometry
+        T = np.eye(4)
+        T[:3, :3] = rot
+        T[:3, 3] = rim - depth * axis  # the mesh's base at z = 0 of its frame
+        path = f"scene/{_clean(name)}"
+        self.vis[path].set_object(g.TriangularMeshGeometry(vertices, faces),
+                                  g.MeshLambertMaterial(color=rgb_to_hex(color), side=2))
+        self.vis[path].set_transform(T)
+
     def add_via_points(self, points: ArrayLike, color: ArrayLike = (0.95, 0.80, 0.10), radius: float = 0.012,
                        name: str = "via") -> None:
         """Spheres at the via-points (N, 3)."""
