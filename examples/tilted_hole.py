@@ -154,7 +154,7 @@ def figure(path: Path, kept: dict, bore: th.TiltedBore) -> Path:
 def meshcat_page(path: Path, panda: robots.Panda, kept: dict, bore: th.TiltedBore) -> Path:
     from robots.viz import SceneViewer
 
-    viewer = SceneViewer(panda, meshes="collision", camera_position=(1.1, -0.6, 0.7), camera_target=(0.55, 0.2, 0.3))
+    viewer = SceneViewer(panda, meshes="collision", camera_position=(1.15, 0.55, 0.42), camera_target=(0.55, 0.22, 0.3))
     viewer.add_bore("tilted bore", bore.rim, bore.axis, bore.inner_radius, bore.depth)
     viewer.add_demos([d[:, :3] for d in kept["demos"]])
     viewer.add_via_points(kept["via"].poses[:, :3])

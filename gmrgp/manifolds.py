@@ -36,6 +36,7 @@ __all__ = [
     "frechet_mean",
     "geodesic_angle",
     "log_map",
+    "log_relative",
     "matrix_from_quaternion",
     "quaternion_conjugate",
     "quaternion_from_matrix",
@@ -44,6 +45,8 @@ __all__ = [
     "tangent_basis",
     "transport",
     "transport_matrix",
+    "transport_matrix_relative",
+    "transport_relative",
 ]
 
 #: storage order of a quaternion's four numbers
@@ -77,11 +80,14 @@ def check_unit_quaternions(q: ArrayLike, name: str, atol: float = UNIT_ATOL) -> 
 def quaternion_product(q1: ArrayLike, q2: ArrayLike) -> np.ndarray:
     """Hamilton product q1 ⊗ q2 of (w, x, y, z) quaternions, broadcast over leading axes: shape (..., 4)."""
     a, b = np.asarray(q1, dtype=float), np.asarray(q2, dtype=float)
-    w1, v1 = a[..., :1], a[..., 1:]
-    w2, v2 = b[..., :1], b[..., 1:]
-    w = w1 * w2 - np.sum(v1 * v2, axis=-1, keepdims=True)
-    v = w1 * v2 + w2 * v1 + np.cross(v1, v2)
-    return np.concatenate([w, v], axis=-1)
+    a0, a1, a2, a3 = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    b0, b1, b2, b3 = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[..., 0] = a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3  # w₁w₂ − v₁·v₂
+    out[..., 1] = a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2  # w₁v₂ + w₂v₁ + v₁ × v₂
+    out[..., 2] = a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1
+    out[..., 3] = a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0
+    return out
 
 
 def quaternion_conjugate(q: ArrayLike) -> np.ndarray:
@@ -126,8 +132,12 @@ def log_map(q: ArrayLike, base: ArrayLike) -> np.ndarray:
 
     Invariant to the signs of q and base (the shorter of the two geodesics to ±q is taken).
     """
-    rel = quaternion_product(q, quaternion_conjugate(base))  # q ⊗ base*
-    rel = canonical(rel)
+    return log_relative(canonical(quaternion_product(q, quaternion_conjugate(base))))  # q ⊗ base*
+
+
+def log_relative(rel: np.ndarray) -> np.ndarray:
+    """The rotation vector (..., 3) of relative quaternions ``rel`` (..., 4) with w >= 0 (:func:`canonical`):
+    2 atan2(|v|, w) v / |v| (for callers that have q ⊗ base*)."""
     w, v = rel[..., :1], rel[..., 1:]
     s = np.linalg.norm(v, axis=-1, keepdims=True)
     small = s < 1e-8
@@ -166,25 +176,42 @@ def transport_matrix(base_from: ArrayLike, base_to: ArrayLike) -> np.ndarray:
     matrix (..., 3, 3) acting on rotation vectors: u_to = P u_from.
 
     On the unit sphere, with c = q₀ · q₁ >= 0 (base_to's sign flipped into base_from's hemisphere), a tangent vector
-    v at q₀ moves to v − (q₀ + q₁)(q₁ · v)/(1 + c) (no division by a vanishing sine). In the bases E(q):
-    P = E(q₁)ᵀ E(q₀) − (E(q₁)ᵀ q₀)(q₁ᵀ E(q₀))/(1 + c). P is a rotation; P(q, q) = I; P(q₁, q₀) = P(q₀, q₁)ᵀ.
+    v at q₀ moves to v − (q₀ + q₁)(q₁ · v)/(1 + c). In the bases E(q) of :func:`tangent_basis` this is
+    P = E(q₁)ᵀ E(q₀) − (E(q₁)ᵀ q₀)(q₁ᵀ E(q₀))/(1 + c) = r_w I − [r_v]× + r_v r_vᵀ/(1 + r_w) with r = q₀ ⊗ q₁*
+    (r_w = c): the rotation by minus the S³ angle between the bases (half the rotation between the orientations)
+    about r_v. P(q, q) = I; P(q₁, q₀) = P(q₀, q₁)ᵀ.
     """
-    q0 = np.asarray(base_from, dtype=float)
-    q1 = np.asarray(base_to, dtype=float)
-    q0, q1 = np.broadcast_arrays(q0, q1)
-    c = np.sum(q0 * q1, axis=-1)
-    q1 = np.where(c[..., None] < 0, -q1, q1)
-    c = np.abs(c)
-    e0, e1 = tangent_basis(q0), tangent_basis(q1)
-    first = np.einsum("...ki,...kj->...ij", e1, e0)
-    a = np.einsum("...ki,...k->...i", e1, q0)
-    b = np.einsum("...k,...kj->...j", q1, e0)
-    return first - a[..., :, None] * b[..., None, :] / (1.0 + c)[..., None, None]
+    return transport_matrix_relative(canonical(quaternion_product(base_from, quaternion_conjugate(base_to))))
+
+
+def transport_matrix_relative(r: np.ndarray) -> np.ndarray:
+    """:func:`transport_matrix` given the relative quaternions r = canonical(q₀ ⊗ q₁*) (..., 4)."""
+    w, v = r[..., 0], r[..., 1:]
+    out = v[..., :, None] * (v[..., None, :] / (1.0 + w)[..., None, None])
+    out[..., 0, 0] += w
+    out[..., 1, 1] += w
+    out[..., 2, 2] += w
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]  # − [v]× = [[0, z, −y], [−z, 0, x], [y, −x, 0]]
+    out[..., 0, 1] += z
+    out[..., 0, 2] -= y
+    out[..., 1, 0] -= z
+    out[..., 1, 2] += x
+    out[..., 2, 0] += y
+    out[..., 2, 1] -= x
+    return out
 
 
 def transport(u: ArrayLike, base_from: ArrayLike, base_to: ArrayLike) -> np.ndarray:
-    """Rotation vectors u (..., 3) at ``base_from`` parallel-transported to ``base_to`` (:func:`transport_matrix`)."""
-    return np.einsum("...ij,...j->...i", transport_matrix(base_from, base_to), np.asarray(u, dtype=float))
+    """Rotation vectors u (..., 3) at ``base_from`` parallel-transported to ``base_to`` (:func:`transport_matrix`):
+    r_w u − r_v × u + r_v (r_v · u)/(1 + r_w), r = q₀ ⊗ q₁*."""
+    r = canonical(quaternion_product(base_from, quaternion_conjugate(base_to)))
+    return transport_relative(np.asarray(u, dtype=float), r)
+
+
+def transport_relative(u: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """:func:`transport` given the relative quaternion r = canonical(q₀ ⊗ q₁*) (..., 4) (for callers that have it)."""
+    w, v = r[..., :1], r[..., 1:]
+    return w * u - np.cross(v, u) + v * (np.sum(v * u, axis=-1, keepdims=True) / (1.0 + w))
 
 
 def quaternion_mean(q: ArrayLike, weights: ArrayLike | None = None) -> np.ndarray:

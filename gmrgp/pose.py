@@ -57,12 +57,18 @@ from .gmm import GaussianMixture, kbins_labels, log_gaussian, log_penalty, logsu
 from .gmr import GMR
 from .kernels import Kernel
 from .manifolds import (
+    canonical,
     check_unit_quaternions,
     continuous,
     exp_map,
     frechet_mean,
     log_map,
+    log_relative,
+    quaternion_conjugate,
+    quaternion_product,
     transport_matrix,
+    transport_matrix_relative,
+    transport_relative,
 )
 
 __all__ = ["PoseGMM", "PoseGMR", "PoseGMRGP", "PoseChart", "pose_log", "pose_exp", "rotate_tangent_block"]
@@ -385,21 +391,33 @@ class PoseGMR:
             return h, mean_e, None, comp - mean_e
         bases = self.gmm.orientations_[:, None, :]  # (C, 1, 4)
         offset = comp[:, :, ne:]  # g_ℓ(x), the conditional offset in T_μℓ
-        best = np.argmax(h, axis=0)
-        idx = np.arange(x.shape[0])
-        mean_q = exp_map(offset[best, idx], bases[best, 0])  # start: the most responsible component's conditional
+        mean_q = self._start(h, exp_map(offset, bases))
         for _ in range(self.max_iter):  # Gauss-Newton on S³: Σ_ℓ h_ℓ ξ_ℓ = 0 in T_ŷ
-            p = transport_matrix(bases, mean_q[None])
-            xi = log_map(bases, mean_q[None]) + np.einsum("cnij,cnj->cni", p, offset)
+            xi = self._xi(bases, mean_q, offset)[0]
             step = np.einsum("cn,cni->ni", h, xi)
             mean_q = exp_map(step, mean_q)
             if np.abs(step).max() < self.tol:
                 break
-        p = transport_matrix(bases, mean_q[None])
-        xi = log_map(bases, mean_q[None]) + np.einsum("cnij,cnj->cni", p, offset)
+        xi, rel = self._xi(bases, mean_q, offset)
         xi -= np.einsum("cn,cni->ni", h, xi)  # the residual of the iteration (below tol)
+        p = transport_matrix_relative(rel)
         dev = np.concatenate([comp[:, :, :ne] - mean_e, xi], axis=-1)
         return h, np.hstack([mean_e, continuous(mean_q)]), p, dev
+
+    @staticmethod
+    def _start(h: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """The chordal mean Σ_ℓ h_ℓ q_ℓ / |·| of the components' conditional quaternions q (C, N, 4), signs aligned
+        with the most responsible one's: within O(spread³) of the solution, a start for Gauss-Newton."""
+        best = q[np.argmax(h, axis=0), np.arange(h.shape[1])]
+        signs = np.where(np.sum(q * best, axis=-1) < 0, -1.0, 1.0)
+        mean = np.einsum("cn,cnk->nk", h * signs, q)
+        return mean / np.linalg.norm(mean, axis=-1, keepdims=True)
+
+    @staticmethod
+    def _xi(bases: np.ndarray, mean_q: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """ξ_ℓ = Log_ŷ(μ_ℓ) + P_ℓ g_ℓ (C, N, 3) and the relative quaternions canonical(μ_ℓ ⊗ ŷ*) (C, N, 4)."""
+        rel = canonical(quaternion_product(bases, quaternion_conjugate(mean_q)[None]))
+        return log_relative(rel) + transport_relative(offset, rel), rel
 
     def component_covariances(self, p: np.ndarray | None) -> np.ndarray:
         """Σ̂_ℓ transported to the tangent spaces of the mean: A_ℓ Σ̂_ℓ A_ℓᵀ, shape (C, N, D, D)."""
@@ -674,21 +692,33 @@ class PoseGMRGP(GPConditioning, ViaPointModel):
         self._cov_gain = np.einsum("kve,cvae->cvka", linv, g)  # L⁻¹[:, v] G_ℓvᵀ, (C, V, V D, D)
 
     def _residual_marginals(self, x: np.ndarray):
-        """Residual mean (N, D), covariance (N, D, D) and the prior mean pose at checked inputs."""
+        """Residual mean (N, D), covariance (N, D, D) and the prior mean pose at checked inputs.
+
+        Batched small matrix products, components the short loop: A_ℓ Σ̂_ℓ A_ℓᵀ (eq. 10's marginal), the mean
+        correction Σ_ℓ h_ℓ A_ℓ Σ_v k_ℓ(x, x_v) G_ℓv α_v (eq. 5) and B = Σ_ℓ h_ℓ [Σ_v k_ℓ(x, x_v) L⁻¹_v G_ℓvᵀ] A_ℓᵀ,
+        Σ −= Bᵀ B (eq. 6).
+        """
         h, mean_pose, a = self._pose_terms(x)
         cov_l = self.gmr.gmr.conditional_covariances_
-        k0 = np.stack([k.from_distance(np.zeros((1, 1)))[0, 0] for k in self.kernels_])
-        s = np.einsum("cnab,cbe,cnfe->cnaf", a, cov_l, a)  # A Σ̂ Aᵀ
-        cov = np.einsum("c,cn,cnaf->naf", k0, h * h, s)
+        k0 = np.array([k.from_distance(np.zeros((1, 1)))[0, 0] for k in self.kernels_])
+        hh = (h * h) * k0[:, None]
         n, d = x.shape[0], self.n_outputs
+        cov = np.zeros((n, d, d))
+        for c in range(self.n_components):  # short axis
+            s = a[c] @ cov_l[c] @ np.swapaxes(a[c], 1, 2)  # A_ℓ Σ̂_ℓ A_ℓᵀ, (N, D, D)
+            cov += hh[c][:, None, None] * s
         mean = np.zeros((n, d))
         if self.x_via_ is not None:
+            v = self.x_via_.shape[0]
             w = self._scalar_kernels(distance(x, self.x_via_)) * h[:, :, None]  # h_ℓ(x) k_ℓ(x, x_v), (C, N, V)
-            z = np.einsum("cnv,cva->cna", w, self._mean_gain)
-            mean = np.einsum("cnab,cnb->na", a, z)  # eq. 5 on the residual
-            m = np.einsum("cnv,cvka->cnka", w, self._cov_gain)  # (C, N, V D, D)
-            b = np.einsum("cnka,cnba->nkb", m, a)  # L⁻¹ K(x_v, x), (N, V D, D)
-            cov -= np.einsum("nka,nkb->nab", b, b)  # eq. 6
+            gain = self._cov_gain.reshape(self.n_components, v, -1)  # (C, V, V D · D)
+            b = np.zeros((n, v * d, d))
+            for c in range(self.n_components):
+                z = w[c] @ self._mean_gain[c]  # (N, D)
+                mean += np.einsum("nab,nb->na", a[c], z)
+                m = (w[c] @ gain[c]).reshape(n, v * d, d)  # Σ_v w_vℓ L⁻¹_v G_ℓvᵀ
+                b += m @ np.swapaxes(a[c], 1, 2)
+            cov -= np.swapaxes(b, 1, 2) @ b
         return mean, cov, mean_pose
 
     def predict(self, x: ArrayLike, full_cov: bool = False,

@@ -100,7 +100,7 @@ def test_transport_agrees_with_numerical_transport_along_the_geodesic():
     rng = np.random.default_rng(2)
     q0 = _unit(rng.normal(size=4))
     q1 = M.exp_map(np.array([1.1, -0.7, 0.9]), q0)  # a rotation of 1.6 rad away
-    basis0 = M.tangent_basis(q0) if hasattr(M, "_basis") else None
+    basis0 = M.tangent_basis(q0)
     u = np.array([0.3, -0.2, 0.5])
     v = 0.5 * basis0 @ u  # the S³ tangent vector of the rotation vector u
     steps = 20000

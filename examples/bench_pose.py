@@ -1,0 +1,68 @@
+"""Benchmark: the full-pose posterior (R³ × S³) against the position-only one, measured in the same run.
+
+    python examples/bench_pose.py [--json bench_pose.json] [--repeat 7]
+
+Both are fitted on the same 5 generated peg-in-hole demonstrations with orientation (robots.tilted_hole), C = 6,
+conditioned on the same 5 via-points (poses, resp. their positions), and predict mean and marginal covariance at
+N = 1000 times: gmrgp.PoseGMRGP (6 × 6 tangent covariances, the GMR's mean quaternion by Gauss-Newton on S³, each
+Σ̂_ℓ transported per time) and gmrgp.GMRGP on the positions (3 × 3). The goal is a ratio <= 3. BLAS on one thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import warnings
+
+import numpy as np
+from _cli import positive_int, write_json
+from _common import timeit
+from threadpoolctl import threadpool_limits
+
+import gmrgp
+from robots import peg_in_hole as task
+from robots import tilted_hole as th
+
+GOAL = 3.0
+
+
+def models(n_components: int = 6, n_demos: int = 5):
+    demos = th.make_pose_demos(n_demos, 0)
+    t = task.demo_times()[:, None]
+    x, y = np.tile(t, (n_demos, 1)), np.vstack(demos)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # EM's iteration cap: the timing does not depend on it
+        gmm = gmrgp.PoseGMM(n_components, reg=1e-5, max_iter=100).fit(np.hstack([x, y]), n_demos=n_demos)
+        g3 = gmrgp.GaussianMixture(n_components, reg=1e-8, max_iter=100).fit(np.hstack([x, y[:, :3]]), n_demos=n_demos)
+    pose = gmrgp.PoseGMRGP(gmrgp.PoseGMR(gmm), lengthscales=0.5, noise_variance=[1e-6, 1e-6])
+    position = gmrgp.GMRGP(gmrgp.GMR(g3, 1), lengthscales=0.5, noise_variance=1e-6)
+    idx = [0, 25, 50, 75, 99]
+    return (pose.condition(t[idx], demos[1][idx], 1e-6), position.condition(t[idx], demos[1][idx, :3], 1e-6))
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--json", default="bench_pose.json", help="output JSON (default: bench_pose.json)")
+    parser.add_argument("--repeat", type=positive_int, default=7, help="repetitions (default: 7)")
+    args = parser.parse_args(argv)
+    with threadpool_limits(limits=1, user_api="blas"):
+        pose, position = models()
+        t1000 = np.linspace(0.03, 3.0, 1000)[:, None]
+        full = timeit(lambda: pose.predict(t1000), 5 * args.repeat)
+        reference = timeit(lambda: position.predict(t1000), 50 * args.repeat)
+        gmr_only = timeit(lambda: pose.gmr.predict(t1000), 5 * args.repeat)
+    ratio = full["median_s"] / reference["median_s"]
+    print(f"{'posterior N=1000, C=6, V=5 (mean + marginal cov)':58s} {'median (ms)':>12s}")
+    print(f"{'full pose, D=6 tangent (PoseGMRGP)':58s} {1e3 * full['median_s']:12.3f}")
+    print(f"{'  of which the pose GMR (mean quaternion, transports)':58s} {1e3 * gmr_only['median_s']:12.3f}")
+    print(f"{'position only, D=3 (GMRGP): the reference':58s} {1e3 * reference['median_s']:12.3f}")
+    print(f"full pose / position only = {ratio:.1f} (goal <= {GOAL:g}: {'met' if ratio <= GOAL else 'NOT met'})")
+    result = {"posterior_1000_pose": full, "posterior_1000_position": reference, "pose_gmr_1000": gmr_only,
+              "ratio": ratio, "goal": GOAL, "met": bool(ratio <= GOAL), "machine": platform.machine(),
+              "python": platform.python_version(), "numpy": np.__version__}
+    write_json(args.json, result)
+    return result
+
+
+if __name__ == "__main__":
+    main()
