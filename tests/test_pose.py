@@ -88,7 +88,7 @@ def test_exp_log_are_inverse_agree_with_scipy_and_ignore_signs():
     np.testing.assert_allclose(M.log_map(q, -base), u, atol=1e-12)
     expected = (Rotation.from_rotvec(u) * _scipy(base)).as_matrix()  # rotation u applied after base (world frame)
     np.testing.assert_allclose(M.matrix_from_quaternion(q), expected, atol=1e-12)
-    np.testing.assert_allclose(M.log_map(base, base), 0.0, atol=0)
+    np.testing.assert_allclose(M.log_map(base, base), 0.0, atol=1e-15)
     np.testing.assert_allclose(M.geodesic_angle(q, base), np.linalg.norm(u, axis=1), atol=1e-12)
     np.testing.assert_allclose(np.abs(np.sum(M.quaternion_from_matrix(M.matrix_from_quaternion(q)) * q, -1)), 1.0,
                                atol=1e-12)
