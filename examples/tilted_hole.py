@@ -144,7 +144,7 @@ def figure(path: Path, kept: dict, bore: th.TiltedBore) -> Path:
     ax_a.set_title("peg vs tilted bore (dotted: the full-pose tip at the rim)")
     ax_a.legend()
     ax_k.set_ylabel("rotational stiffness tr(K_rr)/3 (1/s²)")
-    ax_k.set_title("the plan's time-varying rotational stiffness (position only: constant gains)")
+    ax_k.set_title("rotational stiffness of the plan (position only: constant)")
     fig.tight_layout()
     save_figure(fig, path, dpi=110)
     plt.close(fig)
@@ -154,7 +154,7 @@ def figure(path: Path, kept: dict, bore: th.TiltedBore) -> Path:
 def meshcat_page(path: Path, panda: robots.Panda, kept: dict, bore: th.TiltedBore) -> Path:
     from robots.viz import SceneViewer
 
-    viewer = SceneViewer(panda, meshes="collision", camera_position=(1.15, 0.55, 0.42), camera_target=(0.55, 0.22, 0.3))
+    viewer = SceneViewer(panda, meshes="collision", camera_position=(1.2, 0.3, 0.32), camera_target=(0.55, 0.25, 0.3))
     viewer.add_bore("tilted bore", bore.rim, bore.axis, bore.inner_radius, bore.depth)
     viewer.add_demos([d[:, :3] for d in kept["demos"]])
     viewer.add_via_points(kept["via"].poses[:, :3])
