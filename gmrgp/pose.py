@@ -43,6 +43,7 @@ from __future__ import annotations
 import threading
 import warnings
 from collections.abc import Sequence
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -338,7 +339,7 @@ class PoseGMR:
     ----------
     gmr : GMR
         The Euclidean GMR of the tangent-coordinate mixture: h_ℓ(x), the components' conditional means in their own
-        tangent spaces, Σ̂_ℓ (``conditional_covariances_``).
+        tangent spaces, Σ̂_ℓ (``conditional_covariances_``) (built on first use).
     """
 
     def __init__(self, gmm: PoseGMM, max_iter: int = 30, tol: float = 1e-13):
@@ -348,7 +349,11 @@ class PoseGMR:
         self.gmm = gmm
         self.max_iter = _checks.integer(max_iter, "max_iter", minimum=1)
         self.tol = _checks.real(tol, "tol", low=0.0, low_open=True)
-        self.gmr = GMR(gmm.mixture_, gmm.n_inputs)
+
+    @cached_property
+    def gmr(self) -> GMR:
+        """The Euclidean GMR of the tangent-coordinate mixture (built on first use)."""
+        return GMR(self.gmm.mixture_, self.gmm.n_inputs)
 
     @property
     def n_components(self) -> int:
@@ -496,23 +501,58 @@ class PoseGMRGP(GPConditioning, ViaPointModel):
         self.isotropic_noise = bool(isotropic_noise)
         self.x_via_ = self.y_via_ = self.noise_via_ = None
         self._factor, self._x_obs = Factor.empty(), None
-        _, cov = _scales.mixture_moments(gmr.gmm.mixture_.weights_, gmr.gmm.mixture_.means_,
-                                         gmr.gmm.mixture_.covariances_)
-        ni = gmr.n_inputs
-        if lengthscales is None:
-            lengthscales = _scales.initial_lengthscale(cov[:ni, :ni])
-        self.kernels_ = kernel_list(kernels, gmr.n_components, "kernels", lengthscales)
-        var = np.diag(cov)[ni:]
-        if noise_variance is None:
-            noise_variance = _scales.initial_noise(self._block_means(var) if self.isotropic_noise else var)
+        self._local = threading.local()
+        if noise_variance is not None:
+            self._checked_noise(noise_variance)  # a bad value is reported here, not at first use
+        if kernels is not None or lengthscales is not None:
+            kernel_list(kernels, gmr.n_components, "kernels", 1.0 if lengthscales is None else lengthscales)
+
+    def _checked_noise(self, noise_variance) -> np.ndarray:
+        """The noise variances (one per block or per dimension) of an explicit ``noise_variance``."""
         noise = float_array(noise_variance, "noise_variance")
         if self.isotropic_noise and noise.shape == (self.n_outputs,) and self.n_outputs != self._n_noise:
             if any(np.ptp(noise[b]) > 0 for b in self._blocks):  # the full diagonal: constant on every block
                 raise ValueError(f"noise_variance must be one variance per block ({self._n_noise}) with "
                                  f"isotropic_noise=True, or constant on each block, got {noise}")
             noise = self._block_means(noise)
-        self.noise_variance_ = self._expand(positive_vector(noise, "noise_variance", self._n_noise))
-        self._local = threading.local()
+        return positive_vector(noise, "noise_variance", self._n_noise)
+
+    def _resolve(self) -> None:
+        """The initial hyperparameters from the constructor's arguments, or the data's scales (from the mixture)."""
+        gmr = self.gmr
+        _, cov = _scales.mixture_moments(gmr.gmm.mixture_.weights_, gmr.gmm.mixture_.means_,
+                                         gmr.gmm.mixture_.covariances_)
+        ni = gmr.n_inputs
+        ls = _scales.initial_lengthscale(cov[:ni, :ni]) if self.lengthscales is None else self.lengthscales
+        self.__dict__["_kernels"] = kernel_list(self.kernels, gmr.n_components, "kernels", ls)
+        if self.noise_variance is None:
+            var = np.diag(cov)[ni:]
+            noise = _scales.initial_noise(self._block_means(var) if self.isotropic_noise else var)
+        else:
+            noise = self._checked_noise(self.noise_variance)
+        self.__dict__["_noise"] = self._expand(noise)
+
+    @property
+    def kernels_(self) -> list[Kernel]:
+        """The scalar kernels k_ℓ (the constructor's or the data's defaults, then the maximum-likelihood ones)."""
+        if "_kernels" not in self.__dict__:
+            self._resolve()
+        return self._kernels
+
+    @kernels_.setter
+    def kernels_(self, kernels: list[Kernel]) -> None:
+        self.__dict__["_kernels"] = list(kernels)
+
+    @property
+    def noise_variance_(self) -> np.ndarray:
+        """The diagonal of Σ_ε, shape (n_tangent,) (constant on each block with ``isotropic_noise``)."""
+        if "_noise" not in self.__dict__:
+            self._resolve()
+        return self._noise
+
+    @noise_variance_.setter
+    def noise_variance_(self, noise: np.ndarray) -> None:
+        self.__dict__["_noise"] = np.asarray(noise, dtype=float)
 
     # ------------------------------------------------------------------ blocks of the noise
     @property

@@ -380,3 +380,36 @@ def test_baxter_demonstrations_read_and_condition():
     mean, _ = post.predict(x[idx])
     np.testing.assert_allclose(mean[:, :3], y[idx, :3], atol=1e-3)
     assert np.degrees(M.geodesic_angle(mean[:, 3:], y[idx, 3:])).max() < 0.1
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not BAXTER, reason="../shared/data/baxter_valve is absent")
+def test_pose_example_writes_a_table_the_raw_predictions_reproduce(tmp_path):
+    """examples/pose.py on one fold: the errors in pose.json recompute from predictions.npz and the raw file."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from scipy.io import loadmat
+
+    examples = Path(__file__).resolve().parent.parent / "examples"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(examples.parent), os.environ.get("PYTHONPATH", "")]))
+    subprocess.run([sys.executable, str(examples / "pose.py"), "--data", os.path.dirname(BAXTER), "--out",
+                    str(tmp_path), "--folds", "3", "--no-progress"], check=True, env=env, cwd=tmp_path, timeout=900,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    table = json.loads((tmp_path / "pose.json").read_text())
+    raw = np.load(tmp_path / "predictions.npz")
+    assert str(raw["convention"]) == "wxyz" and raw["held_out"].tolist() == [3]
+    truth = loadmat(BAXTER)["s"][0, 3]["Data0"][1:].T  # (200, 7): x, y, z, qw, qx, qy, qz
+    for method, row in table["methods"].items():
+        pred = raw[f"{method}/3"]
+        assert pred.shape == (200, 7)
+        rmse = 1000 * np.sqrt(np.mean(np.sum((pred[:, :3] - truth[:, :3]) ** 2, axis=1)))
+        angle = np.degrees((_scipy(pred[:, 3:]).inv() * _scipy(truth[:, 3:])).magnitude())  # scipy's geodesic
+        np.testing.assert_allclose(row["position_rmse_mm"], rmse, rtol=1e-9)
+        np.testing.assert_allclose(row["angle_median_deg"], np.median(angle), rtol=1e-6)
+        np.testing.assert_allclose(row["angle_mean_deg"], np.mean(angle), rtol=1e-6)
+    rows = table["methods"]
+    assert rows["pose_gmrgp"]["angle_median_deg"] < rows["gmr_prior"]["angle_median_deg"]
+    assert (tmp_path / "pose_orientation.png").stat().st_size > 10000
