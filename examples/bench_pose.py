@@ -48,18 +48,21 @@ def main(argv=None) -> dict:
     with threadpool_limits(limits=1, user_api="blas"):
         pose, position = models()
         t1000 = np.linspace(0.03, 3.0, 1000)[:, None]
-        full = timeit(lambda: pose.predict(t1000), 5 * args.repeat)
+        full = timeit(lambda: pose.predict(t1000), 10 * args.repeat)
         reference = timeit(lambda: position.predict(t1000), 50 * args.repeat)
-        gmr_only = timeit(lambda: pose.gmr.predict(t1000), 5 * args.repeat)
-    ratio = full["median_s"] / reference["median_s"]
-    print(f"{'posterior N=1000, C=6, V=5 (mean + marginal cov)':58s} {'median (ms)':>12s}")
-    print(f"{'full pose, D=6 tangent (PoseGMRGP)':58s} {1e3 * full['median_s']:12.3f}")
-    print(f"{'  of which the pose GMR (mean quaternion, transports)':58s} {1e3 * gmr_only['median_s']:12.3f}")
-    print(f"{'position only, D=3 (GMRGP): the reference':58s} {1e3 * reference['median_s']:12.3f}")
-    print(f"full pose / position only = {ratio:.1f} (goal <= {GOAL:g}: {'met' if ratio <= GOAL else 'NOT met'})")
+        gmr_only = timeit(lambda: pose.gmr.predict(t1000), 10 * args.repeat)
+    ratio = full["min_s"] / reference["min_s"]  # minima: robust to preemption on a shared machine
+    print(f"{'posterior N=1000, C=6, V=5 (mean + marginal cov)':58s} {'min (ms)':>9s} {'median (ms)':>12s}")
+    for label, row in (("full pose, D=6 tangent (PoseGMRGP)", full),
+                       ("  of which the pose GMR (mean quaternion, transports)", gmr_only),
+                       ("position only, D=3 (GMRGP): the reference", reference)):
+        print(f"{label:58s} {1e3 * row['min_s']:9.3f} {1e3 * row['median_s']:12.3f}")
+    print(f"full pose / position only = {ratio:.1f} (minima; medians {full['median_s'] / reference['median_s']:.1f}; "
+          f"goal <= {GOAL:g}: {'met' if ratio <= GOAL else 'NOT met'})")
     result = {"posterior_1000_pose": full, "posterior_1000_position": reference, "pose_gmr_1000": gmr_only,
-              "ratio": ratio, "goal": GOAL, "met": bool(ratio <= GOAL), "machine": platform.machine(),
-              "python": platform.python_version(), "numpy": np.__version__}
+              "ratio": ratio, "ratio_median": full["median_s"] / reference["median_s"], "goal": GOAL,
+              "met": bool(ratio <= GOAL), "machine": platform.machine(), "python": platform.python_version(),
+              "numpy": np.__version__}
     write_json(args.json, result)
     return result
 

@@ -72,7 +72,8 @@ from .manifolds import (
     transport_relative,
 )
 
-__all__ = ["PoseGMM", "PoseGMR", "PoseGMRGP", "PoseChart", "pose_log", "pose_exp", "rotate_tangent_block"]
+__all__ = ["PoseGMM", "PoseGMR", "PoseGMRGP", "PoseChart", "pose_log", "pose_exp", "rotate_tangent_block",
+           "transported_sum"]
 
 
 # ---------------------------------------------------------------------------------------------- pure helpers
@@ -96,6 +97,28 @@ def rotate_tangent_block(cov: np.ndarray, p: np.ndarray, start: int) -> np.ndarr
     a = np.broadcast_to(np.eye(cov.shape[-1]), shape).copy()
     a[..., start:, start:] = p
     return a @ cov @ np.swapaxes(a, -1, -2)
+
+
+def transported_sum(weights: np.ndarray, cov: np.ndarray, p: np.ndarray | None, start: int) -> np.ndarray:
+    """Σ_ℓ w_ℓ A_ℓ C_ℓ A_ℓᵀ with A_ℓ = diag(I, P_ℓ): shape (D, D, N), entry-first with the points last.
+
+    weights (C, N); covariances C_ℓ (C, D, D); rotations P (3, 3, C, N) acting on dims ``start`` … D − 1 (None: the
+    identity). Computed entry by entry over the long axis (no batched 3 × 3 products): the blocks are C_EE,
+    C_ER Pᵀ and P C_RR Pᵀ.
+    """
+    s = np.ascontiguousarray(cov.transpose(1, 2, 0))  # (D, D, C)
+    d = s.shape[0]
+    out = np.tensordot(s, weights, axes=1)  # Σ_ℓ w_ℓ C_ℓ, (D, D, N): every block when P = I
+    if p is None:
+        return out
+    e, r = slice(0, start), slice(start, d)
+    cross = sum(s[e, start + k, None, :, None] * p[None, :, k] for k in range(3))  # (C_ER Pᵀ)_ij, (E, 3, C, N)
+    out[e, r] = np.einsum("ijcn,cn->ijn", cross, weights)
+    out[r, e] = out[e, r].transpose(1, 0, 2)
+    left = sum(p[:, k, None] * s[None, start + k, r, :, None] for k in range(3))  # (P C_RR)_il, (3, 3, C, N)
+    rot = sum(left[:, l, None] * p[None, :, l] for l in range(3))  # (P C_RR Pᵀ)_ij
+    out[r, r] = np.einsum("ijcn,cn->ijn", rot, weights)
+    return out
 
 
 def _check_pose_rows(y, name: str, n_cols: int | None, orientation: bool, n_rows: int | None = None) -> np.ndarray:
@@ -424,13 +447,6 @@ class PoseGMR:
         rel = canonical(quaternion_product(bases, quaternion_conjugate(mean_q)[None]))
         return log_relative(rel) + transport_relative(offset, rel), rel
 
-    def component_covariances(self, p: np.ndarray | None) -> np.ndarray:
-        """Σ̂_ℓ transported to the tangent spaces of the mean: A_ℓ Σ̂_ℓ A_ℓᵀ, shape (C, N, D, D)."""
-        cov = self.gmr.conditional_covariances_
-        if p is None:
-            return cov[:, None]
-        return rotate_tangent_block(cov[:, None], p, self.n_euclidean_outputs)
-
     def predict(self, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Mean pose and tangent covariance.
 
@@ -448,9 +464,13 @@ class PoseGMR:
         if not self.orientation:
             return self.gmr.predict(x)
         h, mean, p, dev = self.terms(self._inputs(x))
-        cov = np.einsum("cn,cnde->nde", h, self.component_covariances(p))
-        cov += np.einsum("cn,cnd,cne->nde", h, dev, dev)
-        return mean, cov
+        pt = np.ascontiguousarray(p.transpose(2, 3, 0, 1))  # (3, 3, C, N)
+        cov = transported_sum(h, self.gmr.conditional_covariances_, pt, self.n_euclidean_outputs)  # (D, D, N)
+        hd = (h[:, :, None] * dev).transpose(2, 0, 1)  # (D, C, N)
+        dv = dev.transpose(2, 0, 1)
+        for i in range(cov.shape[0]):  # Σ_ℓ h_ℓ ξ_ℓ ξ_ℓᵀ, entry rows (short axis)
+            cov[i] += np.einsum("cn,dcn->dn", hd[i], dv)
+        return mean, np.ascontiguousarray(cov.transpose(2, 0, 1))
 
     def __repr__(self) -> str:
         return f"PoseGMR(n_components={self.n_components}, orientation={self.orientation})"
@@ -730,36 +750,41 @@ class PoseGMRGP(GPConditioning, ViaPointModel):
         linv = self._factor.inv.reshape(v * d, v, d)  # L⁻¹ columns by via-point
         self._mean_gain = np.einsum("cvad,vd->cva", g, alpha)  # (C, V, D)
         self._cov_gain = np.einsum("kve,cvae->cvka", linv, g)  # L⁻¹[:, v] G_ℓvᵀ, (C, V, V D, D)
+        c = self.n_components  # the same, laid out for one product with the (V, N) weights per component
+        self._mean_gain_t = np.ascontiguousarray(self._mean_gain.transpose(0, 2, 1))  # (C, D, V)
+        self._cov_gain_t = np.ascontiguousarray(self._cov_gain.transpose(0, 2, 3, 1).reshape(c, v * d * d, v))
 
     def _residual_marginals(self, x: np.ndarray):
         """Residual mean (N, D), covariance (N, D, D) and the prior mean pose at checked inputs.
 
-        Batched small matrix products, components the short loop: A_ℓ Σ̂_ℓ A_ℓᵀ (eq. 10's marginal), the mean
-        correction Σ_ℓ h_ℓ A_ℓ Σ_v k_ℓ(x, x_v) G_ℓv α_v (eq. 5) and B = Σ_ℓ h_ℓ [Σ_v k_ℓ(x, x_v) L⁻¹_v G_ℓvᵀ] A_ℓᵀ,
-        Σ −= Bᵀ B (eq. 6).
+        Every small matrix is held entry-first with the points last, (rows, columns, ..., N), and multiplied entry by
+        entry (numpy's batched products of 3 × 3 matrices cost far more than the arithmetic); components are the
+        short loop: Σ_ℓ h_ℓ² A_ℓ Σ̂_ℓ A_ℓᵀ (the marginal of eq. 10), the mean correction
+        Σ_ℓ h_ℓ A_ℓ Σ_v k_ℓ(x, x_v) G_ℓv α_v (eq. 5), B = Σ_ℓ h_ℓ [Σ_v k_ℓ(x, x_v) L⁻¹_v G_ℓvᵀ] A_ℓᵀ, Σ −= Bᵀ B (eq. 6).
         """
-        h, mean_pose, a = self._pose_terms(x)
-        cov_l = self.gmr.gmr.conditional_covariances_
+        gmr = self.gmr
+        h, mean_pose, p, _ = gmr.terms(x)
+        ne, d, n = gmr.n_euclidean_outputs, self.n_outputs, x.shape[0]
+        pt = None if p is None else np.ascontiguousarray(p.transpose(2, 3, 0, 1))  # (3, 3, C, N)
         k0 = np.array([k.from_distance(np.zeros((1, 1)))[0, 0] for k in self.kernels_])
-        hh = (h * h) * k0[:, None]
-        n, d = x.shape[0], self.n_outputs
-        cov = np.zeros((n, d, d))
-        for c in range(self.n_components):  # short axis
-            s = a[c] @ cov_l[c] @ np.swapaxes(a[c], 1, 2)  # A_ℓ Σ̂_ℓ A_ℓᵀ, (N, D, D)
-            cov += hh[c][:, None, None] * s
-        mean = np.zeros((n, d))
+        cov = transported_sum(h * h * k0[:, None], gmr.gmr.conditional_covariances_, pt, ne)  # (D, D, N)
+        mean = np.zeros((d, n))
         if self.x_via_ is not None:
             v = self.x_via_.shape[0]
-            w = self._scalar_kernels(distance(x, self.x_via_)) * h[:, :, None]  # h_ℓ(x) k_ℓ(x, x_v), (C, N, V)
-            gain = self._cov_gain.reshape(self.n_components, v, -1)  # (C, V, V D · D)
-            b = np.zeros((n, v * d, d))
-            for c in range(self.n_components):
-                z = w[c] @ self._mean_gain[c]  # (N, D)
-                mean += np.einsum("nab,nb->na", a[c], z)
-                m = (w[c] @ gain[c]).reshape(n, v * d, d)  # Σ_v w_vℓ L⁻¹_v G_ℓvᵀ
-                b += m @ np.swapaxes(a[c], 1, 2)
-            cov -= np.swapaxes(b, 1, 2) @ b
-        return mean, cov, mean_pose
+            w = self._scalar_kernels(distance(self.x_via_, x)) * h[:, None, :]  # h_ℓ(x) k_ℓ(x_v, x), (C, V, N)
+            b = np.zeros((v * d, d, n))
+            for c in range(self.n_components):  # short axis
+                z = self._mean_gain_t[c] @ w[c]  # Σ_v w_vℓ G_ℓv α_v, (D, N)
+                m = (self._cov_gain_t[c] @ w[c]).reshape(v * d, d, n)  # Σ_v w_vℓ L⁻¹_v G_ℓvᵀ
+                mean[:ne] += z[:ne]
+                b[:, :ne] += m[:, :ne]
+                if pt is not None:
+                    for a in range(3):  # the rotation columns: times A_ℓᵀ = P_ℓᵀ
+                        mean[ne:] += pt[:, a, c] * z[ne + a]
+                        b[:, ne:] += m[:, ne + a, None, :] * pt[None, :, a, c]
+            for k in range(v * d):  # Bᵀ B, one rank-one term per row of B
+                cov -= b[k, :, None, :] * b[k, None, :, :]
+        return np.ascontiguousarray(mean.T), np.ascontiguousarray(cov.transpose(2, 0, 1)), mean_pose
 
     def predict(self, x: ArrayLike, full_cov: bool = False,
                 include_noise: bool = False) -> tuple[np.ndarray, np.ndarray]:
