@@ -152,7 +152,7 @@ def kmeans_labels(x: np.ndarray, n_components: int, rng: np.random.Generator, ma
     about it is silenced. Measured against the former hand-written loop on the letter B (1000 × 3, 6 clusters,
     20 seeds): same mean inertia at 20 iterations, in less time.
     """
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), np.errstate(invalid="ignore"):  # identical samples: k-means++ divides 0 by 0
         warnings.filterwarnings("ignore", message="One of the clusters is empty")
         try:
             _, labels = kmeans2(x, n_components, iter=max_iter, minit="++", rng=rng, check_finite=False)
@@ -175,9 +175,12 @@ class GaussianMixture:
     reg : float or None
         The regularisation R added to every covariance (see Notes). None (default): R = 1e-6 · diag(var(X_j)),
         relative to each feature's variance (:mod:`gmrgp._scales`), so the mixture does not depend on the units of
-        the data; a float: R = ``reg`` · I, >= 0, in the data's units (the former default was 1e-8). With ``reg=0``
-        on degenerate data (a constant column, linearly dependent columns) :meth:`fit` raises
-        ``IllConditionedError``: raise ``reg``.
+        the data; a constant feature's variance is floored at 1e-6 times the data's overall variance (the mean
+        variance of the non-constant features; their mean square when every feature is constant), so planar
+        demonstrations recorded in 3-D, a constant input or identical samples fit, and GMR predicts the constant.
+        A float: R = ``reg`` · I, >= 0, in the data's units (the former default was 1e-8). With ``reg=0`` on
+        degenerate data (a constant column, linearly dependent columns) :meth:`fit` raises ``IllConditionedError``:
+        raise ``reg``.
     tol : float
         EM stops when the average log-likelihood per sample gains less than ``tol``.
     max_iter, min_iter : int
