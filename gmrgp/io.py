@@ -102,7 +102,7 @@ def _pose_state(model) -> tuple[dict, dict]:
         meta.update(kernels=[k.spec() for k in model.kernels_], isotropic_noise=model.isotropic_noise)
         extra["noise_variance"] = model.noise_variance_
         if model.x_via_ is not None:
-            extra.update(x_via=model.x_via_, y_via=model.y_via_, noise_via=model.noise_via_)
+            extra.update(x_via=model.x_via_, y_via=model.y_via_, noise_via=model.via_variance_)
     meta = {"format": "gmrgp", "version": FORMAT_VERSION, **meta, "reg": gmm.reg}
     arrays = {"weights": gmm.weights_, "means": gmm.means_, "covariances": gmm.covariances_, **extra}
     return meta, {k: np.asarray(v) for k, v in arrays.items()}

@@ -502,7 +502,7 @@ class PoseGMRGP(GPConditioning, ViaPointModel):
     x_via_ : ndarray or None, shape (n_via, n_inputs)
     y_via_ : ndarray or None, shape (n_via, n_tangent)
         The via-poses as tangent residuals Log_ŷ(x_v)(y_v) at the prior mean; :attr:`pose_via_` gives the poses.
-    noise_via_ : ndarray or None, shape (n_via, n_tangent, n_tangent)
+    via_variance_ : ndarray or None, shape (n_via, n_tangent, n_tangent)
         Their noise, in the tangent space of the prior mean.
     """
 
@@ -519,7 +519,7 @@ class PoseGMRGP(GPConditioning, ViaPointModel):
         self.gmr = gmr
         self.lengthscales, self.noise_variance, self.kernels = lengthscales, noise_variance, kernels
         self.isotropic_noise = bool(isotropic_noise)
-        self.x_via_ = self.y_via_ = self.noise_via_ = None
+        self.x_via_ = self.y_via_ = self.via_variance_ = None
         self._factor, self._x_obs = Factor.empty(), None
         self._local = threading.local()
         if noise_variance is not None:
@@ -703,20 +703,20 @@ class PoseGMRGP(GPConditioning, ViaPointModel):
         """
         return ViaPointModel.condition(self, x_via, y_via, via_variance)
 
-    def condition_residuals(self, x_via: ArrayLike, r_via: ArrayLike, noise_via: ArrayLike) -> PoseGMRGP:
+    def condition_residuals(self, x_via: ArrayLike, r_via: ArrayLike, via_variance: ArrayLike) -> PoseGMRGP:
         """A new model conditioned on via-points given as tangent residuals at the prior mean (what ``y_via_`` and
-        ``noise_via_`` hold; :mod:`gmrgp.io` reloads a model this way).
+        ``via_variance_`` hold; :mod:`gmrgp.io` reloads a model this way).
 
         Parameters
         ----------
         x_via : array-like, shape (n_via, n_inputs)
         r_via : array-like, shape (n_via, D)
-        noise_via : array-like, shape (n_via, D, D)
+        via_variance : array-like, shape (n_via, D, D)
             In the tangent space of the prior mean.
         """
         from ._via import via_points
 
-        via = via_points(x_via, r_via, noise_via, self.gmr.n_inputs, self.n_outputs, self._default_via_noise())
+        via = via_points(x_via, r_via, via_variance, self.gmr.n_inputs, self.n_outputs, self._default_via_noise())
         return self._conditioned(*self._plan(via))
 
     @property
