@@ -50,6 +50,7 @@ from numpy.typing import ArrayLike
 
 from . import _checks, _scales
 from ._checks import NotFittedError, as_points, float_array, positive_vector
+from ._derived import Derived
 from ._gp_engine import (Factor, FitBox, GPConditioning, bounds_pair, kernel_list, kernel_theta_names, repeated_inputs,
                           repeated_lml)
 from ._linalg import IllConditionedError, distance, single_thread_blas
@@ -477,7 +478,7 @@ class PoseGMR:
 
 
 # ---------------------------------------------------------------------------------------------- GMR-based GP
-class PoseGMRGP(GPConditioning, ViaPointModel):
+class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
     """The GMR-based GP on poses: a GP on the tangent residual around the GMR's mean pose.
 
     Parameters
@@ -519,13 +520,12 @@ class PoseGMRGP(GPConditioning, ViaPointModel):
         self.gmr = gmr
         self.lengthscales, self.noise_variance, self.kernels = lengthscales, noise_variance, kernels
         self.isotropic_noise = bool(isotropic_noise)
-        self.x_via_ = self.y_via_ = self.via_variance_ = None
-        self._factor, self._x_obs = Factor.empty(), None
-        self._local = threading.local()
         if noise_variance is not None:
-            self._checked_noise(noise_variance)  # a bad value is reported here, not at first use
+            self._checked_noise(noise_variance)  # validated here, used on first need
         if kernels is not None or lengthscales is not None:
             kernel_list(kernels, gmr.n_components, "kernels", 1.0 if lengthscales is None else lengthscales)
+
+    _derived_names = frozenset({"_kernels", "_noise", "_factor", "_x_obs", "_local"})
 
     def _checked_noise(self, noise_variance) -> np.ndarray:
         """The noise variances (one per block or per dimension) of an explicit ``noise_variance``."""
@@ -537,26 +537,30 @@ class PoseGMRGP(GPConditioning, ViaPointModel):
             noise = self._block_means(noise)
         return positive_vector(noise, "noise_variance", self._n_noise)
 
-    def _resolve(self) -> None:
-        """The initial hyperparameters from the constructor's arguments, or the data's scales (from the mixture)."""
-        gmr = self.gmr
+    def _derive(self) -> None:
+        """The initial hyperparameters from the constructor's arguments, or the data's scales (from the mixture) for
+        those left None (:mod:`gmrgp._derived`: run on first use; values set since, e.g. fitted ones, win)."""
+        gmr, state = self.gmr, self.__dict__
         _, cov = _scales.mixture_moments(gmr.gmm.mixture_.weights_, gmr.gmm.mixture_.means_,
                                          gmr.gmm.mixture_.covariances_)
         ni = gmr.n_inputs
-        ls = _scales.initial_lengthscale(cov[:ni, :ni]) if self.lengthscales is None else self.lengthscales
-        self.__dict__["_kernels"] = kernel_list(self.kernels, gmr.n_components, "kernels", ls)
-        if self.noise_variance is None:
-            var = np.diag(cov)[ni:]
-            noise = _scales.initial_noise(self._block_means(var) if self.isotropic_noise else var)
-        else:
-            noise = self._checked_noise(self.noise_variance)
-        self.__dict__["_noise"] = self._expand(noise)
+        if "_kernels" not in state:
+            ls = _scales.initial_lengthscale(cov[:ni, :ni]) if self.lengthscales is None else self.lengthscales
+            state["_kernels"] = kernel_list(self.kernels, gmr.n_components, "kernels", ls)
+        if "_noise" not in state:
+            if self.noise_variance is None:
+                var = np.diag(cov)[ni:]
+                noise = _scales.initial_noise(self._block_means(var) if self.isotropic_noise else var)
+            else:
+                noise = self._checked_noise(self.noise_variance)
+            state["_noise"] = self._expand(noise)
+        state.setdefault("_factor", Factor.empty())
+        state.setdefault("_x_obs", None)
+        state.setdefault("_local", threading.local())
 
     @property
     def kernels_(self) -> list[Kernel]:
         """The scalar kernels k_ℓ (the constructor's or the data's defaults, then the maximum-likelihood ones)."""
-        if "_kernels" not in self.__dict__:
-            self._resolve()
         return self._kernels
 
     @kernels_.setter
@@ -566,8 +570,6 @@ class PoseGMRGP(GPConditioning, ViaPointModel):
     @property
     def noise_variance_(self) -> np.ndarray:
         """The diagonal of Σ_ε, shape (n_tangent,) (constant on each block with ``isotropic_noise``)."""
-        if "_noise" not in self.__dict__:
-            self._resolve()
         return self._noise
 
     @noise_variance_.setter
