@@ -413,3 +413,14 @@ def test_pose_example_writes_a_table_the_raw_predictions_reproduce(tmp_path):
     rows = table["methods"]
     assert rows["pose_gmrgp"]["angle_median_deg"] < rows["gmr_prior"]["angle_median_deg"]
     assert (tmp_path / "pose_orientation.png").stat().st_size > 10000
+
+
+def test_a_pose_model_file_without_its_orientations_is_refused(tmp_path):
+    model = fixed_model(path_demos(n_demos=2, n=20), n_components=2)
+    path = tmp_path / "m.npz"
+    gmrgp.save(model, path)
+    with np.load(path) as archive:
+        arrays = {k: archive[k] for k in archive.files if k != "orientations"}
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(gmrgp.ModelFileError, match="orientations"):
+        gmrgp.load(tmp_path / "bad.npz")
