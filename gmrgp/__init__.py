@@ -13,13 +13,13 @@ from .gmm import GaussianMixture
 from .gmr import GMR
 from .gp import GMRGP
 from .io import ModelFileError, load, save
-from .kernels import RBF, Kernel, Matern32, Matern52, Product, Sum
+from .kernels import RBF, Kernel, Matern12, Matern32, Matern52, Product, Sum
 
 __version__ = "0.1.0"
 
 __all__ = [
     "GaussianMixture", "GMR", "GMRGP",
-    "Kernel", "Matern52", "Matern32", "RBF", "Sum", "Product",
+    "Kernel", "Matern52", "Matern32", "Matern12", "RBF", "Sum", "Product",
     "stack_demos", "resample_demos", "make_letter_b", "time_input",
     "save", "load", "ModelFileError", "IllConditionedError", "NotFittedError", "BoundWarning", "BoundHit",
 ]

@@ -295,7 +295,7 @@ class GPConditioning:
             raise ValueError(f"x has {x.shape[0]} rows but y has {y.shape[0]}")
         return x, y
 
-    def log_marginal_likelihood(self, x: ArrayLike, y: ArrayLike, eval_gradient: bool = False):
+    def log_marginal_likelihood(self, x: ArrayLike, y: ArrayLike, eval_gradient: bool = False, engine: str = "auto"):
         """log p(y | x) of demonstrations under the prior (the data and via-points the model holds are ignored).
 
         Parameters
@@ -306,6 +306,8 @@ class GPConditioning:
         y : array-like, shape (n_points, n_outputs)
         eval_gradient : bool
             Also return the gradient w.r.t. ``theta``.
+        engine : {'auto', 'dense', 'statespace'}
+            As in ``fit`` (the GMR-based GP; MOGP has the dense engine only).
 
         Returns
         -------
@@ -313,7 +315,7 @@ class GPConditioning:
         """
         self._check_ready()
         x, y = self._data(x, y)
-        value, grad = self._lml(self._likelihood_terms(x, y), eval_gradient)
+        value, grad = self._lml(self._likelihood_terms(x, y, engine), eval_gradient)
         return (value, grad) if eval_gradient else value
 
     def _fit_box(self, x: np.ndarray, y: np.ndarray, lengthscale_bounds, noise_bounds) -> FitBox:

@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from . import _scales
+from . import _statespace as ss
 from ._checks import float_array, positive_vector, single_time
 from ._gp_engine import (
     BLOCK,
@@ -28,6 +29,7 @@ from ._gp_engine import (
     kernel_list,
     kernel_theta_names,
     kron_blocks,
+    repeated_input_count,
     repeated_inputs,
     repeated_lml,
 )
@@ -371,8 +373,14 @@ class GMRGP(GPConditioning, ViaPointModel):
         self._local = threading.local()
 
     # ------------------------------------------------------------------ likelihood and fitting
-    def _likelihood_terms(self, x: np.ndarray, y: np.ndarray):
-        """Everything of the likelihood that does not depend on the hyperparameters."""
+    def _likelihood_terms(self, x: np.ndarray, y: np.ndarray, engine: str = "auto"):
+        """Everything of the likelihood that does not depend on the hyperparameters, for the engine chosen by
+        :func:`gmrgp._statespace.engine_choice` (the dense one factorises one repeat of the inputs)."""
+        n_dense = x.shape[0] // repeated_input_count(x)
+        if ss.engine_choice(engine, self.kernels_, self.n_inputs, n_dense) == "statespace":
+            h, mean = self.gmr.mean_terms(x)
+            return ss.statespace_data(x[:, 0], y - mean.T, lambda t: self.gmr.mean_terms(t[:, None])[0],
+                                      ss.state_dim(self.kernels_, self.n_outputs))
         data = repeated_inputs(x, y)
         mean, h, _ = self._prior_t(data.x0)
         hh = h[:, :, None] * h[:, None, :]  # h_ℓ(x_i) h_ℓ(x_j), (C, n, n)
@@ -380,7 +388,10 @@ class GMRGP(GPConditioning, ViaPointModel):
 
     def _lml(self, terms, need_grad: bool = True) -> tuple[float, np.ndarray]:
         """Log marginal likelihood of the demonstrations and its gradient w.r.t. ``theta`` (repeated inputs: one
-        n D × n D factorisation however many demonstrations, :func:`gmrgp._gp_repeated_lml`)."""
+        n D × n D factorisation however many demonstrations, :func:`gmrgp._gp_repeated_lml`; or the state-space
+        engine's blocked Kalman filter and its adjoint, :func:`gmrgp._statespace.statespace_lml`)."""
+        if isinstance(terms, ss.StateSpaceData):
+            return ss.statespace_lml(self.kernels_, self._cov, self.noise_variance_, terms, need_grad)
         data, rbar, hh = terms
         k = kron_blocks(self._scalar_kernels(data.r) * hh, self._cov_flat)  # (C, n, n) weights ⊗ Σ̂_ℓ
         value, w4, _, noise_grad = repeated_lml(k, self.noise_variance_, data, rbar, need_grad)
@@ -395,6 +406,7 @@ class GMRGP(GPConditioning, ViaPointModel):
         lengthscale_bounds: tuple[float, float] | None = None,
         noise_bounds: tuple[float, float] | None = None,
         max_iter: int = 200,
+        engine: str = "auto",
     ) -> GMRGP:
         """Maximise the log marginal likelihood over lengthscales and noise (L-BFGS-B) from the current values;
         returns the model.
@@ -407,6 +419,15 @@ class GMRGP(GPConditioning, ViaPointModel):
             Box constraints on every lengthscale and noise variance. None (default): from the data
             (:mod:`gmrgp._scales`): lengthscales in [sampling step, 5 × input extent], the noise variance of output
             d in [1e-6, 1] × var(y_d). The paper's bounds for the letter B were (0.01, 10) and (1e-3, 0.05).
+        max_iter : int
+            Iterations of L-BFGS-B.
+        engine : {'auto', 'dense', 'statespace'}
+            How the likelihood is computed; both are exact and agree to rounding. 'dense': one factorisation of
+            order n D (n distinct inputs of a repeat), O(n³). 'statespace': a blocked Kalman filter and its adjoint,
+            O(n) in the number of distinct times (:mod:`gmrgp._statespace`); it needs one input and Matérn 1/2, 3/2
+            or 5/2 kernels (RBF, sums and products have no exact state-space form: ValueError). 'auto' (default):
+            the state-space engine when it applies and the demonstrations have more than
+            ``gmrgp._statespace.AUTO_MIN_TIMES`` distinct times. ``fit_result_.engine`` records the choice.
 
         Warns
         -----
@@ -420,7 +441,9 @@ class GMRGP(GPConditioning, ViaPointModel):
         n_kernel = self.theta.size - self.n_outputs
         bounds = [tuple(box.lengthscales)] * n_kernel + [tuple(b) for b in box.noise]
         names = kernel_theta_names(self.kernels_) + [f"noise_variance_[{d}]" for d in range(self.n_outputs)]
-        fitted, self.fit_result_ = self._maximise(self._likelihood_terms(x, y), bounds, names, max_iter, box)
+        terms = self._likelihood_terms(x, y, engine)
+        fitted, self.fit_result_ = self._maximise(terms, bounds, names, max_iter, box)
+        self.fit_result_.engine = "statespace" if isinstance(terms, ss.StateSpaceData) else "dense"
         self.kernels_, self.noise_variance_ = fitted.kernels_, fitted.noise_variance_
         return self
 

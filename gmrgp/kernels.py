@@ -19,7 +19,7 @@ from numpy.typing import ArrayLike
 from ._checks import real
 from ._linalg import distance
 
-__all__ = ["Kernel", "Stationary", "Matern52", "Matern32", "RBF", "Sum", "Product", "make_kernel", "kernel_from_spec"]
+__all__ = ["Kernel", "Stationary", "Matern52", "Matern32", "Matern12", "RBF", "Sum", "Product", "make_kernel", "kernel_from_spec"]
 
 _SQRT3 = np.sqrt(3.0)
 _SQRT5 = np.sqrt(5.0)
@@ -187,6 +187,24 @@ class Matern32(Stationary):
         return [hc * (1.0 + (a := c * ri)) * exp(-a) for ri in r for c, hc in zip(scaled, h)]
 
 
+class Matern12(Stationary):
+    """Matérn 1/2 (exponential, Ornstein-Uhlenbeck): k(s) = exp(−s), s = r / ℓ."""
+
+    name = "matern12"
+    neg_scale = -1.0
+
+    def profile_inplace(self, sigma, work):
+        return np.exp(sigma, out=sigma)  # σ = −s: k = e^σ
+
+    def profile_dlog(self, s):
+        return s * np.exp(-s)
+
+    @staticmethod
+    def weighted_values(r, inv_ls, h):  # the formula of profile_inplace on floats
+        exp = math.exp
+        return [hc * exp(-il * ri) for ri in r for il, hc in zip(inv_ls, h)]
+
+
 class RBF(Stationary):
     """Squared exponential: k(s) = exp(−s²/2), s = r / ℓ."""
 
@@ -259,7 +277,7 @@ class Product(_Pair):
         return f"({self.k1!r}) * ({self.k2!r})"
 
 
-_STATIONARY = {cls.name: cls for cls in (Matern52, Matern32, RBF)}
+_STATIONARY = {cls.name: cls for cls in (Matern52, Matern32, Matern12, RBF)}
 
 
 def make_kernel(kind: str | Kernel, lengthscale: float = 1.0) -> Kernel:

@@ -238,7 +238,10 @@ class MOGP(GPConditioning, ViaPointModel):
         return None if self.W_ is None else self.n_outputs
 
     @staticmethod
-    def _likelihood_terms(x: np.ndarray, y: np.ndarray) -> engine.RepeatedInputs:
+    def _likelihood_terms(x: np.ndarray, y: np.ndarray, engine_name: str = "auto") -> engine.RepeatedInputs:
+        if engine_name not in ("auto", "dense"):
+            raise ValueError(f"engine must be 'auto' or 'dense' for MOGP (it has no state-space engine), "
+                             f"got {engine_name!r}")
         return engine.repeated_inputs(x, y)
 
     def _lml(self, data, need_grad: bool = True) -> tuple[float, np.ndarray]:
