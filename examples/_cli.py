@@ -11,6 +11,7 @@ import argparse
 import json
 import math
 import os
+import platform
 import tempfile
 from pathlib import Path
 
@@ -92,3 +93,37 @@ def save_figure(fig, path: Path, **savefig_kwargs) -> Path:
     with atomic_write(path) as f:
         fig.savefig(f, format=path.suffix.lstrip(".") or "png", **savefig_kwargs)
     return path
+
+
+def cpu_flags() -> dict[str, bool]:
+    """The CPU's SIMD flags that change numpy's speed (avx2, avx512f), from /proc/cpuinfo (False elsewhere)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        text = ""
+    flags: set[str] = set()
+    for line in text.splitlines():
+        if line.startswith("flags"):
+            flags = set(line.split(":", 1)[1].split())
+            break
+    return {"avx2": "avx2" in flags, "avx512f": "avx512f" in flags}
+
+
+def machine() -> dict:
+    """Python, numpy and processor of the run, with :func:`cpu_flags` (every benchmark's JSON records it)."""
+    import numpy as np
+
+    return {"python": platform.python_version(), "numpy": np.__version__, "processor": platform.machine(),
+            "cpu_flags": cpu_flags(), "cpus": os.cpu_count()}
+
+
+def update_bench(path: Path, section: str, rows: list[dict]) -> Path:
+    """Write one benchmark's rows into the collected file (``bench.json``) under ``section``, keeping the other
+    benchmarks' sections; each row: name, value, reference, ratio, target, met."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text()) if path.is_file() else {}
+    except (OSError, ValueError):
+        data = {}
+    data[section] = {"machine": machine(), "rows": rows}
+    return write_json(path, data, indent=2)

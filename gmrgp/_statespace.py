@@ -47,7 +47,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import cho_solve, lapack
+from scipy.linalg import blas, lapack
 
 from ._linalg import IllConditionedError
 from .kernels import Kernel, Matern12, Matern32, Matern52
@@ -204,6 +204,8 @@ class _Layout:
         d = n_outputs
         self.offsets = np.concatenate([[0], np.cumsum([d * p for p in self.orders])]).astype(int)
         self.size = int(self.offsets[-1])
+        self.n_outputs = d
+        self.uniform = len(set(self.orders)) == 1  # one order p: the block-diagonal products are single calls
         self.p_inf = np.zeros((self.size, self.size))
         for c, f in enumerate(self.forms):
             sl = slice(self.offsets[c], self.offsets[c + 1])
@@ -224,6 +226,7 @@ def _block_pieces(kernels, layout: _Layout, roots, cov_flat, data: StateSpaceDat
     w_f = joint[:, :f_dim, f_dim:].reshape(nb, b, d, s_dim)
     r = np.abs(t[:, :, None] - t[:, None, :])
     kff = np.zeros((nb, b, b, d * d))
+    phis = []
     for c, (k, form) in enumerate(zip(kernels, layout.forms)):
         lam, p, off = layout.rates[c], form.order, layout.offsets[c]
         phi_u = transition(form, lam * (t - anchors[:, None]))[:, :, 0, :]  # e₁ᵀ φ(t − t_a), (nb, B, p)
@@ -232,6 +235,7 @@ def _block_pieces(kernels, layout: _Layout, roots, cov_flat, data: StateSpaceDat
         g_f[..., off: off + d * p] = (hw * phi_u[:, :, None, None, :]).reshape(nb, b, d, d * p)
         w_f[..., off: off + d * p] = (hw * w[:, :, None, None, :]).reshape(nb, b, d, d * p)
         phi_e = transition(form, lam * (t_end - anchors))  # (nb, p, p)
+        phis.append(phi_e)
         for e in range(d):
             sl = slice(f_dim + off + e * p, f_dim + off + (e + 1) * p)
             g[:, sl, off + e * p: off + (e + 1) * p] = phi_e
@@ -241,7 +245,8 @@ def _block_pieces(kernels, layout: _Layout, roots, cov_flat, data: StateSpaceDat
     joint[:, f_dim:, f_dim:] = layout.p_inf
     joint -= g @ layout.p_inf @ np.swapaxes(g, 1, 2)  # Σ_cond
     obs_noise = (noise[None, :] / data.counts[idx][:, :, None]).reshape(nb, f_dim)  # Σ_ε / m_i
-    return g, joint, obs_noise
+    phis = np.stack(phis, axis=1) if layout.uniform else phis  # φ(t_e − t_a) per component: (nb, C, p, p) or list
+    return g, joint, obs_noise, phis
 
 
 def _not_pd(remedy: str = "raise noise_variance (or its lower bound)") -> IllConditionedError:
@@ -249,9 +254,64 @@ def _not_pd(remedy: str = "raise noise_variance (or its lower bound)") -> IllCon
                                f"definite; {remedy}")
 
 
+def _phi_block(phis, j: int, layout: _Layout):
+    """φ(t_e − t_a) of block j of a group, per component: (C, p, p) or a list."""
+    return phis[j] if layout.uniform else [ph[j] for ph in phis]
+
+
+def _left(phi, x: np.ndarray, layout: _Layout) -> np.ndarray:
+    """Φ x for Φ = blockdiag_ℓ(I_D ⊗ φ_ℓ) and x (S, m): the transition of the state, chain by chain."""
+    d, m = layout.n_outputs, x.shape[1]
+    if layout.uniform:
+        c, p = len(layout.orders), layout.orders[0]
+        return np.matmul(phi[:, None], x.reshape(c, d, p, m)).reshape(-1, m)
+    out = np.empty_like(x)
+    for c, p in enumerate(layout.orders):
+        sl = slice(layout.offsets[c], layout.offsets[c + 1])
+        out[sl] = np.matmul(phi[c], x[sl].reshape(d, p, m)).reshape(-1, m)
+    return out
+
+
+def _right(x: np.ndarray, phi, layout: _Layout) -> np.ndarray:
+    """x Φ for x (r, S)."""
+    d, r = layout.n_outputs, x.shape[0]
+    if layout.uniform:
+        c, p = len(layout.orders), layout.orders[0]
+        return np.matmul(x.reshape(r, c, d, p), phi).reshape(r, -1)
+    out = np.empty_like(x)
+    for c, p in enumerate(layout.orders):
+        sl = slice(layout.offsets[c], layout.offsets[c + 1])
+        out[:, sl] = np.matmul(x[:, sl].reshape(r, d, p), phi[c]).reshape(r, -1)
+    return out
+
+
+def _transpose(phi, layout: _Layout):
+    return np.swapaxes(phi, -1, -2) if layout.uniform else [ph.T for ph in phi]
+
+
+def _chain_blocks(a: np.ndarray, b: np.ndarray, layout: _Layout) -> list:
+    """The diagonal chain blocks of a b for a (S, S'), b (S', S): per component (D, p, p)."""
+    d = layout.n_outputs
+    if layout.uniform:
+        p = layout.orders[0]
+        nc = layout.size // p
+        out = np.einsum("kis,skj->kij", a.reshape(nc, p, -1), b.reshape(-1, nc, p))
+        return [out[c * d:(c + 1) * d] for c in range(len(layout.orders))]
+    out = []
+    for c, p in enumerate(layout.orders):
+        sl = slice(layout.offsets[c], layout.offsets[c + 1])
+        out.append(np.einsum("eis,sej->eij", a[sl].reshape(d, p, -1), b[:, sl].reshape(-1, d, p)))
+    return out
+
+
 def statespace_lml(kernels: list[Kernel], cov: np.ndarray, noise: np.ndarray, data: StateSpaceData,
                    need_grad: bool = True) -> tuple[float, np.ndarray]:
     """log p(demonstrations) and its gradient w.r.t. [log ℓ_ℓ (C), log σ²_d (D)], exactly, in O(T).
+
+    The filter keeps the state's covariance as a Cholesky factor L_a: G P_a Gᵀ = (G L_a)(G L_a)ᵀ is one
+    symmetric rank-S product, and the factor of the whole predicted covariance [[S_f, Σ_fx], [Σ_xf, Σ_xx]]
+    (S_f with the noise) is [[L_f, 0], [M, L_x]] with L_x the factor of the next state's covariance
+    Σ_xx − Σ_xf S_f⁻¹ Σ_fx: one factorisation per block gives the likelihood term and the next factor.
 
     Parameters
     ----------
@@ -268,34 +328,29 @@ def statespace_lml(kernels: list[Kernel], cov: np.ndarray, noise: np.ndarray, da
     roots = _square_roots(cov)
     cov_flat = cov.reshape(cov.shape[0], -1)
     s_dim = layout.size
-    mean_x, cov_x = np.zeros(s_dim), layout.p_inf.copy()
+    mean_a, chol_a = np.zeros(s_dim), np.linalg.cholesky(layout.p_inf)
     value = 0.0
     pieces, tape = [], []
     for idx, anchors in data.groups:
-        g, sig, obs_noise = _block_pieces(kernels, layout, roots, cov_flat, data, idx, anchors, noise)
-        pieces.append((g, sig, obs_noise))
+        g, sig, obs_noise, phis = _block_pieces(kernels, layout, roots, cov_flat, data, idx, anchors, noise)
+        pieces.append((g, obs_noise, phis))
         resid = data.rbar[idx].reshape(idx.shape[0], -1)
         f_dim = resid.shape[1]
-        for j in range(idx.shape[0]):  # the filter over the blocks (eq. of the module notes)
-            gj = g[j]
-            gp = gj @ cov_x
-            pred = sig[j] + gp @ gj.T  # Σ_cond + G P_a Gᵀ
-            mu = gj @ mean_x
-            s_f = pred[:f_dim, :f_dim]
-            s_f[np.diag_indices(f_dim)] += obs_noise[j]
-            chol, info = lapack.dpotrf(s_f, lower=1, clean=1, overwrite_a=0)
+        diag = np.diag_indices(f_dim)
+        for j in range(idx.shape[0]):  # the filter over the blocks (module notes)
+            g_f, phi = g[j, :f_dim], _phi_block(phis, j, layout)
+            gl = np.vstack([g_f @ chol_a, _left(phi, chol_a, layout)])  # G L_a
+            pred = blas.dsyrk(1.0, gl, beta=1.0, c=sig[j], lower=1)  # Σ_cond + G P_a Gᵀ (lower triangle)
+            pred[diag] += obs_noise[j]
+            chol, info = lapack.dpotrf(pred, lower=1, clean=1, overwrite_a=1)
             if info != 0:
                 raise _not_pd()
-            v = resid[j] - mu[:f_dim]
-            alpha = cho_solve((chol, True), v, check_finite=False)
-            cross = pred[f_dim:, :f_dim]  # Σ_xf
-            gain = cho_solve((chol, True), cross.T, check_finite=False).T  # Σ_xf S_f⁻¹
-            value += -0.5 * v @ alpha - np.log(np.diagonal(chol)).sum()
+            z, _ = lapack.dtrtrs(chol[:f_dim, :f_dim], resid[j] - g_f @ mean_a, lower=1)  # L_f⁻¹ v
+            value += -0.5 * z @ z - np.log(np.diagonal(chol)[:f_dim]).sum()
             if need_grad:
-                tape.append((chol, alpha, gain, mean_x, cov_x))
-            mean_x = mu[f_dim:] + cross @ alpha
-            cov_x = pred[f_dim:, f_dim:] - gain @ cross.T
-            cov_x = 0.5 * (cov_x + cov_x.T)
+                tape.append((chol, z, mean_a, chol_a))
+            mean_a = _left(phi, mean_a[:, None], layout)[:, 0] + chol[f_dim:, :f_dim] @ z
+            chol_a = chol[f_dim:, f_dim:]
     n = data.t.size
     value += (-0.5 * n * d * _LOG_2PI - 0.5 * (data.ss / noise).sum()
               - 0.5 * data.n_extra * (np.log(noise).sum() + d * _LOG_2PI) - 0.5 * d * data.log_counts)
@@ -308,66 +363,78 @@ def statespace_lml(kernels: list[Kernel], cov: np.ndarray, noise: np.ndarray, da
 
 def _backward(kernels, layout, roots, cov, data, pieces, tape):
     """The adjoint sweep of :func:`statespace_lml` and the contraction of the adjoints with the pieces' derivatives:
-    (d value / d log ℓ (C,), d value / d log σ² without the residual term (D,))."""
-    d = cov.shape[1]
-    mean_bar, cov_bar = np.zeros(layout.size), np.zeros((layout.size, layout.size))
+    (d value / d log ℓ (C,), d value / d log σ² without the residual term (D,)).
+
+    With Σ_cond = Σ_joint − G P∞ Gᵀ the predicted covariance is Σ_joint + G (P_a − P∞) Gᵀ, so the adjoint of G is
+    μ̄ m_aᵀ + 2 Σ̄ G (P_a − P∞); only its rows of the block's values and the chain blocks of φ(t_e − t_a) are needed.
+    """
+    s_dim = layout.size
+    mean_bar, cov_bar = np.zeros(s_dim), np.zeros((s_dim, s_dim))
     k_iter = len(tape)
     bars = []
-    for g, sig, obs_noise in reversed(pieces):
+    for g, obs_noise, phis in reversed(pieces):
         nb, f_dim = obs_noise.shape
-        sig_bar = np.empty_like(sig)  # adjoint of the predicted covariance, per block
-        g_bar = np.empty_like(g)
+        ff_bar = np.empty((nb, f_dim, f_dim))  # adjoint of the block's covariance S_f
+        xf_bar = np.empty((nb, s_dim, f_dim))  # adjoint of Σ_xf (both off-diagonal halves)
+        gf_bar = np.empty((nb, f_dim, s_dim))  # adjoint of the rows H(t) φ(t − t_a) of G
+        gx_bar = [np.empty((nb, layout.n_outputs, p, p)) for p in layout.orders]  # of the chain blocks of Φ
         noise_bar = np.empty((nb, f_dim))
         for j in range(nb - 1, -1, -1):
             k_iter -= 1
-            chol, alpha, gain, mean_a, cov_a = tape[k_iter]
-            s_inv = cho_solve((chol, True), np.eye(f_dim), check_finite=False)
+            chol, z, mean_a, chol_a = tape[k_iter]
+            l_f, m_fac = chol[:f_dim, :f_dim], chol[f_dim:, :f_dim]
+            g_f, phi = g[j, :f_dim], _phi_block(phis, j, layout)
+            alpha, _ = lapack.dtrtrs(l_f, z, lower=1, trans=1)  # S_f⁻¹ v
+            s_inv, _ = lapack.dpotri(l_f, lower=1)
+            s_inv = np.tril(s_inv) + np.tril(s_inv, -1).T
+            gain = lapack.dtrtrs(l_f, np.ascontiguousarray(m_fac.T), lower=1, trans=1)[0].T  # Σ_xf S_f⁻¹
             beta = gain.T @ mean_bar
+            cb_g = cov_bar @ gain
             s_bar = 0.5 * (np.outer(alpha, alpha) - s_inv) - 0.5 * (np.outer(beta, alpha) + np.outer(alpha, beta))
-            s_bar += gain.T @ cov_bar @ gain
-            v_bar = beta - alpha
-            xf_bar = np.outer(mean_bar, alpha) - 2.0 * cov_bar @ gain
-            full = sig_bar[j]
-            full[:f_dim, :f_dim] = s_bar
-            full[f_dim:, :f_dim] = 0.5 * xf_bar
-            full[:f_dim, f_dim:] = 0.5 * xf_bar.T
-            full[f_dim:, f_dim:] = cov_bar
-            mu_bar = np.concatenate([-v_bar, mean_bar])
-            gj = g[j]
-            fg = full @ gj
-            g_bar[j] = np.outer(mu_bar, mean_a) + 2.0 * fg @ cov_a
-            mean_bar = gj.T @ mu_bar
-            cov_bar = gj.T @ fg
+            s_bar += gain.T @ cb_g
+            x_bar = np.outer(mean_bar, alpha) - 2.0 * cb_g
+            mu_f_bar = alpha - beta  # μ̄_f = −v̄
+            fg = np.vstack([s_bar, 0.5 * x_bar]) @ g_f + _right(np.vstack([0.5 * x_bar.T, cov_bar]), phi, layout)
+            p_a = chol_a @ chol_a.T
+            diff = p_a - layout.p_inf
+            gf_bar[j] = np.outer(mu_f_bar, mean_a) + 2.0 * fg[:f_dim] @ diff
+            blocks = _chain_blocks(fg[f_dim:], diff, layout)
+            for c, p in enumerate(layout.orders):
+                sl = slice(layout.offsets[c], layout.offsets[c + 1])
+                gx_bar[c][j] = mean_bar[sl].reshape(-1, p)[:, :, None] * mean_a[sl].reshape(-1, p)[:, None, :]
+                gx_bar[c][j] += 2.0 * blocks[c]
+            phi_t = _transpose(phi, layout)
+            mean_bar = g_f.T @ mu_f_bar + _left(phi_t, mean_bar[:, None], layout)[:, 0]
+            cov_bar = g_f.T @ fg[:f_dim] + _left(phi_t, fg[f_dim:], layout)
             cov_bar = 0.5 * (cov_bar + cov_bar.T)
+            ff_bar[j], xf_bar[j] = s_bar, x_bar
             noise_bar[j] = np.diagonal(s_bar) * obs_noise[j]  # d / d log σ²: ∂R/∂log σ² = R
-        bars.append((sig_bar, g_bar, noise_bar))
+        bars.append((ff_bar, xf_bar, gf_bar, gx_bar, noise_bar))
     bars.reverse()
-    ls_grad, noise_grad = np.zeros(len(kernels)), np.zeros(d)
-    for (idx, anchors), (g, _, _), (sig_bar, g_bar, noise_bar) in zip(data.groups, pieces, bars):
-        g_bar -= 2.0 * sig_bar @ g @ layout.p_inf  # Σ_cond = Σ_joint − G P∞ Gᵀ
-        ls_grad += _contract(kernels, layout, roots, cov, data, idx, anchors, sig_bar, g_bar)
-        noise_grad += noise_bar.reshape(idx.shape[0], idx.shape[1], d).sum(axis=(0, 1))
+    ls_grad, noise_grad = np.zeros(len(kernels)), np.zeros(layout.n_outputs)
+    for (idx, anchors), bar in zip(data.groups, bars):
+        ls_grad += _contract(kernels, layout, roots, cov, data, idx, anchors, *bar[:4])
+        noise_grad += bar[4].reshape(idx.shape[0], idx.shape[1], -1).sum(axis=(0, 1))
     return ls_grad, noise_grad
 
 
-def _contract(kernels, layout, roots, cov, data, idx, anchors, sig_bar, g_bar) -> np.ndarray:
+def _contract(kernels, layout, roots, cov, data, idx, anchors, ff_bar, xf_bar, gf_bar, gx_bar) -> np.ndarray:
     """Σ over a group's blocks of ⟨Σ̄, ∂Σ_joint / ∂ log ℓ_ℓ⟩ + ⟨Ḡ, ∂G / ∂ log ℓ_ℓ⟩, for every component ℓ."""
     t = data.t[idx]
     h = data.h[:, idx]
     t_end = t[:, -1]
     nb, b = t.shape
     d = cov.shape[1]
-    f_dim = b * d
     r = np.abs(t[:, :, None] - t[:, None, :])
-    ff_bar = sig_bar[:, :f_dim, :f_dim].reshape(nb, b, d, b, d)
-    w_bar = sig_bar[:, :f_dim, f_dim:].reshape(nb, b, d, -1)  # the two off-diagonal halves count twice
-    gf_bar = g_bar[:, :f_dim].reshape(nb, b, d, -1)
+    ff_bar = ff_bar.reshape(nb, b, d, b, d)
+    w_bar = np.swapaxes(xf_bar, 1, 2).reshape(nb, b, d, -1)  # ⟨Σ̄, ∂Σ_joint⟩ off the diagonal: ⟨x̄ᵀ, ∂W⟩
+    gf_bar = gf_bar.reshape(nb, b, d, -1)
     out = np.zeros(len(kernels))
     for c, (k, form) in enumerate(zip(kernels, layout.forms)):
         lam, p, off = layout.rates[c], form.order, layout.offsets[c]
         cols = slice(off, off + d * p)
         dk = k.gradient_from_distance(r)[..., 0] * h[c][:, :, None] * h[c][:, None, :]  # (nb, B, B)
-        out[c] += np.einsum("nidje,de,nij->", ff_bar, cov[c], dk)
+        out[c] += np.einsum("nidje,de,nij->", ff_bar, cov[c], dk, optimize=True)
         s_u = lam * (t - anchors[:, None])
         dphi_u = transition_dlog(form, s_u, transition(form, s_u))[:, :, 0, :]  # (nb, B, p)
         s_w = lam * (t_end[:, None] - t)
@@ -375,9 +442,9 @@ def _contract(kernels, layout, roots, cov, data, idx, anchors, sig_bar, g_bar) -
         hr = h[c][:, :, None, None] * roots[c][None, None]  # (nb, B, D, D)
         gfc = gf_bar[..., cols].reshape(nb, b, d, d, p)
         wc = w_bar[..., cols].reshape(nb, b, d, d, p)
-        out[c] += np.einsum("nide,nidej,nij->", hr, gfc, dphi_u) + 2.0 * np.einsum("nide,nidej,nij->", hr, wc, dw)
+        out[c] += (np.einsum("nide,nidej,nij->", hr, gfc, dphi_u, optimize=True)
+                   + np.einsum("nide,nidej,nij->", hr, wc, dw, optimize=True))
         s_e = lam * (t_end - anchors)
         dphi_e = transition_dlog(form, s_e, transition(form, s_e))  # (nb, p, p)
-        xx = g_bar[:, f_dim + off: f_dim + off + d * p, off: off + d * p].reshape(nb, d, p, d, p)
-        out[c] += np.einsum("neiej,nij->", xx, dphi_e)
+        out[c] += np.einsum("neij,nij->", gx_bar[c], dphi_e, optimize=True)
     return out

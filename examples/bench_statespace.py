@@ -1,0 +1,194 @@
+"""How the maximum-likelihood fit of the GMR-based GP grows with the samples per demonstration, for both engines.
+
+    python examples/bench_statespace.py [--sizes 200,2000,20000] [--dense-sizes 200,400,800] [--json ...]
+        [--bench-json bench.json] [--figure docs/images/cost.png] [--repeat 5]
+
+The problem: 5 demonstrations of a 3-D letter B (``gmrgp.make_letter_b`` with a third coordinate, 2 s each, T
+samples per demonstration), a GMM with C = 6 components, Matérn 5/2 kernels, the data-derived boxes; the same
+mixture for both engines. For each engine and T it measures, with BLAS on one thread:
+
+- the MLE's wall time (one ``fit``, L-BFGS-B from the same start) and its number of likelihood evaluations;
+- the time of one likelihood-and-gradient evaluation (median of ``--repeat``), the measure that does not depend on
+  how many iterations the optimiser needed;
+- the peak memory of the MLE (tracemalloc, numpy's arrays included) over a fit of 3 iterations: the working set of
+  every iteration (the optimiser adds a few vectors);
+- the growth per decade of T: the ratio of times at T and 10 T (the target is <= 15x; linear is 10x).
+
+The dense engine factorises an (n D) x (n D) matrix: it runs only at ``--dense-sizes`` (at T = 2,000 it would need
+about 2 GB and minutes per evaluation). Prints a table and the CPU's flags; writes JSON and, with ``--figure``, the
+log-log plot of time against T for docs/cost.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+import tracemalloc
+import warnings
+from pathlib import Path
+
+import numpy as np
+from _cli import check_outputs, machine, positive_int, save_figure, update_bench, write_json
+from threadpoolctl import threadpool_limits
+
+import gmrgp
+
+TARGET_GROWTH = 15.0  # per decade of T
+TARGET_TIME_S, TARGET_BYTES = 10.0, 1e9  # at T = 20,000
+
+
+def sizes(text: str) -> list[int]:
+    """A comma-separated list of integers >= 20."""
+    try:
+        out = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected integers separated by commas, got {text!r}") from None
+    if not out or min(out) < 20:
+        raise argparse.ArgumentTypeError(f"expected integers >= 20 separated by commas, got {text!r}")
+    return sorted(set(out))
+
+
+def problem(n_times: int, random_state: int = 1):
+    """The 5 demonstrations (x (5 T, 1), y (5 T, 3)) and the fitted GMR (C = 6) of the benchmark."""
+    demos = gmrgp.make_letter_b(5, n_times, random_state=random_state)
+    s = np.linspace(0.0, 3.0, n_times)
+    demos = [np.column_stack([d, 0.3 * d[:, 0] + np.sin(s)]) for d in demos]
+    x, y = gmrgp.stack_demos(demos, dt=2.0 / n_times)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        gmm = gmrgp.GaussianMixture(6, max_iter=200, reg=1e-8).fit(np.hstack([x, y]), n_demos=5)
+    return x, y, gmrgp.GMR(gmm, 1)
+
+
+def measure(engine: str, n_times: int, repeat: int) -> dict:
+    x, y, gmr = problem(n_times)
+    start = gmrgp.GMRGP(gmr, kernels="matern52")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        evals = []
+        for _ in range(repeat):
+            t0 = time.perf_counter()
+            start.log_marginal_likelihood(x, y, eval_gradient=True, engine=engine)
+            evals.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        fitted = gmrgp.GMRGP(gmr, kernels="matern52").fit(x, y, engine=engine)
+        mle = time.perf_counter() - t0
+        tracemalloc.start()
+        gmrgp.GMRGP(gmr, kernels="matern52").fit(x, y, engine=engine, max_iter=3)
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+    res = fitted.fit_result_
+    return {"engine": engine, "samples_per_demo": n_times, "mle_s": mle, "evaluations": int(res.nfev),
+            "iterations": int(res.nit), "evaluation_s": float(np.median(evals)), "peak_bytes": int(peak),
+            "log_likelihood": float(-res.fun), "lengthscales": fitted.lengthscales_.tolist(),
+            "noise_variance": fitted.noise_variance_.tolist()}
+
+
+def growth(runs: list[dict], key: str) -> list[dict]:
+    """Ratios of ``key`` between sizes a decade apart (runs sorted by size), per engine."""
+    out = []
+    for a in runs:
+        for b in runs:
+            if b["engine"] == a["engine"] and b["samples_per_demo"] == 10 * a["samples_per_demo"]:
+                out.append({"engine": a["engine"], "from": a["samples_per_demo"], "to": b["samples_per_demo"],
+                            "quantity": key, "ratio": b[key] / a[key]})
+    return out
+
+
+def plot(runs: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for engine, style in (("dense", "o-"), ("statespace", "s-")):
+        sel = [r for r in runs if r["engine"] == engine]
+        if not sel:
+            continue
+        t = np.array([r["samples_per_demo"] for r in sel])
+        axes[0].loglog(t, [r["mle_s"] for r in sel], style, label=f"{engine}: MLE")
+        axes[1].loglog(t, [r["evaluation_s"] for r in sel], style, label=f"{engine}: one evaluation")
+    for ax, what in zip(axes, ("MLE wall time", "likelihood + gradient")):
+        t_ref = np.array([200.0, 20000.0])
+        lo, hi = ax.get_ylim()
+        for power, ls in ((1, ":"), (3, "--")):
+            ref = [r for r in runs if r["engine"] == "statespace"] or runs
+            base = (ref[0]["mle_s"] if what == "MLE wall time" else ref[0]["evaluation_s"])
+            ax.loglog(t_ref, base * (t_ref / t_ref[0]) ** power, "k" + ls, lw=0.8, label=f"∝ T^{power}")
+        ax.set_ylim(lo, hi)
+        ax.set_xlabel("samples per demonstration T (5 demonstrations, D = 3, C = 6)")
+        ax.set_ylabel("seconds")
+        ax.set_title(what)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sizes", type=sizes, default=[200, 2000, 20000], help="T for the state-space engine")
+    parser.add_argument("--dense-sizes", type=sizes, default=[200, 400, 800], help="T for the dense engine")
+    parser.add_argument("--repeat", type=positive_int, default=5, help="samples of one evaluation's time")
+    parser.add_argument("--json", type=Path, default=Path("bench_statespace.json"), help="the results")
+    parser.add_argument("--bench-json", type=Path, default=Path("bench.json"), help="the collected benchmark rows")
+    parser.add_argument("--figure", type=Path, default=None, help="the log-log plot (PNG)")
+    args = parser.parse_args(argv)
+    files = {"--json": args.json, "--bench-json": args.bench_json}
+    if args.figure is not None:
+        files["--figure"] = args.figure
+    check_outputs(parser, files=files)
+
+    runs = []
+    with threadpool_limits(1):
+        for engine, grid in (("dense", args.dense_sizes), ("statespace", args.sizes)):
+            for n in grid:
+                runs.append(measure(engine, n, args.repeat))
+                r = runs[-1]
+                print(f"  {engine:10s} T={n:6d}: MLE {r['mle_s']:8.2f} s ({r['evaluations']} evaluations), one "
+                      f"evaluation {r['evaluation_s'] * 1e3:9.1f} ms, peak {r['peak_bytes'] / 1e6:8.1f} MB", flush=True)
+    grow = growth(runs, "mle_s") + growth(runs, "evaluation_s")
+    both = [(a, b) for a in runs for b in runs if a["engine"] == "dense" and b["engine"] == "statespace"
+            and a["samples_per_demo"] == b["samples_per_demo"]]
+    info = machine()
+    print(f"\n{'engine':10s} {'T':>6s} {'MLE s':>9s} {'evals':>6s} {'eval ms':>9s} {'peak MB':>9s} {'log-lik':>14s}")
+    for r in runs:
+        print(f"{r['engine']:10s} {r['samples_per_demo']:6d} {r['mle_s']:9.2f} {r['evaluations']:6d} "
+              f"{r['evaluation_s'] * 1e3:9.1f} {r['peak_bytes'] / 1e6:9.1f} {r['log_likelihood']:14.6f}")
+    for g in grow:
+        print(f"growth per decade, {g['engine']}, {g['quantity']}, T {g['from']} -> {g['to']}: {g['ratio']:.1f}x "
+              f"(target <= {TARGET_GROWTH:g}x)")
+    for a, b in both:
+        print(f"T={a['samples_per_demo']}: dense / state-space, same run: MLE {a['mle_s'] / b['mle_s']:.1f}x, one "
+              f"evaluation {a['evaluation_s'] / b['evaluation_s']:.1f}x; log-likelihoods differ by "
+              f"{abs(a['log_likelihood'] - b['log_likelihood']) / abs(a['log_likelihood']):.1e} relative")
+    print(f"CPU: {info['processor']}, {info['cpus']} cores, avx2={info['cpu_flags']['avx2']}, "
+          f"avx512f={info['cpu_flags']['avx512f']}; BLAS on one thread")
+
+    rows = []
+    for g in grow:
+        rows.append({"name": f"{g['engine']} {g['quantity']} growth T {g['from']} -> {g['to']}", "value": g["ratio"],
+                     "target": f"<= {TARGET_GROWTH:g}", "met": g["ratio"] <= TARGET_GROWTH})
+    for r in runs:
+        if r["engine"] == "statespace" and r["samples_per_demo"] == 20000:
+            rows.append({"name": "state-space MLE T=20000 (s)", "value": r["mle_s"], "target": "<= 10",
+                         "met": r["mle_s"] <= TARGET_TIME_S})
+            rows.append({"name": "state-space MLE T=20000 peak memory (bytes)", "value": r["peak_bytes"],
+                         "target": "<= 1e9", "met": r["peak_bytes"] <= TARGET_BYTES})
+    for a, b in both:
+        rows.append({"name": f"dense / state-space MLE, T={a['samples_per_demo']}", "value": a["mle_s"] / b["mle_s"],
+                     "reference": a["mle_s"], "target": None, "met": None})
+    result = {"machine": info, "runs": runs, "growth": grow, "rows": rows}
+    write_json(args.json, result, indent=2)
+    update_bench(args.bench_json, "statespace", rows)
+    if args.figure is not None:
+        plot(runs, args.figure)
+        print(f"wrote {args.figure}")
+    print(f"wrote {args.json} and {args.bench_json}")
+    return result
+
+
+if __name__ == "__main__":
+    main()
