@@ -46,16 +46,44 @@ class Posterior(Protocol):
     def predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
 
-def _spectrum(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _unclipped_inverse(unit: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
+    """For D <= 3: which covariances (T, D, D) have every eigenvalue above ``bound`` (Sylvester's criterion on
+    unit − bound I, in closed form) and their inverses (adjugate / determinant), vectorised over T.
+
+    Where no eigenvalue is clipped, V diag(1 / λ) Vᵀ is the inverse itself: this gives it without T small
+    eigen-decompositions (each costs more in numpy's per-matrix overhead than its arithmetic).
+    """
+    d = unit.shape[1]
+    a = unit[:, 0, 0]
+    if d == 1:
+        return a > bound, 1.0 / np.where(a > bound, a, 1.0)[:, None, None]
+    b, c = unit[:, 0, 1], unit[:, 1, 1]
+    if d == 2:
+        ok = (a - bound > 0) & ((a - bound) * (c - bound) - b * b > 0)
+        det = np.where(ok, a * c - b * b, 1.0)
+        return ok, np.stack([np.stack([c, -b], -1), np.stack([-b, a], -1)], -2) / det[:, None, None]
+    e, f, g = unit[:, 0, 2], unit[:, 1, 2], unit[:, 2, 2]  # [[a, b, e], [b, c, f], [e, f, g]]
+    am, cm, gm = a - bound, c - bound, g - bound
+    ok = (am > 0) & (am * cm - b * b > 0) & (am * (cm * gm - f * f) - b * (b * gm - f * e) + e * (b * f - cm * e) > 0)
+    co = np.stack([c * g - f * f, e * f - b * g, b * f - c * e,
+                   e * f - b * g, a * g - e * e, b * e - a * f,
+                   b * f - c * e, b * e - a * f, a * c - b * b], -1).reshape(-1, 3, 3)  # cofactors (symmetric)
+    det = np.where(ok, a * co[:, 0, 0] + b * co[:, 0, 1] + e * co[:, 0, 2], 1.0)
+    return ok, co / det[:, None, None]
+
+
+def _spectrum(cov: np.ndarray, top: float | None = None, rows: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray]:
     """Eigenvalues (T, D) and eigenvectors (T, D, D) of a trajectory of covariances, rounding clipped.
 
     Definiteness is judged against the scale of the whole trajectory (its largest entry): a covariance made exact
     by a noise-free via-point is zero up to rounding, and rounding of zero is not an indefinite matrix. Eigenvalues
     down to −COVARIANCE_RTOL times that scale count as zero (and are clipped to it); below, the covariance is not
     positive semi-definite. The matrices are divided by the scale first, so no entry up to the largest float
-    overflows.
+    overflows. ``top``: that scale when ``cov`` holds the ``rows`` of a trajectory (named in the error).
     """
-    top = float(np.abs(cov).max(initial=0.0))
+    if top is None:
+        top = float(np.abs(cov).max(initial=0.0))
     if top == 0.0:
         return np.zeros(cov.shape[:2]), np.broadcast_to(np.eye(cov.shape[1]), cov.shape).copy()
     unit = cov / top
@@ -63,7 +91,7 @@ def _spectrum(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     negative = variances.min(axis=1, initial=0.0) < -COVARIANCE_RTOL
     if negative.any():
         t = int(np.argmax(negative))
-        raise ValueError(f"cov[{t}] is not positive semi-definite (eigenvalue {variances[t].min() * top:.3g}, below "
+        raise ValueError(f"cov[{t if rows is None else int(rows[t])}] is not positive semi-definite (eigenvalue {variances[t].min() * top:.3g}, below "
                          f"−{COVARIANCE_RTOL:g} times the largest entry of the trajectory, {top:.3g})")
     return np.maximum(variances, 0.0) * top, vectors
 
@@ -112,16 +140,18 @@ def precision_from_covariance(cov: ArrayLike, scale: float = 1.0, min_variance: 
     velocity_precision = real(velocity_precision, "velocity_precision", non_negative=True)
     order = integer(order, "order", minimum=1)
     T, D = cov.shape[0], cov.shape[1]
-    variances, vectors = _spectrum(cov)
-    precisions = scale / np.maximum(variances, min_variance)
-    underflow = precisions.min(axis=1, initial=np.inf) < np.finfo(float).tiny
-    if underflow.any():
-        t = int(np.argmax(underflow))
-        raise ValueError(f"cov[{t}] has a variance of {variances[t].max():.3g} m², whose precision (scale / variance "
-                         f"= {precisions[t].min():.3g}) underflows; check the units of the posterior (m²) and scale")
-    precisions = np.minimum(precisions, max_precision)  # clipped spectrum
     Q = np.zeros((T, order * D, order * D))
-    Q[:, :D, :D] = (vectors * precisions[:, None, :]) @ vectors.transpose(0, 2, 1)  # V diag(q) Vᵀ
+    top = float(np.abs(cov).max(initial=0.0))
+    rest = np.arange(T)
+    if D <= 3 and top > 0.0:  # times without clipping: Q = scale Σ⁻¹ in closed form; the others by eigenvalues
+        unit = cov / top
+        unit = 0.5 * unit + 0.5 * unit.transpose(0, 2, 1)
+        ok, inv = _unclipped_inverse(unit, max(min_variance, scale / max_precision) / top)
+        ok &= top * np.trace(unit, axis1=1, axis2=2) * np.finfo(float).tiny <= scale  # no precision underflows
+        Q[ok, :D, :D] = (scale / top) * inv[ok]
+        rest = np.flatnonzero(~ok)
+    if rest.size:
+        _clipped_precision(cov, rest, top, scale, min_variance, max_precision, Q)
     Q[:, :D, :D] = 0.5 * Q[:, :D, :D] + 0.5 * Q[:, :D, :D].transpose(0, 2, 1)
     if not np.isfinite(Q[:, :D, :D]).all():  # only with max_precision = inf and an extreme scale / min_variance
         raise ValueError(f"the precision overflows (scale / min_variance = {scale / min_variance:.3g} with "
@@ -129,6 +159,24 @@ def precision_from_covariance(cov: ArrayLike, scale: float = 1.0, min_variance: 
     if order >= 2 and velocity_precision > 0:
         Q[:, D : 2 * D, D : 2 * D] = velocity_precision * np.eye(D)
     return Q
+
+
+def _clipped_precision(cov: np.ndarray, rows: np.ndarray, top: float, scale: float, min_variance: float,
+                       max_precision: float, Q: np.ndarray) -> None:
+    """V diag(min(scale / max(λ, min_variance), max_precision)) Vᵀ into Q[rows, :D, :D] (eigen-decompositions,
+    definiteness judged against the whole trajectory's largest entry ``top``)."""
+    D = cov.shape[1]
+    variances, vectors = _spectrum(cov[rows], top, rows)
+    variances_t = variances
+    precisions = scale / np.maximum(variances_t, min_variance)
+    underflow = precisions.min(axis=1, initial=np.inf) < np.finfo(float).tiny
+    if underflow.any():
+        i = int(np.argmax(underflow))
+        raise ValueError(f"cov[{rows[i]}] has a variance of {variances_t[i].max():.3g} m², whose precision (scale / "
+                         f"variance = {precisions[i].min():.3g}) underflows; check the units of the posterior (m²) "
+                         "and scale")
+    precisions = np.minimum(precisions, max_precision)  # clipped spectrum
+    Q[rows, :D, :D] = (vectors * precisions[:, None, :]) @ vectors.transpose(0, 2, 1)  # V diag(q) Vᵀ
 
 
 def uniform_times(times: ArrayLike) -> tuple[np.ndarray, float]:

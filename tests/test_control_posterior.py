@@ -229,3 +229,20 @@ def test_hold_terminal_weight_keeps_the_gains_up_to_the_end():
     assert np.trace(free.stiffness[-1]) < 0.2 * np.trace(held.stiffness[-1])  # without it, the end goes soft
     with pytest.raises(ValueError, match="terminal_weight is 'keep'"):
         control.plan_from_mean_covariance(times, mean, cov, terminal_weight="keep")
+
+
+@pytest.mark.parametrize("D", [1, 2, 3, 4])
+def test_precision_equals_the_clipped_eigen_decomposition(D):
+    """Unclipped times take a closed-form inverse (D <= 3), clipped ones the eigenvalues: both agree with
+    V diag(min(scale / max(λ, min_variance), max_precision)) Vᵀ computed directly."""
+    rng = np.random.default_rng(D)
+    a = rng.standard_normal((200, D, D))
+    cov = a @ a.transpose(0, 2, 1) * 10.0 ** rng.uniform(-7, -1, (200, 1, 1))
+    cov[::9] = 0.0  # exact via-points: every eigenvalue clipped
+    scale, min_variance, max_precision = 2.0, 1e-6, 1e5
+    Q = control.precision_from_covariance(cov, scale=scale, min_variance=min_variance, max_precision=max_precision)
+    lam, vec = np.linalg.eigh(cov)
+    q = np.minimum(scale / np.maximum(lam, min_variance), max_precision)
+    expected = (vec * q[:, None, :]) @ vec.transpose(0, 2, 1)
+    err = np.abs(Q[:, :D, :D] - expected).max(axis=(1, 2)) / np.abs(expected).max(axis=(1, 2))
+    assert err.max() < 1e-9
