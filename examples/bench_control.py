@@ -7,7 +7,13 @@ virtual machine, and for a plain numpy Riccati loop) and writes the numbers as J
 thread. The goal is a median solve <= 0.5 ms after the first build.
 
 A second part times control.RecedingPlanner cycles on the peg-in-hole sizes (condition + predict + padded LQR
-solve, re-planning every 20 ms) as ratios to the re-planning period and to one LQR solve of the same run.
+solve, re-planning every 20 ms) as ratios to the re-planning period and to one LQR solve of the same run, for the
+GMR-based GP (conditioned on the via-points only) and for MOGP (its factor of the demonstrations is computed once by
+``fit``; each cycle extends it by the via-points' block).
+
+The rows of issue 22 are printed as ratios and written into the collected ``bench.json`` (``--bench-json``): the
+LQR against the numpy Riccati recursion (>= 150x; against Crocoddyl's DDP when it is installed), the GMR-based GP's
+cycle (median <= 0.4 ms, p99 <= 0.2 of the 4 ms period of 250 Hz) and MOGP's (p99 <= 0.2 of the 20 ms period).
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ from pathlib import Path
 
 import casadi
 import numpy as np
-from _cli import check_outputs, positive_int, write_json
+from _cli import check_outputs, positive_int, update_bench, write_json
 from threadpoolctl import threadpool_limits
 
 import control
@@ -61,10 +67,14 @@ def numpy_rollout(system, x0, gains, feedforward):
 
 
 REPLAN_PERIOD_S = 0.02  # 50 Hz re-planning (issue 14)
+TARGET_LQR_RATIO = 150.0  # issue 22: the compiled LQR against the numpy Riccati recursion
+FAST_PERIOD_S = 0.004  # 250 Hz: the GMR-based GP's cycle, median <= 0.4 ms and p99 <= 0.2 of this period
+TARGET_GMRGP_MEDIAN_S, TARGET_P99_FRACTION = 0.4e-3, 0.2
 
 
-def replanning_problem(seed: int = 0):
-    """A GMR-based GP of the peg-in-hole sizes: 3-D positions over 3 s, planned at dt = 0.01 s, 5 via-points."""
+def replanning_problem(seed: int = 0, model_kind: str = "gmrgp"):
+    """A GMR-based GP (or an MOGP with 3 kernels, fitted) of the peg-in-hole sizes: 3-D positions over 3 s,
+    planned at dt = 0.01 s, 5 via-points."""
     import gmrgp
 
     rng = np.random.default_rng(seed)
@@ -78,17 +88,24 @@ def replanning_problem(seed: int = 0):
     data = np.vstack(demos)
     gmm = gmrgp.GaussianMixture(4, random_state=seed, reg=1e-8).fit(data, n_demos=5)  # the former defaults
     model = gmrgp.GMRGP(gmrgp.GMR(gmm, 1), lengthscales=1.0, noise_variance=1e-4)
+    if model_kind == "mogp":
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            model = gmrgp.MOGP(3, lengthscales=1.0, noise_variance=1e-4).fit(data[:, :1], data[:, 1:],
+                                                                             random_state=seed, max_iter=50)
     x_via = np.array([[0.0], [0.8], [1.4], [2.0], [3.0]])
     y_via = model.predict(x_via)[0] + np.array([[0, 0, 0], [0.0, 0.05, 0.12], [0.0, 0.05, 0.12], [0, 0, 0.02],
                                                 [0, 0, 0]])
     return model, 0.01 * np.arange(301), x_via, y_via
 
 
-def replanning_cycle(repeat: int, jit: bool, max_incremental: int = 0) -> dict:
+def replanning_cycle(repeat: int, jit: bool, max_incremental: int = 0, model_kind: str = "gmrgp") -> dict:
     """Latency of RecedingPlanner cycles (condition + predict + padded LQR solve) over a 3 s motion, re-planning
     every 20 ms with the obstacle via-points perceived with 2 mm of noise, as ratios to the period and to one LQR
     solve of the full horizon measured in the same run."""
-    model, times, x_via, y_via = replanning_problem()
+    model, times, x_via, y_via = replanning_problem(model_kind=model_kind)
     planner = control.RecedingPlanner(model, times, noise_variance=1e-8, R=0.1, max_precision=1e6, jit=jit,
                                       max_incremental=max_incremental).prepare()
     rng = np.random.default_rng(1)
@@ -115,7 +132,32 @@ def replanning_cycle(repeat: int, jit: bool, max_incremental: int = 0) -> dict:
             "median_over_period": float(np.median(latency)) / REPLAN_PERIOD_S,
             "p99_over_period": float(np.percentile(latency, 99)) / REPLAN_PERIOD_S,
             "median_over_lqr_solve": float(np.median(latency)) / reference["median_s"],
-            "problem": {"T": 300, "dt": 0.01, "D": 3, "n_via": 5, "model": "GMR-based GP (4 components)"}}
+            "problem": {"T": 300, "dt": 0.01, "D": 3, "n_via": 5,
+                        "model": "GMR-based GP (4 components)" if model_kind == "gmrgp" else "MOGP (3 kernels)"}}
+
+
+def crocoddyl_ratio(T: int, repeat: int, solve_s: float) -> dict | None:
+    """Crocoddyl's DDP on an LQ problem of the same sizes (the 3-D double integrator, T steps, its LQR action
+    model), when Crocoddyl is installed; None otherwise (it is not a dependency, and installing it here would
+    downgrade example-robot-data). Its API differs between versions: a failure is reported, not raised."""
+    try:
+        import crocoddyl
+    except ImportError:
+        return None
+    try:
+        system = control.DoubleIntegrator(3, 0.01)
+        model = crocoddyl.ActionModelLQR(6, 3)
+        model.Fx, model.Fu = system.A, system.B
+        solver = crocoddyl.SolverDDP(crocoddyl.ShootingProblem(np.zeros(6), [model] * T, model))
+        samples = []
+        for _ in range(max(3, repeat // 20)):
+            t0 = time.perf_counter()
+            solver.solve([], [], 1)
+            samples.append(time.perf_counter() - t0)
+    except (AttributeError, TypeError, RuntimeError) as exc:
+        return {"error": f"{type(exc).__name__}: {exc}", "version": getattr(crocoddyl, "__version__", "?")}
+    median = float(np.median(samples))
+    return {"crocoddyl_ddp_s": median, "crocoddyl_over_jit": median / solve_s, "version": crocoddyl.__version__}
 
 
 def main(argv=None) -> dict:
@@ -124,8 +166,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--repeat", type=positive_int, default=200,
                         help="samples of the JIT solve (fewer for the others)")
     parser.add_argument("--horizon", type=positive_int, default=1000, help="T")
+    parser.add_argument("--bench-json", type=Path, default=Path("bench.json"), help="the collected benchmark rows")
     args = parser.parse_args(argv)
-    check_outputs(parser, files={"--json": args.json})
+    check_outputs(parser, files={"--json": args.json, "--bench-json": args.bench_json})
     T = args.horizon
     system, x0, reference, Q = problem(T)
     R = control.DEFAULT_CONTROL_WEIGHT
@@ -148,6 +191,8 @@ def main(argv=None) -> dict:
                                         max(3, args.repeat // 50))
         replanning = replanning_cycle(args.repeat, jit_info.jit)
         replanning["incremental_median_s"] = replanning_cycle(args.repeat, jit_info.jit, max_incremental=2)["median_s"]
+        mogp_cycle = replanning_cycle(args.repeat, jit_info.jit, model_kind="mogp")
+        croc = crocoddyl_ratio(T, args.repeat, times["casadi_jit"]["median_s"])
 
     gains, feedforward = control.riccati_numpy(system.A, system.B, Q, reference, vm.R)
     agreement = {
@@ -189,6 +234,34 @@ def main(argv=None) -> dict:
           f"{replanning['incremental_median_s'] / replanning['median_s']:.2f}x the from-scratch cycle")
     met = times["casadi_jit"]["median_s"] <= GOAL_SOLVE_S and jit_info.jit
     print(f"goal (median JIT solve <= {GOAL_SOLVE_S * 1e3:g} ms): {'met' if met else 'NOT met'}")
+    lqr_ratio = times["numpy_riccati"]["median_s"] / times["casadi_jit"]["median_s"]
+    mp = mogp_cycle["parts_median_s"]
+    issue_rows = [
+        {"name": "LQR T=1000 n=6 m=3: numpy Riccati / compiled solve", "value": lqr_ratio,
+         "reference": times["numpy_riccati"]["median_s"], "target": f">= {TARGET_LQR_RATIO:g}",
+         "met": lqr_ratio >= TARGET_LQR_RATIO},
+        {"name": "GMR-based GP re-planning cycle median (s)", "value": replanning["median_s"],
+         "target": f"<= {TARGET_GMRGP_MEDIAN_S:g}", "met": replanning["median_s"] <= TARGET_GMRGP_MEDIAN_S},
+        {"name": "GMR-based GP re-planning cycle p99 / 4 ms period", "value": replanning["p99_s"] / FAST_PERIOD_S,
+         "target": f"<= {TARGET_P99_FRACTION:g}", "met": replanning["p99_s"] / FAST_PERIOD_S <= TARGET_P99_FRACTION},
+        {"name": "MOGP re-planning cycle p99 / 20 ms period", "value": mogp_cycle["p99_over_period"],
+         "target": f"<= {TARGET_P99_FRACTION:g}", "met": mogp_cycle["p99_over_period"] <= TARGET_P99_FRACTION},
+    ]
+    if croc is not None and "error" not in croc:
+        issue_rows.append({"name": "Crocoddyl DDP / compiled solve", "value": croc["crocoddyl_over_jit"],
+                           "reference": croc["crocoddyl_ddp_s"], "target": None, "met": None})
+    print(f"LQR: the numpy Riccati recursion takes {lqr_ratio:.0f}x the compiled solve (target >= "
+          f"{TARGET_LQR_RATIO:g}x); " + ("Crocoddyl is not installed (not a dependency): no DDP ratio" if croc is None
+                                         else f"Crocoddyl {croc['version']}: {croc['error']}" if "error" in croc
+                                         else f"Crocoddyl {croc['version']} DDP: {croc['crocoddyl_over_jit']:.1f}x"))
+    print(f"MOGP re-planning cycle (3 kernels, its factor of the demonstrations cached; {mogp_cycle['cycles']} cycles):"
+          f" median {ms(mogp_cycle['median_s']).strip()}, p99 {mogp_cycle['p99_over_period']:.1%} of the 20 ms period "
+          f"(condition {ms(mp['condition_s']).strip()}, predict {ms(mp['predict_s']).strip()}, precision + LQR "
+          f"{ms(mp['solve_s']).strip()})")
+    for row in issue_rows:
+        verdict = "" if row["met"] is None else ("met" if row["met"] else "NOT met")
+        print(f"  issue 22: {row['name']}: {row['value']:.4g} (target {row['target']}) {verdict}")
+    update_bench(args.bench_json, "control", issue_rows)
 
     result = {
         "machine": {"python": platform.python_version(), "numpy": np.__version__, "casadi": casadi.__version__,
@@ -205,6 +278,9 @@ def main(argv=None) -> dict:
         "goal_solve_median_s": GOAL_SOLVE_S,
         "goal_met": bool(met),
         "replanning": replanning,
+        "replanning_mogp": mogp_cycle,
+        "crocoddyl": croc,
+        "issue_rows": issue_rows,
     }
     write_json(args.json, result, indent=2)
     print(f"wrote {args.json}")

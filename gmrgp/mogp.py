@@ -21,6 +21,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy.linalg import blas
 
 from . import _checks as checks
 from . import _gp_engine as engine
@@ -411,7 +412,8 @@ class MOGP(GPConditioning, ViaPointModel):
             sl = slice(start, start + block)
             g = kron_blocks(self._scalar_kernels(distance(x[sl], self._x_obs)), coreg.reshape(-1, d * d))  # K(x, X)
             mean[sl] += (g @ f.alpha).reshape(-1, d)
-            b = (g @ f.inv.T).reshape(-1, d, f.size)  # K(x, X) L⁻ᵀ
+            # K(x, X) L⁻ᵀ as (L⁻¹ K(X, x))ᵀ by a triangular product (half the multiply-adds of a dense one)
+            b = blas.dtrmm(1.0, f.inv.T, g.T, lower=0, trans_a=1).T.reshape(-1, d, f.size)
             cov[sl] -= b @ b.transpose(0, 2, 1)
         return mean, cov
 
