@@ -25,7 +25,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from _cli import check_outputs, positive_int, write_json
+from _cli import check_outputs, cpu_flags, positive_int, update_bench, write_json
 from _common import PAPER_BOUNDS, timeit
 from _letters import via_points
 from compare_methods import format_table1, one_point_times
@@ -34,40 +34,44 @@ from threadpoolctl import threadpool_limits
 
 import gmrgp
 
+PAPER_CODE_S = 111.0  # the paper's code (GPy 1.13) on the real letter B, measured once on this machine (issue 22)
+TARGET_PAPER_RATIO, TARGET_FLOOR_RATIO = 1000.0, 2.0
 
-def letter_b_pipeline():
-    """EM (C = 6) on 5 x 200 points, MLE of 6 lengthscales + 2 noises, posterior on 250 times, 3 via-points."""
-    demos = gmrgp.make_letter_b(5, 200, random_state=0)
+
+def letter_data(path: Path | None):
+    """The 5 demonstrations (x, y), the authors' 3 via-points placed on them and the source: the real letter B
+    (``--data``, e.g. 2Dletters/B.mat, read by gmrgp.read_demos) or the generated one."""
+    if path is None:
+        demos = gmrgp.make_letter_b(5, 200, random_state=0)
+        source = "gmrgp.make_letter_b(5, 200, random_state=0)"
+    else:
+        read = gmrgp.read_demos(path)
+        demos = [np.asarray(d, dtype=float) for d in read.demos[:5]]
+        source = f"{path.name} (first 5 demonstrations)"
     x, y = gmrgp.stack_demos(demos)
-    t_via, y_via = via_points(demos, x[:200, 0])  # the authors' via-points, placed on the generated letter
+    t_via, y_via = via_points(demos, x[: len(x) // 5, 0])  # the authors' via-points (on the real B: theirs)
+    return x, y, t_via, y_via, source
+
+
+def letter_b_pipeline(x, y, t_via, y_via):
+    """EM (C = 6) on 5 x 200 points, MLE of 6 lengthscales + 2 noises (the paper's boxes), posterior on 250 times
+    given the 3 via-points."""
     t0 = time.perf_counter()
     gmm = gmrgp.GaussianMixture(6, max_iter=500, reg=1e-8).fit(np.hstack([x, y]), n_demos=5)  # EM to convergence
     t1 = time.perf_counter()
-    gp = gmrgp.GMRGP(gmrgp.GMR(gmm, 1), lengthscales=1.0, noise_variance=1e-4).fit(x, y, **PAPER_BOUNDS)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", gmrgp.BoundWarning)  # the paper's noise box binds on the letters
+        gp = gmrgp.GMRGP(gmrgp.GMR(gmm, 1), lengthscales=1.0, noise_variance=1e-4).fit(x, y, **PAPER_BOUNDS)
     t2 = time.perf_counter()
     post = gp.condition(t_via, y_via)
     post.predict(np.linspace(0.01, 2.5, 250)[:, None])
     t3 = time.perf_counter()
     return {"em_s": t1 - t0, "mle_s": t2 - t1, "posterior_s": t3 - t2, "total_s": t3 - t0,
             "em_iterations": gmm.n_iter_, "em_converged": bool(gmm.converged_),
-            "mle_evaluations": int(gp.fit_result_.nfev)}
+            "mle_evaluations": int(gp.fit_result_.nfev), "engine": gp.fit_result_.engine}
 
 
 # ---------------------------------------------------------------------------------------------- numpy reference
-def cpu_flags() -> dict[str, bool]:
-    """Whether the CPU reports AVX2 and AVX-512F (Linux /proc/cpuinfo; False elsewhere)."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-    except OSError:
-        text = ""
-    flags = set()
-    for line in text.splitlines():
-        if line.startswith("flags"):
-            flags = set(line.split(":", 1)[1].split())
-            break
-    return {"avx2": "avx2" in flags, "avx512f": "avx512f" in flags}
-
-
 def numpy_em(X: np.ndarray, n_components: int, n_iter: int, reg: float = 1e-8) -> float:
     """``n_iter`` textbook EM iterations of a full-covariance GMM in plain numpy (k-bins start); returns the
     final mean log-likelihood (so the work cannot be skipped)."""
@@ -132,9 +136,8 @@ def numpy_lml(gp: gmrgp.GMRGP, x: np.ndarray, y: np.ndarray, n_eval: int) -> flo
     return float(value)
 
 
-def numpy_reference(iterations: int, evaluations: int) -> dict:
+def numpy_reference(x: np.ndarray, y: np.ndarray, iterations: int, evaluations: int) -> dict:
     """Times of the plain numpy reference of the letter-B pipeline (module notes), on the same data."""
-    x, y = gmrgp.stack_demos(gmrgp.make_letter_b(5, 200, random_state=0))
     gmm = gmrgp.GaussianMixture(6, max_iter=500, reg=1e-8).fit(np.hstack([x, y]), n_demos=5)
     gp = gmrgp.GMRGP(gmrgp.GMR(gmm, 1), lengthscales=1.0, noise_variance=1e-4)
     t0 = time.perf_counter()
@@ -144,6 +147,27 @@ def numpy_reference(iterations: int, evaluations: int) -> dict:
     t2 = time.perf_counter()
     return {"em_s": t1 - t0, "mle_s": t2 - t1, "total_s": t2 - t0, "em_iterations": iterations,
             "mle_evaluations": evaluations}
+
+
+def posterior_floor(post: gmrgp.GMRGP, n: int, repeat: int) -> dict:
+    """The arithmetic floor of N marginal predictions (eqs. 5-6) with this model's formulas, measured: the
+    exponentials (V C kernel values and C responsibilities per time) and the products of the V triangular gain
+    blocks with the weights (block g: (D² [+ D]) x (g + 1) C times (g + 1) C x N), as single numpy/BLAS calls on
+    preallocated arrays (no reduction, no bookkeeping)."""
+    v, c, d = post.x_via_.shape[0], post.n_components, post.n_outputs
+    args = np.linspace(-3.0, 0.0, (v * c + c) * n)
+    exps = np.empty_like(args)
+    w = np.random.default_rng(0).uniform(0.0, 1.0, (v * c, n))
+    gains = [np.random.default_rng(g).standard_normal((d * d + (d if g == v - 1 else 0), (g + 1) * c))
+             for g in range(v)]
+    outs = [np.empty((gain.shape[0], n)) for gain in gains]
+
+    def floor():
+        np.exp(args, out=exps)
+        for g, gain in enumerate(gains):
+            np.matmul(gain, w[: (g + 1) * c], out=outs[g])
+
+    return timeit(floor, repeat)
 
 
 # ---------------------------------------------------------------------------------------------- Table 1
@@ -206,13 +230,22 @@ def main(argv=None) -> dict:
     parser.add_argument("--repeat", type=positive_int, default=7, help="samples per timing")
     parser.add_argument("--table1-repeat", type=positive_int, default=20,
                         help="Table 1: samples (each the mean of 200 calls) for the mean ± standard deviation")
+    parser.add_argument("--data", type=Path, default=None, metavar="FILE",
+                        help="the real letter B for the pipeline (e.g. 2Dletters/B.mat, read by gmrgp.read_demos); "
+                             "default: the generated letter")
+    parser.add_argument("--bench-json", type=Path, default=Path("bench.json"), help="the collected benchmark rows")
     args = parser.parse_args(argv)
-    check_outputs(parser, files={"--json": args.json})
+    check_outputs(parser, files={"--json": args.json, "--bench-json": args.bench_json})
+    try:
+        letter = letter_data(args.data)
+    except (OSError, ValueError, TypeError) as exc:
+        parser.error(f"argument --data: {exc}")
 
     with threadpool_limits(1):
-        runs = [letter_b_pipeline() for _ in range(args.repeat)]
-        pipeline = {k: float(np.median([r[k] for r in runs])) for k in runs[0]}
-        refs = [numpy_reference(int(pipeline["em_iterations"]), int(pipeline["mle_evaluations"]))
+        runs = [letter_b_pipeline(*letter[:4]) for _ in range(args.repeat)]
+        pipeline = {k: float(np.median([r[k] for r in runs])) for k in runs[0] if k != "engine"}
+        pipeline["engine"] = runs[0]["engine"]
+        refs = [numpy_reference(letter[0], letter[1], int(pipeline["em_iterations"]), int(pipeline["mle_evaluations"]))
                 for _ in range(max(1, args.repeat // 2))]
         reference = {k: float(np.median([r[k] for r in refs])) for k in refs[0]}
         post = query_model()
@@ -222,6 +255,7 @@ def main(argv=None) -> dict:
         dense = timeit(lambda: numpy_posterior(post, t1000), 5 * args.repeat)
         n_exp = post.n_components * post.x_via_.shape[0] * t1000.shape[0]
         exp_floor = timeit(lambda a=np.linspace(-3.0, 0.0, n_exp): np.exp(a), 50 * args.repeat)
+        floor = posterior_floor(post, t1000.shape[0], 50 * args.repeat)
         agreement = float(np.max(np.abs(np.asarray(numpy_posterior(post, t1000)[1])
                                         - post.predict(t1000)[1])) / np.max(np.abs(post.predict(t1000)[1])))
         single = timeit(lambda: post.predict(one), 10, number=2000)
@@ -241,6 +275,7 @@ def main(argv=None) -> dict:
         ("posterior N=1000, D=3, C=6, V=5 (mean+cov)", batch["median_s"], 0.5e-3),
         ("numpy reference: dense posterior N=1000", dense["median_s"], None),
         (f"arithmetic floor: {n_exp} np.exp (the kernel values)", exp_floor["median_s"], None),
+        ("arithmetic floor: exponentials + gain products", floor["median_s"], None),
         ("posterior one point", single["median_s"], 50e-6),
     ]
     print(f"{'benchmark':48s} {'median':>12s} {'goal':>10s}")
@@ -255,6 +290,25 @@ def main(argv=None) -> dict:
     print(f"posterior N=1000: {batch['median_s'] / dense['median_s']:.3f} x the dense numpy reference "
           f"(agreement {agreement:.1e} relative), {batch['median_s'] / exp_floor['median_s']:.1f} x the time of its "
           f"{n_exp} kernel exponentials")
+    floor_ratio = batch["median_s"] / floor["median_s"]
+    paper_ratio = PAPER_CODE_S / pipeline["total_s"]
+    issue_rows = [
+        {"name": "posterior N=1000 D=3 C=6 V=5 / its arithmetic floor", "value": floor_ratio,
+         "reference": floor["median_s"], "target": f"<= {TARGET_FLOOR_RATIO:g}", "met": floor_ratio <= TARGET_FLOOR_RATIO},
+        {"name": f"real-B pipeline: the paper's code ({PAPER_CODE_S:g} s, stored, GPy 1.13) / this project",
+         "value": paper_ratio, "reference": PAPER_CODE_S, "target": f">= {TARGET_PAPER_RATIO:g}",
+         "met": paper_ratio >= TARGET_PAPER_RATIO},
+        {"name": "real-B pipeline: plain numpy/scipy version of the same algorithm / this project, same run",
+         "value": 1.0 / ratio["total_s"], "reference": reference["total_s"], "target": None, "met": None},
+    ]
+    print(f"posterior N=1000: {floor_ratio:.2f} x its arithmetic floor (the exponentials and the gain products as "
+          f"bare numpy/BLAS calls, {floor['median_s'] * 1e6:.1f} µs; target <= {TARGET_FLOOR_RATIO:g})")
+    print(f"pipeline on {letter[4]}: {pipeline['total_s'] * 1e3:.1f} ms (EM {pipeline['em_s'] * 1e3:.1f}, MLE "
+          f"{pipeline['mle_s'] * 1e3:.1f} [{pipeline['engine']} engine], posterior {pipeline['posterior_s'] * 1e3:.1f}); "
+          f"the paper's code took {PAPER_CODE_S:g} s (stored figure, GPy 1.13, its MLE 111.4 s): {paper_ratio:.0f}x "
+          f"(target >= {TARGET_PAPER_RATIO:g}x); the plain numpy/scipy version of the same algorithm, same run: "
+          f"{1.0 / ratio['total_s']:.2f}x")
+    update_bench(args.bench_json, "gmrgp", issue_rows)
     print(f"Table 1: one test point, mean ± sd of {args.table1_repeat} samples of 200 calls, one BLAS thread")
     print(format_table1({"letter B (5 x 200, 3 via)": table1["letter B"],
                          "peg-in-hole (3 x 100, 4 via)": table1["peg-in-hole"]}))
@@ -270,6 +324,9 @@ def main(argv=None) -> dict:
         "posterior_1000_over_reference": batch["median_s"] / dense["median_s"],
         "posterior_1000_over_exp_floor": batch["median_s"] / exp_floor["median_s"],
         "posterior_1000_agreement": agreement,
+        "posterior_1000_floor": floor,
+        "pipeline_data": letter[4],
+        "issue_rows": issue_rows,
         "posterior_one_point": single,
         "table1_seconds_per_test_point": table1,
         "rows": [{"name": n, "seconds": v, "goal_seconds": g} for n, v, g in rows],

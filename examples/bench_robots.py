@@ -13,7 +13,11 @@ the controller at 1 kHz. The ``set_plan`` row switches the controller to a new p
 during a simulation, as online re-planning does (``examples/online.py``), and reports the median call as a fraction
 of the 20 ms re-planning period and in controller steps.
 
-Usage: python examples/bench_robots.py [--duration 3] [--repeats 3] [--json bench_robots.json]
+Issue 22's row: the simulation step with the controller at 1 kHz against a bare ABA step (pinocchio.aba on the
+same model and states, in a Python loop, nothing else), measured in the same run (target <= 2x); written into the
+collected ``bench.json`` (``--bench-json``).
+
+Usage: python examples/bench_robots.py [--duration 3] [--repeats 3] [--json bench_robots.json] [--bench-json ...]
 """
 
 from __future__ import annotations
@@ -25,12 +29,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _cli import check_outputs, positive_float, positive_int, write_json
+from _cli import check_outputs, positive_float, positive_int, update_bench, write_json
 from threadpoolctl import threadpool_limits
 
 import robots
 
 REQUIRED_REAL_TIME_FACTOR = 25.0  # issue 5, with the controller at 1 kHz (the simulator's rate)
+TARGET_OVER_ABA = 2.0  # issue 22: a simulation step with the controller at 1 kHz against a bare ABA step
 
 
 def _replan(plan: robots.CartesianPlan, t0: float, k: int) -> robots.CartesianPlan:
@@ -50,8 +55,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--duration", type=positive_float, default=3.0, help="simulated seconds per run")
     parser.add_argument("--repeats", type=positive_int, default=3, help="runs per row (the best is kept)")
     parser.add_argument("--json", type=Path, default=Path("bench_robots.json"), help="where to write the results")
+    parser.add_argument("--bench-json", type=Path, default=Path("bench.json"), help="the collected benchmark rows")
     args = parser.parse_args(argv)
-    check_outputs(parser, files={"--json": args.json})
+    check_outputs(parser, files={"--json": args.json, "--bench-json": args.bench_json})
 
     panda = robots.Panda()
     sim_dt = 1e-3
@@ -81,6 +87,22 @@ def main(argv=None) -> dict:
             return 1e6 * log.wall_time / n_steps
 
         add("simulation only (ABA + integrate + log)", None, _best(sim_only, args.repeats))
+
+        # 1b. a bare ABA step: pinocchio.aba on the same model and states, nothing else
+        import pinocchio as pin
+
+        states = run_sim(0.1, robots.GravityCompensation(panda))
+        tau = np.zeros(panda.model.nv)
+        data = panda.model.createData()
+
+        def bare_aba():
+            q, dq = states.q, states.dq
+            start = time.perf_counter()
+            for k in range(len(q)):
+                pin.aba(panda.model, data, q[k], dq[k], tau)
+            return 1e6 * (time.perf_counter() - start) / len(q)
+
+        add("bare ABA step (pinocchio.aba only)", None, _best(bare_aba, args.repeats))
 
         # 2. controller alone, on the states of a simulated run
         log = run_sim(1e-3)
@@ -150,6 +172,12 @@ def main(argv=None) -> dict:
                 )
 
     at_1khz = next(r for r in rows if r["control_dt_ms"] == 1.0)
+    aba = next(r for r in rows if r["case"].startswith("bare ABA"))["us_per_sim_step"]
+    over_aba = at_1khz["us_per_sim_step"] / aba
+    issue_rows = [{"name": "Panda simulation step, controller at 1 kHz / bare ABA step", "value": over_aba,
+                   "reference": aba * 1e-6, "target": f"<= {TARGET_OVER_ABA:g}", "met": over_aba <= TARGET_OVER_ABA},
+                  {"name": "Panda simulation step alone (ABA + integrate + log) / bare ABA step",
+                   "value": rows[0]["us_per_sim_step"] / aba, "reference": aba * 1e-6, "target": None, "met": None}]
     result = {
         "benchmark": "robots simulation",
         "requirement": {
@@ -163,6 +191,7 @@ def main(argv=None) -> dict:
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "processor": platform.processor()},
         "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None,
         "rows": rows,
+        "issue_rows": issue_rows,
     }
     print(f"{'case':<48} {'ctrl dt':>8} {'µs/step':>9} {'× real time':>12} {'max err':>9}")
     for r in rows:
@@ -179,8 +208,13 @@ def main(argv=None) -> dict:
         f"requirement (issue 5): >= {req['real_time_factor_at_1khz_control']:g}x real time with the controller at "
         f"1 kHz: {'met' if req['met'] else 'NOT met'} ({req['measured']:.1f}x)"
     )
+    print(f"issue 22: a simulation step with the controller at 1 kHz takes {over_aba:.1f}x a bare ABA step "
+          f"({at_1khz['us_per_sim_step']:.1f} µs against {aba:.1f} µs, same run; target <= {TARGET_OVER_ABA:g}x): "
+          f"{'met' if over_aba <= TARGET_OVER_ABA else 'NOT met'}; the simulation step alone: "
+          f"{rows[0]['us_per_sim_step'] / aba:.1f}x")
     write_json(args.json, result, indent=2)
-    print(f"wrote {args.json}")
+    update_bench(args.bench_json, "robots", issue_rows)
+    print(f"wrote {args.json} and {args.bench_json}")
     return result
 
 
