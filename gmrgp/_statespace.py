@@ -44,6 +44,7 @@ engine: :func:`supports` says why, and forcing ``engine="statespace"`` on them r
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,6 +70,11 @@ class StateSpaceForm:
     rate: float
     f1: np.ndarray
     p_inf: np.ndarray
+
+    def __post_init__(self) -> None:  # N^k for k = 0 … p − 1, N = F₁ + I nilpotent, flattened (p, p²)
+        n = self.f1 + np.eye(self.order)
+        powers = np.stack([np.linalg.matrix_power(n, k) for k in range(self.order)])
+        object.__setattr__(self, "powers", powers.reshape(self.order, -1))
 
     @property
     def order(self) -> int:
@@ -122,16 +128,11 @@ def engine_choice(engine: str, kernels: list[Kernel], n_inputs: int, n_times: in
 def transition(form: StateSpaceForm, s: np.ndarray) -> np.ndarray:
     """φ(s) = exp(F₁ s) = e^{−s} Σ_k (N s)^k / k!, N = F₁ + I nilpotent, for s >= 0 of any shape: (..., p, p)."""
     p = form.order
-    n = form.f1 + np.eye(p)
-    s = np.asarray(s, dtype=float)[..., None, None]
-    out = np.broadcast_to(np.eye(p), s.shape[:-2] + (p, p)).copy()
-    power = np.eye(p)
-    fact = 1.0
-    for k in range(1, p):
-        power = power @ n
-        fact *= k
-        out = out + (s**k / fact) * power
-    return out * np.exp(-s)
+    s = np.asarray(s, dtype=float)
+    powers = np.stack([s**k / math.factorial(k) for k in range(p)], axis=-1)  # s^k / k!, (..., p)
+    out = powers @ form.powers  # Σ_k (s^k / k!) N^k
+    out *= np.exp(-s)[..., None]
+    return out.reshape(s.shape + (p, p))
 
 
 def transition_dlog(form: StateSpaceForm, s: np.ndarray, phi: np.ndarray) -> np.ndarray:
@@ -429,22 +430,24 @@ def _contract(kernels, layout, roots, cov, data, idx, anchors, ff_bar, xf_bar, g
     ff_bar = ff_bar.reshape(nb, b, d, b, d)
     w_bar = np.swapaxes(xf_bar, 1, 2).reshape(nb, b, d, -1)  # ⟨Σ̄, ∂Σ_joint⟩ off the diagonal: ⟨x̄ᵀ, ∂W⟩
     gf_bar = gf_bar.reshape(nb, b, d, -1)
+    # ⟨Σ̄_ff, ∂K_bb⟩: contract with every Σ̂_ℓ at once, (nb, B, B, C)
+    ff_c = (np.ascontiguousarray(ff_bar.transpose(0, 1, 3, 2, 4)).reshape(-1, d * d)
+            @ cov.reshape(len(kernels), -1).T).reshape(nb, b, b, -1)
     out = np.zeros(len(kernels))
     for c, (k, form) in enumerate(zip(kernels, layout.forms)):
         lam, p, off = layout.rates[c], form.order, layout.offsets[c]
         cols = slice(off, off + d * p)
         dk = k.gradient_from_distance(r)[..., 0] * h[c][:, :, None] * h[c][:, None, :]  # (nb, B, B)
-        out[c] += np.einsum("nidje,de,nij->", ff_bar, cov[c], dk, optimize=True)
+        out[c] += np.vdot(ff_c[..., c], dk)
         s_u = lam * (t - anchors[:, None])
         dphi_u = transition_dlog(form, s_u, transition(form, s_u))[:, :, 0, :]  # (nb, B, p)
         s_w = lam * (t_end[:, None] - t)
         dw = (transition_dlog(form, s_w, transition(form, s_w)) @ form.p_inf)[:, :, :, 0]
-        hr = h[c][:, :, None, None] * roots[c][None, None]  # (nb, B, D, D)
-        gfc = gf_bar[..., cols].reshape(nb, b, d, d, p)
-        wc = w_bar[..., cols].reshape(nb, b, d, d, p)
-        out[c] += (np.einsum("nide,nidej,nij->", hr, gfc, dphi_u, optimize=True)
-                   + np.einsum("nide,nidej,nij->", hr, wc, dw, optimize=True))
+        root = roots[c].reshape(-1)  # A_ℓ, (D²,)
+        gfc = (root @ gf_bar[..., cols].reshape(nb, b, d * d, p))  # Σ_de A_de Ḡ[n, i, d, (e, j)], (nb, B, p)
+        wc = (root @ w_bar[..., cols].reshape(nb, b, d * d, p))
+        out[c] += np.vdot(h[c][:, :, None] * gfc, dphi_u) + np.vdot(h[c][:, :, None] * wc, dw)
         s_e = lam * (t_end - anchors)
         dphi_e = transition_dlog(form, s_e, transition(form, s_e))  # (nb, p, p)
-        out[c] += np.einsum("neij,nij->", gx_bar[c], dphi_e, optimize=True)
+        out[c] += np.vdot(gx_bar[c].sum(axis=1), dphi_e)
     return out
