@@ -110,11 +110,13 @@ def cpu_flags() -> dict[str, bool]:
 
 
 def machine() -> dict:
-    """Python, numpy and processor of the run, with :func:`cpu_flags` (every benchmark's JSON records it)."""
+    """Python, numpy and processor of the run, with :func:`cpu_flags` and the load average (a shared machine's other
+    work slows long timings; ratios measured in the same run are what to compare)."""
     import numpy as np
 
     return {"python": platform.python_version(), "numpy": np.__version__, "processor": platform.machine(),
-            "cpu_flags": cpu_flags(), "cpus": os.cpu_count()}
+            "cpu_flags": cpu_flags(), "cpus": os.cpu_count(),
+            "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None}
 
 
 def update_bench(path: Path, section: str, rows: list[dict]) -> Path:

@@ -12,7 +12,13 @@ mixture for both engines. For each engine and T it measures, with BLAS on one th
   how many iterations the optimiser needed;
 - the peak memory of the MLE (tracemalloc, numpy's arrays included) over a fit of 3 iterations: the working set of
   every iteration (the optimiser adds a few vectors);
-- the growth per decade of T: the ratio of times at T and 10 T (the target is <= 15x; linear is 10x).
+- the growth per decade of T: the ratio of times at T and 10 T (the target is <= 15x; linear is 10x);
+- coarse to fine (state-space engine, T >= 2,000): ``fit`` on every 10th sample, then ``fit`` on all of them from
+  there (``fit`` starts from the model's current values): the same maximum of the same likelihood, reached in fewer
+  evaluations of the expensive one;
+- the posterior's marginal predictions at N = 1,000, 10,000 and 100,000 times (the model conditioned on 5
+  via-points; the fastest of ``--repeat`` calls, as a long call on a shared machine is often pre-empted) and their
+  growth per decade of N.
 
 The dense engine factorises an (n D) x (n D) matrix: it runs only at ``--dense-sizes`` (at T = 2,000 it would need
 about 2 GB and minutes per evaluation). Prints a table and the CPU's flags; writes JSON and, with ``--figure``, the
@@ -70,18 +76,49 @@ def measure(engine: str, n_times: int, repeat: int) -> dict:
             t0 = time.perf_counter()
             start.log_marginal_likelihood(x, y, eval_gradient=True, engine=engine)
             evals.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fitted = gmrgp.GMRGP(gmr, kernels="matern52").fit(x, y, engine=engine)
-        mle = time.perf_counter() - t0
+        mle, mle_cpu = time.perf_counter() - t0, time.process_time() - c0
         tracemalloc.start()
         gmrgp.GMRGP(gmr, kernels="matern52").fit(x, y, engine=engine, max_iter=3)
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
     res = fitted.fit_result_
-    return {"engine": engine, "samples_per_demo": n_times, "mle_s": mle, "evaluations": int(res.nfev),
+    coarse = None
+    if engine == "statespace" and n_times >= 2000:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            t0, c0 = time.perf_counter(), time.process_time()
+            model = gmrgp.GMRGP(gmr, kernels="matern52").fit(x[::10], y[::10], engine=engine)
+            model.fit(x, y, engine=engine)
+            coarse = {"mle_s": time.perf_counter() - t0, "mle_cpu_s": time.process_time() - c0,
+                      "evaluations_full": int(model.fit_result_.nfev), "log_likelihood": float(-model.fit_result_.fun)}
+    return {"coarse_to_fine": coarse, "engine": engine, "samples_per_demo": n_times, "mle_s": mle, "mle_cpu_s": mle_cpu,
+            "evaluations": int(res.nfev),
             "iterations": int(res.nit), "evaluation_s": float(np.median(evals)), "peak_bytes": int(peak),
             "log_likelihood": float(-res.fun), "lengthscales": fitted.lengthscales_.tolist(),
             "noise_variance": fitted.noise_variance_.tolist()}
+
+
+def prediction_times(repeat: int) -> list[dict]:
+    """The fastest of ``repeat`` marginal predictions at N times of the fitted T = 200 model given 5 via-points."""
+    x, y, gmr = problem(200)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gp = gmrgp.GMRGP(gmr).fit(x, y)
+    t_via = np.linspace(0.1, 1.9, 5)[:, None]
+    post = gp.condition(t_via, gp.predict(t_via)[0] + 0.5)
+    out = []
+    for n in (1000, 10000, 100000):
+        t = np.linspace(0.0, 2.0, n)[:, None]
+        samples, cpu = [], []
+        for _ in range(max(3, repeat)):
+            t0, c0 = time.perf_counter(), time.process_time()
+            post.predict(t)
+            samples.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
+        out.append({"n_times": n, "predict_s": float(np.min(samples)), "predict_cpu_s": float(np.min(cpu))})
+    return out
 
 
 def growth(runs: list[dict], key: str) -> list[dict]:
@@ -149,13 +186,15 @@ def main(argv=None) -> dict:
                 r = runs[-1]
                 print(f"  {engine:10s} T={n:6d}: MLE {r['mle_s']:8.2f} s ({r['evaluations']} evaluations), one "
                       f"evaluation {r['evaluation_s'] * 1e3:9.1f} ms, peak {r['peak_bytes'] / 1e6:8.1f} MB", flush=True)
-    grow = growth(runs, "mle_s") + growth(runs, "evaluation_s")
+        predictions = prediction_times(args.repeat)
+    grow = growth(runs, "mle_s") + growth(runs, "mle_cpu_s") + growth(runs, "evaluation_s")
     both = [(a, b) for a in runs for b in runs if a["engine"] == "dense" and b["engine"] == "statespace"
             and a["samples_per_demo"] == b["samples_per_demo"]]
     info = machine()
-    print(f"\n{'engine':10s} {'T':>6s} {'MLE s':>9s} {'evals':>6s} {'eval ms':>9s} {'peak MB':>9s} {'log-lik':>14s}")
+    print(f"\n{'engine':10s} {'T':>6s} {'MLE s':>9s} {'CPU s':>9s} {'evals':>6s} {'eval ms':>9s} {'peak MB':>9s} "
+          f"{'log-lik':>14s}")
     for r in runs:
-        print(f"{r['engine']:10s} {r['samples_per_demo']:6d} {r['mle_s']:9.2f} {r['evaluations']:6d} "
+        print(f"{r['engine']:10s} {r['samples_per_demo']:6d} {r['mle_s']:9.2f} {r['mle_cpu_s']:9.2f} {r['evaluations']:6d} "
               f"{r['evaluation_s'] * 1e3:9.1f} {r['peak_bytes'] / 1e6:9.1f} {r['log_likelihood']:14.6f}")
     for g in grow:
         print(f"growth per decade, {g['engine']}, {g['quantity']}, T {g['from']} -> {g['to']}: {g['ratio']:.1f}x "
@@ -164,8 +203,18 @@ def main(argv=None) -> dict:
         print(f"T={a['samples_per_demo']}: dense / state-space, same run: MLE {a['mle_s'] / b['mle_s']:.1f}x, one "
               f"evaluation {a['evaluation_s'] / b['evaluation_s']:.1f}x; log-likelihoods differ by "
               f"{abs(a['log_likelihood'] - b['log_likelihood']) / abs(a['log_likelihood']):.1e} relative")
+    for r in runs:
+        c = r["coarse_to_fine"]
+        if c:
+            print(f"coarse to fine, T={r['samples_per_demo']}: {c['mle_s']:.2f} s wall, {c['mle_cpu_s']:.2f} s CPU "
+                  f"({c['evaluations_full']} evaluations at full T instead of {r['evaluations']}); log-likelihood "
+                  f"{c['log_likelihood']:.6f} against {r['log_likelihood']:.6f} directly")
+    for a, b in zip(predictions[:-1], predictions[1:]):
+        print(f"prediction (mean + marginal covariances): N {a['n_times']} -> {b['n_times']}: wall "
+              f"{b['predict_s'] / a['predict_s']:.1f}x ({b['predict_s'] * 1e6 / b['n_times']:.2f} µs per time), CPU "
+              f"{b['predict_cpu_s'] / a['predict_cpu_s']:.1f}x ({b['predict_cpu_s'] * 1e6 / b['n_times']:.2f} µs per time)")
     print(f"CPU: {info['processor']}, {info['cpus']} cores, avx2={info['cpu_flags']['avx2']}, "
-          f"avx512f={info['cpu_flags']['avx512f']}; BLAS on one thread")
+          f"avx512f={info['cpu_flags']['avx512f']}; BLAS on one thread; load average {info['load_average']}")
 
     rows = []
     for g in grow:
@@ -173,14 +222,25 @@ def main(argv=None) -> dict:
                      "target": f"<= {TARGET_GROWTH:g}", "met": g["ratio"] <= TARGET_GROWTH})
     for r in runs:
         if r["engine"] == "statespace" and r["samples_per_demo"] == 20000:
-            rows.append({"name": "state-space MLE T=20000 (s)", "value": r["mle_s"], "target": "<= 10",
+            rows.append({"name": "state-space MLE T=20000 (s, wall)", "value": r["mle_s"], "target": "<= 10",
                          "met": r["mle_s"] <= TARGET_TIME_S})
+            rows.append({"name": "state-space MLE T=20000 (s, CPU)", "value": r["mle_cpu_s"], "target": "<= 10",
+                         "met": r["mle_cpu_s"] <= TARGET_TIME_S})
+            if r["coarse_to_fine"]:
+                rows.append({"name": "state-space MLE T=20000 coarse to fine (s, CPU)",
+                             "value": r["coarse_to_fine"]["mle_cpu_s"], "target": "<= 10",
+                             "met": r["coarse_to_fine"]["mle_cpu_s"] <= TARGET_TIME_S})
             rows.append({"name": "state-space MLE T=20000 peak memory (bytes)", "value": r["peak_bytes"],
                          "target": "<= 1e9", "met": r["peak_bytes"] <= TARGET_BYTES})
     for a, b in both:
         rows.append({"name": f"dense / state-space MLE, T={a['samples_per_demo']}", "value": a["mle_s"] / b["mle_s"],
                      "reference": a["mle_s"], "target": None, "met": None})
-    result = {"machine": info, "runs": runs, "growth": grow, "rows": rows}
+    for a, b in zip(predictions[:-1], predictions[1:]):
+        for key, what in (("predict_s", "wall"), ("predict_cpu_s", "CPU")):
+            ratio = b[key] / a[key]
+            rows.append({"name": f"prediction growth ({what} time) N {a['n_times']} -> {b['n_times']}", "value": ratio,
+                         "target": f"<= {TARGET_GROWTH:g}", "met": ratio <= TARGET_GROWTH})
+    result = {"machine": info, "runs": runs, "growth": grow, "predictions": predictions, "rows": rows}
     write_json(args.json, result, indent=2)
     update_bench(args.bench_json, "statespace", rows)
     if args.figure is not None:

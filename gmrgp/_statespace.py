@@ -226,7 +226,7 @@ def _block_pieces(kernels, layout: _Layout, roots, cov_flat, data: StateSpaceDat
     g_f = g[:, :f_dim].reshape(nb, b, d, s_dim)
     w_f = joint[:, :f_dim, f_dim:].reshape(nb, b, d, s_dim)
     r = np.abs(t[:, :, None] - t[:, None, :])
-    kff = np.zeros((nb, b, b, d * d))
+    weights = np.empty((len(kernels), nb * b * b))  # h_ℓ(t_i) h_ℓ(t_j) k_ℓ(t_i, t_j)
     phis = []
     for c, (k, form) in enumerate(zip(kernels, layout.forms)):
         lam, p, off = layout.rates[c], form.order, layout.offsets[c]
@@ -240,14 +240,21 @@ def _block_pieces(kernels, layout: _Layout, roots, cov_flat, data: StateSpaceDat
         for e in range(d):
             sl = slice(f_dim + off + e * p, f_dim + off + (e + 1) * p)
             g[:, sl, off + e * p: off + (e + 1) * p] = phi_e
-        kff += (h[c][:, :, None] * h[c][:, None, :] * k.from_distance(r))[..., None] * cov_flat[c]
-    joint[:, :f_dim, :f_dim] = kff.reshape(nb, b, b, d, d).transpose(0, 1, 3, 2, 4).reshape(nb, f_dim, f_dim)
-    joint[:, f_dim:, :f_dim] = np.swapaxes(joint[:, :f_dim, f_dim:], 1, 2)
-    joint[:, f_dim:, f_dim:] = layout.p_inf
-    joint -= g @ layout.p_inf @ np.swapaxes(g, 1, 2)  # Σ_cond
+            # Σ_cond's chain blocks of the state: P∞ − φ P∞ φᵀ
+            joint[:, sl, sl] = form.p_inf - phi_e @ form.p_inf @ np.swapaxes(phi_e, 1, 2)
+        weights[c] = (h[c][:, :, None] * h[c][:, None, :] * k.from_distance(r)).reshape(-1)
+    kff = (weights.T @ cov_flat).reshape(nb, b, b, d, d)  # Σ_ℓ (h h k)_ℓ ⊗ Σ̂_ℓ
+    joint[:, :f_dim, :f_dim] = kff.transpose(0, 1, 3, 2, 4).reshape(nb, f_dim, f_dim)
+    # Σ_cond = Σ_joint − G P∞ Gᵀ by blocks, G = [U; Φ] with Φ and P∞ block-diagonal by chains
+    u = g[:, :f_dim]
+    up = (u.reshape(-1, s_dim) @ layout.p_inf).reshape(nb, f_dim, s_dim)  # U P∞
+    joint[:, :f_dim, :f_dim] -= up @ np.swapaxes(u, 1, 2)
+    fx = joint[:, :f_dim, f_dim:]
+    fx -= up @ np.swapaxes(g[:, f_dim:], 1, 2)  # U P∞ Φᵀ (Φ: the rows of G of the state)
+    phis_t = np.stack(phis, axis=1) if layout.uniform else phis
+    joint[:, f_dim:, :f_dim] = np.swapaxes(fx, 1, 2)
     obs_noise = (noise[None, :] / data.counts[idx][:, :, None]).reshape(nb, f_dim)  # Σ_ε / m_i
-    phis = np.stack(phis, axis=1) if layout.uniform else phis  # φ(t_e − t_a) per component: (nb, C, p, p) or list
-    return g, joint, obs_noise, phis
+    return g, joint, obs_noise, phis_t  # φ(t_e − t_a) per component: (nb, C, p, p), or a list of (nb, p, p)
 
 
 def _not_pd(remedy: str = "raise noise_variance (or its lower bound)") -> IllConditionedError:
@@ -395,7 +402,7 @@ def _backward(kernels, layout, roots, cov, data, pieces, tape):
             s_bar += gain.T @ cb_g
             x_bar = np.outer(mean_bar, alpha) - 2.0 * cb_g
             mu_f_bar = alpha - beta  # μ̄_f = −v̄
-            fg = np.vstack([s_bar, 0.5 * x_bar]) @ g_f + _right(np.vstack([0.5 * x_bar.T, cov_bar]), phi, layout)
+            fg = np.vstack([s_bar, 0.5 * x_bar]) @ g_f + np.vstack([0.5 * x_bar.T, cov_bar]) @ g[j, f_dim:]
             p_a = chol_a @ chol_a.T
             diff = p_a - layout.p_inf
             gf_bar[j] = np.outer(mu_f_bar, mean_a) + 2.0 * fg[:f_dim] @ diff
