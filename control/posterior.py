@@ -91,8 +91,9 @@ def _spectrum(cov: np.ndarray, top: float | None = None, rows: np.ndarray | None
     negative = variances.min(axis=1, initial=0.0) < -COVARIANCE_RTOL
     if negative.any():
         t = int(np.argmax(negative))
-        raise ValueError(f"cov[{t if rows is None else int(rows[t])}] is not positive semi-definite (eigenvalue {variances[t].min() * top:.3g}, below "
-                         f"−{COVARIANCE_RTOL:g} times the largest entry of the trajectory, {top:.3g})")
+        where = t if rows is None else int(rows[t])
+        raise ValueError(f"cov[{where}] is not positive semi-definite (eigenvalue {variances[t].min() * top:.3g}, "
+                         f"below −{COVARIANCE_RTOL:g} times the largest entry of the trajectory, {top:.3g})")
     return np.maximum(variances, 0.0) * top, vectors
 
 

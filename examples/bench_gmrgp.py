@@ -294,7 +294,8 @@ def main(argv=None) -> dict:
     paper_ratio = PAPER_CODE_S / pipeline["total_s"]
     issue_rows = [
         {"name": "posterior N=1000 D=3 C=6 V=5 / its arithmetic floor", "value": floor_ratio,
-         "reference": floor["median_s"], "target": f"<= {TARGET_FLOOR_RATIO:g}", "met": floor_ratio <= TARGET_FLOOR_RATIO},
+         "reference": floor["median_s"], "target": f"<= {TARGET_FLOOR_RATIO:g}",
+         "met": floor_ratio <= TARGET_FLOOR_RATIO},
         {"name": f"real-B pipeline: the paper's code ({PAPER_CODE_S:g} s, stored, GPy 1.13) / this project",
          "value": paper_ratio, "reference": PAPER_CODE_S, "target": f">= {TARGET_PAPER_RATIO:g}",
          "met": paper_ratio >= TARGET_PAPER_RATIO},
@@ -304,7 +305,8 @@ def main(argv=None) -> dict:
     print(f"posterior N=1000: {floor_ratio:.2f} x its arithmetic floor (the exponentials and the gain products as "
           f"bare numpy/BLAS calls, {floor['median_s'] * 1e6:.1f} µs; target <= {TARGET_FLOOR_RATIO:g})")
     print(f"pipeline on {letter[4]}: {pipeline['total_s'] * 1e3:.1f} ms (EM {pipeline['em_s'] * 1e3:.1f}, MLE "
-          f"{pipeline['mle_s'] * 1e3:.1f} [{pipeline['engine']} engine], posterior {pipeline['posterior_s'] * 1e3:.1f}); "
+          f"{pipeline['mle_s'] * 1e3:.1f} [{pipeline['engine']} engine], posterior "
+          f"{pipeline['posterior_s'] * 1e3:.1f}); "
           f"the paper's code took {PAPER_CODE_S:g} s (stored figure, GPy 1.13, its MLE 111.4 s): {paper_ratio:.0f}x "
           f"(target >= {TARGET_PAPER_RATIO:g}x); the plain numpy/scipy version of the same algorithm, same run: "
           f"{1.0 / ratio['total_s']:.2f}x")

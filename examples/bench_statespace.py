@@ -194,7 +194,8 @@ def main(argv=None) -> dict:
     print(f"\n{'engine':10s} {'T':>6s} {'MLE s':>9s} {'CPU s':>9s} {'evals':>6s} {'eval ms':>9s} {'peak MB':>9s} "
           f"{'log-lik':>14s}")
     for r in runs:
-        print(f"{r['engine']:10s} {r['samples_per_demo']:6d} {r['mle_s']:9.2f} {r['mle_cpu_s']:9.2f} {r['evaluations']:6d} "
+        print(f"{r['engine']:10s} {r['samples_per_demo']:6d} {r['mle_s']:9.2f} {r['mle_cpu_s']:9.2f} "
+              f"{r['evaluations']:6d} "
               f"{r['evaluation_s'] * 1e3:9.1f} {r['peak_bytes'] / 1e6:9.1f} {r['log_likelihood']:14.6f}")
     for g in grow:
         print(f"growth per decade, {g['engine']}, {g['quantity']}, T {g['from']} -> {g['to']}: {g['ratio']:.1f}x "
@@ -212,7 +213,8 @@ def main(argv=None) -> dict:
     for a, b in zip(predictions[:-1], predictions[1:]):
         print(f"prediction (mean + marginal covariances): N {a['n_times']} -> {b['n_times']}: wall "
               f"{b['predict_s'] / a['predict_s']:.1f}x ({b['predict_s'] * 1e6 / b['n_times']:.2f} µs per time), CPU "
-              f"{b['predict_cpu_s'] / a['predict_cpu_s']:.1f}x ({b['predict_cpu_s'] * 1e6 / b['n_times']:.2f} µs per time)")
+              f"{b['predict_cpu_s'] / a['predict_cpu_s']:.1f}x "
+              f"({b['predict_cpu_s'] * 1e6 / b['n_times']:.2f} µs per time)")
     print(f"CPU: {info['processor']}, {info['cpus']} cores, avx2={info['cpu_flags']['avx2']}, "
           f"avx512f={info['cpu_flags']['avx512f']}; BLAS on one thread; load average {info['load_average']}")
 

@@ -53,8 +53,8 @@ from scipy.linalg import blas, lapack
 from ._linalg import IllConditionedError
 from .kernels import Kernel, Matern12, Matern32, Matern52
 
-__all__ = ["StateSpaceData", "engine_choice", "state_dim", "state_space_form", "statespace_data", "statespace_lml", "supports",
-           "transition"]
+__all__ = ["StateSpaceData", "engine_choice", "state_dim", "state_space_form", "statespace_data", "statespace_lml",
+           "supports", "transition"]
 
 _LOG_2PI = np.log(2.0 * np.pi)
 #: distinct times above which ``engine="auto"`` chooses the state-space engine (the crossover measured by

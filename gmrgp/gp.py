@@ -57,8 +57,8 @@ class GMRGP(GPConditioning, ViaPointModel):
         default was 1e-4) (the initial value of ``noise_variance_``, which :meth:`fit` sets to its maximum-likelihood
         value).
     kernels : None, str, Kernel or sequence of Kernel
-        Scalar kernels k_ℓ: a name ('matern52' by default, 'matern32', 'rbf') built with ``lengthscales``, one
-        kernel used (as is) for every component, or one kernel per component.
+        Scalar kernels k_ℓ: a name ('matern52' by default, 'matern32', 'matern12', 'rbf') built with
+        ``lengthscales``, one kernel used (as is) for every component, or one kernel per component.
 
     Attributes
     ----------
@@ -79,7 +79,9 @@ class GMRGP(GPConditioning, ViaPointModel):
     Costs, for V via-points held, D outputs and k new ones: :meth:`condition` extends the Cholesky factor of
     K_vv + Σ by a block, O((V D)² k D + (k D)³), and rebuilds the prediction gains, O(V² D³ C);
     :meth:`replace_via_point` deletes one block (refactorising the t = D · (later via-points) rows after it, O(t³))
-    and extends by one, O((V D)² D). Neither refactorises the whole matrix.
+    and extends by one, O((V D)² D). Neither refactorises the whole matrix. :meth:`fit` has two exact likelihood
+    engines: dense, O((n D)³) for n distinct inputs, and for Matérn kernels of one input a state-space one, O(T) in
+    the number of distinct times (``engine``; docs/cost.md).
     """
 
     _n_fixed = 0  # every observation of the conditioning set is a via-point

@@ -19,7 +19,8 @@ from numpy.typing import ArrayLike
 from ._checks import real
 from ._linalg import distance
 
-__all__ = ["Kernel", "Stationary", "Matern52", "Matern32", "Matern12", "RBF", "Sum", "Product", "make_kernel", "kernel_from_spec"]
+__all__ = ["Kernel", "Stationary", "Matern52", "Matern32", "Matern12", "RBF", "Sum", "Product", "make_kernel",
+           "kernel_from_spec"]
 
 _SQRT3 = np.sqrt(3.0)
 _SQRT5 = np.sqrt(5.0)
@@ -281,7 +282,7 @@ _STATIONARY = {cls.name: cls for cls in (Matern52, Matern32, Matern12, RBF)}
 
 
 def make_kernel(kind: str | Kernel, lengthscale: float = 1.0) -> Kernel:
-    """A kernel from its name ('matern52', 'matern32', 'rbf') or an existing kernel (returned as is)."""
+    """A kernel from its name ('matern52', 'matern32', 'matern12', 'rbf') or an existing kernel (returned as is)."""
     if isinstance(kind, Kernel):
         return kind
     if not isinstance(kind, str):
