@@ -19,6 +19,7 @@ cycle (median <= 0.4 ms, p99 <= 0.2 of the 4 ms period of 250 Hz) and MOGP's (p9
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import time
 from pathlib import Path
@@ -47,14 +48,17 @@ def problem(T: int, seed: int = 0):
 
 
 def timeit(fn, repeat: int) -> dict:
-    """Median and minimum wall time of ``fn`` in seconds, after one warm-up call."""
+    """Median and minimum wall time of ``fn`` in seconds, and its median CPU time (``time.thread_time``: what a
+    pre-empted call on a shared machine still measures truly), after one warm-up call."""
     fn()
-    samples = []
+    samples, cpu = [], []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         fn()
         samples.append(time.perf_counter() - t0)
-    return {"median_s": float(np.median(samples)), "min_s": float(np.min(samples)), "repeat": repeat}
+        cpu.append(time.thread_time() - c0)
+    return {"median_s": float(np.median(samples)), "min_s": float(np.min(samples)), "repeat": repeat,
+            "median_cpu_s": float(np.median(cpu))}
 
 
 def numpy_rollout(system, x0, gains, feedforward):
@@ -111,13 +115,15 @@ def replanning_cycle(repeat: int, jit: bool, max_incremental: int = 0, model_kin
     rng = np.random.default_rng(1)
     state = np.r_[y_via[0], 0.0, 0.0, 0.0]
     planner.update(0.0, state, x_via, y_via)  # first cycle (warm-up)
-    results = []
+    results, cpu = [], []
     cycle_times = np.arange(REPLAN_PERIOD_S, times[-1] - 0.05, REPLAN_PERIOD_S)
     for _ in range(max(1, repeat // len(cycle_times))):
         for t in cycle_times:
             noisy = y_via.copy()
             noisy[1:3] += rng.normal(0.0, 0.002, (2, 3))
+            c0 = time.thread_time()
             results.append(planner.update(float(t), state, x_via, noisy))
+            cpu.append(time.thread_time() - c0)
     if not all(r.replanned for r in results):
         raise RuntimeError(f"a benchmark cycle did not re-plan: {next(r for r in results if not r.replanned)}")
     latency = np.array([r.latency for r in results])
@@ -127,6 +133,7 @@ def replanning_cycle(repeat: int, jit: bool, max_incremental: int = 0, model_kin
     plan = results[0].plan
     reference = timeit(lambda: lqr.solve(plan.states[0], plan.reference, plan.Q, horizon=300), 50)
     return {"median_s": float(np.median(latency)), "p99_s": float(np.percentile(latency, 99)),
+            "median_cpu_s": float(np.median(cpu)), "p99_cpu_s": float(np.percentile(cpu, 99)),
             "period_s": REPLAN_PERIOD_S, "cycles": len(results), "parts_median_s": parts,
             "lqr_solve_median_s": reference["median_s"],
             "median_over_period": float(np.median(latency)) / REPLAN_PERIOD_S,
@@ -235,17 +242,28 @@ def main(argv=None) -> dict:
     met = times["casadi_jit"]["median_s"] <= GOAL_SOLVE_S and jit_info.jit
     print(f"goal (median JIT solve <= {GOAL_SOLVE_S * 1e3:g} ms): {'met' if met else 'NOT met'}")
     lqr_ratio = times["numpy_riccati"]["median_s"] / times["casadi_jit"]["median_s"]
+    lqr_ratio_cpu = times["numpy_riccati"]["median_cpu_s"] / times["casadi_jit"]["median_cpu_s"]
     mp = mogp_cycle["parts_median_s"]
     issue_rows = [
         {"name": "LQR T=1000 n=6 m=3: numpy Riccati / compiled solve", "value": lqr_ratio,
          "reference": times["numpy_riccati"]["median_s"], "target": f">= {TARGET_LQR_RATIO:g}",
          "met": lqr_ratio >= TARGET_LQR_RATIO},
+        {"name": "LQR T=1000 n=6 m=3: numpy Riccati / compiled solve (CPU time)", "value": lqr_ratio_cpu,
+         "target": f">= {TARGET_LQR_RATIO:g}", "met": lqr_ratio_cpu >= TARGET_LQR_RATIO},
         {"name": "GMR-based GP re-planning cycle median (s)", "value": replanning["median_s"],
          "target": f"<= {TARGET_GMRGP_MEDIAN_S:g}", "met": replanning["median_s"] <= TARGET_GMRGP_MEDIAN_S},
         {"name": "GMR-based GP re-planning cycle p99 / 4 ms period", "value": replanning["p99_s"] / FAST_PERIOD_S,
          "target": f"<= {TARGET_P99_FRACTION:g}", "met": replanning["p99_s"] / FAST_PERIOD_S <= TARGET_P99_FRACTION},
         {"name": "MOGP re-planning cycle p99 / 20 ms period", "value": mogp_cycle["p99_over_period"],
          "target": f"<= {TARGET_P99_FRACTION:g}", "met": mogp_cycle["p99_over_period"] <= TARGET_P99_FRACTION},
+        {"name": "GMR-based GP re-planning cycle median (s, CPU time)", "value": replanning["median_cpu_s"],
+         "target": f"<= {TARGET_GMRGP_MEDIAN_S:g}", "met": replanning["median_cpu_s"] <= TARGET_GMRGP_MEDIAN_S},
+        {"name": "GMR-based GP re-planning cycle p99 (CPU time) / 4 ms period",
+         "value": replanning["p99_cpu_s"] / FAST_PERIOD_S, "target": f"<= {TARGET_P99_FRACTION:g}",
+         "met": replanning["p99_cpu_s"] / FAST_PERIOD_S <= TARGET_P99_FRACTION},
+        {"name": "MOGP re-planning cycle p99 (CPU time) / 20 ms period",
+         "value": mogp_cycle["p99_cpu_s"] / REPLAN_PERIOD_S, "target": f"<= {TARGET_P99_FRACTION:g}",
+         "met": mogp_cycle["p99_cpu_s"] / REPLAN_PERIOD_S <= TARGET_P99_FRACTION},
     ]
     if croc is not None and "error" not in croc:
         issue_rows.append({"name": "Crocoddyl DDP / compiled solve", "value": croc["crocoddyl_over_jit"],
@@ -258,6 +276,8 @@ def main(argv=None) -> dict:
           f" median {ms(mogp_cycle['median_s']).strip()}, p99 {mogp_cycle['p99_over_period']:.1%} of the 20 ms period "
           f"(condition {ms(mp['condition_s']).strip()}, predict {ms(mp['predict_s']).strip()}, precision + LQR "
           f"{ms(mp['solve_s']).strip()})")
+    load = os.getloadavg() if hasattr(os, "getloadavg") else None
+    print(f"load average {load}: on a shared machine pre-emption inflates wall times; CPU times beside them")
     for row in issue_rows:
         verdict = "" if row["met"] is None else ("met" if row["met"] else "NOT met")
         print(f"  issue 22: {row['name']}: {row['value']:.4g} (target {row['target']}) {verdict}")

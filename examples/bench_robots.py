@@ -95,14 +95,15 @@ def main(argv=None) -> dict:
         tau = np.zeros(panda.model.nv)
         data = panda.model.createData()
 
-        def bare_aba():
+        def bare_aba(clock=time.perf_counter):
             q, dq = states.q, states.dq
-            start = time.perf_counter()
+            start = clock()
             for k in range(len(q)):
                 pin.aba(panda.model, data, q[k], dq[k], tau)
-            return 1e6 * (time.perf_counter() - start) / len(q)
+            return 1e6 * (clock() - start) / len(q)
 
-        add("bare ABA step (pinocchio.aba only)", None, _best(bare_aba, args.repeats))
+        add("bare ABA step (pinocchio.aba only)", None, _best(bare_aba, args.repeats),
+            {"us_cpu": _best(lambda: bare_aba(time.thread_time), args.repeats)})
 
         # 2. controller alone, on the states of a simulated run
         log = run_sim(1e-3)
@@ -144,8 +145,12 @@ def main(argv=None) -> dict:
         for control_dt in (1e-3, 2e-3, 4e-3, 5e-3):
             err = []
 
-            def full(control_dt=control_dt, err=err):
+            cpu = []
+
+            def full(control_dt=control_dt, err=err, cpu=cpu):
+                c0 = time.thread_time()
                 log = run_sim(control_dt)
+                cpu.append(1e6 * (time.thread_time() - c0) / n_steps)  # the whole run: simulate's own setup too
                 err.append(float(log.tracking_error.max()))
                 return 1e6 * log.wall_time / n_steps
 
@@ -154,7 +159,7 @@ def main(argv=None) -> dict:
                 f"simulation + OSC controller every {1e3 * control_dt:g} ms",
                 control_dt,
                 us,
-                {"max_tracking_error_mm": 1e3 * max(err)},
+                {"max_tracking_error_mm": 1e3 * max(err), "us_cpu": min(cpu)},
             )
             if control_dt == 1e-3:
                 err_aba = []
@@ -172,10 +177,14 @@ def main(argv=None) -> dict:
                 )
 
     at_1khz = next(r for r in rows if r["control_dt_ms"] == 1.0)
-    aba = next(r for r in rows if r["case"].startswith("bare ABA"))["us_per_sim_step"]
+    aba_row = next(r for r in rows if r["case"].startswith("bare ABA"))
+    aba = aba_row["us_per_sim_step"]
     over_aba = at_1khz["us_per_sim_step"] / aba
     issue_rows = [{"name": "Panda simulation step, controller at 1 kHz / bare ABA step", "value": over_aba,
                    "reference": aba * 1e-6, "target": f"<= {TARGET_OVER_ABA:g}", "met": over_aba <= TARGET_OVER_ABA},
+                  {"name": "Panda simulation step, controller at 1 kHz / bare ABA step (CPU time)",
+                   "value": at_1khz["us_cpu"] / aba_row["us_cpu"], "target": f"<= {TARGET_OVER_ABA:g}",
+                   "met": at_1khz["us_cpu"] / aba_row["us_cpu"] <= TARGET_OVER_ABA},
                   {"name": "Panda simulation step alone (ABA + integrate + log) / bare ABA step",
                    "value": rows[0]["us_per_sim_step"] / aba, "reference": aba * 1e-6, "target": None, "met": None}]
     result = {
@@ -211,7 +220,8 @@ def main(argv=None) -> dict:
     print(f"issue 22: a simulation step with the controller at 1 kHz takes {over_aba:.1f}x a bare ABA step "
           f"({at_1khz['us_per_sim_step']:.1f} µs against {aba:.1f} µs, same run; target <= {TARGET_OVER_ABA:g}x): "
           f"{'met' if over_aba <= TARGET_OVER_ABA else 'NOT met'}; the simulation step alone: "
-          f"{rows[0]['us_per_sim_step'] / aba:.1f}x")
+          f"{rows[0]['us_per_sim_step'] / aba:.1f}x; CPU time: {at_1khz['us_cpu'] / aba_row['us_cpu']:.1f}x "
+          f"({at_1khz['us_cpu']:.1f} µs against {aba_row['us_cpu']:.1f} µs); load average {result['load_average']}")
     write_json(args.json, result, indent=2)
     update_bench(args.bench_json, "robots", issue_rows)
     print(f"wrote {args.json} and {args.bench_json}")

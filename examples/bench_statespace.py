@@ -76,9 +76,9 @@ def measure(engine: str, n_times: int, repeat: int) -> dict:
             t0 = time.perf_counter()
             start.log_marginal_likelihood(x, y, eval_gradient=True, engine=engine)
             evals.append(time.perf_counter() - t0)
-        t0, c0 = time.perf_counter(), time.process_time()
+        t0, c0 = time.perf_counter(), time.thread_time()
         fitted = gmrgp.GMRGP(gmr, kernels="matern52").fit(x, y, engine=engine)
-        mle, mle_cpu = time.perf_counter() - t0, time.process_time() - c0
+        mle, mle_cpu = time.perf_counter() - t0, time.thread_time() - c0
         tracemalloc.start()
         gmrgp.GMRGP(gmr, kernels="matern52").fit(x, y, engine=engine, max_iter=3)
         peak = tracemalloc.get_traced_memory()[1]
@@ -88,10 +88,10 @@ def measure(engine: str, n_times: int, repeat: int) -> dict:
     if engine == "statespace" and n_times >= 2000:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            t0, c0 = time.perf_counter(), time.process_time()
+            t0, c0 = time.perf_counter(), time.thread_time()
             model = gmrgp.GMRGP(gmr, kernels="matern52").fit(x[::10], y[::10], engine=engine)
             model.fit(x, y, engine=engine)
-            coarse = {"mle_s": time.perf_counter() - t0, "mle_cpu_s": time.process_time() - c0,
+            coarse = {"mle_s": time.perf_counter() - t0, "mle_cpu_s": time.thread_time() - c0,
                       "evaluations_full": int(model.fit_result_.nfev), "log_likelihood": float(-model.fit_result_.fun)}
     return {"coarse_to_fine": coarse, "engine": engine, "samples_per_demo": n_times, "mle_s": mle, "mle_cpu_s": mle_cpu,
             "evaluations": int(res.nfev),
@@ -113,10 +113,10 @@ def prediction_times(repeat: int) -> list[dict]:
         t = np.linspace(0.0, 2.0, n)[:, None]
         samples, cpu = [], []
         for _ in range(max(3, repeat)):
-            t0, c0 = time.perf_counter(), time.process_time()
+            t0, c0 = time.perf_counter(), time.thread_time()
             post.predict(t)
             samples.append(time.perf_counter() - t0)
-            cpu.append(time.process_time() - c0)
+            cpu.append(time.thread_time() - c0)
         out.append({"n_times": n, "predict_s": float(np.min(samples)), "predict_cpu_s": float(np.min(cpu))})
     return out
 
