@@ -59,7 +59,7 @@ __all__ = ["StateSpaceData", "engine_choice", "state_dim", "state_space_form", "
 _LOG_2PI = np.log(2.0 * np.pi)
 #: distinct times above which ``engine="auto"`` chooses the state-space engine (the crossover measured by
 #: examples/bench_statespace.py: below it the dense factorisation of the repeated-input likelihood is cheaper)
-AUTO_MIN_TIMES = 300
+AUTO_MIN_TIMES = 150
 
 
 @dataclass(frozen=True)
