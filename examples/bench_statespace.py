@@ -28,6 +28,7 @@ log-log plot of time against T for docs/cost.md.
 from __future__ import annotations
 
 import argparse
+import json
 import time
 import tracemalloc
 import warnings
@@ -71,11 +72,12 @@ def measure(engine: str, n_times: int, repeat: int) -> dict:
     start = gmrgp.GMRGP(gmr, kernels="matern52")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        evals = []
+        evals, evals_cpu = [], []
         for _ in range(repeat):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.thread_time()
             start.log_marginal_likelihood(x, y, eval_gradient=True, engine=engine)
             evals.append(time.perf_counter() - t0)
+            evals_cpu.append(time.thread_time() - c0)
         t0, c0 = time.perf_counter(), time.thread_time()
         fitted = gmrgp.GMRGP(gmr, kernels="matern52").fit(x, y, engine=engine)
         mle, mle_cpu = time.perf_counter() - t0, time.thread_time() - c0
@@ -95,7 +97,8 @@ def measure(engine: str, n_times: int, repeat: int) -> dict:
                       "evaluations_full": int(model.fit_result_.nfev), "log_likelihood": float(-model.fit_result_.fun)}
     return {"coarse_to_fine": coarse, "engine": engine, "samples_per_demo": n_times, "mle_s": mle, "mle_cpu_s": mle_cpu,
             "evaluations": int(res.nfev),
-            "iterations": int(res.nit), "evaluation_s": float(np.median(evals)), "peak_bytes": int(peak),
+            "iterations": int(res.nit), "evaluation_s": float(np.median(evals)),
+            "evaluation_cpu_s": float(np.median(evals_cpu)), "peak_bytes": int(peak),
             "log_likelihood": float(-res.fun), "lengthscales": fitted.lengthscales_.tolist(),
             "noise_variance": fitted.noise_variance_.tolist()}
 
@@ -133,26 +136,30 @@ def growth(runs: list[dict], key: str) -> list[dict]:
 
 
 def plot(runs: list[dict], path: Path) -> None:
+    """Log-log: the MLE's CPU and wall time against T (left), one likelihood-and-gradient evaluation (right)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for engine, style in (("dense", "o-"), ("statespace", "s-")):
+    for engine, color in (("dense", "C0"), ("statespace", "C1")):
         sel = [r for r in runs if r["engine"] == engine]
         if not sel:
             continue
         t = np.array([r["samples_per_demo"] for r in sel])
-        axes[0].loglog(t, [r["mle_s"] for r in sel], style, label=f"{engine}: MLE")
-        axes[1].loglog(t, [r["evaluation_s"] for r in sel], style, label=f"{engine}: one evaluation")
-    for ax, what in zip(axes, ("MLE wall time", "likelihood + gradient")):
-        t_ref = np.array([200.0, 20000.0])
+        axes[0].loglog(t, [r["mle_cpu_s"] for r in sel], "o-", color=color, label=f"{engine}: CPU time")
+        axes[0].loglog(t, [r["mle_s"] for r in sel], "o:", color=color, alpha=0.5, label=f"{engine}: wall time")
+        key = "evaluation_cpu_s" if "evaluation_cpu_s" in sel[0] else "evaluation_s"
+        axes[1].loglog(t, [r[key] for r in sel], "s-", color=color, label=engine)
+    for ax, key, what in ((axes[0], "mle_cpu_s", "maximum-likelihood fit"),
+                          (axes[1], None, "one likelihood + gradient evaluation")):
+        ref = [r for r in runs if r["engine"] == "statespace"] or runs
+        key = key or ("evaluation_cpu_s" if "evaluation_cpu_s" in ref[0] else "evaluation_s")
+        t_ref = np.array([ref[0]["samples_per_demo"], 20000.0])
         lo, hi = ax.get_ylim()
-        for power, ls in ((1, ":"), (3, "--")):
-            ref = [r for r in runs if r["engine"] == "statespace"] or runs
-            base = (ref[0]["mle_s"] if what == "MLE wall time" else ref[0]["evaluation_s"])
-            ax.loglog(t_ref, base * (t_ref / t_ref[0]) ** power, "k" + ls, lw=0.8, label=f"∝ T^{power}")
+        for power, ls in ((1, "--"), (3, "-.")):
+            ax.loglog(t_ref, ref[0][key] * (t_ref / t_ref[0]) ** power, "k" + ls, lw=0.8, label=f"∝ T^{power}")
         ax.set_ylim(lo, hi)
         ax.set_xlabel("samples per demonstration T (5 demonstrations, D = 3, C = 6)")
         ax.set_ylabel("seconds")
@@ -172,7 +179,20 @@ def main(argv=None) -> dict:
     parser.add_argument("--json", type=Path, default=Path("bench_statespace.json"), help="the results")
     parser.add_argument("--bench-json", type=Path, default=Path("bench.json"), help="the collected benchmark rows")
     parser.add_argument("--figure", type=Path, default=None, help="the log-log plot (PNG)")
+    parser.add_argument("--replot", type=Path, default=None, metavar="JSON",
+                        help="only draw --figure from the runs of an earlier --json")
     args = parser.parse_args(argv)
+    if args.replot is not None:
+        if args.figure is None:
+            parser.error("argument --replot: needs --figure")
+        try:
+            runs = json.loads(args.replot.read_text())["runs"]
+        except (OSError, ValueError, KeyError) as exc:
+            parser.error(f"argument --replot: {exc}")
+        check_outputs(parser, files={"--figure": args.figure})
+        plot(runs, args.figure)
+        print(f"wrote {args.figure}")
+        return {"runs": runs}
     files = {"--json": args.json, "--bench-json": args.bench_json}
     if args.figure is not None:
         files["--figure"] = args.figure
