@@ -148,7 +148,7 @@ def precision_from_covariance(cov: ArrayLike, scale: float = 1.0, min_variance: 
         unit = cov / top
         unit = 0.5 * unit + 0.5 * unit.transpose(0, 2, 1)
         ok, inv = _unclipped_inverse(unit, max(min_variance, scale / max_precision) / top)
-        ok &= top * np.trace(unit, axis1=1, axis2=2) * np.finfo(float).tiny <= scale  # no precision underflows
+        ok &= scale / D >= top * np.finfo(float).tiny  # no precision underflows (the unit matrices' trace <= D)
         Q[ok, :D, :D] = (scale / top) * inv[ok]
         rest = np.flatnonzero(~ok)
     if rest.size:
