@@ -56,7 +56,7 @@ def letter_data(path: Path | None):
 def letter_b_pipeline(x, y, t_via, y_via):
     """EM (C = 6) on 5 x 200 points, MLE of 6 lengthscales + 2 noises (the paper's boxes), posterior on 250 times
     given the 3 via-points."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     gmm = gmrgp.GaussianMixture(6, max_iter=500, reg=1e-8).fit(np.hstack([x, y]), n_demos=5)  # EM to convergence
     t1 = time.perf_counter()
     with warnings.catch_warnings():
@@ -65,8 +65,8 @@ def letter_b_pipeline(x, y, t_via, y_via):
     t2 = time.perf_counter()
     post = gp.condition(t_via, y_via)
     post.predict(np.linspace(0.01, 2.5, 250)[:, None])
-    t3 = time.perf_counter()
-    return {"em_s": t1 - t0, "mle_s": t2 - t1, "posterior_s": t3 - t2, "total_s": t3 - t0,
+    t3, c3 = time.perf_counter(), time.thread_time()
+    return {"em_s": t1 - t0, "mle_s": t2 - t1, "posterior_s": t3 - t2, "total_s": t3 - t0, "total_cpu_s": c3 - c0,
             "em_iterations": gmm.n_iter_, "em_converged": bool(gmm.converged_),
             "mle_evaluations": int(gp.fit_result_.nfev), "engine": gp.fit_result_.engine}
 
@@ -140,13 +140,13 @@ def numpy_reference(x: np.ndarray, y: np.ndarray, iterations: int, evaluations: 
     """Times of the plain numpy reference of the letter-B pipeline (module notes), on the same data."""
     gmm = gmrgp.GaussianMixture(6, max_iter=500, reg=1e-8).fit(np.hstack([x, y]), n_demos=5)
     gp = gmrgp.GMRGP(gmrgp.GMR(gmm, 1), lengthscales=1.0, noise_variance=1e-4)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     numpy_em(np.hstack([x, y]), 6, iterations)
     t1 = time.perf_counter()
     numpy_lml(gp, x, y, evaluations)
-    t2 = time.perf_counter()
-    return {"em_s": t1 - t0, "mle_s": t2 - t1, "total_s": t2 - t0, "em_iterations": iterations,
-            "mle_evaluations": evaluations}
+    t2, c2 = time.perf_counter(), time.thread_time()
+    return {"em_s": t1 - t0, "mle_s": t2 - t1, "total_s": t2 - t0, "total_cpu_s": c2 - c0,
+            "em_iterations": iterations, "mle_evaluations": evaluations}
 
 
 def posterior_floor(post: gmrgp.GMRGP, n: int, repeat: int) -> dict:
@@ -262,7 +262,7 @@ def main(argv=None) -> dict:
         table1 = {"letter B": baseline_table1(n_repeat=args.table1_repeat, show=False),
                   "peg-in-hole": one_point_times(peg_models(), one, args.table1_repeat)}
     flags = cpu_flags()
-    ratio = {k: pipeline[k] / reference[k] for k in ("em_s", "mle_s", "total_s")}
+    ratio = {k: pipeline[k] / reference[k] for k in ("em_s", "mle_s", "total_s", "total_cpu_s")}
 
     rows = [
         ("B pipeline: EM, C=6, 5x200", pipeline["em_s"], None),
@@ -292,6 +292,7 @@ def main(argv=None) -> dict:
           f"{n_exp} kernel exponentials")
     floor_ratio = batch["median_s"] / floor["median_s"]
     paper_ratio = PAPER_CODE_S / pipeline["total_s"]
+    paper_ratio_cpu = PAPER_CODE_S / pipeline["total_cpu_s"]
     issue_rows = [
         {"name": "posterior N=1000 D=3 C=6 V=5 / its arithmetic floor", "value": floor_ratio,
          "reference": floor["median_s"], "target": f"<= {TARGET_FLOOR_RATIO:g}",
@@ -299,8 +300,13 @@ def main(argv=None) -> dict:
         {"name": f"real-B pipeline: the paper's code ({PAPER_CODE_S:g} s, stored, GPy 1.13) / this project",
          "value": paper_ratio, "reference": PAPER_CODE_S, "target": f">= {TARGET_PAPER_RATIO:g}",
          "met": paper_ratio >= TARGET_PAPER_RATIO},
+        {"name": f"real-B pipeline: the paper's code ({PAPER_CODE_S:g} s) / this project's CPU time",
+         "value": paper_ratio_cpu, "reference": PAPER_CODE_S, "target": f">= {TARGET_PAPER_RATIO:g}",
+         "met": paper_ratio_cpu >= TARGET_PAPER_RATIO},
         {"name": "real-B pipeline: plain numpy/scipy version of the same algorithm / this project, same run",
          "value": 1.0 / ratio["total_s"], "reference": reference["total_s"], "target": None, "met": None},
+        {"name": "real-B pipeline: plain numpy/scipy version / this project, same run, CPU time",
+         "value": 1.0 / ratio["total_cpu_s"], "reference": reference["total_cpu_s"], "target": None, "met": None},
     ]
     print(f"posterior N=1000: {floor_ratio:.2f} x its arithmetic floor (the exponentials and the gain products as "
           f"bare numpy/BLAS calls, {floor['median_s'] * 1e6:.1f} µs; target <= {TARGET_FLOOR_RATIO:g})")
@@ -309,7 +315,8 @@ def main(argv=None) -> dict:
           f"{pipeline['posterior_s'] * 1e3:.1f}); "
           f"the paper's code took {PAPER_CODE_S:g} s (stored figure, GPy 1.13, its MLE 111.4 s): {paper_ratio:.0f}x "
           f"(target >= {TARGET_PAPER_RATIO:g}x); the plain numpy/scipy version of the same algorithm, same run: "
-          f"{1.0 / ratio['total_s']:.2f}x")
+          f"{1.0 / ratio['total_s']:.2f}x; in CPU time: {pipeline['total_cpu_s'] * 1e3:.1f} ms, {paper_ratio_cpu:.0f}x the "
+          f"paper's code, {1.0 / ratio['total_cpu_s']:.2f}x the plain version")
     update_bench(args.bench_json, "gmrgp", issue_rows)
     print(f"Table 1: one test point, mean ± sd of {args.table1_repeat} samples of 200 calls, one BLAS thread")
     print(format_table1({"letter B (5 x 200, 3 via)": table1["letter B"],
