@@ -315,8 +315,8 @@ def main(argv=None) -> dict:
           f"{pipeline['posterior_s'] * 1e3:.1f}); "
           f"the paper's code took {PAPER_CODE_S:g} s (stored figure, GPy 1.13, its MLE 111.4 s): {paper_ratio:.0f}x "
           f"(target >= {TARGET_PAPER_RATIO:g}x); the plain numpy/scipy version of the same algorithm, same run: "
-          f"{1.0 / ratio['total_s']:.2f}x; in CPU time: {pipeline['total_cpu_s'] * 1e3:.1f} ms, {paper_ratio_cpu:.0f}x the "
-          f"paper's code, {1.0 / ratio['total_cpu_s']:.2f}x the plain version")
+          f"{1.0 / ratio['total_s']:.2f}x; in CPU time: {pipeline['total_cpu_s'] * 1e3:.1f} ms, "
+          f"{paper_ratio_cpu:.0f}x the paper's code, {1.0 / ratio['total_cpu_s']:.2f}x the plain version")
     update_bench(args.bench_json, "gmrgp", issue_rows)
     print(f"Table 1: one test point, mean ± sd of {args.table1_repeat} samples of 200 calls, one BLAS thread")
     print(format_table1({"letter B (5 x 200, 3 via)": table1["letter B"],
