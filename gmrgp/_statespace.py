@@ -57,8 +57,9 @@ __all__ = ["StateSpaceData", "engine_choice", "state_dim", "state_space_form", "
            "supports", "transition"]
 
 _LOG_2PI = np.log(2.0 * np.pi)
-#: distinct times above which ``engine="auto"`` chooses the state-space engine (the crossover measured by
-#: examples/bench_statespace.py: below it the dense factorisation of the repeated-input likelihood is cheaper)
+#: order of the dense factorisation (the inputs of one repeat: the distinct times when the demonstrations share their
+#: times) above which ``engine="auto"`` chooses the state-space engine; the crossover measured in CPU time (D = 2-3,
+#: C = 3-6): below it the dense factorisation of the repeated-input likelihood is cheaper
 AUTO_MIN_TIMES = 150
 
 
@@ -111,8 +112,8 @@ def supports(kernels: list[Kernel], n_inputs: int) -> str | None:
 
 
 def engine_choice(engine: str, kernels: list[Kernel], n_inputs: int, n_times: int) -> str:
-    """'dense' or 'statespace' for ``engine`` ('auto', 'dense' or 'statespace') and the demonstrations' number of
-    distinct times; ValueError when 'statespace' is asked of a model it does not apply to."""
+    """'dense' or 'statespace' for ``engine`` ('auto', 'dense' or 'statespace') and ``n_times``, the inputs the dense
+    engine would factorise (one repeat's); ValueError when 'statespace' is asked of a model it does not apply to."""
     if not isinstance(engine, str):
         raise TypeError(f"engine must be 'auto', 'dense' or 'statespace', got {type(engine).__name__}")
     if engine not in ("auto", "dense", "statespace"):

@@ -446,8 +446,9 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
             order n D (n distinct inputs of a repeat), O(n³). 'statespace': a blocked Kalman filter and its adjoint,
             O(n) in the number of distinct times (:mod:`gmrgp._statespace`); it needs one input and Matérn 1/2, 3/2
             or 5/2 kernels (RBF, sums and products have no exact state-space form: ValueError). 'auto' (default):
-            the state-space engine when it applies and the demonstrations have more than
-            ``gmrgp._statespace.AUTO_MIN_TIMES`` distinct times. ``fit_result_.engine`` records the choice.
+            the state-space engine when it applies and the dense one would factorise more than
+            ``gmrgp._statespace.AUTO_MIN_TIMES`` inputs (the distinct times, when the demonstrations share them).
+            ``fit_result_.engine`` records the choice.
 
         Warns
         -----
