@@ -97,8 +97,8 @@ def replanning_problem(seed: int = 0, model_kind: str = "gmrgp"):
 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            model = gmrgp.MOGP(3, lengthscales=1.0, noise_variance=1e-4).fit(data[:, :1], data[:, 1:],
-                                                                             random_state=seed, max_iter=50)
+            model = gmrgp.MOGP(3, lengthscales=1.0, noise_variance=1e-4, random_state=seed).fit(
+                data[:, :1], data[:, 1:], max_iter=50)
     x_via = np.array([[0.0], [0.8], [1.4], [2.0], [3.0]])
     y_via = model.predict(x_via)[0] + np.array([[0, 0, 0], [0.0, 0.05, 0.12], [0.0, 0.05, 0.12], [0, 0, 0.02],
                                                 [0, 0, 0]])
@@ -110,7 +110,7 @@ def replanning_cycle(repeat: int, jit: bool, max_incremental: int = 0, model_kin
     every 20 ms with the obstacle via-points perceived with 2 mm of noise, as ratios to the period and to one LQR
     solve of the full horizon measured in the same run."""
     model, times, x_via, y_via = replanning_problem(model_kind=model_kind)
-    planner = control.RecedingPlanner(model, times, noise_variance=1e-8, R=0.1, max_precision=1e6, jit=jit,
+    planner = control.RecedingPlanner(model, times, via_variance=1e-8, R=0.1, max_precision=1e6, jit=jit,
                                       max_incremental=max_incremental).prepare()
     rng = np.random.default_rng(1)
     state = np.r_[y_via[0], 0.0, 0.0, 0.0]

@@ -1,9 +1,13 @@
 """robots: the Franka Panda through Pinocchio — kinematics, operational-space impedance control driven by
 Cartesian (LQR) plans, forward-dynamics simulation, the peg-in-hole scene and task (``robots.peg_in_hole``:
-demonstrations, via-point rule, evaluation) and its meshcat visualisation.
+demonstrations, via-point rule, evaluation), the experiment's runs (``robots.experiment``: one robustness run from
+the learners and the planner it is given; ``robots.replanning``: a moving scene and re-planning during the motion)
+and its meshcat visualisation.
 
 The package never imports ``gmrgp`` or ``control``: plans arrive as plain arrays
-(:class:`CartesianPlan`, :meth:`CartesianPlan.from_lqr`). ``robots.viz`` imports meshcat lazily.
+(:class:`CartesianPlan`, :meth:`CartesianPlan.from_lqr`), learners and planners as callables. ``robots.viz``
+imports meshcat lazily. Errors: a wrong type raises ``TypeError``, a wrong value ``ValueError``, both naming the
+argument.
 """
 
 from .controller import GravityCompensation, OperationalSpaceController, TorqueController
@@ -19,7 +23,7 @@ from .scene import (
     InsertionResult,
     PegInHoleScene,
 )
-from .simulation import Push, SimulationDiverged, SimulationLog, simulate
+from .simulation import Push, SimulationDivergedError, SimulationLog, simulate
 
 __all__ = [
     "CYLINDER_XY",
@@ -37,7 +41,7 @@ __all__ = [
     "PlanSamples",
     "Push",
     "Q_HOME",
-    "SimulationDiverged",
+    "SimulationDivergedError",
     "SimulationLog",
     "TorqueController",
     "VERTICAL_ROTATION",
@@ -46,3 +50,11 @@ __all__ = [
     "panda_urdf_path",
     "simulate",
 ]
+
+
+def __getattr__(name: str):
+    if name == "SimulationDiverged":  # the former name, for one release (warns)
+        from . import simulation
+
+        return simulation.__getattr__(name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
