@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import platform
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np

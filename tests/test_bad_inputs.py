@@ -777,6 +777,11 @@ CLI_CASES = [
     ("bench_robots", ["--repeats", "0"], "repeats"),
     ("bench_robots", ["--duration", "-1"], "duration"),
     ("bench_robots", ["--json", UNWRITABLE + ".json"], "json"),
+    ("bench_statespace", ["--repeat", "0"], "repeat"),
+    ("bench_statespace", ["--sizes", "10"], "sizes"),
+    ("bench_statespace", ["--json", UNWRITABLE + ".json"], "json"),
+    ("bench_statespace", ["--replot", "missing.json", "--figure", "x.png"], "replot"),
+    ("bench_gmrgp", ["--data", "missing.mat"], "data"),
 ]
 
 
