@@ -60,7 +60,7 @@ def numpy_rollout(system, x0, gains, feedforward):
     return x
 
 
-REPLAN_PERIOD_S = 0.02  # 50 Hz re-planning (issue 14)
+REPLAN_PERIOD_S = 0.02  # 50 Hz re-planning, the online example's rate
 
 
 def replanning_problem(seed: int = 0):

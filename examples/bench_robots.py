@@ -8,7 +8,7 @@ controller's KKT joint acceleration instead of an ABA pass on the first step aft
 model, same state, torque applied unmodified); the "ABA every step" row disables that reuse
 (``simulate(..., reuse_acceleration=False)``) to show its effect. Each row is the best of ``--repeats`` runs of a
 ``--duration`` s minimum-jerk motion from the demonstration start towards the cylinder. BLAS is pinned to one thread
-(threadpoolctl): tiny matrices only lose from threading. The requirement of issue 5 is >= 25x real time with
+(threadpoolctl): tiny matrices only lose from threading. The simulator's speed goal is >= 25x real time with
 the controller at 1 kHz. The ``set_plan`` row switches the controller to a new plan every 20 ms (blended over 5 ms)
 during a simulation, as online re-planning does (``examples/online.py``), and reports the median call as a fraction
 of the 20 ms re-planning period and in controller steps.
@@ -30,7 +30,7 @@ from threadpoolctl import threadpool_limits
 
 import robots
 
-REQUIRED_REAL_TIME_FACTOR = 25.0  # issue 5, with the controller at 1 kHz (the simulator's rate)
+REQUIRED_REAL_TIME_FACTOR = 25.0  # the simulator's speed goal, with the controller at 1 kHz (the simulator's rate)
 
 
 def _replan(plan: robots.CartesianPlan, t0: float, k: int) -> robots.CartesianPlan:
@@ -176,7 +176,7 @@ def main(argv=None) -> dict:
           f"{switch['in_control_steps']:.1f} controller steps")
     req = result["requirement"]
     print(
-        f"requirement (issue 5): >= {req['real_time_factor_at_1khz_control']:g}x real time with the controller at "
+        f"speed goal of the simulator: >= {req['real_time_factor_at_1khz_control']:g}x real time with the controller at "
         f"1 kHz: {'met' if req['met'] else 'NOT met'} ({req['measured']:.1f}x)"
     )
     write_json(args.json, result, indent=2)

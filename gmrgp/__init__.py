@@ -25,7 +25,7 @@ __all__ = [
 ]
 
 # baselines of the paper's comparison (MOGP with an LMC kernel, GMR with via-points, ProMP, KMP); your own
-# demonstrations: reading files (issue 11), alignment and the choice of the number of components
+# demonstrations: reading files, alignment and the choice of the number of components
 from .align import Alignment, align_demos, dtw
 from .data import DemoFileError, Demonstrations, read_demos
 from .gmr_via import GMRViaPoints, condition_gmr

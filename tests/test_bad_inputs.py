@@ -1,4 +1,4 @@
-"""Every bad input gets a clear answer (issue 10): the right exception type and a message naming the argument.
+"""Every bad input gets a clear answer: the right exception type and a message naming the argument.
 
 Policy (DEVELOPERS.md): a wrong type raises ``TypeError``; a wrong value raises ``ValueError`` (or one of its
 subclasses, ``IllConditionedError`` and ``ModelFileError``). A number that is not an integer where an integer is
@@ -18,8 +18,6 @@ import re
 import signal
 import subprocess
 import sys
-import textwrap
-import time
 from pathlib import Path
 
 import numpy as np
@@ -660,54 +658,7 @@ def test_save_load_round_trip_is_the_identity(tmp_path, which):
             np.testing.assert_array_equal(a, b)
 
 
-def _save_in_child(script: str, tmp_path: Path) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-c", textwrap.dedent(script)], cwd=tmp_path, capture_output=True,
-                          text=True, timeout=300, env={**os.environ, "PYTHONPATH": str(REPO)})
-
-
-DISK_FULL = """
-    import os, resource, signal, sys
-    import numpy as np, gmrgp
-    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # writes past the limit fail with EFBIG instead of killing us
-    small = gmrgp.GaussianMixture.from_params([1.0], [[0.0, 0.0]], [np.eye(2)])
-    rng = np.random.default_rng(0)
-    c = 40
-    a = rng.standard_normal((c, 6, 6))
-    big = gmrgp.GaussianMixture.from_params(np.full(c, 1 / c), rng.standard_normal((c, 6)),
-                                            a @ a.transpose(0, 2, 1) + np.eye(6))
-    {first}
-    limit = {limit}
-    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
-    try:
-        gmrgp.save(big, "model.npz")
-    except OSError as exc:
-        print("save failed:", type(exc).__name__)
-        sys.exit(0)
-    print("save succeeded")
-    sys.exit(3)
-"""
-
-
-POSIX_ONLY = pytest.mark.skipif(sys.platform == "win32", reason="RLIMIT_FSIZE is POSIX")
-
-
-@POSIX_ONLY
-def test_disk_full_during_save_leaves_the_previous_file_loadable(tmp_path):
-    script = DISK_FULL.format(first='gmrgp.save(small, "model.npz")', limit=4096)
-    out = _save_in_child(script, tmp_path)
-    assert out.returncode == 0, out.stdout + out.stderr  # the save must fail with an OSError, not succeed or crash
-    back = gmrgp.load(tmp_path / "model.npz")
-    assert isinstance(back, gmrgp.GaussianMixture) and back.n_components == 1
-    leftovers = sorted(p.name for p in tmp_path.iterdir() if p.name != "model.npz")
-    assert leftovers == [], f"a failed save left temporary files behind: {leftovers}"
-
-
-@POSIX_ONLY
-def test_disk_full_on_a_first_save_leaves_no_partial_file(tmp_path):
-    script = DISK_FULL.format(first="", limit=4096)
-    out = _save_in_child(script, tmp_path)
-    assert out.returncode == 0, out.stdout + out.stderr
-    assert sorted(p.name for p in tmp_path.iterdir()) == [], "a failed save left a partial file behind"
+# a save that fills the disk (a real write failure, in a child process): tests/test_demos_io.py
 
 
 def test_a_save_that_fails_before_the_replace_keeps_the_previous_file(tmp_path, monkeypatch):
@@ -748,7 +699,7 @@ def test_a_writer_that_raises_mid_write_keeps_the_previous_file(tmp_path, monkey
         pass
     monkeypatch.undo()
     if not calls:
-        pytest.skip("save does not write through numpy.savez (the disk-full subprocess test covers it)")
+        pytest.skip("save does not write through numpy.savez (the disk-full test of test_demos_io.py covers it)")
     assert path.read_bytes() == before
     assert isinstance(gmrgp.load(path), gmrgp.GaussianMixture)
 
@@ -780,43 +731,44 @@ CLI_CASES = [
 ]
 
 
-def _run_script(script: str, args: list[str], cwd: Path, timeout: float) -> tuple[subprocess.CompletedProcess, float]:
-    """Run an example script in its own process group; on timeout the whole group (workers too) is killed."""
+HANG_GUARD_S = 300.0  # only against a hang: a script that did the work instead would exit 0 and fail the test
+
+
+def _run_script(script: str, args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    """Run an example script in its own process group; if it hangs, the whole group (workers too) is killed."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), str(EXAMPLES)]), "MPLBACKEND": "Agg"}
     cmd = [sys.executable, str(EXAMPLES / f"{script}.py"), *args]
-    t0 = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
                             start_new_session=True)
     try:
-        stdout, stderr = proc.communicate(timeout=timeout)
+        stdout, stderr = proc.communicate(timeout=HANG_GUARD_S)
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.communicate()
-        pytest.fail(f"{script} {' '.join(args)} was still running after {timeout:.0f} s: it did the work instead "
-                    "of rejecting the argument")
-    return subprocess.CompletedProcess(cmd, proc.returncode, stdout, stderr), time.perf_counter() - t0
+        pytest.fail(f"{script} {' '.join(args)} was still running after {HANG_GUARD_S:.0f} s")
+    return subprocess.CompletedProcess(cmd, proc.returncode, stdout, stderr)
 
 
 @functools.cache
-def _help_seconds(script: str) -> float:
-    """Reference: the time the script takes to start and print its help (imports included), measured here."""
-    out, seconds = _run_script(script, ["--help"], REPO, 300)
+def _usage(script: str) -> list[str]:
+    """The script's usage lines, as its ``--help`` prints them (up to the first blank line)."""
+    out = _run_script(script, ["--help"], REPO)
     assert out.returncode == 0, out.stderr
-    return seconds
+    return out.stdout.split("\n\n", 1)[0].strip().splitlines()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("script, args, name", [pytest.param(*c, id=f"{c[0]}-{'-'.join(c[1])}") for c in CLI_CASES])
-def test_script_rejects_bad_argument_fast_with_one_line(tmp_path, script, args, name):
+def test_script_rejects_bad_argument_before_any_work_with_one_line(tmp_path, script, args, name):
     if UNWRITABLE in " ".join(args) and not Path("/proc/self").exists():
         pytest.skip("needs /proc for a path that cannot be created")
-    reference = _help_seconds(script)
-    out, seconds = _run_script(script, args, tmp_path, timeout=10 * reference + 10.0)
+    out = _run_script(script, args, tmp_path)
     assert "Traceback" not in out.stderr, out.stderr
     assert out.returncode == 2, f"exit status {out.returncode}; stderr: {out.stderr[-2000:]}"
-    errors = [line for line in out.stderr.splitlines() if "error" in line.lower()]
-    assert len(errors) == 1, out.stderr
+    *usage, error = out.stderr.strip().splitlines()
+    # before any work: the usage and one error line, nothing else (no result, progress bar, warning or file)
+    assert usage == _usage(script), out.stderr
+    assert "error" in error.lower() and out.stdout == "", out.stdout + out.stderr
     variants = {name, name.replace("-", "_"), name.replace("_", "-")}
-    assert any(v in errors[0] for v in variants), f"the error line does not name {name!r}: {errors[0]}"
-    # before any work: about as long as printing the help (imports), not a run
-    assert seconds < 5 * reference + 2.0, f"took {seconds:.1f} s, --help takes {reference:.1f} s"
+    assert any(v in error for v in variants), f"the error line does not name {name!r}: {error}"
     assert sorted(p.name for p in tmp_path.iterdir()) == [], "a rejected run wrote files"

@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow  # every test uses a run of the example script (a subprocess)
+
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 SCALES = (0.3, 10.0)  # both in the linear regime of the 10 N push (asserted below)
 NOISES = (1e-8, 1e-6)  # m²: via-points reached up to the tracking error / up to the posterior's own miss

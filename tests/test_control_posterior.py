@@ -163,7 +163,7 @@ def test_precision_settings_of_the_wrong_type_raise_type_error(kwargs, pattern):
 
 
 def test_noise_free_via_point_rounding_is_not_indefinite():
-    """Issue 10: a covariance that is zero up to rounding (a via-point with noise 0) is clipped, not rejected."""
+    """A covariance that is zero up to rounding (a via-point with noise 0) is clipped, not rejected."""
     cov = np.tile(np.diag([4e-3, 1e-3, 2e-3]), (5, 1, 1))
     cov[2] = np.array([[-6e-17, 1e-17, 0.0], [1e-17, 2e-17, 0.0], [0.0, 0.0, -3e-18]])  # rounding of zero
     Q = control.precision_from_covariance(cov, min_variance=1e-6, max_precision=1e6)

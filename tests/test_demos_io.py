@@ -191,8 +191,12 @@ FULL_DISK = """
 """
 
 
-@pytest.mark.parametrize("first", [True, False])
+@pytest.mark.slow  # a child process
+@pytest.mark.skipif(sys.platform == "win32", reason="RLIMIT_FSIZE is POSIX")
+@pytest.mark.parametrize("first", [True, False], ids=["over-a-previous-file", "first-save"])
 def test_a_save_that_fills_the_disk_keeps_the_previous_file(tmp_path, first):
+    """A write that really fails (the file-size limit of a child process): the save raises OSError, the previous
+    file stays loadable, and no temporary or partial file is left behind."""
     out = _child(FULL_DISK.format(first=first), tmp_path)
     assert out.returncode == 0, out.stdout + out.stderr  # the big save failed with an OSError
     names = sorted(p.name for p in tmp_path.iterdir())

@@ -11,6 +11,8 @@ from conftest import letter_b_path
 
 import gmrgp
 
+pytestmark = pytest.mark.slow  # every test runs an example script as a subprocess
+
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 EXPECTED = ["fig1.png", "fig2.png", "fig3a.png", "fig3b.png", "fig3c.png", "fig3d.png", "fig3e.png",

@@ -1,17 +1,28 @@
-"""README's snippets run as printed: "Your own demonstrations" (CSV files in, a posterior and a plan out) and "The
-library in a few lines"."""
+"""The documentation's snippets run as printed: README's first library example ("The library in a few lines") and
+docs/own-data.md ("Your own demonstrations": CSV files in, a posterior and a plan out)."""
 
+import warnings
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 
 
-def readme_snippet(heading: str) -> str:
-    """The first ```python block of README.md's section ``heading``: the tests run what a reader sees."""
-    text = (REPO / "README.md").read_text(encoding="utf-8")
-    section = text[text.index(f"\n## {heading}\n"):]
+def python_blocks(path: Path) -> list[str]:
+    """Every ```python block of a Markdown file, in order: the tests run what a reader sees."""
+    text = (REPO / path).read_text(encoding="utf-8")
+    return [block.split("\n```", 1)[0] for block in text.split("```python\n")[1:]]
+
+
+def snippet(path: str, heading: str) -> str:
+    """The first ```python block under the heading ``heading`` (any level) of the Markdown file ``path``."""
+    text = (REPO / path).read_text(encoding="utf-8")
+    starts = [i for i, line in enumerate(text.splitlines()) if line.lstrip("#").strip() == heading
+              and line.startswith("#")]
+    assert starts, f"{path} has no heading {heading!r}"
+    section = "\n".join(text.splitlines()[starts[0]:])
     return section[section.index("```python\n") + len("```python\n"):].split("\n```", 1)[0]
 
 
@@ -33,7 +44,7 @@ def test_readme_snippet_from_csv_files_to_a_plan_with_stiffness(tmp_path, monkey
     _write_demos(tmp_path / "my_demos")
     monkeypatch.chdir(tmp_path)
     ns = {}
-    exec(readme_snippet("Your own demonstrations"), ns)
+    exec(snippet("docs/own-data.md", "Your own demonstrations"), ns)
     assert "stiffness (200, 3, 3)" in capsys.readouterr().out
     post, gp, y, t_end, plan = ns["post"], ns["gp"], ns["y"], ns["t_end"], ns["plan"]
     target = np.array([y[0] + [0.0, 0.05, 0.0], y[-1]])
@@ -47,12 +58,32 @@ def test_readme_snippet_from_csv_files_to_a_plan_with_stiffness(tmp_path, monkey
     assert k[0] > k[100] and k[-1] > k[100] and (k > 0).all()
 
 
-def test_readme_library_snippet_runs_and_meets_its_via_points():
+@pytest.fixture(scope="module")
+def library_snippet():
+    """README's first snippet, run once as printed with every warning turned into an error (a BoundWarning, a
+    RuntimeWarning or a DeprecationWarning would fail every test that uses it, with its message)."""
+    code = python_blocks(Path("README.md"))[0]
     ns = {}
-    exec(readme_snippet("The library in a few lines"), ns)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        exec(code, ns)
+    return code, ns
+
+
+def test_readme_first_snippet_runs_with_warnings_as_errors(library_snippet):
+    """The first thing a new user runs is README's first block, and it warns about nothing."""
+    code, ns = library_snippet
+    assert code == snippet("README.md", "The library in a few lines")
+    assert {"gmm", "gp", "post", "mean", "cov", "plan"} <= set(ns)
+
+
+def test_readme_library_snippet_runs_and_meets_its_via_points(library_snippet):
+    _, ns = library_snippet
     post, plan = ns["post"], ns["plan"]
     assert ns["mean"].shape == (250, 2) and ns["cov"].shape == (250, 2, 2)
     assert plan.gains.shape == (200, 2, 4) and plan.stiffness.shape == (200, 2, 2)
+    # every maximum-likelihood hyperparameter ended inside its box
+    assert ns["gp"].fit_result_.at_bounds == ()
     x_via, y_via = post.x_via_, post.y_via_
     mean, cov = post.predict(x_via)
     prior_sd = np.sqrt(np.diagonal(ns["gp"].predict(x_via)[1], axis1=1, axis2=2))

@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.slow  # every test runs examples/situations.py as a subprocess
+
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 METHODS = ("GMR-based GP", "MOGP", "MOGP + above-hole", "GMR")
 

@@ -1,4 +1,4 @@
-"""Unit-free defaults (issue 11, item 1) and the bound warning (item 2).
+"""Unit-free defaults and the bound warning.
 
 The same demonstrations in other units (time ×1000, outputs ×1000 or ×0.001) must give the same model, scaled:
 the posterior mean and standard deviation scale with the outputs, the lengthscales with the time axis.

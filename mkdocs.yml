@@ -1,0 +1,62 @@
+# The user documentation: `mkdocs build --strict` (CI runs it; a broken link or reference fails it).
+# To add a page: put the Markdown file in docs/ and add one line under the section it belongs to.
+site_name: gmrgp
+site_description: Learning from demonstration with GMR-based Gaussian processes, a CasADi LQR and a simulated Franka Panda
+docs_dir: docs
+site_dir: site
+strict: true
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+
+plugins:
+  - search
+  - mkdocstrings:
+      default_handler: python
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: numpy
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: true
+            members_order: source
+            heading_level: 2
+            merge_init_into_class: true
+            show_signature_annotations: true
+            separate_signature: true
+            filters: ["!^_"]
+
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
+
+nav:
+  - Home: index.md
+  - User guide:
+      - Your own demonstrations: own-data.md
+      - Errors: errors.md
+      - Equations and conventions: equations.md
+  - Experiments:
+      - The peg-in-hole experiment: peg-in-hole.md
+      - Compliance vs precision: compliance.md
+      - When does MOGP miss the hole?: situations.md
+      - Online re-planning: online.md
+      - The paper's figures and the baselines: figures.md
+      - Benchmarks: benchmarks.md
+  - API reference:
+      - gmrgp: api/gmrgp.md
+      - control: api/control.md
+      - robots: api/robots.md
