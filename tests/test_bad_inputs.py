@@ -503,6 +503,7 @@ def test_mogp_predict_memory_is_bounded_by_a_block():
 
 
 # ---------------------------------------------------------------------------------------------- control
+@pytest.mark.slow  # compiles the LQR with the C compiler (a subprocess, ~2 s per shape) (JIT is the default)
 def test_plan_from_a_noise_zero_posterior_works():
     """A via-point of noise 0 makes the posterior exact there; rounding of that zero covariance is not indefinite."""
     post = gp().condition([[0.0], [0.5], [1.0]], [[0.0, 1.0], [0.5, 0.5], [1.0, 0.0]], 0.0)

@@ -29,7 +29,8 @@ def random_problem(T=13, dim=3, order=2, seed=0, R_varying=False):
     return system, x0, reference, Q, R
 
 
-@pytest.fixture(params=[False, True], ids=["vm", "jit"])
+# the JIT variant compiles the LQR with the C compiler (a subprocess, ~2 s per shape): slow
+@pytest.fixture(params=[False, pytest.param(True, marks=pytest.mark.slow)], ids=["vm", "jit"])
 def jit(request):
     if request.param and not HAS_COMPILER:
         pytest.skip("no C compiler: JIT variant not available")
@@ -134,6 +135,7 @@ def test_first_gain_approaches_infinite_horizon_gain():
     assert relative_error(plan.gains[T // 2], K) < 1e-6  # still converging half-way
 
 
+@pytest.mark.slow  # compiles the LQR with the C compiler (a subprocess, ~2 s per shape)
 def test_jit_and_virtual_machine_agree():
     if not HAS_COMPILER:
         pytest.skip("no C compiler")

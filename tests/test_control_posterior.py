@@ -211,6 +211,7 @@ def test_bad_times_name_the_argument(times, pattern):
         control.plan_from_mean_covariance(times, np.zeros((len(times), 1)), np.ones((len(times), 1, 1)))
 
 
+@pytest.mark.slow  # compiles the LQR with the C compiler (a subprocess, ~2 s per shape) (JIT is the default)
 def test_hold_terminal_weight_keeps_the_gains_up_to_the_end():
     """With terminal_weight="hold" every gain of a constant-precision plan is the infinite-horizon gain."""
     from scipy.linalg import solve_discrete_are

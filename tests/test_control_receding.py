@@ -127,6 +127,7 @@ def test_no_build_or_compilation_after_prepare(model):
     assert len(lengths) > 40  # many lengths served by three compiled functions
 
 
+@pytest.mark.slow  # compiles the LQR with the C compiler (a subprocess, ~2 s per shape)
 @pytest.mark.skipif(not HAS_COMPILER, reason="no C compiler: JIT not available")
 def test_no_jit_compilation_inside_the_loop(model, monkeypatch):
     p = control.RecedingPlanner(model, DT * np.arange(101), noise_variance=1e-8, jit=True, **SETTINGS).prepare()

@@ -127,6 +127,7 @@ def test_translational_inertia_batch_matches_single(panda):
     assert np.all(np.linalg.eigvalsh(batch) > 0)
 
 
+@pytest.mark.slow  # about 6 s for both radii (loading the visual and collision meshes)
 @pytest.mark.parametrize("peg_radius", [0.008, 0.02])
 def test_geometry_model_follows_the_reduced_model_with_the_fingers_on_the_peg(peg_radius):
     """The URDF's meshes on the 7-joint tree: the visual fingers sit at ±peg_radius around the tool axis."""
