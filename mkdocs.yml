@@ -17,6 +17,9 @@ markdown_extensions:
   - tables
   - toc:
       permalink: true
+  - pymdownx.snippets:  # `--8<-- "FILE:section"` includes a marked section of a file (one source for both)
+      base_path: [.]
+      check_paths: true
 
 plugins:
   - search
