@@ -758,7 +758,7 @@ def _usage(script: str) -> list[str]:
     return out.stdout.split("\n\n", 1)[0].strip().splitlines()
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # runs each example script as a subprocess
 @pytest.mark.parametrize("script, args, name", [pytest.param(*c, id=f"{c[0]}-{'-'.join(c[1])}") for c in CLI_CASES])
 def test_script_rejects_bad_argument_before_any_work_with_one_line(tmp_path, script, args, name):
     if UNWRITABLE in " ".join(args) and not Path("/proc/self").exists():

@@ -91,7 +91,7 @@ def test_perception_rejects_bad_arguments():
 
 
 # ------------------------------------------------------------------ the scenario (seed 0 of the short run)
-@pytest.mark.slow
+@pytest.mark.slow  # uses a run of examples/online.py (a subprocess)
 def test_no_compilation_after_the_first_cycle_and_every_fault_handled(short):
     """After prepare(), no Riccati function is built or compiled in the loop; the drop-out keeps the plan, the ghost
     cylinder (out of reach) is rejected with the last feasible plan kept, changes of passed via-points are ignored."""
@@ -123,7 +123,7 @@ def test_no_compilation_after_the_first_cycle_and_every_fault_handled(short):
     assert data["per_seed"][0]["seed"] == 0 and not gp["collision"] and gp["clearance_m"] > 0.02
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # uses a run of examples/online.py (a subprocess)
 def test_scenario_plan_once_hits_the_box_and_misses_the_hole(short):
     """By construction: the box ends in the route of the initial plan, the hole beyond its tolerance."""
     _, _, data = short
@@ -138,7 +138,7 @@ def test_scenario_plan_once_hits_the_box_and_misses_the_hole(short):
 
 
 # ------------------------------------------------------------------ end to end
-@pytest.mark.slow
+@pytest.mark.slow  # uses a run of examples/online.py (a subprocess)
 def test_short_run_writes_online_json_and_replanning_beats_plan_once(short):
     out, done, data = short
     assert set(data["methods"]) == {"plan once", "GMR-based GP", "MOGP"} and data["n_seeds"] == 2
@@ -165,7 +165,7 @@ def test_short_run_writes_online_json_and_replanning_beats_plan_once(short):
     assert "GMR-based GP" in done.stdout and "re-planning latency" in done.stdout
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # uses a run of examples/online.py (a subprocess)
 def test_the_page_animates_the_box_and_the_cylinder_to_where_they_went(short):
     import umsgpack
 
@@ -186,7 +186,7 @@ def test_the_page_animates_the_box_and_the_cylinder_to_where_they_went(short):
     assert any(p.endswith("robot/peg") for p in paths) and any(p.endswith("robot_MOGP/peg") for p in paths)
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # a run of examples/online.py and headless Chromium
 @pytest.mark.browser
 def test_the_page_renders_both_robots_and_the_box(short, tmp_path, screenshot):
     out, _, _ = short
@@ -205,7 +205,7 @@ def test_the_page_renders_both_robots_and_the_box(short, tmp_path, screenshot):
     (["--workers", "two"], "argument --workers: expected a positive integer"),
     (["--seeds", "2.5"], "argument --seeds"),
 ])
-@pytest.mark.slow
+@pytest.mark.slow  # runs examples/online.py as a subprocess
 def test_bad_arguments_exit_2_with_one_line(tmp_path, args, message):
     done = _run("--out", str(tmp_path), *args, timeout=120)
     assert done.returncode == 2 and "Traceback" not in done.stderr
@@ -213,7 +213,7 @@ def test_bad_arguments_exit_2_with_one_line(tmp_path, args, message):
     assert not (tmp_path / "online.json").exists()
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # runs examples/online.py as a subprocess
 def test_out_onto_a_file_exits_2(tmp_path):
     (tmp_path / "file").write_text("x")
     done = _run("--out", str(tmp_path / "file"), timeout=120)

@@ -173,7 +173,7 @@ def test_stiffer_plans_are_pushed_less(panda):
     assert stiff.stiffness["free"]["N_per_m"] == pytest.approx(4 * soft.stiffness["free"]["N_per_m"], rel=0.05)
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # runs examples/peg_in_hole.py as a subprocess
 def test_end_to_end_one_seed(tmp_path):
     out = subprocess.run([sys.executable, str(EXAMPLES / "peg_in_hole.py"), "--out", str(tmp_path), "--seeds", "1",
                           "--workers", "1"], capture_output=True, text=True, timeout=600)

@@ -91,6 +91,7 @@ def test_bad_viewer_input(panda):
         SceneViewer(panda, meshes="fancy")
 
 
+@pytest.mark.slow  # meshcat starts its server (meshcat-server) as a subprocess
 def test_live_server_on_localhost(panda):
     pytest.importorskip("zmq")
     viewer = SceneViewer(panda, robots.demonstration_scene(), meshes="collision")
@@ -106,7 +107,7 @@ def _magenta(img):
     return (r > 0.35) & (b > 0.35) & (g < 0.5 * np.minimum(r, b))
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # headless Chromium as a subprocess
 @pytest.mark.browser
 def test_static_page_renders_in_headless_chromium(panda, tmp_path, screenshot):
     """The saved page opens from file:// with no server: the scene renders and the robot is visible."""
@@ -191,7 +192,7 @@ def test_two_robots_and_moving_objects_in_one_animation(panda, tmp_path):
         viewer.add_robot("MOGP")
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # headless Chromium as a subprocess
 @pytest.mark.browser
 def test_each_robot_of_a_two_robot_page_renders(panda, tmp_path, screenshot):
     """Both robots render, and hiding one in the controls' tree (its visible property) leaves only the other."""
