@@ -56,6 +56,7 @@ nav:
       - The peg-in-hole experiment: peg-in-hole.md
       - Compliance vs precision: compliance.md
       - When does MOGP miss the hole?: situations.md
+      - The situation map on a Dask cluster: cluster.md
       - Online re-planning: online.md
       - The paper's figures and the baselines: figures.md
       - Benchmarks: benchmarks.md
