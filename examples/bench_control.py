@@ -11,7 +11,7 @@ solve, re-planning every 20 ms) as ratios to the re-planning period and to one L
 GMR-based GP (conditioned on the via-points only) and for MOGP (its factor of the demonstrations is computed once by
 ``fit``; each cycle extends it by the via-points' block).
 
-The rows of issue 22 are printed as ratios and written into the collected ``bench.json`` (``--bench-json``): the
+The speed goals are printed as ratios and written into the collected ``bench.json`` (``--bench-json``): the
 LQR against the numpy Riccati recursion (>= 150x; against Crocoddyl's DDP when it is installed), the GMR-based GP's
 cycle (median <= 0.4 ms, p99 <= 0.2 of the 4 ms period of 250 Hz) and MOGP's (p99 <= 0.2 of the 20 ms period).
 """
@@ -70,8 +70,8 @@ def numpy_rollout(system, x0, gains, feedforward):
     return x
 
 
-REPLAN_PERIOD_S = 0.02  # 50 Hz re-planning (issue 14)
-TARGET_LQR_RATIO = 150.0  # issue 22: the compiled LQR against the numpy Riccati recursion
+REPLAN_PERIOD_S = 0.02  # 50 Hz re-planning, the online example's rate
+TARGET_LQR_RATIO = 150.0  # the speed goal: the compiled LQR against the numpy Riccati recursion
 FAST_PERIOD_S = 0.004  # 250 Hz: the GMR-based GP's cycle, median <= 0.4 ms and p99 <= 0.2 of this period
 TARGET_GMRGP_MEDIAN_S, TARGET_P99_FRACTION = 0.4e-3, 0.2
 
@@ -244,7 +244,7 @@ def main(argv=None) -> dict:
     lqr_ratio = times["numpy_riccati"]["median_s"] / times["casadi_jit"]["median_s"]
     lqr_ratio_cpu = times["numpy_riccati"]["median_cpu_s"] / times["casadi_jit"]["median_cpu_s"]
     mp = mogp_cycle["parts_median_s"]
-    issue_rows = [
+    goal_rows = [
         {"name": "LQR T=1000 n=6 m=3: numpy Riccati / compiled solve", "value": lqr_ratio,
          "reference": times["numpy_riccati"]["median_s"], "target": f">= {TARGET_LQR_RATIO:g}",
          "met": lqr_ratio >= TARGET_LQR_RATIO},
@@ -266,7 +266,7 @@ def main(argv=None) -> dict:
          "met": mogp_cycle["p99_cpu_s"] / REPLAN_PERIOD_S <= TARGET_P99_FRACTION},
     ]
     if croc is not None and "error" not in croc:
-        issue_rows.append({"name": "Crocoddyl DDP / compiled solve", "value": croc["crocoddyl_over_jit"],
+        goal_rows.append({"name": "Crocoddyl DDP / compiled solve", "value": croc["crocoddyl_over_jit"],
                            "reference": croc["crocoddyl_ddp_s"], "target": None, "met": None})
     print(f"LQR: the numpy Riccati recursion takes {lqr_ratio:.0f}x the compiled solve (target >= "
           f"{TARGET_LQR_RATIO:g}x); " + ("Crocoddyl is not installed (not a dependency): no DDP ratio" if croc is None
@@ -278,10 +278,10 @@ def main(argv=None) -> dict:
           f"{ms(mp['solve_s']).strip()})")
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
     print(f"load average {load}: on a shared machine pre-emption inflates wall times; CPU times beside them")
-    for row in issue_rows:
+    for row in goal_rows:
         verdict = "" if row["met"] is None else ("met" if row["met"] else "NOT met")
-        print(f"  issue 22: {row['name']}: {row['value']:.4g} (target {row['target']}) {verdict}")
-    update_bench(args.bench_json, "control", issue_rows)
+        print(f"  speed goal: {row['name']}: {row['value']:.4g} (target {row['target']}) {verdict}")
+    update_bench(args.bench_json, "control", goal_rows)
 
     result = {
         "machine": {"python": platform.python_version(), "numpy": np.__version__, "casadi": casadi.__version__,
@@ -300,7 +300,7 @@ def main(argv=None) -> dict:
         "replanning": replanning,
         "replanning_mogp": mogp_cycle,
         "crocoddyl": croc,
-        "issue_rows": issue_rows,
+        "goal_rows": goal_rows,
     }
     write_json(args.json, result, indent=2)
     print(f"wrote {args.json}")

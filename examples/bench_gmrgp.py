@@ -34,7 +34,7 @@ from threadpoolctl import threadpool_limits
 
 import gmrgp
 
-PAPER_CODE_S = 111.0  # the paper's code (GPy 1.13) on the real letter B, measured once on this machine (issue 22)
+PAPER_CODE_S = 111.0  # the paper's code (GPy 1.13) on the real letter B, measured once on this machine
 TARGET_PAPER_RATIO, TARGET_FLOOR_RATIO = 1000.0, 2.0
 
 
@@ -293,7 +293,7 @@ def main(argv=None) -> dict:
     floor_ratio = batch["median_s"] / floor["median_s"]
     paper_ratio = PAPER_CODE_S / pipeline["total_s"]
     paper_ratio_cpu = PAPER_CODE_S / pipeline["total_cpu_s"]
-    issue_rows = [
+    goal_rows = [
         {"name": "posterior N=1000 D=3 C=6 V=5 / its arithmetic floor", "value": floor_ratio,
          "reference": floor["median_s"], "target": f"<= {TARGET_FLOOR_RATIO:g}",
          "met": floor_ratio <= TARGET_FLOOR_RATIO},
@@ -317,7 +317,7 @@ def main(argv=None) -> dict:
           f"(target >= {TARGET_PAPER_RATIO:g}x); the plain numpy/scipy version of the same algorithm, same run: "
           f"{1.0 / ratio['total_s']:.2f}x; in CPU time: {pipeline['total_cpu_s'] * 1e3:.1f} ms, "
           f"{paper_ratio_cpu:.0f}x the paper's code, {1.0 / ratio['total_cpu_s']:.2f}x the plain version")
-    update_bench(args.bench_json, "gmrgp", issue_rows)
+    update_bench(args.bench_json, "gmrgp", goal_rows)
     print(f"Table 1: one test point, mean ± sd of {args.table1_repeat} samples of 200 calls, one BLAS thread")
     print(format_table1({"letter B (5 x 200, 3 via)": table1["letter B"],
                          "peg-in-hole (3 x 100, 4 via)": table1["peg-in-hole"]}))
@@ -335,7 +335,7 @@ def main(argv=None) -> dict:
         "posterior_1000_agreement": agreement,
         "posterior_1000_floor": floor,
         "pipeline_data": letter[4],
-        "issue_rows": issue_rows,
+        "goal_rows": goal_rows,
         "posterior_one_point": single,
         "table1_seconds_per_test_point": table1,
         "rows": [{"name": n, "seconds": v, "goal_seconds": g} for n, v, g in rows],
