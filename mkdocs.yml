@@ -60,6 +60,7 @@ nav:
       - Online re-planning: online.md
       - The paper's figures and the baselines: figures.md
       - Benchmarks: benchmarks.md
+      - How the cost grows: cost.md
   - API reference:
       - gmrgp: api/gmrgp.md
       - control: api/control.md

@@ -180,7 +180,7 @@ def main(argv=None) -> dict:
     aba_row = next(r for r in rows if r["case"].startswith("bare ABA"))
     aba = aba_row["us_per_sim_step"]
     over_aba = at_1khz["us_per_sim_step"] / aba
-    issue_rows = [{"name": "Panda simulation step, controller at 1 kHz / bare ABA step", "value": over_aba,
+    goal_rows = [{"name": "Panda simulation step, controller at 1 kHz / bare ABA step", "value": over_aba,
                    "reference": aba * 1e-6, "target": f"<= {TARGET_OVER_ABA:g}", "met": over_aba <= TARGET_OVER_ABA},
                   {"name": "Panda simulation step, controller at 1 kHz / bare ABA step (CPU time)",
                    "value": at_1khz["us_cpu"] / aba_row["us_cpu"], "target": f"<= {TARGET_OVER_ABA:g}",
@@ -200,7 +200,7 @@ def main(argv=None) -> dict:
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "processor": platform.processor()},
         "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None,
         "rows": rows,
-        "issue_rows": issue_rows,
+        "goal_rows": goal_rows,
     }
     print(f"{'case':<48} {'ctrl dt':>8} {'µs/step':>9} {'× real time':>12} {'max err':>9}")
     for r in rows:
@@ -223,7 +223,7 @@ def main(argv=None) -> dict:
           f"{rows[0]['us_per_sim_step'] / aba:.1f}x; CPU time: {at_1khz['us_cpu'] / aba_row['us_cpu']:.1f}x "
           f"({at_1khz['us_cpu']:.1f} µs against {aba_row['us_cpu']:.1f} µs); load average {result['load_average']}")
     write_json(args.json, result, indent=2)
-    update_bench(args.bench_json, "robots", issue_rows)
+    update_bench(args.bench_json, "robots", goal_rows)
     print(f"wrote {args.json} and {args.bench_json}")
     return result
 
