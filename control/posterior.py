@@ -13,6 +13,7 @@ from numpy.typing import ArrayLike
 
 from ._checks import float_array, integer, real
 from .lqr import DEFAULT_CONTROL_WEIGHT, TrackingLQR, TrackingPlan
+from .settings import _UNSET, DEFAULT_MAX_PRECISION, DEFAULT_MIN_VARIANCE, PlanSettings, resolve_settings
 from .systems import DoubleIntegrator
 
 # the building blocks (uniform_times, predict_pair, checked_prediction, tracking_plan) are public to the package's
@@ -27,12 +28,6 @@ __all__ = [
     "precision_from_covariance",
 ]
 
-DEFAULT_MIN_VARIANCE = 1e-6
-"""Smallest covariance eigenvalue used (m²): a standard deviation of 1 mm."""
-
-DEFAULT_MAX_PRECISION = 1e6
-"""Largest eigenvalue of the position precision (1/m²), applied after ``scale``."""
-
 COVARIANCE_RTOL = 1e-9
 """Eigenvalues of a covariance trajectory down to −COVARIANCE_RTOL times its largest entry are rounding (zero)."""
 
@@ -46,16 +41,44 @@ class Posterior(Protocol):
     def predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
 
-def _spectrum(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _unclipped_inverse(unit: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
+    """For D <= 3: which covariances (T, D, D) have every eigenvalue above ``bound`` (Sylvester's criterion on
+    unit − bound I, in closed form) and their inverses (adjugate / determinant), vectorised over T.
+
+    Where no eigenvalue is clipped, V diag(1 / λ) Vᵀ is the inverse itself: this gives it without T small
+    eigen-decompositions (each costs more in numpy's per-matrix overhead than its arithmetic).
+    """
+    d = unit.shape[1]
+    a = unit[:, 0, 0]
+    if d == 1:
+        return a > bound, 1.0 / np.where(a > bound, a, 1.0)[:, None, None]
+    b, c = unit[:, 0, 1], unit[:, 1, 1]
+    if d == 2:
+        ok = (a - bound > 0) & ((a - bound) * (c - bound) - b * b > 0)
+        det = np.where(ok, a * c - b * b, 1.0)
+        return ok, np.stack([np.stack([c, -b], -1), np.stack([-b, a], -1)], -2) / det[:, None, None]
+    e, f, g = unit[:, 0, 2], unit[:, 1, 2], unit[:, 2, 2]  # [[a, b, e], [b, c, f], [e, f, g]]
+    am, cm, gm = a - bound, c - bound, g - bound
+    ok = (am > 0) & (am * cm - b * b > 0) & (am * (cm * gm - f * f) - b * (b * gm - f * e) + e * (b * f - cm * e) > 0)
+    co = np.stack([c * g - f * f, e * f - b * g, b * f - c * e,
+                   e * f - b * g, a * g - e * e, b * e - a * f,
+                   b * f - c * e, b * e - a * f, a * c - b * b], -1).reshape(-1, 3, 3)  # cofactors (symmetric)
+    det = np.where(ok, a * co[:, 0, 0] + b * co[:, 0, 1] + e * co[:, 0, 2], 1.0)
+    return ok, co / det[:, None, None]
+
+
+def _spectrum(cov: np.ndarray, top: float | None = None, rows: np.ndarray | None = None
+              ) -> tuple[np.ndarray, np.ndarray]:
     """Eigenvalues (T, D) and eigenvectors (T, D, D) of a trajectory of covariances, rounding clipped.
 
     Definiteness is judged against the scale of the whole trajectory (its largest entry): a covariance made exact
     by a noise-free via-point is zero up to rounding, and rounding of zero is not an indefinite matrix. Eigenvalues
     down to −COVARIANCE_RTOL times that scale count as zero (and are clipped to it); below, the covariance is not
     positive semi-definite. The matrices are divided by the scale first, so no entry up to the largest float
-    overflows.
+    overflows. ``top``: that scale when ``cov`` holds the ``rows`` of a trajectory (named in the error).
     """
-    top = float(np.abs(cov).max(initial=0.0))
+    if top is None:
+        top = float(np.abs(cov).max(initial=0.0))
     if top == 0.0:
         return np.zeros(cov.shape[:2]), np.broadcast_to(np.eye(cov.shape[1]), cov.shape).copy()
     unit = cov / top
@@ -63,8 +86,9 @@ def _spectrum(cov: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     negative = variances.min(axis=1, initial=0.0) < -COVARIANCE_RTOL
     if negative.any():
         t = int(np.argmax(negative))
-        raise ValueError(f"cov[{t}] is not positive semi-definite (eigenvalue {variances[t].min() * top:.3g}, below "
-                         f"−{COVARIANCE_RTOL:g} times the largest entry of the trajectory, {top:.3g})")
+        where = t if rows is None else int(rows[t])
+        raise ValueError(f"cov[{where}] is not positive semi-definite (eigenvalue {variances[t].min() * top:.3g}, "
+                         f"below −{COVARIANCE_RTOL:g} times the largest entry of the trajectory, {top:.3g})")
     return np.maximum(variances, 0.0) * top, vectors
 
 
@@ -112,16 +136,18 @@ def precision_from_covariance(cov: ArrayLike, scale: float = 1.0, min_variance: 
     velocity_precision = real(velocity_precision, "velocity_precision", non_negative=True)
     order = integer(order, "order", minimum=1)
     T, D = cov.shape[0], cov.shape[1]
-    variances, vectors = _spectrum(cov)
-    precisions = scale / np.maximum(variances, min_variance)
-    underflow = precisions.min(axis=1, initial=np.inf) < np.finfo(float).tiny
-    if underflow.any():
-        t = int(np.argmax(underflow))
-        raise ValueError(f"cov[{t}] has a variance of {variances[t].max():.3g} m², whose precision (scale / variance "
-                         f"= {precisions[t].min():.3g}) underflows; check the units of the posterior (m²) and scale")
-    precisions = np.minimum(precisions, max_precision)  # clipped spectrum
     Q = np.zeros((T, order * D, order * D))
-    Q[:, :D, :D] = (vectors * precisions[:, None, :]) @ vectors.transpose(0, 2, 1)  # V diag(q) Vᵀ
+    top = float(np.abs(cov).max(initial=0.0))
+    rest = np.arange(T)
+    if D <= 3 and top > 0.0:  # times without clipping: Q = scale Σ⁻¹ in closed form; the others by eigenvalues
+        unit = cov / top
+        unit = 0.5 * unit + 0.5 * unit.transpose(0, 2, 1)
+        ok, inv = _unclipped_inverse(unit, max(min_variance, scale / max_precision) / top)
+        ok &= scale / D >= top * np.finfo(float).tiny  # no precision underflows (the unit matrices' trace <= D)
+        Q[ok, :D, :D] = (scale / top) * inv[ok]
+        rest = np.flatnonzero(~ok)
+    if rest.size:
+        _clipped_precision(cov, rest, top, scale, min_variance, max_precision, Q)
     Q[:, :D, :D] = 0.5 * Q[:, :D, :D] + 0.5 * Q[:, :D, :D].transpose(0, 2, 1)
     if not np.isfinite(Q[:, :D, :D]).all():  # only with max_precision = inf and an extreme scale / min_variance
         raise ValueError(f"the precision overflows (scale / min_variance = {scale / min_variance:.3g} with "
@@ -129,6 +155,24 @@ def precision_from_covariance(cov: ArrayLike, scale: float = 1.0, min_variance: 
     if order >= 2 and velocity_precision > 0:
         Q[:, D : 2 * D, D : 2 * D] = velocity_precision * np.eye(D)
     return Q
+
+
+def _clipped_precision(cov: np.ndarray, rows: np.ndarray, top: float, scale: float, min_variance: float,
+                       max_precision: float, Q: np.ndarray) -> None:
+    """V diag(min(scale / max(λ, min_variance), max_precision)) Vᵀ into Q[rows, :D, :D] (eigen-decompositions,
+    definiteness judged against the whole trajectory's largest entry ``top``)."""
+    D = cov.shape[1]
+    variances, vectors = _spectrum(cov[rows], top, rows)
+    variances_t = variances
+    precisions = scale / np.maximum(variances_t, min_variance)
+    underflow = precisions.min(axis=1, initial=np.inf) < np.finfo(float).tiny
+    if underflow.any():
+        i = int(np.argmax(underflow))
+        raise ValueError(f"cov[{rows[i]}] has a variance of {variances_t[i].max():.3g} m², whose precision (scale / "
+                         f"variance = {precisions[i].min():.3g}) underflows; check the units of the posterior (m²) "
+                         "and scale")
+    precisions = np.minimum(precisions, max_precision)  # clipped spectrum
+    Q[rows, :D, :D] = (vectors * precisions[:, None, :]) @ vectors.transpose(0, 2, 1)  # V diag(q) Vᵀ
 
 
 def uniform_times(times: ArrayLike) -> tuple[np.ndarray, float]:
@@ -273,10 +317,10 @@ def predict_pair(posterior: Posterior, x: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def plan_from_posterior(posterior: Posterior, times: ArrayLike, x0: ArrayLike | None = None, *,
-                        R: ArrayLike = DEFAULT_CONTROL_WEIGHT, scale: float = 1.0,
-                        min_variance: float = DEFAULT_MIN_VARIANCE, max_precision: float = DEFAULT_MAX_PRECISION,
-                        velocity_precision: float = 0.0, terminal_weight: ArrayLike | str | None = None,
-                        order: int = 2, jit: bool | None = None) -> TrackingPlan:
+                        settings: PlanSettings | None = None, R: ArrayLike = _UNSET, scale: float = _UNSET,
+                        min_variance: float = _UNSET, max_precision: float = _UNSET,
+                        velocity_precision: float = _UNSET, terminal_weight: ArrayLike | str | None = _UNSET,
+                        order: int = _UNSET, jit: bool | None = _UNSET) -> TrackingPlan:
     """Predict, turn the covariance into precision, and plan, in one call.
 
     Calls ``posterior.predict(times.reshape(-1, 1))`` once, at all T+1 times (times[0] gives the default x0
@@ -289,17 +333,26 @@ def plan_from_posterior(posterior: Posterior, times: ArrayLike, x0: ArrayLike | 
         ``x`` of shape (N, 1) (time), mean (N, D), cov (N, D, D).
     times : array-like, shape (T+1,) or (T+1, 1)
         Uniformly spaced times (s).
-    x0, R, scale, min_variance, max_precision, velocity_precision, terminal_weight, order, jit
+    x0 : array-like, shape (order · D,), optional
         See :func:`plan_from_mean_covariance`.
+    settings : PlanSettings, optional
+        All the settings at once (the same object a :class:`~control.RecedingPlanner` takes); then none of the
+        keywords below may be given.
+    R, scale, min_variance, max_precision, velocity_precision, terminal_weight, order, jit
+        See :func:`plan_from_mean_covariance`; a keyword not given takes :class:`PlanSettings`' default.
 
     Returns
     -------
     TrackingPlan
     """
+    s = resolve_settings(settings, {"R": R, "scale": scale, "min_variance": min_variance,
+                                    "max_precision": max_precision, "velocity_precision": velocity_precision,
+                                    "terminal_weight": terminal_weight, "order": order, "jit": jit},
+                         "plan_from_posterior")
     if not callable(getattr(posterior, "predict", None)):
         raise TypeError(f"posterior is a {type(posterior).__name__} without a predict(x) method")
     times, _ = uniform_times(times)
     mean, cov = predict_pair(posterior, times.reshape(-1, 1))
-    return plan_from_mean_covariance(times, mean, cov, x0, R=R, scale=scale, min_variance=min_variance,
-                                     max_precision=max_precision, velocity_precision=velocity_precision,
-                                     terminal_weight=terminal_weight, order=order, jit=jit)
+    return plan_from_mean_covariance(times, mean, cov, x0, R=s.R, scale=s.scale, min_variance=s.min_variance,
+                                     max_precision=s.max_precision, velocity_precision=s.velocity_precision,
+                                     terminal_weight=s.terminal_weight, order=s.order, jit=s.jit)
