@@ -61,6 +61,7 @@ nav:
       - The paper's figures and the baselines: figures.md
       - Benchmarks: benchmarks.md
       - How the cost grows: cost.md
+      - "Full pose: orientation, 6-D plan and impedance, the tilted hole": pose.md
   - API reference:
       - gmrgp: api/gmrgp.md
       - control: api/control.md

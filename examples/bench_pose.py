@@ -11,11 +11,11 @@ N = 1000 times: gmrgp.PoseGMRGP (6 × 6 tangent covariances, the GMR's mean quat
 from __future__ import annotations
 
 import argparse
-import platform
 import warnings
+from pathlib import Path
 
 import numpy as np
-from _cli import positive_int, write_json
+from _cli import check_outputs, machine, positive_int, update_bench, write_json
 from _common import timeit
 from threadpoolctl import threadpool_limits
 
@@ -42,9 +42,11 @@ def models(n_components: int = 6, n_demos: int = 5):
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--json", default="bench_pose.json", help="output JSON (default: bench_pose.json)")
+    parser.add_argument("--json", type=Path, default=Path("bench_pose.json"), help="output JSON (default: %(default)s)")
+    parser.add_argument("--bench-json", type=Path, default=Path("bench.json"), help="the collected benchmark rows")
     parser.add_argument("--repeat", type=positive_int, default=7, help="repetitions (default: 7)")
     args = parser.parse_args(argv)
+    check_outputs(parser, files={"--json": args.json, "--bench-json": args.bench_json})
     with threadpool_limits(limits=1, user_api="blas"):
         pose, position = models()
         t1000 = np.linspace(0.03, 3.0, 1000)[:, None]
@@ -61,9 +63,11 @@ def main(argv=None) -> dict:
           f"goal <= {GOAL:g}: {'met' if ratio <= GOAL else 'NOT met'})")
     result = {"posterior_1000_pose": full, "posterior_1000_position": reference, "pose_gmr_1000": gmr_only,
               "ratio": ratio, "ratio_median": full["median_s"] / reference["median_s"], "goal": GOAL,
-              "met": bool(ratio <= GOAL), "machine": platform.machine(), "python": platform.python_version(),
-              "numpy": np.__version__}
+              "met": bool(ratio <= GOAL), "machine": machine()}
     write_json(args.json, result)
+    update_bench(args.bench_json, "pose", [
+        {"name": "full-pose posterior N=1000 / position-only posterior (minima)", "value": ratio,
+         "reference": reference["min_s"], "target": f"<= {GOAL:g}", "met": bool(ratio <= GOAL)}])
     return result
 
 

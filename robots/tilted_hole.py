@@ -116,12 +116,12 @@ def tilted_bore(angle: float = TILT) -> TiltedBore:
     return TiltedBore(scene_rim(demonstration_scene()), tilt_rotation(angle) @ np.array([0.0, 0.0, 1.0]))
 
 
-def make_pose_demos(n_demos: int = 3, rng: int | np.random.Generator | None = 0, tilt_std: float = np.radians(4.0),
-                    aligned_std: float = np.radians(0.3)) -> list[np.ndarray]:
+def make_pose_demos(n_demos: int = 3, random_state: int | np.random.Generator | None = 0,
+                    tilt_std: float = np.radians(4.0), aligned_std: float = np.radians(0.3)) -> list[np.ndarray]:
     """Demonstrations with orientation, each (100, 7): :func:`robots.peg_in_hole.make_demos` positions and the peg
     vertical, tilted during the free motion by a random smooth rotation (standard deviation ``tilt_std`` per
     axis at mid-motion, zero at the start and at the alignment) plus ``aligned_std`` of constant wobble."""
-    rng = np.random.default_rng(rng)
+    rng = np.random.default_rng(random_state)
     positions = make_demos(n_demos, rng)
     t = demo_times()
     s = np.clip(t / ALIGN_TIME, 0.0, 1.0)
