@@ -148,9 +148,9 @@ def main(argv=None) -> dict:
     args = parser.parse_args(argv)
     if not (args.data / FILE).is_file():
         parser.error(f"argument --data: {str(args.data / FILE)!r} does not exist")
-    check_outputs(parser, folders={"--out": args.out})
     if args.folds is not None and any(not 0 <= f < 8 for f in args.folds):
-        parser.error("argument --folds: indices must lie in [0, 7]")
+        parser.error("argument --folds: indices must lie in [0, 7] (the 8 Baxter demonstrations)")
+    check_outputs(parser, folders={"--out": args.out})
     result = run(args.data, args.out, args.components, args.gp_stride, args.folds, progress=not args.no_progress)
     print_table(result)
     print(f"wrote {args.out / 'pose.json'}, {args.out / 'predictions.npz'} and " + ", ".join(result["figures"]))
