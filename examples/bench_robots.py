@@ -8,12 +8,16 @@ controller's KKT joint acceleration instead of an ABA pass on the first step aft
 model, same state, torque applied unmodified); the "ABA every step" row disables that reuse
 (``simulate(..., reuse_acceleration=False)``) to show its effect. Each row is the best of ``--repeats`` runs of a
 ``--duration`` s minimum-jerk motion from the demonstration start towards the cylinder. BLAS is pinned to one thread
-(threadpoolctl): tiny matrices only lose from threading. The requirement of issue 5 is >= 25x real time with
+(threadpoolctl): tiny matrices only lose from threading. The simulator's speed goal is >= 25x real time with
 the controller at 1 kHz. The ``set_plan`` row switches the controller to a new plan every 20 ms (blended over 5 ms)
 during a simulation, as online re-planning does (``examples/online.py``), and reports the median call as a fraction
 of the 20 ms re-planning period and in controller steps.
 
-Usage: python examples/bench_robots.py [--duration 3] [--repeats 3] [--json bench_robots.json]
+The speed goal of the step: the simulation step with the controller at 1 kHz against a bare ABA step (pinocchio.aba on the
+same model and states, in a Python loop, nothing else), measured in the same run (target <= 2x); written into the
+collected ``bench.json`` (``--bench-json``).
+
+Usage: python examples/bench_robots.py [--duration 3] [--repeats 3] [--json bench_robots.json] [--bench-json ...]
 """
 
 from __future__ import annotations
@@ -25,12 +29,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-from _cli import check_outputs, positive_float, positive_int, write_json
+from _cli import check_outputs, positive_float, positive_int, update_bench, write_json
 from threadpoolctl import threadpool_limits
 
 import robots
 
-REQUIRED_REAL_TIME_FACTOR = 25.0  # issue 5, with the controller at 1 kHz (the simulator's rate)
+REQUIRED_REAL_TIME_FACTOR = 25.0  # the simulator's speed goal, with the controller at 1 kHz (the simulator's rate)
+TARGET_OVER_ABA = 2.0  # the speed goal: a simulation step with the controller at 1 kHz against a bare ABA step
 
 
 def _replan(plan: robots.CartesianPlan, t0: float, k: int) -> robots.CartesianPlan:
@@ -50,8 +55,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--duration", type=positive_float, default=3.0, help="simulated seconds per run")
     parser.add_argument("--repeats", type=positive_int, default=3, help="runs per row (the best is kept)")
     parser.add_argument("--json", type=Path, default=Path("bench_robots.json"), help="where to write the results")
+    parser.add_argument("--bench-json", type=Path, default=Path("bench.json"), help="the collected benchmark rows")
     args = parser.parse_args(argv)
-    check_outputs(parser, files={"--json": args.json})
+    check_outputs(parser, files={"--json": args.json, "--bench-json": args.bench_json})
 
     panda = robots.Panda()
     sim_dt = 1e-3
@@ -81,6 +87,23 @@ def main(argv=None) -> dict:
             return 1e6 * log.wall_time / n_steps
 
         add("simulation only (ABA + integrate + log)", None, _best(sim_only, args.repeats))
+
+        # 1b. a bare ABA step: pinocchio.aba on the same model and states, nothing else
+        import pinocchio as pin
+
+        states = run_sim(0.1, robots.GravityCompensation(panda))
+        tau = np.zeros(panda.model.nv)
+        data = panda.model.createData()
+
+        def bare_aba(clock=time.perf_counter):
+            q, dq = states.q, states.dq
+            start = clock()
+            for k in range(len(q)):
+                pin.aba(panda.model, data, q[k], dq[k], tau)
+            return 1e6 * (clock() - start) / len(q)
+
+        add("bare ABA step (pinocchio.aba only)", None, _best(bare_aba, args.repeats),
+            {"us_cpu": _best(lambda: bare_aba(time.thread_time), args.repeats)})
 
         # 2. controller alone, on the states of a simulated run
         log = run_sim(1e-3)
@@ -122,8 +145,12 @@ def main(argv=None) -> dict:
         for control_dt in (1e-3, 2e-3, 4e-3, 5e-3):
             err = []
 
-            def full(control_dt=control_dt, err=err):
+            cpu = []
+
+            def full(control_dt=control_dt, err=err, cpu=cpu):
+                c0 = time.thread_time()
                 log = run_sim(control_dt)
+                cpu.append(1e6 * (time.thread_time() - c0) / n_steps)  # the whole run: simulate's own setup too
                 err.append(float(log.tracking_error.max()))
                 return 1e6 * log.wall_time / n_steps
 
@@ -132,7 +159,7 @@ def main(argv=None) -> dict:
                 f"simulation + OSC controller every {1e3 * control_dt:g} ms",
                 control_dt,
                 us,
-                {"max_tracking_error_mm": 1e3 * max(err)},
+                {"max_tracking_error_mm": 1e3 * max(err), "us_cpu": min(cpu)},
             )
             if control_dt == 1e-3:
                 err_aba = []
@@ -150,6 +177,16 @@ def main(argv=None) -> dict:
                 )
 
     at_1khz = next(r for r in rows if r["control_dt_ms"] == 1.0)
+    aba_row = next(r for r in rows if r["case"].startswith("bare ABA"))
+    aba = aba_row["us_per_sim_step"]
+    over_aba = at_1khz["us_per_sim_step"] / aba
+    goal_rows = [{"name": "Panda simulation step, controller at 1 kHz / bare ABA step", "value": over_aba,
+                   "reference": aba * 1e-6, "target": f"<= {TARGET_OVER_ABA:g}", "met": over_aba <= TARGET_OVER_ABA},
+                  {"name": "Panda simulation step, controller at 1 kHz / bare ABA step (CPU time)",
+                   "value": at_1khz["us_cpu"] / aba_row["us_cpu"], "target": f"<= {TARGET_OVER_ABA:g}",
+                   "met": at_1khz["us_cpu"] / aba_row["us_cpu"] <= TARGET_OVER_ABA},
+                  {"name": "Panda simulation step alone (ABA + integrate + log) / bare ABA step",
+                   "value": rows[0]["us_per_sim_step"] / aba, "reference": aba * 1e-6, "target": None, "met": None}]
     result = {
         "benchmark": "robots simulation",
         "requirement": {
@@ -163,6 +200,7 @@ def main(argv=None) -> dict:
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "processor": platform.processor()},
         "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None,
         "rows": rows,
+        "goal_rows": goal_rows,
     }
     print(f"{'case':<48} {'ctrl dt':>8} {'µs/step':>9} {'× real time':>12} {'max err':>9}")
     for r in rows:
@@ -176,11 +214,17 @@ def main(argv=None) -> dict:
           f"{switch['in_control_steps']:.1f} controller steps")
     req = result["requirement"]
     print(
-        f"requirement (issue 5): >= {req['real_time_factor_at_1khz_control']:g}x real time with the controller at "
+        f"speed goal of the simulator: >= {req['real_time_factor_at_1khz_control']:g}x real time with the controller at "
         f"1 kHz: {'met' if req['met'] else 'NOT met'} ({req['measured']:.1f}x)"
     )
+    print(f"speed goal of the step: a simulation step with the controller at 1 kHz takes {over_aba:.1f}x a bare ABA step "
+          f"({at_1khz['us_per_sim_step']:.1f} µs against {aba:.1f} µs, same run; target <= {TARGET_OVER_ABA:g}x): "
+          f"{'met' if over_aba <= TARGET_OVER_ABA else 'NOT met'}; the simulation step alone: "
+          f"{rows[0]['us_per_sim_step'] / aba:.1f}x; CPU time: {at_1khz['us_cpu'] / aba_row['us_cpu']:.1f}x "
+          f"({at_1khz['us_cpu']:.1f} µs against {aba_row['us_cpu']:.1f} µs); load average {result['load_average']}")
     write_json(args.json, result, indent=2)
-    print(f"wrote {args.json}")
+    update_bench(args.bench_json, "robots", goal_rows)
+    print(f"wrote {args.json} and {args.bench_json}")
     return result
 
 

@@ -13,19 +13,19 @@ from .gmm import GaussianMixture
 from .gmr import GMR
 from .gp import GMRGP
 from .io import ModelFileError, load, save
-from .kernels import RBF, Kernel, Matern32, Matern52, Product, Stationary, Sum
+from .kernels import RBF, Kernel, Matern12, Matern32, Matern52, Product, Stationary, Sum
 
 __version__ = "0.1.0"
 
 __all__ = [
     "GaussianMixture", "GMR", "GMRGP",
-    "Kernel", "Stationary", "Matern52", "Matern32", "RBF", "Sum", "Product",
+    "Kernel", "Stationary", "Matern52", "Matern32", "Matern12", "RBF", "Sum", "Product",
     "stack_demos", "resample_demos", "make_letter_b", "time_input",
     "save", "load", "ModelFileError", "IllConditionedError", "NotFittedError", "BoundWarning", "BoundHit",
 ]
 
 # baselines of the paper's comparison (MOGP with an LMC kernel, GMR with via-points, ProMP, KMP); your own
-# demonstrations: reading files (issue 11), alignment and the choice of the number of components
+# demonstrations: reading files, alignment and the choice of the number of components
 from .align import Alignment, align_demos, dtw
 from .data import DemoFileError, Demonstrations, read_demos
 from .gmr_via import GMRViaPoints, condition_gmr
@@ -33,8 +33,13 @@ from .kmp import KMP
 from .mogp import MOGP
 from .promp import ProMP
 from .selection import ComponentSelection, select_n_components
+from . import manifolds, pose_eval
+from .pose import PoseChart, PoseGMM, PoseGMR, PoseGMRGP
+from .struct_demos import read_struct_demos
 
 __all__ += ["KMP", "MOGP", "GMRViaPoints", "ProMP", "condition_gmr"]
 __all__ += ["read_demos", "Demonstrations", "DemoFileError"]
 __all__ += ["align_demos", "Alignment", "dtw"]
 __all__ += ["select_n_components", "ComponentSelection"]
+# poses as outputs (R^d × S³, quaternions (w, x, y, z)): gmrgp.manifolds has the exp/log maps and transports
+__all__ += ["manifolds", "PoseChart", "PoseGMM", "PoseGMR", "PoseGMRGP", "read_struct_demos"]
