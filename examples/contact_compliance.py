@@ -41,6 +41,7 @@ from _cli import check_outputs, positive_int, save_figure, write_json
 from _plots import METHOD_COLORS
 
 from robots import contact_task
+from robots.contact import SENSOR_CUTOFF_HZ
 
 ERRORS_MM = (0.0, 0.5, 1.0, 2.0, 4.0)
 CLEARANCES_MM = (0.2, 0.5, 1.0)
@@ -113,8 +114,11 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, backend: str = "loky", q
             "notes": {"insertion": "tip inside the true bore at >= 90 % of the planned depth at the end (rate)",
                       "jam": "not inserted, stalled (< 2 mm/s over the last 0.1 s) while touching the bore (rate)",
                       "peak_force_N": "median over seeds of the largest total contact force on the peg once the tip "
-                                      "is below rim + 1 cm",
-                      "impulse_Ns": "median over seeds of the integral of that force's magnitude",
+                                      "is below rim + 1 cm, as a force sensor of the stated bandwidth reads it "
+                                      "(first-order low-pass, robots.contact.sensor_force)",
+                      "sensor_cutoff_hz": SENSOR_CUTOFF_HZ,
+                      "raw_peak_force_N": "median over seeds of the same peak unfiltered (per 1 ms control period)",
+                      "impulse_Ns": "median over seeds of the integral of that (raw) force's magnitude",
                       "precision_scale": "Q_t = scale * Sigma_t^-1 (stiffness ~ sqrt(scale))",
                       "constant K": "the GMR-based GP's reference, K_p = (median of the named plan's K_p) I"}}
     write_json(out / "contact.json", data)

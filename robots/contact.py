@@ -13,9 +13,20 @@ The judge (:func:`judge`), with ``depth`` the planned insertion depth below the 
 - **collision**: any contact of the robot or the peg with the box.
 
 Force metrics (:func:`force_metrics`), over the insertion window (from the first control instant at which the tip is
-below ``rim + window_above`` to the end): the peak and RMS of the total contact force on the peg, its impulse
-``∫ |F| dt``; over the whole run: the largest force of the bore's wall (wall and chamfer) on the peg, the largest
-force on the box, and the time at which the tip first reaches ``0.9 depth`` (time to insert).
+below ``rim + window_above`` to the end): the peak of the total contact force on the peg as a force/torque sensor
+reports it (``peak_force_N``, see below) and its raw peak (``raw_peak_force_N``), the RMS of the raw force, its
+impulse ``∫ |F| dt``; over the whole run: the largest (raw) force of the bore's wall (wall and chamfer) on the peg,
+the largest (raw) force on the box, and the time at which the tip first reaches ``0.9 depth`` (time to insert).
+
+**Sensor bandwidth.** When the peg strikes the chamfer at up to 1.3 m/s, MuJoCo's rigid contact stops the arm's
+reflected mass along the normal (4 to 7 kg at the tip) within one or two 1 ms steps: the impulse equals that mass
+times the normal velocity it removes (to a few per cent, ``tests/test_physics.py``), but the raw peak is that impulse
+divided by the contact's duration, which is set by the time step and ``solref``'s time constant (halving them
+doubles it), not by the robot. A force/torque sensor does not see such a spike: ``peak_force_N`` is the peak of the
+logged force after a first-order low-pass filter at :data:`SENSOR_CUTOFF_HZ` (:func:`sensor_force`), the
+bandwidth of a wrist sensor's anti-aliasing filter or of a robot's estimated external wrench. For a contact much
+shorter than the filter's time constant ``τ = 1 / (2π f_c)`` the filtered peak is about the impulse over ``τ``,
+independent of the contact's time constant.
 """
 
 from __future__ import annotations
@@ -26,11 +37,13 @@ import numpy as np
 
 from ._checks import positive
 
-__all__ = ["ContactRecorder", "ContactLog", "Verdict", "ForceMetrics", "judge", "force_metrics",
-           "INSERTED_FRACTION"]
+__all__ = ["ContactRecorder", "ContactLog", "Verdict", "ForceMetrics", "judge", "force_metrics", "sensor_force",
+           "INSERTED_FRACTION", "SENSOR_CUTOFF_HZ"]
 
 #: Fraction of the planned depth the tip must reach for an insertion.
 INSERTED_FRACTION = 0.9
+#: Cut-off frequency of the first-order low-pass filter through which ``peak_force_N`` is read, Hz.
+SENSOR_CUTOFF_HZ = 30.0
 _BORE = ("bore wall", "bore chamfer", "bore top", "bore floor")
 _WALL = ("bore wall", "bore chamfer")
 
@@ -40,7 +53,8 @@ class ContactLog:
     """Contact forces per pair at the control instants.
 
     Row k holds the contacts of the MuJoCo step that ended at ``t[k]`` (MuJoCo computes them from the state at the
-    step's start, ``t[k-1]``; row 0 is empty unless the run starts in contact).
+    step's start, ``t[k-1]``; row 0 is empty unless the run starts in contact); when a control period holds several
+    MuJoCo steps, their mean force (the period's impulse over its length) and their deepest penetration.
 
     Attributes
     ----------
@@ -71,7 +85,12 @@ class ContactLog:
 
 
 class ContactRecorder:
-    """Reads a plant's contacts into per-pair arrays, one row per control instant (see the module notes)."""
+    """Reads a plant's contacts into per-pair arrays, one row per control instant (see the module notes).
+
+    :meth:`record` adds ``weight`` times the contacts of the current step to a row: with ``weight = 1 / sub`` after
+    each of the ``sub`` MuJoCo steps of a control period, the row holds the period's mean force (its impulse over
+    the period's length), so a time step shorter than the control period loses no contact.
+    """
 
     def __init__(self, plant, n_rows: int):
         import mujoco
@@ -79,20 +98,21 @@ class ContactRecorder:
         self._mujoco, self._labels, self._n = mujoco, plant.geom_labels, n_rows
         self._scene_geom = np.isin(plant.geom_labels, _SCENE_SET)
         self._forces: dict = {}
-        self._points: dict = {}
+        self._moments: dict = {}  # force-weighted contact points: sum of |f| p and of |f| per pair and row
         self._pen = np.zeros(n_rows)
         self._count = np.zeros(n_rows, dtype=int)
         self._buf = np.zeros(6)
         self._model = plant.model
 
-    def record(self, k: int, data) -> None:
-        """Row ``k`` from the current contacts of ``data``."""
+    def record(self, k: int, data, weight: float = 1.0) -> None:
+        """Add ``weight`` times the current contacts of ``data`` to row ``k`` (deepest penetration and largest
+        contact count over the calls)."""
         n = data.ncon
-        self._count[k] = n
         if n == 0:
             return
+        self._count[k] = max(self._count[k], n)
         con, labels, buf, scene_geom = data.contact, self._labels, self._buf, self._scene_geom
-        self._pen[k] = max(0.0, -float(np.min(con.dist[:n])))
+        self._pen[k] = max(self._pen[k], -float(np.min(con.dist[:n])))
         sums = {}
         for i in range(n):
             g1, g2 = int(con.geom1[i]), int(con.geom2[i])
@@ -110,14 +130,18 @@ class ContactRecorder:
         for pair, (f, p, w) in sums.items():
             if pair not in self._forces:
                 self._forces[pair] = np.zeros((self._n, 3))
-                self._points[pair] = np.full((self._n, 3), np.nan)
-            self._forces[pair][k] = f
-            if w > 0:
-                self._points[pair][k] = p / w
+                self._moments[pair] = (np.zeros((self._n, 3)), np.zeros(self._n))
+            self._forces[pair][k] += weight * f
+            self._moments[pair][0][k] += weight * p
+            self._moments[pair][1][k] += weight * w
 
     def log(self, t: np.ndarray) -> ContactLog:
-        return ContactLog(np.asarray(t, float).copy(), dict(self._forces), dict(self._points), self._pen.copy(),
-                          self._count.copy())
+        points = {}
+        for pair, (pw, w) in self._moments.items():
+            with np.errstate(invalid="ignore", divide="ignore"):
+                points[pair] = np.where(w[:, None] > 0, pw / w[:, None], np.nan)
+        return ContactLog(np.asarray(t, float).copy(), {k: v.copy() for k, v in self._forces.items()}, points,
+                          self._pen.copy(), self._count.copy())
 
 
 _SCENE_SET = np.array(("table", "box", "pedestal") + _BORE, dtype=object)
@@ -156,9 +180,14 @@ class Verdict:
 
 @dataclass(frozen=True)
 class ForceMetrics:
-    """Force measurements of a physical run (N, N s, s); ``time_to_insert`` is ``None`` when never inserted."""
+    """Force measurements of a physical run (N, N s, s); ``time_to_insert`` is ``None`` when never inserted.
+
+    ``peak_force_N`` is the peak of the force low-pass filtered at the sensor's bandwidth (:func:`sensor_force`),
+    ``raw_peak_force_N`` the largest logged (per control period) force; see the module notes.
+    """
 
     peak_force_N: float
+    raw_peak_force_N: float
     rms_force_N: float
     impulse_Ns: float
     max_wall_force_N: float
@@ -231,9 +260,48 @@ def judge(t: np.ndarray, tip: np.ndarray, contacts: ContactLog, axis_xy: np.ndar
     return Verdict(inserted, jammed, collided, final_depth, radial, speed, touching, tuple(reasons))
 
 
+def sensor_force(t: np.ndarray, force: np.ndarray, cutoff_hz: float = SENSOR_CUTOFF_HZ) -> np.ndarray:
+    """A logged force as a sensor of bandwidth ``cutoff_hz`` reads it: a first-order low-pass filter, at rest at first.
+
+    Row k of a :class:`ContactLog` is the mean force over ``(t[k-1], t[k]]``, so the filter is discretised exactly
+    for a force held over each period: ``y_k = y_{k-1} + (1 - exp(-2π f_c h_k)) (F_k - y_{k-1})`` (per component;
+    ``h_0`` is the first period's length). A constant force passes unchanged; an impulse ``J`` within one period
+    ``h ≪ τ = 1 / (2π f_c)`` reads as ``J (1 - exp(-h / τ)) / h ≈ J / τ``.
+
+    Parameters
+    ----------
+    t : array-like, shape (N,)
+        Increasing control instants, s.
+    force : array-like, shape (N, 3) or (N,)
+        The logged force per row, N.
+    cutoff_hz : float, default SENSOR_CUTOFF_HZ
+        The filter's cut-off (-3 dB) frequency, Hz.
+
+    Returns
+    -------
+    numpy.ndarray
+        The filtered force, the shape of ``force``.
+    """
+    t = np.asarray(t, float)
+    force = np.asarray(force, float)
+    if t.ndim != 1 or len(t) < 2 or len(force) != len(t):
+        raise ValueError(f"t has shape {t.shape} and force {force.shape}: expected N >= 2 instants and N rows")
+    h = np.diff(t)
+    if not np.all(h > 0):
+        raise ValueError("t must be strictly increasing")
+    alpha = -np.expm1(-2.0 * np.pi * positive(cutoff_hz, "cutoff_hz") * np.concatenate(([h[0]], h)))
+    out = np.empty_like(force)
+    y = np.zeros(force.shape[1:])
+    for k in range(len(t)):  # a linear recursion: the short loop over a few thousand rows
+        y = y + alpha[k] * (force[k] - y)
+        out[k] = y
+    return out
+
+
 def force_metrics(t: np.ndarray, tip: np.ndarray, contacts: ContactLog, rim_z: float, depth: float,
-                  window_above: float = 0.01) -> ForceMetrics:
-    """Peak, RMS and impulse of the peg's contact force during the insertion; wall and box forces; time to insert.
+                  window_above: float = 0.01, cutoff_hz: float = SENSOR_CUTOFF_HZ) -> ForceMetrics:
+    """Peak (sensor-filtered and raw), RMS and impulse of the peg's contact force during the insertion; wall and box
+    forces; time to insert.
 
     Parameters
     ----------
@@ -241,20 +309,25 @@ def force_metrics(t: np.ndarray, tip: np.ndarray, contacts: ContactLog, rim_z: f
         As :func:`judge`.
     window_above : float, default 0.01
         The insertion window starts when the tip first goes below ``rim_z + window_above``, m.
+    cutoff_hz : float, default SENSOR_CUTOFF_HZ
+        The sensor's bandwidth for ``peak_force_N`` (:func:`sensor_force`, run over the whole log), Hz.
     """
     t, tip, _, rim_z = _tip_checks(t, tip, np.zeros(2), rim_z)
     depth = positive(depth, "depth")
-    f_peg = np.linalg.norm(contacts.force("peg"), axis=1)
+    cutoff_hz = positive(cutoff_hz, "cutoff_hz")
+    force = contacts.force("peg")
+    f_peg = np.linalg.norm(force, axis=1)
     below = np.flatnonzero(tip[:, 2] < rim_z + positive(window_above, "window_above", allow_zero=True))
-    if below.size:
+    if below.size and f_peg[int(below[0]):].any():
         w = slice(int(below[0]), None)
         fw, tw = f_peg[w], t[w]
-        peak = float(fw.max())
+        raw = float(fw.max())
+        peak = float(np.linalg.norm(sensor_force(t, force, cutoff_hz)[w], axis=1).max())
         impulse = float(np.sum(0.5 * (fw[1:] + fw[:-1]) * np.diff(tw))) if len(fw) > 1 else 0.0
         rms = float(np.sqrt(np.mean(fw ** 2)))
     else:
-        peak = rms = impulse = 0.0
+        peak = raw = rms = impulse = 0.0
     wall = float(np.linalg.norm(contacts.force("peg", _WALL), axis=1).max())
     box = float(np.linalg.norm(contacts.force(None, "box"), axis=1).max())
     reached = np.flatnonzero(rim_z - tip[:, 2] >= INSERTED_FRACTION * depth)
-    return ForceMetrics(peak, rms, impulse, wall, box, float(t[reached[0]] - t[0]) if reached.size else None)
+    return ForceMetrics(peak, raw, rms, impulse, wall, box, float(t[reached[0]] - t[0]) if reached.size else None)

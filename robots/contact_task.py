@@ -37,6 +37,8 @@ class PhysicalEvaluation:
     """The physical outcome of one reproduction (see :func:`evaluate_physical`); :meth:`to_dict` gives the numbers.
 
     Forces in N, impulse in N s, times in s, lengths in m; ``time_to_insert_s`` is ``None`` when never inserted.
+    ``peak_force_N`` is read through the sensor's bandwidth, ``raw_peak_force_N`` is the logged peak
+    (:class:`robots.contact.ForceMetrics`).
     """
 
     inserted: bool
@@ -51,6 +53,7 @@ class PhysicalEvaluation:
     box_force_N: float
     time_to_insert_s: float | None
     reasons: list = field(default_factory=list)
+    raw_peak_force_N: float | None = None
     log: SimulationLog | None = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
@@ -59,7 +62,7 @@ class PhysicalEvaluation:
 
 
 _FIELDS = ("inserted", "jammed", "collided", "depth", "radial_offset", "peak_force_N", "rms_force_N", "impulse_Ns",
-           "max_wall_force_N", "box_force_N", "time_to_insert_s", "reasons")
+           "max_wall_force_N", "box_force_N", "time_to_insert_s", "reasons", "raw_peak_force_N")
 
 
 def evaluate_physical(panda: Panda, scene: PegInHoleScene, plan: CartesianPlan, bore: Bore = Bore(), *,
@@ -98,7 +101,8 @@ def evaluate_physical(panda: Panda, scene: PegInHoleScene, plan: CartesianPlan, 
     f = force_metrics(log.t, log.tool_position, log.contacts, c.rim_height, depth)
     return PhysicalEvaluation(verdict.inserted, verdict.jammed, verdict.collided, verdict.depth, verdict.radial_offset,
                               f.peak_force_N, f.rms_force_N, f.impulse_Ns, f.max_wall_force_N, f.box_force_N,
-                              f.time_to_insert_s, list(verdict.reasons), log if keep_log else None)
+                              f.time_to_insert_s, list(verdict.reasons), log=log if keep_log else None,
+                              raw_peak_force_N=f.raw_peak_force_N)
 
 
 def _median(values) -> float | None:
@@ -123,7 +127,8 @@ def summarise_physical(evaluations: Sequence[PhysicalEvaluation], kinematic_succ
         raise ValueError("evaluations is empty, expected at least one PhysicalEvaluation")
     out = {"insertion_rate": float(np.mean([r.inserted for r in rs])),
            "jam_rate": float(np.mean([r.jammed for r in rs])), "collision_rate": float(np.mean([r.collided for r in rs]))}
-    for name in ("peak_force_N", "rms_force_N", "impulse_Ns", "max_wall_force_N", "box_force_N", "time_to_insert_s"):
+    for name in ("peak_force_N", "raw_peak_force_N", "rms_force_N", "impulse_Ns", "max_wall_force_N", "box_force_N",
+                 "time_to_insert_s"):
         out[f"median_{name}"] = _median([getattr(r, name) for r in rs])
     if kinematic_success is not None:
         k = [bool(v) for v in kinematic_success]
@@ -139,7 +144,7 @@ def cell_entry(evaluations: Sequence[PhysicalEvaluation]) -> dict:
     s = summarise_physical(evaluations)
     return {"insertion": s["insertion_rate"], "jam": s["jam_rate"], "peak_force_N": s["median_peak_force_N"],
             "impulse_Ns": s["median_impulse_Ns"], "collision": s["collision_rate"],
-            "max_wall_force_N": s["median_max_wall_force_N"]}
+            "max_wall_force_N": s["median_max_wall_force_N"], "raw_peak_force_N": s["median_raw_peak_force_N"]}
 
 
 def plant_config(bore: Bore = Bore(), contact: ContactModel = ContactModel(), extras: PlantExtras = PlantExtras(),
@@ -253,7 +258,7 @@ def compliance_cells(records: Sequence[dict]) -> list[dict]:
     for (e, c, s), methods in sorted(groups.items()):
         entry = {}
         for name, rs in methods.items():
-            evs = [PhysicalEvaluation(**{k: r[k] for k in _FIELDS}) for r in rs]
+            evs = [PhysicalEvaluation(**{k: r[k] for k in _FIELDS if k in r}) for r in rs]
             entry[name] = {**cell_entry(evs), "stiffness_per_s2": _median([r["stiffness_per_s2"] for r in rs])}
         n = min(len(rs) for rs in methods.values())
         cells.append({"hole_error_mm": e, "clearance_mm": c, "precision_scale": s, "n_seeds": n, "methods": entry})

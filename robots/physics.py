@@ -508,6 +508,9 @@ class MujocoPlant:
         tip_site, hand = model.site("peg_tip").id, model.body("panda_link7").id
         qpos, qvel = data.qpos, data.qvel
         pushed = any(pushes_active)
+        if data.ncon:
+            record(0, data)
+        weight = 1.0 / sub
         start = time.perf_counter()
         for k in range(n_ctrl + 1):
             if callback is not None:
@@ -523,14 +526,20 @@ class MujocoPlant:
             log_dq(dq)
             log_tau(tau)
             log_p(tool_position())
-            if data.ncon:
-                record(k, data)
             if k == n_ctrl:
                 break
             qfrc[:] = tau
             if pushed and pushes_active[k]:
                 apply_ft(model, data, pushes_ext[k, :3], pushes_ext[k, 3:], data.site_xpos[tip_site], hand, qfrc)
-            mj_step(model, data, sub)
+            if sub == 1:
+                mj_step(model, data)
+                if data.ncon:
+                    record(k + 1, data)
+            else:  # every step's contacts: the row holds the period's mean force
+                for _ in range(sub):
+                    mj_step(model, data)
+                    if data.ncon:
+                        record(k + 1, data, weight)
             q, dq = qpos[:7], qvel[:7]  # fresh arrays (slices copied below) for the log and the controller
             q, dq = q.copy(), dq.copy()
             v = dq.tolist()
