@@ -213,3 +213,91 @@ def test_bore_geometry_leaves_the_bore_free():
     assert not np.any(inside_any & (rho < free_radius - 1e-6))
     solid = (rho > free_radius + 5e-4) & (rho < r_in + bore.wall_thickness - 1e-3) & (z > 1e-3) & (z < rim - 1e-4)
     assert np.all(inside_any[solid])
+
+
+def _strike_the_table(panda, contact=ContactModel(), extras=PlantExtras(frictionloss=0.0)):
+    """The impedance drives the peg tip down into the table top (z = 0) at about 0.7 m/s."""
+    scene = task.new_situation_scene(obstacle_xy=None, hole_offset=[0.0, 0.4, -0.2])  # bore out of the way
+    q0 = panda.inverse_kinematics([0.45, 0.0, 0.08], panda.vertical_rotation, panda.q_home)
+    plan = robots.CartesianPlan.minimum_jerk([0.45, 0.0, 0.08], [0.45, 0.0, -0.03], 0.25, stiffness=400.0)
+    log = robots.simulate(panda, plan, q0=q0, dq0=np.zeros(7), duration=0.4,
+                          plant=MujocoPlant(panda, scene, contact=contact, extras=extras))
+    force = log.contacts.force("peg", "table")
+    return log, force, int(np.flatnonzero(np.linalg.norm(force, axis=1) > 0)[0])
+
+
+def test_impact_impulse_is_the_momentum_the_contact_removes(panda):
+    """The peg strikes the table at 0.7 m/s: the logged contact impulse over the first 1, 3 and 10 ms equals the
+    generalized momentum the arm loses beyond what the torques, gravity, Coriolis and damping account for,
+    Σ_k [M(q_k)(q̇_{k+1} − q̇_k) − h (τ_k − n(q_k, q̇_k) − b q̇_{k+1})] = Jᵀ [F; M] h (Pinocchio, to 0.1 %), and the
+    operational-space inertia Λ = (J M⁻¹ Jᵀ)⁻¹ times the tip's velocity change predicts it (to 10 %: the torques act
+    too). The first millisecond carries most of it: the raw peak is that step's impulse over 1 ms."""
+    import pinocchio as pin
+
+    from robots.physics import identified_panda
+
+    extras = PlantExtras(frictionloss=0.0)  # no dry friction: every other generalized force is known
+    log, force, i = _strike_the_table(panda, extras=extras)
+    model = identified_panda(panda, extras).model
+    data, tip, h = model.createData(), panda.tool_frame_id, log.t[1] - log.t[0]
+
+    def inertia(q):
+        M = pin.crba(model, data, q)
+        return np.triu(M) + np.triu(M, 1).T
+
+    J = pin.computeFrameJacobian(model, data, log.q[i - 1], tip, pin.LOCAL_WORLD_ALIGNED)
+    v_before = J @ log.dq[i - 1]
+    assert v_before[2] < -0.5  # a fast approach
+    for n in (1, 3, 10):
+        p = np.zeros(7)
+        for k in range(i - 1, i - 1 + n):
+            p += inertia(log.q[k]) @ (log.dq[k + 1] - log.dq[k]) - h * (
+                log.tau[k] - pin.nonLinearEffects(model, data, log.q[k], log.dq[k]) - extras.joint_damping
+                * log.dq[k + 1])
+        wrench = np.linalg.lstsq(J.T, p, rcond=None)[0]
+        impulse = force[i:i + n].sum(axis=0) * h
+        np.testing.assert_allclose(wrench[:3], impulse, atol=1e-3 * np.linalg.norm(impulse))
+    lam = np.linalg.inv(J @ np.linalg.solve(inertia(log.q[i - 1]), J.T))  # the face constrains the whole tip
+    v_after = pin.computeFrameJacobian(model, data, log.q[i + 2], tip, pin.LOCAL_WORLD_ALIGNED) @ log.dq[i + 2]
+    impulse = force[i:i + 3].sum(axis=0) * h
+    np.testing.assert_allclose((lam @ (v_after - v_before))[:3], impulse, atol=0.1 * np.linalg.norm(impulse))
+    assert np.linalg.norm(force[i]) * h > 0.9 * np.linalg.norm(impulse)
+
+
+def test_rigid_impact_peak_follows_the_contact_time_constant_the_sensor_peak_much_less(panda):
+    """The same strike with solref's time constant 2 ms and 8 ms: the raw peak falls about as 1 / time constant (more
+    than 3.5 times) while the impulse of the first 20 ms stays within 15 %; through the 30 Hz sensor filter the peak
+    changes by less than half as much as the raw one. With a 0.25 ms time step (4 per control period, each logged:
+    the row is the period's mean) and a 0.5 ms time constant the impulse is again the same."""
+    from robots.contact import SENSOR_CUTOFF_HZ, sensor_force
+
+    raw, sensed, impulse = [], [], []
+    for contact in (ContactModel(), ContactModel(solref=(0.008, 1.0)), ContactModel(timestep=2.5e-4,
+                                                                                   solref=(0.0005, 1.0))):
+        log, force, i = _strike_the_table(panda, contact)
+        raw.append(np.linalg.norm(force, axis=1).max())
+        sensed.append(np.linalg.norm(sensor_force(log.t, force, SENSOR_CUTOFF_HZ), axis=1).max())
+        impulse.append(np.linalg.norm(force[i:i + 20].sum(axis=0)) * (log.t[1] - log.t[0]))
+    assert raw[0] / raw[1] > 3.5
+    assert impulse[1:] == pytest.approx([impulse[0]] * 2, rel=0.15)
+    assert np.log(sensed[0] / sensed[1]) < 0.5 * np.log(raw[0] / raw[1])
+
+
+def test_sensor_filter_passes_a_steady_force_and_reads_an_impulse_over_its_time_constant():
+    """First-order low-pass, exact for a force held over each period: a constant force settles to itself; an
+    impulse J in one 1 ms period reads J (1 − exp(−h/τ)) / h and then decays as exp(−t/τ), τ = 1 / (2π f_c)."""
+    from robots.contact import sensor_force
+
+    t = np.arange(0.0, 0.5, 1e-3)
+    steady = sensor_force(t, np.tile([3.0, -1.0, 2.0], (len(t), 1)), 30.0)
+    np.testing.assert_allclose(steady[-1], [3.0, -1.0, 2.0], rtol=1e-12)
+    pulse = np.zeros(len(t))
+    pulse[100] = 10.0 / 1e-3  # 10 N s in one period
+    y = sensor_force(t, pulse, 30.0)
+    tau = 1.0 / (2 * np.pi * 30.0)
+    assert y[100] == pytest.approx(10.0 * -np.expm1(-1e-3 / tau) / 1e-3, rel=1e-12)
+    np.testing.assert_allclose(y[101:150], y[100] * np.exp(-(t[101:150] - t[100]) / tau), rtol=1e-9)
+    with pytest.raises(ValueError, match="cutoff_hz"):
+        sensor_force(t, pulse, 0.0)
+    with pytest.raises(ValueError, match="increasing"):
+        sensor_force(t[::-1], pulse)
