@@ -26,10 +26,10 @@ Implementation: the task force is obtained with ``pinocchio.forwardDynamics(mode
 (the KKT solve of ``M q̈ + nle = τ_in + Jᵀ λ``, ``J q̈ + γ = 0``) with ``τ_in = nle + τ_0`` and
 ``γ = J̇q̇ - a``: its multiplier is exactly ``λ = Λ (a - J̇q̇ - J M⁻¹ τ_0)`` (Gauss' principle), so
 ``τ = τ_in + Jᵀ λ`` is the operational-space torque above, computed with Pinocchio's Cholesky of ``M`` in
-one C++ call. A control step is about twenty Python-level calls, all bound in a closure: the per-step
-quantities are gathered in one preallocated vector and a single matrix-vector product per step yields γ, τ_in
-and the tool position; the per-step reference is computed vectorised, in chunks of steps as the steps reach
-them (so a plan switch costs the next few steps, not the remaining horizon). The KKT solve's joint acceleration is
+one C++ call. A control step is about twenty Python-level calls, all bound in a closure: the per-step quantities are gathered in
+one preallocated vector and a single matrix-vector product per step yields γ, τ_in, the tool position and
+``τ_in + b q̇``; the per-step reference is computed vectorised, in chunks of steps as the steps reach them (so a
+plan switch costs the next few steps, not the remaining horizon). The KKT solve's joint acceleration is
 returned with the torque, and :func:`robots.simulate` uses it in place of an ABA pass when the model is the
 simulated one.
 """
@@ -268,18 +268,21 @@ class OperationalSpaceController(TorqueController):
         self._switches = [(f, p) for f, p in self._switches if f < from_step] + [(from_step, plan)]
 
     def _step_maps(self, samples: PlanSamples) -> tuple[list[np.ndarray], list[np.ndarray]]:
-        """Per control instant, ``c_k`` (6,) and the map ``A_k`` (16, 56) of the step (one per plan interval).
+        """Per control instant, ``c_k`` (6,) and the map ``A_k`` (23, 56) of the step (one per plan interval).
 
         ``c = u* + K_p p* + K_d v*`` is formed for every control instant (vectorised over time), so that
-        ``a_pos = c - K_p p - K_d v``; the linear map ``A_s`` (16x56) from the per-step vector ``x`` (layout
-        ``_X``) to ``[γ; τ_in; p]`` (:meth:`_template`) is formed once per run of samples of one plan interval.
+        ``a_pos = c - K_p p - K_d v``; the linear map ``A_s`` (23x56) from the per-step vector ``x`` (layout
+        ``_X``) to ``[γ; τ_in; p; τ_in + b q̇]`` (:meth:`_template`) is formed once per run of samples of one plan
+        interval.
         """
         n = len(samples.t)
         segment = samples.segment
         change = segment[1:] != segment[:-1]  # runs of one plan interval (its gains)
+        if samples.rotation is not None:  # and of one reference rotation (after the plan's end: its final one)
+            change |= np.any(samples.rotation[1:] != samples.rotation[:-1], axis=(1, 2))
         first = np.concatenate(([0], np.flatnonzero(change) + 1))
         run = np.concatenate(([0], np.cumsum(change)))
-        A = np.empty((len(first), 16, _X["size"]))
+        A = np.empty((len(first), _ROWS, _X["size"]))
         A[...] = self._A_template  # the parts that do not depend on the plan (see _template)
         if samples.rotation is not None:  # a pose plan: 6 × 6 gains on [p − p*; e_o(R, R*)] and [v − v*; ω − ω*]
             return self._pose_step_maps(samples, first, run, A)
@@ -291,7 +294,8 @@ class OperationalSpaceController(TorqueController):
         )
         A[:, :3, _X["pose"]] = np.einsum("sij,jk->sik", samples.stiffness[first], self._G[:3])
         A[:, :3, _X["velocity"].start:_X["velocity"].start + 3] = samples.damping[first]
-        return list(c6), [A[s] for s in run]
+        views = list(A)
+        return list(c6), [views[s] for s in run.tolist()]
 
     def _pose_step_maps(self, samples: PlanSamples, first: np.ndarray, run: np.ndarray, A: np.ndarray):
         """:meth:`_step_maps` of a pose plan: the plan's K_p, K_d (6 × 6) replace the constant orientation gains.
@@ -307,18 +311,21 @@ class OperationalSpaceController(TorqueController):
                                _orientation_rows(samples.rotation[first])], axis=1)  # [G_p; G_o(R*)], (S, 6, 16)
         A[:, :6, _X["pose"]] = kp[first] @ rows
         A[:, :6, _X["velocity"]] = kd[first]
-        return list(c6), [A[s] for s in run]
+        views = list(A)
+        return list(c6), [views[s] for s in run.tolist()]
 
     def _template(self) -> np.ndarray:
-        """The map A_s (16, 56) with the plan's blocks (K_p, K_d) zero: [γ; τ_in; p] = A_s x, x laid out in _X.
+        """The map A_s (23, 56) with the plan's blocks (K_p, K_d) zero: [γ; τ_in; p; τ_in + b q̇] = A_s x, x laid out
+        in _X.
 
         γ    = K_s G vec(oMf) + D_s J q̇ + J̇q̇ - c          (= J̇q̇ - a,  a = c - K [p; e_o] - D J q̇),
         K_s = diag(K_p, k_o I), D_s = diag(K_d, d_o I);
         τ_in = nle + k_n (q_0 - q) - d_n q̇                 (Coriolis + gravity + posture task τ_0);
-        p    = G_p vec(oMf)                                 (tool position, copied exactly: one 1 per row).
+        p    = G_p vec(oMf)                                 (tool position, copied exactly: one 1 per row);
+        τ_in + b q̇                                          (the torque but for the task term Jᵀ λ).
         """
         eye6, eye7 = np.eye(6), np.eye(7)
-        A = np.zeros((16, _X["size"]))
+        A = np.zeros((_ROWS, _X["size"]))
         A[3:6, _X["pose"]] = self.orientation_stiffness * self._G[3:]
         A[3:6, _X["velocity"].start + 3:_X["velocity"].stop] = self.orientation_damping * np.eye(3)
         A[:6, _X["drift"]] = eye6
@@ -327,7 +334,9 @@ class OperationalSpaceController(TorqueController):
         A[6:13, _X["dq"]] = -self.nullspace_damping * eye7
         A[6:13, _X["nle"]] = eye7
         A[6:13, _X["one"]] = self.nullspace_stiffness * self.posture
-        A[13:, _X["pose"]] = self._G[:3]
+        A[13:16, _X["pose"]] = self._G[:3]
+        A[16:] = A[6:13]
+        A[16:, _X["dq"]] += np.diag(self.joint_damping)
         return A
 
     # ------------------------------------------------------------------ single evaluation
@@ -370,17 +379,20 @@ class OperationalSpaceController(TorqueController):
         # Python-level calls dominate a step's cost, so a step is kept to about twenty of them: everything the hot
         # loop touches is bound to closure cells (no attribute look-ups), the per-step quantities are copied
         # into one preallocated vector x (slice assignments, no concatenate) and a single matrix-vector
-        # product A_k x gives the constraint drift γ, the torque τ_in of the KKT solve and the tool position
-        # (a view of the fresh y: cheaper than converting the pose a second time).
+        # product A_k x gives the constraint drift γ, the torque τ_in of the KKT solve, the tool position
+        # (a view of the fresh y: cheaper than converting the pose a second time) and τ_in + b q̇. Pinocchio's
+        # M, nle, λ and the tool frame's rotation and translation are read through views of its data bound once
+        # (the calls write them in place; λ is sized to the 6 task rows by a first solve here), so no step
+        # allocates them.
         model, data, fid = self.model, self.data, self.tool_frame_id
         C6, A, ready, materialise = law.c, law.A, law.ready, law.materialise  # lists mutated in place, never rebound
         x = np.zeros(_X["size"])
         x[_X["one"]] = 1.0
         x_pose = x[_X["pose"]].reshape(4, 4)  # views into x, written in place every step
+        x_pose[3, 3] = 1.0  # the homogeneous matrix's last row, constant
+        x_rotation, x_translation = x_pose[:3, :3], x_pose[:3, 3]
         x_velocity, x_drift, x_c = x[_X["velocity"]], x[_X["drift"]], x[_X["c"]]
         x_q, x_dq, x_nle = x[_X["q"]], x[_X["dq"]], x[_X["nle"]]
-        b = self.joint_damping
-        compensate = bool(np.any(b))
         eps = self.singularity_threshold
         eps_eye = eps * np.eye(6)
         every = self.singularity_check_every
@@ -389,15 +401,23 @@ class OperationalSpaceController(TorqueController):
         dposv, dpotrf, eigvalsh = lapack.dposv, lapack.dpotrf, np.linalg.eigvalsh
         mu = [0.0]  # current Tikhonov damping of Λ⁻¹
         ctrl = self
+        zero = np.zeros(model.nv)
+        all_terms(model, data, self.panda.q_home, zero)
+        constrained(model, data, zero, jacobian(model, data, fid, LWA), np.zeros(6), 0.0)
+        M, nle, lam = data.M, data.nle, data.lambda_c  # live views (see above)
+        tool = data.oMf[fid]
+        rotation, translation = tool.rotation, tool.translation
+        if lam.shape != (6,) or M.flags.owndata or nle.flags.owndata or rotation.flags.owndata:
+            raise RuntimeError("this pinocchio version returns copies of its data: the controller needs views")
 
         def step(k, q, dq):
             if k >= ready[0]:  # the per-step data of step k is not built yet
                 materialise(k + 1)
             all_terms(model, data, q, dq)  # M, nle (rnea), joint Jacobians, drift accelerations
-            oMf = place(model, data, fid)
+            place(model, data, fid)  # updates rotation, translation
             J = jacobian(model, data, fid, LWA)
             if k % every == 0 or mu[0]:  # singularity check: is σ_min(J M⁻¹ Jᵀ) < ε ?
-                _, X, info = dposv(data.M, J.T)
+                _, X, info = dposv(M, J.T)
                 Linv = J.dot(X)
                 if dpotrf(Linv - eps_eye)[1]:  # not positive definite: σ_min < ε
                     mu[0] = max(eps - float(eigvalsh(Linv)[0]), 0.0)
@@ -405,23 +425,22 @@ class OperationalSpaceController(TorqueController):
                     mu[0] = 0.0
                 ctrl.damped = mu[0] > 0.0
                 ctrl.n_damped += ctrl.damped
-            x_pose[...] = oMf.homogeneous
+            x_rotation[...] = rotation
+            x_translation[...] = translation
             x_velocity[...] = J.dot(dq)  # [v; ω] = J q̇ (the method: np.dot(out=) dispatches slower)
             x_drift[...] = drift_of(model, data, fid, LWA).vector  # J̇q̇ (classical acceleration at q̈ = 0)
             x_c[...] = C6[k]
             x_q[...] = q
             x_dq[...] = dq
-            x_nle[...] = data.nle
+            x_nle[...] = nle
             y = A[k].dot(x)  # [γ; τ_in; p]: γ = J̇q̇ - a, τ_in = nle + τ_0  (constraint J q̈ + γ = 0)
             tau_in = y[6:13]
             # λ = (J M⁻¹ Jᵀ + μ I)⁻¹ (a - J̇q̇ - J M⁻¹ (τ_in - nle)) = Λ (a - J̇q̇ - J M⁻¹ τ_0);
             # the returned q̈ = M⁻¹ (τ_in + Jᵀ λ - nle) is what the torque below does to the model
             ddq = constrained(model, data, tau_in, J, y[:6], mu[0])
-            tau = data.lambda_c.dot(J)  # Jᵀ λ
-            tau += tau_in
-            if compensate:
-                tau += b * dq
-            ctrl.tool_position = y[13:]
+            tau = lam.dot(J)  # Jᵀ λ
+            tau += y[16:]  # + τ_in + b q̇
+            ctrl.tool_position = y[13:16]
             return tau, ddq
 
         return step
@@ -455,6 +474,8 @@ _X = {
     "one": 55,  # constant 1 (carries k_n q_0)
     "size": 56,
 }
+#: Rows of the step's map A_k: [γ (6); τ_in (7); p (3); τ_in + b q̇ (7)].
+_ROWS = 23
 
 
 class _StepLaw:

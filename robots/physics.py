@@ -542,8 +542,7 @@ class MujocoPlant:
                         record(k + 1, data, weight)
             q, dq = qpos[:7], qvel[:7]  # fresh arrays (slices copied below) for the log and the controller
             q, dq = q.copy(), dq.copy()
-            v = dq.tolist()
-            if not sum(vi * vi for vi in v) < 1e8:  # also catches NaN
+            if not dq.dot(dq) < 1e8:  # also catches NaN
                 from .simulation import SimulationDivergedError
 
                 raise SimulationDivergedError(f"the MuJoCo plant diverged at control step {k + 1}: reduce the gains or "
