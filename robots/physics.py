@@ -503,7 +503,7 @@ class MujocoPlant:
         log_q, log_dq, log_tau, log_p = (r.append for r in rows)
         sat, sat_joint = np.zeros(n_ctrl + 1, dtype=bool), np.zeros(7, dtype=int)
         lim = np.asarray(torque_limits, float)
-        w = (1.0 / lim**2).tolist()  # Σ (τ_i / τ_max,i)² <= 1 rules out saturation (a pre-filter in floats)
+        w1, w2, w3, w4, w5, w6, w7 = (1.0 / lim**2).tolist()  # Σ (τ_i / τ_max,i)² <= 1 rules out saturation
         mj_step, apply_ft, qfrc = mujoco.mj_step, mujoco.mj_applyFT, data.qfrc_applied
         tip_site, hand = model.site("peg_tip").id, model.body("panda_link7").id
         qpos, qvel = data.qpos, data.qvel
@@ -516,7 +516,9 @@ class MujocoPlant:
             if callback is not None:
                 callback(k, float(t_ctrl[k]), q, dq)
             tau, _ = step(k, q, dq)
-            if sum(wi * ti * ti for wi, ti in zip(w, tau.tolist())) > 0.999:
+            t1, t2, t3, t4, t5, t6, t7 = tau.tolist()  # the pre-filter in Python floats, unrolled (cheapest)
+            if (t1 * t1 * w1 + t2 * t2 * w2 + t3 * t3 * w3 + t4 * t4 * w4 + t5 * t5 * w5 + t6 * t6 * w6
+                    + t7 * t7 * w7 > 0.999):
                 over = np.abs(tau) > lim
                 if over.any():
                     sat[k] = True
