@@ -113,8 +113,11 @@ class ContactModel:
     ----------
     friction : float, default 0.3
         Coulomb (sliding) friction coefficient of every geom (steel on steel, lubricated: 0.1-0.3; dry: 0.5-0.8).
-    timestep : float, default 1e-3
-        MuJoCo time step, s (a control period is an integer number of them).
+    timestep : float, default 5e-4
+        MuJoCo time step, s (a control period is an integer number of them: two per 1 ms period). At 1 ms a peg
+        arriving at 2 m/s (MOGP's plans) travelled 2 mm into the rim's boxes before its first contact step, and the
+        solver's answer to that many deep, inconsistent contacts launched the arm at up to 38 m/s (136 kN "peaks");
+        at 0.5 ms it enters 1 mm at most and no contact gives back more speed than it removed.
     solref : tuple of float, default (0.002, 1.0)
         Contact time constant (s, at least twice the time step) and damping ratio.
     solimp : tuple of float, default (0.99, 0.999, 0.0005, 0.5, 2.0)
@@ -126,7 +129,7 @@ class ContactModel:
     """
 
     friction: float = 0.3
-    timestep: float = 1e-3
+    timestep: float = 5e-4
     solref: tuple = (0.002, 1.0)
     solimp: tuple = (0.99, 0.999, 0.0005, 0.5, 2.0)
     integrator: str = "Euler"

@@ -49,7 +49,7 @@ def test_same_torques_same_tip_motion_without_extras(panda):
     """Extras off: the torques of a Pinocchio (ABA) run replayed open loop in MuJoCo move the tip within 1 mm over
     0.5 s."""
     ref = robots.simulate(panda, _free_space_plan(), duration=0.5)
-    plant = MujocoPlant(panda, None, extras=PlantExtras.off())
+    plant = MujocoPlant(panda, None, contact=ContactModel(timestep=1e-3), extras=PlantExtras.off())  # ABA's 1 ms
     m, d = plant.model, plant.new_data()
     d.qpos[:7], d.qvel[:7] = ref.q[0], ref.dq[0]
     tips = []
@@ -237,7 +237,7 @@ def test_impact_impulse_is_the_momentum_the_contact_removes(panda):
     from robots.physics import identified_panda
 
     extras = PlantExtras(frictionloss=0.0)  # no dry friction: every other generalized force is known
-    log, force, i = _strike_the_table(panda, extras=extras)
+    log, force, i = _strike_the_table(panda, ContactModel(timestep=1e-3), extras)  # one MuJoCo step per row
     model = identified_panda(panda, extras).model
     data, tip, h = model.createData(), panda.tool_frame_id, log.t[1] - log.t[0]
 
