@@ -301,3 +301,37 @@ def test_sensor_filter_passes_a_steady_force_and_reads_an_impulse_over_its_time_
         sensor_force(t, pulse, 0.0)
     with pytest.raises(ValueError, match="increasing"):
         sensor_force(t[::-1], pulse)
+
+
+@pytest.mark.parametrize("offset, height, velocity", [((-0.0021, -0.0075), 2e-4, (0.09, 0.36, -2.23)),
+                                                      ((0.0, -0.0078), 1e-4, (0.0, 0.0, -2.0))])
+def test_a_fast_strike_on_the_rim_gives_back_no_speed(panda, offset, height, velocity):
+    """The peg arrives at the rim at 2 to 2.3 m/s (MOGP's plans do), about 8 mm off the axis of a 1 mm clearance
+    bore: at the plant's 0.5 ms step the tip is never faster than it arrived, in either clearance. At a 1 ms step
+    it travels 2 mm into the rim's boxes before its first contact step and the solver launches it (the cause of the
+    grid's 0.1 MN peaks at 1 ms)."""
+    import pinocchio as pin
+
+    from robots.physics import identified_panda
+
+    scene = task.new_situation_scene(obstacle_xy=None)
+    start = np.r_[scene.cylinder.base_center[:2] + offset, scene.cylinder.rim_height + height]
+    q0 = panda.inverse_kinematics(start, panda.vertical_rotation, panda.q_home)
+    model = identified_panda(panda, PlantExtras()).model
+    data = model.createData()
+
+    def jacobian(q):
+        return pin.computeFrameJacobian(model, data, q, panda.tool_frame_id, pin.LOCAL_WORLD_ALIGNED)
+
+    dq0 = np.linalg.pinv(jacobian(q0)) @ np.r_[velocity, 0.0, 0.0, 0.0]
+    plan = robots.CartesianPlan.hold(start - [0.0, 0.0, 0.01], 0.05, stiffness=100.0)
+    fastest = {}
+    for label, contact, clearance in (("0.5 ms", ContactModel(), 1e-3), ("0.5 ms", ContactModel(), 5e-4),
+                                      ("1 ms", ContactModel(timestep=1e-3), 1e-3)):
+        log = robots.simulate(panda, plan, q0=q0, dq0=dq0, duration=0.03,
+                              plant=MujocoPlant(panda, scene, Bore(clearance=clearance), contact=contact))
+        assert log.contacts.n_contacts.any()
+        speed = [np.linalg.norm(jacobian(q)[:3] @ dq) for q, dq in zip(log.q, log.dq)]
+        fastest[label] = max(fastest.get(label, 0.0), max(speed) / speed[0])
+    assert fastest["0.5 ms"] <= 1.01
+    assert fastest["1 ms"] > 2.0
