@@ -20,7 +20,7 @@ Contacts: robot geoms collide with scene geoms only (``contype``/``conaffinity``
 Every geom has friction ``contact.friction`` (MuJoCo takes the larger of a pair's), condim 3 (pyramidal cone) and
 the same ``solref``/``solimp``. :class:`ContactModel`'s defaults were tuned on the resting-peg test
 (``tests/test_physics.py``): a 0.2 kg peg standing on the table has its weight as normal force to 0.1 % and
-penetrates about 1e-5 mm, at a 1 ms time step.
+penetrates about 1e-5 mm, at a 1 ms time step (and at the 0.5 ms default: :attr:`ContactModel.timestep`).
 
 What the plant adds to the controller's model (:class:`PlantExtras`): viscous joint damping, rotor armature and
 dry joint friction (``frictionloss``). The controller is told the damping and the armature (it compensates
