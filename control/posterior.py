@@ -41,25 +41,37 @@ class Posterior(Protocol):
     def predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
 
+def _definite(M: np.ndarray) -> np.ndarray:
+    """Which symmetric matrices (T, D, D), D <= 3, are positive definite: Sylvester's criterion (every leading
+    minor > 0) in closed form, vectorised over T."""
+    a = M[:, 0, 0]
+    ok = a > 0
+    if M.shape[1] >= 2:
+        b, c = M[:, 0, 1], M[:, 1, 1]
+        ok &= a * c - b * b > 0
+    if M.shape[1] == 3:
+        e, f, g = M[:, 0, 2], M[:, 1, 2], M[:, 2, 2]  # [[a, b, e], [b, c, f], [e, f, g]]
+        ok &= a * (c * g - f * f) - b * (b * g - f * e) + e * (b * f - c * e) > 0
+    return ok
+
+
 def _unclipped_inverse(unit: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
     """For D <= 3: which covariances (T, D, D) have every eigenvalue above ``bound`` (Sylvester's criterion on
-    unit − bound I, in closed form) and their inverses (adjugate / determinant), vectorised over T.
+    unit − bound I) and their inverses (adjugate / determinant), vectorised over T.
 
     Where no eigenvalue is clipped, V diag(1 / λ) Vᵀ is the inverse itself: this gives it without T small
     eigen-decompositions (each costs more in numpy's per-matrix overhead than its arithmetic).
     """
     d = unit.shape[1]
+    ok = _definite(unit - bound * np.eye(d))
     a = unit[:, 0, 0]
     if d == 1:
-        return a > bound, 1.0 / np.where(a > bound, a, 1.0)[:, None, None]
+        return ok, 1.0 / np.where(ok, a, 1.0)[:, None, None]
     b, c = unit[:, 0, 1], unit[:, 1, 1]
     if d == 2:
-        ok = (a - bound > 0) & ((a - bound) * (c - bound) - b * b > 0)
         det = np.where(ok, a * c - b * b, 1.0)
         return ok, np.stack([np.stack([c, -b], -1), np.stack([-b, a], -1)], -2) / det[:, None, None]
     e, f, g = unit[:, 0, 2], unit[:, 1, 2], unit[:, 2, 2]  # [[a, b, e], [b, c, f], [e, f, g]]
-    am, cm, gm = a - bound, c - bound, g - bound
-    ok = (am > 0) & (am * cm - b * b > 0) & (am * (cm * gm - f * f) - b * (b * gm - f * e) + e * (b * f - cm * e) > 0)
     co = np.stack([c * g - f * f, e * f - b * g, b * f - c * e,
                    e * f - b * g, a * g - e * e, b * e - a * f,
                    b * f - c * e, b * e - a * f, a * c - b * b], -1).reshape(-1, 3, 3)  # cofactors (symmetric)
@@ -142,9 +154,18 @@ def precision_from_covariance(cov: ArrayLike, scale: float = 1.0, min_variance: 
     if D <= 3 and top > 0.0:  # times without clipping: Q = scale Σ⁻¹ in closed form; the others by eigenvalues
         unit = cov / top
         unit = 0.5 * unit + 0.5 * unit.transpose(0, 2, 1)
-        ok, inv = _unclipped_inverse(unit, max(min_variance, scale / max_precision) / top)
+        bound = max(min_variance, scale / max_precision) / top  # the eigenvalues below it are clipped
+        ok, inv = _unclipped_inverse(unit, bound)
         ok &= scale / D >= top * np.finfo(float).tiny  # no precision underflows (the unit matrices' trace <= D)
         Q[ok, :D, :D] = (scale / top) * inv[ok]
+        # every eigenvalue clipped (exact via-points): Q = min(scale / min_variance, max_precision) I, as the
+        # eigen-decomposition gives it, once no eigenvalue is above the bound nor below −COVARIANCE_RTOL
+        held = min(scale / min_variance, max_precision)
+        if held >= np.finfo(float).tiny:
+            eye = np.eye(D)
+            flat = ~ok & _definite(bound * eye - unit) & _definite(unit + COVARIANCE_RTOL * eye)
+            Q[flat, :D, :D] = held * eye
+            ok |= flat
         rest = np.flatnonzero(~ok)
     if rest.size:
         _clipped_precision(cov, rest, top, scale, min_variance, max_precision, Q)

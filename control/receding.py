@@ -362,6 +362,9 @@ class RecedingPlanner:
         posterior, model_index, incremental = self._posterior(xv, yv)
         timings["condition_s"] = time.perf_counter() - clock
         plan_times = t + self.dt * np.arange(steps + 1)
+        start = self.times.shape[0] - 1 - steps
+        if abs(self.times[start] - t) <= _PAST_RTOL * self.dt:  # t on the grid: predict at the grid's own times,
+            plan_times = self.times[start:]  # the same from cycle to cycle (a model may keep what they cost)
         clock = time.perf_counter()
         try:
             mean, cov = checked_prediction(steps + 1, *predict_pair(posterior, plan_times[:, None]))

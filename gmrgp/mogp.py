@@ -37,6 +37,9 @@ from .kernels import Kernel
 __all__ = ["MOGP"]
 
 
+_DEMO_CACHE_SIZE = 1 << 22  # numbers of K(x, X_d) kept for repeated predictions (32 MB)
+
+
 class MOGP(Derived, GPConditioning, ViaPointModel):
     """Multi-output GP with the linear model of coregionalisation k(x, x') = Σ_q Υ_q k_q(x, x').
 
@@ -397,6 +400,7 @@ class MOGP(Derived, GPConditioning, ViaPointModel):
         self.x_via_ = self.y_via_ = self.via_variance_ = None
         self._factor, self._x_obs = self._extended(Factor.empty(), None, ViaPoints(x0, ybar, noise))
         self._n_fixed = x0.shape[0]
+        self._demo_cache = {}  # shared by the models conditioned on top of this one (see _demo_marginals)
 
     @renamed_keywords(noise_variance="via_variance")
     def condition(self, x_via: ArrayLike, y_via: ArrayLike, via_variance: ArrayLike | None = None) -> MOGP:
@@ -424,9 +428,55 @@ class MOGP(Derived, GPConditioning, ViaPointModel):
             cov -= b @ b.T
         return mean, cov
 
+    def _demo_marginals(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """K(x, X_d), the mean and the marginal covariances given the demonstrations alone, at x (n, 1), or None.
+
+        They do not depend on the via-points: the last ones computed are kept (up to ``_DEMO_CACHE_SIZE`` numbers of
+        K(x, X_d)) and shared by every model conditioned on this fit, and a later x equal to the end of the kept one
+        (a receding planner's remaining horizon on its fixed grid) takes the end of them.
+        """
+        cache, f, d = self.__dict__.get("_demo_cache"), self._factor, self.n_outputs
+        nf = self._n_fixed * d
+        if cache is None or x.shape[0] * d * nf > _DEMO_CACHE_SIZE:
+            return None
+        key = (self.kernels_, self.W_, self.kappa_, self.noise_variance_, self.mean_value_)  # this fit's values
+        entry = cache.get("entry")
+        n = x.shape[0]
+        if not (entry is not None and all(a is b for a, b in zip(entry[0], key)) and entry[1].shape[0] >= n
+                and np.array_equal(entry[1][entry[1].shape[0] - n:], x)):
+            coreg = self.coregionalisation_
+            inv = f.inv[:nf, :nf]  # L_d⁻¹: the demonstrations' rows come first and never change
+            g = kron_blocks(self._scalar_kernels(distance(x, self._x_obs[: self._n_fixed])),
+                            coreg.reshape(-1, d * d))  # K(x, X_d)
+            mean = self._prior_mean(n) + (g @ (inv.T @ f.z[:nf])).reshape(n, d)
+            cov = np.empty((n, d, d))
+            cov[...] = np.tensordot(self._k0(), coreg, axes=1)  # Σ_q k_q(x, x) Υ_q
+            b = blas.dtrmm(1.0, inv.T, g.T, lower=0, trans_a=1).T.reshape(n, d, nf)  # K(x, X_d) L_d⁻ᵀ
+            cov -= b @ b.transpose(0, 2, 1)
+            entry = (key, x.copy(), g, mean, cov)
+            cache["entry"] = entry  # one assignment: a thread predicting meanwhile sees the old entry or this one
+        m = entry[1].shape[0] - n
+        return entry[2][m * d:], entry[3][m:], entry[4][m:]
+
     def _predict_marginal(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Marginals in blocks of points: K(x, X) of a block holds at most 2¹⁹ numbers (4 MB), whatever N."""
+        """Marginals in blocks of points: K(x, X) of a block holds at most 2¹⁹ numbers (4 MB), whatever N.
+
+        With via-points on top of the demonstrations, L⁻¹ = [[L_d⁻¹, 0], [M, L_v⁻¹]] and K(x, X) L⁻ᵀ splits into
+        K(x, X_d) L_d⁻ᵀ, which the via-points leave unchanged (:meth:`_demo_marginals`), and
+        K(x, X_d) Mᵀ + K(x, X_v) L_v⁻ᵀ: (N D) × (n D) × (V D) multiply-adds instead of (N D) × (n D)² / 2.
+        """
         n, d = x.shape[0], self.n_outputs
+        f, nf = self._factor, self._n_fixed * self.n_outputs
+        demo = self._demo_marginals(x) if 0 < nf < f.size else None
+        if demo is not None:
+            g_d, mean, cov = demo
+            g_v = kron_blocks(self._scalar_kernels(distance(x, self._x_obs[self._n_fixed:])),
+                              self.coregionalisation_.reshape(-1, d * d))  # K(x, X_v)
+            b = g_d @ f.inv[nf:, :nf].T
+            b += blas.dtrmm(1.0, f.inv[nf:, nf:].T, g_v.T, lower=0, trans_a=1).T
+            mean = mean + (b @ f.z[nf:]).reshape(n, d)
+            b = b.reshape(n, d, -1)
+            return mean, cov - b @ b.transpose(0, 2, 1)
         coreg = self.coregionalisation_
         mean = np.array(self._prior_mean(n))
         cov = np.empty((n, d, d))

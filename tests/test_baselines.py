@@ -486,6 +486,43 @@ def test_mogp_adding_and_moving_via_points_equal_conditioning_from_scratch():
                                    atol=1e-10)
 
 
+def test_mogp_marginals_with_via_points_reuse_the_demonstrations_part():
+    """With via-points, the marginals split K(x, X) L⁻ᵀ into the demonstrations' part (kept for the last x and
+    taken for its end, as a receding planner asks) and the via-points' part: both equal dense conditioning on the
+    demonstrations' mean and the via-points, and a refit or new hyperparameters never reuse a kept part."""
+    x, y = small_demos(n=30)
+    model = make_mogp("constant")
+    model._condition_on_demos(x, y)
+    xv, yv = np.array([[0.25], [0.6]]), np.array([[1.0, 2.0], [-1.0, 0.5]])
+    noise = np.stack([1e-3 * np.eye(2), [[2e-3, 5e-4], [5e-4, 1e-3]]])
+    xs = np.linspace(-0.1, 1.2, 40)[:, None]
+    x0, m = x[:30], 3
+    obs = np.vstack([x0, xv])
+    k_obs = lmc_by_hand(model, obs, obs)
+    k_obs[: 60, : 60] += np.kron(np.eye(30), np.diag(model.noise_variance_ / m))
+    k_obs[60:, 60:] += np.kron(np.eye(2), np.ones((2, 2))) * np.vstack([np.hstack([noise[0], noise[0]]),
+                                                                      np.hstack([noise[1], noise[1]])])
+    ybar = y.reshape(m, 30, 2).mean(0)
+    target = np.concatenate([ybar.ravel(), yv.ravel()])
+    prior = np.tile(model.mean_value_, obs.shape[0])
+    mean_ref, cov_ref = naive_posterior(prior, k_obs, lmc_by_hand(model, xs, obs), lmc_by_hand(model, xs, xs),
+                                        target, np.tile(model.mean_value_, xs.shape[0]))
+    blocks = np.stack([cov_ref[2 * i:2 * i + 2, 2 * i:2 * i + 2] for i in range(xs.shape[0])])
+    posterior = model.condition(xv, yv, noise)
+    for first in (0, 0, 13):  # the first call keeps the demonstrations' part, the next ones take it (or its end)
+        mean, cov = posterior.predict(xs[first:])
+        np.testing.assert_allclose(mean, mean_ref.reshape(-1, 2)[first:], rtol=0, atol=1e-10)
+        np.testing.assert_allclose(cov, blocks[first:], rtol=0, atol=1e-10 * np.abs(blocks).max())
+    moved = posterior.condition([[0.9]], [[0.0, 0.0]], 1e-3)  # shares the kept part: the demonstrations are the same
+    np.testing.assert_allclose(moved.predict(xs)[1], moved.predict(xs, full_cov=True)[1].reshape(40, 2, 40, 2)[
+        np.arange(40), :, np.arange(40), :], rtol=0, atol=1e-12)
+    other = make_mogp("constant", seed=2)  # other hyperparameters, the same demonstrations
+    other._condition_on_demos(x, y)
+    cond = other.condition(xv, yv, noise)
+    np.testing.assert_allclose(cond.predict(xs)[1], cond.predict(xs, full_cov=True)[1].reshape(40, 2, 40, 2)[
+        np.arange(40), :, np.arange(40), :], rtol=0, atol=1e-12)
+
+
 def test_mogp_contradictory_exact_via_points_raise_and_pivots_are_checked():
     """Two exact via-points at one time with different values: detected, never a mean of −1e6."""
     x, y = small_demos()

@@ -82,7 +82,9 @@ def fresh_plan(model, x_via, y_via, t, state):
 
 def assert_same_plan(a, b, rtol=1e-9):
     for name in ("times", "states", "controls", "gains", "feedforward"):
-        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=rtol, atol=1e-10, err_msg=name)
+        expected = getattr(b, name)  # tiny entries (cross-axis gains) compared to the scale of the largest
+        np.testing.assert_allclose(getattr(a, name), expected, rtol=rtol,
+                                   atol=1e-10 * max(1.0, float(np.abs(expected).max())), err_msg=name)
 
 
 @pytest.fixture
