@@ -169,7 +169,6 @@ def precision_from_covariance(cov: ArrayLike, scale: float = 1.0, min_variance: 
         rest = np.flatnonzero(~ok)
     if rest.size:
         _clipped_precision(cov, rest, top, scale, min_variance, max_precision, Q)
-    Q[:, :D, :D] = 0.5 * Q[:, :D, :D] + 0.5 * Q[:, :D, :D].transpose(0, 2, 1)
     if not np.isfinite(Q[:, :D, :D]).all():  # only with max_precision = inf and an extreme scale / min_variance
         raise ValueError(f"the precision overflows (scale / min_variance = {scale / min_variance:.3g} with "
                          "max_precision = inf); give a finite max_precision")
@@ -193,7 +192,8 @@ def _clipped_precision(cov: np.ndarray, rows: np.ndarray, top: float, scale: flo
                          f"variance = {precisions[i].min():.3g}) underflows; check the units of the posterior (m²) "
                          "and scale")
     precisions = np.minimum(precisions, max_precision)  # clipped spectrum
-    Q[rows, :D, :D] = (vectors * precisions[:, None, :]) @ vectors.transpose(0, 2, 1)  # V diag(q) Vᵀ
+    block = (vectors * precisions[:, None, :]) @ vectors.transpose(0, 2, 1)  # V diag(q) Vᵀ
+    Q[rows, :D, :D] = 0.5 * block + 0.5 * block.transpose(0, 2, 1)  # (the closed forms are symmetric as computed)
 
 
 def uniform_times(times: ArrayLike) -> tuple[np.ndarray, float]:

@@ -419,12 +419,13 @@ class RecedingPlanner:
         xv, yv = xv.copy(), yv.copy()
         keep = np.ones(xv.shape[0], dtype=bool)
         ignored, reasons = [], []
+        rows = np.hstack((xv, yv))
+        old_rows = np.hstack(accepted)
+        if same_count:  # only the past via-points that changed need a look (one comparison for all)
+            past &= ~(rows == old_rows).all(axis=1)
         for i in np.flatnonzero(past):
-            row = np.concatenate((xv[i], yv[i]))
+            row = rows[i]
             if same_count:
-                old = np.concatenate((accepted[0][i], accepted[1][i]))
-                if np.array_equal(row, old):
-                    continue
                 xv[i], yv[i] = accepted[0][i], accepted[1][i]
                 if accepted[0][i, 0] >= cutoff:  # moved from the future into the past
                     reasons.append(f"via-point {i} moved to t = {row[0]:.6g} s, before the current time"
@@ -434,8 +435,7 @@ class RecedingPlanner:
                                    f"{' or within min_lead' if self.min_lead else ''}: its change is ignored")
                 ignored.append(int(i))
             else:
-                rows = np.hstack(accepted)
-                if rows.shape[0] and (rows == row).all(axis=1).any():
+                if old_rows.shape[0] and (old_rows == row).all(axis=1).any():
                     continue
                 keep[i] = False
                 ignored.append(int(i))
