@@ -45,11 +45,29 @@ def log_gaussian(x: np.ndarray, means: np.ndarray, chols: np.ndarray) -> np.ndar
         sd = chols[:, 0, 0]
         z = (x - means[:, 0]) / sd
         return -0.5 * (z * z + _LOG_2PI) - np.log(sd)
-    out = np.empty((n, means.shape[0]))
-    for c, (mu, chol) in enumerate(zip(means, chols)):  # loop over components, vectorised over samples
-        z = solve_triangular(chol, (x - mu).T, lower=True, check_finite=False)
-        out[:, c] = -0.5 * (np.einsum("ij,ij->j", z, z) + d * _LOG_2PI) - np.log(np.diag(chol)).sum()
-    return out
+    return _log_gaussian_from_inverse(x, means, _inverse_factors(chols), chols).T
+
+
+def _inverse_factors(chols: np.ndarray) -> np.ndarray:
+    """L_c⁻¹ of a stack of lower Cholesky factors (C, d, d): forward substitution row by row, vectorised over the
+    components (d small: the features)."""
+    d = chols.shape[-1]
+    inv = np.zeros_like(chols)
+    for i in range(d):  # row i of L⁻¹: (e_i − L[i, :i] L⁻¹[:i]) / L[i, i]
+        inv[:, i, i] = 1.0
+        if i:
+            inv[:, i, :i] -= np.einsum("cj,cjk->ck", chols[:, i, :i], inv[:, :i, :i])
+        inv[:, i, : i + 1] /= chols[:, i, i, None]
+    return inv
+
+
+def _log_gaussian_from_inverse(x: np.ndarray, means: np.ndarray, inv: np.ndarray, chols: np.ndarray) -> np.ndarray:
+    """:func:`log_gaussian` (d >= 2), transposed (C, n), from the inverse factors L_c⁻¹: z = L_c⁻¹ (x − μ_c) for
+    every component in one batched product instead of C triangular solves, the samples on the contiguous axis."""
+    d = x.shape[1]
+    z = inv @ (x.T[None, :, :] - means[:, :, None])  # (C, d, n)
+    maha = np.einsum("cdn,cdn->cn", z, z)
+    return -0.5 * (maha + d * _LOG_2PI) - np.log(np.diagonal(chols, axis1=1, axis2=2)).sum(1)[:, None]
 
 
 def _cholesky_stack(cov: np.ndarray, reg: float) -> np.ndarray:
@@ -77,15 +95,31 @@ def log_penalty(chols: np.ndarray, reg: np.ndarray) -> np.ndarray:
     """
     if not np.any(reg):
         return np.zeros(chols.shape[0])
-    d = chols.shape[-1]
-    inv = np.stack([solve_triangular(c, np.eye(d), lower=True, check_finite=False) for c in chols])  # L⁻¹
+    return _penalty_from_inverse(_inverse_factors(chols), reg)
+
+
+def _penalty_from_inverse(inv: np.ndarray, reg: np.ndarray) -> np.ndarray:
+    """:func:`log_penalty` from the inverse factors L_c⁻¹ (C, d, d)."""
     return -0.5 * np.einsum("cij,cij,j->c", inv, inv, reg)
 
 
-def _estep(x, log_weights, means, chols, penalty=None):
+def _estep(x, log_weights, means, chols, penalty=None, reg=None):
     """Log-responsibilities (n, C) and the average objective per sample (1/n) Σ_i log Σ_c π_c N(x_i | μ_c, Σ_c) f_c,
-    with the factors log f_c = ``penalty`` (C,) (none: the plain log-likelihood)."""
+    with the factors log f_c = ``penalty`` (C,) or :func:`log_penalty` of ``reg`` (computed from the same inverse
+    factors as the densities); neither: the plain log-likelihood."""
+    if x.shape[1] >= 2:  # (C, n): the reductions over the components go across rows
+        inv = _inverse_factors(chols)
+        joint = _log_gaussian_from_inverse(x, means, inv, chols)
+        joint += log_weights[:, None]
+        if reg is not None and np.any(reg):
+            penalty = _penalty_from_inverse(inv, reg)
+        if penalty is not None:
+            joint += penalty[:, None]
+        log_norm = logsumexp(joint, axis=0)
+        return (joint - log_norm).T, float(log_norm.mean())
     joint = log_gaussian(x, means, chols) + log_weights
+    if reg is not None:
+        penalty = log_penalty(chols, reg)
     if penalty is not None:
         joint += penalty
     log_norm = logsumexp(joint, axis=1)
@@ -109,9 +143,9 @@ def _mstep(x, log_resp, reg, prev_means, prev_covs):
     means = prev_means.copy()
     covs = prev_covs.copy()
     means[alive] = (resp[:, alive].T @ x) / nk[alive, None]
-    for c in np.flatnonzero(alive):
-        diff = x - means[c]
-        covs[c] = (resp[:, c, None] * diff).T @ diff / nk[c] + np.diag(reg)  # S_c / N_c + R
+    diff = x.T[None, :, :] - means[alive][:, :, None]  # (alive, d, n): the samples on the contiguous axis
+    weighted = resp.T[alive][:, None, :] * diff
+    covs[alive] = weighted @ diff.transpose(0, 2, 1) / nk[alive, None, None] + np.diag(reg)  # S_c / N_c + R
     covs = 0.5 * (covs + np.swapaxes(covs, 1, 2))
     weights = np.maximum(nk, 0.0) / n
     return weights, means, covs
@@ -332,11 +366,11 @@ class GaussianMixture:
 
         self.converged_ = False
         with single_thread_blas():
-            log_resp, ll = _estep(x, self._log_weights, self.means_, self._chols, log_penalty(self._chols, reg))
+            log_resp, ll = _estep(x, self._log_weights, self.means_, self._chols, reg=reg)
             history = [ll]
             for it in range(1, self.max_iter + 1):
                 self._set_params(*_mstep(x, log_resp, reg, self.means_, self.covariances_))
-                log_resp, ll = _estep(x, self._log_weights, self.means_, self._chols, log_penalty(self._chols, reg))
+                log_resp, ll = _estep(x, self._log_weights, self.means_, self._chols, reg=reg)
                 history.append(ll)
                 if it >= self.min_iter and abs(history[-1] - history[-2]) < self.tol:
                     self.converged_ = True

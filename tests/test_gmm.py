@@ -249,3 +249,27 @@ def test_fit_arguments_named():
         gmrgp.GaussianMixture(2).fit([["a", "b"]] * 6)
     with pytest.raises(ValueError, match="X is ragged"):
         gmrgp.GaussianMixture(2).fit([[0.0, 1.0], [2.0]])
+
+
+def test_em_steps_are_the_weighted_moments_and_the_densities():
+    """One M-step (vectorised over the components) gives the responsibility-weighted sample moments + R, and the
+    E-step's responsibilities are the normalised π_c N(x | μ_c, Σ_c) f_c, computed here with scipy."""
+    from gmrgp.gmm import _estep, _mstep
+
+    rng = np.random.default_rng(5)
+    x = rng.standard_normal((300, 4)) @ rng.standard_normal((4, 4))
+    log_resp = np.log(rng.dirichlet(np.ones(3), 300))
+    reg = np.array([1e-3, 0.0, 2e-3, 1e-4])
+    weights, means, covs = _mstep(x, log_resp, reg, np.zeros((3, 4)), np.tile(np.eye(4), (3, 1, 1)))
+    resp = np.exp(log_resp)
+    for c in range(3):
+        np.testing.assert_allclose(means[c], np.average(x, axis=0, weights=resp[:, c]), rtol=1e-12, atol=1e-12)
+        expected = np.cov(x.T, aweights=resp[:, c], bias=True) + np.diag(reg)
+        np.testing.assert_allclose(covs[c], expected, rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(weights, resp.mean(0), rtol=1e-12)
+    log_r, value = _estep(x, np.log(weights), means, np.linalg.cholesky(covs), reg=reg)
+    dens = np.column_stack([multivariate_normal(m, s).logpdf(x) - 0.5 * np.trace(np.diag(reg) @ np.linalg.inv(s))
+                            for m, s in zip(means, covs)]) + np.log(weights)
+    norm = np.log(np.exp(dens).sum(1))
+    np.testing.assert_allclose(log_r, dens - norm[:, None], rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(value, norm.mean(), rtol=1e-12)
