@@ -275,18 +275,27 @@ def checked_prediction(N: int, mean: ArrayLike, cov: ArrayLike) -> tuple[np.ndar
 def tracking_plan(lqr: TrackingLQR, times: np.ndarray, mean: np.ndarray, cov: np.ndarray, x0: ArrayLike | None, *,
                   scale: float, min_variance: float, max_precision: float, velocity_precision: float,
                   terminal_weight: ArrayLike | str | None, horizon: int | None = None,
-                  hold_cache: dict | None = None) -> TrackingPlan:
+                  hold_cache: dict | None = None, precision_cache: dict | None = None) -> TrackingPlan:
     """The plan of :func:`plan_from_mean_covariance` on a given LQR (its system's dt is the step of ``times``).
 
     ``horizon`` pads the LQR problem (:meth:`TrackingLQR.solve`); ``hold_cache`` (a dict) keeps the holding
     weight of the last final precision, which a receding planner meets again (up to rounding) at every cycle.
+    ``precision_cache`` (a dict) keeps the last covariances and their precisions: covariances equal to the end of
+    those (a receding planner's remaining horizon, when only the via-points' positions moved: a GP's covariance
+    does not depend on them) take the end of the precisions instead of being bounded and inverted again.
     """
     order = lqr.system.n_states // mean.shape[1]
-    Q = precision_from_covariance(cov[1:], scale, min_variance, max_precision,
-                                  velocity_precision=velocity_precision, order=order)
+    Q = _cached_precision(precision_cache, cov[1:], (scale, min_variance, max_precision, velocity_precision, order))
+    if Q is None:
+        Q = precision_from_covariance(cov[1:], scale, min_variance, max_precision,
+                                      velocity_precision=velocity_precision, order=order)
+        if precision_cache is not None:
+            Q.setflags(write=False)  # shared by the plans that take its end
+            precision_cache["entry"] = (cov[1:].copy(), Q,
+                                        (scale, min_variance, max_precision, velocity_precision, order))
     derivatives = [mean]
     for _ in range(order - 1):
-        derivatives.append(np.gradient(derivatives[-1], lqr.system.dt, axis=0))  # finite differences of the mean
+        derivatives.append(_gradient(derivatives[-1], lqr.system.dt))  # finite differences of the mean
     reference = np.concatenate(derivatives, axis=1)[1:]
     if x0 is None:
         x0 = np.concatenate((mean[0], np.zeros((order - 1) * mean.shape[1])))
@@ -302,6 +311,32 @@ def tracking_plan(lqr: TrackingLQR, times: np.ndarray, mean: np.ndarray, cov: np
             if hold_cache is not None:
                 hold_cache.update(Q=Q[-1].copy(), weight=terminal_weight)
     return lqr.solve(x0, reference, Q, terminal_weight=terminal_weight, t0=times[0], horizon=horizon)
+
+
+def _gradient(f: np.ndarray, dt: float) -> np.ndarray:
+    """``numpy.gradient(f, dt, axis=0)`` for uniform steps and at least 2 rows, as the same operations without its
+    general-purpose set-up: central differences inside, one-sided ones at the ends."""
+    out = np.empty_like(f)
+    out[1:-1] = (f[2:] - f[:-2]) / (2.0 * dt)
+    out[0] = (f[1] - f[0]) / dt
+    out[-1] = (f[-1] - f[-2]) / dt
+    return out
+
+
+def _cached_precision(cache: dict | None, cov: np.ndarray, settings: tuple) -> np.ndarray | None:
+    """The end of the kept precisions when ``cov`` equals the end of the kept covariances, with the same settings
+    and the same largest entry (each row's precision depends on nothing else: it is then the same number), else
+    None."""
+    entry = None if cache is None else cache.get("entry")
+    if entry is None or entry[2] != settings:
+        return None
+    kept, Q, n = entry[0], entry[1], cov.shape[0]
+    m = kept.shape[0] - n
+    if m < 0 or kept.shape[1:] != cov.shape[1:] or not np.array_equal(kept[m:], cov):
+        return None
+    if m and float(np.abs(cov).max(initial=0.0)) != float(np.abs(kept).max(initial=0.0)):
+        return None  # the scale of the trajectory (its largest entry) changed: the rows would be judged anew
+    return Q[m:]
 
 
 def holding_weight(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> np.ndarray:

@@ -241,6 +241,7 @@ class RecedingPlanner:
         self._n_outputs: int | None = None
         self._model_index: list[int] = []  # accepted via-point i is via-point _model_index[i] of posterior_
         self._hold_cache: dict = {}
+        self._precision_cache: dict = {}  # the last covariances and precisions (tracking_plan)
         self._last_update_time: float | None = None
 
     @property
@@ -378,7 +379,7 @@ class RecedingPlanner:
                                   min_variance=self.min_variance, max_precision=self.max_precision,
                                   velocity_precision=self.velocity_precision,
                                   terminal_weight=self.terminal_weight, horizon=horizon,
-                                  hold_cache=self._hold_cache)
+                                  hold_cache=self._hold_cache, precision_cache=self._precision_cache)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             raise _Rejected(f"planning failed: {exc}") from None
         timings["solve_s"] = time.perf_counter() - clock

@@ -246,3 +246,42 @@ def test_precision_equals_the_clipped_eigen_decomposition(D):
     expected = (vec * q[:, None, :]) @ vec.transpose(0, 2, 1)
     err = np.abs(Q[:, :D, :D] - expected).max(axis=(1, 2)) / np.abs(expected).max(axis=(1, 2))
     assert err.max() < 1e-9
+
+
+def test_tracking_plan_reuses_the_precisions_of_equal_covariances_only():
+    """With a precision cache, covariances equal to the end of the kept ones take the end of the kept precisions
+    (the same plan as without the cache); any other covariance, or other settings, is bounded and inverted anew."""
+    from control.posterior import tracking_plan
+
+    rng = np.random.default_rng(4)
+    T = 60
+    times = 0.01 * np.arange(T + 1)
+    mean = np.column_stack([np.sin(times), np.cos(times), times])
+    a = rng.standard_normal((T + 1, 3, 3))
+    cov = a @ a.transpose(0, 2, 1) * 10.0 ** rng.uniform(-8, -3, (T + 1, 1, 1))
+    cov[40] = 1e-2 * np.eye(3)  # the largest entry, kept by both horizons
+    lqr = control.TrackingLQR(control.DoubleIntegrator(3, 0.01), 0.1, jit=False)
+    settings = dict(scale=1.0, min_variance=1e-6, max_precision=1e6, velocity_precision=0.0, terminal_weight=None)
+    cache: dict = {}
+
+    def plan(k, c, **changes):
+        return tracking_plan(lqr, times[k:], mean[k:], c[k:], None, precision_cache=cache, **(settings | changes))
+
+    first = plan(0, cov)
+    later = plan(10, cov)  # the end of the same covariances: the kept precisions
+    assert np.shares_memory(later.Q, first.Q)
+    expected = control.precision_from_covariance(cov[11:], min_variance=1e-6, max_precision=1e6)
+    np.testing.assert_array_equal(later.Q, expected)
+    moved = cov.copy()
+    moved[30, 0, 0] *= 1.5
+    other = plan(10, moved)
+    assert not np.shares_memory(other.Q, first.Q)
+    np.testing.assert_array_equal(other.Q, control.precision_from_covariance(moved[11:], min_variance=1e-6,
+                                                                             max_precision=1e6))
+    shorter = plan(45, moved)  # the largest entry dropped: computed anew (it scales the definiteness judgement)
+    assert not np.shares_memory(shorter.Q, other.Q)
+    np.testing.assert_array_equal(shorter.Q, control.precision_from_covariance(moved[46:], min_variance=1e-6,
+                                                                               max_precision=1e6))
+    stiffer = plan(10, moved, scale=2.0)  # other settings: computed anew
+    np.testing.assert_array_equal(stiffer.Q, control.precision_from_covariance(moved[11:], scale=2.0,
+                                                                               min_variance=1e-6, max_precision=1e6))
