@@ -80,17 +80,22 @@ class SeedRun:
     draw: task.SeedDraw | None = field(default=None, repr=False)
     models: dict[str, object] | None = field(default=None, repr=False)
     posteriors: dict[str, object] | None = field(default=None, repr=False)
+    physical: dict[str, object] | None = None  # robots.contact_task.PhysicalEvaluation per method (plant="mujoco")
 
     def to_dict(self) -> dict:
         """JSON-ready numbers (no plans, logs or models)."""
-        return {"seed": self.seed, "start": self.start.tolist(), "via_points": self.via.to_dict(),
-                "push_times": self.push_times,
-                "methods": {name: e.to_dict() for name, e in self.evaluations.items()}}
+        out = {"seed": self.seed, "start": self.start.tolist(), "via_points": self.via.to_dict(),
+               "push_times": self.push_times,
+               "methods": {name: e.to_dict() for name, e in self.evaluations.items()}}
+        if self.physical is not None:
+            out["physical"] = {name: e.to_dict() for name, e in self.physical.items()}
+        return out
 
     def light(self) -> SeedRun:
         """The numbers only (no logs, plans, models): what crosses a process boundary."""
         evaluations = {k: replace(e, plan=None, log=None) for k, e in self.evaluations.items()}
-        return replace(self, evaluations=evaluations, draw=None, models=None, posteriors=None)
+        physical = None if self.physical is None else {k: replace(e, log=None) for k, e in self.physical.items()}
+        return replace(self, evaluations=evaluations, draw=None, models=None, posteriors=None, physical=physical)
 
 
 def fit_learners(demos: Sequence[np.ndarray], learners: Mapping[str, Callable]) -> tuple[dict[str, object],
@@ -136,7 +141,7 @@ def run_seed(spec: task.SeedSpec, learners: Mapping[str, Callable], planner: Cal
              push: task.PushSpec | None = task.PushSpec(), methods: Mapping[str, Method] | Sequence[str] = METHODS,
              scene: PegInHoleScene | None = None, variability: task.DemoVariability = task.DemoVariability(),
              obstacle_out_time: float | None = None, describe: Mapping[str, Callable] | None = None,
-             keep: bool = False) -> SeedRun:
+             keep: bool = False, plant: str = "pinocchio") -> SeedRun:
     """One robustness run: demos -> models -> via-points -> every method's reproduction and metrics.
 
     Parameters
@@ -154,7 +159,12 @@ def run_seed(spec: task.SeedSpec, learners: Mapping[str, Callable], planner: Cal
         The situation (defaults: the paper's, :func:`~robots.peg_in_hole.new_situation_scene`).
     keep : bool
         Keep the logs, plans, demonstrations, models and posteriors (else :meth:`SeedRun.light`).
+    plant : {"pinocchio", "mujoco"}, default "pinocchio"
+        ``"mujoco"`` also runs every reproduction on the MuJoCo plant of the scene and judges it physically
+        (:func:`robots.contact_task.evaluate_physical`, one compiled plant for every method): ``SeedRun.physical``.
     """
+    if plant not in ("pinocchio", "mujoco"):
+        raise ValueError(f"plant must be 'pinocchio' or 'mujoco', got {plant!r}")
     wall, cpu = time.perf_counter(), time.process_time()
     if not isinstance(spec, task.SeedSpec):
         raise TypeError(f"spec must be a robots.peg_in_hole.SeedSpec, got {type(spec).__name__}")
@@ -177,8 +187,15 @@ def run_seed(spec: task.SeedSpec, learners: Mapping[str, Callable], planner: Cal
     evaluations = {name: task.evaluate(panda, scene, plan_reproduction(planner, posts[name], draw.start), via, push,
                                        push_at) for name in methods}
     summaries = {name: describe_model(models[name]) for name, describe_model in (describe or {}).items()}
+    physical = None
+    if plant == "mujoco":  # issue 19: the physical judge
+        from . import contact_task, physics
+
+        world = physics.MujocoPlant(panda, scene)
+        physical = {name: contact_task.evaluate_physical(panda, scene, e.plan, plant=world, keep_log=keep)
+                    for name, e in evaluations.items()}
     run = SeedRun(spec.seed, draw.start, via, push_at, evaluations, caught, summaries,
-                  time.perf_counter() - wall, time.process_time() - cpu, draw, models, posts)
+                  time.perf_counter() - wall, time.process_time() - cpu, draw, models, posts, physical)
     return run if keep else run.light()
 
 

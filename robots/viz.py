@@ -388,6 +388,31 @@ class SceneViewer:
             self.vis[f"{base}/{j}"].set_object(g.Ellipsoid(radii[t].tolist()), material)
             self.vis[f"{base}/{j}"].set_transform(T)
 
+    def add_bore(self, name: str, rim: ArrayLike, axis: ArrayLike, inner_radius: float, depth: float,
+                 wall_thickness: float = 0.01, color: ArrayLike = (0.20, 0.45, 0.75)) -> None:
+        """A straight bore of any orientation (e.g. :class:`robots.tilted_hole.TiltedBore`): a hollow cylinder
+        whose top opening is centred at ``rim`` (3,) and whose axis points out of it along ``axis`` (3,)."""
+        rim = as_array(rim, (3,), "rim", "centre of the opening, m")
+        axis = as_array(axis, (3,), "axis", "unit vector out of the bore")
+        n = np.linalg.norm(axis)
+        if not n > 0:
+            raise ValueError("axis must be non-zero")
+        axis = axis / n
+        tilt = np.cross([0.0, 0.0, 1.0], axis)
+        angle = float(np.arctan2(np.linalg.norm(tilt), axis[2]))
+        rot = pin.exp3(np.zeros(3) if angle == 0.0 else tilt / np.linalg.norm(tilt) * angle)
+        depth = positive(depth, "depth")
+        r_in = positive(inner_radius, "inner_radius")
+        vertices, faces = _tube_mesh(r_in, r_in + positive(wall_thickness, "wall_thickness"), depth)
+        g = self._mc.geometry
+        T = np.eye(4)
+        T[:3, :3] = rot
+        T[:3, 3] = rim - depth * axis  # the mesh's base at z = 0 of its frame
+        path = f"scene/{_clean(name)}"
+        self.vis[path].set_object(g.TriangularMeshGeometry(vertices, faces),
+                                  g.MeshLambertMaterial(color=rgb_to_hex(color), side=2))
+        self.vis[path].set_transform(T)
+
     def add_via_points(self, points: ArrayLike, color: ArrayLike = (0.95, 0.80, 0.10), radius: float = 0.012,
                        name: str = "via") -> None:
         """Spheres at the via-points (N, 3)."""
@@ -440,8 +465,7 @@ class SceneViewer:
             self._animation = self._mc.animation.Animation(default_framerate=fps)
         elif self._animation.default_framerate != fps:
             raise ValueError(f"fps is {fps}, but the page's animation runs at {self._animation.default_framerate}")
-        frames = np.arange(t[0], t[-1] + 0.5 / fps, 1.0 / fps)
-        idx = np.clip(np.searchsorted(t, frames), 0, len(t) - 1)
+        frames, idx = _frames(t, fps)
         anim, tf = self._animation, self._mc.transformations
         for f, (i, t_frame) in enumerate(zip(idx, frames)):
             transforms = self._link_transforms(q[i], root)
@@ -465,6 +489,77 @@ class SceneViewer:
             if box is not None:
                 out[f"scene/{name}"] = tf.translation_matrix(box.center)
         return out
+
+    # ------------------------------------------------------------------ contact (a MuJoCo run)
+    def add_bore(self, plant: object, opacity: float = 0.3, color: ArrayLike = (0.20, 0.45, 0.75)) -> None:
+        """Draw the physical bore of ``plant`` (a ``robots.physics.MujocoPlant``: its boxes, chamfer included)
+        transparent, in place of the scene's kinematic cylinder (hidden), so the peg shows inside the hole."""
+        from .physics import bore_boxes
+
+        if self.scene is None or getattr(plant, "scene", None) is None:
+            raise ValueError("add_bore needs a viewer made with a scene and a plant with one")
+        g, c = self._mc.geometry, plant.scene.cylinder
+        material = g.MeshLambertMaterial(color=rgb_to_hex(color), opacity=positive(opacity, "opacity"),
+                                         transparent=True, depthWrite=False)
+        self.set_visible("scene/cylinder", False)
+        boxes = bore_boxes(c.base_center[:2], float(c.base_center[2]), c.height, plant.bore_radius, plant.bore)
+        for i, b in enumerate(boxes):
+            path = f"scene/bore/{i}"
+            self.vis[path].set_object(g.Box((2.0 * b["half"]).tolist()), material)
+            w, x, y, z = b["quat"]
+            T = pin.SE3(pin.Quaternion(w, x, y, z).toRotationMatrix(), np.asarray(b["pos"], float)).homogeneous
+            self.vis[path].set_transform(T)
+
+    def add_contact_forces(self, log: object, fps: float = 30.0, newtons_per_metre: float = 2000.0,
+                           max_length: float = 0.2, color: ArrayLike = (0.90, 0.10, 0.10)) -> int:
+        """Animate the contact forces of a MuJoCo run as arrows, one per pair of bodies, with the robot.
+
+        Each arrow starts at the pair's contact point (force-weighted mean) and points along the force on the robot
+        part, ``|F| / newtons_per_metre`` long (2000 N/m: 20 N is 1 cm), at most ``max_length``; it vanishes
+        without contact. Call it with the ``fps`` of :meth:`animate` (the frames are the same).
+
+        Parameters
+        ----------
+        log : SimulationLog
+            With ``contacts`` (a run of ``robots.simulate(..., plant=...)``).
+
+        Returns
+        -------
+        int
+            Number of arrows (pairs).
+        """
+        contacts = getattr(log, "contacts", None)
+        if contacts is None:
+            raise ValueError("log has no contacts: simulate with plant='mujoco' or a MujocoPlant")
+        fps, k = positive(fps, "fps"), 1.0 / positive(newtons_per_metre, "newtons_per_metre")
+        max_length = positive(max_length, "max_length")
+        if self._animation is None:
+            self._animation = self._mc.animation.Animation(default_framerate=fps)
+        elif self._animation.default_framerate != fps:
+            raise ValueError(f"fps is {fps}, but the page's animation runs at {self._animation.default_framerate}")
+        g, tf = self._mc.geometry, self._mc.transformations
+        material = g.MeshLambertMaterial(color=rgb_to_hex(color))
+        _, idx = _frames(np.asarray(log.t, float), fps)
+        anim = self._animation
+        for n, pair in enumerate(sorted(contacts.forces)):
+            base = f"contacts/{_clean(pair[0])}-{_clean(pair[1])}".replace(" ", "_")
+            self.vis[f"{base}/shaft"].set_object(g.Cylinder(0.8, 0.0025), material)  # along y, unit length
+            self.vis[f"{base}/shaft"].set_transform(tf.translation_matrix([0.0, 0.4, 0.0]))
+            self.vis[f"{base}/head"].set_object(g.Cylinder(0.2, 0.0, radiusTop=0.0, radiusBottom=0.007), material)
+            self.vis[f"{base}/head"].set_transform(tf.translation_matrix([0.0, 0.9, 0.0]))
+            force, point = contacts.forces[pair], contacts.points[pair]
+            for f, i in enumerate(idx):
+                F = force[i]
+                size = float(np.linalg.norm(F))
+                length = min(size * k, max_length)
+                with anim.at_frame(self.vis, f) as frame:
+                    if size == 0.0 or not np.all(np.isfinite(point[i])):
+                        frame[base].set_property("scale", "vector3", [1e-6, 1e-6, 1e-6])
+                        continue
+                    frame[base].set_transform(pin.SE3(_y_to(F / size), point[i]).homogeneous)
+                    frame[base].set_property("scale", "vector3", [1.0, length, 1.0])
+        self.vis.set_animation(anim, play=True)
+        return len(contacts.forces)
 
     # ------------------------------------------------------------------ output
     def static_html(self) -> str:
@@ -495,6 +590,17 @@ class SceneViewer:
                 proc.kill()
                 proc.wait()
             self._server = None
+
+
+def _frames(t: np.ndarray, fps: float) -> tuple[np.ndarray, np.ndarray]:
+    """Animation frame times at ``fps`` over ``t``'s span and the sample shown at each (the first at or after)."""
+    frames = np.arange(t[0], t[-1] + 0.5 / fps, 1.0 / fps)
+    return frames, np.clip(np.searchsorted(t, frames), 0, len(t) - 1)
+
+
+def _y_to(direction: np.ndarray) -> np.ndarray:
+    """A rotation taking the y axis to the unit vector ``direction`` (3, 3)."""
+    return pin.Quaternion.FromTwoVectors(np.array([0.0, 1.0, 0.0]), np.asarray(direction, float)).toRotationMatrix()
 
 
 def _clean(name: str) -> str:
