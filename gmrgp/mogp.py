@@ -428,8 +428,8 @@ class MOGP(Derived, GPConditioning, ViaPointModel):
             cov -= b @ b.T
         return mean, cov
 
-    def _demo_marginals(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-        """K(x, X_d), the mean and the marginal covariances given the demonstrations alone, at x (n, 1), or None.
+    def _demo_marginals(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """K(x, X_d) and the marginal covariances given the demonstrations alone, at x (n, 1), or None.
 
         They do not depend on the via-points: the last ones computed are kept (up to ``_DEMO_CACHE_SIZE`` numbers of
         K(x, X_d)) and shared by every model conditioned on this fit, and a later x equal to the end of the kept one
@@ -448,15 +448,14 @@ class MOGP(Derived, GPConditioning, ViaPointModel):
             inv = f.inv[:nf, :nf]  # L_d⁻¹: the demonstrations' rows come first and never change
             g = kron_blocks(self._scalar_kernels(distance(x, self._x_obs[: self._n_fixed])),
                             coreg.reshape(-1, d * d))  # K(x, X_d)
-            mean = self._prior_mean(n) + (g @ (inv.T @ f.z[:nf])).reshape(n, d)
             cov = np.empty((n, d, d))
             cov[...] = np.tensordot(self._k0(), coreg, axes=1)  # Σ_q k_q(x, x) Υ_q
             b = blas.dtrmm(1.0, inv.T, g.T, lower=0, trans_a=1).T.reshape(n, d, nf)  # K(x, X_d) L_d⁻ᵀ
             cov -= b @ b.transpose(0, 2, 1)
-            entry = (key, x.copy(), g, mean, cov)
+            entry = (key, x.copy(), g, cov)
             cache["entry"] = entry  # one assignment: a thread predicting meanwhile sees the old entry or this one
         m = entry[1].shape[0] - n
-        return entry[2][m * d:], entry[3][m:], entry[4][m:]
+        return entry[2][m * d:], entry[3][m:]
 
     def _predict_marginal(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Marginals in blocks of points: K(x, X) of a block holds at most 2¹⁹ numbers (4 MB), whatever N.
@@ -469,12 +468,14 @@ class MOGP(Derived, GPConditioning, ViaPointModel):
         f, nf = self._factor, self._n_fixed * self.n_outputs
         demo = self._demo_marginals(x) if 0 < nf < f.size else None
         if demo is not None:
-            g_d, mean, cov = demo
+            g_d, cov = demo
             g_v = kron_blocks(self._scalar_kernels(distance(x, self._x_obs[self._n_fixed:])),
                               self.coregionalisation_.reshape(-1, d * d))  # K(x, X_v)
             b = g_d @ f.inv[nf:, :nf].T
             b += blas.dtrmm(1.0, f.inv[nf:, nf:].T, g_v.T, lower=0, trans_a=1).T
-            mean = mean + (b @ f.z[nf:]).reshape(n, d)
+            # the mean as m(x) + K(x, X) α with the whole α (rounding as in the general path, α being ill-conditioned
+            # where K(x, X) L⁻ᵀ z is not)
+            mean = self._prior_mean(n) + (g_d @ f.alpha[:nf] + g_v @ f.alpha[nf:]).reshape(n, d)
             b = b.reshape(n, d, -1)
             return mean, cov - b @ b.transpose(0, 2, 1)
         coreg = self.coregionalisation_

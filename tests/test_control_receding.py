@@ -368,6 +368,8 @@ def test_mogp_posterior_cycle_equals_a_fresh_plan():
     moved = y_via + [[0, 0], [0.05, 0], [0, 0]]
     result = p.update(0.2, first.plan.states[20], x_via, moved)
     assert result.replanned and result.switch_jump > 0
-    reference = control.plan_from_posterior(model.condition(x_via, moved, 1e-6), 0.2 + 0.01 * np.arange(81),
+    # t = 0.2 is a time of the grid: the planner predicts at times[20:] (0.2 + 0.01 k up to rounding, which this
+    # unconverged fit's ill-conditioned posterior amplifies to ~1e-9 of the controls' scale)
+    reference = control.plan_from_posterior(model.condition(x_via, moved, 1e-6), times[20:],
                                             first.plan.states[20], R=0.1, terminal_weight="hold", jit=False)
     assert_same_plan(result.plan, reference, rtol=1e-7)
