@@ -52,7 +52,7 @@ def log_gaussian(x: np.ndarray, means: np.ndarray, chols: np.ndarray) -> np.ndar
     return out
 
 
-def _cholesky_stack(cov: np.ndarray, reg: float) -> np.ndarray:
+def cholesky_stack(cov: np.ndarray, reg: float) -> np.ndarray:
     """Cholesky factors of a stack of covariances, adding jitter to any that is numerically singular."""
     try:
         return np.linalg.cholesky(cov)
@@ -92,8 +92,9 @@ def _estep(x, log_weights, means, chols, penalty=None):
     return joint - log_norm[:, None], float(log_norm.mean())
 
 
-def _mstep(x, log_resp, reg, prev_means, prev_covs):
-    """Weights, means and covariances maximising the expected complete penalised log-likelihood.
+def m_step(x, log_resp, reg, prev_means, prev_covs):
+    """The M-step (shared with :mod:`gmrgp.tp`): weights, means and covariances maximising the expected complete
+    penalised log-likelihood.
 
     With the factor f_c = exp(−tr(R Σ_c⁻¹) / 2), R = diag(reg), the covariance part of component c is
     −N_c / 2 (log |Σ_c| + tr(Σ_c⁻¹ (S_c / N_c + R))), maximal at Σ_c = S_c / N_c + R; the means and weights are those
@@ -117,7 +118,12 @@ def _mstep(x, log_resp, reg, prev_means, prev_covs):
     return weights, means, covs
 
 
-def _params_from_labels(x, labels, n_components, reg):
+def params_from_labels(x, labels, n_components, reg):
+    """Initial weights (C,), means (C, d) and covariances (C, d, d) from hard labels (n,), each covariance + R.
+
+    A cluster with too few points for a full covariance is averaged with the data's covariance; an empty one gets
+    the data's mean and covariance. Shared with the task-parameterized mixture (:mod:`gmrgp.tp`).
+    """
     d = x.shape[1]
     weights = np.empty(n_components)
     means = np.empty((n_components, d))
@@ -284,7 +290,7 @@ class GaussianMixture:
         self.weights_ = weights
         self.means_ = means
         self.covariances_ = covariances
-        self._chols = _cholesky_stack(covariances, self.reg or 0.0)
+        self._chols = cholesky_stack(covariances, self.reg or 0.0)
         with np.errstate(divide="ignore"):
             self._log_weights = np.log(weights)
 
@@ -324,7 +330,7 @@ class GaussianMixture:
         else:
             labels = kmeans_labels(x, self.n_components, _checks.random_state(self.random_state))
         reg = self.reg_ = _scales.gmm_regularisation(x) if self.reg is None else np.full(d, self.reg)
-        weights, means, covs = _params_from_labels(x, labels, self.n_components, reg)
+        weights, means, covs = params_from_labels(x, labels, self.n_components, reg)
         self._set_params(weights, means, covs)
 
         self.converged_ = False
@@ -332,7 +338,7 @@ class GaussianMixture:
             log_resp, ll = _estep(x, self._log_weights, self.means_, self._chols, log_penalty(self._chols, reg))
             history = [ll]
             for it in range(1, self.max_iter + 1):
-                self._set_params(*_mstep(x, log_resp, reg, self.means_, self.covariances_))
+                self._set_params(*m_step(x, log_resp, reg, self.means_, self.covariances_))
                 log_resp, ll = _estep(x, self._log_weights, self.means_, self._chols, log_penalty(self._chols, reg))
                 history.append(ll)
                 if it >= self.min_iter and abs(history[-1] - history[-2]) < self.tol:

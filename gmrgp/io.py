@@ -7,7 +7,10 @@ File layout (format version 1): a NumPy ``.npz`` archive holding
 - float arrays ``weights`` (C,), ``means`` (C, d), ``covariances`` (C, d, d) of the mixture;
 - ``in_dims`` (int array) for GMR and GMRGP;
 - ``noise_variance`` (D,) for GMRGP, and when it is conditioned ``x_via`` (V, n_inputs), ``y_via`` (V, D),
-  ``noise_via`` (V, D, D).
+  ``noise_via`` (V, D, D);
+- for the task-parameterized models ("TaskParameterizedGMM", "TaskParameterizedGMRGP", :mod:`gmrgp.tp`): ``means``
+  (P, C, d) and ``covariances`` (P, C, d, d) in each frame's coordinates, ``n_inputs`` in the meta, and for the GP
+  its kernel specs and ``noise_variance`` (P, D).
 
 :func:`save` writes atomically (a temporary file in the same folder, fsync, ``os.replace``): a failed write leaves
 the previous file as it was. It also rebuilds the model from what it is about to write, so a model that saves
@@ -35,6 +38,7 @@ from .gmm import GaussianMixture
 from .gmr import GMR
 from .gp import GMRGP
 from .kernels import kernel_from_spec
+from .tp import TaskParameterizedGMM, TaskParameterizedGMRGP
 
 __all__ = ["save", "load", "atomic_write", "ModelFileError", "FORMAT_VERSION"]
 
@@ -44,6 +48,8 @@ _KINDS = {
     "GaussianMixture": {"weights", "means", "covariances"},
     "GMR": {"weights", "means", "covariances", "in_dims"},
     "GMRGP": {"weights", "means", "covariances", "in_dims", "noise_variance"},
+    "TaskParameterizedGMM": {"weights", "means", "covariances"},
+    "TaskParameterizedGMRGP": {"weights", "means", "covariances", "noise_variance"},
 }
 _VIA = ("x_via", "y_via", "noise_via")  # optional arrays of a conditioned GMRGP (all three or none)
 
@@ -67,11 +73,45 @@ def _model_state(model) -> tuple[dict, dict]:
         via = {"x_via": model.x_via_, "y_via": model.y_via_, "noise_via": model.noise_via_}  # fitted via-points
         if via["x_via"] is not None:
             extra.update(via)
+    elif isinstance(model, (TaskParameterizedGMM, TaskParameterizedGMRGP)):
+        return _tp_state(model)
     else:
-        raise TypeError(f"model must be a GaussianMixture, GMR or GMRGP, got {type(model).__name__}")
+        raise TypeError(f"model must be a GaussianMixture, GMR, GMRGP, TaskParameterizedGMM or "
+                        f"TaskParameterizedGMRGP, got {type(model).__name__}")
     meta = {"format": "gmrgp", "version": FORMAT_VERSION, **meta, "reg": gmm.reg}
     arrays = {"weights": gmm.weights_, "means": gmm.means_, "covariances": gmm.covariances_, **extra}
     return meta, {k: np.asarray(v) for k, v in arrays.items()}
+
+
+def _tp_state(model) -> tuple[dict, dict]:
+    """(meta, arrays) of a task-parameterized model."""
+    gp = model if isinstance(model, TaskParameterizedGMRGP) else None
+    tp = model.tpgmm if gp is not None else model
+    tp.check_fitted()
+    meta = {"format": "gmrgp", "version": FORMAT_VERSION, "kind": type(model).__name__, "reg": tp.reg,
+            "n_inputs": tp.n_inputs}
+    arrays = {"weights": tp.weights_, "means": tp.means_, "covariances": tp.covariances_}
+    if gp is not None:
+        gp.check_fitted()
+        meta["kernels"] = [k.spec() for k in gp.kernels_]
+        arrays["noise_variance"] = gp.noise_variance_
+    return meta, {k: np.asarray(v) for k, v in arrays.items()}
+
+
+def _build_tp(kind: str, meta: dict, data: dict, reg, where: str):
+    n_inputs = meta.get("n_inputs")
+    if isinstance(n_inputs, bool) or not isinstance(n_inputs, int) or n_inputs < 1:
+        raise ModelFileError(f"{where}: n_inputs must be a positive integer, got {n_inputs!r}")
+    tp = TaskParameterizedGMM.from_params(
+        _float_array(data, "weights", 1, where), _float_array(data, "means", 3, where),
+        _float_array(data, "covariances", 4, where), n_inputs=n_inputs, reg=None if reg is None else float(reg))
+    if kind == "TaskParameterizedGMM":
+        return tp
+    specs = meta.get("kernels")
+    if not isinstance(specs, list):
+        raise ModelFileError(f"{where}: 'kernels' must be a JSON list of kernel specs, got {specs!r}")
+    return TaskParameterizedGMRGP.from_params(tp, [_kernel_spec(s, where) for s in specs],
+                                              _float_array(data, "noise_variance", 2, where))
 
 
 def _fsync_folder(folder: str) -> None:
@@ -87,8 +127,9 @@ def _fsync_folder(folder: str) -> None:
         os.close(fd)
 
 
-def save(model: GaussianMixture | GMR | GMRGP, path: str | os.PathLike) -> None:
-    """Write a fitted GaussianMixture, GMR or GMRGP (prior or conditioned) to ``path`` (.npz), atomically.
+def save(model, path: str | os.PathLike) -> None:
+    """Write a fitted GaussianMixture, GMR or GMRGP (prior or conditioned), or a task-parameterized model
+    (:mod:`gmrgp.tp`), to ``path`` (.npz), atomically.
 
     The archive is written to a temporary file in the same folder, flushed to disk, and renamed over ``path``:
     if anything fails (disk full, interruption), ``path`` keeps its previous content and no temporary file stays.
@@ -240,6 +281,8 @@ def _build(meta: dict, data: dict, where: str) -> GaussianMixture | GMR | GMRGP:
                             or not (math.isfinite(reg) and reg >= 0)):
         raise ModelFileError(f"{where}: reg must be null or a non-negative finite number, got {reg!r}")
     try:
+        if kind.startswith("TaskParameterized"):
+            return _build_tp(kind, meta, data, reg, where)
         gmm = GaussianMixture.from_params(
             _float_array(data, "weights", 1, where), _float_array(data, "means", 2, where),
             _float_array(data, "covariances", 3, where), reg=None if reg is None else float(reg),
