@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import warnings
 from pathlib import Path
 
@@ -12,7 +13,9 @@ from scipy.stats import multivariate_normal
 import gmrgp
 from gmrgp import TaskFrames, TaskParameterizedGMM, TaskParameterizedGMRGP
 
-VALVE = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "baxter_valve" / "BaxterValveDemos2.mat"
+# the Baxter valve demonstrations: $GMRGP_BAXTER_VALVE (their folder), else the shared data beside the repository
+VALVE = Path(os.environ.get("GMRGP_BAXTER_VALVE", Path(__file__).resolve().parents[2] / "shared" / "data" /
+                            "baxter_valve")) / "BaxterValveDemos2.mat"
 T = np.linspace(0.02, 1.0, 50)[:, None]
 
 
@@ -247,3 +250,28 @@ def test_baxter_valve_frames_read_and_explain_the_stored_frame_views():
     # the end effector passes within about 5 mm of frame 1's origin (samples 60-80), frame 2's (115-145)
     for j, window in ((0, slice(60, 80)), (1, slice(115, 145))):
         assert np.linalg.norm(local[j, window], axis=1).min() < 0.01
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not VALVE.exists(), reason="the Baxter valve data (../shared/data/baxter_valve) is absent")
+def test_task_frames_example_writes_its_outputs_and_tp_gmr_reaches_the_moved_valve(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    repo = Path(__file__).resolve().parents[1]
+    cmd = [sys.executable, str(repo / "examples" / "task_frames.py"), "--data", str(VALVE.parent), "--out",
+           str(tmp_path), "--folds", "2", "--components", "8", "--no-figures", "--no-progress"]
+    subprocess.run(cmd, check=True, capture_output=True, timeout=600)
+    data = json.loads((tmp_path / "task_frames.json").read_text())
+    with np.load(tmp_path / "predictions.npz") as npz:
+        assert npz["held_out"].shape == (8, 200, 3)
+        assert all(npz[f"{name}/2"].shape == (200, 3) for name in data["summary"])
+    fold = data["folds"][0]["methods"]
+    # the held-out valve (frame 1) is somewhere the training demonstrations never put it: TP-GMR passes within
+    # 2 cm of it from the frames alone, the plain GMR (no frame) does not
+    assert fold["TP-GMR"]["closest_to_frame_origin_m"][0] < 0.02
+    assert fold["GMR"]["closest_to_frame_origin_m"][0] > 0.02
+    bad = subprocess.run([sys.executable, str(repo / "examples" / "task_frames.py"), "--data", str(tmp_path),
+                          "--out", str(tmp_path)], capture_output=True, text=True)
+    assert bad.returncode == 2 and "error: argument --data" in bad.stderr.strip().splitlines()[-1]
