@@ -48,13 +48,15 @@ from . import _checks, _scales
 from ._checks import NotFittedError, as_points, float_array
 from ._gp_engine import FitBox, GPConditioning, kernel_list, kernel_theta_names
 from ._linalg import IllConditionedError, single_thread_blas
+from .demos import stack_demos
 from .gmm import (GaussianMixture, cholesky_stack, kbins_labels, kmeans_labels, log_gaussian, log_penalty, logsumexp,
                   m_step, params_from_labels)
 from .gmr import GMR
 from .gp import GMRGP
 from .kernels import Kernel
 
-__all__ = ["TaskFrames", "TaskParameterizedGMM", "TaskParameterizedGMRGP", "TaskDemonstrations", "read_task_demos"]
+__all__ = ["TaskFrames", "TaskParameterizedGMM", "TaskParameterizedGMRGP", "TaskDemonstrations", "read_task_demos",
+           "fit_task_gmrgp"]
 
 #: a frame's A whose smallest singular value is at most this times its largest is singular
 FRAME_RTOL = 1e-10
@@ -748,3 +750,27 @@ def read_task_demos(path, *, input_rows: Sequence[int] = (0,), output_rows: Sequ
         ys.append(d[o].T.copy())
         frames.append(TaskFrames(np.array(a_list), np.array(b_list)))
     return TaskDemonstrations(xs, ys, frames)
+
+
+# ---------------------------------------------------------------------------------------------------- one call
+def fit_task_gmrgp(demos: Sequence[ArrayLike], dt: float, frames: Sequence[TaskFrames], n_components: int, *,
+                   gmm_options: dict | None = None, fit_options: dict | None = None,
+                   **gp_options) -> TaskParameterizedGMRGP:
+    """Demonstrations and their frames in, the fitted task-parameterized GMR-based GP out.
+
+    Parameters
+    ----------
+    demos : sequence of array-like, each shape (n_points, n_outputs)
+        Equal-length demonstrations, sampled every ``dt`` from ``dt`` (:func:`gmrgp.stack_demos`).
+    dt : float
+    frames : sequence of TaskFrames or (A, b) pairs
+        One per demonstration.
+    n_components : int
+    gmm_options, fit_options : dict, optional
+        Keywords of :class:`TaskParameterizedGMM` and of :meth:`TaskParameterizedGMRGP.fit`.
+    **gp_options
+        Keywords of :class:`TaskParameterizedGMRGP` (``lengthscales``, ``noise_variance``, ``kernels``).
+    """
+    x, y = stack_demos(demos, dt=dt)
+    tp = TaskParameterizedGMM(n_components, **dict(gmm_options or {})).fit(x, y, frames)
+    return TaskParameterizedGMRGP(tp, **gp_options).fit(x, y, frames, **dict(fit_options or {}))

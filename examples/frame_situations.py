@@ -1,0 +1,199 @@
+"""The peg task taught with the hole at three positions: the situation map's hole-displacement cells, with task frames.
+
+    python examples/frame_situations.py --out DIR [--seeds 20] [--workers 2] [--fractions paper] [--quick]
+
+Every run draws 3 demonstrations, each with the cylinder elsewhere (``robots.peg_frames.DEMO_HOLES``: 9 cm to the
+right on its pedestal, 9 cm to the left 8 cm lower, and on the table), and gives them to every method:
+
+- "GMR-based GP (task frames)": the task-parameterized GMR-based GP (frames: the start pose and the hole's), at the
+  situation's frames, conditioned on the start and the obstacle via-points of the rule on its own prior;
+- "GMR-based GP", "MOGP", "MOGP + above-hole", "GMR": as in ``examples/peg_in_hole.py``, on the same demonstrations
+  without their frames (their prior averages the three holes) and today's via-points (start, obstacle, end; the
+  supplementary above-hole one for "MOGP + above-hole"; none for GMR).
+
+Cells: the hole moved 0, 5, 10, 20 cm sideways and 20 cm down, with the obstacle at the paper's position (default) or
+along the route (``--fractions 0.2 0.4 0.6 0.8``, the map's). Judge: kinematic (the scene's insertion and collision
+checks on the simulated tip). Writes ``DIR/frame_situations.json`` (per cell and method: insertion and task rates,
+median approach angle and axis distance, the seeds' numbers) and ``DIR/frame_situations.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from _cli import check_outputs, positive_int, save_figure, write_json
+
+import control
+import gmrgp
+from robots import peg_frames, peg_in_hole as task
+
+LATERALS = (0.0, 0.05, 0.10, 0.20)  # m sideways, with the 20 cm drop
+N_COMPONENTS = 4
+BOUNDS = {"lengthscale_bounds": (0.05, 5.0), "noise_bounds": (1e-8, 1e-4)}  # the peg experiment's (metres)
+GMM = {"max_iter": 500, "reg": 1e-8}
+COLOURS = {"GMR-based GP (task frames)": "tab:red", "GMR-based GP": "tab:green", "MOGP": "tab:orange",
+           "MOGP + above-hole": "tab:purple", "GMR": "tab:blue"}
+
+
+# ---------------------------------------------------------------------------------------------------- learners
+def fit_prior(demos, dt):
+    x, y = gmrgp.stack_demos(demos, dt=dt)
+    return gmrgp.GMR(gmrgp.GaussianMixture(N_COMPONENTS, **GMM).fit(np.hstack([x, y]), n_demos=len(demos)), 1)
+
+
+def fit_gp(demos, dt):
+    x, y = gmrgp.stack_demos(demos, dt=dt)
+    return gmrgp.GMRGP(fit_prior(demos, dt), lengthscales=0.5, noise_variance=1e-6).fit(x, y, **BOUNDS)
+
+
+def fit_mogp(demos, dt):
+    x, y = gmrgp.stack_demos(demos, dt=dt)
+    return gmrgp.MOGP(n_kernels=N_COMPONENTS, mean="constant", lengthscales=0.5, noise_variance=1e-6).fit(
+        x, y, random_state=0, max_iter=40, **BOUNDS)
+
+
+def fit_frames(demos, dt, frames):
+    return gmrgp.tp.fit_task_gmrgp(demos, dt, frames, N_COMPONENTS, gmm_options=GMM, fit_options=BOUNDS,
+                                   lengthscales=0.5, noise_variance=1e-6)
+
+
+LEARNERS = {"prior": fit_prior, "gp": fit_gp, "mogp": fit_mogp}
+FRAME_LEARNERS = {"frames": fit_frames}
+PLANNER = functools.partial(control.plan_from_posterior, R=0.1, scale=1.0, min_variance=1e-6, max_precision=1e6,
+                            terminal_weight="hold")  # examples/peg_in_hole.py's PlanSettings
+
+
+# ---------------------------------------------------------------------------------------------------- cells
+def situation(lateral: float, fraction: float | None) -> dict:
+    xy = task.OBSTACLE_XY if fraction is None else task.route_point(fraction)
+    return {"hole_lateral_m": lateral, "hole_drop_m": 0.2, "obstacle_fraction": fraction,
+            "obstacle_xy_m": np.round(xy, 6).tolist(),
+            "hole_offset_m": np.round(peg_frames.hole_offset(lateral, -0.2), 6).tolist()}
+
+
+def run_one(sit: dict, seed: int) -> dict:
+    """One run of one cell, reduced to numbers (a joblib worker's unit)."""
+    from threadpoolctl import threadpool_limits
+
+    wall = time.perf_counter()
+    scene = task.new_situation_scene(obstacle_xy=sit["obstacle_xy_m"], hole_offset=sit["hole_offset_m"])
+    with threadpool_limits(1):
+        run = peg_frames.run_frame_seed(task.SeedSpec(seed=seed), LEARNERS, FRAME_LEARNERS, PLANNER, scene=scene)
+    return {"seed": seed, "wall_s": time.perf_counter() - wall, "via_points": run.via.to_dict(),
+            "frame_via_points": {k: v.to_dict() for k, v in run.frame_via.items()},
+            "methods": {name: {"insertion": e.success, "task": e.task_success,
+                               "obstacle_collision": e.obstacle_collision,
+                               "approach_angle_deg": e.approach_angle_deg,
+                               "axis_distance_above_rim_m": e.axis_distance_above_rim,
+                               "end_error_m": e.via_point_error["end"]}
+                        for name, e in run.evaluations.items()}}
+
+
+def _job(sit: dict, k: int, seed: int) -> tuple[int, dict]:
+    return k, run_one(sit, seed)
+
+
+def _median(values):
+    v = [x for x in values if x is not None]
+    return float(np.median(v)) if v else None
+
+
+def summarise(sit: dict, runs: list[dict]) -> dict:
+    methods = {}
+    for name in peg_frames.FRAME_METHODS:
+        rs = [r["methods"][name] for r in runs]
+        methods[name] = {"insertion": float(np.mean([r["insertion"] for r in rs])),
+                         "task": float(np.mean([r["task"] for r in rs])),
+                         "obstacle_collision": float(np.mean([r["obstacle_collision"] for r in rs])),
+                         "approach_angle_deg": _median(r["approach_angle_deg"] for r in rs),
+                         "axis_distance_above_rim_m": _median(r["axis_distance_above_rim_m"] for r in rs)}
+    return {"situation": sit, "n_seeds": len(runs), "methods": methods,
+            "seeds": sorted(runs, key=lambda r: r["seed"])}
+
+
+def figure(cells: list[dict], path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(peg_frames.FRAME_METHODS)
+    fig, axes = plt.subplots(2, len(cells), figsize=(3.6 * len(cells), 6.4), squeeze=False, sharey=True)
+    for j, cell in enumerate(cells):
+        s = cell["situation"]
+        where = "paper's obstacle" if s["obstacle_fraction"] is None else f"obstacle at {s['obstacle_fraction']}"
+        for i, key in enumerate(("insertion", "task")):
+            ax = axes[i, j]
+            v = [100 * cell["methods"][n][key] for n in names]
+            ax.bar(range(len(names)), v, color=[COLOURS[n] for n in names])
+            for k, vk in enumerate(v):
+                ax.text(k, vk + 1, f"{vk:.0f}", ha="center", fontsize=8)
+            ax.set_xticks(range(len(names)), [n.replace(" (task frames)", "\n(task frames)") for n in names],
+                          rotation=60, fontsize=7, ha="right")
+            ax.set_ylim(0, 112)
+            ax.axhline(90, color="k", lw=0.6, ls=":")
+            if j == 0:
+                ax.set_ylabel(f"{key} success [%]")
+            if i == 0:
+                ax.set_title(f"{100 * s['hole_lateral_m']:.0f} cm sideways, 20 cm down\n{where}", fontsize=9)
+    n = min(c["n_seeds"] for c in cells)
+    fig.suptitle(f"Demonstrations with the hole at 3 positions ({n} seeds per bar; dotted: 90 %)", fontsize=10)
+    fig.tight_layout()
+    save_figure(fig, path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--out", type=Path, required=True, help="output folder")
+    parser.add_argument("--seeds", type=positive_int, default=None, help="runs per cell (default 20; 2 with --quick)")
+    parser.add_argument("--workers", type=positive_int, default=2, help="joblib processes (default 2)")
+    parser.add_argument("--fractions", nargs="+", default=["paper"],
+                        help="obstacle positions along the route, or 'paper' (default)")
+    parser.add_argument("--quick", action="store_true", help="the 0 and 20 cm cells only")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+    try:
+        fractions = [None if f == "paper" else float(f) for f in args.fractions]
+    except ValueError:
+        parser.error(f"argument --fractions: expected numbers in (0, 1) or 'paper', got {args.fractions}")
+    if any(f is not None and not 0.0 < f < 1.0 for f in fractions):
+        parser.error(f"argument --fractions: expected numbers in (0, 1) or 'paper', got {args.fractions}")
+    check_outputs(parser, folders={"--out": args.out})
+    n_seeds = args.seeds or (2 if args.quick else 20)
+    laterals = (0.0, 0.20) if args.quick else LATERALS
+    cells = [situation(lat, f) for f in fractions for lat in laterals]
+    from joblib import Parallel, delayed
+    from tqdm import tqdm
+
+    t0 = time.perf_counter()
+    jobs = [(k, seed) for k in range(len(cells)) for seed in range(n_seeds)]
+    runs: dict[int, list[dict]] = {k: [] for k in range(len(cells))}
+    bar = tqdm(total=len(jobs), unit="seed", disable=args.no_progress, file=sys.stderr)
+    for k, result in Parallel(n_jobs=args.workers, return_as="generator_unordered")(
+            delayed(_job)(cells[k], k, s) for k, s in jobs):
+        runs[k].append(result)
+        bar.update()
+    bar.close()
+    summary = [summarise(cells[k], runs[k]) for k in range(len(cells))]
+    data = {"cells": summary, "methods": list(peg_frames.FRAME_METHODS), "demo_holes_m": peg_frames.DEMO_HOLES,
+            "n_seeds": n_seeds, "wall_time_s": time.perf_counter() - t0, "judge": "kinematic",
+            "notes": {"insertion": "entered from the top, no wall contact, ended below the rim (rate over seeds)",
+                      "task": "insertion and no collision with the obstacle (rate over seeds)"}}
+    data["figure"] = str(figure(summary, args.out / "frame_situations.png"))
+    write_json(args.out / "frame_situations.json", data)
+    for c in summary:
+        s = c["situation"]
+        head = f"{100 * s['hole_lateral_m']:3.0f} cm sideways, obstacle {s['obstacle_fraction'] or 'paper'}"
+        print(head + " | " + " | ".join(f"{n}: {m['insertion']:.0%}/{m['task']:.0%}" for n, m in c["methods"].items()))
+    return data
+
+
+if __name__ == "__main__":
+    main()
