@@ -30,7 +30,8 @@ from _cli import check_outputs, positive_int, save_figure, write_json
 
 import control
 import gmrgp
-from robots import peg_frames, peg_in_hole as task
+from robots import peg_frames
+from robots import peg_in_hole as task
 
 LATERALS = (0.0, 0.05, 0.10, 0.20)  # m sideways, with the 20 cm drop
 N_COMPONENTS = 4

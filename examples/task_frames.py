@@ -211,7 +211,8 @@ def main(argv=None) -> dict:
     write_json(args.out / "task_frames.json", data)
     for name, s in data["summary"].items():
         print(f"{name:32s} {s['setting']:24s} RMSE {100 * s['rmse_m_mean']:5.1f} cm (median "
-              f"{100 * s['rmse_m_median']:5.1f}; t <= 15 s: {100 * s['rmse_task_m_mean']:5.1f}); closest to frame 1 / 2: "
+              f"{100 * s['rmse_m_median']:5.1f}; t <= 15 s: {100 * s['rmse_task_m_mean']:5.1f}); "
+              "closest to frame 1 / 2: "
               + " / ".join(f"{100 * v:.1f}" for v in s["closest_to_frame_origin_m_median"]) + " cm")
     return data
 

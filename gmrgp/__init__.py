@@ -34,12 +34,11 @@ from .mogp import MOGP
 from .promp import ProMP
 from .selection import ComponentSelection, select_n_components
 
+# task-parameterized priors (issue 21): frames per demonstration, TP-GMM / TP-GMR / the GMR-based GP at new frames
+from .tp import TaskDemonstrations, TaskFrames, TaskParameterizedGMM, TaskParameterizedGMRGP, read_task_demos
+
 __all__ += ["KMP", "MOGP", "GMRViaPoints", "ProMP", "condition_gmr"]
 __all__ += ["read_demos", "Demonstrations", "DemoFileError"]
 __all__ += ["align_demos", "Alignment", "dtw"]
 __all__ += ["select_n_components", "ComponentSelection"]
-
-# task-parameterized priors (issue 21): frames per demonstration, TP-GMM / TP-GMR / the GMR-based GP at new frames
-from .tp import TaskDemonstrations, TaskFrames, TaskParameterizedGMM, TaskParameterizedGMRGP, read_task_demos
-
 __all__ += ["TaskFrames", "TaskParameterizedGMM", "TaskParameterizedGMRGP", "TaskDemonstrations", "read_task_demos"]

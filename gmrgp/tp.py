@@ -49,8 +49,17 @@ from ._checks import NotFittedError, as_points, float_array
 from ._gp_engine import FitBox, GPConditioning, kernel_list, kernel_theta_names
 from ._linalg import IllConditionedError, single_thread_blas
 from .demos import stack_demos
-from .gmm import (GaussianMixture, cholesky_stack, kbins_labels, kmeans_labels, log_gaussian, log_penalty, logsumexp,
-                  m_step, params_from_labels)
+from .gmm import (
+    GaussianMixture,
+    cholesky_stack,
+    kbins_labels,
+    kmeans_labels,
+    log_gaussian,
+    log_penalty,
+    logsumexp,
+    m_step,
+    params_from_labels,
+)
 from .gmr import GMR
 from .gp import GMRGP
 from .kernels import Kernel
@@ -88,7 +97,8 @@ class TaskFrames:
         if a.ndim != 3 or a.shape[1] != a.shape[2] or a.shape[0] < 1:
             raise ValueError(f"A must have shape (n_frames, n_outputs, n_outputs), got {np.shape(self.A)}")
         if b.shape != a.shape[:2]:
-            raise ValueError(f"b must have shape {a.shape[:2]} (n_frames, n_outputs) to match A, got {np.shape(self.b)}")
+            raise ValueError(f"b must have shape {a.shape[:2]} (n_frames, n_outputs) to match A, got "
+                             f"{np.shape(self.b)}")
         _checks.check_finite(a, "A")
         _checks.check_finite(b, "b")
         sv = np.linalg.svd(a, compute_uv=False)

@@ -157,7 +157,8 @@ def test_a_phase_follows_its_frame_and_not_the_other(fitted):
     _, _, _, tp, gp = fitted
     rng = np.random.default_rng(11)
     base = _random_frames(rng)
-    goal_moved = TaskFrames(np.stack([base.A[0], _rot(0.5) @ base.A[1]]), np.stack([base.b[0], base.b[1] + [0.4, -0.3]]))
+    goal_moved = TaskFrames(np.stack([base.A[0], _rot(0.5) @ base.A[1]]),
+                            np.stack([base.b[0], base.b[1] + [0.4, -0.3]]))
     early, late = T[:, 0] < 0.2, T[:, 0] > 0.85
     m_base = gp.predict(T, frames=base)[0]
     m_moved = gp.predict(T, frames=goal_moved)[0]
