@@ -2,13 +2,14 @@
 
     python examples/frame_situations.py --out DIR [--seeds 20] [--workers 2] [--fractions paper] [--quick]
 
-Every run draws 3 demonstrations, each with the cylinder elsewhere (``robots.peg_frames.DEMO_HOLES``: 9 cm to the
-right on its pedestal, 9 cm to the left 8 cm lower, and on the table), and gives them to every method:
+Every run draws 6 demonstrations, the cylinder at three positions (``robots.peg_frames.DEMO_HOLES``, each twice: 9 cm
+to one side on its 0.20 m pedestal, 9 cm to the other 5 cm lower, 2 cm to the first side 17 cm lower; 16-19 cm
+apart), and gives them to every method:
 
 - "GMR-based GP (task frames)": the task-parameterized GMR-based GP (frames: the start pose and the hole's), at the
   situation's frames, conditioned on the start and the obstacle via-points of the rule on its own prior;
 - "GMR-based GP", "MOGP", "MOGP + above-hole", "GMR": as in ``examples/peg_in_hole.py``, on the same demonstrations
-  without their frames (their prior averages the three holes) and today's via-points (start, obstacle, end; the
+  without their frames (their prior averages the holes) and today's via-points (start, obstacle, end; the
   supplementary above-hole one for "MOGP + above-hole"; none for GMR).
 
 Cells: the hole moved 0, 5, 10, 20 cm sideways and 20 cm down, with the obstacle at the paper's position (default) or
@@ -143,7 +144,7 @@ def figure(cells: list[dict], path: Path) -> Path:
             if i == 0:
                 ax.set_title(f"{100 * s['hole_lateral_m']:.0f} cm sideways, 20 cm down\n{where}", fontsize=9)
     n = min(c["n_seeds"] for c in cells)
-    fig.suptitle(f"Demonstrations with the hole at 3 positions ({n} seeds per bar; dotted: 90 %)", fontsize=10)
+    fig.suptitle(f"6 demonstrations with the hole at 3 positions ({n} seeds per bar; dotted: 90 %)", fontsize=10)
     fig.tight_layout()
     save_figure(fig, path, dpi=100)
     plt.close(fig)

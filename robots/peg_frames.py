@@ -38,8 +38,10 @@ __all__ = ["DEMO_HOLES", "FRAME_METHODS", "FrameSeedDraw", "FrameSeedRun", "draw
 
 #: The demonstrated holes: (sideways, vertical) displacement of the cylinder from the paper's demonstration (on its
 #: 0.20 m pedestal), m; sideways is perpendicular to the demonstrated route (positive: to the left facing the hole).
-#: Consecutive positions are 19.7 and 15.0 cm apart; demonstration k shows ``DEMO_HOLES[k % 3]``.
-DEMO_HOLES = ((-0.09, 0.0), (0.09, -0.08), (0.0, -0.20))
+#: Any two are 16–19 cm apart; demonstration k shows ``DEMO_HOLES[k % 3]`` (by default 6 demonstrations, each
+#: position twice: with 3, the start frame's view of the hole phase spans only a plane, in whose normal it is
+#: certain to the regularisation's 0.1 mm, and outweighs the hole frame there).
+DEMO_HOLES = ((-0.09, 0.0), (0.09, -0.05), (-0.02, -0.17))
 
 #: The methods of a run: name -> (learner, via-points). Via-points: "task" (the rule's without above-hole), "all",
 #: None (the model itself), "frames" (start and obstacle via-points of the rule on the model's own prior).
@@ -72,7 +74,7 @@ def task_frames(start: np.ndarray, scene: PegInHoleScene) -> tuple[np.ndarray, n
 
 @dataclass(frozen=True, eq=False)
 class FrameSeedDraw:
-    """What one run draws: demonstrations (n of (100, 3)), their frames ((A, b) each), the demonstrated scenes,
+    """What one run draws: demonstrations (n_demos of (100, 3)), their frames ((A, b) each), the demonstrated scenes,
     the new start (3,) and the obstacle via-point jitter (2, 3)."""
 
     demos: list[np.ndarray]
@@ -83,7 +85,7 @@ class FrameSeedDraw:
 
 
 def draw_frame_seed(spec: task.SeedSpec, variability: task.DemoVariability = task.DemoVariability(),
-                    holes: Sequence[tuple[float, float]] = DEMO_HOLES, n_demos: int = 3) -> FrameSeedDraw:
+                    holes: Sequence[tuple[float, float]] = DEMO_HOLES, n_demos: int = 6) -> FrameSeedDraw:
     """Multi-position demonstrations with their frames, the new start and the via-point jitter (one generator)."""
     if not isinstance(spec, task.SeedSpec):
         raise TypeError(f"spec must be a robots.peg_in_hole.SeedSpec, got {type(spec).__name__}")
@@ -134,7 +136,7 @@ def _mean_of(model) -> Callable[[np.ndarray], np.ndarray]:
 def run_frame_seed(spec: task.SeedSpec, learners: Mapping[str, Callable], frame_learners: Mapping[str, Callable],
                    planner: Callable, *, panda: Panda | None = None, scene: PegInHoleScene | None = None,
                    variability: task.DemoVariability = task.DemoVariability(),
-                   holes: Sequence[tuple[float, float]] = DEMO_HOLES, n_demos: int = 3,
+                   holes: Sequence[tuple[float, float]] = DEMO_HOLES, n_demos: int = 6,
                    methods: Mapping[str, tuple[str, str | None]] = FRAME_METHODS, keep: bool = False) -> FrameSeedRun:
     """One robustness run with multi-position demonstrations: fit, via-points, reproductions, kinematic judge.
 

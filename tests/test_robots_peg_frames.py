@@ -14,7 +14,7 @@ from robots import peg_in_hole as task
 def test_demonstrations_end_in_their_own_hole_and_carry_its_frame():
     draw = peg_frames.draw_frame_seed(task.SeedSpec(seed=3))
     rims = [task.rim(s) for s in draw.scenes]
-    assert len(draw.demos) == 3 and len(draw.frames) == 3
+    assert len(draw.demos) == 6 and len(draw.frames) == 6
     for demo, (a, b), scene, rim in zip(draw.demos, draw.frames, draw.scenes, rims):
         np.testing.assert_array_equal(a, np.stack([np.eye(3), np.eye(3)]))
         np.testing.assert_allclose(b[0], demo[0])  # the start frame: the recording's first pose
@@ -22,7 +22,7 @@ def test_demonstrations_end_in_their_own_hole_and_carry_its_frame():
         end = rim - [0.0, 0.0, task.INSERT_DEPTH]
         assert np.linalg.norm(demo[-1] - end) < 0.006  # alignment noise only
         assert scene.insertion_success(demo).success
-    gaps = [np.linalg.norm(rims[k + 1] - rims[k]) for k in range(2)]
+    gaps = [np.linalg.norm(rims[k + 1] - rims[k]) for k in range(5)]
     assert all(0.10 <= g <= 0.20 for g in gaps)  # the hole moved 10-20 cm between demonstrations
     again = peg_frames.draw_frame_seed(task.SeedSpec(seed=3))
     for u, v in zip(draw.demos, again.demos):
@@ -56,7 +56,7 @@ def test_task_frames_gp_inserts_into_a_hole_moved_beyond_the_demonstrated_ones()
 
     def prior(demos, dt):
         x, y = gmrgp.stack_demos(demos, dt=dt)
-        return gmrgp.GMR(gmrgp.GaussianMixture(4, max_iter=500, reg=1e-8).fit(np.hstack([x, y]), n_demos=3), 1)
+        return gmrgp.GMR(gmrgp.GaussianMixture(4, max_iter=500, reg=1e-8).fit(np.hstack([x, y]), n_demos=6), 1)
 
     def frames(demos, dt, fr):
         return gmrgp.tp.fit_task_gmrgp(demos, dt, fr, 4, gmm_options={"max_iter": 500, "reg": 1e-8},
