@@ -55,8 +55,8 @@ def fit_gp(demos, dt):
 
 def fit_mogp(demos, dt):
     x, y = gmrgp.stack_demos(demos, dt=dt)
-    return gmrgp.MOGP(n_kernels=N_COMPONENTS, mean="constant", lengthscales=0.5, noise_variance=1e-6).fit(
-        x, y, random_state=0, max_iter=40, **BOUNDS)
+    return gmrgp.MOGP(n_kernels=N_COMPONENTS, mean="constant", lengthscales=0.5, noise_variance=1e-6,
+                      random_state=0).fit(x, y, max_iter=40, **BOUNDS)
 
 
 def fit_frames(demos, dt, frames):
