@@ -8,7 +8,8 @@ apart), and gives them to every method:
 
 - "GMR-based GP (task frames)": the task-parameterized GMR-based GP (frames: the start pose and the hole's), at the
   situation's frames, conditioned on the start and the obstacle via-points of the rule on its own prior;
-- "GMR-based GP", "MOGP", "MOGP + above-hole", "GMR": as in ``examples/peg_in_hole.py``, on the same demonstrations
+- "GMR-based GP", "MOGP", "MOGP + above-hole", "GMR": ``robots.experiment``'s methods and the learners of
+  ``examples/peg_in_hole.py`` (``_peg.py``), on the same demonstrations
   without their frames (their prior averages the holes) and today's via-points (start, obstacle, end; the
   supplementary above-hole one for "MOGP + above-hole"; none for GMR).
 
@@ -21,61 +22,30 @@ median approach angle and axis distance, the seeds' numbers) and ``DIR/frame_sit
 from __future__ import annotations
 
 import argparse
-import functools
 import sys
 import time
 from pathlib import Path
 
+import _peg
 import numpy as np
 from _cli import check_outputs, positive_int, save_figure, write_json
+from _plots import METHOD_COLORS
 
-import control
-import gmrgp
-from robots import peg_frames
+from robots import experiment, peg_frames
 from robots import peg_in_hole as task
 
 LATERALS = (0.0, 0.05, 0.10, 0.20)  # m sideways, with the 20 cm drop
-N_COMPONENTS = 4
-BOUNDS = {"lengthscale_bounds": (0.05, 5.0), "noise_bounds": (1e-8, 1e-4)}  # the peg experiment's (metres)
-GMM = {"max_iter": 500, "reg": 1e-8}
-COLOURS = {"GMR-based GP (task frames)": "tab:red", "GMR-based GP": "tab:green", "MOGP": "tab:orange",
-           "MOGP + above-hole": "tab:purple", "GMR": "tab:blue"}
-
-
-# ---------------------------------------------------------------------------------------------------- learners
-def fit_prior(demos, dt):
-    x, y = gmrgp.stack_demos(demos, dt=dt)
-    return gmrgp.GMR(gmrgp.GaussianMixture(N_COMPONENTS, **GMM).fit(np.hstack([x, y]), n_demos=len(demos)), 1)
-
-
-def fit_gp(demos, dt):
-    x, y = gmrgp.stack_demos(demos, dt=dt)
-    return gmrgp.GMRGP(fit_prior(demos, dt), lengthscales=0.5, noise_variance=1e-6).fit(x, y, **BOUNDS)
-
-
-def fit_mogp(demos, dt):
-    x, y = gmrgp.stack_demos(demos, dt=dt)
-    return gmrgp.MOGP(n_kernels=N_COMPONENTS, mean="constant", lengthscales=0.5, noise_variance=1e-6,
-                      random_state=0).fit(x, y, max_iter=40, **BOUNDS)
-
-
-def fit_frames(demos, dt, frames):
-    return gmrgp.tp.fit_task_gmrgp(demos, dt, frames, N_COMPONENTS, gmm_options=GMM, fit_options=BOUNDS,
-                                   lengthscales=0.5, noise_variance=1e-6)
-
-
-LEARNERS = {"prior": fit_prior, "gp": fit_gp, "mogp": fit_mogp}
-FRAME_LEARNERS = {"frames": fit_frames}
-PLANNER = functools.partial(control.plan_from_posterior, R=0.1, scale=1.0, min_variance=1e-6, max_precision=1e6,
-                            terminal_weight="hold")  # examples/peg_in_hole.py's PlanSettings
+METHODS = (*peg_frames.FRAME_METHODS, *experiment.METHODS)
+COLOURS = {"GMR-based GP (task frames)": "tab:red", **METHOD_COLORS}
 
 
 # ---------------------------------------------------------------------------------------------------- cells
 def situation(lateral: float, fraction: float | None) -> dict:
-    xy = task.OBSTACLE_XY if fraction is None else task.route_point(fraction)
-    return {"hole_lateral_m": lateral, "hole_drop_m": 0.2, "obstacle_fraction": fraction,
-            "obstacle_xy_m": np.round(xy, 6).tolist(),
-            "hole_offset_m": np.round(peg_frames.hole_offset(lateral, -0.2), 6).tolist()}
+    scene = task.situation_scene(fraction, lateral, task.PEDESTAL_HEIGHT)
+    moved = scene.cylinder.base_center - task.demonstration_scene().cylinder.base_center
+    return {"hole_lateral_m": lateral, "hole_drop_m": task.PEDESTAL_HEIGHT, "obstacle_fraction": fraction,
+            "obstacle_xy_m": np.round(scene.obstacle.center[:2], 6).tolist(),
+            "hole_offset_m": np.round(moved, 6).tolist()}
 
 
 def run_one(sit: dict, seed: int) -> dict:
@@ -83,9 +53,10 @@ def run_one(sit: dict, seed: int) -> dict:
     from threadpoolctl import threadpool_limits
 
     wall = time.perf_counter()
-    scene = task.new_situation_scene(obstacle_xy=sit["obstacle_xy_m"], hole_offset=sit["hole_offset_m"])
+    scene = task.situation_scene(sit["obstacle_fraction"], sit["hole_lateral_m"], sit["hole_drop_m"])
     with threadpool_limits(1):
-        run = peg_frames.run_frame_seed(task.SeedSpec(seed=seed), LEARNERS, FRAME_LEARNERS, PLANNER, scene=scene)
+        run = peg_frames.run_frame_seed(task.SeedSpec(seed=seed), _peg.learners(), _peg.frame_learners(),
+                                        _peg.planner(), scene=scene)
     return {"seed": seed, "wall_s": time.perf_counter() - wall, "via_points": run.via.to_dict(),
             "frame_via_points": {k: v.to_dict() for k, v in run.frame_via.items()},
             "methods": {name: {"insertion": e.success, "task": e.task_success,
@@ -107,7 +78,7 @@ def _median(values):
 
 def summarise(sit: dict, runs: list[dict]) -> dict:
     methods = {}
-    for name in peg_frames.FRAME_METHODS:
+    for name in METHODS:
         rs = [r["methods"][name] for r in runs]
         methods[name] = {"insertion": float(np.mean([r["insertion"] for r in rs])),
                          "task": float(np.mean([r["task"] for r in rs])),
@@ -124,7 +95,7 @@ def figure(cells: list[dict], path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = list(peg_frames.FRAME_METHODS)
+    names = list(METHODS)
     fig, axes = plt.subplots(2, len(cells), figsize=(3.6 * len(cells), 6.4), squeeze=False, sharey=True)
     for j, cell in enumerate(cells):
         s = cell["situation"]
@@ -184,7 +155,7 @@ def main(argv=None) -> dict:
         bar.update()
     bar.close()
     summary = [summarise(cells[k], runs[k]) for k in range(len(cells))]
-    data = {"cells": summary, "methods": list(peg_frames.FRAME_METHODS), "demo_holes_m": peg_frames.DEMO_HOLES,
+    data = {"cells": summary, "methods": list(METHODS), "demo_holes_m": peg_frames.DEMO_HOLES,
             "n_seeds": n_seeds, "wall_time_s": time.perf_counter() - t0, "judge": "kinematic",
             "notes": {"insertion": "entered from the top, no wall contact, ended below the rim (rate over seeds)",
                       "task": "insertion and no collision with the obstacle (rate over seeds)"}}

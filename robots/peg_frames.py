@@ -8,9 +8,9 @@ translations, A = I).
 
 One robustness run (:func:`run_frame_seed`) gives every learner the same multi-position demonstrations:
 
-- the plain learners (``learners``: name -> callable ``(demos, dt) -> model``) see positions only, so they average
-  the holes; their via-points are today's rule (:func:`~robots.peg_in_hole.via_point_rule` on the ``"prior"``
-  learner's mean: start, obstacle, end, and above-hole for "MOGP + above-hole");
+- the plain learners (``learners``, as :func:`robots.experiment.run_seed`'s) see positions only, so they average
+  the holes; their via-points and methods are :mod:`robots.experiment`'s (the rule on the ``"prior"`` learner's
+  mean: start, obstacle, end, and above-hole for "MOGP + above-hole");
 - the task-parameterized learners (``frame_learners``: name -> callable ``(demos, dt, frames) -> model`` whose
   ``at_frames((A, b))`` is the prior at the situation's frames) get the start and the obstacle via-points of the
   same rule applied to their own prior mean at the new frames: the hole is the hole frame's, no via-point for it.
@@ -29,12 +29,12 @@ import numpy as np
 
 from . import peg_in_hole as task
 from ._checks import as_array
+from .experiment import METHODS, PRIOR, Method, fit_learners, plan_reproduction, posteriors, prior_mean
 from .panda import Panda
-from .plan import CartesianPlan
 from .scene import PegInHoleScene
 
 __all__ = ["DEMO_HOLES", "FRAME_METHODS", "FrameSeedDraw", "FrameSeedRun", "draw_frame_seed", "frame_demo_scene",
-           "hole_offset", "run_frame_seed", "task_frames"]
+           "run_frame_seed", "task_frames"]
 
 #: The demonstrated holes: (sideways, vertical) displacement of the cylinder from the paper's demonstration (on its
 #: 0.20 m pedestal), m; sideways is perpendicular to the demonstrated route (positive: to the left facing the hole).
@@ -43,24 +43,16 @@ __all__ = ["DEMO_HOLES", "FRAME_METHODS", "FrameSeedDraw", "FrameSeedRun", "draw
 #: certain to the regularisation's 0.1 mm, and outweighs the hole frame there).
 DEMO_HOLES = ((-0.09, 0.0), (0.09, -0.05), (-0.02, -0.17))
 
-#: The methods of a run: name -> (learner, via-points). Via-points: "task" (the rule's without above-hole), "all",
-#: None (the model itself), "frames" (start and obstacle via-points of the rule on the model's own prior).
-FRAME_METHODS: dict[str, tuple[str, str | None]] = {
-    "GMR-based GP": ("gp", "task"), "MOGP": ("mogp", "task"), "MOGP + above-hole": ("mogp", "all"),
-    "GMR": ("prior", None), "GMR-based GP (task frames)": ("frames", "frames")}
-
-
-def hole_offset(lateral: float, vertical: float = 0.0) -> np.ndarray:
-    """The cylinder's displacement (3,), m: ``lateral`` sideways (perpendicular to the demonstrated route), then
-    ``vertical`` (negative: down)."""
-    lateral = float(as_array(lateral, (), "lateral", "sideways displacement, m"))
-    vertical = float(as_array(vertical, (), "vertical", "vertical displacement, m"))
-    return np.r_[task.route_point(1.0, lateral) - task.route_point(1.0), vertical]
+#: The task-parameterized methods of a run: name -> frame learner (conditioned on the start and obstacle
+#: via-points of the rule applied to its own prior at the situation's frames). The plain ones are
+#: :data:`robots.experiment.METHODS`.
+FRAME_METHODS: dict[str, str] = {"GMR-based GP (task frames)": "frames"}
 
 
 def frame_demo_scene(lateral: float, vertical: float = 0.0) -> PegInHoleScene:
-    """A demonstration scene with the cylinder displaced (on a pedestal when above the table), no obstacle."""
-    return task.new_situation_scene(obstacle_xy=None, hole_offset=hole_offset(lateral, vertical))
+    """A demonstration scene with the cylinder moved ``lateral`` sideways (perpendicular to the demonstrated route)
+    and ``vertical`` (negative: down; on a pedestal when above the table), m; no obstacle."""
+    return task.situation_scene(None, lateral, -vertical, obstacle=None)
 
 
 def task_frames(start: np.ndarray, scene: PegInHoleScene) -> tuple[np.ndarray, np.ndarray]:
@@ -110,7 +102,7 @@ def draw_frame_seed(spec: task.SeedSpec, variability: task.DemoVariability = tas
 @dataclass(eq=False)
 class FrameSeedRun:
     """One run: the plain rule's via-points ``via`` (the phases of every evaluation), the task-parameterized
-    models' own via-points ``frame_via`` (per learner), every method's :class:`~robots.peg_in_hole.Evaluation`."""
+    models' own via-points ``frame_via`` (per method), every method's :class:`~robots.peg_in_hole.Evaluation`."""
 
     seed: int
     start: np.ndarray
@@ -128,23 +120,19 @@ class FrameSeedRun:
         return replace(self, evaluations=evaluations, draw=None, models=None, posteriors=None)
 
 
-def _mean_of(model) -> Callable[[np.ndarray], np.ndarray]:
-    mean = getattr(model, "predict_mean", None)
-    return mean if callable(mean) else (lambda x: model.predict(x)[0])
-
-
 def run_frame_seed(spec: task.SeedSpec, learners: Mapping[str, Callable], frame_learners: Mapping[str, Callable],
                    planner: Callable, *, panda: Panda | None = None, scene: PegInHoleScene | None = None,
                    variability: task.DemoVariability = task.DemoVariability(),
                    holes: Sequence[tuple[float, float]] = DEMO_HOLES, n_demos: int = 6,
-                   methods: Mapping[str, tuple[str, str | None]] = FRAME_METHODS, keep: bool = False) -> FrameSeedRun:
+                   methods: Mapping[str, Method] = METHODS, frame_methods: Mapping[str, str] = FRAME_METHODS,
+                   keep: bool = False) -> FrameSeedRun:
     """One robustness run with multi-position demonstrations: fit, via-points, reproductions, kinematic judge.
 
     Parameters
     ----------
     spec : SeedSpec
     learners : mapping of str to callable (demos, dt) -> model
-        Plain learners; ``"prior"`` gives the via-point rule's prior mean (``predict_mean`` or ``predict``).
+        Plain learners, as :func:`robots.experiment.run_seed`'s (``"prior"``: the via-point rule's prior).
     frame_learners : mapping of str to callable (demos, dt, frames) -> model
         Task-parameterized learners; ``model.at_frames((A, b))`` is the prior at the situation's frames.
     planner : callable (posterior, times, x0) -> plan
@@ -153,45 +141,36 @@ def run_frame_seed(spec: task.SeedSpec, learners: Mapping[str, Callable], frame_
         The situation (default :func:`~robots.peg_in_hole.new_situation_scene`).
     variability, holes, n_demos
         The demonstrations (:func:`draw_frame_seed`).
-    methods : mapping of str to (learner, via-points)
-        Default :data:`FRAME_METHODS`.
+    methods : mapping of str to Method
+        The plain methods (default :data:`robots.experiment.METHODS`).
+    frame_methods : mapping of str to str
+        The task-parameterized methods: name -> frame learner (default :data:`FRAME_METHODS`).
     keep : bool
         Keep demonstrations, models, posteriors, plans and logs.
     """
     if not callable(planner):
         raise TypeError(f"planner must be a callable (posterior, times, x0) -> plan, got {type(planner).__name__}")
-    for name, group in (("learners", learners), ("frame_learners", frame_learners)):
-        if not isinstance(group, Mapping) or not all(callable(f) for f in group.values()):
-            raise TypeError(f"{name} must be a mapping name -> callable, got {type(group).__name__}")
-    if "prior" not in learners:
-        raise TypeError(f"learners has no 'prior' entry (the via-point rule's prior); keys: {sorted(learners)}")
+    if not isinstance(frame_learners, Mapping) or not all(callable(f) for f in frame_learners.values()):
+        raise TypeError(f"frame_learners must be a mapping name -> callable (demos, dt, frames) -> model, got "
+                        f"{type(frame_learners).__name__}")
     panda = Panda() if panda is None else panda
     scene = task.new_situation_scene() if scene is None else scene
     draw = draw_frame_seed(spec, variability, holes, n_demos)
-    with warnings.catch_warnings(record=True) as caught:
+    models, caught = fit_learners(draw.demos, learners)
+    with warnings.catch_warnings(record=True) as more:
         warnings.simplefilter("always")
-        models = {name: fit(draw.demos, task.DEMO_DT) for name, fit in learners.items()}
         models.update({name: fit(draw.demos, task.DEMO_DT, draw.frames) for name, fit in frame_learners.items()})
-    via = task.via_point_rule(_mean_of(models["prior"]), draw.start, scene, jitter=draw.via_jitter)
+    via = task.via_point_rule(prior_mean(models[PRIOR]), draw.start, scene, jitter=draw.via_jitter)
+    posts = posteriors(models, via, methods)
     frames = task_frames(draw.start, scene)
-    priors = {name: models[name].at_frames(frames) for name in frame_learners}  # new frames: an argument
-    frame_via = {name: task.via_point_rule(_mean_of(p), draw.start, scene, jitter=draw.via_jitter)
-                 .without("above-hole").without("end") for name, p in priors.items()}
-    sets = {"task": via.without("above-hole"), "all": via}
-    posts = {}
-    for name, (learner, which) in methods.items():
-        if which == "frames":
-            v = frame_via[learner]
-            posts[name] = priors[learner].condition(v.times[:, None], v.positions, v.noise)
-        elif which is None:
-            posts[name] = models[learner]
-        else:
-            v = sets[which]
-            posts[name] = models[learner].condition(v.times[:, None], v.positions, v.noise)
-    evaluations = {}
-    for name, post in posts.items():
-        plan = CartesianPlan.from_lqr(planner(post, task.plan_times(), np.r_[draw.start, 0.0, 0.0, 0.0]))
-        evaluations[name] = task.evaluate(panda, scene, plan, via, push=None)
-    notes = tuple(dict.fromkeys(f"{w.category.__name__}: {w.message}" for w in caught))
+    frame_via = {}
+    for name, learner in frame_methods.items():
+        prior = models[learner].at_frames(frames)  # the new frames: an argument, the fitted model is unchanged
+        frame_via[name] = task.via_point_rule(prior_mean(prior), draw.start, scene, jitter=draw.via_jitter
+                                              ).without("above-hole").without("end")
+        posts[name] = prior.condition(*frame_via[name])
+    evaluations = {name: task.evaluate(panda, scene, plan_reproduction(planner, post, draw.start), via, push=None)
+                   for name, post in posts.items()}
+    notes = caught + tuple(dict.fromkeys(f"{w.category.__name__}: {w.message}" for w in more))
     run = FrameSeedRun(spec.seed, draw.start, via, frame_via, evaluations, notes, draw, models, posts)
     return run if keep else run.light()

@@ -29,11 +29,12 @@ def test_demonstrations_end_in_their_own_hole_and_carry_its_frame():
         np.testing.assert_array_equal(u, v)
 
 
-def test_hole_offset_is_perpendicular_to_the_route():
+def test_demonstrated_holes_move_perpendicular_to_the_route():
     route = task.route_point(1.0) - task.route_point(0.0)
-    off = peg_frames.hole_offset(0.2, -0.1)
+    scene = peg_frames.frame_demo_scene(0.2, -0.1)
+    off = scene.cylinder.base_center - task.demonstration_scene().cylinder.base_center
     assert abs(off[:2] @ route) < 1e-12 and np.linalg.norm(off[:2]) == pytest.approx(0.2)
-    assert off[2] == -0.1
+    assert off[2] == pytest.approx(-0.1) and scene.obstacle is None and scene.pedestal is not None
 
 
 def test_bad_arguments():
@@ -50,25 +51,21 @@ def test_bad_arguments():
 @pytest.mark.slow
 def test_task_frames_gp_inserts_into_a_hole_moved_beyond_the_demonstrated_ones():
     import control
-    import gmrgp
+    from gmrgp import pipeline
+    from robots import experiment
 
-    bounds = {"lengthscale_bounds": (0.05, 5.0), "noise_bounds": (1e-8, 1e-4)}
-
-    def prior(demos, dt):
-        x, y = gmrgp.stack_demos(demos, dt=dt)
-        return gmrgp.GMR(gmrgp.GaussianMixture(4, max_iter=500, reg=1e-8).fit(np.hstack([x, y]), n_demos=6), 1)
-
-    def frames(demos, dt, fr):
-        return gmrgp.tp.fit_task_gmrgp(demos, dt, fr, 4, gmm_options={"max_iter": 500, "reg": 1e-8},
-                                       fit_options=bounds, lengthscales=0.5, noise_variance=1e-6)
-
-    planner = functools.partial(control.plan_from_posterior, R=0.1, min_variance=1e-6, max_precision=1e6,
-                                terminal_weight="hold")
-    scene = task.new_situation_scene(hole_offset=peg_frames.hole_offset(0.20, -0.20))  # 20 cm sideways and down
+    gmm = {"max_iter": 500, "reg": 1e-8}
+    prior = functools.partial(pipeline.fit_gmr, n_components=4, gmm_options=gmm)
+    frames = functools.partial(pipeline.fit_task_gmrgp, n_components=4, gmm_options=gmm, lengthscales=0.5,
+                               noise_variance=1e-6,
+                               fit_options={"lengthscale_bounds": (0.05, 5.0), "noise_bounds": (1e-8, 1e-4)})
+    settings = control.PlanSettings(R=0.1, min_variance=1e-6, max_precision=1e6, terminal_weight="hold")
+    planner = functools.partial(control.plan_from_posterior, settings=settings)
+    scene = task.situation_scene(None, 0.20, 0.20)  # 20 cm sideways and down: beyond every demonstrated hole
     run = peg_frames.run_frame_seed(task.SeedSpec(seed=1), {"prior": prior}, {"frames": frames}, planner,
-                                    scene=scene, methods={"tp": ("frames", "frames"), "GMR": ("prior", None)},
-                                    keep=True)
-    assert run.frame_via["frames"].labels[0] == "start" and "end" not in run.frame_via["frames"].labels
+                                    scene=scene, methods={"GMR": experiment.METHODS["GMR"]},
+                                    frame_methods={"tp": "frames"}, keep=True)
+    assert run.frame_via["tp"].labels[0] == "start" and "end" not in run.frame_via["tp"].labels
     assert run.evaluations["tp"].task_success  # inserted and no collision, without a via-point for the hole
     assert not run.evaluations["GMR"].success  # the demonstrations' average misses it
 
@@ -88,5 +85,7 @@ def test_frame_situations_example_answers_bad_arguments_and_writes_its_map(tmp_p
                     "--no-progress"], check=True, capture_output=True, timeout=900)
     data = json.loads((tmp_path / "frame_situations.json").read_text())
     assert [c["situation"]["hole_lateral_m"] for c in data["cells"]] == [0.0, 0.2]
-    assert set(data["cells"][0]["methods"]) == set(peg_frames.FRAME_METHODS)
+    from robots import experiment
+
+    assert set(data["cells"][0]["methods"]) == set(peg_frames.FRAME_METHODS) | set(experiment.METHODS)
     assert (tmp_path / "frame_situations.png").stat().st_size > 0
