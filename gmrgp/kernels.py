@@ -19,7 +19,8 @@ from numpy.typing import ArrayLike
 from ._checks import real
 from ._linalg import distance
 
-__all__ = ["Kernel", "Stationary", "PolynomialExponential", "Matern52", "Matern32", "RBF", "Sum", "Product", "make_kernel", "kernel_from_spec"]
+__all__ = ["Kernel", "Stationary", "PolynomialExponential", "Matern52", "Matern32", "Matern12", "RBF", "Sum", "Product",
+           "make_kernel", "kernel_from_spec"]
 
 _SQRT3 = np.sqrt(3.0)
 _SQRT5 = np.sqrt(5.0)
@@ -256,6 +257,13 @@ class Matern32(PolynomialExponential):
     scale, power, coefficients = _SQRT3_F, 1, (1.0, 1.0)
 
 
+class Matern12(PolynomialExponential):
+    """Matérn 1/2 (exponential, Ornstein-Uhlenbeck): k(s) = exp(−s), s = r / ℓ; with a = s, e^(−a)."""
+
+    name = "matern12"
+    scale, power, coefficients = 1.0, 1, (1.0,)
+
+
 class RBF(PolynomialExponential):
     """Squared exponential: k(s) = exp(−s²/2), s = r / ℓ; with a = s²/2, e^(−a)."""
 
@@ -315,11 +323,11 @@ class Product(_Pair):
         return f"({self.k1!r}) * ({self.k2!r})"
 
 
-_STATIONARY = {cls.name: cls for cls in (Matern52, Matern32, RBF)}
+_STATIONARY = {cls.name: cls for cls in (Matern52, Matern32, Matern12, RBF)}
 
 
 def make_kernel(kind: str | Kernel, lengthscale: float = 1.0) -> Kernel:
-    """A kernel from its name ('matern52', 'matern32', 'rbf') or an existing kernel (returned as is)."""
+    """A kernel from its name ('matern52', 'matern32', 'matern12', 'rbf') or an existing kernel (returned as is)."""
     if isinstance(kind, Kernel):
         return kind
     if not isinstance(kind, str):
