@@ -62,6 +62,7 @@ nav:
       - Benchmarks: benchmarks.md
       - How the cost grows: cost.md
       - "Full pose: orientation, 6-D plan and impedance, the tilted hole": pose.md
+      - "Task frames: priors that follow the objects": task_frames.md
   - API reference:
       - gmrgp: api/gmrgp.md
       - control: api/control.md
