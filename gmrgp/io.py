@@ -43,8 +43,8 @@ from .gmm import GaussianMixture
 from .gmr import GMR
 from .gp import GMRGP
 from .kernels import kernel_from_spec
-from .tp import TaskParameterizedGMM, TaskParameterizedGMRGP
 from .pose import PoseGMM, PoseGMR, PoseGMRGP
+from .tp import TaskParameterizedGMM, TaskParameterizedGMRGP
 
 __all__ = ["save", "load", "atomic_write", "ModelFileError", "FORMAT_VERSION"]
 
