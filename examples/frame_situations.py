@@ -48,7 +48,7 @@ def situation(lateral: float, fraction: float | None) -> dict:
             "hole_offset_m": np.round(moved, 6).tolist()}
 
 
-def run_one(sit: dict, seed: int) -> dict:
+def run_one(sit: dict, seed: int, plant: str = "pinocchio") -> dict:
     """One run of one cell, reduced to numbers (a joblib worker's unit)."""
     from threadpoolctl import threadpool_limits
 
@@ -56,19 +56,21 @@ def run_one(sit: dict, seed: int) -> dict:
     scene = task.situation_scene(sit["obstacle_fraction"], sit["hole_lateral_m"], sit["hole_drop_m"])
     with threadpool_limits(1):
         run = peg_frames.run_frame_seed(task.SeedSpec(seed=seed), _peg.learners(), _peg.frame_learners(),
-                                        _peg.planner(), scene=scene)
+                                        _peg.planner(), scene=scene, plant=plant)
     return {"seed": seed, "wall_s": time.perf_counter() - wall, "via_points": run.via.to_dict(),
             "frame_via_points": {k: v.to_dict() for k, v in run.frame_via.items()},
             "methods": {name: {"insertion": e.success, "task": e.task_success,
                                "obstacle_collision": e.obstacle_collision,
                                "approach_angle_deg": e.approach_angle_deg,
                                "axis_distance_above_rim_m": e.axis_distance_above_rim,
-                               "end_error_m": e.via_point_error["end"]}
+                               "end_error_m": e.via_point_error["end"],
+                               **({} if run.physical is None else
+                                  {"physical": run.physical[name].to_dict()})}
                         for name, e in run.evaluations.items()}}
 
 
-def _job(sit: dict, k: int, seed: int) -> tuple[int, dict]:
-    return k, run_one(sit, seed)
+def _job(sit: dict, k: int, seed: int, plant: str) -> tuple[int, dict]:
+    return k, run_one(sit, seed, plant)
 
 
 def _median(values):
@@ -85,6 +87,10 @@ def summarise(sit: dict, runs: list[dict]) -> dict:
                          "obstacle_collision": float(np.mean([r["obstacle_collision"] for r in rs])),
                          "approach_angle_deg": _median(r["approach_angle_deg"] for r in rs),
                          "axis_distance_above_rim_m": _median(r["axis_distance_above_rim_m"] for r in rs)}
+        if "physical" in rs[0]:  # the physical judge: inserted (no jam), and without touching the box
+            ph = [r["physical"] for r in rs]
+            methods[name]["physical_insertion"] = float(np.mean([p["inserted"] for p in ph]))
+            methods[name]["physical_task"] = float(np.mean([p["inserted"] and not p["collided"] for p in ph]))
     return {"situation": sit, "n_seeds": len(runs), "methods": methods,
             "seeds": sorted(runs, key=lambda r: r["seed"])}
 
@@ -130,6 +136,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--fractions", nargs="+", default=["paper"],
                         help="obstacle positions along the route, or 'paper' (default)")
     parser.add_argument("--quick", action="store_true", help="the 0 and 20 cm cells only")
+    parser.add_argument("--plant", choices=("pinocchio", "mujoco"), default="pinocchio",
+                        help="mujoco: also judge every reproduction physically (contact in MuJoCo)")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
     try:
@@ -150,13 +158,14 @@ def main(argv=None) -> dict:
     runs: dict[int, list[dict]] = {k: [] for k in range(len(cells))}
     bar = tqdm(total=len(jobs), unit="seed", disable=args.no_progress, file=sys.stderr)
     for k, result in Parallel(n_jobs=args.workers, return_as="generator_unordered")(
-            delayed(_job)(cells[k], k, s) for k, s in jobs):
+            delayed(_job)(cells[k], k, s, args.plant) for k, s in jobs):
         runs[k].append(result)
         bar.update()
     bar.close()
     summary = [summarise(cells[k], runs[k]) for k in range(len(cells))]
     data = {"cells": summary, "methods": list(METHODS), "demo_holes_m": peg_frames.DEMO_HOLES,
-            "n_seeds": n_seeds, "wall_time_s": time.perf_counter() - t0, "judge": "kinematic",
+            "n_seeds": n_seeds, "wall_time_s": time.perf_counter() - t0,
+            "judge": "kinematic" + (" and physical (MuJoCo)" if args.plant == "mujoco" else ""),
             "notes": {"insertion": "entered from the top, no wall contact, ended below the rim (rate over seeds)",
                       "task": "insertion and no collision with the obstacle (rate over seeds)"}}
     data["figure"] = str(figure(summary, args.out / "frame_situations.png"))
@@ -164,7 +173,9 @@ def main(argv=None) -> dict:
     for c in summary:
         s = c["situation"]
         head = f"{100 * s['hole_lateral_m']:3.0f} cm sideways, obstacle {s['obstacle_fraction'] or 'paper'}"
-        print(head + " | " + " | ".join(f"{n}: {m['insertion']:.0%}/{m['task']:.0%}" for n, m in c["methods"].items()))
+        print(head + " | " + " | ".join(f"{n}: {m['insertion']:.0%}/{m['task']:.0%}"
+                                        + (f" (physical {m['physical_insertion']:.0%}/{m['physical_task']:.0%})"
+                                           if "physical_insertion" in m else "") for n, m in c["methods"].items()))
     return data
 
 

@@ -113,11 +113,13 @@ class FrameSeedRun:
     draw: FrameSeedDraw | None = field(default=None, repr=False)
     models: dict[str, object] | None = field(default=None, repr=False)
     posteriors: dict[str, object] | None = field(default=None, repr=False)
+    physical: dict[str, object] | None = None  # robots.contact_task.PhysicalEvaluation per method (plant="mujoco")
 
     def light(self) -> FrameSeedRun:
         """The numbers only (no logs, plans, models): what crosses a process boundary."""
         evaluations = {k: replace(e, plan=None, log=None) for k, e in self.evaluations.items()}
-        return replace(self, evaluations=evaluations, draw=None, models=None, posteriors=None)
+        physical = None if self.physical is None else {k: replace(e, log=None) for k, e in self.physical.items()}
+        return replace(self, evaluations=evaluations, draw=None, models=None, posteriors=None, physical=physical)
 
 
 def run_frame_seed(spec: task.SeedSpec, learners: Mapping[str, Callable], frame_learners: Mapping[str, Callable],
@@ -125,7 +127,7 @@ def run_frame_seed(spec: task.SeedSpec, learners: Mapping[str, Callable], frame_
                    variability: task.DemoVariability = task.DemoVariability(),
                    holes: Sequence[tuple[float, float]] = DEMO_HOLES, n_demos: int = 6,
                    methods: Mapping[str, Method] = METHODS, frame_methods: Mapping[str, str] = FRAME_METHODS,
-                   keep: bool = False) -> FrameSeedRun:
+                   keep: bool = False, plant: str = "pinocchio") -> FrameSeedRun:
     """One robustness run with multi-position demonstrations: fit, via-points, reproductions, kinematic judge.
 
     Parameters
@@ -147,7 +149,12 @@ def run_frame_seed(spec: task.SeedSpec, learners: Mapping[str, Callable], frame_
         The task-parameterized methods: name -> frame learner (default :data:`FRAME_METHODS`).
     keep : bool
         Keep demonstrations, models, posteriors, plans and logs.
+    plant : {"pinocchio", "mujoco"}, default "pinocchio"
+        ``"mujoco"`` also judges every reproduction physically, as :func:`robots.experiment.run_seed` does
+        (:func:`robots.contact_task.evaluate_physical`): ``FrameSeedRun.physical``.
     """
+    if plant not in ("pinocchio", "mujoco"):
+        raise ValueError(f"plant must be 'pinocchio' or 'mujoco', got {plant!r}")
     if not callable(planner):
         raise TypeError(f"planner must be a callable (posterior, times, x0) -> plan, got {type(planner).__name__}")
     if not isinstance(frame_learners, Mapping) or not all(callable(f) for f in frame_learners.values()):
@@ -171,6 +178,13 @@ def run_frame_seed(spec: task.SeedSpec, learners: Mapping[str, Callable], frame_
         posts[name] = prior.condition(*frame_via[name])
     evaluations = {name: task.evaluate(panda, scene, plan_reproduction(planner, post, draw.start), via, push=None)
                    for name, post in posts.items()}
+    physical = None
+    if plant == "mujoco":  # the physical judge of the contact work
+        from . import contact_task, physics
+
+        world = physics.MujocoPlant(panda, scene)
+        physical = {name: contact_task.evaluate_physical(panda, scene, e.plan, plant=world, keep_log=keep)
+                    for name, e in evaluations.items()}
     notes = caught + tuple(dict.fromkeys(f"{w.category.__name__}: {w.message}" for w in more))
-    run = FrameSeedRun(spec.seed, draw.start, via, frame_via, evaluations, notes, draw, models, posts)
+    run = FrameSeedRun(spec.seed, draw.start, via, frame_via, evaluations, notes, draw, models, posts, physical)
     return run if keep else run.light()
