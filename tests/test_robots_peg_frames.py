@@ -44,6 +44,8 @@ def test_bad_arguments():
         peg_frames.draw_frame_seed(task.SeedSpec(), n_demos=0)
     with pytest.raises(TypeError, match="'prior'"):
         peg_frames.run_frame_seed(task.SeedSpec(), {}, {}, lambda *a: None)
+    with pytest.raises(ValueError, match="plant"):
+        peg_frames.run_frame_seed(task.SeedSpec(), {"prior": len}, {}, len, plant="bullet")
     with pytest.raises(TypeError, match="planner"):
         peg_frames.run_frame_seed(task.SeedSpec(), {"prior": len}, {}, None)
 
