@@ -70,7 +70,7 @@ def _log_gaussian_from_inverse(x: np.ndarray, means: np.ndarray, inv: np.ndarray
     return -0.5 * (maha + d * _LOG_2PI) - np.log(np.diagonal(chols, axis1=1, axis2=2)).sum(1)[:, None]
 
 
-def _cholesky_stack(cov: np.ndarray, reg: float) -> np.ndarray:
+def cholesky_stack(cov: np.ndarray, reg: float) -> np.ndarray:
     """Cholesky factors of a stack of covariances, adding jitter to any that is numerically singular."""
     try:
         return np.linalg.cholesky(cov)
@@ -126,8 +126,9 @@ def _estep(x, log_weights, means, chols, penalty=None, reg=None):
     return joint - log_norm[:, None], float(log_norm.mean())
 
 
-def _mstep(x, log_resp, reg, prev_means, prev_covs):
-    """Weights, means and covariances maximising the expected complete penalised log-likelihood.
+def m_step(x, log_resp, reg, prev_means, prev_covs):
+    """The M-step (shared with :mod:`gmrgp.tp`): weights, means and covariances maximising the expected complete
+    penalised log-likelihood.
 
     With the factor f_c = exp(−tr(R Σ_c⁻¹) / 2), R = diag(reg), the covariance part of component c is
     −N_c / 2 (log |Σ_c| + tr(Σ_c⁻¹ (S_c / N_c + R))), maximal at Σ_c = S_c / N_c + R; the means and weights are those
@@ -151,7 +152,12 @@ def _mstep(x, log_resp, reg, prev_means, prev_covs):
     return weights, means, covs
 
 
-def _params_from_labels(x, labels, n_components, reg):
+def params_from_labels(x, labels, n_components, reg):
+    """Initial weights (C,), means (C, d) and covariances (C, d, d) from hard labels (n,), each covariance + R.
+
+    A cluster with too few points for a full covariance is averaged with the data's covariance; an empty one gets
+    the data's mean and covariance. Shared with the task-parameterized mixture (:mod:`gmrgp.tp`).
+    """
     d = x.shape[1]
     weights = np.empty(n_components)
     means = np.empty((n_components, d))
@@ -321,7 +327,7 @@ class GaussianMixture:
         self.weights_ = weights
         self.means_ = means
         self.covariances_ = covariances
-        self._chols = _cholesky_stack(covariances, self.reg or 0.0)
+        self._chols = cholesky_stack(covariances, self.reg or 0.0)
         with np.errstate(divide="ignore"):
             self._log_weights = np.log(weights)
 
@@ -361,7 +367,7 @@ class GaussianMixture:
         else:
             labels = kmeans_labels(x, self.n_components, _checks.random_state(self.random_state))
         reg = self.reg_ = _scales.gmm_regularisation(x) if self.reg is None else np.full(d, self.reg)
-        weights, means, covs = _params_from_labels(x, labels, self.n_components, reg)
+        weights, means, covs = params_from_labels(x, labels, self.n_components, reg)
         self._set_params(weights, means, covs)
 
         self.converged_ = False
@@ -369,7 +375,7 @@ class GaussianMixture:
             log_resp, ll = _estep(x, self._log_weights, self.means_, self._chols, reg=reg)
             history = [ll]
             for it in range(1, self.max_iter + 1):
-                self._set_params(*_mstep(x, log_resp, reg, self.means_, self.covariances_))
+                self._set_params(*m_step(x, log_resp, reg, self.means_, self.covariances_))
                 log_resp, ll = _estep(x, self._log_weights, self.means_, self._chols, reg=reg)
                 history.append(ll)
                 if it >= self.min_iter and abs(history[-1] - history[-2]) < self.tol:

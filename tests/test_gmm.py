@@ -254,13 +254,13 @@ def test_fit_arguments_named():
 def test_em_steps_are_the_weighted_moments_and_the_densities():
     """One M-step (vectorised over the components) gives the responsibility-weighted sample moments + R, and the
     E-step's responsibilities are the normalised π_c N(x | μ_c, Σ_c) f_c, computed here with scipy."""
-    from gmrgp.gmm import _estep, _mstep
+    from gmrgp.gmm import _estep, m_step
 
     rng = np.random.default_rng(5)
     x = rng.standard_normal((300, 4)) @ rng.standard_normal((4, 4))
     log_resp = np.log(rng.dirichlet(np.ones(3), 300))
     reg = np.array([1e-3, 0.0, 2e-3, 1e-4])
-    weights, means, covs = _mstep(x, log_resp, reg, np.zeros((3, 4)), np.tile(np.eye(4), (3, 1, 1)))
+    weights, means, covs = m_step(x, log_resp, reg, np.zeros((3, 4)), np.tile(np.eye(4), (3, 1, 1)))
     resp = np.exp(log_resp)
     for c in range(3):
         np.testing.assert_allclose(means[c], np.average(x, axis=0, weights=resp[:, c]), rtol=1e-12, atol=1e-12)
