@@ -155,7 +155,7 @@ def meshcat_page(path: Path, panda: robots.Panda, kept: dict, bore: th.TiltedBor
     from robots.viz import SceneViewer
 
     viewer = SceneViewer(panda, meshes="collision", camera_position=(1.2, 0.3, 0.32), camera_target=(0.55, 0.25, 0.3))
-    viewer.add_bore("tilted bore", bore.rim, bore.axis, bore.inner_radius, bore.depth)
+    viewer.add_tilted_bore("tilted bore", bore.rim, bore.axis, bore.inner_radius, bore.depth)
     viewer.add_demos([d[:, :3] for d in kept["demos"]])
     viewer.add_via_points(kept["via"].poses[:, :3])
     first = True

@@ -388,7 +388,7 @@ class SceneViewer:
             self.vis[f"{base}/{j}"].set_object(g.Ellipsoid(radii[t].tolist()), material)
             self.vis[f"{base}/{j}"].set_transform(T)
 
-    def add_bore(self, name: str, rim: ArrayLike, axis: ArrayLike, inner_radius: float, depth: float,
+    def add_tilted_bore(self, name: str, rim: ArrayLike, axis: ArrayLike, inner_radius: float, depth: float,
                  wall_thickness: float = 0.01, color: ArrayLike = (0.20, 0.45, 0.75)) -> None:
         """A straight bore of any orientation (e.g. :class:`robots.tilted_hole.TiltedBore`): a hollow cylinder
         whose top opening is centred at ``rim`` (3,) and whose axis points out of it along ``axis`` (3,)."""
