@@ -129,9 +129,13 @@ def dtw(
     return float(dist), np.asarray(path, dtype=np.intp).reshape(-1, 2)
 
 
-@dataclass(frozen=True)
-class Alignment:
-    """Demonstrations brought to a common length.
+@dataclass(frozen=True, repr=False, eq=False)
+class Alignment(Sequence):
+    """Demonstrations brought to a common length: a sequence of (n_points, n_outputs) arrays.
+
+    ``len(aligned)``, ``for d in aligned`` and ``aligned[k]`` give the number of demonstrations, their aligned
+    arrays and one of them; ``aligned[a:b]`` is an :class:`Alignment` of those only (their paths and distances
+    with them; ``reference`` and ``times`` unchanged: the common clock stays the reference's).
 
     Attributes
     ----------
@@ -162,6 +166,34 @@ class Alignment:
     distances: np.ndarray | None = None
     backend: str | None = None
     times: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.demos)
+
+    def __iter__(self):
+        return iter(self.demos)
+
+    def __getitem__(self, index):
+        if isinstance(index, slice):
+            def pick(items):
+                return None if items is None else items[index]
+
+            return Alignment(self.demos[index], self.method, self.reference, pick(self.paths),
+                             pick(self.distances), self.backend, self.times)
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
+            raise TypeError(f"index must be an int or a slice, got {type(index).__name__}")
+        return self.demos[index]
+
+    def __repr__(self) -> str:
+        n_points, n_outputs = self.demos[0].shape
+        parts = [f"method={self.method!r}", f"{len(self.demos)} demonstrations x {n_points} samples",
+                 f"{n_outputs} outputs"]
+        if self.method == "dtw":
+            parts.append("external reference" if self.reference is None else f"reference {self.reference}")
+            parts.append(f"DTW distances {self.distances.min():.3g}..{self.distances.max():.3g} ({self.backend})")
+        if self.times is not None:
+            parts.append(f"time {self.times[0]:g}..{self.times[-1]:g}")
+        return f"Alignment({', '.join(parts)})"
 
     def to_xy(self, dt: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The aligned demonstrations stacked one after the other with a time input.

@@ -1,4 +1,5 @@
-"""Reading demonstrations from files: CSV, NPZ and the ``.mat`` layout of the 2-D handwritten letters.
+"""Reading demonstrations from files: CSV, NPZ and MATLAB ``.mat`` cell arrays (of per-demonstration matrices, or
+of structs as in the 2-D handwritten letters).
 
 Every reader returns a :class:`Demonstrations`: a list of (n_points_i, n_outputs) arrays (lengths may differ),
 optional per-demonstration times and extra inputs, the column names and where each demonstration came from.
@@ -34,9 +35,13 @@ class DemoFileError(ValueError):
     """A demonstration file is missing, empty, malformed, or does not hold the columns asked for."""
 
 
-@dataclass(frozen=True)
-class Demonstrations:
-    """Demonstrations read from files.
+@dataclass(frozen=True, repr=False, eq=False)
+class Demonstrations(Sequence):
+    """Demonstrations read from files: a sequence of (n_points_i, n_outputs) arrays.
+
+    ``len(demos)``, ``for d in demos`` and ``demos[k]`` give the number of demonstrations, their output arrays and
+    one of them; ``demos[a:b]`` (a slice, or a list of indices) is a :class:`Demonstrations` of those only (their
+    times, inputs and sources with them).
 
     Attributes
     ----------
@@ -63,6 +68,40 @@ class Demonstrations:
     input_names: tuple[str, ...]
     time_name: str | None
     sources: tuple[str, ...]
+
+    def __len__(self) -> int:
+        return len(self.demos)
+
+    def __iter__(self):
+        return iter(self.demos)
+
+    def __getitem__(self, index):
+        if isinstance(index, slice) or (isinstance(index, Sequence) and not isinstance(index, str)):
+            keep = range(len(self.demos))[index] if isinstance(index, slice) else \
+                [range(len(self.demos))[integer(i, "index", -len(self.demos))] for i in index]
+
+            def pick(items):
+                return None if items is None else [items[i] for i in keep]
+
+            return Demonstrations(pick(self.demos), pick(self.times), pick(self.inputs), self.output_names,
+                                  self.input_names, self.time_name, tuple(pick(list(self.sources))))
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
+            raise TypeError(f"index must be an int, a slice or a list of ints, got {type(index).__name__}")
+        return self.demos[index]
+
+    def __repr__(self) -> str:
+        lengths = self.lengths
+        n = f"{lengths[0]}" if (lengths == lengths[0]).all() else f"{lengths.min()}..{lengths.max()}"
+        parts = [f"{self.n_demos} demonstrations", f"{n} samples", f"outputs {list(self.output_names)}"]
+        if self.input_names:
+            parts.append(f"inputs {list(self.input_names)}")
+        if self.times is not None:
+            t0, t1 = min(float(t[0]) for t in self.times), max(float(t[-1]) for t in self.times)
+            parts.append(f"time {self.time_name!r} {t0:g}..{t1:g}")
+        else:
+            parts.append("no time")
+        src = self.sources[0] if self.n_demos == 1 else f"{self.sources[0]} … {self.sources[-1]}"
+        return f"Demonstrations({', '.join(parts)}; from {src})"
 
     @property
     def n_demos(self) -> int:
@@ -199,6 +238,7 @@ class _Selection:
     inputs: list[Column] | None
     outputs: list[Column] | None
     demo_id: Column | None
+    dt: float | str | None = None
 
 
 class _Part(NamedTuple):
@@ -370,33 +410,89 @@ def _read_npz(path: str, sel: _Selection, key: str | None):
     return out
 
 
-def _read_mat(path: str, sel: _Selection, field: str):
+_ORIENTATIONS = ("columns", "rows")
+
+
+def _mat_variables(mat: dict) -> list[str]:
+    return sorted(k for k in mat if not k.startswith("__"))
+
+
+def _mat_cells(path: str, mat: dict, variable: str | None) -> tuple[str, np.ndarray]:
+    """The cell array of demonstrations: ``variable``, or by default 'demos', else the file's only cell array."""
+    names = _mat_variables(mat)
+    if variable is None:
+        cells = [k for k in names if mat[k].dtype == object]
+        if "demos" in mat:
+            variable = "demos"
+        elif len(cells) == 1:
+            variable = cells[0]
+        else:
+            raise DemoFileError(f"{path}: no variable 'demos' and {len(cells)} cell arrays {cells}: name the cell "
+                                f"array of demonstrations with variable= (the variables are {names})")
+    elif variable not in mat:
+        raise DemoFileError(f"{path}: no variable {variable!r}; the variables are {names}")
+    value = mat[variable]
+    if value.dtype != object or value.size == 0:
+        raise DemoFileError(f"{path}: variable {variable!r} must be a non-empty cell array with one matrix (or "
+                            f"struct) per demonstration, got a {'x'.join(map(str, value.shape))} {value.dtype} array")
+    return variable, value
+
+
+def _mat_sample_time(path: str, mat: dict, dt: str) -> float:
+    """The sample time held by the variable ``dt`` of a .mat file."""
+    if dt not in mat:
+        raise DemoFileError(f"{path}: no variable {dt!r} (dt); the variables are {_mat_variables(mat)}")
+    value = np.asarray(mat[dt])
+    if value.dtype.kind not in "iuf" or value.size != 1 or not np.isfinite(value).all() or not value.ravel()[0] > 0:
+        raise DemoFileError(f"{path}: variable {dt!r} (dt) must hold one positive sample time in seconds, got a "
+                            f"{'x'.join(map(str, value.shape))} {value.dtype} array"
+                            + (f" = {value.ravel()[0]!r}" if value.size == 1 else ""))
+    return float(value.ravel()[0])
+
+
+def _read_mat(path: str, sel: _Selection, field: str, variable: str | None, orientation: str):
     from scipy.io import loadmat
 
     try:
         mat = loadmat(path)
     except Exception as exc:  # scipy raises several kinds for a malformed file
         raise DemoFileError(f"{path}: not a readable .mat file ({exc})") from exc
-    if "demos" not in mat:
-        raise DemoFileError(f"{path}: no variable 'demos'; the variables are "
-                            f"{sorted(k for k in mat if not k.startswith('__'))}")
-    demos = mat["demos"]
-    if demos.dtype != object or demos.size == 0:
-        raise DemoFileError(f"{path}: 'demos' must be a non-empty cell array of structs")
+    variable, cells = _mat_cells(path, mat, variable)
+    if isinstance(sel.dt, str):
+        sel = _Selection(sel.time, sel.inputs, sel.outputs, sel.demo_id, _mat_sample_time(path, mat, sel.dt))
     out = []
-    for i, cell in enumerate(demos.ravel()):
-        src = f"{path}[demos{{{i + 1}}}]"
-        if cell.dtype.names is None or field not in cell.dtype.names:
-            have = [] if cell.dtype.names is None else list(cell.dtype.names)
-            raise DemoFileError(f"{src}: no field {field!r}; the fields are {have}")
-        arr = np.asarray(cell[field][0][0], dtype=float).T  # stored (D, T)
-        names = [f"{field}{k}" for k in range(arr.shape[1])]
-        out += _split_table(arr, names, sel, src, None)
+    for i, cell in enumerate(cells.ravel(order="F")):  # MATLAB's linear order of a cell array
+        src = f"{path}[{variable}{{{i + 1}}}]"
+        if cell.dtype.names is not None:  # a struct: its field (the letters' layout)
+            if field not in cell.dtype.names:
+                raise DemoFileError(f"{src}: no field {field!r}; the fields are {list(cell.dtype.names)}")
+            arr, prefix = cell[field][0][0], field
+        else:
+            arr, prefix = cell, variable
+        if arr.dtype.kind not in "iuf" or arr.ndim != 2:
+            raise DemoFileError(f"{src}: expected a numeric matrix (channels x samples, or samples x channels with "
+                                f"orientation='rows'), got a {'x'.join(map(str, arr.shape))} {arr.dtype} array")
+        arr = np.asarray(arr, dtype=float)
+        arr = arr.T if orientation == "columns" else arr
+        names = [f"{prefix}{k}" for k in range(arr.shape[1])]
+        out += _with_sample_time(_split_table(arr, names, sel, src, None), sel.dt)
     return out
 
 
+def _with_sample_time(parts: list[_Part], dt: float | None) -> list[_Part]:
+    """Parts with times ``dt · (0, 1, ...)`` when a sample time is given (a time column and dt exclude each
+    other)."""
+    if dt is None:
+        return parts
+    for q in parts:
+        if q.t is not None:
+            raise DemoFileError(f"{q.source}: both a time column {q.time_name!r} and a sample time dt are given; "
+                                "pass time=None to use dt, or leave dt out")
+    return [q._replace(t=dt * np.arange(q.y.shape[0]), time_name="t") for q in parts]
+
+
 def _read_file(f: str, sel: _Selection, delimiter: str | None, header: bool, key: str | None,
-               field: str) -> list[_Part]:
+               field: str, variable: str | None = None, orientation: str = "columns") -> list[_Part]:
     """The demonstrations of one file, by the reader of its extension."""
     ext = os.path.splitext(f)[1].lower()
     if ext not in _EXTENSIONS:
@@ -405,11 +501,13 @@ def _read_file(f: str, sel: _Selection, delimiter: str | None, header: bool, key
         raise ValueError(f"demo_id applies to CSV files only, got {f}")
     if os.path.getsize(f) == 0:
         raise DemoFileError(f"{f}: the file is empty")
+    if isinstance(sel.dt, str) and ext != ".mat":
+        raise ValueError(f"dt={sel.dt!r} names a variable of a .mat file; {f} is not one: give dt as a number")
     if ext == ".csv":
-        return _read_csv(f, sel, delimiter, header)
+        return _with_sample_time(_read_csv(f, sel, delimiter, header), sel.dt)
     if ext == ".npz":
-        return _read_npz(f, sel, key)
-    return _read_mat(f, sel, field)
+        return _with_sample_time(_read_npz(f, sel, key), sel.dt)
+    return _read_mat(f, sel, field, variable, orientation)
 
 
 def _describe_part(q: _Part) -> str:
@@ -427,8 +525,17 @@ def _check_same_columns(parts: list[_Part]) -> None:
                                 f"{_describe_part(p)}")
 
 
-def _check_options(header, delimiter, key, field) -> None:
-    """The types of :func:`read_demos`' format options."""
+def _check_options(header, delimiter, key, field, variable=None, orientation="columns", dt=None) -> None:
+    """The types and values of :func:`read_demos`' format options."""
+    if variable is not None and not isinstance(variable, str):
+        raise TypeError(f"variable must be a str, got {type(variable).__name__}")
+    if not isinstance(orientation, str):
+        raise TypeError(f"orientation must be a str, got {type(orientation).__name__}")
+    if orientation not in _ORIENTATIONS:
+        raise ValueError(f"orientation must be 'columns' (each column of a matrix is a sample) or 'rows', got "
+                         f"{orientation!r}")
+    if dt is not None and not isinstance(dt, str):
+        real(dt, "dt", low=0.0, low_open=True)
     if not isinstance(header, bool):
         raise TypeError(f"header must be a bool, got {type(header).__name__}")
     for name, value in (("delimiter", delimiter), ("key", key)):
@@ -450,6 +557,9 @@ def read_demos(
     header: bool = True,
     key: str | None = None,
     field: str = "pos",
+    variable: str | None = None,
+    orientation: str = "columns",
+    dt: float | str | None = None,
 ) -> Demonstrations:
     """Read demonstrations from CSV, NPZ or ``.mat`` files.
 
@@ -462,8 +572,18 @@ def read_demos(
     - **NPZ**: one 2-D array (n_points, n_columns) per demonstration, in the natural order of their keys
       (``arr_2`` before ``arr_10``); or one stacked array plus an integer array ``lengths`` splitting its rows.
       An optional string array ``columns`` names the columns (else "0", "1", ...).
-    - **MAT**: the layout of the 2-D handwritten letters: a cell array ``demos`` of structs whose ``field``
-      (``"pos"``) has shape (n_outputs, n_points); the columns are named ``pos0``, ``pos1``, ...
+    - **MAT**: a cell array (``variable``; default ``demos``, else the file's only cell array) with one matrix per
+      demonstration, e.g. a KUKA recording ``data``, an (N, 1) cell of 6 × T arrays (positions and velocities):
+      ``read_demos("kuka.mat", variable="data", outputs=[0, 1, 2], dt="dt")``. By default (``orientation=
+      "columns"``) each column of a matrix is one sample and its rows are the channels, named ``data0``,
+      ``data1``, ... (select them by position or by name with ``outputs``, ``time`` and ``inputs`` as for CSV
+      columns); ``orientation="rows"`` for samples × channels. A cell may also be a struct, whose ``field`` is the
+      matrix: the layout of the 2-D handwritten letters (``demos{i}.pos``, 2 × 200; channels ``pos0``,
+      ``pos1``).
+
+    Times come from a time column, or from a sample time ``dt``: a number of seconds, or (for ``.mat``) the name
+    of a variable of the file holding it; then the times of every demonstration are ``dt · (0, 1, ..., n − 1)``
+    and ``time_name`` is ``"t"``.
 
     Parameters
     ----------
@@ -485,7 +605,14 @@ def read_demos(
     key : str, optional
         NPZ: read only this array (needed with ``lengths`` when the archive holds several arrays).
     field : str
-        MAT: the struct field to read.
+        MAT: the struct field to read (cells that are structs).
+    variable : str, optional
+        MAT: the cell array of demonstrations (default: ``demos``, else the file's only cell array).
+    orientation : {"columns", "rows"}
+        MAT: "columns" when each column of a matrix is a sample (MATLAB's channels × samples), "rows" otherwise.
+    dt : float or str, optional
+        Sample time in seconds (files without a time column; pass ``time=None`` if they have one), or the name of
+        the ``.mat`` variable holding it.
 
     Returns
     -------
@@ -494,18 +621,19 @@ def read_demos(
     Raises
     ------
     DemoFileError
-        (a ValueError) for a missing or empty file, an unknown extension, a missing column (the message lists
-        the available ones), demonstrations of different dimensions, or a missing or non-finite value (the
+        (a ValueError) for a missing or empty file, an unknown extension, a missing column or ``.mat`` variable
+        (the message names the file and lists the available ones), a cell that is not a numeric matrix (named as
+        ``file[variable{k}]``), a ``dt`` variable that is not one positive number, demonstrations of different dimensions, or a missing or non-finite value (the
         message gives the file and its line, counting from 1, or the row of the array).
     """
-    _check_options(header, delimiter, key, field)
+    _check_options(header, delimiter, key, field, variable, orientation, dt)
     sel = _Selection(time=time, inputs=_as_columns(inputs, "inputs"), outputs=_as_columns(outputs, "outputs"),
-                     demo_id=demo_id)
+                     demo_id=demo_id, dt=None if dt is None else dt if isinstance(dt, str) else float(dt))
     if time != "auto" and time is not None:
         _as_columns(time, "time")
     parts = []
     for f in _expand_paths(path):
-        parts += _read_file(f, sel, delimiter, header, key, field)
+        parts += _read_file(f, sel, delimiter, header, key, field, variable, orientation)
     _check_same_columns(parts)
     first = parts[0]
     return Demonstrations(
