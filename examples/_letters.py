@@ -7,7 +7,6 @@ The paper's convention for the handwritten letters: the first 5 demonstrations, 
 from __future__ import annotations
 
 import argparse
-import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -120,17 +119,12 @@ def via_points(demos: list[np.ndarray], times: np.ndarray) -> tuple[np.ndarray, 
 
 
 def choose_components(x: np.ndarray, y: np.ndarray, n_demos: int) -> gmrgp.ComponentSelection:
-    """BIC over ``AUTO_CANDIDATES``; the chosen C is the smallest reaching ``AUTO_FRACTION`` of BIC's decrease."""
+    """BIC over ``AUTO_CANDIDATES``; the chosen C is the smallest reaching ``AUTO_FRACTION`` of BIC's decrease
+    (the library's knee rule)."""
     n_points = x.shape[0] // n_demos
     candidates = [c for c in AUTO_CANDIDATES if c <= n_points]
-    with warnings.catch_warnings():  # the boundary warning: handled by the rule below
-        warnings.simplefilter("ignore", UserWarning)
-        sel = gmrgp.select_n_components(np.hstack([x, y]), candidates, n_demos=n_demos)
-    scores = sel.scores
-    finite = np.isfinite(scores)
-    target = scores[finite][0] - AUTO_FRACTION * (scores[finite][0] - scores[finite].min())
-    chosen = int(sel.candidates[np.flatnonzero(finite & (scores <= target))[0]])
-    return replace(sel, n_components=chosen, on_boundary=chosen == sel.candidates[-1])
+    return gmrgp.select_n_components(np.hstack([x, y]), candidates, n_demos=n_demos, rule="knee",
+                                     fraction=AUTO_FRACTION)
 
 
 def load_letter(parser: argparse.ArgumentParser | None = None, data: Path | None = None,

@@ -1,6 +1,8 @@
 """Choosing the number of Gaussian components C of a mixture from data.
 
-Every candidate C is scored; the choice is the candidate of the **lowest score** (ties: the smallest C):
+Every candidate C is scored; the choice (``rule="minimum"``, the default) is the candidate of the **lowest score**
+(ties: the smallest C), or (``rule="knee"``) the smallest C that reaches ``fraction`` (80 %) of the score's decrease
+over the candidates: the first C whose score is at most s_first − fraction · (s_first − s_min). The criteria:
 
 - ``"bic"``: the Bayesian information criterion of the mixture fitted to all of X,
   −2 log L + p log N (:meth:`gmrgp.GaussianMixture.bic`; p free parameters, N samples).
@@ -14,8 +16,24 @@ growing with C faster than BIC's penalty: BIC then tends to the largest candidat
 mean well). Leaving whole demonstrations out (``"cv"``) asks instead how well the mixture predicts a new
 demonstration; with a few demonstrations that differ in timing it prefers few, broad components (2 to 5 on the same
 letters, whose GMR mean is then about as far from the demonstrations' mean as they are from each other), and it
-costs ``n_demos`` fits per candidate. When the choice is the largest candidate a :class:`UserWarning` says so (the
-score may keep falling beyond the range).
+costs ``n_demos`` fits per candidate.
+
+Why time-indexed, DTW-aligned demonstrations push every criterion towards large C: the mixture models the joint
+density of (time, outputs), and after alignment every demonstration runs on the reference's clock, so that density
+is a thin tube around one curve. Each added component follows the curve more closely and shrinks the components'
+covariances, and every one of the n_demos × n_points samples rewards it, while successive samples are nearly copies
+of each other (BIC's and AIC's penalties count them as independent). Leaving a demonstration out does not stop it:
+the held-out demonstration was warped onto the same clock, so it lies in the same tube, and the timing variation
+that would have penalised narrow components was removed by the alignment. On 15 such synthetic reaching motions
+(``tests/test_newcomer.py``'s data, candidates 2..10) BIC and AIC are lowest at C = 10, the largest, and the
+held-out deviance at C = 9. The score's decrease, though, is concentrated in the first few components (there the
+knee is C = 6 for BIC and cv, 7 for AIC): ``rule="knee"`` takes the smallest C that reaches 80 % of it, a model
+that follows the demonstrations' mean without one component per bend of the noise.
+
+When the choice is the largest candidate a :class:`UserWarning` says so and what to do for the criterion in use.
+EM runs up to ``max_iter = 500`` iterations here (:data:`DEFAULT_MAX_ITER`; GaussianMixture's own default is 100): on
+the synthetic reaching motions above, 672 EM fits (three data sets, C = 2..15, all data and every left-out fold)
+needed at most 294 iterations (median 52; 16 % needed more than 100).
 """
 
 from __future__ import annotations
@@ -27,23 +45,28 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._checks import as_points, integer
+from ._checks import as_points, integer, real
 from ._linalg import IllConditionedError
 from .gmm import GaussianMixture
 
-__all__ = ["ComponentSelection", "select_n_components"]
+__all__ = ["ComponentSelection", "select_n_components", "DEFAULT_MAX_ITER", "KNEE_FRACTION"]
 
 _CRITERIA = ("bic", "aic", "cv")
+_RULES = ("minimum", "knee")
+#: EM iterations per fit unless ``max_iter`` is given (see the module notes for the measurement)
+DEFAULT_MAX_ITER = 500
+#: the knee rule's default fraction of the score's decrease
+KNEE_FRACTION = 0.8
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class ComponentSelection:
     """The choice of the number of components and the scores of every candidate.
 
     Attributes
     ----------
     n_components : int
-        The chosen C (lowest score).
+        The chosen C (by ``rule``).
     criterion : str
         "bic", "aic" or "cv".
     candidates : ndarray of int, shape (n_candidates,)
@@ -60,6 +83,10 @@ class ComponentSelection:
         The mixture of the chosen C fitted to all of X.
     on_boundary : bool
         Whether the choice is the largest candidate (the score may still fall beyond the range).
+    rule : str
+        "minimum" (the lowest score) or "knee" (the smallest C reaching ``fraction`` of the decrease).
+    fraction : float
+        The knee rule's fraction (unused by "minimum").
     """
 
     n_components: int
@@ -71,6 +98,14 @@ class ComponentSelection:
     converged: np.ndarray
     model: GaussianMixture
     on_boundary: bool
+    rule: str = "minimum"
+    fraction: float = KNEE_FRACTION
+
+    def __repr__(self) -> str:
+        rule = "lowest score" if self.rule == "minimum" else f"knee at {self.fraction:.0%} of the decrease"
+        return (f"ComponentSelection(C = {self.n_components} by {self.criterion} ({rule}) of candidates "
+                f"{self.candidates[0]}..{self.candidates[-1]}, {int(self.converged.sum())}/{self.converged.size} "
+                f"converged{', on the boundary' if self.on_boundary else ''})")
 
     def rows(self) -> list[dict]:
         """The table of scores: one dict per candidate (``n_components``, ``score``, ``log_likelihood``,
@@ -182,6 +217,8 @@ def select_n_components(
     n_demos: int | None = None,
     criterion: str = "bic",
     *,
+    rule: str = "minimum",
+    fraction: float = KNEE_FRACTION,
     init: str | None = None,
     n_init: int = 1,
     random_state=None,
@@ -190,7 +227,9 @@ def select_n_components(
     """Choose the number of Gaussian components for X by BIC, AIC or cross-validation over demonstrations.
 
     The rule is in the module notes: every candidate is fitted (:class:`gmrgp.GaussianMixture`) and scored, and
-    the candidate of the lowest score is chosen.
+    the candidate of the lowest score is chosen (``rule="minimum"``), or the smallest that reaches ``fraction`` of
+    the score's decrease over the candidates (``rule="knee"``; recommended on time-indexed demonstrations, on which
+    every criterion keeps falling, see the module notes).
 
     Parameters
     ----------
@@ -202,6 +241,10 @@ def select_n_components(
     n_demos : int, optional
         Number of demonstrations in X (k-bins initialisation; needed by "cv").
     criterion : {"bic", "aic", "cv"}
+    rule : {"minimum", "knee"}
+        How the scores choose C.
+    fraction : float, default 0.8
+        The knee rule: the fraction of the decrease (s_first − s_min) the chosen C reaches, in (0, 1].
     init : {"kbins", "kmeans"}, optional
         Initialisation of EM (default: "kbins" when ``n_demos`` is given, else "kmeans").
     n_init : int
@@ -209,7 +252,8 @@ def select_n_components(
     random_state : int, numpy Generator or None
         Seeds of the k-means runs.
     **gmm_kwargs
-        Further arguments of :class:`gmrgp.GaussianMixture` (``reg``, ``tol``, ``max_iter``, ...).
+        Further arguments of :class:`gmrgp.GaussianMixture` (``reg``, ``tol``, ``max_iter``, ...); ``max_iter``
+        defaults to :data:`DEFAULT_MAX_ITER` (500) here.
 
     Returns
     -------
@@ -218,11 +262,18 @@ def select_n_components(
     Warns
     -----
     UserWarning
-        When the choice is the largest candidate, or when the chosen fit did not converge.
+        When the choice is the largest candidate (with what to do for the criterion and rule in use), or when the
+        chosen fit did not converge.
     """
     x = as_points(X, "X")
     cands = _candidates(candidates)
     n_demos, init, n_init = _checked_options(x, cands, n_demos, criterion, init, n_init)
+    if not isinstance(rule, str):
+        raise TypeError(f"rule must be a str, got {type(rule).__name__}")
+    if rule not in _RULES:
+        raise ValueError(f"rule must be one of {_RULES}, got {rule!r}")
+    fraction = real(fraction, "fraction", low=0.0, high=1.0, low_open=True)
+    gmm_kwargs.setdefault("max_iter", DEFAULT_MAX_ITER)
     rng = np.random.default_rng(random_state)
 
     scores, loglik, n_params, converged, fits = _score_candidates(x, cands, criterion, n_demos, init, n_init, rng,
@@ -230,7 +281,7 @@ def select_n_components(
     if not np.isfinite(scores).any():
         raise IllConditionedError(f"no candidate of {cands.tolist()} could be fitted: raise reg, or give fewer "
                                   "components")
-    best = int(np.argmin(scores))  # the first minimum: the smallest C on ties
+    best = _choice(scores, rule, fraction)
     chosen = int(cands[best])
     model = fits.get(chosen)
     if model is None:
@@ -239,12 +290,36 @@ def select_n_components(
             converged[best] = False
     on_boundary = cands.size > 1 and best == cands.size - 1
     if on_boundary:
-        warnings.warn(f"the {criterion} choice is the largest candidate, C = {chosen}: the score may keep falling "
-                      "beyond the range (widen candidates, or use criterion='cv' on demonstrations)",
-                      UserWarning, stacklevel=2)
+        warnings.warn(_boundary_message(criterion, rule, fraction, chosen), UserWarning, stacklevel=2)
     if not converged[best]:
-        warnings.warn(f"EM did not converge for the chosen C = {chosen}: raise max_iter or tol", UserWarning,
-                      stacklevel=2)
+        warnings.warn(f"EM did not converge for the chosen C = {chosen} in max_iter={gmm_kwargs['max_iter']} "
+                      "iterations: raise max_iter (or tol)", UserWarning, stacklevel=2)
     return ComponentSelection(n_components=chosen, criterion=criterion, candidates=cands, scores=scores,
                               log_likelihood=loglik, n_parameters=n_params, converged=converged, model=model,
-                              on_boundary=bool(on_boundary))
+                              on_boundary=bool(on_boundary), rule=rule, fraction=fraction)
+
+
+def _choice(scores: np.ndarray, rule: str, fraction: float) -> int:
+    """Index of the chosen candidate: the first minimum, or the first finite score reaching ``fraction`` of the
+    decrease from the first finite score to the minimum (the knee rule)."""
+    best = int(np.argmin(scores))  # the first minimum: the smallest C on ties
+    if rule == "minimum":
+        return best
+    finite = np.isfinite(scores)
+    first = scores[finite][0]
+    target = first - fraction * (first - scores[best])
+    return int(np.flatnonzero(finite & (scores <= target))[0])
+
+
+def _boundary_message(criterion: str, rule: str, fraction: float, chosen: int) -> str:
+    """What a choice on the largest candidate means, and what to do, for the criterion and rule in use."""
+    if rule == "knee":
+        return (f"the knee of the {criterion} scores ({fraction:.0%} of their decrease) is the largest candidate, "
+                f"C = {chosen}: the score still falls steeply there; widen candidates")
+    advice = ("widen candidates, or take rule='knee' (the smallest C reaching 80 % of the score's decrease): on "
+              "time-indexed, DTW-aligned demonstrations every criterion keeps falling (gmrgp.selection's notes)")
+    if criterion == "cv":
+        return (f"the held-out (cv) deviance is lowest at the largest candidate, C = {chosen}: it may keep falling "
+                f"beyond the range; {advice}")
+    return (f"the {criterion} score is lowest at the largest candidate, C = {chosen}: it may keep falling beyond the "
+            f"range; {advice}, or criterion='cv' (leave one demonstration out)")
