@@ -38,3 +38,7 @@ __all__ += ["KMP", "MOGP", "GMRViaPoints", "ProMP", "condition_gmr"]
 __all__ += ["read_demos", "Demonstrations", "DemoFileError"]
 __all__ += ["align_demos", "Alignment", "dtw"]
 __all__ += ["select_n_components", "ComponentSelection"]
+
+from ._via import ViaPointMissWarning, ViaResiduals
+
+__all__ += ["ViaResiduals", "ViaPointMissWarning"]

@@ -15,6 +15,7 @@ names both and the remedy — whatever a Cholesky factorisation would have done 
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,7 +25,11 @@ from ._checks import as_points, float_array, integer
 from ._checks import random_state as checked_random_state
 from ._linalg import IllConditionedError
 
-__all__ = ["ViaPointModel", "ViaPoints", "merge_via_points", "via_points", "X_RTOL", "NOISE_RTOL"]
+__all__ = ["ViaPointModel", "ViaPoints", "ViaResiduals", "ViaPointMissWarning", "merge_via_points", "via_points",
+           "X_RTOL", "NOISE_RTOL", "MISS_FACTOR"]
+
+#: a via-point is missed when the posterior mean is further from it than this times its own standard deviation
+MISS_FACTOR = 3.0
 
 #: two via-point inputs closer than this times max(1, largest |input|) are the same input
 X_RTOL = 1e-9
@@ -51,6 +56,59 @@ class ViaPoints:
     def then(self, other: ViaPoints) -> ViaPoints:
         return ViaPoints(np.vstack([self.x, other.x]), np.vstack([self.y, other.y]),
                          np.concatenate([self.noise, other.noise]))
+
+
+class ViaPointMissWarning(UserWarning):
+    """The posterior mean misses a via-point by more than its own standard deviation times a factor."""
+
+
+@dataclass(frozen=True)
+class ViaResiduals:
+    """How closely a conditioned model's mean passes its via-points (:meth:`ViaPointModel.via_residuals`).
+
+    The rule for the miss: for one via-point and one output, with the prior mean m and variance s_p² at the
+    point's input and the point's own variance s_v², the posterior mean there is m + s_p² / (s_p² + s_v²) (y − m),
+    so it misses the point by |y − m| · s_v² / (s_p² + s_v²): the further the point from the prior, relative to the
+    prior's variance there, and the larger the point's variance, the larger the miss. With s_v² well below s_p²
+    the miss is about |y − m| · s_v² / s_p², proportional to the point's variance. Several via-points and
+    outputs follow the same rule with matrices.
+
+    Attributes
+    ----------
+    x : ndarray, shape (n_via, n_inputs)
+        The via-points' inputs (as the model holds them: duplicates merged).
+    residual : ndarray, shape (n_via, n_outputs)
+        y_via − posterior mean at x.
+    via_std : ndarray, shape (n_via, n_outputs)
+        Each point's own standard deviation per output (the square root of its variance's diagonal).
+    posterior_std : ndarray, shape (n_via, n_outputs)
+        The posterior's marginal standard deviation there.
+    ratio : ndarray, shape (n_via,)
+        The largest |residual| / via_std over the outputs (0 for an exact point that is hit to rounding).
+    factor : float
+        The threshold on ``ratio`` above which a point counts as missed.
+    """
+
+    x: np.ndarray
+    residual: np.ndarray
+    via_std: np.ndarray
+    posterior_std: np.ndarray
+    ratio: np.ndarray
+    factor: float
+
+    @property
+    def miss(self) -> np.ndarray:
+        """Euclidean norm of each residual, shape (n_via,)."""
+        return np.linalg.norm(self.residual, axis=1)
+
+    @property
+    def missed(self) -> np.ndarray:
+        """Indices of the points missed by more than ``factor`` × their own standard deviation."""
+        return np.flatnonzero(self.ratio > self.factor)
+
+    def __repr__(self) -> str:
+        return (f"ViaResiduals({self.x.shape[0]} via-points, largest miss {self.miss.max():.3g} "
+                f"({self.ratio.max():.3g} x its std), {self.missed.size} missed beyond {self.factor:g} x std)")
 
 
 def _noise_blocks(noise: ArrayLike | None, default: np.ndarray, n_via: int, n_out: int) -> np.ndarray:
@@ -259,6 +317,73 @@ class ViaPointModel:
         """
         self._check_ready()
         return self._conditioned(*self._plan(self._checked_via(x_via, y_via, noise_variance)))
+
+    def via_residuals(self, factor: float = MISS_FACTOR, warn: bool = True) -> ViaResiduals:
+        """How closely the posterior mean passes each via-point, and a warning for the points it misses.
+
+        A point is missed when the mean is further from it, in some output, than ``factor`` times the point's own
+        standard deviation (the square root of its variance); the rule that sets the miss is in
+        :class:`ViaResiduals`. To pass closer to a missed point, lower its variance: the miss shrinks about in
+        proportion to it.
+
+        Parameters
+        ----------
+        factor : float, default 3.0
+            Threshold on |residual| / the point's standard deviation.
+        warn : bool, default True
+            Issue a :class:`ViaPointMissWarning` naming the missed points (with a variance that would hit them).
+
+        Returns
+        -------
+        ViaResiduals
+        """
+        factor = float(factor)
+        if not (np.isfinite(factor) and factor > 0):
+            raise ValueError(f"factor must be a positive number, got {factor!r}")
+        if self.x_via_ is None:
+            raise ValueError(f"this {type(self).__name__} holds no via-points: condition it first")
+        mean, cov = self.predict(self.x_via_)
+        residual = self.y_via_ - mean
+        via_var = np.einsum("vii->vi", self.noise_via_)
+        via_std = np.sqrt(np.maximum(via_var, 0.0))
+        floor = np.sqrt(NOISE_RTOL * self._via_scale())  # an exact point: hit to rounding
+        ratio = (np.abs(residual) / np.maximum(via_std, floor)).max(axis=1)
+        out = ViaResiduals(self.x_via_.copy(), residual, via_std,
+                           np.sqrt(np.maximum(np.einsum("vii->vi", cov), 0.0)), ratio, factor)
+        if warn and out.missed.size:
+            lines = []
+            for v in out.missed:
+                d = int(np.argmax(np.abs(residual[v]) / np.maximum(via_std[v], floor)))
+                hint = self._variance_to_hit(int(v), out)
+                lines.append(f"via-point {v} (x = {np.round(self.x_via_[v], 6).tolist()}) by {abs(residual[v, d]):.3g}"
+                             f" in output {d}, {ratio[v]:.1f} x its std {via_std[v, d]:.3g}"
+                             + ("" if hint is None else f" (with its variance divided by {hint:.3g}, i.e. a "
+                                                        f"via_variance of {via_var[v, d] / hint:.2g}, the mean passes "
+                                                        f"within {factor:g} x its std: checked)"))
+            warnings.warn(f"the posterior mean misses {'; '.join(lines)}. The miss grows with the point's distance "
+                          "from the prior mean relative to the prior's variance there (gmrgp.ViaResiduals): lower "
+                          "the via-point's variance to pass closer, or accept the miss if the point was a soft "
+                          "target", ViaPointMissWarning, stacklevel=2)
+        return out
+
+    def _variance_to_hit(self, v: int, residuals: ViaResiduals, tries: int = 12) -> float | None:
+        """The divisor of via-point ``v``'s variance (a power of 4 times the first guess) with which the mean passes
+        within ``factor`` × its std, found by conditioning again; None if ``tries`` divisions do not.
+
+        Dividing the variance N of a held point by q is conditioning once more on the same point with variance
+        N / (q − 1): duplicates merge by the product of their Gaussians, exactly, in every model.
+        """
+        if not (self.noise_via_[v] > 0).any():
+            return None
+        x, y = self.x_via_[v:v + 1], self.y_via_[v:v + 1]
+        divisor = max(2.0, (residuals.ratio[v] / residuals.factor) ** 2)  # the miss ∝ the variance when it is small
+        for _ in range(tries):
+            post = self.condition(x, y, self.noise_via_[v:v + 1] / (divisor - 1.0))
+            at = int(np.argmin(np.abs(post.x_via_ - x).sum(axis=1)))  # the merged point
+            if post.via_residuals(residuals.factor, warn=False).ratio[at] <= residuals.factor:
+                return divisor
+            divisor *= 4.0
+        return None
 
     def sample(self, x: ArrayLike, n_samples: int = 1, random_state=None) -> np.ndarray:
         """Joint samples of the trajectory at x, shape (n_samples, n_points, n_outputs).
