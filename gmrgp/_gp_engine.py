@@ -37,17 +37,36 @@ def bounds_pair(value, name: str) -> tuple[float, float]:
 
 
 class BoundWarning(UserWarning):
-    """A maximum-likelihood hyperparameter ended on a bound of its box: the optimum may lie outside it."""
+    """A maximum-likelihood hyperparameter ended on a bound of its box, and widening the box would change the fit
+    (:attr:`BoundHit.matters`). Hits that would not change it are only recorded in ``fit_result_.at_bounds``."""
 
 
 @dataclass(frozen=True)
 class BoundHit:
     """A hyperparameter that ended on a bound: its name (e.g. ``noise_variance_[1]``), ``side`` ("lower" or
-    "upper") and the bound, in the hyperparameter's own units (a variance, a lengthscale)."""
+    "upper") and the bound, in the hyperparameter's own units (a variance, a lengthscale).
+
+    ``gain`` is what widening the box would change: the largest increase of the log marginal likelihood when this
+    hyperparameter alone moves 10 or 100 times beyond the bound (nan when not checked). Below
+    :data:`WIDEN_GAIN` (1 nat: a likelihood ratio of e) the data cannot tell the wider value from the bound, so
+    widening the box would not change the fit: :attr:`matters` is False and no warning is issued for it.
+    """
 
     name: str
     side: str
     bound: float
+    gain: float = float("nan")
+
+    @property
+    def matters(self) -> bool:
+        """Whether widening the box would change the fit (``gain`` at least :data:`WIDEN_GAIN`, or unchecked)."""
+        return not self.gain < WIDEN_GAIN
+
+
+#: log-likelihood gain (nats) from which a hyperparameter on a bound is constrained by it (see BoundHit)
+WIDEN_GAIN = 1.0
+#: how far beyond a bound the check of BoundHit.gain looks (factors of the hyperparameter)
+WIDEN_FACTORS = (10.0, 100.0)
 
 
 def kernel_theta_names(kernels: list[Kernel]) -> list[str]:
@@ -191,6 +210,57 @@ def _bound_hits(theta: np.ndarray, lo: np.ndarray, hi: np.ndarray, names: list, 
             if np.isfinite(b) and abs(theta[i] - b) <= tol:
                 hits.append(BoundHit(name, side, float(np.exp(b))))
     return tuple(hits)
+
+
+def _widening_gains(model, terms, hits: tuple, names: list, theta: np.ndarray) -> tuple:
+    """The hits with their :attr:`BoundHit.gain`: log-likelihood at θ_i moved by each of WIDEN_FACTORS beyond the
+    bound (θ in log space, the other entries fixed), minus the fitted one; two likelihood evaluations per hit."""
+    if not hits:
+        return hits
+    base = model._lml(terms, need_grad=False)[0]
+    out = []
+    for h in hits:
+        i = names.index(h.name)
+        gains = []
+        for factor in WIDEN_FACTORS:
+            moved = theta.copy()
+            moved[i] += np.log(factor) if h.side == "upper" else -np.log(factor)
+            try:
+                gains.append(model._with_theta(moved)._lml(terms, need_grad=False)[0] - base)
+            except (np.linalg.LinAlgError, ValueError, FloatingPointError):
+                continue  # the likelihood cannot be evaluated there: no evidence either way
+        out.append(BoundHit(h.name, h.side, h.bound, float(max(gains)) if gains else float("nan")))
+    return tuple(out)
+
+
+def _meaning(hit: BoundHit) -> str:
+    """What a hyperparameter on this bound means for the model."""
+    if hit.name.startswith("lengthscales_") and hit.side == "upper":
+        return ("a lengthscale longer than the motion: that component's correlation stays near 1 over its whole time "
+                "span, so its GP part is a smooth offset of the GMR mean there (usually harmless)")
+    if hit.name.startswith("lengthscales_"):
+        return "a lengthscale at the sampling step: that component's deviations are uncorrelated from sample to sample"
+    if hit.name.startswith("noise_variance_") and hit.side == "upper":
+        return "the demonstrations scatter around the prior mean more than the box allows"
+    if hit.name.startswith("noise_variance_"):
+        return "the demonstrations follow the prior mean to within the smallest noise the box allows"
+    return "the optimum may lie outside the box"
+
+
+def bound_message(hits: tuple) -> str:
+    """The BoundWarning for the hits that widening the box would change (empty when there are none)."""
+    acting = [h for h in hits if h.matters]
+    if not acting:
+        return ""
+    parts = [f"{h.name} on its {h.side} bound {h.bound:.4g} ({_meaning(h)}; "
+             + (f"widening the box gains {h.gain:.3g} in log-likelihood)" if np.isfinite(h.gain) else "unchecked)")
+             for h in acting]
+    quiet = [h.name for h in hits if not h.matters]
+    rest = (f" Also on a bound, without effect on the fit (widening would gain < {WIDEN_GAIN:g} nat): "
+            f"{', '.join(quiet)}." if quiet else "")
+    return ("maximum-likelihood hyperparameters constrained by their box: " + "; ".join(parts)
+            + ". Widen lengthscale_bounds / noise_bounds (a (low, high) pair) past these bounds, or give the values "
+            "you want as the initial values with a fixed box (low == high)." + rest)
 
 
 # ---------------------------------------------------------------------------------------------- conditioning
@@ -364,13 +434,12 @@ class GPConditioning:
         if not result.success:
             warnings.warn(f"hyperparameter optimisation did not converge: {result.message}", RuntimeWarning,
                           stacklevel=3)
-        result.at_bounds = _bound_hits(result.x, lo, hi, names)
-        if result.at_bounds:
-            hits = "; ".join(f"{h.name} on its {h.side} bound {h.bound:.4g}" for h in result.at_bounds)
-            warnings.warn(f"maximum-likelihood hyperparameters on a bound of their box: {hits}; the optimum may lie "
-                          "outside it (widen lengthscale_bounds / noise_bounds, or leave them None for the data's "
-                          "scales)", BoundWarning, stacklevel=3)
-        return self._with_theta(result.x), result
+        fitted = self._with_theta(result.x)
+        result.at_bounds = _widening_gains(fitted, terms, _bound_hits(result.x, lo, hi, names), names, result.x)
+        message = bound_message(result.at_bounds)
+        if message:
+            warnings.warn(message, BoundWarning, stacklevel=3)
+        return fitted, result
 
     # ------------------------------------------------------------------ prediction
     def _predict_one(self, x) -> tuple[np.ndarray, np.ndarray] | None:
