@@ -7,7 +7,11 @@ File layout (format version 1): a NumPy ``.npz`` archive holding
 - float arrays ``weights`` (C,), ``means`` (C, d), ``covariances`` (C, d, d) of the mixture;
 - ``in_dims`` (int array) for GMR and GMRGP;
 - ``noise_variance`` (D,) for GMRGP, and when it is conditioned ``x_via`` (V, n_inputs), ``y_via`` (V, D),
-  ``noise_via`` (V, D, D).
+  ``noise_via`` (V, D, D);
+- for a fitted GMRGP, ``meta["fit_result"]``: what its fit reported (``fun``, ``success``, ``message``, ``nit``,
+  ``nfev``, ``x`` and ``at_bounds``, the hyperparameters on a bound), read back as ``fit_result_`` (a
+  ``scipy.optimize.OptimizeResult`` whose ``at_bounds`` is a tuple of :class:`gmrgp.BoundHit`). Files without it
+  (a model built without ``fit``, or written before) load without ``fit_result_``.
 
 :func:`save` writes atomically (a temporary file in the same folder, fsync, ``os.replace``): a failed write leaves
 the previous file as it was. It also rebuilds the model from what it is about to write, so a model that saves
@@ -67,11 +71,59 @@ def _model_state(model) -> tuple[dict, dict]:
         via = {"x_via": model.x_via_, "y_via": model.y_via_, "noise_via": model.noise_via_}  # fitted via-points
         if via["x_via"] is not None:
             extra.update(via)
+        if getattr(model, "fit_result_", None) is not None:
+            meta["fit_result"] = _fit_result_state(model.fit_result_)
     else:
         raise TypeError(f"model must be a GaussianMixture, GMR or GMRGP, got {type(model).__name__}")
     meta = {"format": "gmrgp", "version": FORMAT_VERSION, **meta, "reg": gmm.reg}
     arrays = {"weights": gmm.weights_, "means": gmm.means_, "covariances": gmm.covariances_, **extra}
     return meta, {k: np.asarray(v) for k, v in arrays.items()}
+
+
+def _finite_or_none(value) -> float | None:
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _fit_result_state(result) -> dict:
+    """The JSON-able part of a fit's OptimizeResult (non-finite numbers as null)."""
+    hits = [{"name": h.name, "side": h.side, "bound": float(h.bound), "gain": _finite_or_none(h.gain)}
+            for h in getattr(result, "at_bounds", ())]
+    return {"fun": _finite_or_none(result.fun), "success": bool(result.success), "message": str(result.message),
+            "nit": int(getattr(result, "nit", 0)), "nfev": int(getattr(result, "nfev", 0)),
+            "x": [_finite_or_none(v) for v in np.ravel(result.x)], "at_bounds": hits}
+
+
+def _fit_result(state, where: str):
+    """The OptimizeResult of ``meta["fit_result"]``, every field checked."""
+    from scipy.optimize import OptimizeResult
+
+    from ._gp_engine import BoundHit
+
+    def number(v, what):
+        if v is None:
+            return float("nan")
+        if isinstance(v, bool) or not isinstance(v, numbers.Real):
+            raise ModelFileError(f"{where}: fit_result {what} must be a number or null, got {v!r}")
+        return float(v)
+
+    if not isinstance(state, dict) or not {"fun", "success", "message", "x", "at_bounds"} <= set(state):
+        raise ModelFileError(f"{where}: 'fit_result' must be a JSON object with fun, success, message, x and "
+                             f"at_bounds, got {state!r}")
+    hits = state["at_bounds"]
+    if not isinstance(hits, list) or not all(isinstance(h, dict) and {"name", "side", "bound"} <= set(h)
+                                             and isinstance(h["name"], str) and h["side"] in ("lower", "upper")
+                                             for h in hits):
+        raise ModelFileError(f"{where}: fit_result at_bounds must list objects with name, side ('lower' or "
+                             f"'upper') and bound, got {hits!r}")
+    if not isinstance(state["x"], list) or not isinstance(state["success"], bool):
+        raise ModelFileError(f"{where}: fit_result x must be a list and success a bool")
+    return OptimizeResult(
+        fun=number(state["fun"], "fun"), success=state["success"], message=str(state["message"]),
+        nit=int(number(state.get("nit", 0), "nit")), nfev=int(number(state.get("nfev", 0), "nfev")),
+        x=np.array([number(v, "x") for v in state["x"]]),
+        at_bounds=tuple(BoundHit(h["name"], h["side"], number(h["bound"], "bound"), number(h.get("gain"), "gain"))
+                        for h in hits))
 
 
 def _fsync_folder(folder: str) -> None:
@@ -257,6 +309,8 @@ def _build(meta: dict, data: dict, where: str) -> GaussianMixture | GMR | GMRGP:
             raise ModelFileError(f"{where}: 'kernels' must be a JSON list of kernel specs, got {specs!r}")
         kernels = [_kernel_spec(s, where) for s in specs]
         model = GMRGP(gmr, noise_variance=_float_array(data, "noise_variance", 1, where), kernels=kernels)
+        if "fit_result" in meta:
+            model.fit_result_ = _fit_result(meta["fit_result"], where)
         if has_via:
             model = model.condition(*(_float_array(data, k, n, where) for k, n in zip(_VIA, (2, 2, 3))))
         return model
