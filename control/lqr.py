@@ -36,7 +36,7 @@ variances of 1e-2..1 m² (q = 1..100) the stiffness is 10..100 1/s² (natural fr
 _SYMMETRY_RTOL = 1e-9
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class TrackingPlan:
     """An optimal tracking plan: rollout, time-varying gains and the reference it tracks.
 
@@ -86,6 +86,13 @@ class TrackingPlan:
                 view = array.view()
                 view.setflags(write=False)
                 object.__setattr__(self, field, view)
+
+    def __repr__(self) -> str:
+        d = self.position_dim
+        k = np.trace(self.gains[:, :, :d], axis1=1, axis2=2) / d
+        return (f"TrackingPlan({self.horizon} steps of {self.dt:g} s, t = {self.times[0]:g}..{self.times[-1]:g}, "
+                f"{self.states.shape[1]} states ({d} positions), {self.controls.shape[1]} controls, stiffness "
+                f"{k.min():.3g}..{k.max():.3g} (mean of the diagonal), cost {self.cost:.4g})")
 
     @property
     def horizon(self) -> int:

@@ -19,7 +19,8 @@ from .scene import (
     InsertionResult,
     PegInHoleScene,
 )
-from .simulation import Push, SimulationDiverged, SimulationLog, simulate
+from .simulation import Push, SimulationDiverged, SimulationLog, SimulationWarning, simulate
+from .workspace import ReachCheck, check_reach, rotation_about_z, transform_plan
 
 __all__ = [
     "CYLINDER_XY",
@@ -39,6 +40,11 @@ __all__ = [
     "Q_HOME",
     "SimulationDiverged",
     "SimulationLog",
+    "SimulationWarning",
+    "ReachCheck",
+    "check_reach",
+    "rotation_about_z",
+    "transform_plan",
     "TorqueController",
     "VERTICAL_ROTATION",
     "demonstration_scene",

@@ -52,7 +52,7 @@ class PlanSamples:
     damping: np.ndarray
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class CartesianPlan:
     """Reference, feedforward and time-varying gains of a Cartesian tool-position plan.
 
@@ -193,6 +193,12 @@ class CartesianPlan:
         speed = (30 * s**2 - 60 * s**3 + 30 * s**4) / duration  # d/dt of 10s³ - 15s⁴ + 6s⁵
         u = np.diff(speed)[:, None] / h * (goal - start)
         return cls.from_accelerations(start, np.zeros(3), u, h, stiffness, damping)
+
+    def __repr__(self) -> str:
+        k = np.trace(self.stiffness, axis1=1, axis2=2) / 3
+        return (f"CartesianPlan({self.n_steps} steps, t = {self.times[0]:g}..{self.times[-1]:g} s, from "
+                f"{np.round(self.position[0], 3).tolist()} to {np.round(self.position[-1], 3).tolist()} m, stiffness "
+                f"{k.min():.3g}..{k.max():.3g} 1/s² (mean of the diagonal))")
 
     # ------------------------------------------------------------------ properties
     @property

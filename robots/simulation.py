@@ -17,6 +17,7 @@ clipped, no push), its ``q̈`` replaces the ABA pass (they agree to rounding; th
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from contextlib import nullcontext
 from dataclasses import dataclass, field
@@ -35,10 +36,20 @@ try:
 except ImportError:  # optional: only affects speed
     threadpool_limits = None
 
-__all__ = ["Push", "SimulationLog", "SimulationDiverged", "push_schedule", "simulate"]
+__all__ = ["Push", "SimulationLog", "SimulationDiverged", "SimulationWarning", "push_schedule", "simulate",
+           "DAMPED_WARN_S", "TRACKING_WARN_M"]
 
 #: |q̇|² beyond which the state is declared diverged even if finite, (rad/s)².
 _DIVERGED_SPEED2 = 1e8
+
+#: simulate warns when the singularity damping of the task inertia was active for longer than this in all, s
+DAMPED_WARN_S = 0.1
+#: simulate warns when the tool is further than this from the plan's reference (without pushes), m
+TRACKING_WARN_M = 0.01
+
+
+class SimulationWarning(UserWarning):
+    """A simulation ran but should not be trusted as it is: long singularity damping, or a large tracking error."""
 
 
 @dataclass(frozen=True)
@@ -67,7 +78,7 @@ class Push:
         object.__setattr__(self, "duration", positive(self.duration, "push duration"))
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class SimulationLog:
     """Trajectory of a simulation, one row per control instant (``N = n_control_steps + 1``).
 
@@ -148,6 +159,31 @@ class SimulationLog:
         """Simulated seconds per wall-clock second."""
         return float((self.t[-1] - self.t[0]) / self.wall_time) if self.wall_time > 0 else np.inf
 
+    def summary(self) -> dict:
+        """The checks to read after a run, as plain numbers.
+
+        Returns
+        -------
+        dict
+            ``max_tracking_error_m`` and ``rms_tracking_error_m`` (|p − p*|), ``t_max_tracking_error_s``,
+            ``n_damped`` and ``damped_s`` (control steps, and seconds, under singularity damping), ``n_saturated``
+            (steps with a clipped torque), ``final_error_m``, and the thresholds of :func:`simulate`'s warnings,
+            ``tracking_warn_m`` (:data:`TRACKING_WARN_M`) and ``damped_warn_s`` (:data:`DAMPED_WARN_S`).
+        """
+        err = self.tracking_error
+        k = int(np.argmax(err))
+        return {"max_tracking_error_m": float(err[k]), "t_max_tracking_error_s": float(self.t[k]),
+                "rms_tracking_error_m": float(np.sqrt(np.mean(err**2))), "final_error_m": float(err[-1]),
+                "n_damped": int(self.n_damped), "damped_s": float(self.n_damped * self.control_dt),
+                "n_saturated": int(self.n_saturated), "tracking_warn_m": TRACKING_WARN_M,
+                "damped_warn_s": DAMPED_WARN_S}
+
+    def __repr__(self) -> str:
+        s = self.summary()
+        return (f"SimulationLog({len(self.t)} control steps, t = {self.t[0]:g}..{self.t[-1]:g} s, tracking error "
+                f"max {1e3 * s['max_tracking_error_m']:.3g} mm, rms {1e3 * s['rms_tracking_error_m']:.3g} mm, "
+                f"{s['n_damped']} damped, {s['n_saturated']} saturated steps)")
+
 
 class SimulationDiverged(RuntimeError):
     """The simulated state became non-finite (or beyond 10⁴ rad/s).
@@ -184,8 +220,13 @@ def simulate(
     single_thread_blas: bool = True,
     reuse_acceleration: bool = True,
     callback: Callable[[int, float, np.ndarray, np.ndarray], None] | None = None,
+    warn: bool = True,
 ) -> SimulationLog:
     """Simulate the Panda tracking ``plan``.
+
+    After the run, read ``log.summary()`` (tracking error, singularity damping, saturation); a
+    :class:`SimulationWarning` says when the damping was active for more than :data:`DAMPED_WARN_S` (0.1 s) or,
+    in a run without pushes, the tracking error exceeded :data:`TRACKING_WARN_M` (10 mm), with what to change.
 
     Parameters
     ----------
@@ -221,6 +262,8 @@ def simulate(
         ``callback(k, t, q, dq)`` at every control instant ``k`` (time ``t``), before the controller; the state
         arrays must not be modified. It may switch the controller's plan from step ``k`` on
         (:meth:`OperationalSpaceController.set_plan`).
+    warn : bool, default True
+        Issue the :class:`SimulationWarning` of the checks above.
 
     Returns
     -------
@@ -240,7 +283,29 @@ def simulate(
         setup.controller.joint_damping, setup.b)
     blas = threadpool_limits(limits=1, user_api="blas") if single_thread_blas and threadpool_limits else nullcontext()
     with blas:
-        return _run(panda, setup, callback)
+        log = _run(panda, setup, callback)
+    if warn:
+        for message in run_warnings(log):
+            warnings.warn(message, SimulationWarning, stacklevel=2)
+    return log
+
+
+def run_warnings(log: SimulationLog) -> list[str]:
+    """The messages of :func:`simulate`'s checks (module constants :data:`DAMPED_WARN_S`, :data:`TRACKING_WARN_M`)."""
+    s, out = log.summary(), []
+    if s["damped_s"] > DAMPED_WARN_S:
+        out.append(f"the singularity damping of the task inertia was active for {s['n_damped']} control steps "
+                   f"({s['damped_s']:.2f} s, more than {DAMPED_WARN_S:g} s): the arm ran near a stretched or singular "
+                   "posture, where it is softer than planned in one direction. Move the plan towards the robot's "
+                   "base (robots.transform_plan; robots.check_reach tells which samples are out of the safe "
+                   "region, robots.workspace.VERTICAL_BOX where the tool can be held vertical)")
+    if not log.pushes and s["max_tracking_error_m"] > TRACKING_WARN_M:
+        out.append(f"the tool was {1e3 * s['max_tracking_error_m']:.1f} mm from the plan's reference at "
+                   f"t = {s['t_max_tracking_error_s']:.2f} s (more than {1e3 * TRACKING_WARN_M:g} mm; "
+                   f"{s['n_damped']} damped and {s['n_saturated']} torque-saturated steps): check log.summary(); "
+                   "near a singularity move the plan into the workspace, with saturation slow the motion down, "
+                   "else stiffen the plan (a smaller control weight R)")
+    return out
 
 
 @dataclass(eq=False)
