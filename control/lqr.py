@@ -31,6 +31,15 @@ DEFAULT_CONTROL_WEIGHT = 1e-2
 For a precision q (1/m²) per axis the tracking gains approach those of the continuous-time LQR with the same
 ratio q / r: stiffness ≈ sqrt(q / r) (1/s²) and damping ≈ sqrt(2 sqrt(q / r)) (1/s). With r = 1e-2 and
 variances of 1e-2..1 m² (q = 1..100) the stiffness is 10..100 1/s² (natural frequency 3..10 rad/s).
+
+Metre-scale demonstrations (a reaching motion recorded in m, as on a real arm) have far smaller variances: a few
+cm² where they vary (1e-4..1e-3 m²) and, at via-points of 1 mm or less, the precision cap
+``DEFAULT_MAX_PRECISION`` = 1e6 1/m² (``min_variance`` = 1e-6 m²). With r = 1e-2 the via-points' stiffness is
+then sqrt(1e6 / 1e-2) = 1e4 1/s² (100 rad/s; about 3e4 N/m through the Panda's 2-5 kg task inertia), beyond what
+a Franka renders well. **For metre-scale data take R = 0.1** (the peg-in-hole task's): the stiffest point gets
+sqrt(1e6 / 0.1) ≈ 3200 1/s² (56 rad/s, a few 1e3 N/m, the range of Franka's Cartesian impedance examples) and the
+free motion 30..100 1/s² (5..10 rad/s). The rule behind it: choose r = q_max / k_max², with k_max the largest
+stiffness (1/s²) the robot should render and q_max the largest precision of the plan.
 """
 
 _SYMMETRY_RTOL = 1e-9
@@ -209,7 +218,7 @@ class TrackingLQR:
         Dynamics x_{t+1} = A x_t + B u_t (e.g. :class:`~control.DoubleIntegrator`).
     R : float or array-like, shape (n_controls, n_controls) or (T, n_controls, n_controls)
         Control weight, symmetric positive definite; a scalar r means r I. See :data:`DEFAULT_CONTROL_WEIGHT`
-        for units and the resulting gains.
+        for units and the resulting gains (for metre-scale demonstrations R = 0.1, and why).
     jit : bool, optional
         Compile the CasADi function to C (needs a C compiler: ``$CC`` or ``gcc``). Default: on unless the
         environment variable ``GMRGP_CONTROL_JIT`` is 0/false/off. Without a compiler, or if compilation

@@ -173,7 +173,8 @@ def plan_from_mean_covariance(times: ArrayLike, mean: ArrayLike, cov: ArrayLike,
     x0 : array-like, shape (order · D,), optional
         Initial state; default [mean[0], zero velocity (and acceleration)].
     R, jit
-        See :class:`~control.TrackingLQR`.
+        See :class:`~control.TrackingLQR` (for metre-scale demonstrations take R = 0.1: see
+        :data:`~control.DEFAULT_CONTROL_WEIGHT`).
     terminal_weight : None, "hold", float or array-like, shape (order · D, order · D)
         Extra weight on the last state (:meth:`~control.TrackingLQR.solve`); "hold" uses
         :func:`holding_weight`, so the gains stay up to the end as if the final target were held.

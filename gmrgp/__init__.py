@@ -40,5 +40,6 @@ __all__ += ["align_demos", "Alignment", "dtw"]
 __all__ += ["select_n_components", "ComponentSelection"]
 
 from ._via import ViaPointMissWarning, ViaResiduals
+from .transform import Transformed
 
-__all__ += ["ViaResiduals", "ViaPointMissWarning"]
+__all__ += ["ViaResiduals", "ViaPointMissWarning", "Transformed"]

@@ -21,7 +21,7 @@ import contextlib
 import io
 import logging
 import os
-import uuid
+import warnings
 from collections.abc import Callable
 
 import numpy as np
@@ -29,6 +29,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike
 
 from ._checks import as_array, positive
+from ._files import atomic_write
 from .panda import Panda
 from .scene import PegInHoleScene
 
@@ -51,10 +52,13 @@ _ROBOT_COLOR = (0.92, 0.92, 0.92)
 
 def _import_meshcat():
     try:
-        import meshcat
-        import meshcat.animation
-        import meshcat.geometry
-        import meshcat.transformations
+        with warnings.catch_warnings():  # meshcat's server imports a deprecated pyzmq module: not the user's concern
+            warnings.filterwarnings("ignore", message=r"zmq\.eventloop\.ioloop is deprecated",
+                                    category=DeprecationWarning)
+            import meshcat
+            import meshcat.animation
+            import meshcat.geometry
+            import meshcat.transformations
     except ImportError as exc:  # meshcat, or one of its own imports (umsgpack, zmq, IPython, PIL), missing
         raise ImportError(
             f"robots.viz needs meshcat >= 0.3.2 (pip install 'gmrgp[robots]' or pip install meshcat): {exc}"
@@ -205,6 +209,8 @@ class SceneViewer:
         self._setup_view(camera_position, camera_target)
         if scene is not None:
             self._draw_scene(scene)
+        else:
+            self._draw_floor()
         self.show(panda.q_home if q is None else panda.check_configuration(q, "q"))
 
     # ------------------------------------------------------------------ robot
@@ -307,6 +313,13 @@ class SceneViewer:
         self.vis["/Cameras/default"].set_transform(self._mc.transformations.translation_matrix(target))
         rel = cam - target
         self.vis["/Cameras/default/rotated/<object>"].set_property("position", [rel[0], rel[2], -rel[1]])
+
+    def _draw_floor(self):
+        """A light floor under the robot (z = 0, the base's plane) when there is no scene with its table."""
+        g, tf = self._mc.geometry, self._mc.transformations
+        self.vis["floor"].set_object(g.Box([1.6, 1.6, 0.01]),
+                                     g.MeshLambertMaterial(color=rgb_to_hex((0.80, 0.80, 0.78))))
+        self.vis["floor"].set_transform(tf.translation_matrix([0.3, 0.0, -0.005]))
 
     def _draw_scene(self, scene: PegInHoleScene):
         g = self._mc.geometry
@@ -522,19 +535,7 @@ def _tube_mesh(r_in: float, r_out: float, height: float, n: int = 48):
 
 
 def _write_atomically(path: str, text: str) -> None:
-    """``text`` to ``path`` through a new temporary file in the same folder (umask permissions), fsync and
-    ``os.replace``: a failed write leaves the previous page. (gmrgp.io.atomic_write does the same for models and
-    the examples' outputs; robots does not import gmrgp.)"""
-    folder = os.path.dirname(os.path.abspath(path))
-    tmp = os.path.join(folder, f".{os.path.basename(path)}.{uuid.uuid4().hex}.tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
+    """``text`` to ``path`` by the layer's atomic writer (:func:`robots._files.atomic_write`): a failed write
+    leaves the previous page."""
+    with atomic_write(path, "w") as f:
+        f.write(text)
