@@ -18,8 +18,10 @@ matrices, so :func:`plan_file` exports the symmetric part and records the larges
 dropped (``meta["dropped_asymmetry"]``).
 
 Units: the plan's gains are accelerations per metre (1/s²) and per m/s (1/s). A controller wants N/m and N s/m:
-pass the task-space mass (kg; a number, or the simulated ``log.task_inertia`` along the path) as ``inertia`` and
-the file holds Λ K_p and Λ K_d (the stiffness the simulated operational-space controller rendered).
+pass the task-space mass Λ (kg; a number, or the simulated ``log.task_inertia`` along the path) as ``inertia``.
+The operational-space controller renders Λ K̄ (K̄ the symmetric part of the gain), which is not symmetric when Λ
+and K̄ have different axes; the file holds the symmetric matrix with the same eigenvalues, Λ^{1/2} K̄ Λ^{1/2}
+(congruent, so positive semi-definite with K̄; equal to Λ K̄ when they commute, e.g. a scalar mass).
 
 The controllers smooth a new stiffness with a first-order filter of time constant τ (franky: 0.1 s by default;
 franka_ros's example controller: the update x ← 0.005 x_target + 0.995 x every 1 ms, τ ≈ 0.2 s).
@@ -156,8 +158,9 @@ def plan_file(plan: CartesianPlan, rate: float = 1000.0, *, inertia: float | Arr
     plan : CartesianPlan
     rate : float, default 1000
         Samples per second (a real Franka runs at 1 kHz).
-    inertia : float or array-like of shape (n, 3, 3), optional
-        Task-space mass (kg) multiplying the gains: then the file is in N/m and N s/m. Without it, 1/s² and 1/s.
+    inertia : float or array-like of shape (3, 3) or (n, 3, 3), optional
+        Task-space mass (kg) multiplying the gains, e.g. the simulated ``log.task_inertia`` (one per sample at the
+        same rate): then the file is in N/m and N s/m. Without it, 1/s² and 1/s.
     frame : str, default "base"
         The frame of the reference, recorded in ``meta``.
     duration : float, optional
@@ -177,13 +180,20 @@ def plan_file(plan: CartesianPlan, rate: float = 1000.0, *, inertia: float | Arr
     t = plan.times[0] + np.arange(n) / rate
     s = plan.sample(t)
     K, D = s.stiffness, s.damping
-    if inertia is not None:
-        m = np.asarray(inertia, dtype=float)
-        m = float(positive(m, "inertia")) if m.ndim == 0 else as_array(m, (n, 3, 3), "inertia", "kg per sample")
-        K, D = m @ K if m.ndim else m * K, m @ D if m.ndim else m * D
     sym_K, sym_D = 0.5 * (K + np.swapaxes(K, 1, 2)), 0.5 * (D + np.swapaxes(D, 1, 2))
     dropped = max(float(np.abs(K - sym_K).max() / max(np.abs(K).max(), 1e-300)),
                   float(np.abs(D - sym_D).max() / max(np.abs(D).max(), 1e-300)))
+    if inertia is not None:
+        m = np.asarray(inertia, dtype=float)
+        if m.ndim == 0:
+            root = np.sqrt(positive(float(m), "inertia")) * np.eye(3)
+        else:
+            m = as_array(m, (3, 3) if m.ndim == 2 else (n, 3, 3), "inertia", "kg: one (3, 3) or one per sample")
+            vals, vecs = np.linalg.eigh(0.5 * (m + np.swapaxes(m, -1, -2)))
+            if (vals <= 0).any():
+                raise ValueError("inertia must be symmetric positive definite")
+            root = (vecs * np.sqrt(vals)[..., None, :]) @ np.swapaxes(vecs, -1, -2)  # Λ^{1/2}
+        sym_K, sym_D = root @ sym_K @ root, root @ sym_D @ root  # congruent: the spectrum of Λ K̄
     units = ("1/s^2", "1/s") if inertia is None else ("N/m", "N s/m")
     meta = {"format": _FORMAT, "version": PLAN_FORMAT_VERSION, "pose_names": ["x", "y", "z"], "rate": rate,
             "frame": frame, "stiffness_unit": units[0], "damping_unit": units[1], "dropped_asymmetry": dropped}
@@ -195,15 +205,21 @@ def _k_names(prefix: str, k: int) -> list[str]:
 
 
 def write_plan_file(plan: PlanFile, path: str | os.PathLike) -> None:
-    """Write a :class:`PlanFile` to ``path`` (.npz or .csv, by the extension), atomically (module notes)."""
+    """Write a :class:`PlanFile` to ``path`` (.npz or .csv, by the extension), atomically (module notes).
+
+    Any :class:`PlanFile` can be written, whatever its number of pose columns and the size k of its gains (a
+    6 × 6 pose plan as well as a 3 × 3 position plan); it is validated as :func:`read_plan_file` validates, so a
+    file that is written reads back (PlanFileError otherwise).
+    """
     if not isinstance(plan, PlanFile):
         raise TypeError(f"plan must be a robots.export.PlanFile (see plan_file), got {type(plan).__name__}")
     if not isinstance(path, (str, os.PathLike)):
         raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
     path = os.fspath(path)
     ext = os.path.splitext(path)[1].lower()
-    meta = {**plan.meta, "pose_names": list(plan.pose_names), "stiffness_unit": plan.stiffness_unit,
-            "damping_unit": plan.damping_unit}
+    meta = {**plan.meta, "format": _FORMAT, "version": PLAN_FORMAT_VERSION, "pose_names": list(plan.pose_names),
+            "stiffness_unit": plan.stiffness_unit, "damping_unit": plan.damping_unit}
+    plan = _validated(plan.t, plan.pose, plan.stiffness, plan.damping, meta, "the plan to write")  # writes what loads
     text = json.dumps(meta, allow_nan=False)
     if ext == ".npz":
         with atomic_write(path, "wb") as f:

@@ -1,0 +1,398 @@
+"""The newcomer's path (issue 18): docs/recordings.md runs as printed on a KUKA-like .mat file, and the pieces it
+relies on hold their properties: MATLAB cell arrays, sequences, the knee rule, the warnings' conditions, the
+posterior and plan transforms, the model and plan files."""
+
+import json
+import re
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.io import savemat
+from scipy.signal import lfilter
+
+import gmrgp
+from gmrgp import _scales
+from gmrgp.data import DemoFileError
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def page_code() -> str:
+    """Every ```python block of docs/recordings.md, in order: the test runs what a reader sees."""
+    text = (REPO / "docs" / "recordings.md").read_text(encoding="utf-8")
+    return "\n".join(re.findall(r"```python\n(.*?)\n```", text, flags=re.S))
+
+
+def set_object_paths(html: str) -> set[str]:
+    """The scene-tree paths a static meshcat page draws (its base64 msgpack commands, decoded)."""
+    import base64
+
+    import umsgpack
+
+    blobs = re.findall(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]+)"\)', html)
+    commands = [umsgpack.unpackb(base64.b64decode(b)) for b in blobs]
+    return {c.get("path", "") for c in commands if c["type"] == "set_object"}
+
+
+def kuka_like(path, n_demos=15, random_state=0):
+    """Reaching motions recorded on another robot, in metres and seconds, each at its own speed: an (N, 1) cell
+    'data' of 6 x T arrays [position; velocity] and the sample time 'dt', as a KUKA LWR recording is saved."""
+    rng = np.random.default_rng(random_state)
+    dt = 0.01
+    cells = np.empty((n_demos, 1), dtype=object)
+    for k in range(n_demos):
+        T = int(rng.integers(150, 220))
+        s = np.linspace(0.0, 1.0, T) ** rng.uniform(0.8, 1.25)
+        s = 3 * s**2 - 2 * s**3
+        start = np.array([-0.25, 0.10, 0.15]) + 0.01 * rng.standard_normal(3)
+        goal = np.array([0.05, -0.20, 0.0]) + 0.002 * rng.standard_normal(3)
+        bump = np.array([0.0, 0.0, 0.12 + 0.02 * rng.standard_normal()]) * np.sin(np.pi * s)[:, None]
+        p = start + (goal - start) * s[:, None] + bump + 0.0005 * rng.standard_normal((T, 3))
+        cells[k, 0] = np.vstack([p.T, np.gradient(p, dt, axis=0).T])
+    savemat(path, {"data": cells, "dt": dt})
+    return cells, dt
+
+
+# ---------------------------------------------------------------------------------------------- the whole path
+@pytest.mark.slow
+def test_the_recordings_page_runs_as_printed_and_every_step_holds(tmp_path, monkeypatch, capsys):
+    import robots
+    from robots.export import PlanFile, read_plan_file
+    from robots.simulation import DAMPED_WARN_S, TRACKING_WARN_M
+
+    cells, dt = kuka_like(tmp_path / "kuka_demos.mat")
+    monkeypatch.chdir(tmp_path)
+    ns = {}
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        exec(page_code(), ns)
+    kinds = {type(w.message).__name__ for w in caught}
+    assert not kinds & {"SimulationWarning", "ViaPointMissWarning", "BoundWarning", "DeprecationWarning"}, kinds
+    out = capsys.readouterr().out
+    assert out.startswith("Demonstrations(15 demonstrations, ") and len(out.splitlines()) < 20  # short reprs
+
+    # 1. read: the positions of every cell, with times dt * (0, 1, ...)
+    demos = ns["demos"]
+    assert len(demos) == 15 and demos.output_names == ("data0", "data1", "data2")
+    for d, t, cell in zip(demos, demos.times, cells[:, 0]):
+        np.testing.assert_array_equal(d, cell[:3].T)
+        np.testing.assert_allclose(t, dt * np.arange(cell.shape[1]))
+    # the knee: the smallest C whose score reaches 80 % of the decrease, computed here from the scores
+    choice = ns["choice"]
+    s = choice.scores
+    assert choice.rule == "knee" and choice.converged.all()
+    assert choice.n_components == choice.candidates[np.flatnonzero(s <= s[0] - 0.8 * (s[0] - s.min()))[0]]
+    assert choice.n_components < choice.candidates[np.argmin(s)]  # the lowest score is further out
+    # the via-points are hit within 3 x their 0.1 mm std
+    res = ns["residuals"]
+    assert (res.ratio < 3).all() and res.miss.max() < 3e-4
+
+    # 2. the placed plan is the transformed plan (equivariance), reached, and tracked without damping
+    post, rotation, translation, plan = ns["post"], ns["rotation"], ns["translation"], ns["plan"]
+    import control
+    here = robots.CartesianPlan.from_lqr(control.plan_from_posterior(post, ns["times"], R=0.1,
+                                                                     terminal_weight="hold"))
+    moved = robots.transform_plan(here, rotation, translation)
+    np.testing.assert_allclose(moved.position, plan.position, atol=1e-9)
+    np.testing.assert_allclose(moved.stiffness, plan.stiffness, rtol=1e-6, atol=1e-6 * np.abs(plan.stiffness).max())
+    log = ns["log"]
+    summary = log.summary()
+    assert summary["n_damped"] * log.control_dt <= DAMPED_WARN_S and summary["n_damped"] == log.n_damped
+    assert summary["max_tracking_error_m"] < TRACKING_WARN_M
+    np.testing.assert_allclose(summary["max_tracking_error_m"], log.tracking_error.max())
+    inside = (plan.position >= robots.workspace.VERTICAL_BOX[:, 0]) & (plan.position <= robots.workspace.VERTICAL_BOX[:, 1])
+    assert inside.all()
+
+    # 3. the page has the floor, the model file keeps fit_result_, the plan file reads back what was exported
+    paths = set_object_paths((tmp_path / "recordings.html").read_text())
+    assert any(p.endswith("/floor") for p in paths) and any("plan" in p for p in paths)
+    loaded = gmrgp.load(tmp_path / "model.npz")
+    assert loaded.fit_result_.at_bounds == post.fit_result_.at_bounds
+    assert loaded.fit_result_.success == post.fit_result_.success
+    np.testing.assert_allclose(loaded.fit_result_.x, post.fit_result_.x)
+    np.testing.assert_allclose(loaded.predict(ns["times"][:, None])[0], post.predict(ns["times"][:, None])[0],
+                               atol=1e-12)
+    exported, stream = ns["exported"], ns["stream"]
+    assert isinstance(stream, PlanFile) and stream.stiffness_unit == "N/m" and stream.rate == pytest.approx(1000.0)
+    for name in ("t", "pose", "stiffness", "damping"):
+        np.testing.assert_allclose(getattr(stream, name), getattr(exported, name), rtol=1e-15, atol=0)
+    # the exported reference is the plan's, the stiffness has the spectrum of Λ K̄ (what the controller rendered)
+    np.testing.assert_allclose(stream.pose[::10], plan.sample(stream.t[::10]).position, atol=1e-12)
+    k_bar = plan.sample(stream.t).stiffness
+    rendered = log.task_inertia @ (0.5 * (k_bar + np.swapaxes(k_bar, 1, 2)))
+    np.testing.assert_allclose(np.sort(np.linalg.eigvals(rendered).real, axis=1),
+                               np.linalg.eigvalsh(stream.stiffness), rtol=1e-8)
+    # the filtered profile: an independent first-order filter (scipy's lfilter, the same exact coefficients)
+    dev = ns["filter_deviation"](stream, time_constant=0.1)
+    a = 1.0 - np.exp(-1e-3 / 0.1)
+    flat = stream.stiffness.reshape(len(stream.t), -1)
+    filtered = lfilter([a], [1.0, a - 1.0], flat, axis=0, zi=(1 - a) * flat[:1])[0]
+    assert dev["max_deviation"] == pytest.approx(np.abs(filtered - flat).max(), rel=1e-9)
+    # the NPZ file reads back the same as the CSV
+    ns["write_plan_file"](exported, tmp_path / "plan.npz")
+    np.testing.assert_array_equal(read_plan_file(tmp_path / "plan.npz").stiffness, exported.stiffness)
+
+
+# ---------------------------------------------------------------------------------------------- reading and sequences
+def test_kuka_cell_array_orientation_and_errors_name_the_file_and_the_variable(tmp_path):
+    cells, dt = kuka_like(tmp_path / "k.mat", n_demos=3)
+    rows = np.empty((3, 1), dtype=object)
+    for k in range(3):
+        rows[k, 0] = cells[k, 0].T
+    other = np.empty((2, 1), dtype=object)
+    other[0, 0], other[1, 0] = np.ones((2, 2)), np.zeros((2, 2))
+    savemat(tmp_path / "rows.mat", {"data": rows, "period": np.array([[0.01]]), "other": other})
+    by_rows = gmrgp.read_demos(tmp_path / "rows.mat", variable="data", orientation="rows", outputs=[3, 4, 5],
+                               dt="period")
+    by_cols = gmrgp.read_demos(tmp_path / "k.mat", outputs=["data3", "data4", "data5"], dt=0.01)  # the only cell
+    for a, b, cell in zip(by_rows, by_cols, cells[:, 0]):
+        np.testing.assert_array_equal(a, cell[3:].T)
+        np.testing.assert_array_equal(b, a)
+    np.testing.assert_allclose(by_rows.times[2], by_cols.times[2])
+    # a time channel instead of dt
+    t_cells = np.empty((2, 1), dtype=object)
+    for k in range(2):
+        t_cells[k, 0] = np.vstack([0.5 * np.arange(10), np.arange(10.0) ** 2])
+    savemat(tmp_path / "t.mat", {"data": t_cells})
+    got = gmrgp.read_demos(tmp_path / "t.mat", time=0)
+    np.testing.assert_array_equal(got.times[1], 0.5 * np.arange(10))
+    assert got.output_names == ("data1",)
+    bad = {"num": np.ones((3, 4)), "cells": np.empty((1, 1), dtype=object), "dt": np.array([0.1, 0.2])}
+    bad["cells"][0, 0] = np.array(["text"])
+    savemat(tmp_path / "bad.mat", bad)
+    f = str(tmp_path / "bad.mat")
+    for kwargs, message in [
+        ({"variable": "data"}, r"bad\.mat: no variable 'data'; the variables are \['cells', 'dt', 'num'\]"),
+        ({"variable": "num"}, r"bad\.mat: variable 'num' must be a non-empty cell array.*3x4 float64"),
+        ({"variable": "cells"}, r"bad\.mat\[cells\{1\}\]: expected a numeric matrix"),
+        ({"variable": "cells", "dt": "dt"}, r"bad\.mat: variable 'dt' \(dt\) must hold one positive sample time"),
+        ({"variable": "cells", "dt": "tau"}, r"bad\.mat: no variable 'tau' \(dt\)"),
+    ]:
+        with pytest.raises(DemoFileError, match=message):
+            gmrgp.read_demos(f, **kwargs)
+    with pytest.raises(DemoFileError, match=r"no variable 'demos' and 2 cell arrays.*variable="):
+        gmrgp.read_demos(tmp_path / "rows.mat")
+    with pytest.raises(DemoFileError, match=r"both a time column 'data0' and a sample time dt"):
+        gmrgp.read_demos(tmp_path / "t.mat", time=0, dt=0.1)
+    with pytest.raises(ValueError, match="orientation must be 'columns'"):
+        gmrgp.read_demos(tmp_path / "k.mat", orientation="cols")
+    np.savez(tmp_path / "a.npz", np.ones((5, 2)))
+    with pytest.raises(ValueError, match=r"dt='dt' names a variable of a \.mat file"):
+        gmrgp.read_demos(tmp_path / "a.npz", dt="dt")
+
+
+def test_demonstrations_and_alignment_are_sequences_with_short_reprs(tmp_path):
+    kuka_like(tmp_path / "k.mat", n_demos=4)
+    demos = gmrgp.read_demos(tmp_path / "k.mat", outputs=[0, 1, 2], dt="dt")
+    assert len(demos) == 4 and [d.shape for d in demos] == [d.shape for d in demos.demos]
+    assert demos[-1] is demos.demos[3] and list(demos)[1] is demos.demos[1]
+    part = demos[1:3]
+    assert isinstance(part, gmrgp.Demonstrations) and part.sources == demos.sources[1:3]
+    assert part.times[0] is demos.times[1] and demos[[0, 2]].demos[1] is demos.demos[2]
+    assert "4 demonstrations" in repr(demos) and "time 't' 0.." in repr(demos) and len(repr(demos)) < 300
+    aligned = gmrgp.align_demos(demos, "dtw")
+    assert len(aligned) == 4 and all(a.shape == aligned[0].shape for a in aligned)
+    sub = aligned[:2]
+    assert isinstance(sub, gmrgp.Alignment) and len(sub.paths) == 2 and sub.distances.shape == (2,)
+    np.testing.assert_array_equal(sub[1], aligned.demos[1])
+    assert "method='dtw'" in repr(aligned) and len(repr(aligned)) < 300
+    # what takes a sequence of arrays takes them
+    np.testing.assert_array_equal(gmrgp.stack_demos(aligned)[1], gmrgp.stack_demos(aligned.demos)[1])
+    with pytest.raises(TypeError, match="index must be"):
+        demos["a"]
+
+
+# ---------------------------------------------------------------------------------------------- choosing C
+def test_knee_rule_and_warnings_fit_the_criterion_in_use():
+    demos = gmrgp.make_letter_b(4, 60, random_state=1)
+    x, y = gmrgp.stack_demos(demos)
+    X = np.hstack([x, y])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        low = gmrgp.select_n_components(X, range(2, 8), n_demos=4)
+        knee = gmrgp.select_n_components(X, range(2, 8), n_demos=4, rule="knee", fraction=0.5)
+        cv = gmrgp.select_n_components(X, range(2, 8), n_demos=4, criterion="cv")
+    s = knee.scores
+    np.testing.assert_array_equal(s, low.scores)  # the same fits, another rule
+    assert knee.n_components == knee.candidates[np.flatnonzero(s <= s[0] - 0.5 * (s[0] - s.min()))[0]]
+    assert low.n_components == low.candidates[np.argmin(s)] >= knee.n_components
+    messages = [str(w.message) for w in caught if issubclass(w.category, UserWarning)]
+    for sel, crit in ((low, "bic"), (cv, "cv")):
+        mine = [m for m in messages if f"{crit} " in m or f"({crit})" in m]
+        assert bool(mine) == sel.on_boundary  # a warning exactly when the choice is the largest candidate
+        for m in mine:
+            assert "rule='knee'" in m and ("criterion='cv'" in m) == (crit != "cv")  # never advise what is in use
+    assert "knee at 50%" in repr(knee) and len(repr(knee)) < 200
+    with pytest.raises(ValueError, match="rule must be one of"):
+        gmrgp.select_n_components(X, range(2, 4), n_demos=4, rule="elbow")
+
+
+# ---------------------------------------------------------------------------------------------- via-points
+def test_a_missed_via_point_warns_with_a_variance_that_hits_it():
+    demos = gmrgp.make_letter_b(5, 80, random_state=0)
+    x, y = gmrgp.stack_demos(demos)
+    gp = gmrgp.GMRGP(gmrgp.GMR(gmrgp.GaussianMixture(5).fit(np.hstack([x, y]), n_demos=5), 1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gp = gp.fit(x, y, max_iter=30)
+    t = [[0.4]]
+    m, c = gp.predict(t)
+    s_p2 = np.diagonal(c[0])
+    var = float(s_p2.mean())  # as uncertain as the prior, 20 prior stds away: missed by about half the distance
+    far = m + 20 * np.sqrt(s_p2)
+    with pytest.warns(gmrgp.ViaPointMissWarning, match=r"via-point 0 .* x its std") as rec:
+        res = gp.condition(t, far, var).via_residuals()
+    assert res.missed.tolist() == [0] and res.ratio[0] > 3
+    # the rule of the miss, for one point: |y − m| s_v² / (s_p² + s_v²) per output (exact when the prior's
+    # covariance there is diagonal; here within its correlation)
+    rule = np.abs(far - m)[0] * var / (s_p2 + var)
+    np.testing.assert_allclose(np.abs(res.residual[0]), rule, rtol=0.3)
+    divisor = float(re.search(r"divided by ([0-9.e+]+)", str(rec[0].message)).group(1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", gmrgp.ViaPointMissWarning)  # the advice is true: no miss with it
+        hit = gp.condition(t, far, var / divisor).via_residuals()
+    assert hit.ratio[0] <= 3
+    # a point that is hit does not warn
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", gmrgp.ViaPointMissWarning)
+        assert gp.condition(t, m, var).via_residuals().missed.size == 0
+
+
+# ---------------------------------------------------------------------------------------------- bounds
+def test_bound_hits_without_effect_do_not_warn_and_widening_confirms_it(tmp_path):
+    kuka_like(tmp_path / "k.mat", n_demos=6)
+    demos = gmrgp.read_demos(tmp_path / "k.mat", outputs=[0, 1, 2], dt="dt")
+    x, y = gmrgp.align_demos(demos, "resample", n_points=60).to_xy()
+    gmr = gmrgp.GMR(gmrgp.GaussianMixture(6, max_iter=500).fit(np.hstack([x, y]), n_demos=6), 1)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        gp = gmrgp.GMRGP(gmr).fit(x, y)
+    hits = gp.fit_result_.at_bounds
+    quiet = [h for h in hits if not h.matters]
+    bound_warnings = [w for w in caught if issubclass(w.category, gmrgp.BoundWarning)]
+    assert bool(bound_warnings) == any(h.matters for h in hits)
+    if not quiet:
+        pytest.skip("no hit without effect on this data")
+    # refitting with that box 100 times wider gains less than the threshold: the hit was harmless
+    hi = max(h.bound for h in quiet) * 100
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        wide = gmrgp.GMRGP(gmr).fit(x, y, lengthscale_bounds=(_scales.lengthscale_bounds(x)[0], hi))
+    from gmrgp._gp_engine import WIDEN_GAIN
+    assert -wide.fit_result_.fun - (-gp.fit_result_.fun) < WIDEN_GAIN
+    # fit_result_ survives save/load, gains included
+    gmrgp.save(gp, tmp_path / "m.npz")
+    assert gmrgp.load(tmp_path / "m.npz").fit_result_.at_bounds == hits
+
+
+# ---------------------------------------------------------------------------------------------- frames
+def test_transformed_posterior_is_equivariant_and_conditions_in_the_new_frame():
+    demos = [np.column_stack([d, 0.1 * d[:, 0]]) for d in gmrgp.make_letter_b(4, 50, random_state=2)]
+    x, y = gmrgp.stack_demos(demos)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gp = gmrgp.GMRGP(gmrgp.GMR(gmrgp.GaussianMixture(4).fit(np.hstack([x, y]), n_demos=4), 1)).fit(
+            x, y, max_iter=20)
+    a = 0.7
+    R = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
+    p = np.array([0.3, -1.0, 2.0])
+    moved = gmrgp.Transformed(gp, R, p)
+    t = np.linspace(0.0, 0.5, 7)[:, None]
+    (m0, c0), (m1, c1) = gp.predict(t), moved.predict(t)
+    np.testing.assert_allclose(m1, m0 @ R.T + p, atol=1e-12)
+    np.testing.assert_allclose(c1, R @ c0 @ R.T, atol=1e-12)
+    y_new = m1[[1, 5]] + [0.5, 0.0, -0.5]
+    noise = np.stack([np.diag([1e-3, 2e-3, 3e-3])] * 2)
+    post = moved.condition(t[[1, 5]], y_new, noise)
+    ref = gp.condition(t[[1, 5]], (y_new - p) @ R, R.T @ noise @ R)
+    np.testing.assert_allclose(post.predict(t)[0], ref.predict(t)[0] @ R.T + p, atol=1e-10)
+    joint = moved.predict(t, full_cov=True)[1]
+    np.testing.assert_allclose(joint.reshape(7, 3, 7, 3)[2, :, 2], c1[2], atol=1e-12)
+    with pytest.raises(ValueError, match="rotation must be a rotation matrix"):
+        gmrgp.Transformed(gp, 2 * R, p).predict(t)
+
+
+# ---------------------------------------------------------------------------------------------- plan files
+def test_plan_files_are_dimension_generic_and_validated(tmp_path):
+    from robots.export import PlanFile, PlanFileError, read_plan_file, write_plan_file
+
+    n = 50
+    t = 0.002 * np.arange(n)
+    pose = np.column_stack([np.sin(t), np.cos(t), t, np.ones(n), np.zeros((n, 3))])  # position + quaternion
+    base = np.diag([800.0, 800.0, 900.0, 30.0, 30.0, 30.0])
+    K = base * (1 + t)[:, None, None]
+    D = 2 * np.sqrt(base) * np.ones((n, 1, 1))
+    six = PlanFile(t, pose, K, D, ("x", "y", "z", "qw", "qx", "qy", "qz"), "N/m", "N s/m", {"rate": 500.0})
+    for ext in ("csv", "npz"):
+        write_plan_file(six, tmp_path / f"six.{ext}")
+        back = read_plan_file(tmp_path / f"six.{ext}")
+        assert back.stiffness.shape == (n, 6, 6) and back.pose_names == six.pose_names
+        np.testing.assert_array_equal(back.stiffness, K)
+        np.testing.assert_array_equal(back.pose, pose)
+    # a file that is not what the writer wrote is refused, naming the file and the field
+    text = (tmp_path / "six.csv").read_text().splitlines()
+    cases = {
+        "version": (1, lambda m: {**m, "version": 2}, r"version 2 is not supported \(written by a newer"),
+        "units": (1, lambda m: {**m, "stiffness_unit": "lbf/in"}, r"units must be"),
+    }
+    for name, (line, change, message) in cases.items():
+        meta = json.loads(text[line][1:])
+        bad = tmp_path / f"bad_{name}.csv"
+        bad.write_text("\n".join(text[:line] + ["# " + json.dumps(change(meta))] + text[line + 1:]) + "\n")
+        with pytest.raises(PlanFileError, match=rf"bad_{name}\.csv.*{message}"):
+            read_plan_file(bad)
+    rows = [r.split(",") for r in text[3:]]
+    rows[10][0] = str(float(rows[10][0]) + 1e-3)  # a time off the grid
+    (tmp_path / "bad_t.csv").write_text("\n".join(text[:3] + [",".join(r) for r in rows]) + "\n")
+    with pytest.raises(PlanFileError, match=r"bad_t\.csv.*uniform step"):
+        read_plan_file(tmp_path / "bad_t.csv")
+    K_bad = K.copy()
+    K_bad[3, 0, 1] += 5.0
+    with pytest.raises(PlanFileError, match="stiffness is not symmetric"):
+        write_plan_file(PlanFile(t, pose, K_bad, D, six.pose_names, "N/m", "N s/m", {}), tmp_path / "x.npz")
+    assert not (tmp_path / "x.npz").exists()
+
+
+# ---------------------------------------------------------------------------------------------- simulation warnings
+@pytest.mark.slow
+def test_simulate_warns_when_damping_is_long_or_tracking_is_poor_and_says_true_things():
+    import robots
+    from robots.simulation import DAMPED_WARN_S, TRACKING_WARN_M, SimulationWarning
+
+    panda = robots.Panda()
+    # nearly stretched: a hold at x = 0.78 m, the tool vertical, reachable but close to the singular posture
+    far = robots.CartesianPlan.hold([0.78, 0.0, 0.35], 0.5, 400.0)
+    check = robots.check_reach(panda, far.position[:1])
+    with pytest.warns(SimulationWarning, match=r"singularity damping .* active for \d+ control steps") as rec:
+        log = robots.simulate(panda, far)
+    assert log.summary()["damped_s"] > DAMPED_WARN_S and not check.all_ok  # the check said so beforehand
+    assert all("tracking" not in str(w.message) or log.summary()["max_tracking_error_m"] > TRACKING_WARN_M
+               for w in rec)
+    # soft and fast: a 30 cm move in 0.4 s at a low stiffness lags by centimetres
+    soft = robots.CartesianPlan.minimum_jerk([0.4, -0.15, 0.3], [0.4, 0.15, 0.3], 0.4, 2.0)
+    soft = robots.CartesianPlan(soft.times, soft.position, soft.velocity, 0 * soft.acceleration, soft.stiffness,
+                                soft.damping)  # no feedforward: only the springs pull
+    with pytest.warns(SimulationWarning, match=r"mm from the plan's reference") as rec:
+        log = robots.simulate(panda, soft)
+    assert log.summary()["max_tracking_error_m"] > TRACKING_WARN_M
+    assert not any("singularity" in str(w.message) for w in rec) and log.summary()["damped_s"] <= DAMPED_WARN_S
+
+
+@pytest.mark.slow
+def test_meshcat_import_is_quiet_and_the_page_has_a_floor(tmp_path):
+    import subprocess
+    import sys
+
+    code = "import robots.viz as v; v._import_meshcat()"
+    run = subprocess.run([sys.executable, "-W", "error::DeprecationWarning", "-c", code], capture_output=True,
+                         text=True)
+    assert run.returncode == 0, run.stderr
+    import robots
+    from robots.viz import SceneViewer
+
+    bare = set_object_paths(SceneViewer(robots.Panda(), meshes="collision").static_html())
+    scene = set_object_paths(SceneViewer(robots.Panda(), robots.demonstration_scene(), meshes="collision").static_html())
+    assert any(p.endswith("/floor") for p in bare) and not any(p.endswith("/floor") for p in scene)
+    assert any(p.endswith("/table") for p in scene)
