@@ -129,7 +129,7 @@ def _singularity_margin(panda: Panda, q: np.ndarray, threshold: float) -> float:
 
 def check_reach(panda: Panda, positions: ArrayLike, rotation: ArrayLike | None = None, *,
                 singularity_threshold: float = 1e-2, margin: float = REACH_MARGIN,
-                q0: ArrayLike | None = None) -> ReachCheck:
+                q0: ArrayLike | None = None, restarts: int = 2) -> ReachCheck:
     """Follow a path of tool positions with the tool in ``rotation`` (default: vertical), by inverse kinematics
     warm-started from the previous sample, and measure the distance from singular postures (module notes).
 
@@ -146,6 +146,8 @@ def check_reach(panda: Panda, positions: ArrayLike, rotation: ArrayLike | None =
         Singularity margin counted as safe.
     q0 : array-like, shape (7,), optional
         First IK guess (default ``panda.q_home``).
+    restarts : int, default 2
+        Random IK restarts per sample when the warm start fails (:meth:`Panda.inverse_kinematics`).
 
     Returns
     -------
@@ -161,7 +163,7 @@ def check_reach(panda: Panda, positions: ArrayLike, rotation: ArrayLike | None =
     qs, reached, sing = [], [], []
     for p in pts:
         try:
-            q = panda.inverse_kinematics(p, R, guess, restarts=2)
+            q = panda.inverse_kinematics(p, R, guess, restarts=restarts)
             ok = True
         except IKError as exc:
             q, ok = exc.q_best, False
@@ -176,7 +178,8 @@ def vertical_workspace(panda: Panda, x: ArrayLike, y: ArrayLike, z: ArrayLike, *
                        singularity_threshold: float = 1e-2, margin: float = REACH_MARGIN) -> np.ndarray:
     """Which grid positions the Panda reaches with the tool vertical and the singularity margin.
 
-    The grid is visited row by row in a serpentine order, each IK warm-started from its neighbour.
+    The grid is visited row by row in a serpentine order, each IK warm-started from its neighbour (without random
+    restarts: a position counts as reached when the arm gets there from its neighbour, as a motion would).
 
     Parameters
     ----------
@@ -196,6 +199,6 @@ def vertical_workspace(panda: Panda, x: ArrayLike, y: ArrayLike, z: ArrayLike, *
         for i, xi in enumerate(xs):
             order = range(ys.size) if i % 2 == 0 else range(ys.size - 1, -1, -1)
             path = np.array([[xi, ys[j], zk] for j in order])
-            check = check_reach(panda, path, singularity_threshold=singularity_threshold, margin=margin)
+            check = check_reach(panda, path, singularity_threshold=singularity_threshold, margin=margin, restarts=0)
             ok[i, list(order), k] = check.ok
     return ok

@@ -362,14 +362,23 @@ def test_simulate_warns_when_damping_is_long_or_tracking_is_poor_and_says_true_t
     from robots.simulation import DAMPED_WARN_S, TRACKING_WARN_M, SimulationWarning
 
     panda = robots.Panda()
-    # nearly stretched: a hold at x = 0.78 m, the tool vertical, reachable but close to the singular posture
-    far = robots.CartesianPlan.hold([0.78, 0.0, 0.35], 0.5, 400.0)
-    check = robots.check_reach(panda, far.position[:1])
-    with pytest.warns(SimulationWarning, match=r"singularity damping .* active for \d+ control steps") as rec:
-        log = robots.simulate(panda, far)
-    assert log.summary()["damped_s"] > DAMPED_WARN_S and not check.all_ok  # the check said so beforehand
-    assert all("tracking" not in str(w.message) or log.summary()["max_tracking_error_m"] > TRACKING_WARN_M
-               for w in rec)
+    # towards a stretched arm: 28 cm along x in 1 s, to x = 0.78 m with the tool vertical (out of the safe region)
+    move = robots.CartesianPlan.minimum_jerk([0.5, 0.0, 0.35], [0.78, 0.0, 0.35], 1.0, 400.0)
+    far = robots.CartesianPlan.from_accelerations(move.position[0], np.zeros(3), move.acceleration, 0.01, 400.0)
+    check = robots.check_reach(panda, far.position[::10])
+    with pytest.warns(SimulationWarning) as rec:
+        log = robots.simulate(panda, far, duration=1.5)
+    said = " ".join(str(w.message) for w in rec)
+    summary = log.summary()
+    assert summary["damped_s"] > DAMPED_WARN_S and not check.all_ok  # the check said so beforehand
+    assert f"active for {log.n_damped} control steps" in said and "robots.check_reach" in said
+    assert summary["max_tracking_error_m"] > TRACKING_WARN_M and f"{1e3 * summary['max_tracking_error_m']:.1f} mm" in said
+    # the same motion inside the region: reached with margin, no warning
+    near = robots.transform_plan(far, translation=[-0.2, 0.0, 0.0])
+    assert robots.check_reach(panda, near.position[::10]).all_ok
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SimulationWarning)
+        assert robots.simulate(panda, near, duration=1.5).summary()["n_damped"] == 0
     # soft and fast: a 30 cm move in 0.4 s at a low stiffness lags by centimetres
     soft = robots.CartesianPlan.minimum_jerk([0.4, -0.15, 0.3], [0.4, 0.15, 0.3], 0.4, 2.0)
     soft = robots.CartesianPlan(soft.times, soft.position, soft.velocity, 0 * soft.acceleration, soft.stiffness,
@@ -377,7 +386,7 @@ def test_simulate_warns_when_damping_is_long_or_tracking_is_poor_and_says_true_t
     with pytest.warns(SimulationWarning, match=r"mm from the plan's reference") as rec:
         log = robots.simulate(panda, soft)
     assert log.summary()["max_tracking_error_m"] > TRACKING_WARN_M
-    assert not any("singularity" in str(w.message) for w in rec) and log.summary()["damped_s"] <= DAMPED_WARN_S
+    assert not any("damping of the task inertia was active" in str(w.message) for w in rec) and log.summary()["damped_s"] <= DAMPED_WARN_S
 
 
 @pytest.mark.slow
