@@ -426,4 +426,9 @@ class GMRGP(GPConditioning, ViaPointModel):
 
     def __repr__(self) -> str:
         via = "prior" if self.x_via_ is None else f"{self.x_via_.shape[0]} via-points"
-        return f"GMRGP({self.kernels_[0]!r}, ..., n_components={self.n_components}, {via})"
+        ls = self.lengthscales_[np.isfinite(self.lengthscales_)]
+        fit = getattr(self, "fit_result_", None)
+        fitted = "" if fit is None else f", fitted ({len(getattr(fit, 'at_bounds', ()))} on a bound)"
+        scales = f" lengthscales {ls.min():.3g}..{ls.max():.3g}" if ls.size else ""
+        return (f"GMRGP({type(self.kernels_[0]).__name__}{scales}, "
+                f"n_components={self.n_components}, {self.n_inputs} -> {self.n_outputs} outputs, {via}{fitted})")

@@ -34,10 +34,11 @@ from .plan import CartesianPlan
 __all__ = ["ReachCheck", "VERTICAL_BOX", "check_reach", "rotation_about_z", "transform_plan", "vertical_workspace"]
 
 #: Tool positions (m, base frame; x, y, z rows of (low, high)) that the Panda reaches with the peg held vertical,
-#: every one of them within the joint limits and with the smallest eigenvalue of Λ⁻¹ at least 3 × the controller's
-#: default singularity threshold: measured by :func:`vertical_workspace` on a 2 cm grid (see the docs page
-#: "Your recordings on the robot"). Inside the box, a plan runs without singularity damping.
-VERTICAL_BOX = np.array([[0.30, 0.60], [-0.30, 0.30], [0.10, 0.50]])
+#: within the joint limits and with the smallest eigenvalue of Λ⁻¹ at least 3 × the controller's default
+#: singularity threshold: the largest box of such positions of :func:`vertical_workspace` on a 5 cm grid over
+#: x 0.2-0.8 m, y ±0.5 m, z 0-0.7 m (57 % of that grid qualifies; the box's 7 × 15 × 8 grid points all do).
+#: Check a particular path with :func:`check_reach`.
+VERTICAL_BOX = np.array([[0.30, 0.60], [-0.35, 0.35], [0.0, 0.35]])
 
 #: Margin on the singularity threshold that :func:`check_reach` asks for (the controller damps below 1 ×).
 REACH_MARGIN = 3.0
