@@ -225,6 +225,10 @@ def test_knee_rule_and_warnings_fit_the_criterion_in_use():
         for m in mine:
             assert "rule='knee'" in m and ("criterion='cv'" in m) == (crit != "cv")  # never advise what is in use
     assert "knee at 50%" in repr(knee) and len(repr(knee)) < 200
+    # the convergence warning names the max_iter in use, and raising it (the default, 500) converges
+    with pytest.warns(UserWarning, match=r"EM did not converge for the chosen C = \d+ in max_iter=2 iterations"):
+        gmrgp.select_n_components(X, [knee.n_components], n_demos=4, max_iter=2)
+    assert knee.converged.all() and low.converged.all()
     with pytest.raises(ValueError, match="rule must be one of"):
         gmrgp.select_n_components(X, range(2, 4), n_demos=4, rule="elbow")
 
@@ -261,6 +265,22 @@ def test_a_missed_via_point_warns_with_a_variance_that_hits_it():
 
 
 # ---------------------------------------------------------------------------------------------- bounds
+def test_a_bound_warning_is_issued_where_widening_changes_the_fit():
+    demos = gmrgp.make_letter_b(5, 50, random_state=0)
+    x, y = gmrgp.stack_demos(demos, 0.04)
+    gmr = gmrgp.GMR(gmrgp.GaussianMixture(4).fit(np.hstack([x, y]), n_demos=5), 1)
+    with pytest.warns(gmrgp.BoundWarning, match=r"noise_variance_\[0\] on its upper bound 0\.05 .*widening the box "
+                                                r"gains [0-9.e+]+ in log-likelihood"):
+        tight = gmrgp.GMRGP(gmr).fit(x, y, noise_bounds=(1e-3, 0.05))
+    from gmrgp._gp_engine import WIDEN_GAIN
+    acting = [h for h in tight.fit_result_.at_bounds if h.matters]
+    assert acting and all(h.gain >= WIDEN_GAIN for h in acting)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        wide = gmrgp.GMRGP(gmr).fit(x, y, noise_bounds=(1e-3, 50.0))  # what the warning advises
+    assert -wide.fit_result_.fun > -tight.fit_result_.fun + WIDEN_GAIN  # the fit changes: the advice is true
+
+
 def test_bound_hits_without_effect_do_not_warn_and_widening_confirms_it(tmp_path):
     kuka_like(tmp_path / "k.mat", n_demos=6)
     demos = gmrgp.read_demos(tmp_path / "k.mat", outputs=[0, 1, 2], dt="dt")
