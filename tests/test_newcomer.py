@@ -124,6 +124,9 @@ def test_the_recordings_page_runs_as_printed_and_every_step_holds(tmp_path, monk
     rendered = log.task_inertia @ (0.5 * (k_bar + np.swapaxes(k_bar, 1, 2)))
     np.testing.assert_allclose(np.sort(np.linalg.eigvals(rendered).real, axis=1),
                                np.linalg.eigvalsh(stream.stiffness), rtol=1e-8)
+    K6 = ns["K6"]
+    np.testing.assert_array_equal(K6[:, :3, :3], stream.stiffness)
+    assert np.linalg.eigvalsh(K6).min() >= -1e-9 * np.abs(K6).max() and np.allclose(K6, np.swapaxes(K6, 1, 2))
     # the filtered profile: an independent first-order filter (scipy's lfilter, the same exact coefficients)
     dev = ns["filter_deviation"](stream, time_constant=0.1)
     a = 1.0 - np.exp(-1e-3 / 0.1)
