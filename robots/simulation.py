@@ -226,7 +226,8 @@ def simulate(
 
     After the run, read ``log.summary()`` (tracking error, singularity damping, saturation); a
     :class:`SimulationWarning` says when the damping was active for more than :data:`DAMPED_WARN_S` (0.1 s) or,
-    in a run without pushes, the tracking error exceeded :data:`TRACKING_WARN_M` (10 mm), with what to change.
+    in a run without pushes of an operational-space controller, the tracking error exceeded
+    :data:`TRACKING_WARN_M` (10 mm), with what to change.
 
     Parameters
     ----------
@@ -285,13 +286,14 @@ def simulate(
     with blas:
         log = _run(panda, setup, callback)
     if warn:
-        for message in run_warnings(log):
+        for message in run_warnings(log, isinstance(setup.controller, OperationalSpaceController)):
             warnings.warn(message, SimulationWarning, stacklevel=2)
     return log
 
 
-def run_warnings(log: SimulationLog) -> list[str]:
-    """The messages of :func:`simulate`'s checks (module constants :data:`DAMPED_WARN_S`, :data:`TRACKING_WARN_M`)."""
+def run_warnings(log: SimulationLog, tracking: bool = True) -> list[str]:
+    """The messages of :func:`simulate`'s checks (module constants :data:`DAMPED_WARN_S`, :data:`TRACKING_WARN_M`);
+    ``tracking``: the controller tracks the plan (the tracking error is checked)."""
     s, out = log.summary(), []
     if s["damped_s"] > DAMPED_WARN_S:
         out.append(f"the singularity damping of the task inertia was active for {s['n_damped']} control steps "
@@ -299,12 +301,24 @@ def run_warnings(log: SimulationLog) -> list[str]:
                    "posture, where it is softer than planned in one direction. Move the plan towards the robot's "
                    "base (robots.transform_plan; robots.check_reach tells which samples are out of the safe "
                    "region, robots.workspace.VERTICAL_BOX where the tool can be held vertical)")
-    if not log.pushes and s["max_tracking_error_m"] > TRACKING_WARN_M:
-        out.append(f"the tool was {1e3 * s['max_tracking_error_m']:.1f} mm from the plan's reference at "
-                   f"t = {s['t_max_tracking_error_s']:.2f} s (more than {1e3 * TRACKING_WARN_M:g} mm; "
-                   f"{s['n_damped']} damped and {s['n_saturated']} torque-saturated steps): check log.summary(); "
-                   "near a singularity move the plan into the workspace, with saturation slow the motion down, "
-                   "else stiffen the plan (a smaller control weight R)")
+    if tracking and not log.pushes and s["max_tracking_error_m"] > TRACKING_WARN_M:
+        where = (f"the tool was {1e3 * s['max_tracking_error_m']:.1f} mm from the plan's reference at "
+                 f"t = {s['t_max_tracking_error_s']:.2f} s (more than {1e3 * TRACKING_WARN_M:g} mm)")
+        start = float(log.tracking_error[0])
+        if start > TRACKING_WARN_M:
+            out.append(f"{where}: the run started {1e3 * start:.1f} mm from the plan's first position (q0): start "
+                       "at the plan's start (leave q0 None), or read log.summary() after the approach")
+        else:
+            causes = []
+            if s["n_damped"]:
+                causes.append(f"{s['n_damped']} steps under singularity damping: move the plan into the workspace")
+            if s["n_saturated"]:
+                causes.append(f"{s['n_saturated']} torque-saturated steps: slow the motion down")
+            if not causes:
+                causes.append("no damping and no saturation: the plan's gains and feedforward do not hold the tool "
+                              "on its reference; stiffen it (a smaller control weight R) or check that its "
+                              "accelerations match its positions")
+            out.append(f"{where}; {'; '.join(causes)} (log.summary() has the numbers)")
     return out
 
 

@@ -409,6 +409,12 @@ def test_simulate_warns_when_damping_is_long_or_tracking_is_poor_and_says_true_t
     with pytest.warns(SimulationWarning, match=r"mm from the plan's reference") as rec:
         log = robots.simulate(panda, soft)
     assert log.summary()["max_tracking_error_m"] > TRACKING_WARN_M
+    assert "no damping and no saturation" in " ".join(str(w.message) for w in rec)
+    # a run that starts off the plan says so (not a cause it did not have)
+    hold = robots.CartesianPlan.hold([0.45, 0.0, 0.3], 0.2, 400.0)
+    q0 = panda.inverse_kinematics([0.45, 0.02, 0.3], panda.vertical_rotation)
+    with pytest.warns(SimulationWarning, match=r"started 20\.0 mm from the plan's first position"):
+        robots.simulate(panda, hold, q0=q0)
     assert not any("damping of the task inertia was active" in str(w.message) for w in rec) and log.summary()["damped_s"] <= DAMPED_WARN_S
 
 
