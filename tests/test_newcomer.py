@@ -434,3 +434,27 @@ def test_meshcat_import_is_quiet_and_the_page_has_a_floor(tmp_path):
     scene = set_object_paths(SceneViewer(robots.Panda(), robots.demonstration_scene(), meshes="collision").static_html())
     assert any(p.endswith("/floor") for p in bare) and not any(p.endswith("/floor") for p in scene)
     assert any(p.endswith("/table") for p in scene)
+
+
+def test_a_model_file_with_a_malformed_fit_result_is_refused(tmp_path):
+    import io as _io
+
+    demos = gmrgp.make_letter_b(3, 40, random_state=0)
+    x, y = gmrgp.stack_demos(demos)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gp = gmrgp.GMRGP(gmrgp.GMR(gmrgp.GaussianMixture(3).fit(np.hstack([x, y]), n_demos=3), 1)).fit(
+            x, y, max_iter=5)
+    gmrgp.save(gp, tmp_path / "m.npz")
+    back = gmrgp.load(tmp_path / "m.npz")
+    assert back.fit_result_.nit == gp.fit_result_.nit and back.fit_result_.message == str(gp.fit_result_.message)
+    with np.load(tmp_path / "m.npz") as f:
+        data = {k: f[k] for k in f.files}
+    meta = json.loads(str(data["meta"]))
+    for broken in ({**meta["fit_result"], "at_bounds": [{"name": "x", "side": "middle", "bound": 1.0}]},
+                   {**meta["fit_result"], "fun": "low"}, "not an object"):
+        buf = _io.BytesIO()
+        np.savez(buf, **{**data, "meta": np.array(json.dumps({**meta, "fit_result": broken}))})
+        (tmp_path / "bad.npz").write_bytes(buf.getvalue())
+        with pytest.raises(gmrgp.ModelFileError, match="fit_result"):
+            gmrgp.load(tmp_path / "bad.npz")
