@@ -134,7 +134,7 @@ class Alignment(Sequence):
     """Demonstrations brought to a common length: a sequence of (n_points, n_outputs) arrays.
 
     ``len(aligned)``, ``for d in aligned`` and ``aligned[k]`` give the number of demonstrations, their aligned
-    arrays and one of them; ``aligned[a:b]`` is an :class:`Alignment` of those only (their paths and distances
+    arrays and one of them; ``aligned[a:b]`` (a slice, or a list of indices) is an :class:`Alignment` of those only (their paths and distances
     with them; ``reference`` and ``times`` unchanged: the common clock stays the reference's).
 
     Attributes
@@ -174,14 +174,18 @@ class Alignment(Sequence):
         return iter(self.demos)
 
     def __getitem__(self, index):
-        if isinstance(index, slice):
-            def pick(items):
-                return None if items is None else items[index]
+        if isinstance(index, slice) or (isinstance(index, Sequence) and not isinstance(index, str)):
+            n = len(self.demos)
+            keep = list(range(n)[index]) if isinstance(index, slice) else \
+                [range(n)[integer(i, "index", -n)] for i in index]
 
-            return Alignment(self.demos[index], self.method, self.reference, pick(self.paths),
-                             pick(self.distances), self.backend, self.times)
+            def pick(items):
+                return None if items is None else [items[i] for i in keep]
+
+            return Alignment(pick(self.demos), self.method, self.reference, pick(self.paths),
+                             None if self.distances is None else self.distances[keep], self.backend, self.times)
         if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
-            raise TypeError(f"index must be an int or a slice, got {type(index).__name__}")
+            raise TypeError(f"index must be an int, a slice or a list of ints, got {type(index).__name__}")
         return self.demos[index]
 
     def __repr__(self) -> str:

@@ -83,8 +83,9 @@ class Transformed:
     def condition(self, x_via: ArrayLike, y_via: ArrayLike, via_variance: ArrayLike | None = None) -> Transformed:
         """The wrapper of the wrapped model conditioned on via-points given in the new frame (module notes).
 
-        ``via_variance`` as for the wrapped model's ``condition``: None, a scalar or one variance per point (σ² I,
-        unchanged by the rotation), or a covariance (n_via, D, D) per point, rotated back as Rᵀ N R.
+        ``via_variance`` as for the wrapped model's ``condition``: a scalar or one variance per point (σ² I,
+        unchanged by the rotation), a covariance (n_via, D, D) per point, rotated back as Rᵀ N R, or None (the
+        wrapped model's default, in its own frame).
         """
         R, p = self._transform()
         y = float_array(y_via, "y_via")
