@@ -310,12 +310,20 @@ def run_warnings(log: SimulationLog, tracking: bool = True) -> list[str]:
                        "at the plan's start (leave q0 None), or read log.summary() after the approach")
         else:
             causes = []
+            step = np.linalg.norm(np.diff(log.reference, axis=0), axis=1)
+            moved = log.control_dt * np.maximum(np.linalg.norm(log.reference_velocity[1:], axis=1),
+                                                np.linalg.norm(log.reference_velocity[:-1], axis=1))
+            jumps = np.flatnonzero(step - moved > 0.5 * TRACKING_WARN_M)  # a switch to a plan starting elsewhere
+            if jumps.size:
+                k = int(jumps[0])
+                causes.append(f"the reference jumped by {1e3 * step[k]:.1f} mm at t = {log.t[k + 1]:.2f} s (a new "
+                              "plan starting away from the tool): start new plans at the current state")
             if s["n_damped"]:
                 causes.append(f"{s['n_damped']} steps under singularity damping: move the plan into the workspace")
             if s["n_saturated"]:
                 causes.append(f"{s['n_saturated']} torque-saturated steps: slow the motion down")
             if not causes:
-                causes.append("no damping and no saturation: the plan's gains and feedforward do not hold the tool "
+                causes.append("no damping, no saturation and no jump of the reference: the plan's gains and feedforward do not hold the tool "
                               "on its reference; stiffen it (a smaller control weight R) or check that its "
                               "accelerations match its positions")
             out.append(f"{where}; {'; '.join(causes)} (log.summary() has the numbers)")

@@ -409,12 +409,22 @@ def test_simulate_warns_when_damping_is_long_or_tracking_is_poor_and_says_true_t
     with pytest.warns(SimulationWarning, match=r"mm from the plan's reference") as rec:
         log = robots.simulate(panda, soft)
     assert log.summary()["max_tracking_error_m"] > TRACKING_WARN_M
-    assert "no damping and no saturation" in " ".join(str(w.message) for w in rec)
+    assert "no damping, no saturation and no jump" in " ".join(str(w.message) for w in rec)
     # a run that starts off the plan says so (not a cause it did not have)
     hold = robots.CartesianPlan.hold([0.45, 0.0, 0.3], 0.2, 400.0)
     q0 = panda.inverse_kinematics([0.45, 0.02, 0.3], panda.vertical_rotation)
     with pytest.warns(SimulationWarning, match=r"started 20\.0 mm from the plan's first position"):
         robots.simulate(panda, hold, q0=q0)
+    # a switch to a plan that starts 3 cm away: the jump is named
+    controller = robots.OperationalSpaceController(panda)
+    other = robots.CartesianPlan.hold([0.45, 0.03, 0.3], 0.2, 400.0)
+
+    def switch(k, t, q, dq):
+        if k == 100:
+            controller.set_plan(other, from_step=k)
+
+    with pytest.warns(SimulationWarning, match=r"the reference jumped by 30\.0 mm at t = 0\.10 s"):
+        robots.simulate(panda, hold, controller, callback=switch)
     assert not any("damping of the task inertia was active" in str(w.message) for w in rec) and log.summary()["damped_s"] <= DAMPED_WARN_S
 
 
