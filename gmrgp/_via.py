@@ -6,6 +6,10 @@ Default noise of via-points (one rule for every model): ``via_variance=None`` us
 Σ_ε when it has one (GMRGP and MOGP: the fitted noise; ProMP: the regression residual ``noise_variance_``), and
 makes the via-points exact (zero noise) in the models without an observation noise (KMP, GMRViaPoints).
 
+How closely a conditioned model passes its via-points: :meth:`ViaPointModel.via_residuals` (the rule for the miss
+is in :class:`ViaResiduals`; a :class:`ViaPointMissWarning` names the points missed by more than 3 × their own
+standard deviation, with a variance that hits them).
+
 Duplicated via-points (inputs equal within :data:`X_RTOL`, relative to the largest input magnitude) are merged
 deterministically, by :func:`merge_via_points`, before any factorisation: two observations of one point are one
 observation with the product of their Gaussians (exact for every model here). When their total noise is (near)

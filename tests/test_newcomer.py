@@ -468,3 +468,18 @@ def test_a_model_file_with_a_malformed_fit_result_is_refused(tmp_path):
         (tmp_path / "bad.npz").write_bytes(buf.getvalue())
         with pytest.raises(gmrgp.ModelFileError, match="fit_result"):
             gmrgp.load(tmp_path / "bad.npz")
+
+
+@pytest.mark.parametrize("kind", ["GMRGP", "GMRViaPoints", "KMP"])
+def test_exact_via_points_are_hit_and_never_reported_missed(kind):
+    demos = gmrgp.make_letter_b(5, 60, random_state=0)
+    x, y = gmrgp.stack_demos(demos)
+    gmr = gmrgp.GMR(gmrgp.GaussianMixture(5).fit(np.hstack([x, y]), n_demos=5), 1)
+    model = {"GMRGP": lambda: gmrgp.GMRGP(gmr), "GMRViaPoints": lambda: gmrgp.GMRViaPoints(gmr, 0.1),
+             "KMP": lambda: gmrgp.KMP(gmr, x[:60])}[kind]()
+    t = np.array([[0.1], [0.4]])
+    y_via = gmr.predict(t)[0] + 3.0  # far from the prior, but exact
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", gmrgp.ViaPointMissWarning)
+        res = model.condition(t, y_via, 0.0).via_residuals()
+    assert res.missed.size == 0 and np.abs(res.residual).max() < 1e-6 * np.abs(y_via).max()
