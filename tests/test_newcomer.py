@@ -483,3 +483,15 @@ def test_exact_via_points_are_hit_and_never_reported_missed(kind):
         warnings.simplefilter("error", gmrgp.ViaPointMissWarning)
         res = model.condition(t, y_via, 0.0).via_residuals()
     assert res.missed.size == 0 and np.abs(res.residual).max() < 1e-6 * np.abs(y_via).max()
+
+
+def test_the_stated_vertical_box_is_reached_with_margin_and_beyond_it_is_not():
+    import robots
+    from robots.workspace import VERTICAL_BOX, vertical_workspace
+
+    panda = robots.Panda()
+    (x0, x1), (y0, y1), (z0, z1) = VERTICAL_BOX
+    ok = vertical_workspace(panda, [x0, 0.5 * (x0 + x1), x1], [y0, 0.0, y1], [z0, 0.5 * (z0 + z1), z1])
+    assert ok.all()  # the corners, edges' middles and centre of the box (the map behind it used a 5 cm grid)
+    beyond = robots.check_reach(panda, [[0.80, 0.0, 0.30], [x1 + 0.15, y1, z1]])
+    assert not beyond.ok.any()
