@@ -17,7 +17,8 @@ Where the arm reaches a placement: :func:`check_reach` follows a path with the t
 within the joint limits and how far the arm is from the singular postures at which the operational-space
 controller damps its task inertia (the smallest eigenvalue of Λ⁻¹ = J M⁻¹ Jᵀ against the controller's
 ``singularity_threshold``). :func:`vertical_workspace` does this over a grid: the map behind the box
-:data:`VERTICAL_BOX`.
+:data:`VERTICAL_BOX`. (:meth:`Panda.reachable` is the data sheet's sphere of reach, whatever the orientation; these
+are the stricter places where the tool can be held vertical, away from singular postures.)
 """
 
 from __future__ import annotations
