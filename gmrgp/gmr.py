@@ -46,9 +46,6 @@ class GMR(Derived):
         Indices of the input dimensions (an int ``k`` means the first ``k`` dimensions). The other dimensions,
         in their order, are the outputs. Kept as given; the indices are ``in_dims_``.
 
-    The constructor only checks and stores its arguments; the conditional terms below are computed from the
-    mixture on first use (a mixture refitted afterwards needs a new GMR).
-
     Attributes
     ----------
     in_dims_, out_dims_ : ndarray of int
@@ -57,6 +54,11 @@ class GMR(Derived):
         Σ̂_ℓ = Σ_ℓ^Y − Σ_ℓ^YX (Σ_ℓ^X)⁻¹ Σ_ℓ^XY.
     mean_coefficients_ : ndarray, shape (n_outputs, 2 n_components) or None
         With one input, [μ^Y | Σ^YX (Σ^X)⁻¹], so that ŷ(t) = A [h; h ∘ (t − μ^X)] (eq. 2); None otherwise.
+
+    Notes
+    -----
+    The constructor only checks and stores its arguments; the conditional terms (the attributes above) are computed from the
+    mixture on first use (a mixture refitted afterwards needs a new GMR).
     """
 
     def __init__(self, gmm: GaussianMixture, in_dims: int | Sequence[int] = 1):

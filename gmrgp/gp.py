@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from . import _scales
+from . import _statespace as ss
 from ._checks import float_array, positive_vector, single_time
 from ._derived import Derived
 from ._gp_engine import (
@@ -29,6 +30,7 @@ from ._gp_engine import (
     kernel_list,
     kernel_theta_names,
     kron_blocks,
+    repeated_input_count,
     repeated_inputs,
     repeated_lml,
 )
@@ -56,8 +58,8 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         default was 1e-4) (the initial value of ``noise_variance_``, which :meth:`fit` sets to its maximum-likelihood
         value).
     kernels : None, str, Kernel or sequence of Kernel
-        Scalar kernels k_ℓ: a name ('matern52' by default, 'matern32', 'rbf') built with ``lengthscales``, one
-        kernel used (as is) for every component, or one kernel per component.
+        Scalar kernels k_ℓ: a name ('matern52' by default, 'matern32', 'matern12', 'rbf') built with
+        ``lengthscales``, one kernel used (as is) for every component, or one kernel per component.
 
     Attributes
     ----------
@@ -79,7 +81,9 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
     Costs, for V via-points held, D outputs and k new ones: :meth:`condition` extends the Cholesky factor of
     K_vv + Σ by a block, O((V D)² k D + (k D)³), and rebuilds the prediction gains, O(V² D³ C);
     :meth:`replace_via_point` deletes one block (refactorising the t = D · (later via-points) rows after it, O(t³))
-    and extends by one, O((V D)² D). Neither refactorises the whole matrix.
+    and extends by one, O((V D)² D). Neither refactorises the whole matrix. :meth:`fit` has two exact likelihood
+    engines: dense, O((n D)³) for n distinct inputs, and for Matérn kernels of one input a state-space one, O(T) in
+    the number of distinct times (``engine``; docs/cost.md).
     """
 
     _n_fixed = 0  # every observation of the conditioning set is a via-point
@@ -388,8 +392,14 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         self._local = threading.local()
 
     # ------------------------------------------------------------------ likelihood and fitting
-    def _likelihood_terms(self, x: np.ndarray, y: np.ndarray):
-        """Everything of the likelihood that does not depend on the hyperparameters."""
+    def _likelihood_terms(self, x: np.ndarray, y: np.ndarray, engine: str = "auto"):
+        """Everything of the likelihood that does not depend on the hyperparameters, for the engine chosen by
+        :func:`gmrgp._statespace.engine_choice` (the dense one factorises one repeat of the inputs)."""
+        n_dense = x.shape[0] // repeated_input_count(x)
+        if ss.engine_choice(engine, self.kernels_, self.n_inputs, n_dense) == "statespace":
+            h, mean = self.gmr.mean_terms(x)
+            return ss.statespace_data(x[:, 0], y - mean.T, lambda t: self.gmr.mean_terms(t[:, None])[0],
+                                      ss.state_dim(self.kernels_, self.n_outputs))
         data = repeated_inputs(x, y)
         mean, h, _ = self._prior_t(data.x0)
         hh = h[:, :, None] * h[:, None, :]  # h_ℓ(x_i) h_ℓ(x_j), (C, n, n)
@@ -397,7 +407,10 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
 
     def _lml(self, terms, need_grad: bool = True) -> tuple[float, np.ndarray]:
         """Log marginal likelihood of the demonstrations and its gradient w.r.t. ``theta`` (repeated inputs: one
-        n D × n D factorisation however many demonstrations, :func:`gmrgp._gp_repeated_lml`)."""
+        n D × n D factorisation however many demonstrations, :func:`gmrgp._gp_repeated_lml`; or the state-space
+        engine's blocked Kalman filter and its adjoint, :func:`gmrgp._statespace.statespace_lml`)."""
+        if isinstance(terms, ss.StateSpaceData):
+            return ss.statespace_lml(self.kernels_, self._cov, self.noise_variance_, terms, need_grad)
         data, rbar, hh = terms
         k = kron_blocks(self._scalar_kernels(data.r) * hh, self._cov_flat)  # (C, n, n) weights ⊗ Σ̂_ℓ
         value, w4, _, noise_grad = repeated_lml(k, self.noise_variance_, data, rbar, need_grad)
@@ -412,6 +425,7 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         lengthscale_bounds: tuple[float, float] | None = None,
         noise_bounds: tuple[float, float] | None = None,
         max_iter: int = 200,
+        engine: str = "auto",
     ) -> GMRGP:
         """Maximise the log marginal likelihood over lengthscales and noise (L-BFGS-B) from the current values;
         returns the model.
@@ -423,7 +437,18 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         lengthscale_bounds, noise_bounds : (low, high) or None
             Box constraints on every lengthscale and noise variance. None (default): from the data
             (:mod:`gmrgp._scales`): lengthscales in [sampling step, 5 × input extent], the noise variance of output
-            d in [1e-6, 1] × var(y_d) (a constant output's variance floored as for the GMM's regularisation). The paper's bounds for the letter B were (0.01, 10) and (1e-3, 0.05).
+            d in [1e-6, 1] × var(y_d) (a constant output's variance floored as for the GMM's regularisation). The
+            paper's bounds for the letter B were (0.01, 10) and (1e-3, 0.05).
+        max_iter : int
+            Iterations of L-BFGS-B.
+        engine : {'auto', 'dense', 'statespace'}
+            How the likelihood is computed; both are exact and agree to rounding. 'dense': one factorisation of
+            order n D (n distinct inputs of a repeat), O(n³). 'statespace': a blocked Kalman filter and its adjoint,
+            O(n) in the number of distinct times (:mod:`gmrgp._statespace`); it needs one input and Matérn 1/2, 3/2
+            or 5/2 kernels (RBF, sums and products have no exact state-space form: ValueError). 'auto' (default):
+            the state-space engine when it applies and the dense one would factorise more than
+            ``gmrgp._statespace.AUTO_MIN_TIMES`` inputs (the distinct times, when the demonstrations share them).
+            ``fit_result_.engine`` records the choice.
 
         Warns
         -----
@@ -437,7 +462,9 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         n_kernel = self.theta.size - self.n_outputs
         bounds = [tuple(box.lengthscales)] * n_kernel + [tuple(b) for b in box.noise]
         names = kernel_theta_names(self.kernels_) + [f"noise_variance_[{d}]" for d in range(self.n_outputs)]
-        fitted, self.fit_result_ = self._maximise(self._likelihood_terms(x, y), bounds, names, max_iter, box)
+        terms = self._likelihood_terms(x, y, engine)
+        fitted, self.fit_result_ = self._maximise(terms, bounds, names, max_iter, box)
+        self.fit_result_.engine = "statespace" if isinstance(terms, ss.StateSpaceData) else "dense"
         self.kernels_, self.noise_variance_ = fitted.kernels_, fitted.noise_variance_
         return self
 

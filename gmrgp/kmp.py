@@ -73,9 +73,6 @@ class KMP(Derived, ViaPointModel):
         Lengthscale of the named kernel (in input units; Huang et al. use an RBF of lengthscale ≈ 0.3 s for 2 s
         demonstrations).
 
-    The constructor only checks and stores its arguments (as given); the reference database and its factors are
-    computed on first use.
-
     Attributes
     ----------
     kernel_ : Kernel
@@ -86,6 +83,11 @@ class KMP(Derived, ViaPointModel):
         The (updated) reference database.
     x_via_, y_via_, via_variance_ : ndarray or None
         The via-points (duplicated inputs merged).
+
+    Notes
+    -----
+    The constructor only checks and stores its arguments (as given); the reference database and its factors are
+    computed on first use.
     """
 
     _joint = False  # marginal predictions only

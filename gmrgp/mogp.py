@@ -21,6 +21,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy.linalg import blas
 
 from . import _checks as checks
 from . import _gp_engine as engine
@@ -259,7 +260,10 @@ class MOGP(Derived, GPConditioning, ViaPointModel):
         return None if self.W_ is None else self.n_outputs
 
     @staticmethod
-    def _likelihood_terms(x: np.ndarray, y: np.ndarray) -> engine.RepeatedInputs:
+    def _likelihood_terms(x: np.ndarray, y: np.ndarray, engine_name: str = "auto") -> engine.RepeatedInputs:
+        if engine_name not in ("auto", "dense"):
+            raise ValueError(f"engine must be 'auto' or 'dense' for MOGP (it has no state-space engine), "
+                             f"got {engine_name!r}")
         return engine.repeated_inputs(x, y)
 
     def _lml(self, data, need_grad: bool = True) -> tuple[float, np.ndarray]:
@@ -433,7 +437,8 @@ class MOGP(Derived, GPConditioning, ViaPointModel):
             sl = slice(start, start + block)
             g = kron_blocks(self._scalar_kernels(distance(x[sl], self._x_obs)), coreg.reshape(-1, d * d))  # K(x, X)
             mean[sl] += (g @ f.alpha).reshape(-1, d)
-            b = (g @ f.inv.T).reshape(-1, d, f.size)  # K(x, X) L⁻ᵀ
+            # K(x, X) L⁻ᵀ as (L⁻¹ K(X, x))ᵀ by a triangular product (half the multiply-adds of a dense one)
+            b = blas.dtrmm(1.0, f.inv.T, g.T, lower=0, trans_a=1).T.reshape(-1, d, f.size)
             cov[sl] -= b @ b.transpose(0, 2, 1)
         return mean, cov
 

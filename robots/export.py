@@ -151,16 +151,18 @@ def plan_file(plan: CartesianPlan, rate: float = 1000.0, *, inertia: float | Arr
     """A CartesianPlan sampled at ``rate`` (Hz) as a :class:`PlanFile`.
 
     The reference is the plan's (its cubic interpolation between samples), the gains those held over each plan
-    interval (:meth:`CartesianPlan.sample`), symmetrised (module notes).
+    interval (:meth:`CartesianPlan.sample`), symmetrised (module notes). A pose plan (with ``rotation``) adds the
+    reference orientation as a unit quaternion (``qw, qx, qy, qz``) and has 6 × 6 gains.
 
     Parameters
     ----------
     plan : CartesianPlan
     rate : float, default 1000
         Samples per second (a real Franka runs at 1 kHz).
-    inertia : float or array-like of shape (3, 3) or (n, 3, 3), optional
+    inertia : float or array-like of shape (k, k) or (n, k, k), optional
         Task-space mass (kg) multiplying the gains, e.g. the simulated ``log.task_inertia`` (one per sample at the
-        same rate): then the file is in N/m and N s/m. Without it, 1/s² and 1/s.
+        same rate; k = 3, or 6 for a pose plan with a 6 × 6 task inertia): then the file is in N/m and N s/m.
+        Without it, 1/s² and 1/s.
     frame : str, default "base"
         The frame of the reference, recorded in ``meta``.
     duration : float, optional
@@ -180,24 +182,57 @@ def plan_file(plan: CartesianPlan, rate: float = 1000.0, *, inertia: float | Arr
     t = plan.times[0] + np.arange(n) / rate
     s = plan.sample(t)
     K, D = s.stiffness, s.damping
+    k = K.shape[1]  # 3 for a position plan, 6 for a pose plan
     sym_K, sym_D = 0.5 * (K + np.swapaxes(K, 1, 2)), 0.5 * (D + np.swapaxes(D, 1, 2))
     dropped = max(float(np.abs(K - sym_K).max() / max(np.abs(K).max(), 1e-300)),
                   float(np.abs(D - sym_D).max() / max(np.abs(D).max(), 1e-300)))
     if inertia is not None:
         m = np.asarray(inertia, dtype=float)
         if m.ndim == 0:
-            root = np.sqrt(positive(float(m), "inertia")) * np.eye(3)
+            root = np.sqrt(positive(float(m), "inertia")) * np.eye(k)
         else:
-            m = as_array(m, (3, 3) if m.ndim == 2 else (n, 3, 3), "inertia", "kg: one (3, 3) or one per sample")
+            m = as_array(m, (k, k) if m.ndim == 2 else (n, k, k), "inertia", f"kg: one ({k}, {k}) or one per sample")
             vals, vecs = np.linalg.eigh(0.5 * (m + np.swapaxes(m, -1, -2)))
             if (vals <= 0).any():
                 raise ValueError("inertia must be symmetric positive definite")
             root = (vecs * np.sqrt(vals)[..., None, :]) @ np.swapaxes(vecs, -1, -2)  # Λ^{1/2}
         sym_K, sym_D = root @ sym_K @ root, root @ sym_D @ root  # congruent: the spectrum of Λ K̄
     units = ("1/s^2", "1/s") if inertia is None else ("N/m", "N s/m")
-    meta = {"format": _FORMAT, "version": PLAN_FORMAT_VERSION, "pose_names": ["x", "y", "z"], "rate": rate,
+    pose, names = s.position, ["x", "y", "z"]
+    if s.rotation is not None:  # a pose plan: the reference rotation as a unit quaternion (w, x, y, z)
+        pose, names = np.column_stack([pose, _quaternions(s.rotation)]), names + ["qw", "qx", "qy", "qz"]
+    meta = {"format": _FORMAT, "version": PLAN_FORMAT_VERSION, "pose_names": names, "rate": rate,
             "frame": frame, "stiffness_unit": units[0], "damping_unit": units[1], "dropped_asymmetry": dropped}
-    return _validated(t, s.position, sym_K, sym_D, meta, "the plan to export")
+    return _validated(t, pose, sym_K, sym_D, meta, "the plan to export")
+
+
+def _quaternions(rotations: np.ndarray) -> np.ndarray:
+    """Unit quaternions (w, x, y, z), w >= 0, of rotation matrices (n, 3, 3) (Shepperd's method, largest pivot)."""
+    R = rotations
+    tr = np.trace(R, axis1=1, axis2=2)
+    cand = np.stack([tr, R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]], axis=1)
+    pick = np.argmax(cand, axis=1)
+    q = np.empty((len(R), 4))
+    for i in range(4):  # the short axis: four pivots
+        m = pick == i
+        if not m.any():
+            continue
+        r = R[m]
+        if i == 0:
+            w = 0.5 * np.sqrt(1.0 + tr[m])
+            q[m] = np.column_stack([w, (r[:, 2, 1] - r[:, 1, 2]) / (4 * w), (r[:, 0, 2] - r[:, 2, 0]) / (4 * w),
+                                    (r[:, 1, 0] - r[:, 0, 1]) / (4 * w)])
+        else:
+            a, b, c = i - 1, i % 3, (i + 1) % 3
+            v = 0.5 * np.sqrt(1.0 + r[:, a, a] - r[:, b, b] - r[:, c, c])
+            out = np.empty((m.sum(), 4))
+            out[:, 0] = (r[:, c, b] - r[:, b, c]) / (4 * v)
+            out[:, 1 + a] = v
+            out[:, 1 + b] = (r[:, b, a] + r[:, a, b]) / (4 * v)
+            out[:, 1 + c] = (r[:, c, a] + r[:, a, c]) / (4 * v)
+            q[m] = out
+    q *= np.where(q[:, :1] < 0, -1.0, 1.0)
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
 def _k_names(prefix: str, k: int) -> list[str]:

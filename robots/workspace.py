@@ -61,7 +61,8 @@ def rotation_about_z(angle: float) -> np.ndarray:
 def transform_plan(plan: CartesianPlan, rotation: ArrayLike | None = None,
                    translation: ArrayLike | None = None) -> CartesianPlan:
     """The plan moved by a rigid transform (module notes): positions R p + t, velocities, feedforward and gains
-    rotated.
+    rotated. A pose plan's reference rotations become R R*_t, its angular velocities and feedforward turn with R,
+    and its 6 × 6 gains with diag(R, R).
 
     Parameters
     ----------
@@ -79,8 +80,14 @@ def transform_plan(plan: CartesianPlan, rotation: ArrayLike | None = None,
         raise TypeError(f"plan must be a robots.CartesianPlan (use CartesianPlan.from_lqr), got {type(plan).__name__}")
     R = np.eye(3) if rotation is None else _rotation(rotation)
     p = np.zeros(3) if translation is None else as_array(translation, (3,), "translation", "m")
+    if plan.rotation is None:
+        return CartesianPlan(plan.times, plan.position @ R.T + p, plan.velocity @ R.T, plan.acceleration @ R.T,
+                             R @ plan.stiffness @ R.T, R @ plan.damping @ R.T)
+    G = np.kron(np.eye(2), R)  # a pose plan: [position, rotation-vector error] both turn with R (world axes)
     return CartesianPlan(plan.times, plan.position @ R.T + p, plan.velocity @ R.T, plan.acceleration @ R.T,
-                         R @ plan.stiffness @ R.T, R @ plan.damping @ R.T)
+                         G @ plan.stiffness @ G.T, G @ plan.damping @ G.T, rotation=R @ plan.rotation,
+                         angular_velocity=plan.angular_velocity @ R.T,
+                         angular_acceleration=plan.angular_acceleration @ R.T)
 
 
 @dataclass(frozen=True, repr=False)

@@ -495,3 +495,36 @@ def test_the_stated_vertical_box_is_reached_with_margin_and_beyond_it_is_not():
     assert ok.all()  # the corners, edges' middles and centre of the box (the map behind it used a 5 cm grid)
     beyond = robots.check_reach(panda, [[0.80, 0.0, 0.30], [x1 + 0.15, y1, z1]])
     assert not beyond.ok.any()
+
+
+def test_a_pose_plan_is_transformed_and_exported_with_its_orientation(tmp_path):
+    import pinocchio as pin
+
+    import robots
+    from robots.export import plan_file, read_plan_file, write_plan_file
+
+    n = 20
+    t = 0.01 * np.arange(n + 1)
+    rot = np.array([pin.exp3(np.array([0.0, 0.3 * s, 0.1])) for s in np.linspace(0, 1, n + 1)])
+    K = np.diag([400.0, 500.0, 600.0, 20.0, 30.0, 40.0]) + 5.0 * (np.eye(6, k=1) + np.eye(6, k=-1))
+    plan = robots.CartesianPlan(t, np.column_stack([0.4 + t, 0 * t, 0.3 + 0 * t]), np.tile([1.0, 0, 0], (n + 1, 1)),
+                                np.zeros((n, 3)), K, 2 * np.sqrt(np.diag(np.diag(K))), rotation=rot,
+                                angular_velocity=np.tile([0.0, 0.3, 0.0], (n + 1, 1)))
+    R, p = robots.rotation_about_z(0.4), np.array([0.1, -0.2, 0.0])
+    moved = robots.transform_plan(plan, R, p)
+    np.testing.assert_allclose(moved.rotation, R @ rot, atol=1e-12)
+    np.testing.assert_allclose(moved.angular_velocity, plan.angular_velocity @ R.T, atol=1e-12)
+    G = np.kron(np.eye(2), R)
+    np.testing.assert_allclose(moved.stiffness, G @ plan.stiffness @ G.T, atol=1e-9)
+    # moving back restores the plan
+    back = robots.transform_plan(moved, R.T, -R.T @ p)
+    np.testing.assert_allclose(back.position, plan.position, atol=1e-12)
+    np.testing.assert_allclose(back.rotation, plan.rotation, atol=1e-12)
+    exported = plan_file(moved, rate=200.0)
+    assert exported.pose_names == ("x", "y", "z", "qw", "qx", "qy", "qz") and exported.stiffness.shape[1:] == (6, 6)
+    q = exported.pose[:, 3:]
+    expected = np.array([pin.Quaternion(r).coeffs() for r in moved.sample(exported.t).rotation])  # (x, y, z, w)
+    expected = np.column_stack([expected[:, 3], expected[:, :3]]) * np.sign(expected[:, 3:])
+    np.testing.assert_allclose(q, expected, atol=1e-12)
+    write_plan_file(exported, tmp_path / "pose.csv")
+    np.testing.assert_allclose(read_plan_file(tmp_path / "pose.csv").pose, exported.pose, rtol=1e-15)
