@@ -251,10 +251,11 @@ class CartesianPlan:
         return cls.from_accelerations(start, np.zeros(3), u, h, stiffness, damping)
 
     def __repr__(self) -> str:
-        k = np.trace(self.stiffness, axis1=1, axis2=2) / 3
-        return (f"CartesianPlan({self.n_steps} steps, t = {self.times[0]:g}..{self.times[-1]:g} s, from "
+        k = np.trace(self.stiffness[:, :3, :3], axis1=1, axis2=2) / 3  # the translational block
+        kind = "pose plan, " if self.rotation is not None else ""
+        return (f"CartesianPlan({kind}{self.n_steps} steps, t = {self.times[0]:g}..{self.times[-1]:g} s, from "
                 f"{np.round(self.position[0], 3).tolist()} to {np.round(self.position[-1], 3).tolist()} m, stiffness "
-                f"{k.min():.3g}..{k.max():.3g} 1/s² (mean of the diagonal))")
+                f"{k.min():.3g}..{k.max():.3g} 1/s² (mean of the translational diagonal))")
 
     # ------------------------------------------------------------------ properties
     @property
