@@ -41,25 +41,37 @@ class Posterior(Protocol):
     def predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
 
 
+def _definite(M: np.ndarray) -> np.ndarray:
+    """Which symmetric matrices (T, D, D), D <= 3, are positive definite: Sylvester's criterion (every leading
+    minor > 0) in closed form, vectorised over T."""
+    a = M[:, 0, 0]
+    ok = a > 0
+    if M.shape[1] >= 2:
+        b, c = M[:, 0, 1], M[:, 1, 1]
+        ok &= a * c - b * b > 0
+    if M.shape[1] == 3:
+        e, f, g = M[:, 0, 2], M[:, 1, 2], M[:, 2, 2]  # [[a, b, e], [b, c, f], [e, f, g]]
+        ok &= a * (c * g - f * f) - b * (b * g - f * e) + e * (b * f - c * e) > 0
+    return ok
+
+
 def _unclipped_inverse(unit: np.ndarray, bound: float) -> tuple[np.ndarray, np.ndarray]:
     """For D <= 3: which covariances (T, D, D) have every eigenvalue above ``bound`` (Sylvester's criterion on
-    unit − bound I, in closed form) and their inverses (adjugate / determinant), vectorised over T.
+    unit − bound I) and their inverses (adjugate / determinant), vectorised over T.
 
     Where no eigenvalue is clipped, V diag(1 / λ) Vᵀ is the inverse itself: this gives it without T small
     eigen-decompositions (each costs more in numpy's per-matrix overhead than its arithmetic).
     """
     d = unit.shape[1]
+    ok = _definite(unit - bound * np.eye(d))
     a = unit[:, 0, 0]
     if d == 1:
-        return a > bound, 1.0 / np.where(a > bound, a, 1.0)[:, None, None]
+        return ok, 1.0 / np.where(ok, a, 1.0)[:, None, None]
     b, c = unit[:, 0, 1], unit[:, 1, 1]
     if d == 2:
-        ok = (a - bound > 0) & ((a - bound) * (c - bound) - b * b > 0)
         det = np.where(ok, a * c - b * b, 1.0)
         return ok, np.stack([np.stack([c, -b], -1), np.stack([-b, a], -1)], -2) / det[:, None, None]
     e, f, g = unit[:, 0, 2], unit[:, 1, 2], unit[:, 2, 2]  # [[a, b, e], [b, c, f], [e, f, g]]
-    am, cm, gm = a - bound, c - bound, g - bound
-    ok = (am > 0) & (am * cm - b * b > 0) & (am * (cm * gm - f * f) - b * (b * gm - f * e) + e * (b * f - cm * e) > 0)
     co = np.stack([c * g - f * f, e * f - b * g, b * f - c * e,
                    e * f - b * g, a * g - e * e, b * e - a * f,
                    b * f - c * e, b * e - a * f, a * c - b * b], -1).reshape(-1, 3, 3)  # cofactors (symmetric)
@@ -142,13 +154,21 @@ def precision_from_covariance(cov: ArrayLike, scale: float = 1.0, min_variance: 
     if D <= 3 and top > 0.0:  # times without clipping: Q = scale Σ⁻¹ in closed form; the others by eigenvalues
         unit = cov / top
         unit = 0.5 * unit + 0.5 * unit.transpose(0, 2, 1)
-        ok, inv = _unclipped_inverse(unit, max(min_variance, scale / max_precision) / top)
+        bound = max(min_variance, scale / max_precision) / top  # the eigenvalues below it are clipped
+        ok, inv = _unclipped_inverse(unit, bound)
         ok &= scale / D >= top * np.finfo(float).tiny  # no precision underflows (the unit matrices' trace <= D)
         Q[ok, :D, :D] = (scale / top) * inv[ok]
+        # every eigenvalue clipped (exact via-points): Q = min(scale / min_variance, max_precision) I, as the
+        # eigen-decomposition gives it, once no eigenvalue is above the bound nor below −COVARIANCE_RTOL
+        held = min(scale / min_variance, max_precision)
+        if held >= np.finfo(float).tiny:
+            eye = np.eye(D)
+            flat = ~ok & _definite(bound * eye - unit) & _definite(unit + COVARIANCE_RTOL * eye)
+            Q[flat, :D, :D] = held * eye
+            ok |= flat
         rest = np.flatnonzero(~ok)
     if rest.size:
         _clipped_precision(cov, rest, top, scale, min_variance, max_precision, Q)
-    Q[:, :D, :D] = 0.5 * Q[:, :D, :D] + 0.5 * Q[:, :D, :D].transpose(0, 2, 1)
     if not np.isfinite(Q[:, :D, :D]).all():  # only with max_precision = inf and an extreme scale / min_variance
         raise ValueError(f"the precision overflows (scale / min_variance = {scale / min_variance:.3g} with "
                          "max_precision = inf); give a finite max_precision")
@@ -172,7 +192,8 @@ def _clipped_precision(cov: np.ndarray, rows: np.ndarray, top: float, scale: flo
                          f"variance = {precisions[i].min():.3g}) underflows; check the units of the posterior (m²) "
                          "and scale")
     precisions = np.minimum(precisions, max_precision)  # clipped spectrum
-    Q[rows, :D, :D] = (vectors * precisions[:, None, :]) @ vectors.transpose(0, 2, 1)  # V diag(q) Vᵀ
+    block = (vectors * precisions[:, None, :]) @ vectors.transpose(0, 2, 1)  # V diag(q) Vᵀ
+    Q[rows, :D, :D] = 0.5 * block + 0.5 * block.transpose(0, 2, 1)  # (the closed forms are symmetric as computed)
 
 
 def uniform_times(times: ArrayLike) -> tuple[np.ndarray, float]:
@@ -255,18 +276,27 @@ def checked_prediction(N: int, mean: ArrayLike, cov: ArrayLike) -> tuple[np.ndar
 def tracking_plan(lqr: TrackingLQR, times: np.ndarray, mean: np.ndarray, cov: np.ndarray, x0: ArrayLike | None, *,
                   scale: float, min_variance: float, max_precision: float, velocity_precision: float,
                   terminal_weight: ArrayLike | str | None, horizon: int | None = None,
-                  hold_cache: dict | None = None) -> TrackingPlan:
+                  hold_cache: dict | None = None, precision_cache: dict | None = None) -> TrackingPlan:
     """The plan of :func:`plan_from_mean_covariance` on a given LQR (its system's dt is the step of ``times``).
 
     ``horizon`` pads the LQR problem (:meth:`TrackingLQR.solve`); ``hold_cache`` (a dict) keeps the holding
     weight of the last final precision, which a receding planner meets again (up to rounding) at every cycle.
+    ``precision_cache`` (a dict) keeps the last covariances and their precisions: covariances equal to the end of
+    those (a receding planner's remaining horizon, when only the via-points' positions moved: a GP's covariance
+    does not depend on them) take the end of the precisions instead of being bounded and inverted again.
     """
     order = lqr.system.n_states // mean.shape[1]
-    Q = precision_from_covariance(cov[1:], scale, min_variance, max_precision,
-                                  velocity_precision=velocity_precision, order=order)
+    Q = _cached_precision(precision_cache, cov[1:], (scale, min_variance, max_precision, velocity_precision, order))
+    if Q is None:
+        Q = precision_from_covariance(cov[1:], scale, min_variance, max_precision,
+                                      velocity_precision=velocity_precision, order=order)
+        if precision_cache is not None:
+            Q.setflags(write=False)  # shared by the plans that take its end
+            precision_cache["entry"] = (cov[1:].copy(), Q,
+                                        (scale, min_variance, max_precision, velocity_precision, order))
     derivatives = [mean]
     for _ in range(order - 1):
-        derivatives.append(np.gradient(derivatives[-1], lqr.system.dt, axis=0))  # finite differences of the mean
+        derivatives.append(_gradient(derivatives[-1], lqr.system.dt))  # finite differences of the mean
     reference = np.concatenate(derivatives, axis=1)[1:]
     if x0 is None:
         x0 = np.concatenate((mean[0], np.zeros((order - 1) * mean.shape[1])))
@@ -282,6 +312,32 @@ def tracking_plan(lqr: TrackingLQR, times: np.ndarray, mean: np.ndarray, cov: np
             if hold_cache is not None:
                 hold_cache.update(Q=Q[-1].copy(), weight=terminal_weight)
     return lqr.solve(x0, reference, Q, terminal_weight=terminal_weight, t0=times[0], horizon=horizon)
+
+
+def _gradient(f: np.ndarray, dt: float) -> np.ndarray:
+    """``numpy.gradient(f, dt, axis=0)`` for uniform steps and at least 2 rows, as the same operations without its
+    general-purpose set-up: central differences inside, one-sided ones at the ends."""
+    out = np.empty_like(f)
+    out[1:-1] = (f[2:] - f[:-2]) / (2.0 * dt)
+    out[0] = (f[1] - f[0]) / dt
+    out[-1] = (f[-1] - f[-2]) / dt
+    return out
+
+
+def _cached_precision(cache: dict | None, cov: np.ndarray, settings: tuple) -> np.ndarray | None:
+    """The end of the kept precisions when ``cov`` equals the end of the kept covariances, with the same settings
+    and the same largest entry (each row's precision depends on nothing else: it is then the same number), else
+    None."""
+    entry = None if cache is None else cache.get("entry")
+    if entry is None or entry[2] != settings:
+        return None
+    kept, Q, n = entry[0], entry[1], cov.shape[0]
+    m = kept.shape[0] - n
+    if m < 0 or kept.shape[1:] != cov.shape[1:] or not np.array_equal(kept[m:], cov):
+        return None
+    if m and float(np.abs(cov).max(initial=0.0)) != float(np.abs(kept).max(initial=0.0)):
+        return None  # the scale of the trajectory (its largest entry) changed: the rows would be judged anew
+    return Q[m:]
 
 
 def holding_weight(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> np.ndarray:

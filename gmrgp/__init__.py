@@ -37,10 +37,14 @@ from . import manifolds, pose_eval
 from .pose import PoseChart, PoseGMM, PoseGMR, PoseGMRGP
 from .struct_demos import read_struct_demos
 
+# task-parameterized priors (issue 21): frames per demonstration, TP-GMM / TP-GMR / the GMR-based GP at new frames
+from .tp import TaskDemonstrations, TaskFrames, TaskParameterizedGMM, TaskParameterizedGMRGP, read_task_demos
+
 __all__ += ["KMP", "MOGP", "GMRViaPoints", "ProMP", "condition_gmr"]
 __all__ += ["read_demos", "Demonstrations", "DemoFileError"]
 __all__ += ["align_demos", "Alignment", "dtw"]
 __all__ += ["select_n_components", "ComponentSelection"]
+__all__ += ["TaskFrames", "TaskParameterizedGMM", "TaskParameterizedGMRGP", "TaskDemonstrations", "read_task_demos"]
 
 from ._via import ViaPointMissWarning, ViaResiduals
 from .transform import Transformed

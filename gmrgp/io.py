@@ -12,6 +12,9 @@ File layout (format version 1): a NumPy ``.npz`` archive holding
   ``nfev``, ``x`` and ``at_bounds``, the hyperparameters on a bound), read back as ``fit_result_`` (a
   ``scipy.optimize.OptimizeResult`` whose ``at_bounds`` is a tuple of :class:`gmrgp.BoundHit`). Files without it
   (a model built without ``fit``, or written before) load without ``fit_result_``.
+- for the task-parameterized models ("TaskParameterizedGMM", "TaskParameterizedGMRGP", :mod:`gmrgp.tp`): ``means``
+  (P, C, d) and ``covariances`` (P, C, d, d) in each frame's coordinates, ``n_inputs`` in the meta, and for the GP
+  its kernel specs and ``noise_variance`` (P, D).
 - The pose models (kinds "PoseGMM", "PoseGMR", "PoseGMRGP", :mod:`gmrgp.pose`): the mixture in tangent
   coordinates as above, ``orientations`` (C, 4) (the components' base quaternions, (w, x, y, z)) when meta's
   ``orientation`` is true, meta ``n_inputs``; for the GMR ``max_iter`` and ``tol``; for the GP the kernel specs,
@@ -45,6 +48,7 @@ from .gmr import GMR
 from .gp import GMRGP
 from .kernels import kernel_from_spec
 from .pose import PoseGMM, PoseGMR, PoseGMRGP
+from .tp import TaskParameterizedGMM, TaskParameterizedGMRGP
 
 __all__ = ["save", "load", "atomic_write", "ModelFileError", "FORMAT_VERSION"]
 
@@ -54,6 +58,8 @@ _KINDS = {
     "GaussianMixture": {"weights", "means", "covariances"},
     "GMR": {"weights", "means", "covariances", "in_dims"},
     "GMRGP": {"weights", "means", "covariances", "in_dims", "noise_variance"},
+    "TaskParameterizedGMM": {"weights", "means", "covariances"},
+    "TaskParameterizedGMRGP": {"weights", "means", "covariances", "noise_variance"},
     # the pose models (gmrgp.pose): the mixture in tangent coordinates, plus the components' base quaternions
     # ``orientations`` (C, 4) when there is an orientation; meta holds ``n_inputs`` and ``orientation``
     "PoseGMM": {"weights", "means", "covariances"},
@@ -84,10 +90,13 @@ def _model_state(model) -> tuple[dict, dict]:
             extra.update(via)
         if getattr(model, "fit_result_", None) is not None:
             meta["fit_result"] = _fit_result_state(model.fit_result_)
+    elif isinstance(model, (TaskParameterizedGMM, TaskParameterizedGMRGP)):
+        return _tp_state(model)
     elif isinstance(model, (PoseGMM, PoseGMR, PoseGMRGP)):
         return _pose_state(model)
     else:
-        raise TypeError(f"model must be a GaussianMixture, GMR, GMRGP or a pose model, got {type(model).__name__}")
+        raise TypeError(f"model must be a GaussianMixture, GMR, GMRGP, a pose model or a task-parameterized model, "
+                        f"got {type(model).__name__}")
     meta = {"format": "gmrgp", "version": FORMAT_VERSION, **meta, "reg": gmm.reg}
     arrays = {"weights": gmm.weights_, "means": gmm.means_, "covariances": gmm.covariances_, **extra}
     return meta, {k: np.asarray(v) for k, v in arrays.items()}
@@ -137,6 +146,37 @@ def _fit_result(state, where: str):
         x=np.array([number(v, "x") for v in state["x"]]),
         at_bounds=tuple(BoundHit(h["name"], h["side"], number(h["bound"], "bound"), number(h.get("gain"), "gain"))
                         for h in hits))
+
+
+def _tp_state(model) -> tuple[dict, dict]:
+    """(meta, arrays) of a task-parameterized model."""
+    gp = model if isinstance(model, TaskParameterizedGMRGP) else None
+    tp = model.tpgmm if gp is not None else model
+    tp.check_fitted()
+    meta = {"format": "gmrgp", "version": FORMAT_VERSION, "kind": type(model).__name__, "reg": tp.reg,
+            "n_inputs": tp.n_inputs}
+    arrays = {"weights": tp.weights_, "means": tp.means_, "covariances": tp.covariances_}
+    if gp is not None:
+        gp.check_fitted()
+        meta["kernels"] = [k.spec() for k in gp.kernels_]
+        arrays["noise_variance"] = gp.noise_variance_
+    return meta, {k: np.asarray(v) for k, v in arrays.items()}
+
+
+def _build_tp(kind: str, meta: dict, data: dict, reg, where: str):
+    n_inputs = meta.get("n_inputs")
+    if isinstance(n_inputs, bool) or not isinstance(n_inputs, int) or n_inputs < 1:
+        raise ModelFileError(f"{where}: n_inputs must be a positive integer, got {n_inputs!r}")
+    tp = TaskParameterizedGMM.from_params(
+        _float_array(data, "weights", 1, where), _float_array(data, "means", 3, where),
+        _float_array(data, "covariances", 4, where), n_inputs=n_inputs, reg=None if reg is None else float(reg))
+    if kind == "TaskParameterizedGMM":
+        return tp
+    specs = meta.get("kernels")
+    if not isinstance(specs, list):
+        raise ModelFileError(f"{where}: 'kernels' must be a JSON list of kernel specs, got {specs!r}")
+    return TaskParameterizedGMRGP.from_params(tp, [_kernel_spec(s, where) for s in specs],
+                                              _float_array(data, "noise_variance", 2, where))
 
 
 def _pose_state(model) -> tuple[dict, dict]:
@@ -203,9 +243,9 @@ def _fsync_folder(folder: str) -> None:
         os.close(fd)
 
 
-def save(model: GaussianMixture | GMR | GMRGP | PoseGMM | PoseGMR | PoseGMRGP, path: str | os.PathLike) -> None:
-    """Write a fitted GaussianMixture, GMR or GMRGP (prior or conditioned), or a pose model, to ``path`` (.npz),
-    atomically.
+def save(model, path: str | os.PathLike) -> None:
+    """Write a fitted GaussianMixture, GMR or GMRGP (prior or conditioned), a pose model or a task-parameterized
+    model (:mod:`gmrgp.tp`) to ``path`` (.npz), atomically.
 
     The archive is written to a temporary file in the same folder, flushed to disk, and renamed over ``path``:
     if anything fails (disk full, interruption), ``path`` keeps its previous content and no temporary file stays.
@@ -373,6 +413,8 @@ def _build(meta: dict, data: dict, where: str) -> GaussianMixture | GMR | GMRGP:
                             or not (math.isfinite(reg) and reg >= 0)):
         raise ModelFileError(f"{where}: reg must be null or a non-negative finite number, got {reg!r}")
     try:
+        if kind.startswith("TaskParameterized"):
+            return _build_tp(kind, meta, data, reg, where)
         gmm = GaussianMixture.from_params(
             _float_array(data, "weights", 1, where), _float_array(data, "means", 2, where),
             _float_array(data, "covariances", 3, where), reg=None if reg is None else float(reg),
