@@ -45,6 +45,7 @@ __all__ = [
     "tangent_basis",
     "transport",
     "transport_matrix",
+    "transport_matrix_entries",
     "transport_matrix_relative",
     "transport_relative",
 ]
@@ -186,18 +187,24 @@ def transport_matrix(base_from: ArrayLike, base_to: ArrayLike) -> np.ndarray:
 
 def transport_matrix_relative(r: np.ndarray) -> np.ndarray:
     """:func:`transport_matrix` given the relative quaternions r = canonical(q₀ ⊗ q₁*) (..., 4)."""
-    w, v = r[..., 0], r[..., 1:]
-    out = v[..., :, None] * (v[..., None, :] / (1.0 + w)[..., None, None])
-    out[..., 0, 0] += w
-    out[..., 1, 1] += w
-    out[..., 2, 2] += w
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]  # − [v]× = [[0, z, −y], [−z, 0, x], [y, −x, 0]]
-    out[..., 0, 1] += z
-    out[..., 0, 2] -= y
-    out[..., 1, 0] -= z
-    out[..., 1, 2] += x
-    out[..., 2, 0] += y
-    out[..., 2, 1] -= x
+    return np.moveaxis(transport_matrix_entries(np.moveaxis(r, -1, 0)), (0, 1), (-2, -1))
+
+
+def transport_matrix_entries(r: np.ndarray) -> np.ndarray:
+    """:func:`transport_matrix_relative` entry-first: relative quaternions r (4, ...) → matrices (3, 3, ...)
+    (for callers that hold many points on their last axes)."""
+    w, v = r[0], r[1:]
+    out = v[:, None] * (v[None, :] / (1.0 + w))
+    out[0, 0] += w
+    out[1, 1] += w
+    out[2, 2] += w
+    x, y, z = v[0], v[1], v[2]  # − [v]× = [[0, z, −y], [−z, 0, x], [y, −x, 0]]
+    out[0, 1] += z
+    out[0, 2] -= y
+    out[1, 0] -= z
+    out[1, 2] += x
+    out[2, 0] += y
+    out[2, 1] -= x
     return out
 
 

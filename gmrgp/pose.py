@@ -57,7 +57,7 @@ from ._linalg import IllConditionedError, distance, single_thread_blas
 from ._via import ViaPointModel, ViaPoints
 from .gmm import GaussianMixture, kbins_labels, log_gaussian, log_penalty, logsumexp
 from .gmr import GMR
-from .kernels import Kernel
+from .kernels import Kernel, Stationary
 from .manifolds import (
     canonical,
     check_unit_quaternions,
@@ -68,13 +68,15 @@ from .manifolds import (
     log_relative,
     quaternion_conjugate,
     quaternion_product,
+    tangent_basis,
     transport_matrix,
+    transport_matrix_entries,
     transport_matrix_relative,
     transport_relative,
 )
 
-__all__ = ["PoseGMM", "PoseGMR", "PoseGMRGP", "PoseChart", "pose_log", "pose_exp", "rotate_tangent_block",
-           "transported_sum"]
+__all__ = ["PoseGMM", "PoseGMR", "PoseGMRGP", "PoseChart", "mean_quaternion", "pose_log", "pose_exp",
+           "rotate_tangent_block", "rotate_tangent_entries", "transported_sum"]
 
 
 # ---------------------------------------------------------------------------------------------- pure helpers
@@ -100,26 +102,102 @@ def rotate_tangent_block(cov: np.ndarray, p: np.ndarray, start: int) -> np.ndarr
     return a @ cov @ np.swapaxes(a, -1, -2)
 
 
+def rotate_tangent_entries(cov: np.ndarray, p: np.ndarray, start: int) -> np.ndarray:
+    """:func:`rotate_tangent_block` entry-first: covariances (D, D, N), rotations (3, 3, N), in place; returns cov."""
+    r = slice(start, cov.shape[0])
+    cov[:, r] = np.sum(cov[:, None, r] * p[None], axis=2)  # C Pᵀ on the rotation columns: Σ_b C_ib P_ab
+    cov[r] = np.sum(p[:, :, None] * cov[None, r], axis=1)  # P (C Pᵀ) on the rotation rows
+    return cov
+
+
 def transported_sum(weights: np.ndarray, cov: np.ndarray, p: np.ndarray | None, start: int) -> np.ndarray:
     """Σ_ℓ w_ℓ A_ℓ C_ℓ A_ℓᵀ with A_ℓ = diag(I, P_ℓ): shape (D, D, N), entry-first with the points last.
 
     weights (C, N); covariances C_ℓ (C, D, D); rotations P (3, 3, C, N) acting on dims ``start`` … D − 1 (None: the
-    identity). Computed entry by entry over the long axis (no batched 3 × 3 products): the blocks are C_EE,
-    C_ER Pᵀ and P C_RR Pᵀ.
+    identity). The blocks are Σ_ℓ w_ℓ C_EE (one product), Σ_ℓ C_ER (w_ℓ P_ℓ)ᵀ (one product with the weights
+    w_ℓ P_ℓ[a, b] in rows (b, ℓ)) and Σ_ℓ (w_ℓ P_ℓ) (C_RR P_ℓᵀ), entry by entry over the long axis (numpy's
+    batched 3 × 3 products cost far more than their arithmetic).
     """
     s = np.ascontiguousarray(cov.transpose(1, 2, 0))  # (D, D, C)
     d = s.shape[0]
     out = np.tensordot(s, weights, axes=1)  # Σ_ℓ w_ℓ C_ℓ, (D, D, N): every block when P = I
     if p is None:
         return out
+    c, n = weights.shape
     e, r = slice(0, start), slice(start, d)
-    cross = sum(s[e, start + k, None, :, None] * p[None, :, k] for k in range(3))  # (C_ER Pᵀ)_ij, (E, 3, C, N)
-    out[e, r] = np.einsum("ijcn,cn->ijn", cross, weights)
+    wp = p * weights  # w_ℓ P_ℓ, (3 a, 3 b, C, N)
+    rows = np.ascontiguousarray(wp.transpose(1, 2, 0, 3)).reshape(3 * c, 3 * n)  # rows (b, ℓ), columns (a, n)
+    out[e, r] = (s[e, r].reshape(start, 3 * c) @ rows).reshape(start, 3, n)  # (C_ER Pᵀ)_ia = Σ_b C_ib P_ab
     out[r, e] = out[e, r].transpose(1, 0, 2)
-    left = sum(p[:, k, None] * s[None, start + k, r, :, None] for k in range(3))  # (P C_RR)_il, (3, 3, C, N)
-    rot = sum(left[:, l, None] * p[None, :, l] for l in range(3))  # (P C_RR Pᵀ)_ij
-    out[r, r] = np.einsum("ijcn,cn->ijn", rot, weights)
+    by_component = np.ascontiguousarray(p.transpose(2, 1, 0, 3)).reshape(c, 3, 3 * n)  # P_ℓ[a', k] at [ℓ, k, (a', n)]
+    right = np.empty((c, 3, 3, n))  # (C_RR P_ℓᵀ)[b, a'] at [ℓ, b, a', n]: one small product per component
+    for k in range(c):
+        np.matmul(cov[k, r, r], by_component[k], out=right[k].reshape(3, 3 * n))
+    left = wp.transpose(0, 2, 1, 3)  # (w P)[a, b] at [a, ℓ, b, n]
+    right = right.transpose(2, 0, 1, 3)  # at [a', ℓ, b, n]
+    for a in range(3):  # Σ_ℓ Σ_b (w P)_ab (C_RR Pᵀ)_ba', symmetric
+        for b in range(a + 1):
+            out[start + a, start + b] = out[start + b, start + a] = np.einsum("cbn,cbn->n", left[a], right[b])
     return out
+
+
+def mean_quaternion(h: np.ndarray, bases: np.ndarray, offset: np.ndarray, max_iter: int = 30,
+                    tol: float = 1e-13) -> np.ndarray:
+    """The GMR's mean quaternion ŷ (N, 4): the solution of Σ_ℓ h_ℓ ξ_ℓ = 0, ξ_ℓ = Log_ŷ(μ_ℓ) + P_ℓ g_ℓ, in T_ŷ.
+
+    h (C, N) weights, bases μ_ℓ (C, 4), offsets g_ℓ (C, N, 3) (rotation vectors at μ_ℓ). Gauss-Newton from the
+    chordal mean: ŷ ← Exp(Σ_ℓ h_ℓ ξ_ℓ) ⊗ ŷ until the step is below ``tol`` rad at every point (at most ``max_iter``
+    steps). Each step works on S³'s embedding in R⁴, where every term is a product with the fixed μ_ℓ and
+    V_ℓ = E(μ_ℓ) g_ℓ: with s_ℓ = sign(μ_ℓ · ŷ), c_ℓ = |μ_ℓ · ŷ| = cos θ_ℓ, Log_ŷ(μ_ℓ) = 2 (θ_ℓ / sin θ_ℓ) E(ŷ)ᵀ s_ℓ μ_ℓ
+    and P_ℓ g_ℓ = E(ŷ)ᵀ s_ℓ (V_ℓ − μ_ℓ (ŷ · V_ℓ) / (1 + c_ℓ)) (the sphere's transport; E(ŷ)ᵀ ŷ = 0), so
+    Σ_ℓ h_ℓ ξ_ℓ = E(ŷ)ᵀ U = vec(U ⊗ ŷ*) with U = Σ_ℓ h_ℓ s_ℓ [(2 θ_ℓ / sin θ_ℓ − s_ℓ ŷ · V_ℓ / (1 + c_ℓ)) μ_ℓ + V_ℓ]:
+    two small products with (C, N) weights per step, the same iterates as the tangent-space formulas to rounding.
+    """
+    offset = offset.transpose(2, 0, 1)  # entry-first (3, C, N): every product below runs over the C N points
+    basis = tangent_basis(bases)  # E(μ_ℓ), (C, 4, 3)
+    vel = sum(basis[:, :, j].T[:, :, None] * offset[j] for j in range(3))  # V_ℓ = E(μ_ℓ) g_ℓ, (4, C, N)
+    # start: the chordal mean of the components' conditional quaternions to first order, Exp(g_ℓ) ⊗ μ_ℓ ≈ μ_ℓ + V_ℓ / 2
+    # (the iteration's fixed point does not depend on it), signs of the most responsible one's
+    comp_q = bases.T[:, :, None] + 0.5 * vel
+    best = comp_q[:, np.argmax(h, axis=0), np.arange(h.shape[1])]
+    signs = np.where(np.sum(comp_q * best[:, None], axis=0) < 0, -1.0, 1.0)
+    mean_q = np.sum(comp_q * (h * signs), axis=1)  # (4, N)
+    mean_q /= np.sqrt(np.sum(mean_q * mean_q, axis=0))
+    for _ in range(max_iter):
+        cm = bases @ mean_q  # μ_ℓ · ŷ, (C, N)
+        cv = np.sum(vel * mean_q[:, None], axis=0)  # ŷ · V_ℓ
+        s = np.where(cm < 0, -1.0, 1.0)
+        c = np.minimum(cm * s, 1.0)
+        sin2 = (1.0 - c) * (1.0 + c)
+        ratio = np.divide(np.arccos(c), np.sqrt(sin2), out=np.ones_like(c), where=sin2 > 1e-16)  # θ / sin θ
+        hs = h * s
+        u = bases.T @ (2.0 * hs * ratio - h * cv / (1.0 + c)) + np.sum(vel * hs, axis=1)  # U, (4, N)
+        step = _vec_times_conjugate(u, mean_q)  # E(ŷ)ᵀ U = vec(U ⊗ ŷ*), (3, N)
+        mean_q = _exp_t(step, mean_q)
+        if np.abs(step).max() < tol:
+            break
+    return np.ascontiguousarray(mean_q.T)
+
+
+def _vec_times_conjugate(u: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """The vector part of u ⊗ q* for entry-first quaternions (4, N): u_v q_w − u_w q_v − u_v × q_v, (3, N)."""
+    uw, ux, uy, uz = u
+    qw, qx, qy, qz = q
+    return np.stack([ux * qw - uw * qx - (uy * qz - uz * qy),
+                     uy * qw - uw * qy - (uz * qx - ux * qz),
+                     uz * qw - uw * qz - (ux * qy - uy * qx)])
+
+
+def _exp_t(step: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """:func:`gmrgp.manifolds.exp_map` for entry-first rotation vectors (3, N) and quaternions (4, N):
+    cos(|u|/2) q + sin(|u|/2)/|u| (0, u) ⊗ q, with (0, u) ⊗ q = (−u · q_v, q_w u + u × q_v)."""
+    theta = np.sqrt(np.sum(step * step, axis=0))
+    half = np.divide(np.sin(0.5 * theta), theta, out=np.full_like(theta, 0.5), where=theta > 0)
+    ux, uy, uz = step
+    qw, qx, qy, qz = q
+    tangent = np.stack([-(ux * qx + uy * qy + uz * qz), qw * ux + uy * qz - uz * qy, qw * uy + uz * qx - ux * qz,
+                        qw * uz + ux * qy - uy * qx])
+    return np.cos(0.5 * theta) * q + half * tangent
 
 
 def _check_pose_rows(y, name: str, n_cols: int | None, orientation: bool, n_rows: int | None = None) -> np.ndarray:
@@ -412,41 +490,46 @@ class PoseGMR:
         """For checked inputs x (N, n_inputs): h (C, N), the mean pose ŷ (N, n_outputs), the transports P_ℓ from the
         components' base quaternions to ŷ (C, N, 3, 3) (None without orientation) and the component means ξ_ℓ in
         T_ŷ minus their weighted mean (C, N, n_tangent)."""
+        h, comp, mean_e, mean_q, rel = self._solve(x)
+        ne = self.n_euclidean_outputs
+        if mean_q is None:
+            return h, mean_e, None, comp - mean_e
+        rel = np.moveaxis(rel, 0, -1)
+        xi = log_relative(rel) + transport_relative(comp[:, :, ne:], rel)  # ξ_ℓ at the solution
+        xi -= np.einsum("cn,cni->ni", h, xi)  # the residual of the iteration (below tol)
+        dev = np.concatenate([comp[:, :, :ne] - mean_e, xi], axis=-1)
+        return h, np.hstack([mean_e, continuous(mean_q)]), transport_matrix_relative(rel), dev
+
+    def prior_terms(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """h (C, N), the mean pose (N, n_outputs) and the transports entry-first, P_ℓ[a, b] at [a, b, ℓ, n]
+        (3, 3, C, N) (None without orientation): :meth:`terms` as the GMR-based GP needs them."""
+        h, comp, mean_e, mean_q, rel = self._solve(x)
+        if mean_q is None:
+            return h, mean_e, None
+        return h, np.hstack([mean_e, continuous(mean_q)]), transport_matrix_entries(rel)
+
+    def _solve(self, x: np.ndarray):
+        """h (C, N), the component means (C, N, D) in their tangent spaces, the Euclidean mean (N, n_euclidean), the
+        mean quaternion (N, 4) (signs as iterated) and the relative quaternions canonical(μ_ℓ ⊗ ŷ*) (C, N, 4) (None,
+        None without orientation)."""
         h = self.gmr.responsibilities(x).T  # (C, N), eq. 3
         comp = self.gmr.component_means(x).transpose(1, 0, 2)  # (C, N, D), each in its component's tangent space
         ne = self.n_euclidean_outputs
         mean_e = np.einsum("cn,cnd->nd", h, comp[:, :, :ne])  # eq. 2
         if not self.orientation:
-            return h, mean_e, None, comp - mean_e
-        bases = self.gmm.orientations_[:, None, :]  # (C, 1, 4)
-        offset = comp[:, :, ne:]  # g_ℓ(x), the conditional offset in T_μℓ
-        mean_q = self._start(h, exp_map(offset, bases))
-        for _ in range(self.max_iter):  # Gauss-Newton on S³: Σ_ℓ h_ℓ ξ_ℓ = 0 in T_ŷ
-            xi = self._xi(bases, mean_q, offset)[0]
-            step = np.einsum("cn,cni->ni", h, xi)
-            mean_q = exp_map(step, mean_q)
-            if np.abs(step).max() < self.tol:
-                break
-        xi, rel = self._xi(bases, mean_q, offset)
-        xi -= np.einsum("cn,cni->ni", h, xi)  # the residual of the iteration (below tol)
-        p = transport_matrix_relative(rel)
-        dev = np.concatenate([comp[:, :, :ne] - mean_e, xi], axis=-1)
-        return h, np.hstack([mean_e, continuous(mean_q)]), p, dev
+            return h, comp, mean_e, None, None
+        mean_q = mean_quaternion(h, self.gmm.orientations_, comp[:, :, ne:], self.max_iter, self.tol)
+        c = self.n_components
+        rel = (self._left_conjugate @ mean_q.T).reshape(4, c, -1)  # μ_ℓ ⊗ ŷ*, entry-first (4, C, N): linear in ŷ
+        rel *= np.where(rel[0] < 0, -1.0, 1.0)  # canonical
+        return h, comp, mean_e, mean_q, rel
 
-    @staticmethod
-    def _start(h: np.ndarray, q: np.ndarray) -> np.ndarray:
-        """The chordal mean Σ_ℓ h_ℓ q_ℓ / |·| of the components' conditional quaternions q (C, N, 4), signs aligned
-        with the most responsible one's: within O(spread³) of the solution, a start for Gauss-Newton."""
-        best = q[np.argmax(h, axis=0), np.arange(h.shape[1])]
-        signs = np.where(np.sum(q * best, axis=-1) < 0, -1.0, 1.0)
-        mean = np.einsum("cn,cnk->nk", h * signs, q)
-        return mean / np.linalg.norm(mean, axis=-1, keepdims=True)
-
-    @staticmethod
-    def _xi(bases: np.ndarray, mean_q: np.ndarray, offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """ξ_ℓ = Log_ŷ(μ_ℓ) + P_ℓ g_ℓ (C, N, 3) and the relative quaternions canonical(μ_ℓ ⊗ ŷ*) (C, N, 4)."""
-        rel = canonical(quaternion_product(bases, quaternion_conjugate(mean_q)[None]))
-        return log_relative(rel) + transport_relative(offset, rel), rel
+    @cached_property
+    def _left_conjugate(self) -> np.ndarray:
+        """The matrix (4 C, 4) of q ↦ μ_ℓ ⊗ q*, rows (component i, ℓ): one product gives every relative quaternion."""
+        eye = np.eye(4)
+        m = quaternion_product(self.gmm.orientations_[:, None, :], quaternion_conjugate(eye)[None])  # (C, j, i)
+        return np.ascontiguousarray(m.transpose(2, 0, 1).reshape(-1, 4))
 
     def predict(self, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Mean pose and tangent covariance.
@@ -743,50 +826,85 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
             self._gains()
 
     def _gains(self) -> None:
-        """G_ℓv = h_ℓ(x_v) Σ̂_ℓ A_ℓ(x_v)ᵀ folded with L⁻¹ and α, built once per conditioned model."""
+        """G_ℓv = h_ℓ(x_v) Σ̂_ℓ A_ℓ(x_v)ᵀ folded with L⁻¹ and α, built once per conditioned model.
+
+        Rows k < V D of Γ_ℓv = [L⁻¹_v G_ℓvᵀ; (G_ℓv α_v)ᵀ] (V D + 1, D) give B = L⁻¹ K(x_v, x), the last row the mean
+        correction. Their Euclidean columns are summed with the weights w_vℓ(x) = h_ℓ(x) k_ℓ(x, x_v) (one product,
+        ``_gain_e``); their rotation columns b with the weights w_vℓ(x) P_ℓ(x)[a, b] (``_gain_r``), which carry the
+        transport A_ℓ(x)ᵀ = diag(I, P_ℓ(x)ᵀ) of every component into the same product.
+        """
         xv, hv, av = self._split(self._x_obs)
         cov = self.gmr.gmr.conditional_covariances_
         v, d = self.y_via_.shape
+        c, ne = self.n_components, self.gmr.n_euclidean_outputs
         g = np.einsum("cv,cab,cvdb->cvad", hv, cov, av)  # (C, V, D, D)
         alpha = self._factor.alpha.reshape(v, d)
         linv = self._factor.inv.reshape(v * d, v, d)  # L⁻¹ columns by via-point
-        self._mean_gain = np.einsum("cvad,vd->cva", g, alpha)  # (C, V, D)
-        self._cov_gain = np.einsum("kve,cvae->cvka", linv, g)  # L⁻¹[:, v] G_ℓvᵀ, (C, V, V D, D)
-        c = self.n_components  # the same, laid out for one product with the (V, N) weights per component
-        self._mean_gain_t = np.ascontiguousarray(self._mean_gain.transpose(0, 2, 1))  # (C, D, V)
-        self._cov_gain_t = np.ascontiguousarray(self._cov_gain.transpose(0, 2, 3, 1).reshape(c, v * d * d, v))
+        gamma = np.concatenate([np.einsum("kve,cvae->cvka", linv, g),  # L⁻¹[:, v] G_ℓvᵀ, (C, V, V D, D)
+                                np.einsum("cvad,vd->cva", g, alpha)[:, :, None]], axis=2)  # + G_ℓv α_v
+        rows = v * d + 1
+        self._gain_e = np.ascontiguousarray(gamma[..., :ne].transpose(3, 2, 0, 1).reshape(ne * rows, c * v))
+        self._gain_r = (None if not self.gmr.orientation else
+                        np.ascontiguousarray(gamma[..., ne:].transpose(2, 0, 1, 3).reshape(rows, c * v * 3)))
+
+    @property
+    def _kernel_plan(self) -> tuple[np.ndarray | None, np.ndarray]:
+        """1 / ℓ_ℓ (C, 1, 1) when every k_ℓ is the same stationary type (one vectorised call; else None) and
+        k_ℓ(x, x) (C, 1), kept with the kernels they come from."""
+        plan = self.__dict__.get("_plan")
+        if plan is None or plan[0] is not self.kernels_:
+            kernels = self.kernels_
+            same = len({type(k) for k in kernels}) == 1 and isinstance(kernels[0], Stationary)
+            inv_ls = np.array([1.0 / k.lengthscale for k in kernels])[:, None, None] if same else None
+            k0 = np.array([k.from_distance(np.zeros((1, 1)))[0, 0] for k in kernels])[:, None]
+            plan = self.__dict__["_plan"] = (kernels, inv_ls, k0)
+        return plan[1], plan[2]
+
+    def _workspace(self, n: int) -> dict[str, np.ndarray]:
+        """Scratch arrays of the marginal posterior at n points, per thread, reused across calls (fresh arrays of a
+        few hundred kB page-fault on every allocation, which costs more than their arithmetic)."""
+        cache = self._local.__dict__
+        if n not in cache:
+            if len(cache) > 2:
+                cache.clear()
+            v, c, d = self.x_via_.shape[0], self.n_components, self.n_outputs
+            rows = v * d + 1
+            cache[n] = {"b": np.empty((d, rows, n)), "u": np.empty((c, v, 3, 3, n)), "rot": np.empty((rows, 3 * n))}
+        return cache[n]
 
     def _residual_marginals(self, x: np.ndarray):
-        """Residual mean (N, D), covariance (N, D, D) and the prior mean pose at checked inputs.
+        """Residual mean (N, D), covariance entry-first (D, D, N) and the prior mean pose at checked inputs.
 
-        Every small matrix is held entry-first with the points last, (rows, columns, ..., N), and multiplied entry by
-        entry (numpy's batched products of 3 × 3 matrices cost far more than the arithmetic); components are the
-        short loop: Σ_ℓ h_ℓ² A_ℓ Σ̂_ℓ A_ℓᵀ (the marginal of eq. 10), the mean correction
-        Σ_ℓ h_ℓ A_ℓ Σ_v k_ℓ(x, x_v) G_ℓv α_v (eq. 5), B = Σ_ℓ h_ℓ [Σ_v k_ℓ(x, x_v) L⁻¹_v G_ℓvᵀ] A_ℓᵀ, Σ −= Bᵀ B (eq. 6).
+        Small matrices are held entry-first with the points last, (rows, columns, ..., N); components and
+        via-points are folded into matrix products with the gains of :meth:`_gains`: Σ_ℓ h_ℓ² A_ℓ Σ̂_ℓ A_ℓᵀ (the
+        marginal of eq. 10), the mean correction Σ_ℓ A_ℓ Σ_v w_vℓ G_ℓv α_v (eq. 5) and
+        B = Σ_ℓ Σ_v w_vℓ L⁻¹_v G_ℓvᵀ A_ℓᵀ, Σ −= Bᵀ B (eq. 6).
         """
         gmr = self.gmr
-        h, mean_pose, p, _ = gmr.terms(x)
+        h, mean_pose, pt = gmr.prior_terms(x)  # transports (3, 3, C, N)
         ne, d, n = gmr.n_euclidean_outputs, self.n_outputs, x.shape[0]
-        pt = None if p is None else np.ascontiguousarray(p.transpose(2, 3, 0, 1))  # (3, 3, C, N)
-        k0 = np.array([k.from_distance(np.zeros((1, 1)))[0, 0] for k in self.kernels_])
-        cov = transported_sum(h * h * k0[:, None], gmr.gmr.conditional_covariances_, pt, ne)  # (D, D, N)
-        mean = np.zeros((d, n))
-        if self.x_via_ is not None:
-            v = self.x_via_.shape[0]
-            w = self._scalar_kernels(distance(self.x_via_, x)) * h[:, None, :]  # h_ℓ(x) k_ℓ(x_v, x), (C, V, N)
-            b = np.zeros((v * d, d, n))
-            for c in range(self.n_components):  # short axis
-                z = self._mean_gain_t[c] @ w[c]  # Σ_v w_vℓ G_ℓv α_v, (D, N)
-                m = (self._cov_gain_t[c] @ w[c]).reshape(v * d, d, n)  # Σ_v w_vℓ L⁻¹_v G_ℓvᵀ
-                mean[:ne] += z[:ne]
-                b[:, :ne] += m[:, :ne]
-                if pt is not None:
-                    for a in range(3):  # the rotation columns: times A_ℓᵀ = P_ℓᵀ
-                        mean[ne:] += pt[:, a, c] * z[ne + a]
-                        b[:, ne:] += m[:, ne + a, None, :] * pt[None, :, a, c]
-            for k in range(v * d):  # Bᵀ B, one rank-one term per row of B
-                cov -= b[k, :, None, :] * b[k, None, :, :]
-        return np.ascontiguousarray(mean.T), np.ascontiguousarray(cov.transpose(2, 0, 1)), mean_pose
+        inv_ls, k0 = self._kernel_plan
+        cov = transported_sum(h * h * k0, gmr.gmr.conditional_covariances_, pt, ne)  # (D, D, N)
+        if self.x_via_ is None:
+            return np.zeros((n, d)), cov, mean_pose
+        v = self.x_via_.shape[0]
+        rows = v * d + 1
+        r = distance(self.x_via_, x)
+        w = self.kernels_[0].profile(r * inv_ls) if inv_ls is not None else self._scalar_kernels(r)
+        w *= h[:, None, :]  # h_ℓ(x) k_ℓ(x_v, x), (C, V, N)
+        ws = self._workspace(n)
+        b = ws["b"]  # [B rows (g, k) | mean], by column of Bᵀ
+        np.matmul(self._gain_e, w.reshape(-1, n), out=b[:ne].reshape(ne * rows, n))
+        if pt is not None:  # weights w_vℓ P_ℓ[a, b] in rows (ℓ, v, b), columns (a, n)
+            u = np.multiply(w[:, :, None, None, :], pt.transpose(2, 1, 0, 3)[:, None], out=ws["u"])  # (C, V, b, a, N)
+            rot = np.matmul(self._gain_r, u.reshape(-1, 3 * n), out=ws["rot"])
+            b[ne:] = rot.reshape(rows, 3, n).transpose(1, 0, 2)
+        mean = np.ascontiguousarray(b[:, -1].T)
+        for i in range(d):  # Bᵀ B, lower triangle, mirrored
+            for j in range(i + 1):
+                cov[i, j] -= np.einsum("kn,kn->n", b[i, :-1], b[j, :-1])
+                cov[j, i] = cov[i, j]
+        return mean, cov, mean_pose
 
     def predict(self, x: ArrayLike, full_cov: bool = False,
                 include_noise: bool = False) -> tuple[np.ndarray, np.ndarray]:
@@ -817,11 +935,15 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
             if full_cov:
                 cov_r[np.diag_indices(cov_r.shape[0])] += np.tile(self.noise_variance_, x.shape[0])
             else:
-                cov_r += np.diag(self.noise_variance_)
+                cov_r += np.diag(self.noise_variance_)[:, :, None]
         mean = self._retract(mean_r, prior)
-        if self.gmr.orientation and not full_cov:
-            cov_r = rotate_tangent_block(cov_r, transport_matrix(prior[:, -4:], mean[:, -4:]), self.gmr.n_euclidean_outputs)
-        return mean, cov_r
+        if full_cov:
+            return mean, cov_r
+        if self.gmr.orientation:  # from the prior mean's tangent space to the posterior mean's
+            rel = quaternion_product(prior[:, -4:], quaternion_conjugate(mean[:, -4:])).T
+            rel *= np.where(rel[0] < 0, -1.0, 1.0)  # canonical
+            cov_r = rotate_tangent_entries(cov_r, transport_matrix_entries(rel), self.gmr.n_euclidean_outputs)
+        return mean, np.ascontiguousarray(cov_r.transpose(2, 0, 1))
 
     def _residual_joint(self, x: np.ndarray):
         pts, _ = self._points(x)
