@@ -141,38 +141,54 @@ def transported_sum(weights: np.ndarray, cov: np.ndarray, p: np.ndarray | None, 
     return out
 
 
+def _mean_quaternion_plan(bases: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What :func:`mean_quaternion` needs of the bases μ_ℓ (C, 4) alone: the matrix (4 C, 4) of q ↦ μ_ℓ ⊗ q*
+    (rows: entry i, then ℓ), [μ_ℓ | E_ℓ] (4, 4 C) and the signs sign(μ_ℓ · μ_k) (C, C)."""
+    c = bases.shape[0]
+    left = quaternion_product(bases[:, None, :], quaternion_conjugate(np.eye(4))[None])  # (C, j, i)
+    left = np.ascontiguousarray(left.transpose(2, 0, 1).reshape(4 * c, 4))
+    combine = np.hstack([bases.T, tangent_basis(bases).transpose(1, 2, 0).reshape(4, 3 * c)])
+    return left, combine, np.where(bases @ bases.T < 0, -1.0, 1.0)
+
+
 def mean_quaternion(h: np.ndarray, bases: np.ndarray, offset: np.ndarray, max_iter: int = 30,
-                    tol: float = 1e-13) -> np.ndarray:
+                    tol: float = 1e-13, plan: tuple | None = None) -> np.ndarray:
     """The GMR's mean quaternion ŷ (N, 4): the solution of Σ_ℓ h_ℓ ξ_ℓ = 0, ξ_ℓ = Log_ŷ(μ_ℓ) + P_ℓ g_ℓ, in T_ŷ.
 
     h (C, N) weights, bases μ_ℓ (C, 4), offsets g_ℓ (C, N, 3) (rotation vectors at μ_ℓ). Gauss-Newton from the
     chordal mean: ŷ ← Exp(Σ_ℓ h_ℓ ξ_ℓ) ⊗ ŷ until the step is below ``tol`` rad at every point (at most ``max_iter``
     steps). Each step works on S³'s embedding in R⁴, where every term is a product with the fixed μ_ℓ and
-    V_ℓ = E(μ_ℓ) g_ℓ: with s_ℓ = sign(μ_ℓ · ŷ), c_ℓ = |μ_ℓ · ŷ| = cos θ_ℓ, Log_ŷ(μ_ℓ) = 2 (θ_ℓ / sin θ_ℓ) E(ŷ)ᵀ s_ℓ μ_ℓ
-    and P_ℓ g_ℓ = E(ŷ)ᵀ s_ℓ (V_ℓ − μ_ℓ (ŷ · V_ℓ) / (1 + c_ℓ)) (the sphere's transport; E(ŷ)ᵀ ŷ = 0), so
-    Σ_ℓ h_ℓ ξ_ℓ = E(ŷ)ᵀ U = vec(U ⊗ ŷ*) with U = Σ_ℓ h_ℓ s_ℓ [(2 θ_ℓ / sin θ_ℓ − s_ℓ ŷ · V_ℓ / (1 + c_ℓ)) μ_ℓ + V_ℓ]:
-    two small products with (C, N) weights per step, the same iterates as the tangent-space formulas to rounding.
+    E_ℓ = E(μ_ℓ) (:func:`gmrgp.manifolds.tangent_basis`): μ_ℓ ⊗ ŷ* = (μ_ℓ · ŷ, −E_ℓᵀ ŷ) is one product for all ℓ;
+    with s_ℓ = sign(μ_ℓ · ŷ), c_ℓ = |μ_ℓ · ŷ| = cos θ_ℓ, Log_ŷ(μ_ℓ) = 2 (θ_ℓ / sin θ_ℓ) E(ŷ)ᵀ s_ℓ μ_ℓ and
+    P_ℓ g_ℓ = E(ŷ)ᵀ s_ℓ (E_ℓ g_ℓ − μ_ℓ (E_ℓᵀ ŷ) · g_ℓ / (1 + c_ℓ)) (the sphere's transport; E(ŷ)ᵀ ŷ = 0), so
+    Σ_ℓ h_ℓ ξ_ℓ = E(ŷ)ᵀ U = vec(U ⊗ ŷ*), U = Σ_ℓ h_ℓ [(2 s_ℓ θ_ℓ / sin θ_ℓ − (E_ℓᵀ ŷ) · g_ℓ / (1 + c_ℓ)) μ_ℓ
+    + s_ℓ E_ℓ g_ℓ]: two products with (4 C, N) arrays per step, the iterates of the tangent-space formulas to
+    rounding. The start, the chordal mean of the first-order conditional quaternions μ_ℓ + E_ℓ g_ℓ / 2 with the
+    signs of the most responsible one's base, only sets how many steps are taken. ``plan``: the bases' constants
+    (:func:`_mean_quaternion_plan`), kept by the caller.
     """
-    offset = offset.transpose(2, 0, 1)  # entry-first (3, C, N): every product below runs over the C N points
-    basis = tangent_basis(bases)  # E(μ_ℓ), (C, 4, 3)
-    vel = sum(basis[:, :, j].T[:, :, None] * offset[j] for j in range(3))  # V_ℓ = E(μ_ℓ) g_ℓ, (4, C, N)
-    # start: the chordal mean of the components' conditional quaternions to first order, Exp(g_ℓ) ⊗ μ_ℓ ≈ μ_ℓ + V_ℓ / 2
-    # (the iteration's fixed point does not depend on it), signs of the most responsible one's
-    comp_q = bases.T[:, :, None] + 0.5 * vel
-    best = comp_q[:, np.argmax(h, axis=0), np.arange(h.shape[1])]
-    signs = np.where(np.sum(comp_q * best[:, None], axis=0) < 0, -1.0, 1.0)
-    mean_q = np.sum(comp_q * (h * signs), axis=1)  # (4, N)
+    c, n = h.shape
+    g = offset.transpose(2, 0, 1)  # entry-first (3, C, N)
+    left, combine, signs = _mean_quaternion_plan(bases) if plan is None else plan
+    z = np.empty((4 * c, n))  # the weights of U: [coefficient of μ_ℓ (C) | s_ℓ h_ℓ g_ℓ (3 C)]
+    zg = z[c:].reshape(3, c, n)
+    hs = h * signs[:, np.argmax(h, axis=0)]  # signs of the most responsible component's base
+    z[:c] = hs
+    np.multiply(g, 0.5 * hs, out=zg)
+    mean_q = combine @ z  # (4, N)
     mean_q /= np.sqrt(np.sum(mean_q * mean_q, axis=0))
     for _ in range(max_iter):
-        cm = bases @ mean_q  # μ_ℓ · ŷ, (C, N)
-        cv = np.sum(vel * mean_q[:, None], axis=0)  # ŷ · V_ℓ
+        r = (left @ mean_q).reshape(4, c, n)  # (μ_ℓ · ŷ, −E_ℓᵀ ŷ)
+        cm = r[0]
         s = np.where(cm < 0, -1.0, 1.0)
-        c = np.minimum(cm * s, 1.0)
-        sin2 = (1.0 - c) * (1.0 + c)
-        ratio = np.divide(np.arccos(c), np.sqrt(sin2), out=np.ones_like(c), where=sin2 > 1e-16)  # θ / sin θ
+        cos = np.minimum(cm * s, 1.0)
+        sin2 = (1.0 - cos) * (1.0 + cos)
+        ratio = np.divide(np.arccos(cos), np.sqrt(sin2), out=np.ones_like(cos), where=sin2 > 1e-16)  # θ / sin θ
         hs = h * s
-        u = bases.T @ (2.0 * hs * ratio - h * cv / (1.0 + c)) + np.sum(vel * hs, axis=1)  # U, (4, N)
-        step = _vec_times_conjugate(u, mean_q)  # E(ŷ)ᵀ U = vec(U ⊗ ŷ*), (3, N)
+        dot = np.sum(r[1:] * g, axis=0)  # −(E_ℓᵀ ŷ) · g_ℓ
+        z[:c] = 2.0 * hs * ratio + h * dot / (1.0 + cos)
+        np.multiply(g, hs, out=zg)
+        step = _vec_times_conjugate(combine @ z, mean_q)  # E(ŷ)ᵀ U = vec(U ⊗ ŷ*), (3, N)
         mean_q = _exp_t(step, mean_q)
         if np.abs(step).max() < tol:
             break
@@ -518,18 +534,17 @@ class PoseGMR:
         mean_e = np.einsum("cn,cnd->nd", h, comp[:, :, :ne])  # eq. 2
         if not self.orientation:
             return h, comp, mean_e, None, None
-        mean_q = mean_quaternion(h, self.gmm.orientations_, comp[:, :, ne:], self.max_iter, self.tol)
+        mean_q = mean_quaternion(h, self.gmm.orientations_, comp[:, :, ne:], self.max_iter, self.tol, self._plan)
         c = self.n_components
-        rel = (self._left_conjugate @ mean_q.T).reshape(4, c, -1)  # μ_ℓ ⊗ ŷ*, entry-first (4, C, N): linear in ŷ
+        rel = (self._plan[0] @ mean_q.T).reshape(4, c, -1)  # μ_ℓ ⊗ ŷ*, entry-first (4, C, N): linear in ŷ
         rel *= np.where(rel[0] < 0, -1.0, 1.0)  # canonical
         return h, comp, mean_e, mean_q, rel
 
     @cached_property
-    def _left_conjugate(self) -> np.ndarray:
-        """The matrix (4 C, 4) of q ↦ μ_ℓ ⊗ q*, rows (component i, ℓ): one product gives every relative quaternion."""
-        eye = np.eye(4)
-        m = quaternion_product(self.gmm.orientations_[:, None, :], quaternion_conjugate(eye)[None])  # (C, j, i)
-        return np.ascontiguousarray(m.transpose(2, 0, 1).reshape(-1, 4))
+    def _plan(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The bases' constants of :func:`mean_quaternion`; its first, q ↦ μ_ℓ ⊗ q* (4 C, 4), gives every relative
+        quaternion in one product."""
+        return _mean_quaternion_plan(self.gmm.orientations_)
 
     def predict(self, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Mean pose and tangent covariance.

@@ -279,6 +279,53 @@ def test_posterior_agrees_with_dense_conditioning_and_its_samples():
         assert np.linalg.norm(np.cov(tangent.T) - cov[i]) <= 0.05 * np.linalg.norm(cov[i])
 
 
+def _reference_mean_quaternion(h, bases, offset, tol=1e-15, max_iter=200):
+    """The GMR's mean quaternion by its definition, Σ_ℓ h_ℓ (Log_ŷ(μ_ℓ) + P(μ_ℓ → ŷ) g_ℓ) = 0, with the tangent-space
+    functions of gmrgp.manifolds, one point at a time from the most responsible base."""
+    out = []
+    for n in range(h.shape[1]):
+        q = bases[np.argmax(h[:, n])]
+        for _ in range(max_iter):
+            step = h[:, n] @ (M.log_map(bases, q[None]) + M.transport(offset[:, n], bases, q[None]))
+            q = M.exp_map(step, q)
+            if np.abs(step).max() < tol:
+                break
+        out.append(M.canonical(q))
+    return np.array(out)
+
+
+def test_fast_pose_paths_equal_their_definitions():
+    """The vectorised paths against per-point references built from the definitions (1e-12): the mean quaternion
+    (products on S³'s embedding) against the tangent-space iteration, the GMR's covariance against
+    Σ_ℓ h_ℓ (A_ℓ Σ̂_ℓ A_ℓᵀ + ξ_ℓ ξ_ℓᵀ) with batched transports, and the marginal posterior (gains folded in
+    condition) against dense conditioning of the joint prior (the kernel built from A_ℓ(x) matrices)."""
+    demos = path_demos(spread=0.3)
+    model = fixed_model(demos, n_components=5)
+    gmr = model.gmr
+    t = np.linspace(-0.1, 1.1, 37)[:, None]
+    h = gmr.gmr.responsibilities(t).T
+    comp = gmr.gmr.component_means(t).transpose(1, 0, 2)
+    reference = _reference_mean_quaternion(h, gmr.gmm.orientations_, comp[:, :, 3:])
+    mean, cov = gmr.predict(t)
+    assert M.geodesic_angle(mean[:, 3:], reference).max() < 1e-12
+    h_, mean_, p, dev = gmr.terms(t)
+    a = np.broadcast_to(np.eye(6), p.shape[:2] + (6, 6)).copy()
+    a[..., 3:, 3:] = p
+    sig = gmr.gmr.conditional_covariances_[:, None]
+    dense = np.einsum("cn,cnij->nij", h, a @ sig @ np.swapaxes(a, -1, -2) + dev[..., :, None] * dev[..., None, :])
+    np.testing.assert_allclose(cov, dense, rtol=0, atol=1e-12 * np.abs(dense).max())
+    via = demos[2][[0, 17, 31, 59]]
+    post = model.condition(via[:, :1], via[:, 1:], 1e-5)
+    for noise in (False, True):
+        mean, cov = post.predict(t, include_noise=noise)
+        joint_mean, joint = post.predict(t, full_cov=True, include_noise=noise)
+        assert M.geodesic_angle(joint_mean[:, 3:], mean[:, 3:]).max() < 1e-12
+        np.testing.assert_allclose(joint_mean[:, :3], mean[:, :3], rtol=0, atol=1e-12)
+        blocks = np.stack([joint[6 * i:6 * i + 6, 6 * i:6 * i + 6] for i in range(t.shape[0])])
+        moved = gmrgp.pose.rotate_tangent_block(blocks, M.transport_matrix(gmr.predict(t)[0][:, 3:], mean[:, 3:]), 3)
+        np.testing.assert_allclose(cov, moved, rtol=0, atol=1e-12 * np.abs(moved).max())
+
+
 def test_exact_via_poses_are_passed_through():
     demos = path_demos()
     model = fixed_model(demos)
