@@ -5,18 +5,19 @@
 Both are fitted on the same 5 generated peg-in-hole demonstrations with orientation (robots.tilted_hole), C = 6,
 conditioned on the same 5 via-points (poses, resp. their positions), and predict mean and marginal covariance at
 N = 1000 times: gmrgp.PoseGMRGP (6 × 6 tangent covariances, the GMR's mean quaternion by Gauss-Newton on S³, each
-Σ̂_ℓ transported per time) and gmrgp.GMRGP on the positions (3 × 3). The goal is a ratio <= 3. BLAS on one thread.
+Σ̂_ℓ transported per time) and gmrgp.GMRGP on the positions (3 × 3). The goal is a ratio <= 3 of the median CPU
+times (time.thread_time; wall times beside). BLAS on one thread.
 """
 
 from __future__ import annotations
 
 import argparse
+import time
 import warnings
 from pathlib import Path
 
 import numpy as np
 from _cli import check_outputs, machine, positive_int, update_bench, write_json
-from _common import timeit
 from threadpoolctl import threadpool_limits
 
 import gmrgp
@@ -24,6 +25,20 @@ from robots import peg_in_hole as task
 from robots import tilted_hole as th
 
 GOAL = 3.0
+
+
+def timings(fn, repeat: int) -> dict:
+    """Median and minimum wall time (perf_counter) and CPU time of this thread (thread_time) of ``fn``, seconds,
+    after one warm-up: on a shared machine the CPU time is what preemption does not inflate."""
+    fn()
+    wall, cpu = [], []
+    for _ in range(repeat):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        fn()
+        cpu.append(time.thread_time() - c0)
+        wall.append(time.perf_counter() - t0)
+    return {"median_s": float(np.median(wall)), "min_s": float(np.min(wall)), "cpu_median_s": float(np.median(cpu)),
+            "cpu_min_s": float(np.min(cpu))}
 
 
 def models(n_components: int = 6, n_demos: int = 5):
@@ -50,24 +65,26 @@ def main(argv=None) -> dict:
     with threadpool_limits(limits=1, user_api="blas"):
         pose, position = models()
         t1000 = np.linspace(0.03, 3.0, 1000)[:, None]
-        full = timeit(lambda: pose.predict(t1000), 10 * args.repeat)
-        reference = timeit(lambda: position.predict(t1000), 50 * args.repeat)
-        gmr_only = timeit(lambda: pose.gmr.predict(t1000), 10 * args.repeat)
-    ratio = full["min_s"] / reference["min_s"]  # minima: robust to preemption on a shared machine
-    print(f"{'posterior N=1000, C=6, V=5 (mean + marginal cov)':58s} {'min (ms)':>9s} {'median (ms)':>12s}")
+        full = timings(lambda: pose.predict(t1000), 10 * args.repeat)
+        reference = timings(lambda: position.predict(t1000), 50 * args.repeat)
+        gmr_only = timings(lambda: pose.gmr.predict(t1000), 10 * args.repeat)
+    ratio = full["cpu_median_s"] / reference["cpu_median_s"]  # CPU medians: robust to preemption on a shared machine
+    print(f"{'posterior N=1000, C=6, V=5 (mean + marginal cov)':58s} {'CPU med (ms)':>12s} {'wall min':>9s} "
+          f"{'wall med':>9s}")
     for label, row in (("full pose, D=6 tangent (PoseGMRGP)", full),
-                       ("  of which the pose GMR (mean quaternion, transports)", gmr_only),
+                       ("  the pose GMR alone (mean quaternion, transports)", gmr_only),
                        ("position only, D=3 (GMRGP): the reference", reference)):
-        print(f"{label:58s} {1e3 * row['min_s']:9.3f} {1e3 * row['median_s']:12.3f}")
-    print(f"full pose / position only = {ratio:.1f} (minima; medians {full['median_s'] / reference['median_s']:.1f}; "
-          f"goal <= {GOAL:g}: {'met' if ratio <= GOAL else 'NOT met'})")
+        print(f"{label:58s} {1e3 * row['cpu_median_s']:12.3f} {1e3 * row['min_s']:9.3f} {1e3 * row['median_s']:9.3f}")
+    wall_ratio = full["min_s"] / reference["min_s"]
+    print(f"full pose / position only = {ratio:.1f} (CPU medians; wall minima {wall_ratio:.1f}, wall medians "
+          f"{full['median_s'] / reference['median_s']:.1f}; goal <= {GOAL:g}: {'met' if ratio <= GOAL else 'NOT met'})")
     result = {"posterior_1000_pose": full, "posterior_1000_position": reference, "pose_gmr_1000": gmr_only,
-              "ratio": ratio, "ratio_median": full["median_s"] / reference["median_s"], "goal": GOAL,
-              "met": bool(ratio <= GOAL), "machine": machine()}
+              "ratio": ratio, "ratio_wall_min": wall_ratio, "ratio_wall_median": full["median_s"] / reference["median_s"],
+              "goal": GOAL, "met": bool(ratio <= GOAL), "machine": machine()}
     write_json(args.json, result)
     update_bench(args.bench_json, "pose", [
-        {"name": "full-pose posterior N=1000 / position-only posterior (minima)", "value": ratio,
-         "reference": reference["min_s"], "target": f"<= {GOAL:g}", "met": bool(ratio <= GOAL)}])
+        {"name": "full-pose posterior N=1000 / position-only posterior (CPU medians)", "value": ratio,
+         "reference": reference["cpu_median_s"], "target": f"<= {GOAL:g}", "met": bool(ratio <= GOAL)}])
     return result
 
 

@@ -105,8 +105,12 @@ def rotate_tangent_block(cov: np.ndarray, p: np.ndarray, start: int) -> np.ndarr
 def rotate_tangent_entries(cov: np.ndarray, p: np.ndarray, start: int) -> np.ndarray:
     """:func:`rotate_tangent_block` entry-first: covariances (D, D, N), rotations (3, 3, N), in place; returns cov."""
     r = slice(start, cov.shape[0])
-    cov[:, r] = np.sum(cov[:, None, r] * p[None], axis=2)  # C Pᵀ on the rotation columns: Σ_b C_ib P_ab
-    cov[r] = np.sum(p[:, :, None] * cov[None, r], axis=1)  # P (C Pᵀ) on the rotation rows
+    cols = cov[:, r].copy()  # C Pᵀ on the rotation columns: Σ_b C_ib P_ab, one (D, N) slab at a time
+    for a in range(3):
+        cov[:, start + a] = cols[:, 0] * p[a, 0] + cols[:, 1] * p[a, 1] + cols[:, 2] * p[a, 2]
+    rows = cov[r].copy()  # P (C Pᵀ) on the rotation rows
+    for a in range(3):
+        cov[start + a] = p[a, 0] * rows[0] + p[a, 1] * rows[1] + p[a, 2] * rows[2]
     return cov
 
 
@@ -125,19 +129,13 @@ def transported_sum(weights: np.ndarray, cov: np.ndarray, p: np.ndarray | None, 
         return out
     c, n = weights.shape
     e, r = slice(0, start), slice(start, d)
-    wp = p * weights  # w_ℓ P_ℓ, (3 a, 3 b, C, N)
-    rows = np.ascontiguousarray(wp.transpose(1, 2, 0, 3)).reshape(3 * c, 3 * n)  # rows (b, ℓ), columns (a, n)
-    out[e, r] = (s[e, r].reshape(start, 3 * c) @ rows).reshape(start, 3, n)  # (C_ER Pᵀ)_ia = Σ_b C_ib P_ab
-    out[r, e] = out[e, r].transpose(1, 0, 2)
-    by_component = np.ascontiguousarray(p.transpose(2, 1, 0, 3)).reshape(c, 3, 3 * n)  # P_ℓ[a', k] at [ℓ, k, (a', n)]
-    right = np.empty((c, 3, 3, n))  # (C_RR P_ℓᵀ)[b, a'] at [ℓ, b, a', n]: one small product per component
-    for k in range(c):
-        np.matmul(cov[k, r, r], by_component[k], out=right[k].reshape(3, 3 * n))
-    left = wp.transpose(0, 2, 1, 3)  # (w P)[a, b] at [a, ℓ, b, n]
-    right = right.transpose(2, 0, 1, 3)  # at [a', ℓ, b, n]
+    wp = np.multiply(p.transpose(1, 2, 0, 3), weights[None, :, None, :], out=np.empty((3, c, 3, n)))  # (w P)[a, b]
+    out[e, r] = (s[e, r].reshape(start, 3 * c) @ wp.reshape(3 * c, 3 * n)).reshape(start, 3, n)  # at [b, ℓ, a, n]
+    out[r, e] = out[e, r].transpose(1, 0, 2)  # (C_ER Pᵀ)_ia = Σ_b C_ib P_ab: one product over rows (b, ℓ)
+    right = np.matmul(cov[:, None, r, r], p.transpose(2, 0, 1, 3))  # (C_RR P_ℓᵀ)[b, a'] at [ℓ, a', b, n]
     for a in range(3):  # Σ_ℓ Σ_b (w P)_ab (C_RR Pᵀ)_ba', symmetric
         for b in range(a + 1):
-            out[start + a, start + b] = out[start + b, start + a] = np.einsum("cbn,cbn->n", left[a], right[b])
+            out[start + a, start + b] = out[start + b, start + a] = np.einsum("bcn,cbn->n", wp[:, :, a], right[:, b])
     return out
 
 
@@ -168,7 +166,7 @@ def mean_quaternion(h: np.ndarray, bases: np.ndarray, offset: np.ndarray, max_it
     (:func:`_mean_quaternion_plan`), kept by the caller.
     """
     c, n = h.shape
-    g = offset.transpose(2, 0, 1)  # entry-first (3, C, N)
+    g = np.ascontiguousarray(offset.transpose(2, 0, 1))  # entry-first (3, C, N)
     left, combine, signs = _mean_quaternion_plan(bases) if plan is None else plan
     z = np.empty((4 * c, n))  # the weights of U: [coefficient of μ_ℓ (C) | s_ℓ h_ℓ g_ℓ (3 C)]
     zg = z[c:].reshape(3, c, n)
@@ -177,15 +175,16 @@ def mean_quaternion(h: np.ndarray, bases: np.ndarray, offset: np.ndarray, max_it
     np.multiply(g, 0.5 * hs, out=zg)
     mean_q = combine @ z  # (4, N)
     mean_q /= np.sqrt(np.sum(mean_q * mean_q, axis=0))
+    r, prod = np.empty((4, c, n)), np.empty((3, c, n))  # reused by every step
     for _ in range(max_iter):
-        r = (left @ mean_q).reshape(4, c, n)  # (μ_ℓ · ŷ, −E_ℓᵀ ŷ)
+        np.matmul(left, mean_q, out=r.reshape(4 * c, n))  # (μ_ℓ · ŷ, −E_ℓᵀ ŷ)
         cm = r[0]
         s = np.where(cm < 0, -1.0, 1.0)
         cos = np.minimum(cm * s, 1.0)
         sin2 = (1.0 - cos) * (1.0 + cos)
         ratio = np.divide(np.arccos(cos), np.sqrt(sin2), out=np.ones_like(cos), where=sin2 > 1e-16)  # θ / sin θ
         hs = h * s
-        dot = np.sum(r[1:] * g, axis=0)  # −(E_ℓᵀ ŷ) · g_ℓ
+        dot = np.sum(np.multiply(r[1:], g, out=prod), axis=0)  # −(E_ℓᵀ ŷ) · g_ℓ
         z[:c] = 2.0 * hs * ratio + h * dot / (1.0 + cos)
         np.multiply(g, hs, out=zg)
         step = _vec_times_conjugate(combine @ z, mean_q)  # E(ŷ)ᵀ U = vec(U ⊗ ŷ*), (3, N)
@@ -859,8 +858,9 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
                                 np.einsum("cvad,vd->cva", g, alpha)[:, :, None]], axis=2)  # + G_ℓv α_v
         rows = v * d + 1
         self._gain_e = np.ascontiguousarray(gamma[..., :ne].transpose(3, 2, 0, 1).reshape(ne * rows, c * v))
-        self._gain_r = (None if not self.gmr.orientation else
-                        np.ascontiguousarray(gamma[..., ne:].transpose(2, 0, 1, 3).reshape(rows, c * v * 3)))
+        self._gain_r = (None if not self.gmr.orientation else  # columns (v, ℓ, b): L⁻¹ is lower triangular, so
+                        # the rows of via-point block g use only the first (g + 1) C 3 columns
+                        np.ascontiguousarray(gamma[..., ne:].transpose(2, 1, 0, 3).reshape(rows, v * c * 3)))
 
     @property
     def _kernel_plan(self) -> tuple[np.ndarray | None, np.ndarray]:
@@ -884,7 +884,7 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
                 cache.clear()
             v, c, d = self.x_via_.shape[0], self.n_components, self.n_outputs
             rows = v * d + 1
-            cache[n] = {"b": np.empty((d, rows, n)), "u": np.empty((c, v, 3, 3, n)), "rot": np.empty((rows, 3 * n))}
+            cache[n] = {"b": np.empty((d, rows, n)), "u": np.empty((v, c, 3, 3, n)), "rot": np.empty((rows, 3 * n))}
         return cache[n]
 
     def _residual_marginals(self, x: np.ndarray):
@@ -910,9 +910,13 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         ws = self._workspace(n)
         b = ws["b"]  # [B rows (g, k) | mean], by column of Bᵀ
         np.matmul(self._gain_e, w.reshape(-1, n), out=b[:ne].reshape(ne * rows, n))
-        if pt is not None:  # weights w_vℓ P_ℓ[a, b] in rows (ℓ, v, b), columns (a, n)
-            u = np.multiply(w[:, :, None, None, :], pt.transpose(2, 1, 0, 3)[:, None], out=ws["u"])  # (C, V, b, a, N)
-            rot = np.matmul(self._gain_r, u.reshape(-1, 3 * n), out=ws["rot"])
+        if pt is not None:  # weights w_vℓ P_ℓ[a, b] in rows (v, ℓ, b), columns (a, n)
+            u = np.multiply(w.transpose(1, 0, 2)[:, :, None, None, :], pt.transpose(2, 1, 0, 3)[None], out=ws["u"])
+            u = u.reshape(-1, 3 * n)  # (V C 3, 3 N)
+            rot, gain, width = ws["rot"], self._gain_r, 3 * self.n_components
+            for g in range(v - 1):  # block g of B: via-points v <= g
+                np.matmul(gain[g * d:(g + 1) * d, :(g + 1) * width], u[:(g + 1) * width], out=rot[g * d:(g + 1) * d])
+            np.matmul(gain[(v - 1) * d:], u, out=rot[(v - 1) * d:])  # the last block and the mean row
             b[ne:] = rot.reshape(rows, 3, n).transpose(1, 0, 2)
         mean = np.ascontiguousarray(b[:, -1].T)
         for i in range(d):  # Bᵀ B, lower triangle, mirrored
