@@ -162,8 +162,8 @@ def mean_quaternion(h: np.ndarray, bases: np.ndarray, offset: np.ndarray, max_it
     Σ_ℓ h_ℓ ξ_ℓ = E(ŷ)ᵀ U = vec(U ⊗ ŷ*), U = Σ_ℓ h_ℓ [(2 s_ℓ θ_ℓ / sin θ_ℓ − (E_ℓᵀ ŷ) · g_ℓ / (1 + c_ℓ)) μ_ℓ
     + s_ℓ E_ℓ g_ℓ]: two products with (4 C, N) arrays per step, the iterates of the tangent-space formulas to
     rounding. The start, the chordal mean of the first-order conditional quaternions μ_ℓ + E_ℓ g_ℓ / 2 with the
-    signs of the most responsible one's base, only sets how many steps are taken. ``plan``: the bases' constants
-    (:func:`_mean_quaternion_plan`), kept by the caller.
+    signs of the most responsible one's base, only sets how many steps are taken. ``plan``: what depends on the bases
+    alone (computed when None; :class:`PoseGMR` keeps it).
     """
     c, n = h.shape
     g = np.ascontiguousarray(offset.transpose(2, 0, 1))  # entry-first (3, C, N)
@@ -829,8 +829,11 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
     def _retract(self, r: np.ndarray, mean: np.ndarray) -> np.ndarray:
         if not self.gmr.orientation:
             return mean + r
-        out = pose_exp(r, mean, self.gmr.n_euclidean_outputs)
-        return np.concatenate([out[..., :-4], continuous(out[..., -4:]) if out.ndim == 2 else out[..., -4:]], -1)
+        ne = self.gmr.n_euclidean_outputs
+        if r.ndim != 2:
+            return pose_exp(r, mean, ne)
+        q = _exp_t(np.ascontiguousarray(r[:, ne:].T), np.ascontiguousarray(mean[:, ne:].T)).T  # Exp(r) ⊗ ŷ
+        return np.hstack([mean[:, :ne] + r[:, :ne], continuous(q)])
 
     # ------------------------------------------------------------------ prediction
     def _fresh(self) -> None:
