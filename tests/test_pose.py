@@ -471,3 +471,28 @@ def test_a_pose_model_file_without_its_orientations_is_refused(tmp_path):
     np.savez(tmp_path / "bad.npz", **arrays)
     with pytest.raises(gmrgp.ModelFileError, match="orientations"):
         gmrgp.load(tmp_path / "bad.npz")
+
+
+@pytest.mark.slow
+def test_docs_pose_models_snippet_runs_as_printed(tmp_path, monkeypatch):
+    """docs/pose.md's first snippet ("The models"), read from the page and run as printed: shapes as its comments
+    say, the via-poses met, and the saved model predicts what it predicted."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "pose.md").read_text(encoding="utf-8")
+    section = text[text.index("## The models"):]
+    code = section[section.index("```python\n") + len("```python\n"):].split("\n```", 1)[0]
+    monkeypatch.chdir(tmp_path)
+    ns = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", gmrgp.BoundWarning)  # the MLE's box is the data's default: not the point here
+        exec(code, ns)
+    mean, cov, samples, post, t = ns["mean"], ns["cov"], ns["samples"], ns["post"], ns["t"]
+    assert mean.shape == (100, 7) and cov.shape == (100, 6, 6) and samples.shape == (10, 100, 7)
+    assert (tmp_path / "pose_model.npz").is_file()
+    reloaded_mean, reloaded_cov = post.predict(t)
+    np.testing.assert_allclose(reloaded_mean, mean, atol=1e-12)
+    np.testing.assert_allclose(reloaded_cov, cov, atol=1e-12)
+    via = ns["pose_via"]
+    assert np.abs(mean[[0, 99], :3] - via[:, :3]).max() < 1e-2  # 1 mm via-pose noise
+    assert np.degrees(M.geodesic_angle(mean[[0, 99], 3:], via[:, 3:])).max() < 1.0
