@@ -23,8 +23,9 @@ from .gmm import GaussianMixture
 from .gmr import GMR
 from .gp import GMRGP
 from .mogp import MOGP
+from .tp import TaskFrames, TaskParameterizedGMM, TaskParameterizedGMRGP
 
-__all__ = ["fit_gmr", "fit_gmrgp", "fit_mogp", "fit_summary"]
+__all__ = ["fit_gmr", "fit_gmrgp", "fit_mogp", "fit_task_gmrgp", "fit_summary"]
 
 
 def fit_gmr(demos: Sequence[ArrayLike], dt: float, n_components: int, *,
@@ -63,6 +64,30 @@ def fit_mogp(demos: Sequence[ArrayLike], dt: float, n_kernels: int, *, fit_optio
     (``fit_options``: the keywords of :meth:`MOGP.fit`)."""
     x, y = stack_demos(demos, dt=dt)
     return MOGP(n_kernels, **mogp_options).fit(x, y, **dict(fit_options or {}))
+
+
+def fit_task_gmrgp(demos: Sequence[ArrayLike], dt: float, frames: Sequence[TaskFrames], n_components: int,
+                   *, gmm_options: Mapping | None = None, fit_options: Mapping | None = None,
+                   **gp_options) -> TaskParameterizedGMRGP:
+    """The task-parameterized GMR-based GP of demonstrations shown with their task frames (:mod:`gmrgp.tp`).
+
+    Parameters
+    ----------
+    demos : sequence of array-like, each shape (n_points, n_outputs)
+    dt : float
+    frames : sequence of TaskFrames or (A, b) pairs
+        One per demonstration: the frames it was shown with.
+    n_components : int
+    gmm_options : mapping, optional
+        Keywords of :class:`gmrgp.TaskParameterizedGMM` (``max_iter``, ``reg``, ...).
+    fit_options : mapping, optional
+        Keywords of :meth:`gmrgp.TaskParameterizedGMRGP.fit`.
+    **gp_options
+        Keywords of :class:`gmrgp.TaskParameterizedGMRGP` (``lengthscales``, ``noise_variance``, ``kernels``).
+    """
+    x, y = stack_demos(demos, dt=dt)
+    tp = TaskParameterizedGMM(n_components, **dict(gmm_options or {})).fit(x, y, frames)
+    return TaskParameterizedGMRGP(tp, **gp_options).fit(x, y, frames, **dict(fit_options or {}))
 
 
 def fit_summary(model: GMRGP | MOGP) -> dict:
