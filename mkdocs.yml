@@ -50,6 +50,7 @@ nav:
   - Home: index.md
   - User guide:
       - Your own demonstrations: own-data.md
+      - Your recordings on the robot: recordings.md
       - Errors: errors.md
       - Equations and conventions: equations.md
   - Experiments:

@@ -31,12 +31,24 @@ DEFAULT_CONTROL_WEIGHT = 1e-2
 For a precision q (1/m²) per axis the tracking gains approach those of the continuous-time LQR with the same
 ratio q / r: stiffness ≈ sqrt(q / r) (1/s²) and damping ≈ sqrt(2 sqrt(q / r)) (1/s). With r = 1e-2 and
 variances of 1e-2..1 m² (q = 1..100) the stiffness is 10..100 1/s² (natural frequency 3..10 rad/s).
+
+Metre-scale demonstrations (a reaching motion recorded in m, as on a real arm) have far smaller variances: a few
+cm² where they vary (1e-4..1e-3 m²) and, at via-points of 1 mm or less, the precision cap
+``DEFAULT_MAX_PRECISION`` = 1e6 1/m² (``min_variance`` = 1e-6 m²). With r = 1e-2 the via-points' stiffness is
+then sqrt(1e6 / 1e-2) = 1e4 1/s² (100 rad/s; up to 9e4 N/m through the Panda's task inertia, up to 9 kg in its
+heaviest direction), far above the 10..3000 N/m that frankx documents for the Franka's translational stiffness. **For metre-scale data take R =
+0.1** (the peg-in-hole task's): the stiffest point gets
+sqrt(1e6 / 0.1) ≈ 3200 1/s² at most (56 rad/s, a few 1e3 N/m) and a free motion with variances of
+1e-4..1e-3 m² 100..300 1/s² (10..17 rad/s). The rule behind it: choose r = q_max / k_max², with k_max the largest
+stiffness (1/s²) the robot should render and q_max the largest precision of the plan; the stiffness goes as
+1/sqrt(r), so check the exported stiffness in N/m (``robots.export.plan_file`` with the task inertia) and raise r,
+or ``min_variance``, when it exceeds what the robot's controller accepts.
 """
 
 _SYMMETRY_RTOL = 1e-9
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, repr=False)
 class TrackingPlan:
     """An optimal tracking plan: rollout, time-varying gains and the reference it tracks.
 
@@ -86,6 +98,13 @@ class TrackingPlan:
                 view = array.view()
                 view.setflags(write=False)
                 object.__setattr__(self, field, view)
+
+    def __repr__(self) -> str:
+        d = self.position_dim
+        k = np.trace(self.gains[:, :, :d], axis1=1, axis2=2) / d
+        return (f"TrackingPlan({self.horizon} steps of {self.dt:g} s, t = {self.times[0]:g}..{self.times[-1]:g}, "
+                f"{self.states.shape[1]} states ({d} positions), {self.controls.shape[1]} controls, stiffness "
+                f"{k.min():.3g}..{k.max():.3g} (mean of the diagonal), cost {self.cost:.4g})")
 
     @property
     def horizon(self) -> int:
@@ -202,7 +221,7 @@ class TrackingLQR:
         Dynamics x_{t+1} = A x_t + B u_t (e.g. :class:`~control.DoubleIntegrator`).
     R : float or array-like, shape (n_controls, n_controls) or (T, n_controls, n_controls)
         Control weight, symmetric positive definite; a scalar r means r I. See :data:`DEFAULT_CONTROL_WEIGHT`
-        for units and the resulting gains.
+        for units and the resulting gains (for metre-scale demonstrations R = 0.1, and why).
     jit : bool, optional
         Compile the CasADi function to C (needs a C compiler: ``$CC`` or ``gcc``). Default: on unless the
         environment variable ``GMRGP_CONTROL_JIT`` is 0/false/off. Without a compiler, or if compilation

@@ -241,6 +241,7 @@ class RecedingPlanner:
         self._n_outputs: int | None = None
         self._model_index: list[int] = []  # accepted via-point i is via-point _model_index[i] of posterior_
         self._hold_cache: dict = {}
+        self._precision_cache: dict = {}  # the last covariances and precisions (tracking_plan)
         self._last_update_time: float | None = None
 
     @property
@@ -362,6 +363,9 @@ class RecedingPlanner:
         posterior, model_index, incremental = self._posterior(xv, yv)
         timings["condition_s"] = time.perf_counter() - clock
         plan_times = t + self.dt * np.arange(steps + 1)
+        start = self.times.shape[0] - 1 - steps
+        if abs(self.times[start] - t) <= _PAST_RTOL * self.dt:  # t on the grid: predict at the grid's own times,
+            plan_times = self.times[start:]  # the same from cycle to cycle (a model may keep what they cost)
         clock = time.perf_counter()
         try:
             mean, cov = checked_prediction(steps + 1, *predict_pair(posterior, plan_times[:, None]))
@@ -375,7 +379,7 @@ class RecedingPlanner:
                                   min_variance=self.min_variance, max_precision=self.max_precision,
                                   velocity_precision=self.velocity_precision,
                                   terminal_weight=self.terminal_weight, horizon=horizon,
-                                  hold_cache=self._hold_cache)
+                                  hold_cache=self._hold_cache, precision_cache=self._precision_cache)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             raise _Rejected(f"planning failed: {exc}") from None
         timings["solve_s"] = time.perf_counter() - clock
@@ -416,12 +420,13 @@ class RecedingPlanner:
         xv, yv = xv.copy(), yv.copy()
         keep = np.ones(xv.shape[0], dtype=bool)
         ignored, reasons = [], []
+        rows = np.hstack((xv, yv))
+        old_rows = np.hstack(accepted)
+        if same_count:  # only the past via-points that changed need a look (one comparison for all)
+            past &= ~(rows == old_rows).all(axis=1)
         for i in np.flatnonzero(past):
-            row = np.concatenate((xv[i], yv[i]))
+            row = rows[i]
             if same_count:
-                old = np.concatenate((accepted[0][i], accepted[1][i]))
-                if np.array_equal(row, old):
-                    continue
                 xv[i], yv[i] = accepted[0][i], accepted[1][i]
                 if accepted[0][i, 0] >= cutoff:  # moved from the future into the past
                     reasons.append(f"via-point {i} moved to t = {row[0]:.6g} s, before the current time"
@@ -431,8 +436,7 @@ class RecedingPlanner:
                                    f"{' or within min_lead' if self.min_lead else ''}: its change is ignored")
                 ignored.append(int(i))
             else:
-                rows = np.hstack(accepted)
-                if rows.shape[0] and (rows == row).all(axis=1).any():
+                if old_rows.shape[0] and (old_rows == row).all(axis=1).any():
                     continue
                 keep[i] = False
                 ignored.append(int(i))

@@ -45,5 +45,10 @@ __all__ += ["read_demos", "Demonstrations", "DemoFileError"]
 __all__ += ["align_demos", "Alignment", "dtw"]
 __all__ += ["select_n_components", "ComponentSelection"]
 __all__ += ["TaskFrames", "TaskParameterizedGMM", "TaskParameterizedGMRGP", "TaskDemonstrations", "read_task_demos"]
+
+from ._via import ViaPointMissWarning, ViaResiduals
+from .transform import Transformed
+
+__all__ += ["ViaResiduals", "ViaPointMissWarning", "Transformed"]
 # poses as outputs (R^d × S³, quaternions (w, x, y, z)): gmrgp.manifolds has the exp/log maps and transports
 __all__ += ["manifolds", "PoseChart", "PoseGMM", "PoseGMR", "PoseGMRGP", "read_struct_demos"]
