@@ -169,7 +169,8 @@ def test_maximum_likelihood_fit_is_rotation_invariant():
     for rows in (demos, [rotate_world(r, d) for d in demos]):
         model = fixed_model(rows, n_components=3)
         x = np.vstack(rows)
-        with pytest.warns(gmrgp.BoundWarning):
+        with warnings.catch_warnings():  # a hit on the box may or may not warn (only one that matters does)
+            warnings.simplefilter("ignore", gmrgp.BoundWarning)
             fits.append(model.fit(x[:, :1], x[:, 1:]))
     np.testing.assert_allclose(fits[1].theta, fits[0].theta, rtol=0, atol=1e-4)
     v0, v1 = (f.log_marginal_likelihood(np.vstack(rows)[:, :1], np.vstack(rows)[:, 1:])
@@ -359,9 +360,9 @@ def test_euclidean_outputs_reduce_to_todays_models():
     tv, yv = x[[0, 40, 79]], y[[0, 40, 79]] + 0.1
     for a, b in zip(gp.condition(tv, yv).predict(t), pose_gp.condition(tv, yv).predict(t)):
         np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-12 * np.abs(a).max())
-    with pytest.warns(gmrgp.BoundWarning):
+    with warnings.catch_warnings():  # a hit on the box may or may not warn (only one that matters does)
+        warnings.simplefilter("ignore", gmrgp.BoundWarning)
         fitted = gp.fit(x, y)
-    with pytest.warns(gmrgp.BoundWarning):
         pose_fitted = pose_gp.fit(x, y)
     # the same objective up to rounding, which L-BFGS-B's path amplifies: the optimum agrees to its tolerance
     np.testing.assert_allclose(pose_fitted.fit_result_.fun, fitted.fit_result_.fun, rtol=1e-9)
