@@ -278,7 +278,7 @@ class RecedingPlanner:
 
     # ------------------------------------------------------------------ one cycle
     def update(self, t: float, state: ArrayLike, x_via: ArrayLike | None = None,
-               y_via: ArrayLike | None = None) -> ReplanResult:
+               y_via: ArrayLike | None = None, *, prior: ConditionableModel | None = None) -> ReplanResult:
         """One re-planning cycle at time ``t`` from the measured ``state``.
 
         Parameters
@@ -291,6 +291,12 @@ class RecedingPlanner:
             Times of the via-points of the current situation; None (with ``y_via`` None): no perception update.
         y_via : array-like, shape (V, D), optional
             Their positions.
+        prior : object with ``condition`` and ``predict``, optional
+            A new prior for this and later cycles (e.g. a task-parameterized model at the perceived frames,
+            built by the caller), with the same output dimension: the via-points are conditioned on it from
+            scratch. Nothing is compiled: the padded horizons of :meth:`prepare` serve it. Without via-points, the
+            accepted ones are used. It replaces :attr:`model` only if the cycle re-plans; with a ``reachable``
+            check, its posterior mean over the remaining horizon must be reachable too.
 
         Returns
         -------
@@ -317,6 +323,12 @@ class RecedingPlanner:
         steps = int(round((self.times[-1] - t) / self.dt))
         if steps < 1:
             return kept(PlanStatus.FINISHED, (f"t = {t:.6g} s is within dt / 2 of the end of the horizon",))
+        if prior is not None:
+            for method in ("condition", "predict"):
+                if not callable(getattr(prior, method, None)):
+                    raise TypeError(f"prior is a {type(prior).__name__} without a {method} method")
+            if x_via is None and y_via is None and self.x_via_ is not None:
+                x_via, y_via = self.x_via_, self.y_via_  # a new prior for the accepted via-points
         if x_via is None and y_via is None:
             since = ("never" if self._last_update_time is None
                      else f"{t - self._last_update_time:.3g} s ago")
@@ -329,13 +341,15 @@ class RecedingPlanner:
             xv, yv = self._checked_via(x_via, y_via)
             xv, yv, ignored, reasons = self._without_past_changes(t, xv, yv)
             self._check_reachable(t, xv, yv)
-            posterior, model_index, incremental, plan = self._replan(t, steps, state, xv, yv, timings)
+            posterior, model_index, incremental, plan = self._replan(t, steps, state, xv, yv, timings, prior)
         except _Rejected as exc:
             return kept(PlanStatus.REJECTED, tuple(reasons) + (f"{exc}; last feasible plan kept",), ignored,
                         CycleTimings(**timings))
         jump = self._switch_jump(t, state, plan)
         self.plan_, self.posterior_, self.x_via_, self.y_via_ = plan, posterior, xv, yv
         self._model_index = model_index
+        if prior is not None:
+            self.model = prior
         return ReplanResult(plan, PlanStatus.REPLANNED, time.perf_counter() - start, tuple(reasons), t, jump,
                             tuple(ignored), incremental, CycleTimings(**timings))
 
@@ -353,13 +367,17 @@ class RecedingPlanner:
         return t, state
 
     def _replan(self, t: float, steps: int, state: np.ndarray, xv: np.ndarray, yv: np.ndarray,
-                timings: dict[str, float]) -> tuple[object, list[int], bool, TrackingPlan]:
-        """Condition, predict the ``steps`` + 1 remaining times and solve from ``state``; fills ``timings``.
+                timings: dict[str, float], prior=None) -> tuple[object, list[int], bool, TrackingPlan]:
+        """Condition (``prior``, when given, from scratch), predict the ``steps`` + 1 remaining times and solve
+        from ``state``; fills ``timings``.
 
         Returns (posterior, model index, incremental, plan); a failure of any part is a fault (``_Rejected``).
         """
         clock = time.perf_counter()
-        posterior, model_index, incremental = self._posterior(xv, yv)
+        if prior is None:
+            posterior, model_index, incremental = self._posterior(xv, yv)
+        else:
+            posterior, model_index, incremental = self._conditioned(prior, xv, yv), list(range(xv.shape[0])), False
         timings["condition_s"] = time.perf_counter() - clock
         plan_times = t + self.dt * np.arange(steps + 1)
         clock = time.perf_counter()
@@ -367,6 +385,10 @@ class RecedingPlanner:
             mean, cov = checked_prediction(steps + 1, *predict_pair(posterior, plan_times[:, None]))
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             raise _Rejected(f"the posterior's prediction is unusable: {exc}") from None
+        if prior is not None:
+            if mean.shape[1] != self._n_outputs:
+                raise _Rejected(f"the new prior has {mean.shape[1]} outputs, expected {self._n_outputs}")
+            self._check_reachable(t, plan_times[:, None], mean, "the new prior's mean at t = ")
         timings["predict_s"] = time.perf_counter() - clock
         clock = time.perf_counter()
         horizon = next(h for h in self.horizons if h >= steps)
@@ -442,7 +464,7 @@ class RecedingPlanner:
             raise _Rejected("every via-point of the update is in the past")
         return xv[keep], yv[keep], ignored, reasons
 
-    def _check_reachable(self, t: float, xv: np.ndarray, yv: np.ndarray) -> None:
+    def _check_reachable(self, t: float, xv: np.ndarray, yv: np.ndarray, what: str = "via-point ") -> None:
         if self.reachable is None:
             return
         ahead = np.flatnonzero(xv[:, 0] >= t + self.min_lead - _PAST_RTOL * self.dt)
@@ -456,8 +478,10 @@ class RecedingPlanner:
             raise _Rejected(f"reachable returned {ok.size} values, expected {ahead.size} (one per via-point ahead)")
         bad = ahead[~np.broadcast_to(ok, ahead.shape)]
         if bad.size:
-            where = ", ".join(f"{i} at {np.array2string(yv[i], precision=4)}" for i in bad)
-            raise _Rejected(f"via-point {where} is unreachable")
+            shown = bad if what == "via-point " else bad[:3]
+            where = ", ".join(f"{i if what == 'via-point ' else f'{xv[i, 0]:.3g} s'} at "
+                              f"{np.array2string(yv[i], precision=4)}" for i in shown)
+            raise _Rejected(f"{what}{where} is unreachable")
 
     def _posterior(self, xv: np.ndarray, yv: np.ndarray):
         """The posterior for the via-points: reused, updated incrementally when the model can, or from scratch."""
@@ -482,7 +506,14 @@ class RecedingPlanner:
                         posterior = posterior.condition(xv[n_old:], yv[n_old:], noise)
                         index += list(range(n_old, xv.shape[0]))
                     return posterior, index, True
-            return self.model.condition(xv, yv, noise), list(range(xv.shape[0])), False
+            return self._conditioned(self.model, xv, yv), list(range(xv.shape[0])), False
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            raise _Rejected(f"conditioning on the via-points failed: {exc}") from None
+
+    def _conditioned(self, model, xv: np.ndarray, yv: np.ndarray):
+        """``model`` conditioned on the via-points from scratch; a failure is a fault (``_Rejected``)."""
+        try:
+            return model.condition(xv, yv, self.via_variance)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             raise _Rejected(f"conditioning on the via-points failed: {exc}") from None
 

@@ -127,6 +127,53 @@ def test_no_build_or_compilation_after_prepare(model):
     assert len(lengths) > 40  # many lengths served by three compiled functions
 
 
+class MovedGP(TinyGP):
+    """TinyGP with its prior mean moved by ``offset``: another prior (e.g. a task-parameterized one at new frames)."""
+
+    def __init__(self, offset, **kwargs):
+        super().__init__(**kwargs)
+        self.offset = np.asarray(offset, float)
+
+    def prior_mean(self, t):
+        return super().prior_mean(t) + self.offset
+
+    def condition(self, x_via, y_via, noise_variance=None):
+        post = super().condition(x_via, y_via, noise_variance)
+        return MovedGP(self.offset, lengthscale=self.lengthscale, variance=self.variance, x_via=post.x_via,
+                       y_via=post.y_via, noise=post.noise)
+
+
+def test_a_prior_swap_equals_planning_from_scratch_with_the_new_prior(model):
+    """update(..., prior=new) plans as a fresh planner (and the one-shot API) would with the new prior, builds and
+    compiles nothing, and replaces the model only when the cycle re-plans."""
+    x_via, y_via = scene(model)
+    p = planner(model, horizons=(150, 300), reachable=lambda y: np.linalg.norm(y, axis=1) < 1.0).prepare()
+    x0 = np.r_[y_via[0], 0.0, 0.0, 0.0]
+    first = p.update(0.0, x0, x_via, y_via)
+    builds, built = _riccati.get_riccati_function.cache_info().misses, control.riccati_functions_built()
+    new = MovedGP([0.03, -0.02, 0.01], lengthscale=0.25, variance=0.02)
+    state = first.plan.states[57] + np.array([0.004, -0.002, 0.001, 0.01, 0.0, -0.02])
+    moved = scene(model, (3, [0.0, 0.01, 0.0]))
+    swapped = p.update(0.57, state, *moved, prior=new)
+    assert swapped.replanned and p.model is new and not swapped.incremental
+    again = MovedGP([-0.01, 0.02, 0.0])  # a new prior alone: the accepted via-points are conditioned on it
+    state2 = swapped.plan.states[20]
+    alone = p.update(0.77, state2, prior=again)
+    assert alone.replanned and p.model is again
+    far = MovedGP([2.0, 0.0, 0.0])  # its mean leaves the reachable set: rejected, the model and the plan kept
+    bad = p.update(0.8, state2, *moved, prior=far)
+    assert bad.status == "rejected" and p.model is again and p.plan_ is alone.plan
+    assert "the new prior's mean" in bad.reasons[-1] and "unreachable" in bad.reasons[-1]
+    assert _riccati.get_riccati_function.cache_info().misses == builds  # nothing built in the loop
+    assert control.riccati_functions_built() == built
+    # the references (they compile their own shapes, so after the count)
+    assert_same_plan(swapped.plan, fresh_plan(new, *moved, 0.57, state))
+    assert_same_plan(swapped.plan, planner(new).prepare().update(0.57, state, *moved).plan)
+    assert_same_plan(alone.plan, fresh_plan(again, *moved, 0.77, state2))
+    with pytest.raises(TypeError, match="prior"):
+        p.update(0.9, state2, *moved, prior=object())
+
+
 @pytest.mark.slow  # compiles the LQR with the C compiler (a subprocess, ~2 s per shape)
 @pytest.mark.skipif(not HAS_COMPILER, reason="no C compiler: JIT not available")
 def test_no_jit_compilation_inside_the_loop(model, monkeypatch):
