@@ -42,7 +42,8 @@ from robots import peg_in_hole as task
 from robots import replanning
 from robots.replanning import METHODS, Cycle, Scenario, events, faults_summary, latency_summary, method_summary
 
-COLORS = {"plan once": "tab:gray", "GMR-based GP": METHOD_COLORS["GMR-based GP"], "MOGP": METHOD_COLORS["MOGP"]}
+COLORS = {"plan once": "tab:gray", "GMR-based GP": METHOD_COLORS["GMR-based GP"], "MOGP": METHOD_COLORS["MOGP"],
+          "GMR-based GP (task frames)": "tab:red"}
 
 
 def make_planner() -> partial:
@@ -77,7 +78,8 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, scenario: Scenario = Sce
     bar = tqdm(total=n_seeds, desc="seeds", unit="seed", disable=not progress, file=sys.stderr)
     jobs = Parallel(n_jobs=min(workers, n_seeds), return_as="generator_unordered")(
         delayed(replanning.run_online_seed_in_process)(s, _peg.learners(), make_planner(), scenario=scenario,
-                                                       keep=s == 0, riccati_counter=control.riccati_functions_built)
+                                                       keep=s == 0, riccati_counter=control.riccati_functions_built,
+                                                       frame_learners=_peg.frame_learners())
         for s in range(n_seeds))
     results = []
     for r in jobs:

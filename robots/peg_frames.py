@@ -34,7 +34,7 @@ from .panda import Panda
 from .scene import PegInHoleScene
 
 __all__ = ["DEMO_HOLES", "FRAME_METHODS", "FrameSeedDraw", "FrameSeedRun", "draw_frame_seed", "frame_demo_scene",
-           "run_frame_seed", "task_frames"]
+           "frame_prior", "run_frame_seed", "task_frames"]
 
 #: The demonstrated holes: (sideways, vertical) displacement of the cylinder from the paper's demonstration (on its
 #: 0.20 m pedestal), m; sideways is perpendicular to the demonstrated route (positive: to the left facing the hole).
@@ -62,6 +62,18 @@ def task_frames(start: np.ndarray, scene: PegInHoleScene) -> tuple[np.ndarray, n
     """
     start = as_array(start, (3,), "start", "peg-tip position, m")
     return np.stack([np.eye(3), np.eye(3)]), np.stack([start, task.rim(scene)])
+
+
+def frame_prior(model, start: np.ndarray, scene: PegInHoleScene, jitter: np.ndarray | None = None
+                ) -> tuple[object, task.ViaPoints]:
+    """A task-parameterized model's prior at the situation's frames and its via-points: the rule on its own prior
+    mean without "above-hole" and "end" (the hole is the hole frame's), i.e. the start and the obstacle's.
+
+    ``model.at_frames((A, b))`` gives the prior; the fitted model is unchanged.
+    """
+    prior = model.at_frames(task_frames(start, scene))
+    via = task.via_point_rule(prior_mean(prior), start, scene, jitter=jitter).without("above-hole").without("end")
+    return prior, via
 
 
 @dataclass(frozen=True, eq=False)
@@ -169,12 +181,9 @@ def run_frame_seed(spec: task.SeedSpec, learners: Mapping[str, Callable], frame_
         models.update({name: fit(draw.demos, task.DEMO_DT, draw.frames) for name, fit in frame_learners.items()})
     via = task.via_point_rule(prior_mean(models[PRIOR]), draw.start, scene, jitter=draw.via_jitter)
     posts = posteriors(models, via, methods)
-    frames = task_frames(draw.start, scene)
     frame_via = {}
     for name, learner in frame_methods.items():
-        prior = models[learner].at_frames(frames)  # the new frames: an argument, the fitted model is unchanged
-        frame_via[name] = task.via_point_rule(prior_mean(prior), draw.start, scene, jitter=draw.via_jitter
-                                              ).without("above-hole").without("end")
+        prior, frame_via[name] = frame_prior(models[learner], draw.start, scene, draw.via_jitter)
         posts[name] = prior.condition(*frame_via[name])
     evaluations = {name: task.evaluate(panda, scene, plan_reproduction(planner, post, draw.start), via, push=None)
                    for name, post in posts.items()}

@@ -6,13 +6,17 @@ robots imports no planner: :func:`replanning_run` is given one (``prepare() -> p
 ``reasons``, ``ignored_via_points``, ``switch_jump``: a ``control.RecedingPlanner``), and :func:`run_online_seed`
 a factory ``make_planner(model, times, *, via_variance, reachable)``, e.g.
 ``functools.partial(control.RecedingPlanner, settings=...)``. The learners are those of
-:mod:`robots.experiment`. The summaries (:func:`method_summary`, :func:`latency_summary`, :func:`faults_summary`,
+:mod:`robots.experiment`; the task-parameterized re-planner (:data:`FRAME_REPLANNED`, a frame learner of
+:mod:`robots.peg_frames` fitted on that module's multi-position demonstrations of the same seed) moves the hole's
+frame to every perceived cylinder: the planner's ``update(..., prior=model.at_frames(frames))`` swaps its prior,
+and the via-point rule gives only the start and the obstacle's via-points. The summaries (:func:`method_summary`, :func:`latency_summary`, :func:`faults_summary`,
 :func:`events`) reduce the runs to plain numbers.
 """
 
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
@@ -22,18 +26,22 @@ from . import peg_in_hole as task
 from .controller import OperationalSpaceController
 from .experiment import PRIOR, fit_learners, prior_mean
 from .panda import REACH, Panda
+from .peg_frames import draw_frame_seed, frame_prior
 from .perception import PerceptionStub, piecewise_motion
 from .plan import CartesianPlan
 from .scene import PegInHoleScene
 from .simulation import SimulationLog, simulate
 
-__all__ = ["METHODS", "REPLANNED", "Scenario", "Cycle", "OnlineRun", "replanning_run", "run_online_seed",
+__all__ = ["METHODS", "REPLANNED", "FRAME_REPLANNED", "Scenario", "Cycle", "OnlineRun", "replanning_run", "run_online_seed",
            "run_online_seed_in_process", "method_summary", "latency_summary", "faults_summary", "events"]
 
-#: The plan made once at t = 0 (from the GMR-based GP), and the two re-planning methods.
-METHODS = ("plan once", "GMR-based GP", "MOGP")
+#: The plan made once at t = 0 (from the GMR-based GP), and the re-planning methods (the last one only when
+#: :func:`run_online_seed` is given frame learners).
+METHODS = ("plan once", "GMR-based GP", "MOGP", "GMR-based GP (task frames)")
 #: Re-planning method -> learner of :mod:`robots.experiment` whose model it conditions.
 REPLANNED = {"GMR-based GP": "gp", "MOGP": "mogp"}
+#: Task-parameterized re-planning method -> frame learner (``(demos, dt, frames) -> model`` with ``at_frames``).
+FRAME_REPLANNED = {"GMR-based GP (task frames)": "frames"}
 
 
 @dataclass(frozen=True)
@@ -149,7 +157,7 @@ def replanning_run(panda: Panda, planner, via_of: Callable, perception: Percepti
 
     ``planner`` should be prepared (its Riccati functions compiled); its first cycle (t = 0, the initial scene)
     gives the plan the robot starts on. ``via_of(report) -> (x_via, y_via)`` applies the via-point rule to a
-    perception report.
+    perception report; ``(x_via, y_via, prior)``: also a new prior for the planner (``update(..., prior=prior)``).
 
     Raises
     ------
@@ -168,7 +176,11 @@ def replanning_run(panda: Panda, planner, via_of: Callable, perception: Percepti
         clock = time.perf_counter()
         report = perception.poll(t)
         state = panda.tool_state(q, dq)
-        result = planner.update(t, state) if report is None else planner.update(t, state, *via_of(report))
+        if report is None:
+            result = planner.update(t, state)
+        else:
+            x_via, y_via, *prior = via_of(report)
+            result = planner.update(t, state, x_via, y_via, **({"prior": prior[0]} if prior else {}))
         if result.replanned:
             controller.set_plan(CartesianPlan.from_lqr(result.plan), k, scenario.blend_steps)
         cycles.append(Cycle(t, result.status.value, result.latency, time.perf_counter() - clock, result.reasons,
@@ -181,7 +193,8 @@ def replanning_run(panda: Panda, planner, via_of: Callable, perception: Percepti
 
 def run_online_seed(seed: int, learners: Mapping[str, Callable], make_planner: Callable, *,
                     panda: Panda | None = None, scenario: Scenario = Scenario(), keep: bool = False,
-                    riccati_counter: Callable[[], int] | None = None) -> dict:
+                    riccati_counter: Callable[[], int] | None = None,
+                    frame_learners: Mapping[str, Callable] | None = None) -> dict:
     """Every method of :data:`METHODS` on one seed (demonstrations, start, via-point jitter).
 
     Parameters
@@ -200,6 +213,11 @@ def run_online_seed(seed: int, learners: Mapping[str, Callable], make_planner: C
     riccati_counter : callable, optional
         ``() -> int``, the planner library's count of compiled functions (``control.riccati_functions_built``):
         ``OnlineRun.built_in_loop`` is its increase during a run (0 when not given).
+    frame_learners : mapping, optional
+        name -> ``(demos, dt, frames) -> model`` (with ``at_frames``), as :func:`robots.peg_frames.run_frame_seed`'s;
+        with the learners of :data:`FRAME_REPLANNED` it adds those methods: fitted on the seed's multi-position
+        demonstrations (:func:`~robots.peg_frames.draw_frame_seed`), started from the same start with the same
+        via-point jitter and perception, and judged at the same via-points.
 
     Returns
     -------
@@ -235,7 +253,24 @@ def run_online_seed(seed: int, learners: Mapping[str, Callable], make_planner: C
         if name == "GMR-based GP":  # the same first plan, never changed
             once = simulate(panda, CartesianPlan.from_lqr(first_plan))
             runs["plan once"] = OnlineRun(once, task.measure(scenario.final_scene, once, truth))
-    runs = {name: runs[name] if keep else runs[name].light() for name in METHODS}
+    for name, learner in FRAME_REPLANNED.items() if frame_learners else ():
+        demos = draw_frame_seed(task.SeedSpec(seed=seed))
+        with warnings.catch_warnings():  # as fit_learners: a fit's warnings are not the run's
+            warnings.simplefilter("ignore")
+            models[name] = model = frame_learners[learner](demos.demos, task.DEMO_DT, demos.frames)
+
+        def frame_via_of(report, model=model) -> tuple[np.ndarray, np.ndarray, object]:
+            prior, via = frame_prior(model, draw.start, scenario.scene_from(report.positions), draw.via_jitter)
+            return via.times[:, None], via.positions, prior
+
+        prior, via = frame_prior(model, draw.start, scenario.initial_scene, draw.via_jitter)
+        planner = make_planner(prior, task.plan_times(), via_variance=task.VIA_NOISE,
+                               reachable=panda.reachable).prepare()
+        built = count()
+        log, cycles, _ = replanning_run(panda, planner, frame_via_of, scenario.perception(seed), draw.start,
+                                        (via.times[:, None], via.positions), scenario)
+        runs[name] = OnlineRun(log, task.measure(scenario.final_scene, log, truth), cycles, count() - built)
+    runs = {name: runs[name] if keep else runs[name].light() for name in METHODS if name in runs}
     route = mean_of(task.plan_times()[:, None])
     clearance = {"initial": float(scenario.initial_scene.obstacle_clearance(route).min()),
                  "final": float(scenario.final_scene.obstacle_clearance(route).min())}
@@ -257,6 +292,11 @@ def run_online_seed_in_process(seed: int, learners: Mapping[str, Callable], make
 
 
 # ---------------------------------------------------------------------------------------------------- summaries
+def _replanning(all_runs: list[dict]) -> list[str]:
+    """The re-planning methods of the runs, in :data:`METHODS` order."""
+    return [m for m in METHODS if (m in REPLANNED or m in FRAME_REPLANNED) and m in all_runs[0]["runs"]]
+
+
 def _stats(values) -> dict[str, float] | None:
     v = np.asarray([x for x in values if x is not None and np.isfinite(x)], float)
     if v.size == 0:
@@ -285,7 +325,7 @@ def method_summary(runs: list[OnlineRun]) -> dict:
 
 def latency_summary(all_runs: list[dict], period: float) -> dict:
     """Planner latency of every re-planning cycle (and the whole cycle with the switch) over methods and seeds."""
-    replanning = [m for m in METHODS if m in REPLANNED]
+    replanning = _replanning(all_runs)
     cycles = [c for r in all_runs for m in replanning for c in r["runs"][m].cycles if c.status == "replanned"]
 
     def stats(cs: list[Cycle]) -> dict:
@@ -304,7 +344,7 @@ def latency_summary(all_runs: list[dict], period: float) -> dict:
 
 def faults_summary(all_runs: list[dict], scenario: Scenario) -> dict:
     """How the three faults were handled, counted over the re-planning runs."""
-    cycles = [c for r in all_runs for m in METHODS if m in REPLANNED for c in r["runs"][m].cycles]
+    cycles = [c for r in all_runs for m in _replanning(all_runs) for c in r["runs"][m].cycles]
     d0, d1 = scenario.dropout
     in_dropout = [c for c in cycles if d0 + scenario.latency <= c.t < d1]
     rejected = [c for c in cycles if c.status == "rejected"]
