@@ -10,14 +10,19 @@ held out: the models learn from the other 7 and predict its 200 positions
   have no frames, the plain GMR-based GP and ProMP conditioned on the moving frame's origin at the time the
   training demonstrations pass closest to it;
 - from its frames and its start as one via-point: the task-parameterized GMR-based GP conditioned on the start, the
-  plain GMR-based GP and ProMP on the start and the moving frame's origin.
+  plain GMR-based GP and ProMP on the start and the moving frame's origin;
+- full poses (position and orientation, from its frames alone): "TP-GMR (pose)", ``gmrgp.TaskParameterizedPoseGMR``
+  (a ``PoseGMM`` per frame, the frames rotating positions and quaternions, the product of their GMR outputs on
+  R³ × S³), beside "GMR (pose)", the ``PoseGMR`` of the same data without frames.
 
 Every via-point has the variance ``VIA_VARIANCE`` (1 mm standard deviation). Writes ``DIR/task_frames.json`` (per
 fold and method: position RMSE over the 200 samples and over the first ``TASK`` (until both frames are passed;
 the demonstrations then retract in all directions), the closest approach to each frame's origin; means and
-medians over the folds), ``DIR/predictions.npz`` (key ``"{method}/{i}"`` -> (200, 3) predicted positions of held-out
-demonstration i, ``held_out`` (8, 200, 3) the demonstrations themselves, ``t`` (200,)) and the figure
-``DIR/task_frames.png``. Positions only: the orientations of the set are not modelled here.
+medians over the folds; for the pose methods the orientation error, the geodesic angle in degrees, median and
+mean over the samples), ``DIR/predictions.npz`` (key ``"{method}/{i}"`` -> (200, 3) predicted positions of held-out
+demonstration i, (200, 7) poses [x, y, z, qw, qx, qy, qz] for the pose methods; ``held_out`` (8, 200, 3) the
+demonstrations' positions, ``held_out_poses`` (8, 200, 7) their poses, ``convention`` "wxyz", ``t`` (200,)) and the
+figure ``DIR/task_frames.png``.
 """
 
 from __future__ import annotations
@@ -38,11 +43,14 @@ FILE = "BaxterValveDemos2.mat"
 VIA_VARIANCE = 1e-6  # m², every via-point (1 mm standard deviation)
 TASK = 150  # samples (t <= 15 s): the demonstrations have passed both frames; after it they retract anywhere
 METHODS = ("GMR", "TP-GMR", "GMR-based GP + origin", "ProMP + origin",
-           "TP GMR-based GP + start", "GMR-based GP + start + origin", "ProMP + start + origin")
+           "TP GMR-based GP + start", "GMR-based GP + start + origin", "ProMP + start + origin",
+           "GMR (pose)", "TP-GMR (pose)")
+POSE_ROWS = (1, 2, 3, 4, 5, 6, 7)  # position and quaternion (w, x, y, z) rows of the file
 SETTING = {"GMR": "no via-point, no frame", "TP-GMR": "frames",
            "GMR-based GP + origin": "frames", "ProMP + origin": "frames",
            "TP GMR-based GP + start": "frames + start", "GMR-based GP + start + origin": "frames + start",
-           "ProMP + start + origin": "frames + start"}
+           "ProMP + start + origin": "frames + start", "GMR (pose)": "no via-point, no frame",
+           "TP-GMR (pose)": "frames (rotating poses)"}
 
 
 def pass_time(t: np.ndarray, demos: list[np.ndarray], origins: list[np.ndarray]) -> float:
@@ -67,6 +75,16 @@ def fit_fold(demos: gmrgp.TaskDemonstrations, train: list[int], n_components: in
     return {"tp": tp, "tp_gp": tp_gp, "gmr": gmr, "gp": gp, "promp": promp, "t_pass": t_pass}
 
 
+def fit_pose_fold(x_list: list[np.ndarray], poses: list[np.ndarray], frames: list, train: list[int],
+                  n_components: int) -> dict:
+    """The pose models of one fold: TP-GMR on poses (a PoseGMM per frame) and the frame-free PoseGMR."""
+    x = np.vstack([x_list[k] for k in train])
+    y = np.vstack([poses[k] for k in train])
+    tp = gmrgp.TaskParameterizedPoseGMR(n_components, max_iter=300).fit(x, y, [frames[k] for k in train])
+    gmr = gmrgp.PoseGMR(gmrgp.PoseGMM(n_components, max_iter=300).fit(np.hstack([x, y]), n_demos=len(train)))
+    return {"tp_pose": tp, "gmr_pose": gmr}
+
+
 def predict_fold(models: dict, t: np.ndarray, frames: gmrgp.TaskFrames, start: np.ndarray) -> dict[str, np.ndarray]:
     """Every method's predicted positions (200, 3) of the held-out demonstration (its frames, its start)."""
     origin_t, origin = np.array([[models["t_pass"]]]), frames.b[:1]
@@ -83,24 +101,36 @@ def predict_fold(models: dict, t: np.ndarray, frames: gmrgp.TaskFrames, start: n
     }
 
 
-def fold_metrics(pred: np.ndarray, truth: np.ndarray, frames: gmrgp.TaskFrames) -> dict:
-    err = np.linalg.norm(pred - truth, axis=1)
-    return {"rmse_m": float(np.sqrt(np.mean(err**2))), "rmse_task_m": float(np.sqrt(np.mean(err[:TASK] ** 2))),
-            "closest_to_frame_origin_m": [float(np.linalg.norm(pred - b, axis=1).min()) for b in frames.b]}
+def fold_metrics(pred: np.ndarray, truth: np.ndarray, frames: gmrgp.TaskFrames, pose: np.ndarray) -> dict:
+    """Position errors of a prediction (200, 3 or 7); with an orientation, its geodesic angle to ``pose``."""
+    err = np.linalg.norm(pred[:, :3] - truth, axis=1)
+    out = {"rmse_m": float(np.sqrt(np.mean(err**2))), "rmse_task_m": float(np.sqrt(np.mean(err[:TASK] ** 2))),
+           "closest_to_frame_origin_m": [float(np.linalg.norm(pred[:, :3] - b, axis=1).min()) for b in frames.b]}
+    if pred.shape[1] == 7:
+        e = gmrgp.pose_eval.pose_errors(pred, pose)
+        out.update(angle_median_deg=e.angle_median_deg, angle_mean_deg=e.angle_mean_deg)
+    return out
 
 
-def run(demos: gmrgp.TaskDemonstrations, folds: list[int], n_components: int, progress: bool = True):
+def run(demos: gmrgp.TaskDemonstrations, poses: gmrgp.TaskDemonstrations, folds: list[int], n_components: int,
+        progress: bool = True):
     from tqdm import tqdm
 
     t = demos.x[0]
+    pose_frames = [gmrgp.pose_frames_from_affine(f) for f in poses.frames]
     out, preds, fits = [], {}, []
     for i in tqdm(folds, desc="folds", unit="fold", disable=not progress, file=sys.stderr):
         t0 = time.perf_counter()
-        models = fit_fold(demos, [k for k in range(len(demos)) if k != i], n_components)
+        train = [k for k in range(len(demos)) if k != i]
+        models = fit_fold(demos, train, n_components)
         fold = predict_fold(models, t, demos.frames[i], demos.y[i][0])
+        pose_models = fit_pose_fold(poses.x, poses.y, pose_frames, train, n_components)
+        fold["GMR (pose)"] = pose_models["gmr_pose"].predict(t)[0]
+        fold["TP-GMR (pose)"] = pose_models["tp_pose"].predict(t, pose_frames[i])[0]
         preds.update({f"{name}/{i}": p for name, p in fold.items()})
         out.append({"held_out": i, "pass_time_s": models["t_pass"], "fit_s": time.perf_counter() - t0,
-                    "methods": {name: fold_metrics(p, demos.y[i], demos.frames[i]) for name, p in fold.items()}})
+                    "methods": {name: fold_metrics(p, demos.y[i], demos.frames[i], poses.y[i])
+                                for name, p in fold.items()}})
         fits.append({"held_out": i, "tp_lengthscales_s": models["tp_gp"].lengthscales_.tolist(),
                      "tp_noise_variance_m2": models["tp_gp"].noise_variance_.tolist(),
                      "gp_lengthscales_s": models["gp"].lengthscales_.tolist(),
@@ -117,6 +147,10 @@ def summary(folds: list[dict]) -> dict:
         res[name] = {"setting": SETTING[name], "rmse_m_mean": float(np.mean(rmse)),
                      "rmse_m_median": float(np.median(rmse)), "rmse_task_m_mean": float(np.mean(task)),
                      "closest_to_frame_origin_m_median": np.median(near, axis=0).tolist()}
+        if "angle_median_deg" in folds[0]["methods"][name]:
+            res[name]["angle_median_deg_median"] = float(np.median([f["methods"][name]["angle_median_deg"]
+                                                                     for f in folds]))
+            res[name]["angle_mean_deg_mean"] = float(np.mean([f["methods"][name]["angle_mean_deg"] for f in folds]))
     return res
 
 
@@ -195,17 +229,19 @@ def main(argv=None) -> dict:
     check_outputs(parser, folders={"--out": args.out})
     try:
         demos = gmrgp.read_task_demos(path)
+        poses = gmrgp.read_task_demos(path, output_rows=POSE_ROWS)
     except (OSError, ValueError) as exc:
         parser.error(f"argument --data: cannot read {str(path)!r}: {exc}")
     folds = list(range(len(demos))) if args.folds is None else args.folds
     if any(not 0 <= i < len(demos) for i in folds):
         parser.error(f"argument --folds: each must lie in [0, {len(demos) - 1}], got {folds}")
     with threadpool_limits(1):
-        results, preds, fits = run(demos, folds, args.components, progress=not args.no_progress)
+        results, preds, fits = run(demos, poses, folds, args.components, progress=not args.no_progress)
     data = {"data": FILE, "n_demos": len(demos), "n_components": args.components, "via_variance_m2": VIA_VARIANCE,
-            "outputs": "position (m)", "folds": results, "fits": fits, "summary": summary(results)}
+            "outputs": "position (m); pose methods: position and quaternion (w, x, y, z)", "folds": results, "fits": fits, "summary": summary(results)}
     with gmrgp.io.atomic_write(args.out / "predictions.npz") as f:
-        np.savez(f, held_out=np.stack(demos.y), t=demos.x[0][:, 0], **preds)
+        np.savez(f, held_out=np.stack(demos.y), held_out_poses=np.stack(poses.y), convention="wxyz",
+                 t=demos.x[0][:, 0], **preds)
     if not args.no_figures:
         data["figure"] = str(figure(demos, preds, folds[0], args.out / "task_frames.png"))
     write_json(args.out / "task_frames.json", data)
@@ -213,7 +249,9 @@ def main(argv=None) -> dict:
         print(f"{name:32s} {s['setting']:24s} RMSE {100 * s['rmse_m_mean']:5.1f} cm (median "
               f"{100 * s['rmse_m_median']:5.1f}; t <= 15 s: {100 * s['rmse_task_m_mean']:5.1f}); "
               "closest to frame 1 / 2: "
-              + " / ".join(f"{100 * v:.1f}" for v in s["closest_to_frame_origin_m_median"]) + " cm")
+              + " / ".join(f"{100 * v:.1f}" for v in s["closest_to_frame_origin_m_median"]) + " cm"
+              + (f"; orientation {s['angle_median_deg_median']:.1f} deg (mean {s['angle_mean_deg_mean']:.1f})"
+                 if "angle_median_deg_median" in s else ""))
     return data
 
 

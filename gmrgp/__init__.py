@@ -39,11 +39,13 @@ from .struct_demos import read_struct_demos
 
 # task-parameterized priors (issue 21): frames per demonstration, TP-GMM / TP-GMR / the GMR-based GP at new frames
 from .tp import TaskDemonstrations, TaskFrames, TaskParameterizedGMM, TaskParameterizedGMRGP, read_task_demos
+from .tp_pose import PoseTaskFrames, TaskParameterizedPoseGMR, pose_frames_from_affine
 
 __all__ += ["KMP", "MOGP", "GMRViaPoints", "ProMP", "condition_gmr"]
 __all__ += ["read_demos", "Demonstrations", "DemoFileError"]
 __all__ += ["align_demos", "Alignment", "dtw"]
 __all__ += ["select_n_components", "ComponentSelection"]
 __all__ += ["TaskFrames", "TaskParameterizedGMM", "TaskParameterizedGMRGP", "TaskDemonstrations", "read_task_demos"]
+__all__ += ["PoseTaskFrames", "TaskParameterizedPoseGMR", "pose_frames_from_affine"]
 # poses as outputs (R^d × S³, quaternions (w, x, y, z)): gmrgp.manifolds has the exp/log maps and transports
 __all__ += ["manifolds", "PoseChart", "PoseGMM", "PoseGMR", "PoseGMRGP", "read_struct_demos"]
