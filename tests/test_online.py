@@ -139,9 +139,28 @@ def test_scenario_plan_once_hits_the_box_and_misses_the_hole(short):
 
 # ------------------------------------------------------------------ end to end
 @pytest.mark.slow  # uses a run of examples/online.py (a subprocess)
+def test_the_task_frames_replanner_moves_the_hole_frame_without_compiling(short):
+    """The task-parameterized re-planner swaps its prior (the hole frame at the perceived cylinder) in the loop:
+    nothing compiled, the ghost cylinder's prior rejected (its mean out of reach), the moved hole reached without a
+    hole via-point, at a latency of the plain GMR-based GP's order."""
+    _, _, data = short
+    assert data["riccati_functions_built_in_loop"] == 0
+    cycles = data["seed0"]["cycles"]["GMR-based GP (task frames)"]
+    assert sum(c["status"] == "replanned" for c in cycles) > 60
+    ghosts = [c for c in cycles if c["outlier"]]
+    assert ghosts and all(c["status"] == "rejected" and "the new prior's mean" in c["reasons"][-1] for c in ghosts)
+    assert all(c["status"] != "rejected" for c in cycles if not c["outlier"])
+    frames, once = data["methods"]["GMR-based GP (task frames)"], data["methods"]["plan once"]
+    assert frames["collision"] == 0.0 and frames["end_error_m"]["median"] < once["end_error_m"]["median"] / 2
+    lat = data["latency"]["per_method"]
+    assert lat["GMR-based GP (task frames)"]["median_s"] < lat["MOGP"]["median_s"]
+
+
+@pytest.mark.slow  # uses a run of examples/online.py (a subprocess)
 def test_short_run_writes_online_json_and_replanning_beats_plan_once(short):
     out, done, data = short
-    assert set(data["methods"]) == {"plan once", "GMR-based GP", "MOGP"} and data["n_seeds"] == 2
+    assert set(data["methods"]) == {"plan once", "GMR-based GP", "MOGP", "GMR-based GP (task frames)"}
+    assert data["n_seeds"] == 2
     for entry in data["methods"].values():
         assert {"task", "insertion", "clearance_m", "end_error_m", "stiffness_N_per_m"} <= set(entry)
         assert 0.0 <= entry["task"] <= 1.0

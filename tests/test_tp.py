@@ -267,7 +267,13 @@ def test_task_frames_example_writes_its_outputs_and_tp_gmr_reaches_the_moved_val
     data = json.loads((tmp_path / "task_frames.json").read_text())
     with np.load(tmp_path / "predictions.npz") as npz:
         assert npz["held_out"].shape == (8, 200, 3)
-        assert all(npz[f"{name}/2"].shape == (200, 3) for name in data["summary"])
+        assert npz["held_out_poses"].shape == (8, 200, 7) and str(npz["convention"]) == "wxyz"
+        assert all(npz[f"{name}/2"].shape == ((200, 7) if "(pose)" in name else (200, 3)) for name in data["summary"])
+    pose = data["folds"][0]["methods"]["TP-GMR (pose)"]  # its orientation error recomputes from the file
+    with np.load(tmp_path / "predictions.npz") as npz:
+        q, truth = npz["TP-GMR (pose)/2"][:, 3:], npz["held_out_poses"][2, :, 3:]
+    angle = np.degrees(2 * np.arccos(np.clip(np.abs(np.sum(q * truth, axis=1)), 0, 1)))  # independent formula
+    assert pose["angle_median_deg"] == pytest.approx(np.median(angle), rel=1e-6)
     fold = data["folds"][0]["methods"]
     # the held-out valve (frame 1) is somewhere the training demonstrations never put it: TP-GMR passes within
     # 2 cm of it from the frames alone, the plain GMR (no frame) does not
