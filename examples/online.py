@@ -8,7 +8,9 @@ cylinder at 30 Hz with 3 mm of noise and 50 ms of latency; the task's via-point 
 report and a ``control.RecedingPlanner`` re-plans from the measured state at 50 Hz inside the 1 kHz simulation
 (``robots.simulate``'s callback switches the controller with ``set_plan``, blended over 5 ms). Compared over the
 seeds: the plan made once at t = 0 for the initial scene (GMR-based GP), re-planning with the GMR-based GP,
-re-planning with MOGP. Faults in the scenario: perception drops out for 0.3 s (the last plan is kept), one burst
+re-planning with MOGP, and re-planning with the task-parameterized GMR-based GP (``_peg.frame_learners``, fitted on
+the seed's demonstrations with the hole at three positions), which moves the hole's frame to every perceived
+cylinder (``RecedingPlanner.update(..., prior=model.at_frames(frames))``) instead of a via-point for the hole. Faults in the scenario: perception drops out for 0.3 s (the last plan is kept), one burst
 of reports puts the cylinder out of reach (rejected, the last feasible plan is kept), and perceived changes of
 via-points already passed are ignored (reported). Writes
 
