@@ -9,14 +9,15 @@ report and a ``control.RecedingPlanner`` re-plans from the measured state at 50 
 (``robots.simulate``'s callback switches the controller with ``set_plan``, blended over 5 ms). Compared over the
 seeds: the plan made once at t = 0 for the initial scene (GMR-based GP), re-planning with the GMR-based GP,
 re-planning with MOGP, and re-planning with the task-parameterized GMR-based GP (``_peg.frame_learners``, fitted on
-the seed's demonstrations with the hole at three positions), which moves the hole's frame to every perceived
-cylinder (``RecedingPlanner.update(..., prior=model.at_frames(frames))``) instead of a via-point for the hole. Faults in the scenario: perception drops out for 0.3 s (the last plan is kept), one burst
-of reports puts the cylinder out of reach (rejected, the last feasible plan is kept), and perceived changes of
-via-points already passed are ignored (reported). Writes
+the seed's demonstrations with the hole at three positions), which moves the hole's frame to every perceived cylinder
+(``RecedingPlanner.update(..., prior=model.at_frames(frames))``) instead of a via-point for the hole. Faults in the
+scenario: perception drops out for 0.3 s (the last plan is kept), one burst of reports puts the cylinder out of reach
+(rejected, the last feasible plan is kept), and perceived changes of via-points already passed are ignored
+(reported). Writes
 
 - ``DIR/online.json``: per method task success, insertion, collision, clearance, end error, stiffness per phase;
   the re-planning latency per cycle (median, 99th percentile, as a fraction of the period; ``latency`` over the
-  cycles of both re-planning methods, ``latency.per_method`` each; the planner's ``update`` alone, and
+  cycles of every re-planning method, ``latency.per_method`` each; the planner's ``update`` alone, and
   ``with_switch``: the whole cycle with the via-point rule and the controller's ``set_plan``), the faults seen,
   ``riccati_functions_built_in_loop`` (Riccati functions built or compiled after ``prepare``, over every run: 0)
   and ``seed0`` (its cycles, its initial via-points, the prior mean's clearance to the box at t = 0 and at the end);

@@ -238,7 +238,8 @@ def main(argv=None) -> dict:
     with threadpool_limits(1):
         results, preds, fits = run(demos, poses, folds, args.components, progress=not args.no_progress)
     data = {"data": FILE, "n_demos": len(demos), "n_components": args.components, "via_variance_m2": VIA_VARIANCE,
-            "outputs": "position (m); pose methods: position and quaternion (w, x, y, z)", "folds": results, "fits": fits, "summary": summary(results)}
+            "outputs": "position (m); pose methods: position and quaternion (w, x, y, z)", "folds": results,
+            "fits": fits, "summary": summary(results)}
     with gmrgp.io.atomic_write(args.out / "predictions.npz") as f:
         np.savez(f, held_out=np.stack(demos.y), held_out_poses=np.stack(poses.y), convention="wxyz",
                  t=demos.x[0][:, 0], **preds)

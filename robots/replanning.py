@@ -9,8 +9,8 @@ a factory ``make_planner(model, times, *, via_variance, reachable)``, e.g.
 :mod:`robots.experiment`; the task-parameterized re-planner (:data:`FRAME_REPLANNED`, a frame learner of
 :mod:`robots.peg_frames` fitted on that module's multi-position demonstrations of the same seed) moves the hole's
 frame to every perceived cylinder: the planner's ``update(..., prior=model.at_frames(frames))`` swaps its prior,
-and the via-point rule gives only the start and the obstacle's via-points. The summaries (:func:`method_summary`, :func:`latency_summary`, :func:`faults_summary`,
-:func:`events`) reduce the runs to plain numbers.
+and the via-point rule gives only the start and the obstacle's via-points. The summaries (:func:`method_summary`,
+:func:`latency_summary`, :func:`faults_summary`, :func:`events`) reduce the runs to plain numbers.
 """
 
 from __future__ import annotations
@@ -32,7 +32,8 @@ from .plan import CartesianPlan
 from .scene import PegInHoleScene
 from .simulation import SimulationLog, simulate
 
-__all__ = ["METHODS", "REPLANNED", "FRAME_REPLANNED", "Scenario", "Cycle", "OnlineRun", "replanning_run", "run_online_seed",
+__all__ = ["METHODS", "REPLANNED", "FRAME_REPLANNED", "Scenario", "Cycle", "OnlineRun", "replanning_run",
+           "run_online_seed",
            "run_online_seed_in_process", "method_summary", "latency_summary", "faults_summary", "events"]
 
 #: The plan made once at t = 0 (from the GMR-based GP), and the re-planning methods (the last one only when

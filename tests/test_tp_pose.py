@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import gmrgp
-from gmrgp.manifolds import exp_map, geodesic_angle, log_map, matrix_from_quaternion, quaternion_product, transport_matrix
+from gmrgp.manifolds import (exp_map, geodesic_angle, log_map, matrix_from_quaternion, quaternion_product,
+                             transport_matrix)
 from gmrgp.pose import rotate_tangent_block
 from gmrgp.tp_pose import (PoseTaskFrames, TaskParameterizedPoseGMR, gaussian_product_on_poses,
                            pose_frames_from_affine)
@@ -70,10 +71,9 @@ def test_rotating_everything_together_rotates_the_prediction():
 def test_the_product_on_the_manifold_is_stationary_and_euclidean_when_orientations_agree():
     rng = np.random.default_rng(2)
     n = 5
-    means = np.concatenate([rng.normal(size=(3, n, 3)),
-                            np.stack([exp_map(rng.normal(0, 0.5, (n, 3)), np.broadcast_to(random_quaternion(rng),
-                                                                                            (n, 4))) for _ in range(3)])],
-                           axis=2)
+    base = np.broadcast_to(random_quaternion(rng), (n, 4))
+    rotations = np.stack([exp_map(rng.normal(0, 0.5, (n, 3)), base) for _ in range(3)])
+    means = np.concatenate([rng.normal(size=(3, n, 3)), rotations], axis=2)
     g = rng.normal(size=(3, n, 6, 6))
     covs = g @ np.swapaxes(g, -1, -2) + 0.1 * np.eye(6)
     mu, cov = gaussian_product_on_poses(means, covs, 3)
