@@ -328,7 +328,10 @@ class RecedingPlanner:
             for method in ("condition", "predict"):
                 if not callable(getattr(prior, method, None)):
                     raise TypeError(f"prior is a {type(prior).__name__} without a {method} method")
-            if x_via is None and y_via is None and self.x_via_ is not None:
+            if x_via is None and y_via is None:
+                if self.x_via_ is None:
+                    return kept(PlanStatus.REJECTED, ("a new prior without via-points, and none accepted yet; "
+                                                      "last plan kept",))
                 x_via, y_via = self.x_via_, self.y_via_  # a new prior for the accepted via-points
         if x_via is None and y_via is None:
             since = ("never" if self._last_update_time is None

@@ -151,6 +151,8 @@ def test_a_prior_swap_equals_planning_from_scratch_with_the_new_prior(model):
     x_via, y_via = scene(model)
     p = planner(model, horizons=(150, 300), reachable=lambda y: np.linalg.norm(y, axis=1) < 1.0).prepare()
     x0 = np.r_[y_via[0], 0.0, 0.0, 0.0]
+    early = p.update(0.0, x0, prior=MovedGP([0.01, 0.0, 0.0]))  # nothing to condition it on yet
+    assert early.status == "rejected" and p.model is model and "without via-points" in early.reasons[0]
     first = p.update(0.0, x0, x_via, y_via)
     builds, built = _riccati.get_riccati_function.cache_info().misses, control.riccati_functions_built()
     new = MovedGP([0.03, -0.02, 0.01], lengthscale=0.25, variance=0.02)
