@@ -8,13 +8,16 @@ cylinder at 30 Hz with 3 mm of noise and 50 ms of latency; the task's via-point 
 report and a ``control.RecedingPlanner`` re-plans from the measured state at 50 Hz inside the 1 kHz simulation
 (``robots.simulate``'s callback switches the controller with ``set_plan``, blended over 5 ms). Compared over the
 seeds: the plan made once at t = 0 for the initial scene (GMR-based GP), re-planning with the GMR-based GP,
-re-planning with MOGP. Faults in the scenario: perception drops out for 0.3 s (the last plan is kept), one burst
-of reports puts the cylinder out of reach (rejected, the last feasible plan is kept), and perceived changes of
-via-points already passed are ignored (reported). Writes
+re-planning with MOGP, and re-planning with the task-parameterized GMR-based GP (``_peg.frame_learners``, fitted on
+the seed's demonstrations with the hole at three positions), which moves the hole's frame to every perceived cylinder
+(``RecedingPlanner.update(..., prior=model.at_frames(frames))``) instead of a via-point for the hole. Faults in the
+scenario: perception drops out for 0.3 s (the last plan is kept), one burst of reports puts the cylinder out of reach
+(rejected, the last feasible plan is kept), and perceived changes of via-points already passed are ignored
+(reported). Writes
 
 - ``DIR/online.json``: per method task success, insertion, collision, clearance, end error, stiffness per phase;
   the re-planning latency per cycle (median, 99th percentile, as a fraction of the period; ``latency`` over the
-  cycles of both re-planning methods, ``latency.per_method`` each; the planner's ``update`` alone, and
+  cycles of every re-planning method, ``latency.per_method`` each; the planner's ``update`` alone, and
   ``with_switch``: the whole cycle with the via-point rule and the controller's ``set_plan``), the faults seen,
   ``riccati_functions_built_in_loop`` (Riccati functions built or compiled after ``prepare``, over every run: 0)
   and ``seed0`` (its cycles, its initial via-points, the prior mean's clearance to the box at t = 0 and at the end);
@@ -42,7 +45,8 @@ from robots import peg_in_hole as task
 from robots import replanning
 from robots.replanning import METHODS, Cycle, Scenario, events, faults_summary, latency_summary, method_summary
 
-COLORS = {"plan once": "tab:gray", "GMR-based GP": METHOD_COLORS["GMR-based GP"], "MOGP": METHOD_COLORS["MOGP"]}
+COLORS = {"plan once": "tab:gray", "GMR-based GP": METHOD_COLORS["GMR-based GP"], "MOGP": METHOD_COLORS["MOGP"],
+          "GMR-based GP (task frames)": "tab:red"}
 
 
 def make_planner() -> partial:
@@ -77,7 +81,8 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, scenario: Scenario = Sce
     bar = tqdm(total=n_seeds, desc="seeds", unit="seed", disable=not progress, file=sys.stderr)
     jobs = Parallel(n_jobs=min(workers, n_seeds), return_as="generator_unordered")(
         delayed(replanning.run_online_seed_in_process)(s, _peg.learners(), make_planner(), scenario=scenario,
-                                                       keep=s == 0, riccati_counter=control.riccati_functions_built)
+                                                       keep=s == 0, riccati_counter=control.riccati_functions_built,
+                                                       frame_learners=_peg.frame_learners())
         for s in range(n_seeds))
     results = []
     for r in jobs:
