@@ -241,6 +241,7 @@ class RecedingPlanner:
         self._n_outputs: int | None = None
         self._model_index: list[int] = []  # accepted via-point i is via-point _model_index[i] of posterior_
         self._hold_cache: dict = {}
+        self._precision_cache: dict = {}  # the last covariances and precisions (tracking_plan)
         self._last_update_time: float | None = None
 
     @property
@@ -278,7 +279,7 @@ class RecedingPlanner:
 
     # ------------------------------------------------------------------ one cycle
     def update(self, t: float, state: ArrayLike, x_via: ArrayLike | None = None,
-               y_via: ArrayLike | None = None) -> ReplanResult:
+               y_via: ArrayLike | None = None, *, prior: ConditionableModel | None = None) -> ReplanResult:
         """One re-planning cycle at time ``t`` from the measured ``state``.
 
         Parameters
@@ -291,6 +292,12 @@ class RecedingPlanner:
             Times of the via-points of the current situation; None (with ``y_via`` None): no perception update.
         y_via : array-like, shape (V, D), optional
             Their positions.
+        prior : object with ``condition`` and ``predict``, optional
+            A new prior for this and later cycles (e.g. a task-parameterized model at the perceived frames,
+            built by the caller), with the same output dimension: the via-points are conditioned on it from
+            scratch. Nothing is compiled: the padded horizons of :meth:`prepare` serve it. Without via-points, the
+            accepted ones are used. It replaces :attr:`model` only if the cycle re-plans; with a ``reachable``
+            check, its posterior mean over the remaining horizon must be reachable too.
 
         Returns
         -------
@@ -317,6 +324,15 @@ class RecedingPlanner:
         steps = int(round((self.times[-1] - t) / self.dt))
         if steps < 1:
             return kept(PlanStatus.FINISHED, (f"t = {t:.6g} s is within dt / 2 of the end of the horizon",))
+        if prior is not None:
+            for method in ("condition", "predict"):
+                if not callable(getattr(prior, method, None)):
+                    raise TypeError(f"prior is a {type(prior).__name__} without a {method} method")
+            if x_via is None and y_via is None:
+                if self.x_via_ is None:
+                    return kept(PlanStatus.REJECTED, ("a new prior without via-points, and none accepted yet; "
+                                                      "last plan kept",))
+                x_via, y_via = self.x_via_, self.y_via_  # a new prior for the accepted via-points
         if x_via is None and y_via is None:
             since = ("never" if self._last_update_time is None
                      else f"{t - self._last_update_time:.3g} s ago")
@@ -329,13 +345,15 @@ class RecedingPlanner:
             xv, yv = self._checked_via(x_via, y_via)
             xv, yv, ignored, reasons = self._without_past_changes(t, xv, yv)
             self._check_reachable(t, xv, yv)
-            posterior, model_index, incremental, plan = self._replan(t, steps, state, xv, yv, timings)
+            posterior, model_index, incremental, plan = self._replan(t, steps, state, xv, yv, timings, prior)
         except _Rejected as exc:
             return kept(PlanStatus.REJECTED, tuple(reasons) + (f"{exc}; last feasible plan kept",), ignored,
                         CycleTimings(**timings))
         jump = self._switch_jump(t, state, plan)
         self.plan_, self.posterior_, self.x_via_, self.y_via_ = plan, posterior, xv, yv
         self._model_index = model_index
+        if prior is not None:
+            self.model = prior
         return ReplanResult(plan, PlanStatus.REPLANNED, time.perf_counter() - start, tuple(reasons), t, jump,
                             tuple(ignored), incremental, CycleTimings(**timings))
 
@@ -353,20 +371,31 @@ class RecedingPlanner:
         return t, state
 
     def _replan(self, t: float, steps: int, state: np.ndarray, xv: np.ndarray, yv: np.ndarray,
-                timings: dict[str, float]) -> tuple[object, list[int], bool, TrackingPlan]:
-        """Condition, predict the ``steps`` + 1 remaining times and solve from ``state``; fills ``timings``.
+                timings: dict[str, float], prior=None) -> tuple[object, list[int], bool, TrackingPlan]:
+        """Condition (``prior``, when given, from scratch), predict the ``steps`` + 1 remaining times and solve
+        from ``state``; fills ``timings``.
 
         Returns (posterior, model index, incremental, plan); a failure of any part is a fault (``_Rejected``).
         """
         clock = time.perf_counter()
-        posterior, model_index, incremental = self._posterior(xv, yv)
+        if prior is None:
+            posterior, model_index, incremental = self._posterior(xv, yv)
+        else:
+            posterior, model_index, incremental = self._conditioned(prior, xv, yv), list(range(xv.shape[0])), False
         timings["condition_s"] = time.perf_counter() - clock
         plan_times = t + self.dt * np.arange(steps + 1)
+        start = self.times.shape[0] - 1 - steps
+        if abs(self.times[start] - t) <= _PAST_RTOL * self.dt:  # t on the grid: predict at the grid's own times,
+            plan_times = self.times[start:]  # the same from cycle to cycle (a model may keep what they cost)
         clock = time.perf_counter()
         try:
             mean, cov = checked_prediction(steps + 1, *predict_pair(posterior, plan_times[:, None]))
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             raise _Rejected(f"the posterior's prediction is unusable: {exc}") from None
+        if prior is not None:
+            if mean.shape[1] != self._n_outputs:
+                raise _Rejected(f"the new prior has {mean.shape[1]} outputs, expected {self._n_outputs}")
+            self._check_reachable(t, plan_times[:, None], mean, "the new prior's mean at t = ")
         timings["predict_s"] = time.perf_counter() - clock
         clock = time.perf_counter()
         horizon = next(h for h in self.horizons if h >= steps)
@@ -375,7 +404,7 @@ class RecedingPlanner:
                                   min_variance=self.min_variance, max_precision=self.max_precision,
                                   velocity_precision=self.velocity_precision,
                                   terminal_weight=self.terminal_weight, horizon=horizon,
-                                  hold_cache=self._hold_cache)
+                                  hold_cache=self._hold_cache, precision_cache=self._precision_cache)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             raise _Rejected(f"planning failed: {exc}") from None
         timings["solve_s"] = time.perf_counter() - clock
@@ -416,12 +445,13 @@ class RecedingPlanner:
         xv, yv = xv.copy(), yv.copy()
         keep = np.ones(xv.shape[0], dtype=bool)
         ignored, reasons = [], []
+        rows = np.hstack((xv, yv))
+        old_rows = np.hstack(accepted)
+        if same_count:  # only the past via-points that changed need a look (one comparison for all)
+            past &= ~(rows == old_rows).all(axis=1)
         for i in np.flatnonzero(past):
-            row = np.concatenate((xv[i], yv[i]))
+            row = rows[i]
             if same_count:
-                old = np.concatenate((accepted[0][i], accepted[1][i]))
-                if np.array_equal(row, old):
-                    continue
                 xv[i], yv[i] = accepted[0][i], accepted[1][i]
                 if accepted[0][i, 0] >= cutoff:  # moved from the future into the past
                     reasons.append(f"via-point {i} moved to t = {row[0]:.6g} s, before the current time"
@@ -431,8 +461,7 @@ class RecedingPlanner:
                                    f"{' or within min_lead' if self.min_lead else ''}: its change is ignored")
                 ignored.append(int(i))
             else:
-                rows = np.hstack(accepted)
-                if rows.shape[0] and (rows == row).all(axis=1).any():
+                if old_rows.shape[0] and (old_rows == row).all(axis=1).any():
                     continue
                 keep[i] = False
                 ignored.append(int(i))
@@ -442,7 +471,7 @@ class RecedingPlanner:
             raise _Rejected("every via-point of the update is in the past")
         return xv[keep], yv[keep], ignored, reasons
 
-    def _check_reachable(self, t: float, xv: np.ndarray, yv: np.ndarray) -> None:
+    def _check_reachable(self, t: float, xv: np.ndarray, yv: np.ndarray, what: str = "via-point ") -> None:
         if self.reachable is None:
             return
         ahead = np.flatnonzero(xv[:, 0] >= t + self.min_lead - _PAST_RTOL * self.dt)
@@ -456,8 +485,10 @@ class RecedingPlanner:
             raise _Rejected(f"reachable returned {ok.size} values, expected {ahead.size} (one per via-point ahead)")
         bad = ahead[~np.broadcast_to(ok, ahead.shape)]
         if bad.size:
-            where = ", ".join(f"{i} at {np.array2string(yv[i], precision=4)}" for i in bad)
-            raise _Rejected(f"via-point {where} is unreachable")
+            shown = bad if what == "via-point " else bad[:3]
+            where = ", ".join(f"{i if what == 'via-point ' else f'{xv[i, 0]:.3g} s'} at "
+                              f"{np.array2string(yv[i], precision=4)}" for i in shown)
+            raise _Rejected(f"{what}{where} is unreachable")
 
     def _posterior(self, xv: np.ndarray, yv: np.ndarray):
         """The posterior for the via-points: reused, updated incrementally when the model can, or from scratch."""
@@ -482,7 +513,14 @@ class RecedingPlanner:
                         posterior = posterior.condition(xv[n_old:], yv[n_old:], noise)
                         index += list(range(n_old, xv.shape[0]))
                     return posterior, index, True
-            return self.model.condition(xv, yv, noise), list(range(xv.shape[0])), False
+            return self._conditioned(self.model, xv, yv), list(range(xv.shape[0])), False
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            raise _Rejected(f"conditioning on the via-points failed: {exc}") from None
+
+    def _conditioned(self, model, xv: np.ndarray, yv: np.ndarray):
+        """``model`` conditioned on the via-points from scratch; a failure is a fault (``_Rejected``)."""
+        try:
+            return model.condition(xv, yv, self.via_variance)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             raise _Rejected(f"conditioning on the via-points failed: {exc}") from None
 

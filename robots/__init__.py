@@ -23,7 +23,8 @@ from .scene import (
     InsertionResult,
     PegInHoleScene,
 )
-from .simulation import Push, SimulationDivergedError, SimulationLog, simulate
+from .simulation import Push, SimulationDivergedError, SimulationLog, SimulationWarning, simulate
+from .workspace import ReachCheck, check_reach, rotation_about_z, transform_plan
 
 __all__ = [
     "CYLINDER_XY",
@@ -43,6 +44,11 @@ __all__ = [
     "Q_HOME",
     "SimulationDivergedError",
     "SimulationLog",
+    "SimulationWarning",
+    "ReachCheck",
+    "check_reach",
+    "rotation_about_z",
+    "transform_plan",
     "TorqueController",
     "VERTICAL_ROTATION",
     "demonstration_scene",
