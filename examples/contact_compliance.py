@@ -20,8 +20,8 @@ over ``--seeds`` seeds (demonstrations, start, via-point jitter, error direction
 - ``DIR/contact.json``: ``{"cells": [{"hole_error_mm", "clearance_mm", "precision_scale", "n_seeds", "methods":
   {name: {"insertion", "jam", "peak_force_N", "impulse_Ns", ...}}}], ...}`` (rates and medians over the seeds);
 - ``DIR/contact_runs/seed_NNN.json``: every run's numbers, one file per seed (the run resumes from them);
-- ``DIR/contact_success.png`` and ``DIR/contact_force.png``: insertion (and jam) rate and median peak force against
-  the error, per method, one panel per clearance and scale.
+- ``DIR/contact_success.png`` and ``DIR/contact_force.png``: insertion (and jam) rate and median peak force (the
+  sensor-filtered ``peak_force_N``) against the error, per method, one panel per clearance and scale.
 
 The seeds run as joblib processes (``--backend loky``, ``--workers``) or on a Dask cluster (``--backend dask``,
 ``--scheduler``). ``--quick``: 2 seeds of errors 0 and 2 mm, clearance 0.5 mm, scale 1 (tests).
@@ -160,12 +160,13 @@ def make_figures(data: dict, out: Path) -> list[str]:
                 if i == len(cl) - 1:
                     ax.set_xlabel("perception error [mm]")
                 if j == 0:
-                    ax.set_ylabel("rate over seeds" if kind == "success" else "median peak force [N] (0 → 0.1)")
+                    ax.set_ylabel("rate over seeds" if kind == "success" else "median peak force [N], 30 Hz (0 → 0.1)")
         if kind == "success":
             axs[0, 0].set_ylim(-0.05, 1.05)
         handles, labels = axs[0, 0].get_legend_handles_labels()
         fig.legend(handles, labels, loc="lower center", ncol=4 if kind == "success" else 2, fontsize=7, frameon=False)
-        what = "insertion (o, solid/dashed) and jam (x, dotted) rates" if kind == "success" else "median peak force"
+        what = "insertion (o, solid/dashed) and jam (x, dotted) rates" if kind == "success" else (
+            f"median peak force (as a {SENSOR_CUTOFF_HZ:g} Hz force sensor reads it)")
         fig.suptitle(f"Plan to the perceived hole, insert into the true one: {what}\n({data['n_seeds']} seeds; "
                      "dotted grey: clearance + 2 mm chamfer)", fontsize=10)
         fig.tight_layout(rect=(0, 0.1 if kind == "success" else 0.07, 1, 0.93))
