@@ -42,8 +42,8 @@ from .posterior import (
     plan_from_posterior,
     precision_from_covariance,
 )
-from .settings import PlanSettings
 from .receding import ConditionableModel, CycleTimings, PlanStatus, RecedingPlanner, ReplanResult
+from .settings import PlanSettings
 from .systems import DoubleIntegrator, LinearSystem
 
 __all__ = [

@@ -36,8 +36,8 @@ Metre-scale demonstrations (a reaching motion recorded in m, as on a real arm) h
 cm² where they vary (1e-4..1e-3 m²) and, at via-points of 1 mm or less, the precision cap
 ``DEFAULT_MAX_PRECISION`` = 1e6 1/m² (``min_variance`` = 1e-6 m²). With r = 1e-2 the via-points' stiffness is
 then sqrt(1e6 / 1e-2) = 1e4 1/s² (100 rad/s; up to 9e4 N/m through the Panda's task inertia, up to 9 kg in its
-heaviest direction), far above the 10..3000 N/m that frankx documents for the Franka's translational stiffness. **For metre-scale data take R =
-0.1** (the peg-in-hole task's): the stiffest point gets
+heaviest direction), far above the 10..3000 N/m that frankx documents for the Franka's translational stiffness. **For
+metre-scale data take R = 0.1** (the peg-in-hole task's): the stiffest point gets
 sqrt(1e6 / 0.1) ≈ 3200 1/s² at most (56 rad/s, a few 1e3 N/m) and a free motion with variances of
 1e-4..1e-3 m² 100..300 1/s² (10..17 rad/s). The rule behind it: choose r = q_max / k_max², with k_max the largest
 stiffness (1/s²) the robot should render and q_max the largest precision of the plan; the stiffness goes as

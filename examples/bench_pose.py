@@ -80,7 +80,8 @@ def main(argv=None) -> dict:
           f"{full['median_s'] / reference['median_s']:.1f}; goal <= {GOAL:g}: {'met' if ratio <= GOAL else 'NOT met'})")
     result = {"posterior_1000_pose": full, "posterior_1000_position": reference, "pose_gmr_1000": gmr_only,
               "ratio": ratio, "ratio_wall_min": wall_ratio,
-              "ratio_wall_median": full["median_s"] / reference["median_s"], "goal": GOAL, "met": bool(ratio <= GOAL), "machine": machine()}
+              "ratio_wall_median": full["median_s"] / reference["median_s"], "goal": GOAL, "met": bool(ratio <= GOAL),
+              "machine": machine()}
     write_json(args.json, result)
     update_bench(args.bench_json, "pose", [
         {"name": "full-pose posterior N=1000 / position-only posterior (CPU medians)", "value": ratio,

@@ -13,8 +13,8 @@ the controller at 1 kHz. The ``set_plan`` row switches the controller to a new p
 during a simulation, as online re-planning does (``examples/online.py``), and reports the median call as a fraction
 of the 20 ms re-planning period and in controller steps.
 
-The speed goal of the step: the simulation step with the controller at 1 kHz against a bare ABA step (pinocchio.aba on the
-same model and states, in a Python loop, nothing else), measured in the same run (target <= 2x); written into the
+The speed goal of the step: the simulation step with the controller at 1 kHz against a bare ABA step (pinocchio.aba on
+the same model and states, in a Python loop, nothing else), measured in the same run (target <= 2x); written into the
 collected ``bench.json`` (``--bench-json``).
 
 Usage: python examples/bench_robots.py [--duration 3] [--repeats 3] [--json bench_robots.json] [--bench-json ...]
@@ -214,11 +214,11 @@ def main(argv=None) -> dict:
           f"{switch['in_control_steps']:.1f} controller steps")
     req = result["requirement"]
     print(
-        f"speed goal of the simulator: >= {req['real_time_factor_at_1khz_control']:g}x real time with the controller at "
-        f"1 kHz: {'met' if req['met'] else 'NOT met'} ({req['measured']:.1f}x)"
+        f"speed goal of the simulator: >= {req['real_time_factor_at_1khz_control']:g}x real time with the controller "
+        f"at 1 kHz: {'met' if req['met'] else 'NOT met'} ({req['measured']:.1f}x)"
     )
-    print(f"speed goal of the step: a simulation step with the controller at 1 kHz takes {over_aba:.1f}x a bare ABA step "
-          f"({at_1khz['us_per_sim_step']:.1f} µs against {aba:.1f} µs, same run; target <= {TARGET_OVER_ABA:g}x): "
+    print(f"speed goal of the step: a simulation step with the controller at 1 kHz takes {over_aba:.1f}x a bare ABA "
+          f"step ({at_1khz['us_per_sim_step']:.1f} µs against {aba:.1f} µs, same run; target <= {TARGET_OVER_ABA:g}x): "
           f"{'met' if over_aba <= TARGET_OVER_ABA else 'NOT met'}; the simulation step alone: "
           f"{rows[0]['us_per_sim_step'] / aba:.1f}x; CPU time: {at_1khz['us_cpu'] / aba_row['us_cpu']:.1f}x "
           f"({at_1khz['us_cpu']:.1f} µs against {aba_row['us_cpu']:.1f} µs); load average {result['load_average']}")

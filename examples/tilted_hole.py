@@ -170,7 +170,8 @@ def meshcat_page(path: Path, panda: robots.Panda, kept: dict, bore: th.TiltedBor
     return Path(viewer.save_html(path))
 
 
-COLORS_RGB = {"full pose": (0.17, 0.63, 0.17), "naive quaternion": (1.0, 0.5, 0.05), "position only": (0.12, 0.47, 0.71)}
+COLORS_RGB = {"full pose": (0.17, 0.63, 0.17), "naive quaternion": (1.0, 0.5, 0.05),
+              "position only": (0.12, 0.47, 0.71)}
 
 
 def run(out: Path, n_seeds: int, progress: bool) -> dict:

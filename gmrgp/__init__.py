@@ -26,19 +26,21 @@ __all__ = [
 
 # baselines of the paper's comparison (MOGP with an LMC kernel, GMR with via-points, ProMP, KMP); your own
 # demonstrations: reading files, alignment and the choice of the number of components
+from . import manifolds, pose_eval
+from ._via import ViaPointMissWarning, ViaResiduals
 from .align import Alignment, align_demos, dtw
 from .data import DemoFileError, Demonstrations, read_demos
 from .gmr_via import GMRViaPoints, condition_gmr
 from .kmp import KMP
 from .mogp import MOGP
+from .pose import PoseChart, PoseGMM, PoseGMR, PoseGMRGP
 from .promp import ProMP
 from .selection import ComponentSelection, select_n_components
-from . import manifolds, pose_eval
-from .pose import PoseChart, PoseGMM, PoseGMR, PoseGMRGP
 from .struct_demos import read_struct_demos
 
 # task-parameterized priors (issue 21): frames per demonstration, TP-GMM / TP-GMR / the GMR-based GP at new frames
 from .tp import TaskDemonstrations, TaskFrames, TaskParameterizedGMM, TaskParameterizedGMRGP, read_task_demos
+from .transform import Transformed
 
 __all__ += ["KMP", "MOGP", "GMRViaPoints", "ProMP", "condition_gmr"]
 __all__ += ["read_demos", "Demonstrations", "DemoFileError"]
@@ -46,9 +48,6 @@ __all__ += ["align_demos", "Alignment", "dtw"]
 __all__ += ["select_n_components", "ComponentSelection"]
 __all__ += ["TaskFrames", "TaskParameterizedGMM", "TaskParameterizedGMRGP", "TaskDemonstrations", "read_task_demos"]
 
-from ._via import ViaPointMissWarning, ViaResiduals
-from .transform import Transformed
-
 __all__ += ["ViaResiduals", "ViaPointMissWarning", "Transformed"]
 # poses as outputs (R^d × S³, quaternions (w, x, y, z)): gmrgp.manifolds has the exp/log maps and transports
-__all__ += ["manifolds", "PoseChart", "PoseGMM", "PoseGMR", "PoseGMRGP", "read_struct_demos"]
+__all__ += ["manifolds", "pose_eval", "PoseChart", "PoseGMM", "PoseGMR", "PoseGMRGP", "read_struct_demos"]

@@ -546,7 +546,8 @@ class GPConditioning:
         x_via : array-like, shape (n_via, n_inputs)
         y_via : array-like, shape (n_via, n_outputs)
         via_variance : None, float, array-like of shape (n_via,) or (n_via, n_outputs, n_outputs)
-            Observation noise variance of each via-point (formerly ``noise_variance``, deprecated): None uses the model's Σ_ε; a scalar or one variance per point gives
+            Observation noise variance of each via-point (formerly ``noise_variance``, deprecated): None uses the
+            model's Σ_ε; a scalar or one variance per point gives
             σ² I; a covariance per point allows any shape (zero makes a point exact).
 
         Returns

@@ -134,7 +134,8 @@ class Alignment(Sequence):
     """Demonstrations brought to a common length: a sequence of (n_points, n_outputs) arrays.
 
     ``len(aligned)``, ``for d in aligned`` and ``aligned[k]`` give the number of demonstrations, their aligned
-    arrays and one of them; ``aligned[a:b]`` (a slice, or a list of indices) is an :class:`Alignment` of those only (their paths and distances
+    arrays and one of them; ``aligned[a:b]`` (a slice, or a list of indices) is an :class:`Alignment` of those only
+    (their paths and distances
     with them; ``reference`` and ``times`` unchanged: the common clock stays the reference's).
 
     Attributes

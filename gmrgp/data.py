@@ -623,7 +623,8 @@ def read_demos(
     DemoFileError
         (a ValueError) for a missing or empty file, an unknown extension, a missing column or ``.mat`` variable
         (the message names the file and lists the available ones), a cell that is not a numeric matrix (named as
-        ``file[variable{k}]``), a ``dt`` variable that is not one positive number, demonstrations of different dimensions, or a missing or non-finite value (the
+        ``file[variable{k}]``), a ``dt`` variable that is not one positive number, demonstrations of different
+        dimensions, or a missing or non-finite value (the
         message gives the file and its line, counting from 1, or the row of the array).
     """
     _check_options(header, delimiter, key, field, variable, orientation, dt)

@@ -116,7 +116,8 @@ def make_letter_b(
         Standard deviation of the smooth deformation's amplitude (coordinate units; the letter spans about ±12),
         >= 0 (formerly ``spatial_noise``, still accepted with a DeprecationWarning).
     timing_std : float
-        Standard deviation (formerly ``timing_noise``) of the time warp and of the shifts of the cusp times, as a fraction of the duration, in
+        Standard deviation (formerly ``timing_noise``) of the time warp and of the shifts of the cusp times, as a
+        fraction of the duration, in
         [0, 0.5]. Every stroke segment keeps at least a quarter of its nominal duration, so the stroke never
         jumps (and the output is never NaN) whatever the seed.
 

@@ -7,7 +7,6 @@ import warnings
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.cluster.vq import kmeans2
-from scipy.linalg import solve_triangular
 
 from . import _checks, _scales
 from ._checks import NotFittedError, as_points, check_covariances, check_finite

@@ -57,8 +57,8 @@ class GMR(Derived):
 
     Notes
     -----
-    The constructor only checks and stores its arguments; the conditional terms (the attributes above) are computed from the
-    mixture on first use (a mixture refitted afterwards needs a new GMR).
+    The constructor only checks and stores its arguments; the conditional terms (the attributes above) are computed from
+    the mixture on first use (a mixture refitted afterwards needs a new GMR).
     """
 
     def __init__(self, gmm: GaussianMixture, in_dims: int | Sequence[int] = 1):

@@ -36,8 +36,8 @@ from numpy.typing import ArrayLike
 from scipy.linalg import cho_solve, solve_triangular
 
 from ._checks import as_points, float_array, real
-from ._derived import Derived
 from ._deprecation import renamed_keywords
+from ._derived import Derived
 from ._linalg import cholesky, distance, single_thread_blas
 from ._via import X_RTOL, ViaPointModel, ViaPoints
 from .gmr import GMR
@@ -191,8 +191,8 @@ class KMP(Derived, ViaPointModel):
         x_via : array-like, shape (n_via, n_inputs)
         y_via : array-like, shape (n_via, n_outputs)
         via_variance : None, float, array-like of shape (n_via,) or (n_via, n_outputs, n_outputs)
-            (Formerly ``noise_variance``, deprecated.) Covariance of the desired points in the database; None (the default rule of KMP, which has no
-            observation noise) makes them exact. Huang et al. use 1e-6.
+            (Formerly ``noise_variance``, deprecated.) Covariance of the desired points in the database; None (the
+            default rule of KMP, which has no observation noise) makes them exact. Huang et al. use 1e-6.
         replace_radius : float, optional
         """
         if replace_radius is None:

@@ -411,7 +411,8 @@ class MOGP(Derived, GPConditioning, ViaPointModel):
         x_via : array-like, shape (n_via, n_inputs)
         y_via : array-like, shape (n_via, n_outputs)
         via_variance : None, float, array-like of shape (n_via,) or (n_via, n_outputs, n_outputs)
-            The via-points' noise variance (formerly ``noise_variance``, deprecated): None uses Σ_ε; a scalar or one variance per point gives σ² I; one covariance per point (zero is exact).
+            The via-points' noise variance (formerly ``noise_variance``, deprecated): None uses Σ_ε; a scalar or one
+            variance per point gives σ² I; one covariance per point (zero is exact).
             Duplicated inputs are merged (product of Gaussians).
         """
         with single_thread_blas():

@@ -51,15 +51,22 @@ from numpy.typing import ArrayLike
 from . import _checks, _scales
 from ._checks import NotFittedError, as_points, float_array, positive_vector
 from ._derived import Derived
-from ._gp_engine import (Factor, FitBox, GPConditioning, bounds_pair, kernel_list, kernel_theta_names, repeated_inputs,
-                          repeated_lml)
+from ._gp_engine import (
+    Factor,
+    FitBox,
+    GPConditioning,
+    bounds_pair,
+    kernel_list,
+    kernel_theta_names,
+    repeated_inputs,
+    repeated_lml,
+)
 from ._linalg import IllConditionedError, distance, single_thread_blas
 from ._via import ViaPointModel, ViaPoints
 from .gmm import GaussianMixture, kbins_labels, log_gaussian, log_penalty, logsumexp
 from .gmr import GMR
 from .kernels import Kernel, Stationary
 from .manifolds import (
-    canonical,
     check_unit_quaternions,
     continuous,
     exp_map,

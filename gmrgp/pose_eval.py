@@ -3,8 +3,8 @@
 - :class:`NaiveQuaternionGP`: the "Euclidean quaternion" GMR-based GP — today's :class:`gmrgp.GMRGP` on the 7
   numbers [x, y, z, w, x, y, z] (signs made continuous and put in one hemisphere first), the predicted quaternion
   normalised after. Its 4 × 4 quaternion covariance is mapped to a rotation-vector covariance by the Jacobian of
-  Log at the normalised mean, 2 E(q̂)ᵀ / |q| (E the tangent_basis of :mod:`gmrgp.manifolds`), so it predicts a 6 × 6 tangent
-  covariance like the pose model.
+  Log at the normalised mean, 2 E(q̂)ᵀ / |q| (E the tangent_basis of :mod:`gmrgp.manifolds`), so it predicts a 6 × 6
+  tangent covariance like the pose model.
 - :class:`TangentProMP`: a ProMP (:class:`gmrgp.ProMP`) on [position, Log_b(q)] in the tangent space at one base
   b, the Fréchet mean of every demonstrated orientation (a single chart).
 - :func:`pose_errors`: position RMSE and geodesic orientation errors; :func:`fit_pose_methods` and
@@ -24,8 +24,16 @@ from ._checks import as_points, float_array
 from .gmm import GaussianMixture
 from .gmr import GMR
 from .gp import GMRGP
-from .manifolds import check_unit_quaternions, continuous, exp_map, frechet_mean, geodesic_angle
-from .manifolds import log_map, tangent_basis, transport_matrix
+from .manifolds import (
+    check_unit_quaternions,
+    continuous,
+    exp_map,
+    frechet_mean,
+    geodesic_angle,
+    log_map,
+    tangent_basis,
+    transport_matrix,
+)
 from .pose import PoseGMM, PoseGMR, PoseGMRGP, rotate_tangent_block
 from .promp import ProMP
 

@@ -34,7 +34,7 @@ from __future__ import annotations
 import os
 import time
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -42,7 +42,7 @@ import pinocchio as pin
 
 from ._checks import as_array, count, positive
 from .panda import Panda
-from .scene import Box, PegInHoleScene
+from .scene import PegInHoleScene
 
 __all__ = ["Bore", "ContactModel", "PlantExtras", "MujocoPlant", "mujoco_urdf", "BODY_LABELS", "FreePeg",
            "bore_boxes"]
@@ -260,7 +260,8 @@ def bore_boxes(axis_xy: np.ndarray, base_z: float, height: float, inner_radius: 
         wall_top = rim - h
         radial = 0.5 * bore.wall_thickness
         boxes.append({"label": "bore wall",
-                      "pos": np.r_[axis_xy + (inner_radius + radial) * u, 0.5 * (base_z + wall_top)], "quat": q_z, "half": np.array([radial, half_t, 0.5 * (wall_top - base_z)])})
+                      "pos": np.r_[axis_xy + (inner_radius + radial) * u, 0.5 * (base_z + wall_top)], "quat": q_z,
+                      "half": np.array([radial, half_t, 0.5 * (wall_top - base_z)])})
         if h > 0:
             # chamfer slab: local x along the inward-up normal rotated into the box frame; the slab's inner face is
             # the chamfer plane, the box extends outward/down into the wall by its half-thickness

@@ -351,9 +351,9 @@ def run_warnings(log: SimulationLog, tracking: bool = True) -> list[str]:
             if s["n_saturated"]:
                 causes.append(f"{s['n_saturated']} torque-saturated steps: slow the motion down")
             if not causes:
-                causes.append("no damping, no saturation and no jump of the reference: the plan's gains and feedforward do not hold the tool "
-                              "on its reference; stiffen it (a smaller control weight R) or check that its "
-                              "accelerations match its positions")
+                causes.append("no damping, no saturation and no jump of the reference: the plan's gains and "
+                              "feedforward do not hold the tool on its reference; stiffen it (a smaller control "
+                              "weight R) or check that its accelerations match its positions")
             out.append(f"{where}; {'; '.join(causes)} (log.summary() has the numbers)")
     return out
 

@@ -554,7 +554,7 @@ class SceneViewer:
         material = g.MeshLambertMaterial(color=rgb_to_hex(color))
         _, idx = _frames(np.asarray(log.t, float), fps)
         anim = self._animation
-        for n, pair in enumerate(sorted(contacts.forces)):
+        for pair in sorted(contacts.forces):
             base = f"contacts/{_clean(pair[0])}-{_clean(pair[1])}".replace(" ", "_")
             self.vis[f"{base}/shaft"].set_object(g.Cylinder(0.8, 0.0025), material)  # along y, unit length
             self.vis[f"{base}/shaft"].set_transform(tf.translation_matrix([0.0, 0.4, 0.0]))

@@ -5,7 +5,6 @@ import pytest
 from scipy.stats import multivariate_normal
 
 import gmrgp
-
 from gmrgp.gmm import kbins_labels, log_gaussian
 
 
@@ -208,7 +207,7 @@ def test_singular_covariances_are_refused_whatever_the_units_and_far_from_roundi
     constant = good.copy()
     constant[2, :] = constant[:, 2] = 0.0
     for scales in (np.ones(d), np.array([1e-6, 1.0, 1e3, 1e6])):
-        def scaled(m):
+        def scaled(m, scales=scales):
             return (m * scales[:, None] * scales[None, :])[None]
 
         gmm = gmrgp.GaussianMixture.from_params([1.0], np.zeros((1, d)), scaled(good))

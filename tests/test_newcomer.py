@@ -102,7 +102,8 @@ def test_the_recordings_page_runs_as_printed_and_every_step_holds(tmp_path, monk
     assert summary["n_damped"] * log.control_dt <= DAMPED_WARN_S and summary["n_damped"] == log.n_damped
     assert summary["max_tracking_error_m"] < TRACKING_WARN_M
     np.testing.assert_allclose(summary["max_tracking_error_m"], log.tracking_error.max())
-    inside = (plan.position >= robots.workspace.VERTICAL_BOX[:, 0]) & (plan.position <= robots.workspace.VERTICAL_BOX[:, 1])
+    box = robots.workspace.VERTICAL_BOX
+    inside = (plan.position >= box[:, 0]) & (plan.position <= box[:, 1])
     assert inside.all()
 
     # 3. the page has the floor, the model file keeps fit_result_, the plan file reads back what was exported
@@ -395,7 +396,8 @@ def test_simulate_warns_when_damping_is_long_or_tracking_is_poor_and_says_true_t
     summary = log.summary()
     assert summary["damped_s"] > DAMPED_WARN_S and not check.all_ok  # the check said so beforehand
     assert f"active for {log.n_damped} control steps" in said and "robots.check_reach" in said
-    assert summary["max_tracking_error_m"] > TRACKING_WARN_M and f"{1e3 * summary['max_tracking_error_m']:.1f} mm" in said
+    assert summary["max_tracking_error_m"] > TRACKING_WARN_M
+    assert f"{1e3 * summary['max_tracking_error_m']:.1f} mm" in said
     # the same motion inside the region: reached with margin, no warning
     near = robots.transform_plan(far, translation=[-0.2, 0.0, 0.0])
     assert robots.check_reach(panda, near.position[::10]).all_ok
@@ -425,7 +427,8 @@ def test_simulate_warns_when_damping_is_long_or_tracking_is_poor_and_says_true_t
 
     with pytest.warns(SimulationWarning, match=r"the reference jumped by 30\.0 mm at t = 0\.10 s"):
         robots.simulate(panda, hold, controller, callback=switch)
-    assert not any("damping of the task inertia was active" in str(w.message) for w in rec) and log.summary()["damped_s"] <= DAMPED_WARN_S
+    assert not any("damping of the task inertia was active" in str(w.message) for w in rec)
+    assert log.summary()["damped_s"] <= DAMPED_WARN_S
 
 
 @pytest.mark.slow
@@ -441,7 +444,8 @@ def test_meshcat_import_is_quiet_and_the_page_has_a_floor(tmp_path):
     from robots.viz import SceneViewer
 
     bare = set_object_paths(SceneViewer(robots.Panda(), meshes="collision").static_html())
-    scene = set_object_paths(SceneViewer(robots.Panda(), robots.demonstration_scene(), meshes="collision").static_html())
+    viewer = SceneViewer(robots.Panda(), robots.demonstration_scene(), meshes="collision")
+    scene = set_object_paths(viewer.static_html())
     assert any(p.endswith("/floor") for p in bare) and not any(p.endswith("/floor") for p in scene)
     assert any(p.endswith("/table") for p in scene)
 

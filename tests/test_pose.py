@@ -11,8 +11,9 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import norm
 
 import gmrgp
-from gmrgp import manifolds as M
 from gmrgp import PoseGMM, PoseGMR, PoseGMRGP
+from gmrgp import manifolds as M
+
 
 def _baxter_path() -> str:
     """The Baxter valve recordings beside the repository (../shared/data; a worktree may sit one folder deeper), or
@@ -225,7 +226,7 @@ def test_gmr_mean_and_covariance_agree_with_monte_carlo_on_the_manifold():
         dens = mix.weights_ * norm.pdf(t, mix.means_[:, 0], np.sqrt(mix.covariances_[:, 0, 0]))
         h = dens / dens.sum()
         labels = rng.choice(h.size, size=n, p=h)
-        samples_p, samples_r = np.empty((n, 3)), []
+        samples_p = np.empty((n, 3))
         rotations = []
         for c in range(h.size):
             idx = np.flatnonzero(labels == c)

@@ -6,7 +6,6 @@ from scipy.io import savemat
 import gmrgp
 
 
-
 def _demos(lengths=(50, 60, 55), n_outputs=2, seed=0):
     rng = np.random.default_rng(seed)
     return [rng.standard_normal((n, n_outputs)).cumsum(0) for n in lengths]

@@ -215,7 +215,8 @@ def test_a_constant_output_fits_with_the_defaults_and_is_predicted_exactly():
     for model in (gp, gp.condition(xv, yv), gp.condition(xv, yv, via_variance=0.0)):
         mean, cov = model.predict(t)
         np.testing.assert_allclose(mean[:, 2], Z_CONSTANT, rtol=1e-12)
-        assert np.isfinite(cov).all() and (cov[:, 2, 2] >= -1e-12 * np.abs(cov).max()).all() and (cov[:, 2, 2] < 1e-9).all()
+        assert np.isfinite(cov).all()
+        assert (cov[:, 2, 2] >= -1e-12 * np.abs(cov).max()).all() and (cov[:, 2, 2] < 1e-9).all()
         joint_mean, joint_cov = model.predict(t[:20], full_cov=True)
         np.testing.assert_allclose(joint_mean[:, 2], Z_CONSTANT, rtol=1e-12)
         assert np.isfinite(joint_cov).all()
