@@ -1,5 +1,6 @@
-"""Timing helpers of the benchmark examples (imported from the scripts' own folder): one-point prediction times and
-the paper's Table 1 on the letter B. Measurement and printing only: the models come from ``_letters``.
+"""Timing helpers of the benchmark examples (imported from the scripts' own folder): wall and CPU times of a call,
+one-point prediction times and the paper's Table 1 on the letter B. Measurement and printing only: the models come
+from ``_letters``.
 """
 
 from __future__ import annotations
@@ -9,6 +10,19 @@ import time
 import _letters
 import numpy as np
 from threadpoolctl import threadpool_limits
+
+
+def wall_and_cpu(fn, repeat: int) -> tuple[np.ndarray, np.ndarray]:
+    """Wall times (``time.perf_counter``) and CPU times of this thread (``time.thread_time``: what preemption on a
+    shared machine does not inflate) of ``repeat`` calls of ``fn``, seconds, after one warm-up call."""
+    fn()
+    wall, cpu = [], []
+    for _ in range(repeat):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        fn()
+        cpu.append(time.thread_time() - c0)
+        wall.append(time.perf_counter() - t0)
+    return np.array(wall), np.array(cpu)
 
 
 def one_point_times(models: dict[str, object], x1: np.ndarray, n_repeat: int = 20, number: int = 200

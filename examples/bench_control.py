@@ -27,6 +27,7 @@ from pathlib import Path
 import casadi
 import numpy as np
 from _cli import check_outputs, positive_int, update_bench, write_json
+from _timing import wall_and_cpu
 from threadpoolctl import threadpool_limits
 
 import control
@@ -50,13 +51,7 @@ def problem(T: int, seed: int = 0):
 def timeit(fn, repeat: int) -> dict:
     """Median and minimum wall time of ``fn`` in seconds, and its median CPU time (``time.thread_time``: what a
     pre-empted call on a shared machine still measures truly), after one warm-up call."""
-    fn()
-    samples, cpu = [], []
-    for _ in range(repeat):
-        t0, c0 = time.perf_counter(), time.thread_time()
-        fn()
-        samples.append(time.perf_counter() - t0)
-        cpu.append(time.thread_time() - c0)
+    samples, cpu = wall_and_cpu(fn, repeat)
     return {"median_s": float(np.median(samples)), "min_s": float(np.min(samples)), "repeat": repeat,
             "median_cpu_s": float(np.median(cpu))}
 

@@ -12,12 +12,12 @@ times (time.thread_time; wall times beside). BLAS on one thread.
 from __future__ import annotations
 
 import argparse
-import time
 import warnings
 from pathlib import Path
 
 import numpy as np
 from _cli import check_outputs, machine, positive_int, update_bench, write_json
+from _timing import wall_and_cpu
 from threadpoolctl import threadpool_limits
 
 import gmrgp
@@ -30,13 +30,7 @@ GOAL = 3.0
 def timings(fn, repeat: int) -> dict:
     """Median and minimum wall time (perf_counter) and CPU time of this thread (thread_time) of ``fn``, seconds,
     after one warm-up: on a shared machine the CPU time is what preemption does not inflate."""
-    fn()
-    wall, cpu = [], []
-    for _ in range(repeat):
-        t0, c0 = time.perf_counter(), time.thread_time()
-        fn()
-        cpu.append(time.thread_time() - c0)
-        wall.append(time.perf_counter() - t0)
+    wall, cpu = wall_and_cpu(fn, repeat)
     return {"median_s": float(np.median(wall)), "min_s": float(np.min(wall)), "cpu_median_s": float(np.median(cpu)),
             "cpu_min_s": float(np.min(cpu))}
 

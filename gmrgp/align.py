@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike
 from scipy.spatial.distance import cdist
 
 from ._checks import as_points, integer, real
-from .data import Demonstrations
+from .data import Demonstrations, sequence_selection
 from .demos import resample_demos, stack_demos
 
 __all__ = ["Alignment", "align_demos", "dtw"]
@@ -175,19 +175,15 @@ class Alignment(Sequence):
         return iter(self.demos)
 
     def __getitem__(self, index):
-        if isinstance(index, slice) or (isinstance(index, Sequence) and not isinstance(index, str)):
-            n = len(self.demos)
-            keep = list(range(n)[index]) if isinstance(index, slice) else \
-                [range(n)[integer(i, "index", -n)] for i in index]
+        keep = sequence_selection(index, len(self.demos))
+        if keep is None:
+            return self.demos[index]
 
-            def pick(items):
-                return None if items is None else [items[i] for i in keep]
+        def pick(items):
+            return None if items is None else [items[i] for i in keep]
 
-            return Alignment(pick(self.demos), self.method, self.reference, pick(self.paths),
-                             None if self.distances is None else self.distances[keep], self.backend, self.times)
-        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
-            raise TypeError(f"index must be an int, a slice or a list of ints, got {type(index).__name__}")
-        return self.demos[index]
+        return Alignment(pick(self.demos), self.method, self.reference, pick(self.paths),
+                         None if self.distances is None else self.distances[keep], self.backend, self.times)
 
     def __repr__(self) -> str:
         n_points, n_outputs = self.demos[0].shape

@@ -35,6 +35,17 @@ class DemoFileError(ValueError):
     """A demonstration file is missing, empty, malformed, or does not hold the columns asked for."""
 
 
+def sequence_selection(index, n: int) -> list[int] | None:
+    """The items of a sequence of ``n`` that ``index`` selects (shared by :class:`Demonstrations` and
+    :class:`~gmrgp.align.Alignment`): a list of positions for a slice or a list of ints, None for one int (the caller
+    indexes its items with it); TypeError for anything else."""
+    if isinstance(index, slice) or (isinstance(index, Sequence) and not isinstance(index, str)):
+        return list(range(n)[index]) if isinstance(index, slice) else [range(n)[integer(i, "index", -n)] for i in index]
+    if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
+        raise TypeError(f"index must be an int, a slice or a list of ints, got {type(index).__name__}")
+    return None
+
+
 @dataclass(frozen=True, repr=False, eq=False)
 class Demonstrations(Sequence):
     """Demonstrations read from files: a sequence of (n_points_i, n_outputs) arrays.
@@ -76,18 +87,15 @@ class Demonstrations(Sequence):
         return iter(self.demos)
 
     def __getitem__(self, index):
-        if isinstance(index, slice) or (isinstance(index, Sequence) and not isinstance(index, str)):
-            keep = range(len(self.demos))[index] if isinstance(index, slice) else \
-                [range(len(self.demos))[integer(i, "index", -len(self.demos))] for i in index]
+        keep = sequence_selection(index, len(self.demos))
+        if keep is None:
+            return self.demos[index]
 
-            def pick(items):
-                return None if items is None else [items[i] for i in keep]
+        def pick(items):
+            return None if items is None else [items[i] for i in keep]
 
-            return Demonstrations(pick(self.demos), pick(self.times), pick(self.inputs), self.output_names,
-                                  self.input_names, self.time_name, tuple(pick(list(self.sources))))
-        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
-            raise TypeError(f"index must be an int, a slice or a list of ints, got {type(index).__name__}")
-        return self.demos[index]
+        return Demonstrations(pick(self.demos), pick(self.times), pick(self.inputs), self.output_names,
+                              self.input_names, self.time_name, tuple(pick(list(self.sources))))
 
     def __repr__(self) -> str:
         lengths = self.lengths
