@@ -134,39 +134,31 @@ def test_a_scheduler_address_with_nothing_behind_it_is_an_error_within_the_timeo
     print(f"unreachable scheduler, --timeout 3: error after {seconds:.1f} s")
 
 
-def test_a_scheduler_without_the_packages_is_an_error_at_once(tmp_path):
-    """The scheduler cannot deserialise the tasks: the run stops with that error, well before the timeout."""
-    address, procs = _cluster(tmp_path, str(tmp_path / "nothing"), str(ROOT))  # the scheduler's path: no project
-    try:
-        r, seconds = _situations("--out", str(tmp_path / "out"), "--quick", "--seeds", "1", "--no-progress",
-                                 "--backend", "dask", "--scheduler", address, "--timeout", "60", cwd=tmp_path,
-                                 timeout=300)
-    finally:
-        _stop(*procs)
-    assert r.returncode == 1, r.stderr
-    last = r.stderr.strip().splitlines()[-1]
-    assert last.startswith("situations.py: error: a seed failed on the cluster") and "deserializ" in last
-    assert "Traceback" not in r.stderr
-    assert seconds < 60  # reported as the task fails, before the 60 s timeout
-    print(f"scheduler without the packages: error after {seconds:.1f} s")
-
-
-def test_a_worker_without_the_packages_is_an_error_after_the_timeout(tmp_path):
-    """A worker that cannot import the packages stops (distributed closes it on the undecodable task): then no seed
+@pytest.mark.parametrize("missing, timeout, message, hint", [
+    ("scheduler", 60, "a seed failed on the cluster", "deserializ"),
+    ("worker", 10, "no seed finished within 10 s", "installed"),
+])
+def test_a_cluster_without_the_packages_is_an_error(tmp_path, missing, timeout, message, hint):
+    """A scheduler that cannot deserialise the tasks: the run stops with that error at once, well before the timeout.
+    A worker that cannot import the packages stops (distributed closes it on the undecodable task): then no seed
     finishes, and the run stops with an error after --timeout seconds."""
-    address, procs = _cluster(tmp_path, str(ROOT), str(tmp_path / "nothing"))
+    root, nothing = str(ROOT), str(tmp_path / "nothing")  # the path of the process without the project
+    address, procs = _cluster(tmp_path, *((nothing, root) if missing == "scheduler" else (root, nothing)))
     try:
         r, seconds = _situations("--out", str(tmp_path / "out"), "--quick", "--seeds", "1", "--no-progress",
-                                 "--backend", "dask", "--scheduler", address, "--timeout", "10", cwd=tmp_path,
+                                 "--backend", "dask", "--scheduler", address, "--timeout", str(timeout), cwd=tmp_path,
                                  timeout=300)
     finally:
         _stop(*procs)
     assert r.returncode == 1, r.stderr
     last = r.stderr.strip().splitlines()[-1]
-    assert last.startswith("situations.py: error: no seed finished within 10 s") and "installed" in last
+    assert last.startswith(f"situations.py: error: {message}") and hint in last
     assert "Traceback" not in r.stderr
-    assert 10 <= seconds < 10 + 40  # the timeout plus the start-up
-    print(f"worker without the packages, --timeout 10: error after {seconds:.1f} s")
+    if missing == "scheduler":
+        assert seconds < timeout  # reported as the task fails, before the timeout
+    else:
+        assert timeout <= seconds < timeout + 40  # the timeout plus the start-up
+    print(f"{missing} without the packages, --timeout {timeout}: error after {seconds:.1f} s")
 
 
 def test_a_cluster_without_workers_is_an_error_after_the_timeout(tmp_path):
