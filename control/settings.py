@@ -96,7 +96,8 @@ def resolve_settings(settings: PlanSettings | None, given: dict, where: str) -> 
     return settings
 
 
-def renamed_keyword(old: str, new: str, old_value, new_value, where: str, default=None):
+def renamed_keyword(old: str, new: str, old_value: object, new_value: object, where: str,
+                    default: object = None) -> object:
     """The value of a renamed keyword: ``new_value``, or ``old_value`` with a DeprecationWarning (both: TypeError)."""
     if old_value is _UNSET:
         return new_value

@@ -10,6 +10,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -341,6 +342,9 @@ class Factor:
         return Factor(chol, inv, r, z)
 
 
+_Model = TypeVar("_Model")  # condition returns a new model of the caller's class
+
+
 class GPConditioning:
     """Conditioning of a GP by block updates of its factor, for GMRGP and MOGP.
 
@@ -366,7 +370,8 @@ class GPConditioning:
             raise ValueError(f"x has {x.shape[0]} rows but y has {y.shape[0]}")
         return x, y
 
-    def log_marginal_likelihood(self, x: ArrayLike, y: ArrayLike, eval_gradient: bool = False, engine: str = "auto"):
+    def log_marginal_likelihood(self, x: ArrayLike, y: ArrayLike, eval_gradient: bool = False,
+                                engine: str = "auto") -> float | tuple[float, np.ndarray]:
         """log p(y | x) of demonstrations under the prior (the data and via-points the model holds are ignored).
 
         Parameters
@@ -533,7 +538,7 @@ class GPConditioning:
         return self._with_via(via, _factor=factor, _x_obs=x_obs, _unchanged=unchanged)
 
     @renamed_keywords(noise_variance="via_variance")
-    def condition(self, x_via: ArrayLike, y_via: ArrayLike, via_variance: ArrayLike | None = None):
+    def condition(self: _Model, x_via: ArrayLike, y_via: ArrayLike, via_variance: ArrayLike | None = None) -> _Model:
         """A new model conditioned on via-points (and on those this model already holds).
 
         Incremental: the Cholesky factor L of the conditioning set (n rows) is extended by a block,
@@ -557,7 +562,8 @@ class GPConditioning:
         return super().condition(x_via, y_via, via_variance)
 
     @renamed_keywords(noise_variance="via_variance")
-    def replace_via_point(self, index: int, x_via, y_via, via_variance=None):
+    def replace_via_point(self: _Model, index: int, x_via: ArrayLike, y_via: ArrayLike,
+                          via_variance: ArrayLike | None = None) -> _Model:
         """A new model in which via-point ``index`` is moved to (x_via, y_via) with a new noise.
 
         The factor is updated, not recomputed: the point's block is deleted (the rows after it are refactorised,

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -225,6 +226,9 @@ def merge_via_points(old: ViaPoints | None, new: ViaPoints, scale: float = 1.0) 
     return keep, merged
 
 
+_Model = TypeVar("_Model", bound="ViaPointModel")  # condition returns a new model of the caller's class
+
+
 class ViaPointModel:
     """Base of the models that condition on via-points: validation, merging, copies and joint samples.
 
@@ -310,7 +314,7 @@ class ViaPointModel:
         return merge_via_points(old, new, self._via_scale())
 
     @renamed_keywords(noise_variance="via_variance")
-    def condition(self, x_via: ArrayLike, y_via: ArrayLike, via_variance: ArrayLike | None = None):
+    def condition(self: _Model, x_via: ArrayLike, y_via: ArrayLike, via_variance: ArrayLike | None = None) -> _Model:
         """A new model conditioned on via-points (and on those this model already holds).
 
         Parameters
@@ -397,7 +401,8 @@ class ViaPointModel:
             divisor *= 4.0
         return None
 
-    def sample(self, x: ArrayLike, n_samples: int = 1, random_state=None) -> np.ndarray:
+    def sample(self, x: ArrayLike, n_samples: int = 1,
+               random_state: int | np.random.Generator | None = None) -> np.ndarray:
         """Joint samples of the trajectory at x, shape (n_samples, n_points, n_outputs).
 
         Drawn from ``predict(x, full_cov=True)`` with a symmetric square root (robust to a rank-deficient

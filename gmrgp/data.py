@@ -35,7 +35,7 @@ class DemoFileError(ValueError):
     """A demonstration file is missing, empty, malformed, or does not hold the columns asked for."""
 
 
-def sequence_selection(index, n: int) -> list[int] | None:
+def sequence_selection(index: int | slice | Sequence[int], n: int) -> list[int] | None:
     """The items of a sequence of ``n`` that ``index`` selects (shared by :class:`Demonstrations` and
     :class:`~gmrgp.align.Alignment`): a list of positions for a slice or a list of ints, None for one int (the caller
     indexes its items with it); TypeError for anything else."""

@@ -125,7 +125,8 @@ def _estep(x, log_weights, means, chols, penalty=None, reg=None):
     return joint - log_norm[:, None], float(log_norm.mean())
 
 
-def m_step(x, log_resp, reg, prev_means, prev_covs):
+def m_step(x: np.ndarray, log_resp: np.ndarray, reg: np.ndarray, prev_means: np.ndarray,
+           prev_covs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The M-step (shared with :mod:`gmrgp.tp`): weights, means and covariances maximising the expected complete
     penalised log-likelihood.
 
@@ -151,7 +152,8 @@ def m_step(x, log_resp, reg, prev_means, prev_covs):
     return weights, means, covs
 
 
-def params_from_labels(x, labels, n_components, reg):
+def params_from_labels(x: np.ndarray, labels: np.ndarray, n_components: int,
+                       reg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Initial weights (C,), means (C, d) and covariances (C, d, d) from hard labels (n,), each covariance + R.
 
     A cluster with too few points for a full covariance is averaged with the data's covariance; an empty one gets

@@ -17,7 +17,7 @@ from .gmm import GaussianMixture, log_gaussian, logsumexp
 __all__ = ["GMR"]
 
 
-def input_indices(in_dims, d: int) -> np.ndarray:
+def input_indices(in_dims: int | Sequence[int], d: int) -> np.ndarray:
     """The checked indices of the input dimensions of a d-D mixture, from ``in_dims`` as :class:`GMR` takes it."""
     if isinstance(in_dims, (str, bytes)) or (np.ndim(in_dims) == 0 and not isinstance(in_dims, numbers.Real)):
         raise TypeError(f"in_dims must be an integer or a sequence of integers, got {in_dims!r}")

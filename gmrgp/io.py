@@ -243,7 +243,7 @@ def _fsync_folder(folder: str) -> None:
         os.close(fd)
 
 
-def save(model, path: str | os.PathLike) -> None:
+def save(model: object, path: str | os.PathLike) -> None:
     """Write a fitted GaussianMixture, GMR or GMRGP (prior or conditioned), a pose model or a task-parameterized
     model (:mod:`gmrgp.tp`) to ``path`` (.npz), atomically.
 

@@ -222,7 +222,8 @@ class PolynomialExponential(Stationary):
         a = self.scale * np.asarray(s, dtype=float) ** self.power
         return self.power * a * np.polynomial.polynomial.polyval(a, self._dlog) * np.exp(-a)
 
-    def weighted_values(self, r, inv_ls, h):
+    def weighted_values(self, r: list[float], inv_ls: list[float], h: list[float]) -> list[float]:
+        """As :meth:`Stationary.weighted_values`, on Python floats: h_c P(a) e^(−a) with a = scale (r / ℓ_c)^power."""
         c = -self.scale
         scaled = [c * il for il in inv_ls] if self.power == 1 else [c * il * il for il in inv_ls]
         return self._floats(r, scaled, h, math.exp)

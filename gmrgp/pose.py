@@ -305,9 +305,11 @@ class PoseGMM:
 
     @property
     def is_fitted(self) -> bool:
+        """True once :meth:`fit` or :meth:`from_params` has given the mixture its parameters."""
         return hasattr(self, "mixture_")
 
     def check_fitted(self) -> None:
+        """Raise :class:`NotFittedError` unless the mixture is fitted."""
         if not self.is_fitted:
             raise NotFittedError("this PoseGMM is not fitted yet: call fit or use from_params")
 
@@ -481,18 +483,22 @@ class PoseGMR:
 
     @property
     def n_components(self) -> int:
+        """Number of components of the mixture."""
         return self.gmm.n_components
 
     @property
     def n_inputs(self) -> int:
+        """Number of input dimensions."""
         return self.gmm.n_inputs
 
     @property
     def orientation(self) -> bool:
+        """Whether the output ends with a unit quaternion."""
         return self.gmm.orientation
 
     @property
     def n_euclidean_outputs(self) -> int:
+        """Number of Euclidean output columns (before the quaternion)."""
         return self.gmm.n_euclidean - self.n_inputs
 
     @property
@@ -688,6 +694,7 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
 
     @property
     def n_components(self) -> int:
+        """Number of components of the mixture (one kernel each)."""
         return self.gmr.n_components
 
     @property
@@ -726,6 +733,7 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
 
     @property
     def lengthscales_(self) -> np.ndarray:
+        """The kernels' lengthscales, shape (n_components,) (NaN for a kernel without one)."""
         return np.array([getattr(k, "lengthscale", np.nan) for k in self.kernels_])
 
     # ------------------------------------------------------------------ kernel pieces
@@ -987,7 +995,8 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         _, prior, _, _ = self.gmr.terms(x)
         return mean.reshape(-1, d), 0.5 * (k + k.T), prior
 
-    def sample(self, x: ArrayLike, n_samples: int = 1, random_state=None) -> np.ndarray:
+    def sample(self, x: ArrayLike, n_samples: int = 1,
+               random_state: int | np.random.Generator | None = None) -> np.ndarray:
         """Joint samples of the pose trajectory at x, shape (n_samples, n_points, n_outputs): Gaussian residuals in
         the tangent spaces of the prior mean, mapped by Exp."""
         n = _checks.integer(n_samples, "n_samples", minimum=1)
@@ -1031,7 +1040,8 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
             noise_grad = np.array([noise_grad[b].sum() for b in self._blocks])
         return value, np.concatenate(grads + [noise_grad])
 
-    def log_marginal_likelihood(self, x: ArrayLike, y: ArrayLike, eval_gradient: bool = False):
+    def log_marginal_likelihood(self, x: ArrayLike, y: ArrayLike,
+                                eval_gradient: bool = False) -> float | tuple[float, np.ndarray]:
         """log p(residuals of the poses y | x) under the prior (see :meth:`gmrgp.GMRGP.log_marginal_likelihood`)."""
         x = as_points(float_array(x, "x"), "x", self.gmr.n_inputs, "input dimensions")
         value, grad = self._lml(self._likelihood_terms(x, self.residuals(x, y)), eval_gradient)
@@ -1115,7 +1125,7 @@ class PoseChart:
         self.n_euclidean = _checks.integer(n_euclidean, "n_euclidean", minimum=0)
 
     @classmethod
-    def around(cls, model, x: ArrayLike, n_euclidean: int = 3) -> PoseChart:
+    def around(cls, model: PoseGMR | PoseGMRGP, x: ArrayLike, n_euclidean: int = 3) -> PoseChart:
         """The chart whose base is the Fréchet mean of the orientations ``model`` predicts at inputs x."""
         mean, _ = model.predict(x)
         return cls(model, frechet_mean(check_unit_quaternions(mean[:, n_euclidean:], "predicted mean")), n_euclidean)

@@ -132,6 +132,7 @@ class TangentProMP:
         self.n_basis = n_basis
 
     def fit(self, x: ArrayLike, y: ArrayLike) -> TangentProMP:
+        """Fit the ProMP to [position, Log_base(q)] of poses y (n, 7) at inputs x, the base their Fréchet mean."""
         y = as_points(float_array(y, "y"), "y", 7)
         q = check_unit_quaternions(y[:, 3:], "y[:, 3:]")
         self.base_ = frechet_mean(q)
@@ -149,6 +150,7 @@ class TangentProMP:
         return new
 
     def predict(self, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Mean pose (n, 7) and its tangent covariance (n, 6, 6), transported from the base to the mean."""
         mean, cov = self.promp_.predict(x)
         q = exp_map(mean[:, 3:], self.base_[None])
         cov = rotate_tangent_block(cov, transport_matrix(self.base_[None], q), 3)
@@ -164,14 +166,17 @@ class PoseErrors:
 
     @property
     def position_rmse_mm(self) -> float:
+        """Root mean square of the position error, mm."""
         return float(1000.0 * np.sqrt(np.mean(self.position ** 2)))
 
     @property
     def angle_median_deg(self) -> float:
+        """Median geodesic angle, degrees."""
         return float(np.degrees(np.median(self.angle)))
 
     @property
     def angle_mean_deg(self) -> float:
+        """Mean geodesic angle, degrees."""
         return float(np.degrees(np.mean(self.angle)))
 
 

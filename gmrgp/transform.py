@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._checks import float_array
+from ._via import ViaResiduals
 
 __all__ = ["Transformed"]
 
@@ -97,7 +98,7 @@ class Transformed:
             noise = R.T @ arr @ R if arr.ndim == 3 else arr
         return Transformed(self.model.condition(x_via, (y - p) @ R, noise), self.rotation, self.translation)
 
-    def via_residuals(self, *args, **kwargs):
+    def via_residuals(self, *args, **kwargs) -> ViaResiduals:
         """The wrapped model's :meth:`via_residuals`, in its own frame (a rotation keeps the misses' lengths)."""
         return self.model.via_residuals(*args, **kwargs)
 

@@ -15,7 +15,7 @@ class _Unset:
 UNSET = _Unset()
 
 
-def renamed(old: str, new: str, old_value, new_value, where: str, default=None):
+def renamed(old: str, new: str, old_value: object, new_value: object, where: str, default: object = None) -> object:
     """The value of a keyword renamed ``old`` -> ``new``: ``new_value``, or ``old_value`` with a DeprecationWarning.
 
     Giving both (``new_value`` not its ``default``) raises TypeError naming both.

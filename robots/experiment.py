@@ -118,7 +118,7 @@ def fit_learners(demos: Sequence[np.ndarray], learners: Mapping[str, Callable]) 
     return models, tuple(dict.fromkeys(f"{w.category.__name__}: {w.message}" for w in caught))
 
 
-def prior_mean(prior) -> Callable[[np.ndarray], np.ndarray]:
+def prior_mean(prior: object) -> Callable[[np.ndarray], np.ndarray]:
     """The prior's mean as a callable x (n, 1) -> (n, D): its ``predict_mean`` when it has one, else ``predict``'s."""
     mean = getattr(prior, "predict_mean", None)
     return mean if callable(mean) else (lambda x: prior.predict(x)[0])
@@ -132,7 +132,7 @@ def posteriors(models: Mapping[str, object], via: task.ViaPoints,
             for name, m in methods.items()}
 
 
-def plan_reproduction(planner: Callable, posterior, start: np.ndarray) -> CartesianPlan:
+def plan_reproduction(planner: Callable, posterior: object, start: np.ndarray) -> CartesianPlan:
     """The reproduction's Cartesian plan: ``planner(posterior, plan_times(), x0)`` from rest at ``start``."""
     return CartesianPlan.from_lqr(planner(posterior, task.plan_times(), np.r_[start, 0.0, 0.0, 0.0]))
 

@@ -34,14 +34,21 @@ from __future__ import annotations
 import os
 import time
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
 
 from ._checks import as_array, count, positive
 from .panda import Panda
+
+if TYPE_CHECKING:
+    import mujoco
+
+    from .controller import OperationalSpaceController
 from .scene import PegInHoleScene
 
 __all__ = ["Bore", "ContactModel", "PlantExtras", "MujocoPlant", "mujoco_urdf", "BODY_LABELS", "FreePeg",
@@ -348,6 +355,7 @@ class MujocoPlant:
 
     @property
     def peg_radius(self) -> float:
+        """Radius of the peg, m (the Panda's, or the free peg's)."""
         return self.panda.peg_radius if self.panda is not None else self.free_peg.radius
 
     @property
@@ -383,11 +391,13 @@ class MujocoPlant:
         return model, geom_labels
 
     @property
-    def model(self):
+    def model(self) -> mujoco.MjModel:
+        """The compiled ``mujoco.MjModel`` (built on first use)."""
         return self._compiled[0]
 
     @property
     def geom_labels(self) -> np.ndarray:
+        """The part each geom of :attr:`model` belongs to (``"peg"``, ``"box"``, ``"bore wall"``, ...), (n_geom,)."""
         return self._compiled[1]
 
     def _robot(self, spec, mujoco, labels):
@@ -442,7 +452,7 @@ class MujocoPlant:
                                          self.bore)):
             add(b["label"], f"bore_{i}", b["pos"], b["half"], b["quat"], rgba=(0.2, 0.45, 0.75, 1.0))
 
-    def new_data(self):
+    def new_data(self) -> mujoco.MjData:
         """A fresh ``mujoco.MjData`` of :attr:`model`."""
         return _import_mujoco().MjData(self.model)
 
@@ -450,9 +460,9 @@ class MujocoPlant:
         """Indices of the geoms of one part (``"peg"``, ``"box"``, ``"bore wall"``, ...)."""
         return np.flatnonzero(self.geom_labels == label)
 
-    def run(self, panda: Panda, q: np.ndarray, dq: np.ndarray, step, n_ctrl: int, sub_time: float,
-            pushes_ext: np.ndarray, pushes_active: list, torque_limits: np.ndarray, callback, t_ctrl: np.ndarray,
-            tool_position):
+    def run(self, panda: Panda, q: np.ndarray, dq: np.ndarray, step: Callable, n_ctrl: int, sub_time: float,
+            pushes_ext: np.ndarray, pushes_active: list, torque_limits: np.ndarray, callback: Callable | None,
+            t_ctrl: np.ndarray, tool_position: Callable[[], np.ndarray]) -> tuple:
         """The physical loop (see :func:`robots.simulate` with ``plant=``): the plant side of one simulation.
 
         Parameters
@@ -565,7 +575,7 @@ def identified_panda(panda: Panda, extras: PlantExtras) -> Panda:
     return twin
 
 
-def plant_controller(panda: Panda, plant: MujocoPlant, **options):
+def plant_controller(panda: Panda, plant: MujocoPlant, **options) -> OperationalSpaceController:
     """The operational-space controller for ``plant``: its damping compensated, its armature modelled.
 
     The dry joint friction and the contacts stay unknown to the controller. ``options`` go to

@@ -144,6 +144,7 @@ class PoseViaPoints:
     noise: np.ndarray
 
     def to_dict(self) -> dict:
+        """Plain lists (JSON-ready): times, poses, labels."""
         return {"times": self.times.tolist(), "poses": self.poses.tolist(), "labels": list(self.labels)}
 
 
@@ -177,6 +178,7 @@ class PoseEvaluation:
     log: SimulationLog | None = None
 
     def to_dict(self) -> dict:
+        """The numbers as plain floats and bools (JSON-ready), without the log."""
         return {k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v)) for k, v in self.__dict__.items()
                 if k != "log"}
 
