@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike
 from scipy.spatial.distance import cdist
 
 from ._checks import as_points, integer, real
-from .data import Demonstrations, sequence_selection
+from .data import Demonstrations, DemoSequence
 from .demos import resample_demos, stack_demos
 
 __all__ = ["Alignment", "align_demos", "dtw"]
@@ -130,7 +130,7 @@ def dtw(
 
 
 @dataclass(frozen=True, repr=False, eq=False)
-class Alignment(Sequence):
+class Alignment(DemoSequence):
     """Demonstrations brought to a common length: a sequence of (n_points, n_outputs) arrays.
 
     ``len(aligned)``, ``for d in aligned`` and ``aligned[k]`` give the number of demonstrations, their aligned
@@ -168,17 +168,7 @@ class Alignment(Sequence):
     backend: str | None = None
     times: np.ndarray | None = None
 
-    def __len__(self) -> int:
-        return len(self.demos)
-
-    def __iter__(self):
-        return iter(self.demos)
-
-    def __getitem__(self, index):
-        keep = sequence_selection(index, len(self.demos))
-        if keep is None:
-            return self.demos[index]
-
+    def _subset(self, keep: list[int]) -> Alignment:
         def pick(items):
             return None if items is None else [items[i] for i in keep]
 

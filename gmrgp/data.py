@@ -35,19 +35,33 @@ class DemoFileError(ValueError):
     """A demonstration file is missing, empty, malformed, or does not hold the columns asked for."""
 
 
-def sequence_selection(index: int | slice | Sequence[int], n: int) -> list[int] | None:
-    """The items of a sequence of ``n`` that ``index`` selects (shared by :class:`Demonstrations` and
-    :class:`~gmrgp.align.Alignment`): a list of positions for a slice or a list of ints, None for one int (the caller
-    indexes its items with it); TypeError for anything else."""
-    if isinstance(index, slice) or (isinstance(index, Sequence) and not isinstance(index, str)):
-        return list(range(n)[index]) if isinstance(index, slice) else [range(n)[integer(i, "index", -n)] for i in index]
-    if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
-        raise TypeError(f"index must be an int, a slice or a list of ints, got {type(index).__name__}")
-    return None
+class DemoSequence(Sequence):
+    """A sequence of demonstrations (``self.demos``), the base of :class:`Demonstrations` and
+    :class:`~gmrgp.align.Alignment`: ``len``, iteration, ``[k]`` (one array) and ``[a:b]`` or ``[[i, j]]`` (the same
+    kind of object with those demonstrations only, made by the subclass's ``_subset(keep)``)."""
+
+    def __len__(self) -> int:
+        return len(self.demos)
+
+    def __iter__(self):
+        return iter(self.demos)
+
+    def __getitem__(self, index):
+        n = len(self.demos)
+        if isinstance(index, slice):
+            return self._subset(list(range(n)[index]))
+        if isinstance(index, Sequence) and not isinstance(index, str):
+            return self._subset([range(n)[integer(i, "index", -n)] for i in index])
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
+            raise TypeError(f"index must be an int, a slice or a list of ints, got {type(index).__name__}")
+        return self.demos[index]
+
+    def _subset(self, keep: list[int]):
+        raise NotImplementedError
 
 
 @dataclass(frozen=True, repr=False, eq=False)
-class Demonstrations(Sequence):
+class Demonstrations(DemoSequence):
     """Demonstrations read from files: a sequence of (n_points_i, n_outputs) arrays.
 
     ``len(demos)``, ``for d in demos`` and ``demos[k]`` give the number of demonstrations, their output arrays and
@@ -80,17 +94,7 @@ class Demonstrations(Sequence):
     time_name: str | None
     sources: tuple[str, ...]
 
-    def __len__(self) -> int:
-        return len(self.demos)
-
-    def __iter__(self):
-        return iter(self.demos)
-
-    def __getitem__(self, index):
-        keep = sequence_selection(index, len(self.demos))
-        if keep is None:
-            return self.demos[index]
-
+    def _subset(self, keep: list[int]) -> Demonstrations:
         def pick(items):
             return None if items is None else [items[i] for i in keep]
 
