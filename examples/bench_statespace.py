@@ -13,8 +13,9 @@ mixture for both engines. For each engine and T it measures, with BLAS on one th
 - the peak memory of the MLE (tracemalloc, numpy's arrays included) over a fit of 3 iterations: the working set of
   every iteration (the optimiser adds a few vectors);
 - the growth per decade of T: the ratio of times at T and 10 T (the target is <= 15x; linear is 10x);
-- coarse to fine (state-space engine, T >= 2,000): ``fit`` on every 10th sample, then ``fit`` on all of them from
-  there (``fit`` starts from the model's current values): the same maximum of the same likelihood, reached in fewer
+- ``fit``'s default on the state-space engine from 1,500 distinct times is coarse to fine (warm starts on every
+  100th, 10th, ... sample, then the fit on all of them, which decides the optimum); at T >= 2,000 the fit without
+  them (``coarse_to_fine=False``) is measured too: the same maximum of the same likelihood, reached in more
   evaluations of the expensive one;
 - the posterior's marginal predictions at N = 1,000, 10,000 and 100,000 times (the model conditioned on 5
   via-points; the fastest of ``--repeat`` calls, as a long call on a shared machine is often pre-empted) and their
@@ -86,16 +87,15 @@ def measure(engine: str, n_times: int, repeat: int) -> dict:
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
     res = fitted.fit_result_
-    coarse = None
+    direct = None
     if engine == "statespace" and n_times >= 2000:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             t0, c0 = time.perf_counter(), time.thread_time()
-            model = gmrgp.GMRGP(gmr, kernels="matern52").fit(x[::10], y[::10], engine=engine)
-            model.fit(x, y, engine=engine)
-            coarse = {"mle_s": time.perf_counter() - t0, "mle_cpu_s": time.thread_time() - c0,
-                      "evaluations_full": int(model.fit_result_.nfev), "log_likelihood": float(-model.fit_result_.fun)}
-    return {"coarse_to_fine": coarse, "engine": engine, "samples_per_demo": n_times, "mle_s": mle, "mle_cpu_s": mle_cpu,
+            model = gmrgp.GMRGP(gmr, kernels="matern52").fit(x, y, engine=engine, coarse_to_fine=False)
+            direct = {"mle_s": time.perf_counter() - t0, "mle_cpu_s": time.thread_time() - c0,
+                      "evaluations": int(model.fit_result_.nfev), "log_likelihood": float(-model.fit_result_.fun)}
+    return {"direct": direct, "coarse_nfev": list(getattr(res, "coarse_nfev", [])), "engine": engine, "samples_per_demo": n_times, "mle_s": mle, "mle_cpu_s": mle_cpu,
             "evaluations": int(res.nfev),
             "iterations": int(res.nit), "evaluation_s": float(np.median(evals)),
             "evaluation_cpu_s": float(np.median(evals_cpu)), "peak_bytes": int(peak),
@@ -225,11 +225,12 @@ def main(argv=None) -> dict:
               f"evaluation {a['evaluation_s'] / b['evaluation_s']:.1f}x; log-likelihoods differ by "
               f"{abs(a['log_likelihood'] - b['log_likelihood']) / abs(a['log_likelihood']):.1e} relative")
     for r in runs:
-        c = r["coarse_to_fine"]
+        c = r["direct"]
         if c:
-            print(f"coarse to fine, T={r['samples_per_demo']}: {c['mle_s']:.2f} s wall, {c['mle_cpu_s']:.2f} s CPU "
-                  f"({c['evaluations_full']} evaluations at full T instead of {r['evaluations']}); log-likelihood "
-                  f"{c['log_likelihood']:.6f} against {r['log_likelihood']:.6f} directly")
+            print(f"without warm starts, T={r['samples_per_demo']}: {c['mle_s']:.2f} s wall, {c['mle_cpu_s']:.2f} s "
+                  f"CPU ({c['evaluations']} evaluations at full T, against {r['evaluations']} after warm starts of "
+                  f"{r['coarse_nfev']} evaluations); log-likelihood {c['log_likelihood']:.6f} against "
+                  f"{r['log_likelihood']:.6f} coarse to fine")
     for a, b in zip(predictions[:-1], predictions[1:]):
         print(f"prediction (mean + marginal covariances): N {a['n_times']} -> {b['n_times']}: wall "
               f"{b['predict_s'] / a['predict_s']:.1f}x ({b['predict_s'] * 1e6 / b['n_times']:.2f} µs per time), CPU "
@@ -248,10 +249,9 @@ def main(argv=None) -> dict:
                          "met": r["mle_s"] <= TARGET_TIME_S})
             rows.append({"name": "state-space MLE T=20000 (s, CPU)", "value": r["mle_cpu_s"], "target": "<= 10",
                          "met": r["mle_cpu_s"] <= TARGET_TIME_S})
-            if r["coarse_to_fine"]:
-                rows.append({"name": "state-space MLE T=20000 coarse to fine (s, CPU)",
-                             "value": r["coarse_to_fine"]["mle_cpu_s"], "target": "<= 10",
-                             "met": r["coarse_to_fine"]["mle_cpu_s"] <= TARGET_TIME_S})
+            if r["direct"]:
+                rows.append({"name": "state-space MLE T=20000 without warm starts (s, CPU)",
+                             "value": r["direct"]["mle_cpu_s"], "target": None, "met": None})
             rows.append({"name": "state-space MLE T=20000 peak memory (bytes)", "value": r["peak_bytes"],
                          "target": "<= 1e9", "met": r["peak_bytes"] <= TARGET_BYTES})
     for a, b in both:

@@ -53,14 +53,19 @@ from scipy.linalg import blas, lapack
 from ._linalg import IllConditionedError
 from .kernels import Kernel, Matern12, Matern32, Matern52
 
-__all__ = ["StateSpaceData", "engine_choice", "state_dim", "state_space_form", "statespace_data", "statespace_lml",
-           "supports", "transition"]
+__all__ = ["StateSpaceData", "coarse_steps", "engine_choice", "state_dim", "state_space_form", "statespace_data",
+           "statespace_lml", "subsample", "supports", "transition"]
 
 _LOG_2PI = np.log(2.0 * np.pi)
 #: order of the dense factorisation (the inputs of one repeat: the distinct times when the demonstrations share their
 #: times) above which ``engine="auto"`` chooses the state-space engine; the crossover measured in CPU time (D = 2-3,
 #: C = 3-6): below it the dense factorisation of the repeated-input likelihood is cheaper
 AUTO_MIN_TIMES = 150
+
+#: distinct times from which ``fit`` on the state-space engine starts coarse to fine (:func:`coarse_steps`)
+COARSE_MIN_TIMES = 10 * AUTO_MIN_TIMES
+#: the subsampling factor between two levels of coarse to fine
+COARSE_FACTOR = 10
 
 
 @dataclass(frozen=True)
@@ -125,6 +130,27 @@ def engine_choice(engine: str, kernels: list[Kernel], n_inputs: int, n_times: in
         return "statespace" if reason is None and n_times > AUTO_MIN_TIMES else "dense"
     return engine
 
+
+
+def coarse_steps(n_times: int, min_times: int = COARSE_MIN_TIMES) -> list[int]:
+    """The subsampling steps of the warm starts of a fit on ``n_times`` distinct times, coarsest first: every
+    ``COARSE_FACTOR``-th, ``COARSE_FACTOR²``-th, ... distinct time while that leaves more than ``AUTO_MIN_TIMES``
+    of them; none below ``min_times``. The last fit is always on all the data, so the optimum is the full
+    likelihood's (the warm starts only cut the evaluations of the expensive one: about 89 → 22 at T = 20,000)."""
+    steps = []
+    if n_times >= min_times:
+        k = COARSE_FACTOR
+        while n_times // k > AUTO_MIN_TIMES:
+            steps.insert(0, k)
+            k *= COARSE_FACTOR
+    return steps
+
+
+def subsample(t: np.ndarray, step: int) -> np.ndarray:
+    """The mask of the observations at every ``step``-th distinct time of t (n_points,): on a shared grid, every
+    ``step``-th sample of each demonstration; on different grids, the same times for all of them."""
+    times = np.unique(t)
+    return np.isin(t, times[::step])
 
 def transition(form: StateSpaceForm, s: np.ndarray) -> np.ndarray:
     """φ(s) = exp(F₁ s) = e^{−s} Σ_k (N s)^k / k!, N = F₁ + I nilpotent, for s >= 0 of any shape: (..., p, p)."""
@@ -207,7 +233,6 @@ class _Layout:
         self.offsets = np.concatenate([[0], np.cumsum([d * p for p in self.orders])]).astype(int)
         self.size = int(self.offsets[-1])
         self.n_outputs = d
-        self.uniform = len(set(self.orders)) == 1  # one order p: the block-diagonal products are single calls
         self.p_inf = np.zeros((self.size, self.size))
         for c, f in enumerate(self.forms):
             sl = slice(self.offsets[c], self.offsets[c + 1])
@@ -228,7 +253,6 @@ def _block_pieces(kernels, layout: _Layout, roots, cov_flat, data: StateSpaceDat
     w_f = joint[:, :f_dim, f_dim:].reshape(nb, b, d, s_dim)
     r = np.abs(t[:, :, None] - t[:, None, :])
     weights = np.empty((len(kernels), nb * b * b))  # h_ℓ(t_i) h_ℓ(t_j) k_ℓ(t_i, t_j)
-    phis = []
     for c, (k, form) in enumerate(zip(kernels, layout.forms)):
         lam, p, off = layout.rates[c], form.order, layout.offsets[c]
         phi_u = transition(form, lam * (t - anchors[:, None]))[:, :, 0, :]  # e₁ᵀ φ(t − t_a), (nb, B, p)
@@ -237,7 +261,6 @@ def _block_pieces(kernels, layout: _Layout, roots, cov_flat, data: StateSpaceDat
         g_f[..., off: off + d * p] = (hw * phi_u[:, :, None, None, :]).reshape(nb, b, d, d * p)
         w_f[..., off: off + d * p] = (hw * w[:, :, None, None, :]).reshape(nb, b, d, d * p)
         phi_e = transition(form, lam * (t_end - anchors))  # (nb, p, p)
-        phis.append(phi_e)
         for e in range(d):
             sl = slice(f_dim + off + e * p, f_dim + off + (e + 1) * p)
             g[:, sl, off + e * p: off + (e + 1) * p] = phi_e
@@ -252,65 +275,14 @@ def _block_pieces(kernels, layout: _Layout, roots, cov_flat, data: StateSpaceDat
     joint[:, :f_dim, :f_dim] -= up @ np.swapaxes(u, 1, 2)
     fx = joint[:, :f_dim, f_dim:]
     fx -= up @ np.swapaxes(g[:, f_dim:], 1, 2)  # U P∞ Φᵀ (Φ: the rows of G of the state)
-    phis_t = np.stack(phis, axis=1) if layout.uniform else phis
     joint[:, f_dim:, :f_dim] = np.swapaxes(fx, 1, 2)
     obs_noise = (noise[None, :] / data.counts[idx][:, :, None]).reshape(nb, f_dim)  # Σ_ε / m_i
-    return g, joint, obs_noise, phis_t  # φ(t_e − t_a) per component: (nb, C, p, p), or a list of (nb, p, p)
+    return g, joint, obs_noise
 
 
 def _not_pd(remedy: str = "raise noise_variance (or its lower bound)") -> IllConditionedError:
     return IllConditionedError(f"the state-space likelihood's innovation covariance is not numerically positive "
                                f"definite; {remedy}")
-
-
-def _phi_block(phis, j: int, layout: _Layout):
-    """φ(t_e − t_a) of block j of a group, per component: (C, p, p) or a list."""
-    return phis[j] if layout.uniform else [ph[j] for ph in phis]
-
-
-def _left(phi, x: np.ndarray, layout: _Layout) -> np.ndarray:
-    """Φ x for Φ = blockdiag_ℓ(I_D ⊗ φ_ℓ) and x (S, m): the transition of the state, chain by chain."""
-    d, m = layout.n_outputs, x.shape[1]
-    if layout.uniform:
-        c, p = len(layout.orders), layout.orders[0]
-        return np.matmul(phi[:, None], x.reshape(c, d, p, m)).reshape(-1, m)
-    out = np.empty_like(x)
-    for c, p in enumerate(layout.orders):
-        sl = slice(layout.offsets[c], layout.offsets[c + 1])
-        out[sl] = np.matmul(phi[c], x[sl].reshape(d, p, m)).reshape(-1, m)
-    return out
-
-
-def _right(x: np.ndarray, phi, layout: _Layout) -> np.ndarray:
-    """x Φ for x (r, S)."""
-    d, r = layout.n_outputs, x.shape[0]
-    if layout.uniform:
-        c, p = len(layout.orders), layout.orders[0]
-        return np.matmul(x.reshape(r, c, d, p), phi).reshape(r, -1)
-    out = np.empty_like(x)
-    for c, p in enumerate(layout.orders):
-        sl = slice(layout.offsets[c], layout.offsets[c + 1])
-        out[:, sl] = np.matmul(x[:, sl].reshape(r, d, p), phi[c]).reshape(r, -1)
-    return out
-
-
-def _transpose(phi, layout: _Layout):
-    return np.swapaxes(phi, -1, -2) if layout.uniform else [ph.T for ph in phi]
-
-
-def _chain_blocks(a: np.ndarray, b: np.ndarray, layout: _Layout) -> list:
-    """The diagonal chain blocks of a b for a (S, S'), b (S', S): per component (D, p, p)."""
-    d = layout.n_outputs
-    if layout.uniform:
-        p = layout.orders[0]
-        nc = layout.size // p
-        out = np.einsum("kis,skj->kij", a.reshape(nc, p, -1), b.reshape(-1, nc, p))
-        return [out[c * d:(c + 1) * d] for c in range(len(layout.orders))]
-    out = []
-    for c, p in enumerate(layout.orders):
-        sl = slice(layout.offsets[c], layout.offsets[c + 1])
-        out.append(np.einsum("eis,sej->eij", a[sl].reshape(d, p, -1), b[:, sl].reshape(-1, d, p)))
-    return out
 
 
 def statespace_lml(kernels: list[Kernel], cov: np.ndarray, noise: np.ndarray, data: StateSpaceData,
@@ -321,6 +293,11 @@ def statespace_lml(kernels: list[Kernel], cov: np.ndarray, noise: np.ndarray, da
     symmetric rank-S product, and the factor of the whole predicted covariance [[S_f, Σ_fx], [Σ_xf, Σ_xx]]
     (S_f with the noise) is [[L_f, 0], [M, L_x]] with L_x the factor of the next state's covariance
     Σ_xx − Σ_xf S_f⁻¹ Σ_fx: one factorisation per block gives the likelihood term and the next factor.
+
+    The loop does only what is sequential: per block one product G [L_a, m_a] (Φ dense inside G: one BLAS call
+    beats C D small ones), ``dsyrk`` and ``dpotrf`` in place in the block's own slice of Σ_cond (its transpose view
+    is Fortran-ordered, and Σ_cond is symmetric) and one triangular solve; the noise is added to all blocks at once
+    before it, the log-determinant and the quadratic form summed after it.
 
     Parameters
     ----------
@@ -339,92 +316,115 @@ def statespace_lml(kernels: list[Kernel], cov: np.ndarray, noise: np.ndarray, da
     s_dim = layout.size
     mean_a, chol_a = np.zeros(s_dim), np.linalg.cholesky(layout.p_inf)
     value = 0.0
-    pieces, tape = [], []
+    tapes = []
     for idx, anchors in data.groups:
-        g, sig, obs_noise, phis = _block_pieces(kernels, layout, roots, cov_flat, data, idx, anchors, noise)
-        pieces.append((g, obs_noise, phis))
-        resid = data.rbar[idx].reshape(idx.shape[0], -1)
-        f_dim = resid.shape[1]
-        diag = np.diag_indices(f_dim)
-        for j in range(idx.shape[0]):  # the filter over the blocks (module notes)
-            g_f, phi = g[j, :f_dim], _phi_block(phis, j, layout)
-            gl = np.vstack([g_f @ chol_a, _left(phi, chol_a, layout)])  # G L_a
-            pred = blas.dsyrk(1.0, gl, beta=1.0, c=sig[j], lower=1)  # Σ_cond + G P_a Gᵀ (lower triangle)
-            pred[diag] += obs_noise[j]
-            chol, info = lapack.dpotrf(pred, lower=1, clean=1, overwrite_a=1)
+        g, sig, obs_noise = _block_pieces(kernels, layout, roots, cov_flat, data, idx, anchors, noise)
+        nb, f_dim = obs_noise.shape
+        sig.reshape(nb, -1)[:, :: f_dim + s_dim + 1][:, :f_dim] += obs_noise  # + Σ_ε / m_i on the diagonal
+        resid = data.rbar[idx].reshape(nb, -1)
+        zs = np.empty((nb, f_dim))
+        means = np.empty((nb, s_dim))  # m_a of each block (the tape)
+        factors = np.empty((nb, s_dim, s_dim)) if need_grad else None  # L_a of each block
+        ga = np.empty((f_dim + s_dim, s_dim + 1))  # G [L_a, m_a]
+        rhs = np.empty((s_dim, s_dim + 1))
+        for j in range(nb):  # the filter over the blocks (module notes)
+            rhs[:, :s_dim] = chol_a
+            rhs[:, s_dim] = mean_a
+            np.matmul(g[j], rhs, out=ga)
+            pred = blas.dsyrk(1.0, ga[:, :s_dim], beta=1.0, c=sig[j].T, lower=1, overwrite_c=1)  # Σ_cond + G P_a Gᵀ
+            chol, info = lapack.dpotrf(pred, lower=1, clean=1, overwrite_a=1)  # in place: sig[j].T is the factor
             if info != 0:
                 raise _not_pd()
-            z, _ = lapack.dtrtrs(chol[:f_dim, :f_dim], resid[j] - g_f @ mean_a, lower=1)  # L_f⁻¹ v
-            value += -0.5 * z @ z - np.log(np.diagonal(chol)[:f_dim]).sum()
+            z, _ = lapack.dtrtrs(chol[:f_dim, :f_dim], resid[j] - ga[:f_dim, s_dim], lower=1)  # L_f⁻¹ v
+            zs[j] = z
+            means[j] = mean_a
             if need_grad:
-                tape.append((chol, z, mean_a, chol_a))
-            mean_a = _left(phi, mean_a[:, None], layout)[:, 0] + chol[f_dim:, :f_dim] @ z
+                factors[j] = chol_a
+            mean_a = ga[f_dim:, s_dim] + chol[f_dim:, :f_dim] @ z  # Φ m_a + M z
             chol_a = chol[f_dim:, f_dim:]
+        diag = np.diagonal(sig, axis1=1, axis2=2)[:, :f_dim]  # the factors' diagonals (sig[j] holds L_jᵀ)
+        value += -0.5 * np.vdot(zs, zs) - np.log(diag).sum()
+        tapes.append((g, sig, obs_noise, zs, means, factors))
     n = data.t.size
     value += (-0.5 * n * d * _LOG_2PI - 0.5 * (data.ss / noise).sum()
               - 0.5 * data.n_extra * (np.log(noise).sum() + d * _LOG_2PI) - 0.5 * d * data.log_counts)
     if not need_grad:
         return float(value), np.empty(0)
-    grads = _backward(kernels, layout, roots, cov, data, pieces, tape)
-    noise_grad = grads[1] + 0.5 * data.ss / noise - 0.5 * data.n_extra
-    return float(value), np.concatenate([grads[0], noise_grad])
+    ls_grad, noise_grad = _backward(kernels, layout, roots, cov, data, tapes)
+    noise_grad = noise_grad + 0.5 * data.ss / noise - 0.5 * data.n_extra
+    return float(value), np.concatenate([ls_grad, noise_grad])
 
 
-def _backward(kernels, layout, roots, cov, data, pieces, tape):
+def _backward(kernels, layout, roots, cov, data, tapes):
     """The adjoint sweep of :func:`statespace_lml` and the contraction of the adjoints with the pieces' derivatives:
     (d value / d log ℓ (C,), d value / d log σ² without the residual term (D,)).
 
-    With Σ_cond = Σ_joint − G P∞ Gᵀ the predicted covariance is Σ_joint + G (P_a − P∞) Gᵀ, so the adjoint of G is
-    μ̄ m_aᵀ + 2 Σ̄ G (P_a − P∞); only its rows of the block's values and the chain blocks of φ(t_e − t_a) are needed.
+    With Σ_cond = Σ_joint − G P∞ Gᵀ the predicted covariance is Π = Σ_joint + G (P_a − P∞) Gᵀ. Per block, with
+    W = L_f⁻¹, the gain K = Σ_xf S_f⁻¹ = M W, α = S_f⁻¹ v = Wᵀ z and β = Kᵀ m̄ (m̄, P̄ the adjoints of the next
+    state's mean and covariance), the adjoint of Π is
+    Π̄ = [[½(ααᵀ − S_f⁻¹) − ½(βαᵀ + αβᵀ) + Kᵀ P̄ K, ½ α m̄ᵀ − Kᵀ P̄], [·ᵀ, P̄]];
+    the state's adjoints are P̄_a = Gᵀ Π̄ G and m̄_a = Gᵀ [α − β; m̄], and the adjoint of G is
+    2 Π̄ G (P_a − P∞) + [α − β; m̄] m_aᵀ, formed for all blocks at once after the sweep (only the rows of the
+    block's values and the chain blocks of Φ are contracted).
     """
     s_dim = layout.size
     mean_bar, cov_bar = np.zeros(s_dim), np.zeros((s_dim, s_dim))
-    k_iter = len(tape)
-    bars = []
-    for g, obs_noise, phis in reversed(pieces):
-        nb, f_dim = obs_noise.shape
-        ff_bar = np.empty((nb, f_dim, f_dim))  # adjoint of the block's covariance S_f
-        xf_bar = np.empty((nb, s_dim, f_dim))  # adjoint of Σ_xf (both off-diagonal halves)
-        gf_bar = np.empty((nb, f_dim, s_dim))  # adjoint of the rows H(t) φ(t − t_a) of G
-        gx_bar = [np.empty((nb, layout.n_outputs, p, p)) for p in layout.orders]  # of the chain blocks of Φ
-        noise_bar = np.empty((nb, f_dim))
-        for j in range(nb - 1, -1, -1):
-            k_iter -= 1
-            chol, z, mean_a, chol_a = tape[k_iter]
-            l_f, m_fac = chol[:f_dim, :f_dim], chol[f_dim:, :f_dim]
-            g_f, phi = g[j, :f_dim], _phi_block(phis, j, layout)
-            alpha, _ = lapack.dtrtrs(l_f, z, lower=1, trans=1)  # S_f⁻¹ v
-            s_inv, _ = lapack.dpotri(l_f, lower=1)
-            s_inv = np.tril(s_inv) + np.tril(s_inv, -1).T
-            gain = lapack.dtrtrs(l_f, np.ascontiguousarray(m_fac.T), lower=1, trans=1)[0].T  # Σ_xf S_f⁻¹
-            beta = gain.T @ mean_bar
-            cb_g = cov_bar @ gain
-            s_bar = 0.5 * (np.outer(alpha, alpha) - s_inv) - 0.5 * (np.outer(beta, alpha) + np.outer(alpha, beta))
-            s_bar += gain.T @ cb_g
-            x_bar = np.outer(mean_bar, alpha) - 2.0 * cb_g
-            mu_f_bar = alpha - beta  # μ̄_f = −v̄
-            fg = np.vstack([s_bar, 0.5 * x_bar]) @ g_f + np.vstack([0.5 * x_bar.T, cov_bar]) @ g[j, f_dim:]
-            p_a = chol_a @ chol_a.T
-            diff = p_a - layout.p_inf
-            gf_bar[j] = np.outer(mu_f_bar, mean_a) + 2.0 * fg[:f_dim] @ diff
-            blocks = _chain_blocks(fg[f_dim:], diff, layout)
-            for c, p in enumerate(layout.orders):
-                sl = slice(layout.offsets[c], layout.offsets[c + 1])
-                gx_bar[c][j] = mean_bar[sl].reshape(-1, p)[:, :, None] * mean_a[sl].reshape(-1, p)[:, None, :]
-                gx_bar[c][j] += 2.0 * blocks[c]
-            phi_t = _transpose(phi, layout)
-            mean_bar = g_f.T @ mu_f_bar + _left(phi_t, mean_bar[:, None], layout)[:, 0]
-            cov_bar = g_f.T @ fg[:f_dim] + _left(phi_t, fg[f_dim:], layout)
-            cov_bar = 0.5 * (cov_bar + cov_bar.T)
-            ff_bar[j], xf_bar[j] = s_bar, x_bar
-            noise_bar[j] = np.diagonal(s_bar) * obs_noise[j]  # d / d log σ²: ∂R/∂log σ² = R
-        bars.append((ff_bar, xf_bar, gf_bar, gx_bar, noise_bar))
-    bars.reverse()
     ls_grad, noise_grad = np.zeros(len(kernels)), np.zeros(layout.n_outputs)
-    for (idx, anchors), bar in zip(data.groups, bars):
-        ls_grad += _contract(kernels, layout, roots, cov, data, idx, anchors, *bar[:4])
-        noise_grad += bar[4].reshape(idx.shape[0], idx.shape[1], -1).sum(axis=(0, 1))
+    results = []
+    for g, sig, obs_noise, zs, means, factors in reversed(tapes):
+        nb, f_dim = obs_noise.shape
+        n_all = f_dim + s_dim
+        pi_bar = np.empty((nb, n_all, n_all))
+        fg = np.empty((nb, n_all, s_dim))  # Π̄ G
+        mu_bar = np.empty((nb, n_all))  # [α − β; m̄]
+        for j in range(nb - 1, -1, -1):
+            chol = sig[j].T
+            w, _ = lapack.dtrtri(chol[:f_dim, :f_dim], lower=1)  # L_f⁻¹ (its upper triangle: zeros)
+            gain = chol[f_dim:, :f_dim] @ w  # K = M L_f⁻¹
+            alpha = zs[j] @ w  # Wᵀ z
+            beta = mean_bar @ gain  # Kᵀ m̄
+            pk = cov_bar @ gain  # P̄ K
+            pb = pi_bar[j]
+            np.matmul(gain.T, pk, out=pb[:f_dim, :f_dim])
+            pb[:f_dim, :f_dim] -= 0.5 * (w.T @ w)
+            u = alpha - beta
+            pb[:f_dim, :f_dim] += 0.5 * (np.outer(u, u) - np.outer(beta, beta))  # ½(ααᵀ − βαᵀ − αβᵀ)
+            x_half = np.outer(0.5 * mean_bar, alpha) - pk  # ½ x̄ = ½ m̄ αᵀ − P̄ K
+            pb[f_dim:, :f_dim] = x_half
+            pb[:f_dim, f_dim:] = x_half.T
+            pb[f_dim:, f_dim:] = cov_bar
+            mu = mu_bar[j]
+            mu[:f_dim] = u
+            mu[f_dim:] = mean_bar
+            np.matmul(pb, g[j], out=fg[j])
+            cov_bar = g[j].T @ fg[j]
+            cov_bar += cov_bar.T
+            cov_bar *= 0.5
+            mean_bar = mu @ g[j]
+        diff = factors @ np.swapaxes(factors, 1, 2) - layout.p_inf  # P_a − P∞
+        g_bar = fg @ diff
+        g_bar *= 2.0
+        g_bar += mu_bar[:, :, None] * means[:, None, :]
+        noise_bar = np.diagonal(pi_bar, axis1=1, axis2=2)[:, :f_dim] * obs_noise  # d / d log σ²: ∂R/∂log σ² = R
+        results.append((pi_bar, g_bar, noise_bar))
+    for (idx, anchors), (pi_bar, g_bar, noise_bar) in zip(data.groups, reversed(results)):
+        f_dim = noise_bar.shape[1]
+        gx_bar = _chain_blocks(g_bar[:, f_dim:], layout)
+        ls_grad += _contract(kernels, layout, roots, cov, data, idx, anchors, pi_bar[:, :f_dim, :f_dim],
+                             2.0 * pi_bar[:, f_dim:, :f_dim], g_bar[:, :f_dim], gx_bar)
+        noise_grad += noise_bar.reshape(idx.shape[0], idx.shape[1], -1).sum(axis=(0, 1))
     return ls_grad, noise_grad
+
+
+def _chain_blocks(a: np.ndarray, layout: _Layout) -> list:
+    """The diagonal chain blocks of a (nb, S, S): per component (nb, D, p, p)."""
+    d = layout.n_outputs
+    out = []
+    for c, p in enumerate(layout.orders):
+        sl = slice(layout.offsets[c], layout.offsets[c + 1])
+        blocks = a[:, sl, sl].reshape(a.shape[0], d, p, d, p)
+        out.append(np.einsum("beiej->beij", blocks))
+    return out
 
 
 def _contract(kernels, layout, roots, cov, data, idx, anchors, ff_bar, xf_bar, gf_bar, gx_bar) -> np.ndarray:

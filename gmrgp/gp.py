@@ -13,7 +13,9 @@ flattened time-major, as everywhere in :mod:`gmrgp._gp_engine`.
 from __future__ import annotations
 
 import threading
+import warnings
 from collections.abc import Sequence
+from dataclasses import replace
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -24,6 +26,7 @@ from ._checks import float_array, positive_vector, single_time
 from ._derived import Derived
 from ._gp_engine import (
     BLOCK,
+    BoundWarning,
     Factor,
     GPConditioning,
     kernel_gradients,
@@ -426,6 +429,7 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         noise_bounds: tuple[float, float] | None = None,
         max_iter: int = 200,
         engine: str = "auto",
+        coarse_to_fine: bool | None = None,
     ) -> GMRGP:
         """Maximise the log marginal likelihood over lengthscales and noise (L-BFGS-B) from the current values;
         returns the model.
@@ -449,6 +453,12 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
             the state-space engine when it applies and the dense one would factorise more than
             ``gmrgp._statespace.AUTO_MIN_TIMES`` inputs (the distinct times, when the demonstrations share them).
             ``fit_result_.engine`` records the choice.
+        coarse_to_fine : bool or None
+            State-space engine only: warm starts from fits on every 100th, 10th, ... distinct time
+            (:func:`gmrgp._statespace.coarse_steps`, in the same box), then the fit on all the data, which decides
+            the optimum: the full likelihood's, reached in fewer of its evaluations. None (default): on from
+            ``gmrgp._statespace.COARSE_MIN_TIMES`` distinct times. ``fit_result_.coarse_nfev`` lists the
+            evaluations of each warm start (``nfev`` those of the full likelihood).
 
         Warns
         -----
@@ -463,8 +473,24 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         bounds = [tuple(box.lengthscales)] * n_kernel + [tuple(b) for b in box.noise]
         names = kernel_theta_names(self.kernels_) + [f"noise_variance_[{d}]" for d in range(self.n_outputs)]
         terms = self._likelihood_terms(x, y, engine)
-        fitted, self.fit_result_ = self._maximise(terms, bounds, names, max_iter, box)
-        self.fit_result_.engine = "statespace" if isinstance(terms, ss.StateSpaceData) else "dense"
+        statespace = isinstance(terms, ss.StateSpaceData)
+        if coarse_to_fine is not None and not isinstance(coarse_to_fine, bool):
+            raise TypeError(f"coarse_to_fine must be a bool or None, got {type(coarse_to_fine).__name__}")
+        steps = ss.coarse_steps(terms.t.size, 0 if coarse_to_fine else ss.COARSE_MIN_TIMES) \
+            if statespace and coarse_to_fine is not False else []
+        start, coarse_nfev = self, []
+        for step in steps:  # warm starts, coarsest first, in the full data's box
+            keep = ss.subsample(x[:, 0], step)
+            scaled = box if box.std is None else replace(box, offset=box.offset * keep.sum() / x.shape[0])
+            with warnings.catch_warnings():  # an intermediate fit: only the last one's bounds and convergence count
+                warnings.simplefilter("ignore", BoundWarning)
+                warnings.simplefilter("ignore", RuntimeWarning)
+                start, res = start._maximise(start._likelihood_terms(x[keep], y[keep], "statespace"), bounds, names,
+                                             max_iter, scaled)
+            coarse_nfev.append(int(res.nfev))
+        fitted, self.fit_result_ = start._maximise(terms, bounds, names, max_iter, box)
+        self.fit_result_.engine = "statespace" if statespace else "dense"
+        self.fit_result_.coarse_nfev = coarse_nfev
         self.kernels_, self.noise_variance_ = fitted.kernels_, fitted.noise_variance_
         return self
 

@@ -211,3 +211,51 @@ def test_mogp_has_the_dense_engine_only():
     assert mogp.log_marginal_likelihood(x, y) == dense
     with pytest.raises(ValueError, match="engine must be 'auto' or 'dense' for MOGP"):
         mogp.log_marginal_likelihood(x, y, engine="statespace")
+
+
+# ---------------------------------------------------------------- coarse to fine
+def test_coarse_steps_and_subsample():
+    assert ss.coarse_steps(20000) == [100, 10]
+    assert ss.coarse_steps(2000) == [10]
+    assert ss.coarse_steps(ss.COARSE_MIN_TIMES - 1) == []
+    assert ss.coarse_steps(1000, min_times=0) == []  # 100 times would be below the state-space engine's range
+    x, _ = demonstrations(1, 100, "shared")
+    np.testing.assert_array_equal(x[ss.subsample(x[:, 0], 10)], x[::10])  # every 10th sample of each demonstration
+    t = np.array([0.3, 0.1, 0.2, 0.1, 0.4, 0.5])
+    np.testing.assert_array_equal(ss.subsample(t, 2), [True, True, False, True, False, True])  # 0.1, 0.3, 0.5
+
+
+def test_coarse_to_fine_reaches_a_stationary_point_of_the_full_likelihood():
+    """The warm starts change where the last fit starts, not what it maximises: at its result the full likelihood's
+    gradient is so small that a Newton step (Hessian by differences of the exact gradient) would gain less than the
+    optimiser's own stopping tolerance, and the direct fit reaches the same point."""
+    x, y = demonstrations(2, 1600, "shared", random_state=1)
+    gmr = _fitted_gmr(x, y, 3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", gmrgp.BoundWarning)
+        direct = gmrgp.GMRGP(gmr, kernels="matern52").fit(x, y, coarse_to_fine=False)
+        warm = gmrgp.GMRGP(gmr, kernels="matern52").fit(x, y)  # the default: 1600 distinct times
+    assert direct.fit_result_.coarse_nfev == [] and len(warm.fit_result_.coarse_nfev) == 1
+    assert not warm.fit_result_.at_bounds
+    value, grad = warm.log_marginal_likelihood(x, y, eval_gradient=True)
+    eps = 1e-4
+    hess = np.empty((grad.size, grad.size))
+    for i in range(grad.size):
+        e = np.zeros(grad.size)
+        e[i] = eps
+        up = warm._with_theta(warm.theta + e).log_marginal_likelihood(x, y, eval_gradient=True)[1]
+        down = warm._with_theta(warm.theta - e).log_marginal_likelihood(x, y, eval_gradient=True)[1]
+        hess[i] = (up - down) / (2 * eps)
+    hess = 0.5 * (hess + hess.T)
+    assert np.linalg.eigvalsh(hess).max() < 0  # a maximum
+    gain = -0.5 * grad @ np.linalg.solve(hess, grad)  # what a Newton step would still gain
+    assert 0 <= gain <= 2.2e-9 * abs(value)  # L-BFGS-B's relative-reduction tolerance (factr 1e7)
+    assert abs(value + direct.fit_result_.fun) <= 1e-8 * abs(value)
+    np.testing.assert_allclose(warm.theta, direct.theta, rtol=0, atol=1e-3)  # log space
+
+
+def test_coarse_to_fine_argument_is_checked():
+    x, y = demonstrations(1, 30, "shared")
+    gp = model("matern52", 2, 1, x, y)
+    with pytest.raises(TypeError, match="coarse_to_fine must be a bool or None"):
+        gp.fit(x, y, coarse_to_fine="yes")
