@@ -19,8 +19,8 @@ The formulation chosen: a blocked Kalman filter with its adjoint
   Gaussian: [f_b; x_e] = G x_a + (a part independent of the past) with G = [H(t) φ(t − t_a); φ(t_e − t_a)], and the
   conditional covariance Σ_cond = Σ_joint − G P∞ Gᵀ, where Σ_joint is the stationary joint covariance (the dense
   kernel on the block's times, K(t, x_e) = H(t) P∞ φ(t_e − t)ᵀ, P∞). The filter step is then one dense Gaussian
-  update of size B D + S: predicted covariance Σ_cond + G P_a Gᵀ, a Cholesky factor of its f-block plus the
-  noise, the likelihood term, and the new state (mean, covariance).
+  update of size B D + S: predicted covariance Π = Σ_cond + G P_a Gᵀ = Σ_joint + G (P_a − P∞) Gᵀ, a Cholesky
+  factor of it with the noise on its f-block, the likelihood term, and the new state (mean, covariance).
 - Gradients are the exact reverse-mode derivative (adjoint) of that recursion: one backward sweep carries the
   adjoints of the state's mean and covariance, and the derivatives of the per-block pieces (Σ_joint, G, the
   noise) are contracted with their adjoints in one vectorised pass over all blocks. The cost is a few times the
@@ -45,7 +45,8 @@ engine: :func:`supports` says why, and forcing ``engine="statespace"`` on them r
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import threading
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg import blas, lapack
@@ -183,6 +184,7 @@ class StateSpaceData:
     n_extra: float
     log_counts: float
     groups: tuple
+    workspace: threading.local = field(default_factory=threading.local, repr=False, compare=False)
 
 
 def _block_size(state_dim: int, n_outputs: int) -> int:
@@ -216,6 +218,18 @@ def statespace_data(t: np.ndarray, resid: np.ndarray, h_fn, state_dim: int) -> S
 
 
 # ---------------------------------------------------------------------------------------------- the model's pieces
+def _scratch(data: StateSpaceData, name: str, shape: tuple, layout: _Layout | None = None) -> np.ndarray:
+    """A buffer of ``data``'s per-thread workspace, zero when created and reused by every later evaluation: the
+    per-block arrays are of order 100 MB at T = 20,000, and a fresh one page-faults on every evaluation (glibc maps
+    arrays above 32 MB anew each time), which costs as much as the filter's arithmetic."""
+    store = data.workspace.__dict__
+    key = (name, shape, None if layout is None else tuple(layout.orders))
+    buf = store.get(key)
+    if buf is None:
+        buf = store[key] = np.zeros(shape)
+    return buf
+
+
 def _square_roots(cov: np.ndarray) -> np.ndarray:
     """A_ℓ with A_ℓ A_ℓᵀ = Σ̂_ℓ (symmetric square roots, so a singular Σ̂_ℓ is allowed)."""
     w, v = np.linalg.eigh(cov)
@@ -240,15 +254,15 @@ class _Layout:
 
 
 def _block_pieces(kernels, layout: _Layout, roots, cov_flat, data: StateSpaceData, idx, anchors, noise):
-    """G (nb, B D + S, S), Σ_cond = Σ_joint − G P∞ Gᵀ (nb, B D + S, B D + S) and the noise (nb, B D) of a group."""
+    """G (nb, B D + S, S), Σ_joint (nb, B D + S, B D + S) and the noise (nb, B D) of a group."""
     t = data.t[idx]  # (nb, B)
     h = data.h[:, idx]  # (C, nb, B)
     t_end = t[:, -1]
     nb, b = t.shape
     d = roots.shape[1]
     s_dim, f_dim = layout.size, b * d
-    g = np.zeros((nb, f_dim + s_dim, s_dim))
-    joint = np.zeros((nb, f_dim + s_dim, f_dim + s_dim))
+    g = _scratch(data, "g", (nb, f_dim + s_dim, s_dim), layout)  # its zeros stay: the same entries are set each time
+    joint = _scratch(data, "joint", (nb, f_dim + s_dim, f_dim + s_dim))  # every entry is set
     g_f = g[:, :f_dim].reshape(nb, b, d, s_dim)
     w_f = joint[:, :f_dim, f_dim:].reshape(nb, b, d, s_dim)
     r = np.abs(t[:, :, None] - t[:, None, :])
@@ -264,18 +278,11 @@ def _block_pieces(kernels, layout: _Layout, roots, cov_flat, data: StateSpaceDat
         for e in range(d):
             sl = slice(f_dim + off + e * p, f_dim + off + (e + 1) * p)
             g[:, sl, off + e * p: off + (e + 1) * p] = phi_e
-            # Σ_cond's chain blocks of the state: P∞ − φ P∞ φᵀ
-            joint[:, sl, sl] = form.p_inf - phi_e @ form.p_inf @ np.swapaxes(phi_e, 1, 2)
         weights[c] = (h[c][:, :, None] * h[c][:, None, :] * k.from_distance(r)).reshape(-1)
     kff = (weights.T @ cov_flat).reshape(nb, b, b, d, d)  # Σ_ℓ (h h k)_ℓ ⊗ Σ̂_ℓ
     joint[:, :f_dim, :f_dim] = kff.transpose(0, 1, 3, 2, 4).reshape(nb, f_dim, f_dim)
-    # Σ_cond = Σ_joint − G P∞ Gᵀ by blocks, G = [U; Φ] with Φ and P∞ block-diagonal by chains
-    u = g[:, :f_dim]
-    up = (u.reshape(-1, s_dim) @ layout.p_inf).reshape(nb, f_dim, s_dim)  # U P∞
-    joint[:, :f_dim, :f_dim] -= up @ np.swapaxes(u, 1, 2)
-    fx = joint[:, :f_dim, f_dim:]
-    fx -= up @ np.swapaxes(g[:, f_dim:], 1, 2)  # U P∞ Φᵀ (Φ: the rows of G of the state)
-    joint[:, f_dim:, :f_dim] = np.swapaxes(fx, 1, 2)
+    joint[:, f_dim:, :f_dim] = np.swapaxes(joint[:, :f_dim, f_dim:], 1, 2)
+    joint[:, f_dim:, f_dim:] = layout.p_inf  # the state's stationary covariance
     obs_noise = (noise[None, :] / data.counts[idx][:, :, None]).reshape(nb, f_dim)  # Σ_ε / m_i
     return g, joint, obs_noise
 
@@ -289,15 +296,17 @@ def statespace_lml(kernels: list[Kernel], cov: np.ndarray, noise: np.ndarray, da
                    need_grad: bool = True) -> tuple[float, np.ndarray]:
     """log p(demonstrations) and its gradient w.r.t. [log ℓ_ℓ (C), log σ²_d (D)], exactly, in O(T).
 
-    The filter keeps the state's covariance as a Cholesky factor L_a: G P_a Gᵀ = (G L_a)(G L_a)ᵀ is one
-    symmetric rank-S product, and the factor of the whole predicted covariance [[S_f, Σ_fx], [Σ_xf, Σ_xx]]
-    (S_f with the noise) is [[L_f, 0], [M, L_x]] with L_x the factor of the next state's covariance
-    Σ_xx − Σ_xf S_f⁻¹ Σ_fx: one factorisation per block gives the likelihood term and the next factor.
+    The filter keeps the state's covariance as a Cholesky factor L_a; the factor of the whole predicted covariance
+    Π = [[S_f, Σ_fx], [Σ_xf, Σ_xx]] (S_f with the noise) is [[L_f, 0], [M, L_x]] with L_x the factor of the next
+    state's covariance Σ_xx − Σ_xf S_f⁻¹ Σ_fx: one factorisation per block gives the likelihood term and the next
+    factor.
 
-    The loop does only what is sequential: per block one product G [L_a, m_a] (Φ dense inside G: one BLAS call
-    beats C D small ones), ``dsyrk`` and ``dpotrf`` in place in the block's own slice of Σ_cond (its transpose view
-    is Fortran-ordered, and Σ_cond is symmetric) and one triangular solve; the noise is added to all blocks at once
-    before it, the log-determinant and the quadratic form summed after it.
+    The loop does only what is sequential, in BLAS calls on whole blocks: per block P_a − P∞, the products
+    G (P_a − P∞) and G m_a (Φ dense inside G: one BLAS call beats C D small ones), Π = Σ_joint + G (P_a − P∞) Gᵀ
+    by ``dgemm`` and its ``dpotrf``, both in place in the block's own slice of Σ_joint (its transpose view is in
+    Fortran order, and Σ_joint is symmetric: no copy), and one triangular solve. Σ_joint, G and the noise are
+    built for all blocks at once before it (no Σ_cond: P∞ is subtracted inside the loop, where P_a is), the
+    log-determinant and the quadratic form summed after it.
 
     Parameters
     ----------
@@ -322,29 +331,27 @@ def statespace_lml(kernels: list[Kernel], cov: np.ndarray, noise: np.ndarray, da
         nb, f_dim = obs_noise.shape
         sig.reshape(nb, -1)[:, :: f_dim + s_dim + 1][:, :f_dim] += obs_noise  # + Σ_ε / m_i on the diagonal
         resid = data.rbar[idx].reshape(nb, -1)
-        zs = np.empty((nb, f_dim))
-        means = np.empty((nb, s_dim))  # m_a of each block (the tape)
-        factors = np.empty((nb, s_dim, s_dim)) if need_grad else None  # L_a of each block
-        ga = np.empty((f_dim + s_dim, s_dim + 1))  # G [L_a, m_a]
-        rhs = np.empty((s_dim, s_dim + 1))
+        zs = _scratch(data, "z", (nb, f_dim))
+        state = _scratch(data, "state", (nb if need_grad else 1, s_dim + 1, s_dim))  # the tape: [P_a − P∞; m_aᵀ]
+        gd = np.empty((f_dim + s_dim, s_dim))  # G (P_a − P∞)
         for j in range(nb):  # the filter over the blocks (module notes)
-            rhs[:, :s_dim] = chol_a
-            rhs[:, s_dim] = mean_a
-            np.matmul(g[j], rhs, out=ga)
-            pred = blas.dsyrk(1.0, ga[:, :s_dim], beta=1.0, c=sig[j].T, lower=1, overwrite_c=1)  # Σ_cond + G P_a Gᵀ
+            diff = state[j if need_grad else 0, :s_dim]
+            np.subtract(chol_a @ chol_a.T, layout.p_inf, out=diff)
+            state[j if need_grad else 0, s_dim] = mean_a
+            np.matmul(g[j], diff, out=gd)
+            # Π = Σ_joint + G (P_a − P∞) Gᵀ, in place in sig[j].T (Fortran order; Σ_joint is symmetric)
+            pred = blas.dgemm(1.0, gd.T, g[j].T, trans_a=1, beta=1.0, c=sig[j].T, overwrite_c=1)
             chol, info = lapack.dpotrf(pred, lower=1, clean=1, overwrite_a=1)  # in place: sig[j].T is the factor
             if info != 0:
                 raise _not_pd()
-            z, _ = lapack.dtrtrs(chol[:f_dim, :f_dim], resid[j] - ga[:f_dim, s_dim], lower=1)  # L_f⁻¹ v
+            gm = g[j] @ mean_a  # [H φ m_a; Φ m_a]
+            z, _ = lapack.dtrtrs(chol[:f_dim, :f_dim], resid[j] - gm[:f_dim], lower=1)  # L_f⁻¹ v
             zs[j] = z
-            means[j] = mean_a
-            if need_grad:
-                factors[j] = chol_a
-            mean_a = ga[f_dim:, s_dim] + chol[f_dim:, :f_dim] @ z  # Φ m_a + M z
+            mean_a = gm[f_dim:] + chol[f_dim:, :f_dim] @ z  # Φ m_a + M z
             chol_a = chol[f_dim:, f_dim:]
         diag = np.diagonal(sig, axis1=1, axis2=2)[:, :f_dim]  # the factors' diagonals (sig[j] holds L_jᵀ)
         value += -0.5 * np.vdot(zs, zs) - np.log(diag).sum()
-        tapes.append((g, sig, obs_noise, zs, means, factors))
+        tapes.append((g, sig, obs_noise, zs, state))
     n = data.t.size
     value += (-0.5 * n * d * _LOG_2PI - 0.5 * (data.ss / noise).sum()
               - 0.5 * data.n_extra * (np.log(noise).sum() + d * _LOG_2PI) - 0.5 * d * data.log_counts)
@@ -371,12 +378,12 @@ def _backward(kernels, layout, roots, cov, data, tapes):
     mean_bar, cov_bar = np.zeros(s_dim), np.zeros((s_dim, s_dim))
     ls_grad, noise_grad = np.zeros(len(kernels)), np.zeros(layout.n_outputs)
     results = []
-    for g, sig, obs_noise, zs, means, factors in reversed(tapes):
+    for g, sig, obs_noise, zs, state in reversed(tapes):
         nb, f_dim = obs_noise.shape
         n_all = f_dim + s_dim
-        pi_bar = np.empty((nb, n_all, n_all))
-        fg = np.empty((nb, n_all, s_dim))  # Π̄ G
-        mu_bar = np.empty((nb, n_all))  # [α − β; m̄]
+        pi_bar = _scratch(data, "pi_bar", (nb, n_all, n_all))
+        fgm = _scratch(data, "fgm", (nb, n_all, s_dim + 1))  # [Π̄ G, ½ [α − β; m̄]]
+        fg = np.empty((n_all, s_dim))
         for j in range(nb - 1, -1, -1):
             chol = sig[j].T
             w, _ = lapack.dtrtri(chol[:f_dim, :f_dim], lower=1)  # L_f⁻¹ (its upper triangle: zeros)
@@ -385,33 +392,35 @@ def _backward(kernels, layout, roots, cov, data, tapes):
             beta = mean_bar @ gain  # Kᵀ m̄
             pk = cov_bar @ gain  # P̄ K
             pb = pi_bar[j]
-            np.matmul(gain.T, pk, out=pb[:f_dim, :f_dim])
-            pb[:f_dim, :f_dim] -= 0.5 * (w.T @ w)
             u = alpha - beta
-            pb[:f_dim, :f_dim] += 0.5 * (np.outer(u, u) - np.outer(beta, beta))  # ½(ααᵀ − βαᵀ − αβᵀ)
+            ff = gain.T @ pk
+            ff -= 0.5 * (w.T @ w)
+            ff += 0.5 * (np.outer(u, u) - np.outer(beta, beta))  # ½(ααᵀ − βαᵀ − αβᵀ)
+            pb[:f_dim, :f_dim] = ff
             x_half = np.outer(0.5 * mean_bar, alpha) - pk  # ½ x̄ = ½ m̄ αᵀ − P̄ K
             pb[f_dim:, :f_dim] = x_half
             pb[:f_dim, f_dim:] = x_half.T
             pb[f_dim:, f_dim:] = cov_bar
-            mu = mu_bar[j]
+            mu = fgm[j, :, s_dim]
             mu[:f_dim] = u
             mu[f_dim:] = mean_bar
-            np.matmul(pb, g[j], out=fg[j])
-            cov_bar = g[j].T @ fg[j]
+            np.matmul(pb, g[j], out=fg)
+            fgm[j, :, :s_dim] = fg
+            cov_bar = g[j].T @ fg
             cov_bar += cov_bar.T
             cov_bar *= 0.5
             mean_bar = mu @ g[j]
-        diff = factors @ np.swapaxes(factors, 1, 2) - layout.p_inf  # P_a − P∞
-        g_bar = fg @ diff
+            mu *= 0.5
+        # Ḡ = 2 Π̄ G (P_a − P∞) + [α − β; m̄] m_aᵀ = 2 [Π̄ G, ½ μ̄] [P_a − P∞; m_aᵀ], all blocks at once
+        g_bar = np.matmul(fgm, state, out=_scratch(data, "g_bar", (nb, n_all, s_dim)))
         g_bar *= 2.0
-        g_bar += mu_bar[:, :, None] * means[:, None, :]
         noise_bar = np.diagonal(pi_bar, axis1=1, axis2=2)[:, :f_dim] * obs_noise  # d / d log σ²: ∂R/∂log σ² = R
         results.append((pi_bar, g_bar, noise_bar))
     for (idx, anchors), (pi_bar, g_bar, noise_bar) in zip(data.groups, reversed(results)):
         f_dim = noise_bar.shape[1]
         gx_bar = _chain_blocks(g_bar[:, f_dim:], layout)
         ls_grad += _contract(kernels, layout, roots, cov, data, idx, anchors, pi_bar[:, :f_dim, :f_dim],
-                             2.0 * pi_bar[:, f_dim:, :f_dim], g_bar[:, :f_dim], gx_bar)
+                             pi_bar[:, :f_dim, f_dim:], g_bar[:, :f_dim], gx_bar)
         noise_grad += noise_bar.reshape(idx.shape[0], idx.shape[1], -1).sum(axis=(0, 1))
     return ls_grad, noise_grad
 
@@ -427,8 +436,11 @@ def _chain_blocks(a: np.ndarray, layout: _Layout) -> list:
     return out
 
 
-def _contract(kernels, layout, roots, cov, data, idx, anchors, ff_bar, xf_bar, gf_bar, gx_bar) -> np.ndarray:
-    """Σ over a group's blocks of ⟨Σ̄, ∂Σ_joint / ∂ log ℓ_ℓ⟩ + ⟨Ḡ, ∂G / ∂ log ℓ_ℓ⟩, for every component ℓ."""
+def _contract(kernels, layout, roots, cov, data, idx, anchors, ff_bar, fx_bar, gf_bar, gx_bar) -> np.ndarray:
+    """Σ over a group's blocks of ⟨Σ̄, ∂Σ_joint / ∂ log ℓ_ℓ⟩ + ⟨Ḡ, ∂G / ∂ log ℓ_ℓ⟩, for every component ℓ: the
+    adjoints of the block's covariance ``ff_bar`` (nb, B D, B D) and of its cross-covariance with the end state
+    ``fx_bar`` (nb, B D, S; one half of the symmetric adjoint), of G's rows ``gf_bar`` (nb, B D, S) and of Φ's chain
+    blocks ``gx_bar`` (per component (nb, D, p, p)); strided views are fine."""
     t = data.t[idx]
     h = data.h[:, idx]
     t_end = t[:, -1]
@@ -436,7 +448,7 @@ def _contract(kernels, layout, roots, cov, data, idx, anchors, ff_bar, xf_bar, g
     d = cov.shape[1]
     r = np.abs(t[:, :, None] - t[:, None, :])
     ff_bar = ff_bar.reshape(nb, b, d, b, d)
-    w_bar = np.swapaxes(xf_bar, 1, 2).reshape(nb, b, d, -1)  # ⟨Σ̄, ∂Σ_joint⟩ off the diagonal: ⟨x̄ᵀ, ∂W⟩
+    w_bar = fx_bar.reshape(nb, b, d, -1)  # ⟨Σ̄, ∂Σ_joint⟩ off the diagonal: 2 ⟨Σ̄_fx, ∂W⟩
     gf_bar = gf_bar.reshape(nb, b, d, -1)
     # ⟨Σ̄_ff, ∂K_bb⟩: contract with every Σ̂_ℓ at once, (nb, B, B, C)
     ff_c = (np.ascontiguousarray(ff_bar.transpose(0, 1, 3, 2, 4)).reshape(-1, d * d)
@@ -451,9 +463,9 @@ def _contract(kernels, layout, roots, cov, data, idx, anchors, ff_bar, xf_bar, g
         dphi_u = transition_dlog(form, s_u, transition(form, s_u))[:, :, 0, :]  # (nb, B, p)
         s_w = lam * (t_end[:, None] - t)
         dw = (transition_dlog(form, s_w, transition(form, s_w)) @ form.p_inf)[:, :, :, 0]
-        root = roots[c].reshape(-1)  # A_ℓ, (D²,)
-        gfc = (root @ gf_bar[..., cols].reshape(nb, b, d * d, p))  # Σ_de A_de Ḡ[n, i, d, (e, j)], (nb, B, p)
-        wc = (root @ w_bar[..., cols].reshape(nb, b, d * d, p))
+        # Σ_de A_de Ḡ[n, i, d, (e, j)], (nb, B, p): one pass, no copy of the strided adjoints
+        gfc = np.einsum("nidej,de->nij", gf_bar[..., cols].reshape(nb, b, d, d, p), roots[c])
+        wc = 2.0 * np.einsum("nidej,de->nij", w_bar[..., cols].reshape(nb, b, d, d, p), roots[c])
         out[c] += np.vdot(h[c][:, :, None] * gfc, dphi_u) + np.vdot(h[c][:, :, None] * wc, dw)
         s_e = lam * (t_end - anchors)
         dphi_e = transition_dlog(form, s_e, transition(form, s_e))  # (nb, p, p)

@@ -15,7 +15,6 @@ from __future__ import annotations
 import threading
 import warnings
 from collections.abc import Sequence
-from dataclasses import replace
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -455,8 +454,9 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
             ``fit_result_.engine`` records the choice.
         coarse_to_fine : bool or None
             State-space engine only: warm starts from fits on every 100th, 10th, ... distinct time
-            (:func:`gmrgp._statespace.coarse_steps`, in the same box), then the fit on all the data, which decides
-            the optimum: the full likelihood's, reached in fewer of its evaluations. None (default): on from
+            (:func:`gmrgp._statespace.coarse_steps`; each in its own data's box, so a coarse grid's lengthscales stay
+            above its own sampling step), then the fit on all the data in its box, which decides the optimum: the
+            full likelihood's, reached in fewer of its evaluations. None (default): on from
             ``gmrgp._statespace.COARSE_MIN_TIMES`` distinct times. ``fit_result_.coarse_nfev`` lists the
             evaluations of each warm start (``nfev`` those of the full likelihood).
 
@@ -479,14 +479,15 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         steps = ss.coarse_steps(terms.t.size, 0 if coarse_to_fine else ss.COARSE_MIN_TIMES) \
             if statespace and coarse_to_fine is not False else []
         start, coarse_nfev = self, []
-        for step in steps:  # warm starts, coarsest first, in the full data's box
+        for step in steps:  # warm starts, coarsest first, each in its own data's box
             keep = ss.subsample(x[:, 0], step)
-            scaled = box if box.std is None else replace(box, offset=box.offset * keep.sum() / x.shape[0])
+            coarse = self._fit_box(x[keep], y[keep], lengthscale_bounds, noise_bounds)  # (its own sampling step)
             with warnings.catch_warnings():  # an intermediate fit: only the last one's bounds and convergence count
                 warnings.simplefilter("ignore", BoundWarning)
                 warnings.simplefilter("ignore", RuntimeWarning)
-                start, res = start._maximise(start._likelihood_terms(x[keep], y[keep], "statespace"), bounds, names,
-                                             max_iter, scaled)
+                start, res = start._maximise(start._likelihood_terms(x[keep], y[keep], "statespace"),
+                                             [tuple(coarse.lengthscales)] * n_kernel + [tuple(b) for b in coarse.noise],
+                                             names, max_iter, coarse)
             coarse_nfev.append(int(res.nfev))
         fitted, self.fit_result_ = start._maximise(terms, bounds, names, max_iter, box)
         self.fit_result_.engine = "statespace" if statespace else "dense"
