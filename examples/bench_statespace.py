@@ -95,7 +95,8 @@ def measure(engine: str, n_times: int, repeat: int) -> dict:
             model = gmrgp.GMRGP(gmr, kernels="matern52").fit(x, y, engine=engine, coarse_to_fine=False)
             direct = {"mle_s": time.perf_counter() - t0, "mle_cpu_s": time.thread_time() - c0,
                       "evaluations": int(model.fit_result_.nfev), "log_likelihood": float(-model.fit_result_.fun)}
-    return {"direct": direct, "coarse_nfev": list(getattr(res, "coarse_nfev", [])), "engine": engine, "samples_per_demo": n_times, "mle_s": mle, "mle_cpu_s": mle_cpu,
+    return {"direct": direct, "coarse_nfev": list(getattr(res, "coarse_nfev", [])), "engine": engine,
+            "samples_per_demo": n_times, "mle_s": mle, "mle_cpu_s": mle_cpu,
             "evaluations": int(res.nfev),
             "iterations": int(res.nit), "evaluation_s": float(np.median(evals)),
             "evaluation_cpu_s": float(np.median(evals_cpu)), "peak_bytes": int(peak),
@@ -150,10 +151,13 @@ def plot(runs: list[dict], path: Path) -> None:
         t = np.array([r["samples_per_demo"] for r in sel])
         axes[0].loglog(t, [r["mle_cpu_s"] for r in sel], "o-", color=color, label=f"{engine}: CPU time")
         axes[0].loglog(t, [r["mle_s"] for r in sel], "o:", color=color, alpha=0.5, label=f"{engine}: wall time")
+        direct = [(r["samples_per_demo"], r["direct"]["mle_cpu_s"]) for r in sel if r.get("direct")]
+        if direct:
+            axes[0].loglog(*zip(*direct), "x", color=color, ms=8, label=f"{engine}: CPU time without warm starts")
         key = "evaluation_cpu_s" if "evaluation_cpu_s" in sel[0] else "evaluation_s"
         axes[1].loglog(t, [r[key] for r in sel], "s-", color=color, label=engine)
-    for ax, key, what in ((axes[0], "mle_cpu_s", "maximum-likelihood fit"),
-                          (axes[1], None, "one likelihood + gradient evaluation")):
+    for ax, key, what, where in ((axes[0], "mle_cpu_s", "maximum-likelihood fit", "upper left"),
+                                 (axes[1], None, "one likelihood + gradient evaluation", "upper left")):
         ref = [r for r in runs if r["engine"] == "statespace"] or runs
         key = key or ("evaluation_cpu_s" if "evaluation_cpu_s" in ref[0] else "evaluation_s")
         t_ref = np.array([ref[0]["samples_per_demo"], 20000.0])
@@ -165,7 +169,7 @@ def plot(runs: list[dict], path: Path) -> None:
         ax.set_ylabel("seconds")
         ax.set_title(what)
         ax.grid(True, which="both", alpha=0.3)
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=7, loc=where, framealpha=0.5)
     fig.tight_layout()
     save_figure(fig, path, dpi=110)
     plt.close(fig)
