@@ -11,7 +11,6 @@ from functools import partial
 
 import control
 from gmrgp import pipeline
-
 from robots import peg_in_hole as task
 
 N_COMPONENTS = 4  # GMM components (and MOGP kernels)
@@ -34,6 +33,13 @@ def learners(mogp_mean: str = "constant", mogp_iterations: int = MOGP_ITERATIONS
                           fit_options=BOUNDS, **INITIAL),
             "mogp": partial(pipeline.fit_mogp, n_kernels=N_COMPONENTS, mean=mogp_mean, random_state=MOGP_SEED,
                             fit_options={**BOUNDS, "max_iter": mogp_iterations}, **INITIAL)}
+
+
+def frame_learners() -> dict:
+    """The task-parameterized GMR-based GP (``gmrgp.pipeline.fit_task_gmrgp``, the GMR-based GP's settings):
+    ``robots.peg_frames``' frame learners, picklable."""
+    return {"frames": partial(pipeline.fit_task_gmrgp, n_components=N_COMPONENTS, gmm_options=GMM_OPTIONS,
+                              fit_options=BOUNDS, **INITIAL)}
 
 
 def plan_settings(scale: float = 1.0) -> control.PlanSettings:

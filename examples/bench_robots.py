@@ -8,12 +8,12 @@ controller's KKT joint acceleration instead of an ABA pass on the first step aft
 model, same state, torque applied unmodified); the "ABA every step" row disables that reuse
 (``simulate(..., reuse_acceleration=False)``) to show its effect. Each row is the best of ``--repeats`` runs of a
 ``--duration`` s minimum-jerk motion from the demonstration start towards the cylinder. BLAS is pinned to one thread
-(threadpoolctl): tiny matrices only lose from threading. The requirement of issue 5 is >= 25x real time with
+(threadpoolctl): tiny matrices only lose from threading. The simulator's speed goal is >= 25x real time with
 the controller at 1 kHz. The ``set_plan`` row switches the controller to a new plan every 20 ms (blended over 5 ms)
 during a simulation, as online re-planning does (``examples/online.py``), and reports the median call as a fraction
 of the 20 ms re-planning period and in controller steps.
 
-Issue 22's row: the simulation step with the controller at 1 kHz against a bare ABA step (pinocchio.aba on the
+The speed goal of the step: the simulation step with the controller at 1 kHz against a bare ABA step (pinocchio.aba on the
 same model and states, in a Python loop, nothing else), measured in the same run (target <= 2x); written into the
 collected ``bench.json`` (``--bench-json``).
 
@@ -34,8 +34,8 @@ from threadpoolctl import threadpool_limits
 
 import robots
 
-REQUIRED_REAL_TIME_FACTOR = 25.0  # issue 5, with the controller at 1 kHz (the simulator's rate)
-TARGET_OVER_ABA = 2.0  # issue 22: a simulation step with the controller at 1 kHz against a bare ABA step
+REQUIRED_REAL_TIME_FACTOR = 25.0  # the simulator's speed goal, with the controller at 1 kHz (the simulator's rate)
+TARGET_OVER_ABA = 2.0  # the speed goal: a simulation step with the controller at 1 kHz against a bare ABA step
 
 
 def _replan(plan: robots.CartesianPlan, t0: float, k: int) -> robots.CartesianPlan:
@@ -180,7 +180,7 @@ def main(argv=None) -> dict:
     aba_row = next(r for r in rows if r["case"].startswith("bare ABA"))
     aba = aba_row["us_per_sim_step"]
     over_aba = at_1khz["us_per_sim_step"] / aba
-    issue_rows = [{"name": "Panda simulation step, controller at 1 kHz / bare ABA step", "value": over_aba,
+    goal_rows = [{"name": "Panda simulation step, controller at 1 kHz / bare ABA step", "value": over_aba,
                    "reference": aba * 1e-6, "target": f"<= {TARGET_OVER_ABA:g}", "met": over_aba <= TARGET_OVER_ABA},
                   {"name": "Panda simulation step, controller at 1 kHz / bare ABA step (CPU time)",
                    "value": at_1khz["us_cpu"] / aba_row["us_cpu"], "target": f"<= {TARGET_OVER_ABA:g}",
@@ -200,7 +200,7 @@ def main(argv=None) -> dict:
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "processor": platform.processor()},
         "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None,
         "rows": rows,
-        "issue_rows": issue_rows,
+        "goal_rows": goal_rows,
     }
     print(f"{'case':<48} {'ctrl dt':>8} {'µs/step':>9} {'× real time':>12} {'max err':>9}")
     for r in rows:
@@ -214,16 +214,16 @@ def main(argv=None) -> dict:
           f"{switch['in_control_steps']:.1f} controller steps")
     req = result["requirement"]
     print(
-        f"requirement (issue 5): >= {req['real_time_factor_at_1khz_control']:g}x real time with the controller at "
+        f"speed goal of the simulator: >= {req['real_time_factor_at_1khz_control']:g}x real time with the controller at "
         f"1 kHz: {'met' if req['met'] else 'NOT met'} ({req['measured']:.1f}x)"
     )
-    print(f"issue 22: a simulation step with the controller at 1 kHz takes {over_aba:.1f}x a bare ABA step "
+    print(f"speed goal of the step: a simulation step with the controller at 1 kHz takes {over_aba:.1f}x a bare ABA step "
           f"({at_1khz['us_per_sim_step']:.1f} µs against {aba:.1f} µs, same run; target <= {TARGET_OVER_ABA:g}x): "
           f"{'met' if over_aba <= TARGET_OVER_ABA else 'NOT met'}; the simulation step alone: "
           f"{rows[0]['us_per_sim_step'] / aba:.1f}x; CPU time: {at_1khz['us_cpu'] / aba_row['us_cpu']:.1f}x "
           f"({at_1khz['us_cpu']:.1f} µs against {aba_row['us_cpu']:.1f} µs); load average {result['load_average']}")
     write_json(args.json, result, indent=2)
-    update_bench(args.bench_json, "robots", issue_rows)
+    update_bench(args.bench_json, "robots", goal_rows)
     print(f"wrote {args.json} and {args.bench_json}")
     return result
 

@@ -10,6 +10,12 @@ pose, via-point jitter) and writes
   displacement under a standard push (10 N for 0.2 s), torque saturation; and every run's raw numbers;
 - ``DIR/trajectories_3d.png``, ``DIR/outputs_vs_time.png``, ``DIR/stiffness.png`` (seed 0);
 - ``DIR/peg_in_hole.html``: the meshcat scene with the reproductions, to open in a browser with no server.
+
+With ``--plant mujoco`` (the default) every reproduction also runs on the MuJoCo plant of the same scene (a bore of
+0.5 mm radial clearance with a 2 mm chamfer, friction 0.3; ``robots.physics``) and is judged physically
+(``robots.contact``: insertion at >= 90 % of the depth, jam, contact with the box; contact forces): metrics.json
+gains ``physical`` (per method, with the agreement rate of the kinematic and physical verdicts) and the table its
+physical columns. ``--plant pinocchio``: the kinematic judge alone.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ from _cli import check_outputs, positive_int, save_figure, write_json
 from _plots import METHOD_COLORS, plot_stiffness, shade_phases
 
 import robots
-from robots import experiment
+from robots import contact_task, experiment
 from robots import peg_in_hole as task
 from robots.experiment import SeedRun
 
@@ -34,7 +40,8 @@ METHODS = tuple(experiment.METHODS)
 
 
 def run(out: Path, n_seeds: int = 20, workers: int = 2, push: task.PushSpec = task.PushSpec(),
-        spec: task.SeedSpec = task.SeedSpec(), figures: bool = True, html: bool = True, progress: bool = True) -> dict:
+        spec: task.SeedSpec = task.SeedSpec(), figures: bool = True, html: bool = True, progress: bool = True,
+        plant: str = "mujoco") -> dict:
     """Run the experiment and write its outputs to ``out``; returns the metrics written to metrics.json.
 
     Every seed runs on ``workers`` joblib processes (``workers == 1``: here, one after the other); seed 0 comes back
@@ -49,7 +56,8 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, push: task.PushSpec = ta
     learners, planner = _peg.learners(), _peg.planner()
     bar = tqdm(total=n_seeds, desc="seeds", unit="seed", disable=not progress, file=sys.stderr)
     jobs = Parallel(n_jobs=min(workers, n_seeds), return_as="generator_unordered")(
-        delayed(experiment.run_seed_in_process)(sp, learners, planner, push=push, keep=sp is spec) for sp in specs)
+        delayed(experiment.run_seed_in_process)(sp, learners, planner, push=push, keep=sp is spec, plant=plant)
+        for sp in specs)
     runs = []
     for r in jobs:
         runs.append(r)
@@ -61,6 +69,10 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, push: task.PushSpec = ta
     metrics = {"config": _peg.config(push, spec), "n_seeds": n_seeds,
                "summary": {name: task.summarise([r.evaluations[name] for r in runs]) for name in METHODS},
                "runs": [r.to_dict() for r in runs]}
+    if plant == "mujoco":  # issue 19: physical verdicts and forces, and their agreement with the kinematic judge
+        metrics["physical"] = {name: contact_task.summarise_physical(
+            [r.physical[name] for r in runs], [r.evaluations[name].success for r in runs]) for name in METHODS}
+        metrics["config"]["plant"] = contact_task.plant_config()
     if figures:
         metrics["figures"] = make_figures(first, out)
     if html:
@@ -170,7 +182,9 @@ def save_scene_html(first: SeedRun, panda: robots.Panda, path: Path) -> Path:
     reproducing the motion side by side in time, the GMR-based GP's (green) and the MOGP's (orange).
 
     Each robot is an entry of the meshcat controls (``robot``: GMR-based GP, ``robot_MOGP``): tick one off to
-    compare them as the paper's snapshots do. Collision meshes keep the two-robot page small (~2 MB).
+    compare them as the paper's snapshots do. Collision meshes keep the two-robot page small (~2 MB). With a physical
+    run (``--plant mujoco``) the GMR-based GP's robot plays its MuJoCo run, the bore is drawn transparent and the
+    contact forces are arrows.
     """
     from matplotlib.colors import to_rgb
 
@@ -186,7 +200,13 @@ def save_scene_html(first: SeedRun, panda: robots.Panda, path: Path) -> Path:
     mean, cov = first.posteriors["GMR-based GP"].predict(t[:, None])
     viewer.add_covariance_tube("GMR-based GP tube", mean, cov, color=rgb["GMR-based GP"], every=10)
     viewer.add_via_points(first.via.positions)
-    viewer.animate(first.evaluations["GMR-based GP"].log, fps=30)
+    physical = (first.physical or {}).get("GMR-based GP")
+    if physical is not None and physical.log is not None:  # issue 19: the physical run, forces, the bore seen through
+        viewer.add_bore(robots.physics.MujocoPlant(panda, task.new_situation_scene()))
+        viewer.animate(physical.log, fps=30)
+        viewer.add_contact_forces(physical.log, fps=30)
+    else:
+        viewer.animate(first.evaluations["GMR-based GP"].log, fps=30)
     if "MOGP" in first.evaluations:
         viewer.animate(first.evaluations["MOGP"].log, fps=30, robot="MOGP")
     viewer.save_html(path)
@@ -208,8 +228,24 @@ def print_table(metrics: dict) -> None:
                      *(f"{100 * push[p]['median']:.1f}" if p in push else "-" for p in ("free", "via-point")),
                      f"{e['rim_speed']['median']:.2f}" if e["rim_speed"] else "-",
                      f"{e['torque_saturation']['median']:.0f}"))
-    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     print(f"\n{metrics['n_seeds']} seeds in {metrics['wall_time_s']:.1f} s (medians over seeds)")
+    _print_rows(rows)
+    if "physical" in metrics:  # issue 19: the physical columns, the kinematic verdict beside them
+        rows = [("method", "kinematic", "physical", "agree", "jam", "box contact", "peak N", "RMS N", "impulse N s",
+                 "wall N", "box N", "t insert s")]
+        for name, p in metrics["physical"].items():
+            med = [p[f"median_{k}"] for k in ("peak_force_N", "rms_force_N", "impulse_Ns", "max_wall_force_N",
+                                              "box_force_N", "time_to_insert_s")]
+            rows.append((name, f"{metrics['summary'][name]['success_rate']:.0%}", f"{p['insertion_rate']:.0%}",
+                         f"{p['agreement_rate']:.0%}", f"{p['jam_rate']:.0%}", f"{p['collision_rate']:.0%}",
+                         *("-" if v is None else f"{v:.1f}" if i != 2 else f"{v:.3f}" for i, v in enumerate(med))))
+        print("\nphysical judge (MuJoCo; bore clearance {clearance_mm} mm, chamfer {chamfer_mm} mm, friction "
+              "{friction}):".format(**metrics["config"]["plant"]))
+        _print_rows(rows)
+
+
+def _print_rows(rows) -> None:
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     for r in rows:
         print("  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))))
 
@@ -220,9 +256,12 @@ def main(argv=None) -> dict:
     parser.add_argument("--seeds", type=positive_int, default=20, help="number of robustness runs (default 20)")
     parser.add_argument("--workers", type=positive_int, default=2, help="processes (default 2)")
     parser.add_argument("--no-html", action="store_true", help="skip the meshcat page")
+    parser.add_argument("--plant", choices=("mujoco", "pinocchio"), default="mujoco",
+                        help="mujoco (default): also judge every run physically, with contact; pinocchio: kinematic "
+                             "judge only")
     args = parser.parse_args(argv)
     check_outputs(parser, folders={"--out": args.out})
-    metrics = run(args.out, args.seeds, args.workers, html=not args.no_html)
+    metrics = run(args.out, args.seeds, args.workers, html=not args.no_html, plant=args.plant)
     print_table(metrics)
     print(f"wrote {args.out / 'metrics.json'} and the figures in {args.out}")
     return metrics

@@ -163,7 +163,7 @@ def test_precision_settings_of_the_wrong_type_raise_type_error(kwargs, pattern):
 
 
 def test_noise_free_via_point_rounding_is_not_indefinite():
-    """Issue 10: a covariance that is zero up to rounding (a via-point with noise 0) is clipped, not rejected."""
+    """A covariance that is zero up to rounding (a via-point with noise 0) is clipped, not rejected."""
     cov = np.tile(np.diag([4e-3, 1e-3, 2e-3]), (5, 1, 1))
     cov[2] = np.array([[-6e-17, 1e-17, 0.0], [1e-17, 2e-17, 0.0], [0.0, 0.0, -3e-18]])  # rounding of zero
     Q = control.precision_from_covariance(cov, min_variance=1e-6, max_precision=1e6)
@@ -211,6 +211,7 @@ def test_bad_times_name_the_argument(times, pattern):
         control.plan_from_mean_covariance(times, np.zeros((len(times), 1)), np.ones((len(times), 1, 1)))
 
 
+@pytest.mark.slow  # compiles the LQR with the C compiler (a subprocess, ~2 s per shape) (JIT is the default)
 def test_hold_terminal_weight_keeps_the_gains_up_to_the_end():
     """With terminal_weight="hold" every gain of a constant-precision plan is the infinite-horizon gain."""
     from scipy.linalg import solve_discrete_are
