@@ -55,7 +55,7 @@ from ._linalg import IllConditionedError
 from .kernels import Kernel, Matern12, Matern32, Matern52
 
 __all__ = ["StateSpaceData", "coarse_steps", "engine_choice", "state_dim", "state_space_form", "statespace_data",
-           "statespace_lml", "subsample", "supports", "transition"]
+           "preconditioner", "statespace_lml", "subsample", "supports", "transition"]
 
 _LOG_2PI = np.log(2.0 * np.pi)
 #: order of the dense factorisation (the inputs of one repeat: the distinct times when the demonstrations share their
@@ -146,6 +146,15 @@ def coarse_steps(n_times: int, min_times: int = COARSE_MIN_TIMES) -> list[int]:
             k *= COARSE_FACTOR
     return steps
 
+
+def preconditioner(hess_inv, units: np.ndarray | None = None) -> np.ndarray:
+    """The units of the next level of coarse to fine: √diag of the inverse Hessian that L-BFGS-B built on this level
+    (``hess_inv``, in this level's variables θ / ``units``), in θ. The next level's variables are then of unit
+    curvature, as far as the diagonal goes, so it needs fewer steps (34 → 20 evaluations of the full likelihood at
+    T = 20,000); the optimum is the same, as only the optimiser's coordinates change."""
+    diag = np.diag(hess_inv.todense()) if hasattr(hess_inv, "todense") else np.diag(np.asarray(hess_inv))
+    scale = np.sqrt(np.maximum(diag, 1e-12 * max(float(diag.max()), 1e-300)))
+    return scale if units is None else scale * units
 
 def subsample(t: np.ndarray, step: int) -> np.ndarray:
     """The mask of the observations at every ``step``-th distinct time of t (n_points,): on a shared grid, every

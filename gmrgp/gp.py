@@ -456,7 +456,8 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
             State-space engine only: warm starts from fits on every 100th, 10th, ... distinct time
             (:func:`gmrgp._statespace.coarse_steps`; each in its own data's box, so a coarse grid's lengthscales stay
             above its own sampling step), then the fit on all the data in its box, which decides the optimum: the
-            full likelihood's, reached in fewer of its evaluations. None (default): on from
+            full likelihood's, reached in fewer of its evaluations. Each level is scaled by the curvature the
+            previous one found (:func:`gmrgp._statespace.preconditioner`). None (default): on from
             ``gmrgp._statespace.COARSE_MIN_TIMES`` distinct times. ``fit_result_.coarse_nfev`` lists the
             evaluations of each warm start (``nfev`` those of the full likelihood).
 
@@ -478,7 +479,7 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
             raise TypeError(f"coarse_to_fine must be a bool or None, got {type(coarse_to_fine).__name__}")
         steps = ss.coarse_steps(terms.t.size, 0 if coarse_to_fine else ss.COARSE_MIN_TIMES) \
             if statespace and coarse_to_fine is not False else []
-        start, coarse_nfev = self, []
+        start, coarse_nfev, units = self, [], None
         for step in steps:  # warm starts, coarsest first, each in its own data's box
             keep = ss.subsample(x[:, 0], step)
             coarse = self._fit_box(x[keep], y[keep], lengthscale_bounds, noise_bounds)  # (its own sampling step)
@@ -487,9 +488,10 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
                 warnings.simplefilter("ignore", RuntimeWarning)
                 start, res = start._maximise(start._likelihood_terms(x[keep], y[keep], "statespace"),
                                              [tuple(coarse.lengthscales)] * n_kernel + [tuple(b) for b in coarse.noise],
-                                             names, max_iter, coarse)
+                                             names, max_iter, coarse, units)
             coarse_nfev.append(int(res.nfev))
-        fitted, self.fit_result_ = start._maximise(terms, bounds, names, max_iter, box)
+            units = ss.preconditioner(res.hess_inv, units)
+        fitted, self.fit_result_ = start._maximise(terms, bounds, names, max_iter, box, units)
         self.fit_result_.engine = "statespace" if statespace else "dense"
         self.fit_result_.coarse_nfev = coarse_nfev
         self.kernels_, self.noise_variance_ = fitted.kernels_, fitted.noise_variance_

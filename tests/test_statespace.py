@@ -225,6 +225,17 @@ def test_coarse_steps_and_subsample():
     np.testing.assert_array_equal(ss.subsample(t, 2), [True, True, False, True, False, True])  # 0.1, 0.3, 0.5
 
 
+def test_preconditioner_is_the_inverse_hessian_diagonal_in_theta():
+    from scipy.optimize import minimize
+
+    hess = np.array([[4.0, 1.0], [1.0, 9.0]])  # a quadratic whose L-BFGS-B inverse Hessian converges to hess⁻¹
+    res = minimize(lambda v: (0.5 * v @ hess @ v, hess @ v), [1.0, -2.0], jac=True, method="L-BFGS-B")
+    expected = np.sqrt(np.diag(np.linalg.inv(hess)))
+    np.testing.assert_allclose(ss.preconditioner(res.hess_inv), expected, rtol=0.2)
+    np.testing.assert_allclose(ss.preconditioner(np.linalg.inv(hess), np.array([2.0, 3.0])), expected * [2, 3],
+                               rtol=1e-12)  # in θ when the level ran in θ / units
+
+
 def test_coarse_to_fine_reaches_a_stationary_point_of_the_full_likelihood():
     """The warm starts change where the last fit starts, not what it maximises: at its result the full likelihood's
     gradient is so small that a Newton step (Hessian by differences of the exact gradient) would gain less than the
