@@ -23,7 +23,7 @@ from numpy.typing import ArrayLike
 from scipy.spatial.distance import cdist
 
 from ._checks import as_points, integer, real
-from .data import Demonstrations
+from .data import Demonstrations, DemoSequence
 from .demos import resample_demos, stack_demos
 
 __all__ = ["Alignment", "align_demos", "dtw"]
@@ -130,11 +130,12 @@ def dtw(
 
 
 @dataclass(frozen=True, repr=False, eq=False)
-class Alignment(Sequence):
+class Alignment(DemoSequence):
     """Demonstrations brought to a common length: a sequence of (n_points, n_outputs) arrays.
 
     ``len(aligned)``, ``for d in aligned`` and ``aligned[k]`` give the number of demonstrations, their aligned
-    arrays and one of them; ``aligned[a:b]`` (a slice, or a list of indices) is an :class:`Alignment` of those only (their paths and distances
+    arrays and one of them; ``aligned[a:b]`` (a slice, or a list of indices) is an :class:`Alignment` of those only
+    (their paths and distances
     with them; ``reference`` and ``times`` unchanged: the common clock stays the reference's).
 
     Attributes
@@ -167,26 +168,12 @@ class Alignment(Sequence):
     backend: str | None = None
     times: np.ndarray | None = None
 
-    def __len__(self) -> int:
-        return len(self.demos)
+    def _subset(self, keep: list[int]) -> Alignment:
+        def pick(items):
+            return None if items is None else [items[i] for i in keep]
 
-    def __iter__(self):
-        return iter(self.demos)
-
-    def __getitem__(self, index):
-        if isinstance(index, slice) or (isinstance(index, Sequence) and not isinstance(index, str)):
-            n = len(self.demos)
-            keep = list(range(n)[index]) if isinstance(index, slice) else \
-                [range(n)[integer(i, "index", -n)] for i in index]
-
-            def pick(items):
-                return None if items is None else [items[i] for i in keep]
-
-            return Alignment(pick(self.demos), self.method, self.reference, pick(self.paths),
-                             None if self.distances is None else self.distances[keep], self.backend, self.times)
-        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
-            raise TypeError(f"index must be an int, a slice or a list of ints, got {type(index).__name__}")
-        return self.demos[index]
+        return Alignment(pick(self.demos), self.method, self.reference, pick(self.paths),
+                         None if self.distances is None else self.distances[keep], self.backend, self.times)
 
     def __repr__(self) -> str:
         n_points, n_outputs = self.demos[0].shape

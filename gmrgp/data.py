@@ -35,8 +35,33 @@ class DemoFileError(ValueError):
     """A demonstration file is missing, empty, malformed, or does not hold the columns asked for."""
 
 
+class DemoSequence(Sequence):
+    """A sequence of demonstrations (``self.demos``), the base of :class:`Demonstrations` and
+    :class:`~gmrgp.align.Alignment`: ``len``, iteration, ``[k]`` (one array) and ``[a:b]`` or ``[[i, j]]`` (the same
+    kind of object with those demonstrations only, made by the subclass's ``_subset(keep)``)."""
+
+    def __len__(self) -> int:
+        return len(self.demos)
+
+    def __iter__(self):
+        return iter(self.demos)
+
+    def __getitem__(self, index):
+        n = len(self.demos)
+        if isinstance(index, slice):
+            return self._subset(list(range(n)[index]))
+        if isinstance(index, Sequence) and not isinstance(index, str):
+            return self._subset([range(n)[integer(i, "index", -n)] for i in index])
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
+            raise TypeError(f"index must be an int, a slice or a list of ints, got {type(index).__name__}")
+        return self.demos[index]
+
+    def _subset(self, keep: list[int]):
+        raise NotImplementedError
+
+
 @dataclass(frozen=True, repr=False, eq=False)
-class Demonstrations(Sequence):
+class Demonstrations(DemoSequence):
     """Demonstrations read from files: a sequence of (n_points_i, n_outputs) arrays.
 
     ``len(demos)``, ``for d in demos`` and ``demos[k]`` give the number of demonstrations, their output arrays and
@@ -69,25 +94,12 @@ class Demonstrations(Sequence):
     time_name: str | None
     sources: tuple[str, ...]
 
-    def __len__(self) -> int:
-        return len(self.demos)
+    def _subset(self, keep: list[int]) -> Demonstrations:
+        def pick(items):
+            return None if items is None else [items[i] for i in keep]
 
-    def __iter__(self):
-        return iter(self.demos)
-
-    def __getitem__(self, index):
-        if isinstance(index, slice) or (isinstance(index, Sequence) and not isinstance(index, str)):
-            keep = range(len(self.demos))[index] if isinstance(index, slice) else \
-                [range(len(self.demos))[integer(i, "index", -len(self.demos))] for i in index]
-
-            def pick(items):
-                return None if items is None else [items[i] for i in keep]
-
-            return Demonstrations(pick(self.demos), pick(self.times), pick(self.inputs), self.output_names,
-                                  self.input_names, self.time_name, tuple(pick(list(self.sources))))
-        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
-            raise TypeError(f"index must be an int, a slice or a list of ints, got {type(index).__name__}")
-        return self.demos[index]
+        return Demonstrations(pick(self.demos), pick(self.times), pick(self.inputs), self.output_names,
+                              self.input_names, self.time_name, tuple(pick(list(self.sources))))
 
     def __repr__(self) -> str:
         lengths = self.lengths
@@ -623,7 +635,8 @@ def read_demos(
     DemoFileError
         (a ValueError) for a missing or empty file, an unknown extension, a missing column or ``.mat`` variable
         (the message names the file and lists the available ones), a cell that is not a numeric matrix (named as
-        ``file[variable{k}]``), a ``dt`` variable that is not one positive number, demonstrations of different dimensions, or a missing or non-finite value (the
+        ``file[variable{k}]``), a ``dt`` variable that is not one positive number, demonstrations of different
+        dimensions, or a missing or non-finite value (the
         message gives the file and its line, counting from 1, or the row of the array).
     """
     _check_options(header, delimiter, key, field, variable, orientation, dt)

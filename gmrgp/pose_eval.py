@@ -3,8 +3,8 @@
 - :class:`NaiveQuaternionGP`: the "Euclidean quaternion" GMR-based GP — today's :class:`gmrgp.GMRGP` on the 7
   numbers [x, y, z, w, x, y, z] (signs made continuous and put in one hemisphere first), the predicted quaternion
   normalised after. Its 4 × 4 quaternion covariance is mapped to a rotation-vector covariance by the Jacobian of
-  Log at the normalised mean, 2 E(q̂)ᵀ / |q| (E the tangent_basis of :mod:`gmrgp.manifolds`), so it predicts a 6 × 6 tangent
-  covariance like the pose model.
+  Log at the normalised mean, 2 E(q̂)ᵀ / |q| (E the tangent_basis of :mod:`gmrgp.manifolds`), so it predicts a 6 × 6
+  tangent covariance like the pose model.
 - :class:`TangentProMP`: a ProMP (:class:`gmrgp.ProMP`) on [position, Log_b(q)] in the tangent space at one base
   b, the Fréchet mean of every demonstrated orientation (a single chart).
 - :func:`pose_errors`: position RMSE and geodesic orientation errors; :func:`fit_pose_methods` and
@@ -24,8 +24,16 @@ from ._checks import as_points, float_array
 from .gmm import GaussianMixture
 from .gmr import GMR
 from .gp import GMRGP
-from .manifolds import check_unit_quaternions, continuous, exp_map, frechet_mean, geodesic_angle
-from .manifolds import log_map, tangent_basis, transport_matrix
+from .manifolds import (
+    check_unit_quaternions,
+    continuous,
+    exp_map,
+    frechet_mean,
+    geodesic_angle,
+    log_map,
+    tangent_basis,
+    transport_matrix,
+)
 from .pose import PoseGMM, PoseGMR, PoseGMRGP, rotate_tangent_block
 from .promp import ProMP
 
@@ -124,6 +132,7 @@ class TangentProMP:
         self.n_basis = n_basis
 
     def fit(self, x: ArrayLike, y: ArrayLike) -> TangentProMP:
+        """Fit the ProMP to [position, Log_base(q)] of poses y (n, 7) at inputs x, the base their Fréchet mean."""
         y = as_points(float_array(y, "y"), "y", 7)
         q = check_unit_quaternions(y[:, 3:], "y[:, 3:]")
         self.base_ = frechet_mean(q)
@@ -141,6 +150,7 @@ class TangentProMP:
         return new
 
     def predict(self, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Mean pose (n, 7) and its tangent covariance (n, 6, 6), transported from the base to the mean."""
         mean, cov = self.promp_.predict(x)
         q = exp_map(mean[:, 3:], self.base_[None])
         cov = rotate_tangent_block(cov, transport_matrix(self.base_[None], q), 3)
@@ -156,14 +166,17 @@ class PoseErrors:
 
     @property
     def position_rmse_mm(self) -> float:
+        """Root mean square of the position error, mm."""
         return float(1000.0 * np.sqrt(np.mean(self.position ** 2)))
 
     @property
     def angle_median_deg(self) -> float:
+        """Median geodesic angle, degrees."""
         return float(np.degrees(np.median(self.angle)))
 
     @property
     def angle_mean_deg(self) -> float:
+        """Mean geodesic angle, degrees."""
         return float(np.degrees(np.mean(self.angle)))
 
 

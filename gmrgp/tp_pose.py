@@ -87,10 +87,12 @@ class PoseTaskFrames:
 
     @property
     def n_frames(self) -> int:
+        """Number of frames."""
         return self.R.shape[0]
 
     @property
     def n_euclidean(self) -> int:
+        """Dimension of the frames' Euclidean part (that of the position)."""
         return self.R.shape[1]
 
     def to_local(self, y: ArrayLike) -> np.ndarray:
@@ -242,6 +244,7 @@ class TaskParameterizedPoseGMR:
         return self
 
     def check_fitted(self) -> None:
+        """Raise :class:`NotFittedError` unless the model is fitted."""
         if not hasattr(self, "gmrs_"):
             raise NotFittedError("this TaskParameterizedPoseGMR is not fitted: call fit(x, y, frames) first")
 

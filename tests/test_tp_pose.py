@@ -8,11 +8,16 @@ import numpy as np
 import pytest
 
 import gmrgp
-from gmrgp.manifolds import (exp_map, geodesic_angle, log_map, matrix_from_quaternion, quaternion_product,
-                             transport_matrix)
+from gmrgp.manifolds import (
+    exp_map,
+    geodesic_angle,
+    log_map,
+    matrix_from_quaternion,
+    quaternion_product,
+    transport_matrix,
+)
 from gmrgp.pose import rotate_tangent_block
-from gmrgp.tp_pose import (PoseTaskFrames, TaskParameterizedPoseGMR, gaussian_product_on_poses,
-                           pose_frames_from_affine)
+from gmrgp.tp_pose import PoseTaskFrames, TaskParameterizedPoseGMR, gaussian_product_on_poses, pose_frames_from_affine
 
 T, N_DEMOS = 40, 4
 
