@@ -68,6 +68,29 @@ def _wait_for_workers(address: str, n: int, timeout: float = 90.0) -> None:
         client.wait_for_workers(n, timeout=timeout)
 
 
+#: the ``sitecustomize`` of a process on a machine without the project: its packages cannot be imported, whether or
+#: not they are installed in this environment (CI installs them; a developer may not)
+_ABSENT = """import sys
+
+
+class _Absent:
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("gmrgp", "control", "robots"):
+            raise ModuleNotFoundError(f"No module named {name!r}", name=name)
+        return None
+
+
+sys.meta_path.insert(0, _Absent())
+"""
+
+
+def _without_the_project(folder: Path) -> str:
+    """A PYTHONPATH entry whose process cannot import the project's packages."""
+    folder.mkdir(exist_ok=True)
+    (folder / "sitecustomize.py").write_text(_ABSENT)
+    return str(folder)
+
+
 def _cluster(tmp: Path, scheduler_path: str | None, worker_path: str | None, n_workers: int = 1):
     """A scheduler and ``n_workers`` workers (0: none) in ``tmp``; returns (address, processes)."""
     sched_file = tmp / "scheduler.json"
@@ -142,7 +165,7 @@ def test_a_cluster_without_the_packages_is_an_error(tmp_path, missing, timeout, 
     """A scheduler that cannot deserialise the tasks: the run stops with that error at once, well before the timeout.
     A worker that cannot import the packages stops (distributed closes it on the undecodable task): then no seed
     finishes, and the run stops with an error after --timeout seconds."""
-    root, nothing = str(ROOT), str(tmp_path / "nothing")  # the path of the process without the project
+    root, nothing = str(ROOT), _without_the_project(tmp_path / "nothing")  # the process without the project
     address, procs = _cluster(tmp_path, *((nothing, root) if missing == "scheduler" else (root, nothing)))
     try:
         r, seconds = _situations("--out", str(tmp_path / "out"), "--quick", "--seeds", "1", "--no-progress",
