@@ -651,8 +651,10 @@ def _pushes(panda: Panda, plan: CartesianPlan, log: SimulationLog, push: PushSpe
     displacement, saturation = {}, {}
     tip = log.tool_position
     for name, t0 in push_at.items():
+        # a deliberate 10 N push: the departure it causes is what is measured here, not a fault to warn of (the
+        # nominal run keeps its warnings)
         pushed = simulate(panda, plan, duration=min(t0 + push.window, DURATION),
-                          push=Push([push.force, 0.0, 0.0], t0, push.duration))
+                          push=Push([push.force, 0.0, 0.0], t0, push.duration), warn=False)
         n = len(pushed.t)  # the same clock as the nominal run, cut after the window
         sel = pushed.t >= t0
         displacement[name] = float(np.linalg.norm(pushed.tool_position[sel] - tip[:n][sel], axis=1).max())
