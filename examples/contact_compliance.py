@@ -5,8 +5,8 @@
 
 The peg-in-hole task of ``robots.peg_in_hole`` (new situation: the hole 20 cm lower, a box in the way) with the
 learners and planners of ``examples/_peg.py``. Perception puts the hole ``e`` away from where it is, in a horizontal
-direction drawn per seed; every method plans to the perceived hole and its plan runs on the MuJoCo plant of the true scene
-(``robots.physics``: a bore of the given radial clearance with a 2 mm 45° chamfer, friction 0.3) and is judged
+direction drawn per seed; every method plans to the perceived hole and its plan runs on the MuJoCo plant of the true
+scene (``robots.physics``: a bore of the given radial clearance with a 2 mm 45° chamfer, friction 0.3) and is judged
 physically (``robots.contact``). The grid crosses
 
 - the lateral perception error e: 0, 0.5, 1, 2, 4 mm;

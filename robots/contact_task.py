@@ -126,7 +126,8 @@ def summarise_physical(evaluations: Sequence[PhysicalEvaluation], kinematic_succ
     if not rs:
         raise ValueError("evaluations is empty, expected at least one PhysicalEvaluation")
     out = {"insertion_rate": float(np.mean([r.inserted for r in rs])),
-           "jam_rate": float(np.mean([r.jammed for r in rs])), "collision_rate": float(np.mean([r.collided for r in rs]))}
+           "jam_rate": float(np.mean([r.jammed for r in rs])),
+           "collision_rate": float(np.mean([r.collided for r in rs]))}
     for name in ("peak_force_N", "raw_peak_force_N", "rms_force_N", "impulse_Ns", "max_wall_force_N", "box_force_N",
                  "time_to_insert_s"):
         out[f"median_{name}"] = _median([getattr(r, name) for r in rs])

@@ -35,7 +35,8 @@ def _reference_step(ctrl, samples, k, q, dq, mu):
         a = np.concatenate([
             samples.acceleration[k] + samples.stiffness[k] @ (samples.position[k] - oMf.translation)
             + samples.damping[k] @ (samples.velocity[k] - twist[:3]),
-            -ctrl.orientation_stiffness * _vee_error(oMf.rotation, ctrl.rotation) - ctrl.orientation_damping * twist[3:]])
+            -ctrl.orientation_stiffness * _vee_error(oMf.rotation, ctrl.rotation)
+            - ctrl.orientation_damping * twist[3:]])
     else:
         error = np.concatenate([oMf.translation - samples.position[k], _vee_error(oMf.rotation, samples.rotation[k])])
         ref_twist = np.concatenate([samples.velocity[k], samples.angular_velocity[k]])
@@ -48,7 +49,11 @@ def _reference_step(ctrl, samples, k, q, dq, mu):
         mu[0] = max(ctrl.singularity_threshold - sigma, 0.0) if sigma < ctrl.singularity_threshold else 0.0
     lam = np.linalg.solve(Linv + mu[0] * np.eye(6), a - drift - J @ np.linalg.solve(M, tau0))
     tau = data.nle + tau0 + J.T @ lam + ctrl.joint_damping * dq
-    return tau, np.linalg.solve(M, tau - ctrl.joint_damping * dq - data.nle), oMf.translation.copy()
+    ddq = np.linalg.solve(M, tau - ctrl.joint_damping * dq - data.nle)
+    # the scale of the terms summed (gravity dominates): rounding is relative to it, not to the (small) result
+    scale = (max(1.0, *(np.abs(v).max() for v in (data.nle, tau0, J.T @ lam))),
+             max(1.0, np.abs(np.linalg.solve(M, data.nle)).max(), np.abs(np.linalg.solve(M, tau)).max()))
+    return tau, ddq, oMf.translation.copy(), scale
 
 
 def _pose_plan(panda, plan):
@@ -66,9 +71,9 @@ def _pose_plan(panda, plan):
 @pytest.mark.parametrize("case", ["position", "identified", "damped", "pose"])
 def test_controller_step_equals_a_plain_transcription_of_the_law(panda, case):
     """On the states of a simulated 1.5 s motion (every 7th velocity scaled by 1.5, off the closed loop), the step's
-    torque, joint acceleration and tool position equal the law written out with numpy solves, within 1e-12 of their
-    scale: the position plan, an identified robot (armature, damping 0.5 compensated), a singularity threshold that
-    damps every step, and a pose plan with coupled 6 × 6 gains."""
+    torque, joint acceleration and tool position equal the law written out with numpy solves, within 1e-12 of the
+    scale of the terms they sum (gravity's): the position plan, an identified robot (armature, damping 0.5
+    compensated), a singularity threshold that damps every step, and a pose plan with coupled 6 × 6 gains."""
     plan = robots.CartesianPlan.minimum_jerk(robots.START_POSITION, [0.55, 0.25, 0.33], 1.5, stiffness=400.0)
     log = robots.simulate(panda, plan)
     options = {"identified": {"joint_damping": 0.5}, "damped": {"singularity_threshold": 0.5,
@@ -81,8 +86,8 @@ def test_controller_step_equals_a_plain_transcription_of_the_law(panda, case):
     for k in range(0, len(log.t), 5):
         q, dq = log.q[k], log.dq[k] * (1.5 if k % 7 == 0 else 1.0)
         tau, ddq = step(k, q, dq)
-        tau_ref, ddq_ref, p_ref = _reference_step(ctrl, samples, k, q, dq, mu)
-        np.testing.assert_allclose(tau, tau_ref, rtol=0, atol=1e-12 * max(1.0, np.abs(tau_ref).max()))
-        np.testing.assert_allclose(ddq, ddq_ref, rtol=0, atol=1e-12 * max(1.0, np.abs(ddq_ref).max()))
+        tau_ref, ddq_ref, p_ref, (tau_scale, ddq_scale) = _reference_step(ctrl, samples, k, q, dq, mu)
+        np.testing.assert_allclose(tau, tau_ref, rtol=0, atol=1e-12 * tau_scale)
+        np.testing.assert_allclose(ddq, ddq_ref, rtol=0, atol=1e-12 * ddq_scale)
         np.testing.assert_allclose(ctrl.tool_position, p_ref, rtol=0, atol=1e-15)
     assert (ctrl.n_damped > 0) == (case == "damped")
