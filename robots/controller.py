@@ -22,16 +22,15 @@ Controllers follow the protocol of :class:`TorqueController` used by :func:`robo
 :meth:`OperationalSpaceController.set_plan` switches to a new plan from a given control step on, optionally
 blending the commanded acceleration over a few steps (no force jump).
 
-Implementation: the task force is obtained with ``pinocchio.forwardDynamics(model, data, τ_in, J, γ, μ)``
-(the KKT solve of ``M q̈ + nle = τ_in + Jᵀ λ``, ``J q̈ + γ = 0``) with ``τ_in = nle + τ_0`` and
-``γ = J̇q̇ - a``: its multiplier is exactly ``λ = Λ (a - J̇q̇ - J M⁻¹ τ_0)`` (Gauss' principle), so
-``τ = τ_in + Jᵀ λ`` is the operational-space torque above, computed with Pinocchio's Cholesky of ``M`` in
-one C++ call. A control step is about twenty Python-level calls, all bound in a closure: the per-step quantities
-are gathered in one preallocated vector and a single matrix-vector product per step yields γ, τ_in, the tool
-position and ``τ_in + b q̇``; the per-step reference is computed vectorised, in chunks of steps as the steps reach them (so a
-plan switch costs the next few steps, not the remaining horizon). The KKT solve's joint acceleration is
-returned with the torque, and :func:`robots.simulate` uses it in place of an ABA pass when the model is the
-simulated one.
+Implementation: the task force is obtained with ``pinocchio.forwardDynamics(model, data, τ_in, J, γ, μ)`` (the KKT solve
+of ``M q̈ + nle = τ_in + Jᵀ λ``, ``J q̈ + γ = 0``) with ``τ_in = nle + τ_0`` and ``γ = J̇q̇ - a``: its multiplier is
+exactly ``λ = Λ (a - J̇q̇ - J M⁻¹ τ_0)`` (Gauss' principle), so ``τ = τ_in + Jᵀ λ`` is the operational-space torque
+above, computed with Pinocchio's Cholesky of ``M`` in one C++ call. A control step is about twenty Python-level calls,
+all bound in a closure: the per-step quantities are gathered in one preallocated vector and a single matrix-vector
+product per step yields γ, τ_in, the tool position and ``τ_in + b q̇``; the per-step reference is computed vectorised,
+in chunks of steps as the steps reach them (so a plan switch costs the next few steps, not the remaining horizon). The
+KKT solve's joint acceleration is returned with the torque, and :func:`robots.simulate` uses it in place of an ABA pass
+when the model is the simulated one.
 """
 
 from __future__ import annotations
