@@ -129,3 +129,20 @@ def update_bench(path: Path, section: str, rows: list[dict]) -> Path:
         data = {}
     data[section] = {"machine": machine(), "rows": rows}
     return write_json(path, data, indent=2)
+
+
+def dask_client(parser, scheduler: str | None, workers: int, timeout: float):
+    """``(client, cluster)`` for ``--backend dask``: a local cluster of ``workers`` processes (``cluster`` is it), or
+    the scheduler at ``scheduler`` reached within ``timeout`` s (``cluster`` is None). A missing dask or an
+    unreachable scheduler is a bad argument: one line and exit status 2."""
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        parser.error('argument --backend: dask needs dask.distributed (pip install "gmrgp[cluster]")')
+    try:
+        if scheduler is None:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1)
+            return Client(cluster), cluster
+        return Client(scheduler, timeout=timeout), None
+    except (OSError, ValueError, TimeoutError) as exc:
+        parser.error(f"argument --scheduler: cannot reach {scheduler!r} within {timeout:g} s: {exc}")

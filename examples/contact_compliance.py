@@ -37,7 +37,7 @@ import time
 from pathlib import Path
 
 import _peg
-from _cli import check_outputs, positive_int, save_figure, write_json
+from _cli import check_outputs, dask_client, positive_int, save_figure, write_json
 from _plots import METHOD_COLORS
 
 from robots import contact_task
@@ -204,18 +204,7 @@ def main(argv=None) -> dict:
     n_seeds = args.seeds or (2 if args.quick else 20)
     client = cluster = None
     if args.backend == "dask":
-        try:
-            from dask.distributed import Client, LocalCluster
-        except ImportError:
-            parser.error('argument --backend: dask needs dask.distributed (pip install "gmrgp[cluster]")')
-        try:
-            if args.scheduler is None:
-                cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1)
-                client = Client(cluster)
-            else:
-                client = Client(args.scheduler, timeout="10s")
-        except (OSError, ValueError, TimeoutError) as exc:
-            parser.error(f"argument --scheduler: cannot reach {args.scheduler!r}: {exc}")
+        client, cluster = dask_client(parser, args.scheduler, args.workers, 10.0)
     try:
         data = run(args.out, n_seeds, args.workers, args.backend, args.quick, progress=not args.no_progress)
     finally:

@@ -1,6 +1,6 @@
 """Full-pose demonstrations: leave-one-out on the Baxter valve recordings (position + unit quaternion).
 
-    python examples/pose.py --data ../shared/data/baxter_valve --out results/pose
+    python examples/pose.py --data path/to/baxter_valve --out results/pose
 
 For every demonstration i in turn, the four methods of gmrgp.pose_eval are fitted on the 7 others and conditioned on
 3 via-poses of demonstration i (its start, middle and end sample; noise 1 mm and 0.01 rad standard deviation); the

@@ -44,7 +44,7 @@ from pathlib import Path
 
 import _peg
 import numpy as np
-from _cli import check_outputs, positive_float, positive_int, save_figure, write_json
+from _cli import check_outputs, dask_client, positive_float, positive_int, save_figure, write_json
 from _plots import METHOD_COLORS
 
 from robots import experiment
@@ -646,18 +646,7 @@ def main(argv=None) -> dict:
         return result
     client = cluster = None
     if args.backend == "dask":
-        try:
-            from dask.distributed import Client, LocalCluster
-        except ImportError:
-            parser.error('argument --backend: dask needs dask.distributed (pip install "gmrgp[cluster]")')
-        try:
-            if args.scheduler is None:
-                cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1)
-                client = Client(cluster)
-            else:
-                client = Client(args.scheduler, timeout=args.timeout)
-        except (OSError, ValueError, TimeoutError) as exc:
-            parser.error(f"argument --scheduler: cannot reach {args.scheduler!r} within {args.timeout:g} s: {exc}")
+        client, cluster = dask_client(parser, args.scheduler, args.workers, args.timeout)
     try:
         data = run(args.out, grid(args.quick), n_seeds, args.workers, args.backend, progress=not args.no_progress,
                    client=client, timeout=args.timeout)
