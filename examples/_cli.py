@@ -13,6 +13,7 @@ import math
 import os
 import platform
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
 
 from gmrgp.io import atomic_write
@@ -131,18 +132,31 @@ def update_bench(path: Path, section: str, rows: list[dict]) -> Path:
     return write_json(path, data, indent=2)
 
 
-def dask_client(parser, scheduler: str | None, workers: int, timeout: float):
-    """``(client, cluster)`` for ``--backend dask``: a local cluster of ``workers`` processes (``cluster`` is it), or
-    the scheduler at ``scheduler`` reached within ``timeout`` s (``cluster`` is None). A missing dask or an
-    unreachable scheduler is a bad argument: one line and exit status 2."""
+
+@contextmanager
+def dask_client(parser, backend: str, scheduler: str | None, workers: int, timeout: float):
+    """The Dask client of ``--backend dask`` for the ``with`` block (None for another backend), closed after it: a
+    local cluster of ``workers`` processes, or the scheduler at ``scheduler`` reached within ``timeout`` s. A missing
+    dask or an unreachable scheduler is a bad argument: one line and exit status 2."""
+    if backend != "dask":
+        yield None
+        return
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError:
         parser.error('argument --backend: dask needs dask.distributed (pip install "gmrgp[cluster]")')
+    cluster = None
     try:
         if scheduler is None:
             cluster = LocalCluster(n_workers=workers, threads_per_worker=1)
-            return Client(cluster), cluster
-        return Client(scheduler, timeout=timeout), None
+            client = Client(cluster)
+        else:
+            client = Client(scheduler, timeout=timeout)
     except (OSError, ValueError, TimeoutError) as exc:
         parser.error(f"argument --scheduler: cannot reach {scheduler!r} within {timeout:g} s: {exc}")
+    try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

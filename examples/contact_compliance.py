@@ -202,16 +202,8 @@ def main(argv=None) -> dict:
         parser.error("argument --scheduler: only with --backend dask")
     check_outputs(parser, folders={"--out": args.out})
     n_seeds = args.seeds or (2 if args.quick else 20)
-    client = cluster = None
-    if args.backend == "dask":
-        client, cluster = dask_client(parser, args.scheduler, args.workers, 10.0)
-    try:
+    with dask_client(parser, args.backend, args.scheduler, args.workers, 10.0):  # joblib's Dask backend uses it
         data = run(args.out, n_seeds, args.workers, args.backend, args.quick, progress=not args.no_progress)
-    finally:
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
     if not args.no_figures:
         data["figures"] = make_figures(data, args.out)
         write_json(args.out / "contact.json", data)

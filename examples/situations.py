@@ -644,19 +644,12 @@ def main(argv=None) -> dict:
         result = mechanism(args.out, n_seeds, args.workers, progress=not args.no_progress)
         print(json.dumps(result, indent=1))
         return result
-    client = cluster = None
-    if args.backend == "dask":
-        client, cluster = dask_client(parser, args.scheduler, args.workers, args.timeout)
-    try:
-        data = run(args.out, grid(args.quick), n_seeds, args.workers, args.backend, progress=not args.no_progress,
-                   client=client, timeout=args.timeout)
-    except ClusterError as exc:
-        sys.exit(f"situations.py: error: {exc}")
-    finally:
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
+    with dask_client(parser, args.backend, args.scheduler, args.workers, args.timeout) as client:
+        try:
+            data = run(args.out, grid(args.quick), n_seeds, args.workers, args.backend,
+                       progress=not args.no_progress, client=client, timeout=args.timeout)
+        except ClusterError as exc:
+            sys.exit(f"situations.py: error: {exc}")
     if not args.no_figures:
         data["figures"] = make_figures(data, args.out)
         write_json(path, data)
