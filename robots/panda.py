@@ -119,21 +119,20 @@ class Panda:
     """
 
     nq = 7
+    #: Centre of the reachable sphere and its radius, m (:meth:`reachable`).
+    shoulder = SHOULDER
+    reach = REACH
+    #: The robot's name in messages.
+    robot_name = "Panda"
+    #: The posture :attr:`q_home` defaults to.
+    default_q_home = Q_HOME
 
     def __init__(self, peg_length: float = 0.12, peg_radius: float = 0.008, q_home: ArrayLike | None = None):
         self.peg_length = positive(peg_length, "peg_length", allow_zero=True)
         self.peg_radius = positive(peg_radius, "peg_radius", allow_zero=True)
         if self.peg_radius > _FINGER_MAX:
             raise ValueError(f"peg_radius={peg_radius} m exceeds the Panda finger opening ({_FINGER_MAX} m per finger)")
-        self.urdf_path, self.package_dir = panda_urdf_path()
-        full = pin.buildModelFromUrdf(self.urdf_path)
-        self._locked_joints = [full.getJointId(name) for name in _FINGER_JOINTS]
-        q_lock = pin.neutral(full)
-        q_lock[full.nq - len(_FINGER_JOINTS) :] = self.peg_radius
-        self._full_model, self._q_lock = full, q_lock
-        self.model = pin.buildReducedModel(full, self._locked_joints, q_lock)
-        self.model.name = "panda_with_peg"
-        tcp = self.model.getFrameId("panda_hand_tcp")
+        self.model, tcp = self.arm_model()
         tcp_frame = self.model.frames[tcp]
         placement = tcp_frame.placement * pin.SE3(np.eye(3), np.array([0.0, 0.0, self.peg_length]))
         self.tool_frame = "peg_tip"
@@ -146,7 +145,24 @@ class Panda:
         self.velocity_limits = self.model.velocityLimit.copy()
         self.torque_limits = self.model.effortLimit.copy()
         self.vertical_rotation = VERTICAL_ROTATION.copy()
-        self.q_home = Q_HOME.copy() if q_home is None else self.check_configuration(q_home, "q_home")
+        self.q_home = self.default_q_home.copy() if q_home is None else self.check_configuration(q_home, "q_home")
+
+    def arm_model(self) -> tuple[pin.Model, int]:
+        """The arm's 7-joint Pinocchio model holding the peg, and the index of its fingertip-centre frame.
+
+        The peg-tip frame is added ``peg_length`` beyond that frame along its z axis by ``__init__``; a robot of
+        the same family (:class:`robots.fr3.FR3`) overrides this method and keeps everything else. Sets
+        ``urdf_path`` and ``package_dir``.
+        """
+        self.urdf_path, self.package_dir = panda_urdf_path()
+        full = pin.buildModelFromUrdf(self.urdf_path)
+        self._locked_joints = [full.getJointId(name) for name in _FINGER_JOINTS]
+        q_lock = pin.neutral(full)
+        q_lock[full.nq - len(_FINGER_JOINTS) :] = self.peg_radius
+        self._full_model, self._q_lock = full, q_lock
+        model = pin.buildReducedModel(full, self._locked_joints, q_lock)
+        model.name = "panda_with_peg"
+        return model, model.getFrameId("panda_hand_tcp")
 
     def __repr__(self) -> str:
         return f"Panda(peg_length={self.peg_length}, peg_radius={self.peg_radius})"
@@ -175,7 +191,7 @@ class Panda:
     # ------------------------------------------------------------------ validation
     def check_configuration(self, q: ArrayLike, name: str = "q") -> np.ndarray:
         """Return ``q`` as a float array of shape (7,), raising ``ValueError`` naming ``name`` otherwise."""
-        return as_array(q, (self.nq,), name, "one angle per Panda arm joint, rad")
+        return as_array(q, (self.nq,), name, f"one angle per {self.robot_name} arm joint, rad")
 
     def within_limits(self, q: ArrayLike, tol: float = 1e-9) -> bool:
         """True when ``q`` (7,) lies within the joint limits (up to ``tol``)."""
@@ -338,15 +354,15 @@ class Panda:
             f"inverse_kinematics: target {what} at {np.round(target_p, 4).tolist()} m not reached within the "
             f"joint limits from {len(starts)} starts: best residual {best[0]:.3g} m"
             + (f", {best[1]:.3g} rad" if target_R is not None else "")
-            + f" (tolerance {tol:g} m). The target is probably outside the Panda's workspace "
-            f"(reach about {REACH:g} m from joint 2 at z = {SHOULDER[2]:g} m, minus the peg).",
+            + f" (tolerance {tol:g} m). The target is probably outside the {self.robot_name}'s workspace "
+            f"(reach about {self.reach:g} m from joint 2 at z = {self.shoulder[2]:g} m, minus the peg).",
             best[0],
             best[1] if target_R is not None else 0.0,
             best[2],
         )
 
     def reachable(self, points: ArrayLike) -> np.ndarray:
-        """Which points are within :data:`REACH` of :data:`SHOULDER` and not below the base (z >= 0).
+        """Which points are within :attr:`reach` of :attr:`shoulder` and not below the base (z >= 0).
 
         Parameters
         ----------
@@ -358,7 +374,7 @@ class Panda:
         numpy.ndarray of bool, shape (n_points,)
         """
         p = as_array(points, (-1, 3), "points", "positions, m")
-        return (np.linalg.norm(p - SHOULDER, axis=1) <= REACH) & (p[:, 2] >= 0.0)
+        return (np.linalg.norm(p - self.shoulder, axis=1) <= self.reach) & (p[:, 2] >= 0.0)
 
     def tool_state(self, q: ArrayLike, dq: ArrayLike) -> np.ndarray:
         """The tool's [position, linear velocity], shape (6,), from the joint state (``q`` (7,), ``dq`` (7,))."""
