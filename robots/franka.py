@@ -1,0 +1,582 @@
+"""A plan on a Franka's own control stack: :func:`run_plan` executes a :class:`~robots.CartesianPlan` through franky
+(libfranka's protocol) on any host that speaks it: franky-sim (:mod:`robots.franka_sim`) or a robot's address.
+
+Two modes, both driven from franky's motion callback, which libfranka's control thread calls once per 1 ms cycle
+with the robot state and the motion's own clock (so the plan is indexed by exact cycle, never by wall time):
+
+- ``"impedance"``: franky's ``CartesianImpedanceTrackingMotion``. Each cycle sets the reference of the next one
+  (pose, the plan's velocity as twist feed-forward and its acceleration), and at each plan interval the gains.
+  franky takes a symmetric 6 × 6 stiffness in N/m and N m/rad; the plan's is an acceleration stiffness ``K_p``
+  (1/s²), which the robot turns into ``Λ(q) K_p`` N/m under operational-space control: that product is not
+  symmetric. :func:`project_gains` takes ``Λ(q)`` along the plan's inverse kinematics, projects ``Λ K_p`` onto
+  franky's shape (the symmetric part, its negative eigenvalues clipped: ``"symmetric"``; or the base-frame
+  diagonal, ``"diagonal"``) and reports the loss (the largest relative error, spectral norm, and the force the
+  difference misplaces at the run's tracking errors). The damping ``sym(Λ K_d)`` is passed explicitly.
+  franky smooths the gains it is given with a first-order filter of ``gains_time_constant`` (0.1 s by default); the
+  runner sets it to one plan interval unless told otherwise, and :func:`gain_lag` reports what the smoothing costs
+  (the largest deviation of the filtered from the planned stiffness, relative).
+- ``"torque"``: the project's :class:`~robots.OperationalSpaceController` on the FR3 model, its torque minus the
+  model's gravity (the robot adds its own) through ``SimpleTorqueMotion``, whose watchdog ends the motion when no
+  torque arrives within ``signal_timeout``. Here the full stiffness acts as planned. The callback's Python work is
+  measured (``FrankaRun.timing``): whether a Python thread holds 1 kHz on this machine.
+
+The run's log is today's :class:`~robots.SimulationLog` (one row per control cycle), so every judge works on it,
+with ``contacts`` read from franky-sim's MuJoCo world when a :class:`robots.franka_sim.FrankySimServer` is given.
+:func:`robots.limits.would_stop` checks it against the FR3's limits and the collision thresholds the runner set.
+
+Faults end in bounded time with the log so far (``error.log``): no server (:class:`FrankaConnectionError` after
+``connect_timeout``), a server that dies or a protocol error mid-motion (:class:`FrankaMotionError`: libfranka's own
+exception, or no control cycle for ``stall_timeout``), a reference stream that stops (:class:`ReferenceStreamError`:
+franky's watchdog in torque mode, the runner's in impedance mode), a plan outside the reach or the joint limits
+(:class:`robots.fr3.PlanLimitError`, before connecting).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pinocchio as pin
+
+from .controller import OperationalSpaceController
+from .fr3 import FR3, PlanCheck, check_plan
+from .limits import DEFAULT_COLLISION, CollisionThresholds, StopEvent, would_stop
+from .plan import CartesianPlan
+from .simulation import Push, SimulationLog
+
+__all__ = ["run_plan", "FrankaRun", "FrankaRunError", "FrankaConnectionError", "FrankaMotionError",
+           "ReferenceStreamError", "project_gains", "GainProjection", "gain_lag", "misplaced_force",
+           "ROTATIONAL_STIFFNESS", "CONTROL_DT"]
+
+#: The Franka control period, s.
+CONTROL_DT = 1e-3
+#: Rotational stiffness of a position plan's orientation task in impedance mode, N m/rad.
+ROTATIONAL_STIFFNESS = 60.0
+
+
+class FrankaRunError(RuntimeError):
+    """A run on the robot stack ended early. ``log`` holds the cycles until then (or None), ``time`` the plan time."""
+
+    def __init__(self, message: str, log: SimulationLog | None = None, time: float | None = None, run=None):
+        super().__init__(message)
+        self.log, self.time, self.run = log, time, run
+
+
+class FrankaConnectionError(FrankaRunError):
+    """No robot answered at the address within the timeout."""
+
+
+class FrankaMotionError(FrankaRunError):
+    """The motion stopped: the robot reported an error, or the connection was lost mid-motion."""
+
+
+class ReferenceStreamError(FrankaRunError):
+    """The reference (or torque) stream stopped while the robot was in motion; a watchdog ended the motion."""
+
+
+# ---------------------------------------------------------------------------------------------------- the gains
+@dataclass(frozen=True)
+class GainProjection:
+    """The plan's physical gains and franky's shape of them, per plan interval.
+
+    Attributes
+    ----------
+    stiffness, damping : numpy.ndarray, shape (T, 6, 6)
+        What franky is given (N/m, N m/rad; N s/m, N m s/rad): symmetric, positive semi-definite.
+    full_stiffness : numpy.ndarray, shape (T, 3, 3)
+        ``Λ(q) K_p``, N/m (a position plan; the translational block of a pose plan).
+    relative_error : numpy.ndarray, shape (T,)
+        ``‖K_full − K_franky‖₂ / ‖K_full‖₂`` of the translational block.
+    method : str
+    """
+
+    stiffness: np.ndarray
+    damping: np.ndarray
+    full_stiffness: np.ndarray
+    relative_error: np.ndarray
+    method: str
+
+    @property
+    def max_relative_error(self) -> float:
+        return float(np.max(self.relative_error))
+
+
+def _symmetric_psd(A: np.ndarray) -> np.ndarray:
+    S = 0.5 * (A + np.swapaxes(A, -1, -2))
+    w, V = np.linalg.eigh(S)
+    return (V * np.maximum(w, 0.0)[..., None, :]) @ np.swapaxes(V, -1, -2)
+
+
+def project_gains(robot: FR3, plan: CartesianPlan, q_path: np.ndarray, method: str = "symmetric",
+                  rotational_stiffness: float = ROTATIONAL_STIFFNESS) -> GainProjection:
+    """Project the plan's gains onto franky's shape (see the module notes).
+
+    Parameters
+    ----------
+    robot : FR3
+    plan : CartesianPlan
+    q_path : numpy.ndarray, shape (T+1, 7)
+        The configuration at each plan sample (:func:`robots.fr3.check_plan`'s ``q``).
+    method : {"symmetric", "diagonal"}
+    rotational_stiffness : float
+        N m/rad, for a position plan (critically damped for a unit inertia).
+
+    Returns
+    -------
+    GainProjection
+    """
+    if method not in ("symmetric", "diagonal"):
+        raise ValueError(f"method must be 'symmetric' or 'diagonal', got {method!r}")
+    T = plan.n_steps
+    q_path = np.asarray(q_path, float)
+    if q_path.shape != (T + 1, 7):
+        raise ValueError(f"q_path has shape {q_path.shape}, expected ({T + 1}, 7)")
+    lam = robot.translational_inertias(q_path[:-1])  # Λ at each interval's start, (T, 3, 3)
+    Kp, Kd = plan.stiffness, plan.damping
+    K6 = np.zeros((T, 6, 6))
+    D6 = np.zeros((T, 6, 6))
+    if plan.has_orientation:
+        full6 = np.zeros((T, 6, 6))
+        full6[:, :3, :3] = lam
+        full6[:, 3:, 3:] = np.eye(3) * 0.01  # a nominal rotational inertia (kg m²) for the rotational block
+        Kfull, Dfull = full6 @ Kp, full6 @ Kd
+    else:
+        Kfull, Dfull = np.zeros((T, 6, 6)), np.zeros((T, 6, 6))
+        Kfull[:, :3, :3], Dfull[:, :3, :3] = lam @ Kp, lam @ Kd
+        Kfull[:, 3:, 3:] = rotational_stiffness * np.eye(3)
+        Dfull[:, 3:, 3:] = 2.0 * np.sqrt(rotational_stiffness) * np.eye(3)  # critical for a unit inertia
+    if method == "symmetric":
+        K6[:], D6[:] = _symmetric_psd(Kfull), _symmetric_psd(Dfull)
+    else:
+        idx = np.arange(6)
+        K6[:, idx, idx] = np.maximum(np.diagonal(Kfull, axis1=1, axis2=2), 0.0)
+        D6[:, idx, idx] = np.maximum(np.diagonal(Dfull, axis1=1, axis2=2), 0.0)
+    full3 = Kfull[:, :3, :3]
+    err = np.linalg.norm(full3 - K6[:, :3, :3], ord=2, axis=(1, 2)) / np.linalg.norm(full3, ord=2, axis=(1, 2))
+    return GainProjection(K6, D6, full3.copy(), err, method)
+
+
+def misplaced_force(projection: GainProjection, log: SimulationLog, plan: CartesianPlan) -> np.ndarray:
+    """``|(K_full − K_franky)(p − p*)|`` at each logged cycle, N: the force the projection misplaces at the run's
+    tracking errors."""
+    seg = plan.sample(log.t).segment
+    diff = projection.full_stiffness[seg] - projection.stiffness[seg, :3, :3]
+    return np.linalg.norm(np.einsum("nij,nj->ni", diff, log.tool_position - log.reference), axis=1)
+
+
+def gain_lag(projection: GainProjection, plan: CartesianPlan, time_constant: float, dt: float = CONTROL_DT) -> float:
+    """The largest relative deviation of franky's filtered stiffness from the planned one (``gains_time_constant``
+    ``time_constant``, exact exponential smoothing per cycle): what the smoothing costs."""
+    if time_constant <= 0:
+        return 0.0
+    t = plan.times[0] + dt * np.arange(int(round(plan.duration / dt)) + 1)
+    target = projection.stiffness[plan.sample(t).segment][:, :3, :3]
+    alpha = 1.0 - np.exp(-dt / time_constant)
+    state = target[0].copy()
+    worst = 0.0
+    for k in range(1, len(t)):
+        state += alpha * (target[k] - state)
+        worst = max(worst, float(np.linalg.norm(state - target[k], 2) / np.linalg.norm(target[k], 2)))
+    return worst
+
+
+# ---------------------------------------------------------------------------------------------------- the run
+@dataclass(frozen=True, eq=False)
+class FrankaRun:
+    """One plan run on the robot stack.
+
+    Attributes
+    ----------
+    log : SimulationLog
+    mode : str
+    would_stop : StopEvent or None
+        The first time and reason a real FR3 would have halted (:func:`robots.limits.would_stop`).
+    check : PlanCheck
+    projection : GainProjection or None
+        Impedance mode's gains (None in torque mode).
+    projection_loss : dict
+        ``max_relative_error``, ``max_misplaced_force_N`` and ``gain_lag`` (impedance mode).
+    timing : dict
+        The Python work per control cycle (``median_us``, ``p99_us``, ``max_us``), ``late_cycles`` (cycles after a
+        gap of more than 1.5 ms in the motion's clock) and ``n_cycles``.
+    gains_time_constant : float
+    """
+
+    log: SimulationLog
+    mode: str
+    would_stop: StopEvent | None
+    check: PlanCheck
+    projection: GainProjection | None
+    projection_loss: dict
+    timing: dict
+    gains_time_constant: float
+    collision: CollisionThresholds = field(default=DEFAULT_COLLISION)
+
+    def summary(self) -> dict:
+        """Plain numbers: the log's summary, ``would_stop`` (time and reason or None), loss and timing."""
+        out = dict(self.log.summary())
+        out["mode"] = self.mode
+        out["would_stop"] = None if self.would_stop is None else self.would_stop.to_dict()
+        out.update({f"projection_{k}": v for k, v in self.projection_loss.items()})
+        out.update({f"cycle_{k}": v for k, v in self.timing.items()})
+        out["gains_time_constant_s"] = self.gains_time_constant
+        return out
+
+
+def _connect(host: str, timeout: float):
+    import franky
+
+    box: dict = {}
+
+    def target():
+        try:
+            box["robot"] = franky.Robot(host, realtime_config=franky.RealtimeConfig.Ignore)
+        except Exception as exc:  # franky's NetworkException and friends: reported below
+            box["error"] = exc
+
+    thread = threading.Thread(target=target, daemon=True)
+    thread.start()
+    thread.join(timeout)
+    if thread.is_alive():
+        raise FrankaConnectionError(f"no Franka answered at {host} within {timeout:g} s")
+    if "error" in box:
+        raise FrankaConnectionError(f"could not connect to a Franka at {host}: {box['error']}")
+    return box["robot"]
+
+
+def _quat_xyzw(R: np.ndarray) -> np.ndarray:
+    q = pin.Quaternion(R)
+    return np.array([q.x, q.y, q.z, q.w])
+
+
+class _Feed:
+    """What the motion callback reads and writes: everything precomputed, so a cycle is a few look-ups."""
+
+    def __init__(self, n: int):
+        self.states: list = []
+        self.work: list = []
+        self.k = -1
+        self.last_wall = time.monotonic()
+        self.last_feed_wall = time.monotonic()
+        self.done = threading.Event()
+        self.n = n
+        self.stop_at = n + 10
+        self.error: BaseException | None = None
+
+
+def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: str = "impedance",
+             server=None, gains_time_constant: float | None = None, projection: str = "symmetric",
+             rotational_stiffness: float = ROTATIONAL_STIFFNESS, collision: CollisionThresholds = DEFAULT_COLLISION,
+             push: Push | list | None = None, hold: float = 0.2, connect_timeout: float = 10.0,
+             stall_timeout: float = 0.5, reference_timeout: float = 0.05, stop_stream_at: float | None = None,
+             approach_speed: float = 0.2, check_every: int = 1, friction: tuple | None = None) -> FrankaRun:
+    """Run ``plan`` on the Franka at ``host`` through franky (see the module notes).
+
+    Parameters
+    ----------
+    host : str
+        The robot's (or franky-sim's) address.
+    plan : CartesianPlan
+    robot : FR3, optional
+        The model (kinematics, Λ, the torque mode's controller, the limits); default ``FR3()``.
+    mode : {"impedance", "torque"}
+    server : robots.franka_sim.FrankySimServer, optional
+        franky-sim's process: its contacts are logged and ``push`` applied through it.
+    gains_time_constant : float, optional
+        franky's gain smoothing, s; default one plan interval.
+    projection : {"symmetric", "diagonal"}
+        :func:`project_gains`'s method.
+    rotational_stiffness : float
+        N m/rad (a position plan, impedance mode).
+    collision : CollisionThresholds
+        Set with ``set_collision_behavior`` and checked by :func:`robots.limits.would_stop`.
+    push : Push or list of Push, optional
+        Forces at the peg tip applied in the simulator (needs ``server``), plan time.
+    hold : float, default 0.2
+        Seconds the last sample is held after the plan.
+    connect_timeout, stall_timeout, reference_timeout : float
+        s: the connection; no control cycle for this long mid-motion; the impedance mode's reference watchdog.
+    stop_stream_at : float, optional
+        Fault drill: stop feeding references (torques) from this plan time on, as a crashed planner would.
+    approach_speed : float, default 0.2
+        franky's relative dynamics factor of the joint motion to the plan's first configuration.
+    check_every : int, default 1
+        :func:`robots.fr3.check_plan`'s ``every`` (the inverse kinematics of the gains uses every sample).
+    friction : tuple of two array-likes (7,), optional
+        ``(coulomb N m, viscous N m s/rad)`` of franky's friction compensation (an identified robot's joint
+        friction; :func:`robots.franka_sim.simulated_friction` for franky-sim's); None: none.
+
+    Returns
+    -------
+    FrankaRun
+
+    Raises
+    ------
+    robots.fr3.PlanLimitError
+        Before connecting, when the plan leaves the reach or the joint limits.
+    FrankaConnectionError, FrankaMotionError, ReferenceStreamError
+        With ``log`` (the cycles so far) and ``time``.
+    """
+    import franky
+
+    if mode not in ("impedance", "torque"):
+        raise ValueError(f"mode must be 'impedance' or 'torque', got {mode!r}")
+    if not isinstance(plan, CartesianPlan):
+        raise TypeError(f"plan must be a robots.CartesianPlan, got {type(plan).__name__}")
+    robot = FR3() if robot is None else robot
+    if not isinstance(robot, FR3):
+        raise TypeError(f"robot must be a robots.fr3.FR3, got {type(robot).__name__}")
+    pushes = () if push is None else tuple(push) if isinstance(push, (list, tuple)) else (push,)
+    if pushes and server is None:
+        raise ValueError("push needs server= (the simulator applies it)")
+    check = check_plan(robot, plan, every=1)
+    check.raise_for_reasons()
+    dt = CONTROL_DT
+    n_plan = int(round(plan.duration / dt))
+    n = n_plan + int(round(hold / dt)) + 1
+    t_rel = dt * np.arange(n + 1)
+    samples = plan.sample(plan.times[0] + t_rel)
+    tc = float(np.min(np.diff(plan.times))) if gains_time_constant is None else float(gains_time_constant)
+    proj = None
+    loss: dict = {}
+    if mode == "impedance":
+        proj = project_gains(robot, plan, check.q, projection, rotational_stiffness)
+        loss = {"max_relative_error": proj.max_relative_error, "gain_lag": gain_lag(proj, plan, tc)}
+    rotation = samples.rotation if plan.has_orientation else np.broadcast_to(robot.vertical_rotation, (n + 1, 3, 3))
+    omega = samples.angular_velocity if plan.has_orientation else np.zeros((n + 1, 3))
+
+    # ---- connect and prepare (bounded)
+    r = _connect(host, connect_timeout)
+    try:
+        r.recover_from_errors()
+        r.set_collision_behavior(*collision.arguments())
+        r.set_ee(robot.end_effector().flatten(order="F").tolist())
+        mass, com, inertia = robot.load()
+        r.set_load(mass, com, inertia)
+        r.relative_dynamics_factor = approach_speed
+        r.move(franky.JointMotion(check.q[0].tolist()), asynchronous=True)
+        if not r.join_motion(timeout=30.0):
+            r.stop()
+            raise FrankaMotionError("the approach to the plan's first configuration did not finish within 30 s")
+    except franky.Exception as exc:  # protocol errors while preparing
+        raise FrankaMotionError(f"the robot refused the preparation: {exc}") from exc
+    except RuntimeError as exc:
+        if isinstance(exc, FrankaRunError):
+            raise
+        raise FrankaMotionError(f"the robot refused the preparation: {exc}") from exc
+
+    comp = None
+    if friction is not None:
+        coulomb, viscous = (np.asarray(v, float) for v in friction)
+        comp = franky.FrictionCompensationParams(coulomb.tolist(), viscous.tolist(), (2.0 * coulomb + 0.5).tolist())
+    feed = _Feed(n)
+    if stop_stream_at is not None:
+        feed.stop_at = int(round((float(stop_stream_at) - plan.times[0]) / dt))
+    if mode == "impedance":
+        refs = [franky.CartesianReference(
+            franky.Affine(samples.position[k], _quat_xyzw(rotation[k])),
+            franky.Twist(samples.velocity[k], omega[k]),
+            franky.TwistAcceleration(samples.acceleration[k], np.zeros(3))) for k in range(n + 1)]
+        gains = []
+        for s in range(plan.n_steps):
+            g = franky.CartesianImpedanceGains()
+            g.stiffness, g.damping = proj.stiffness[s], proj.damping[s]
+            gains.append(g)
+        seg = samples.segment
+        motion = franky.CartesianImpedanceTrackingMotion(gains_time_constant=tc, friction=comp)
+        motion.set_gains(gains[seg[0]])
+        motion.set_reference(refs[0])
+        last_seg = [int(seg[0])]
+
+        def callback(state, step, rel, absolute, signal):
+            t0 = time.perf_counter()
+            k = int(round(rel.to_sec() / dt))
+            feed.states.append(state)
+            feed.k = k
+            feed.last_wall = time.monotonic()
+            j = min(k + 1, n)
+            if j < feed.stop_at:
+                motion.set_reference(refs[j])
+                if seg[j] != last_seg[0]:
+                    motion.set_gains(gains[seg[j]])
+                    last_seg[0] = int(seg[j])
+                feed.last_feed_wall = feed.last_wall
+            if k >= n:
+                feed.done.set()
+            feed.work.append(time.perf_counter() - t0)
+    else:
+        controller = OperationalSpaceController(robot, posture=check.q[0],
+                                                rotation=robot.vertical_rotation if not plan.has_orientation else None)
+        step_fn = controller.start(samples)
+        model, gdata = robot.model, robot.model.createData()
+        motion = franky.SimpleTorqueMotion(signal_timeout=reference_timeout, friction=comp)
+
+        def callback(state, step, rel, absolute, signal):
+            t0 = time.perf_counter()
+            k = int(round(rel.to_sec() / dt))
+            feed.states.append(state)
+            feed.k = k
+            feed.last_wall = time.monotonic()
+            j = min(k + 1, n)
+            if j < feed.stop_at:
+                q, dq = np.array(state.q), np.array(state.dq)
+                tau, _ = step_fn(j, q, dq)
+                g = pin.computeGeneralizedGravity(model, gdata, q)
+                motion.set_torque(np.clip(tau, -robot.torque_limits, robot.torque_limits) - g)
+                feed.last_feed_wall = feed.last_wall
+            if k >= n:
+                feed.done.set()
+            feed.work.append(time.perf_counter() - t0)
+
+    def guarded(*args):
+        try:
+            callback(*args)
+        except Exception as exc:  # reported by the main loop: the callback must never raise into libfranka
+            feed.error = exc
+            feed.done.set()
+
+    motion.register_callback(guarded)
+    if server is not None:
+        server.record(rows=n + 4000)
+    error: FrankaRunError | None = None
+    wall_start = time.monotonic()
+    pending = sorted(pushes, key=lambda p: p.start)
+    try:
+        r.move(motion, asynchronous=True)
+        while not feed.done.is_set():
+            time.sleep(0.002)
+            now = time.monotonic()
+            try:
+                r.poll_motion()  # raises what the motion raised
+            except Exception as exc:  # franky's ControlException, NetworkException, TorqueSignalTimeoutException
+                name = type(exc).__name__
+                t_now = plan.times[0] + max(feed.k, 0) * dt
+                if "Timeout" in name:
+                    error = ReferenceStreamError(f"franky's watchdog ended the motion at t = {t_now:.3f} s: no "
+                                                 f"torque within {reference_timeout:g} s ({exc})", time=t_now)
+                else:
+                    error = FrankaMotionError(f"the motion stopped at t = {t_now:.3f} s: {name}: {exc}", time=t_now)
+                break
+            if pending and feed.k >= 0 and plan.times[0] + feed.k * dt >= pending[0].start:
+                p = pending.pop(0)
+                server.push(p.force, p.duration)
+            started = feed.k >= 0
+            if started and now - feed.last_wall > stall_timeout:
+                t_now = plan.times[0] + feed.k * dt
+                error = FrankaMotionError(f"no control cycle for {stall_timeout:g} s at t = {t_now:.3f} s: the "
+                                          "connection to the robot is lost", time=t_now)
+                break
+            if not started and now - wall_start > max(stall_timeout, 5.0):
+                error = FrankaMotionError("the motion did not start within 5 s", time=plan.times[0])
+                break
+            if mode == "impedance" and started and now - feed.last_feed_wall > reference_timeout:
+                t_now = plan.times[0] + feed.k * dt
+                error = ReferenceStreamError(f"the reference stream stopped at t = {t_now:.3f} s (no reference for "
+                                             f"{reference_timeout:g} s): the runner's watchdog stopped the robot",
+                                             time=t_now)
+                break
+    finally:
+        _stop(r)
+    if feed.error is not None and error is None:
+        error = FrankaMotionError(f"the control callback failed: {type(feed.error).__name__}: {feed.error}",
+                                  time=plan.times[0] + max(feed.k, 0) * dt)
+    wall = time.monotonic() - wall_start
+    contacts, ext_force = None, None
+    if server is not None and server.alive():
+        try:
+            raw = server.fetch()
+            contacts, ext_force = _contact_log(raw, feed.states, plan.times[0])
+        except RuntimeError:
+            contacts = None
+    log = _make_log(robot, feed.states, plan, wall, contacts, ext_force, pushes)
+    timing = _timing(feed)
+    if error is not None:
+        error.log = log
+        raise error
+    if proj is not None and log is not None:
+        loss["max_misplaced_force_N"] = float(np.max(misplaced_force(proj, log, plan)))
+    tau_d = np.array([s.tau_J_d for s in feed.states]) if feed.states else None
+    stop = would_stop(log, robot, collision=collision, commanded_torque=tau_d)
+    return FrankaRun(log, mode, stop, check, proj, loss, timing, tc, collision)
+
+
+def _stop(r) -> None:
+    """Stop the motion (bounded: franky's stop returns at once; join with a timeout; a preempted motion's
+    ControlException is the expected end)."""
+    try:
+        r.stop()
+    except Exception:  # a dead connection: nothing left to stop
+        pass
+    try:
+        r.join_motion(timeout=2.0)
+    except Exception:  # "Move command preempted" and errors of a motion already reported
+        pass
+
+
+def _timing(feed: _Feed) -> dict:
+    work = np.array(feed.work) * 1e6
+    if not len(work):
+        return {"n_cycles": 0}
+    rel = np.array([s.time.to_sec() for s in feed.states]) if feed.states else np.zeros(0)
+    gaps = np.diff(rel) if len(rel) > 1 else np.zeros(0)
+    return {"n_cycles": int(len(work)), "median_us": float(np.median(work)), "p99_us": float(np.percentile(work, 99)),
+            "max_us": float(work.max()), "late_cycles": int(np.sum(gaps > 1.5e-3))}
+
+
+def _make_log(robot: FR3, states: list, plan: CartesianPlan, wall: float, contacts, ext_force, pushes
+              ) -> SimulationLog | None:
+    if not states:
+        return None
+    t0 = states[0].time.to_sec()
+    t = plan.times[0] + np.array([s.time.to_sec() - t0 for s in states])
+    q = np.array([s.q for s in states])
+    dq = np.array([s.dq for s in states])
+    tau = np.array([s.tau_J for s in states])
+    tip = np.array([np.asarray(s.O_T_EE.translation) for s in states])
+    samples = plan.sample(t)
+    n = len(t)
+    ext = np.zeros((n, 3)) if ext_force is None else ext_force
+    sat = np.any(np.abs(tau) >= robot.torque_limits - 1e-6, axis=1)
+    return SimulationLog(t=t, q=q, dq=dq, tau=tau, tool_position=tip, reference=samples.position,
+                         reference_velocity=samples.velocity, stiffness=samples.stiffness, damping=samples.damping,
+                         external_force=ext, external_moment=np.zeros((n, 3)), saturated=sat,
+                         n_saturated=int(sat.sum()), n_saturated_joint=np.sum(np.abs(tau) >= robot.torque_limits - 1e-6,
+                                                                               axis=0),
+                         n_damped=0, sim_dt=CONTROL_DT, control_dt=CONTROL_DT, wall_time=wall, pushes=tuple(pushes),
+                         panda=robot, contacts=contacts)
+
+
+def _contact_log(raw: dict, states: list, t_start: float):
+    """Align the server's per-step contact rows with the client's cycles by the joint state each step sent (the
+    protocol carries it in float32: equal bytes, in order)."""
+    from .contact import ContactLog
+
+    n = len(states)
+    keys = {}
+    server_q = np.asarray(raw["q"], np.float32)
+    for i, row in enumerate(server_q):
+        keys.setdefault(row.tobytes(), []).append(i)
+    rows = np.full(n, -1)
+    last = -1
+    for k, s in enumerate(states):
+        cand = keys.get(np.asarray(s.q, np.float32).tobytes(), [])
+        pick = next((i for i in cand if i > last), cand[-1] if cand else -1)
+        rows[k] = pick
+        if pick >= 0:
+            last = pick
+    found = rows >= 0
+    t0 = states[0].time.to_sec()
+    t = t_start + np.array([s.time.to_sec() - t0 for s in states])
+
+    def take(a, fill):
+        out = np.full((n,) + a.shape[1:], fill, dtype=float)
+        out[found] = a[rows[found]]
+        return out
+
+    forces = {p: take(f, 0.0) for p, f in raw["forces"].items()}
+    points = {p: take(f, np.nan) for p, f in raw["points"].items()}
+    log = ContactLog(t, forces, points, take(raw["penetration"], 0.0), take(raw["n_contacts"], 0).astype(int))
+    push = take(raw["push"], 0.0) if "push" in raw else None
+    return log, push
