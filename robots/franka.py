@@ -5,7 +5,9 @@ Two modes, both driven from franky's motion callback, which libfranka's control 
 with the robot state and the motion's own clock (so the plan is indexed by exact cycle, never by wall time):
 
 - ``"impedance"``: franky's ``CartesianImpedanceTrackingMotion``. Each cycle sets the reference of the next one
-  (pose, the plan's velocity as twist feed-forward and its acceleration), and at each plan interval the gains.
+  (pose and the plan's velocity as twist feed-forward), and at each plan interval the gains. The plan's
+  feed-forward acceleration ``u*`` becomes the force ``Λ u*`` through the reference: the position is moved by
+  ``K⁻¹ Λ u*`` (franky's law has no force feed-forward; ``K (p* + K⁻¹ Λ u* − p) = K (p* − p) + Λ u*``).
   franky takes a symmetric 6 × 6 stiffness in N/m and N m/rad; the plan's is an acceleration stiffness ``K_p``
   (1/s²), which the robot turns into ``Λ(q) K_p`` N/m under operational-space control: that product is not
   symmetric. :func:`project_gains` takes ``Λ(q)`` along the plan's inverse kinematics, projects ``Λ K_p`` onto
@@ -375,16 +377,20 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
     if stop_stream_at is not None:
         feed.stop_at = int(round((float(stop_stream_at) - plan.times[0]) / dt))
     if mode == "impedance":
+        # the feed-forward force Λ u* rides on the reference: K (p* + K⁻¹ Λ u* − p) = K (p* − p) + Λ u*
+        seg = samples.segment
+        lam_u = np.einsum("nij,nj->ni", robot.translational_inertias(check.q[np.minimum(seg, plan.n_steps - 1)]),
+                          samples.acceleration)
+        offset = np.linalg.solve(proj.stiffness[seg, :3, :3] + 1e-9 * np.eye(3), lam_u[..., None])[..., 0]
         refs = [franky.CartesianReference(
-            franky.Affine(samples.position[k], _quat_xyzw(rotation[k])),
+            franky.Affine(samples.position[k] + offset[k], _quat_xyzw(rotation[k])),
             franky.Twist(samples.velocity[k], omega[k]),
-            franky.TwistAcceleration(samples.acceleration[k], np.zeros(3))) for k in range(n + 1)]
+            ) for k in range(n + 1)]
         gains = []
         for s in range(plan.n_steps):
             g = franky.CartesianImpedanceGains()
             g.stiffness, g.damping = proj.stiffness[s], proj.damping[s]
             gains.append(g)
-        seg = samples.segment
         motion = franky.CartesianImpedanceTrackingMotion(gains_time_constant=tc, friction=comp)
         motion.set_gains(gains[seg[0]])
         motion.set_reference(refs[0])
