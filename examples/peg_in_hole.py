@@ -16,6 +16,22 @@ With ``--plant mujoco`` (the default) every reproduction also runs on the MuJoCo
 (``robots.contact``: insertion at >= 90 % of the depth, jam, contact with the box; contact forces): metrics.json
 gains ``physical`` (per method, with the agreement rate of the kinematic and physical verdicts) and the table its
 physical columns. ``--plant pinocchio``: the kinematic judge alone.
+
+With ``--robot franky-sim`` every method's plan also runs through franky (libfranka's protocol) on a simulated FR3:
+franky-sim started as a separate process on loopback (127.0.0.1), like a robot on the network, with the same scene
+and bore in its MuJoCo world (``robots.franka_sim``), in franky's Cartesian impedance controller
+(``--robot-mode impedance``, default) or the project's operational-space controller through franky's torque
+interface (``--robot-mode torque``). The runs are real time (about 3.5 s each, plus the seeds' fits): metrics.json
+gains ``franka`` (per method: insertion, jam, box contact, forces, agreement with the kinematic and MuJoCo
+verdicts, and ``would_stop``: how often, when and why a real FR3 would have stopped; ``robots.limits``) and the
+table its columns.
+
+``--robot-ip ADDRESS`` runs the plans on a real FR3 instead. Not run by the project; read docs/franka.md first:
+FCI enabled and the robot unlocked, the external enable (e-stop) device in your hand for every run, the workspace
+clear and the scene where the plans expect it, every plan tried on franky-sim first (its ``would_stop`` column
+empty). The runner sets the collision thresholds of ``robots.limits.DEFAULT_COLLISION`` with
+``set_collision_behavior``, approaches each plan's start by a joint motion at 20 % of the robot's dynamics and
+checks every plan against the FR3's reach and joint limits before it moves.
 """
 
 from __future__ import annotations
@@ -41,11 +57,13 @@ METHODS = tuple(experiment.METHODS)
 
 def run(out: Path, n_seeds: int = 20, workers: int = 2, push: task.PushSpec = task.PushSpec(),
         spec: task.SeedSpec = task.SeedSpec(), figures: bool = True, html: bool = True, progress: bool = True,
-        plant: str = "mujoco") -> dict:
+        plant: str = "mujoco", robot: str | None = None, robot_mode: str = "impedance",
+        robot_ip: str | None = None) -> dict:
     """Run the experiment and write its outputs to ``out``; returns the metrics written to metrics.json.
 
     Every seed runs on ``workers`` joblib processes (``workers == 1``: here, one after the other); seed 0 comes back
-    with its logs, plans and posteriors (about 12 MB), which make the figures and the page.
+    with its logs, plans and posteriors (about 12 MB), which make the figures and the page. With ``robot``
+    ("franky-sim", or ``robot_ip``) every seed keeps its plans, which then run through franky (``_franka``).
     """
     from joblib import Parallel, delayed
     from tqdm import tqdm
@@ -56,10 +74,14 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, push: task.PushSpec = ta
     learners, planner = _peg.learners(), _peg.planner()
     bar = tqdm(total=n_seeds, desc="seeds", unit="seed", disable=not progress, file=sys.stderr)
     jobs = Parallel(n_jobs=min(workers, n_seeds), return_as="generator_unordered")(
-        delayed(experiment.run_seed_in_process)(sp, learners, planner, push=push, keep=sp is spec, plant=plant)
+        delayed(experiment.run_seed_in_process)(sp, learners, planner, push=push,
+                                                keep=sp is spec or robot is not None, plant=plant)
         for sp in specs)
-    runs = []
+    runs, plans = [], {}
     for r in jobs:
+        if robot is not None:
+            plans[r.seed] = {name: e.plan for name, e in r.evaluations.items()}
+            r = r if r.seed == spec.seed else r.light()
         runs.append(r)
         bar.update()
     bar.close()
@@ -73,6 +95,21 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, push: task.PushSpec = ta
         metrics["physical"] = {name: contact_task.summarise_physical(
             [r.physical[name] for r in runs], [r.evaluations[name].success for r in runs]) for name in METHODS}
         metrics["config"]["plant"] = contact_task.plant_config()
+    if robot is not None:  # issue 27: the plans through franky on the robot stack
+        import _franka
+
+        from robots import franka_peg
+
+        stack = _franka.run_on_franka(plans, task.new_situation_scene(), mode=robot_mode, robot_ip=robot_ip,
+                                      progress=progress)
+        kinematic = {name: [r.evaluations[name].success for r in runs] for name in METHODS}
+        mujoco = ({name: [r.physical[name].inserted for r in runs] for name in METHODS} if plant == "mujoco"
+                  else {name: None for name in METHODS})
+        metrics["franka"] = {name: franka_peg.summarise_franka(stack["evaluations"][name], kinematic[name],
+                                                               mujoco[name]) for name in METHODS}
+        metrics["franka_runs"] = {name: [e.to_dict() for e in v] for name, v in stack["evaluations"].items()}
+        metrics["config"]["franka"] = {**stack["config"], "wall_time_s": stack["wall_time_s"],
+                                       "n_runs": stack["n_runs"], "n_communication_errors": stack["n_errors"]}
     if figures:
         metrics["figures"] = make_figures(first, out)
     if html:
@@ -242,6 +279,23 @@ def print_table(metrics: dict) -> None:
         print("\nphysical judge (MuJoCo; bore clearance {clearance_mm} mm, chamfer {chamfer_mm} mm, friction "
               "{friction}):".format(**metrics["config"]["plant"]))
         _print_rows(rows)
+    if "franka" in metrics:  # issue 27: the robot stack beside the plants
+        cfg = metrics["config"]["franka"]
+        rows = [("method", "kinematic", "MuJoCo", "franky-sim", "agree kin", "agree MuJoCo", "jam", "box",
+                 "would stop", "first reason", "peak N", "track mm")]
+        for name, f in metrics["franka"].items():
+            reasons = f["would_stop_reasons"]
+            mujoco = metrics.get("physical", {}).get(name, {}).get("insertion_rate")
+            rows.append((name, f"{metrics['summary'][name]['success_rate']:.0%}",
+                         "-" if mujoco is None else f"{mujoco:.0%}", f"{f['insertion_rate']:.0%}",
+                         f"{f['agreement_kinematic']:.0%}",
+                         f"{f['agreement_mujoco']:.0%}" if "agreement_mujoco" in f else "-",
+                         f"{f['jam_rate']:.0%}", f"{f['collision_rate']:.0%}", f"{f['would_stop_rate']:.0%}",
+                         max(reasons, key=reasons.get) if reasons else "-", f"{f['median_peak_force_N']:.1f}",
+                         f"{1000 * f['median_max_tracking_error_m']:.1f}"))
+        print(f"\nthrough franky on {cfg['robot']} ({cfg['mode']} mode; {cfg['n_runs']} runs in "
+              f"{cfg['wall_time_s']:.0f} s, {cfg['n_communication_errors']} communication errors):")
+        _print_rows(rows)
 
 
 def _print_rows(rows) -> None:
@@ -259,9 +313,19 @@ def main(argv=None) -> dict:
     parser.add_argument("--plant", choices=("mujoco", "pinocchio"), default="mujoco",
                         help="mujoco (default): also judge every run physically, with contact; pinocchio: kinematic "
                              "judge only")
+    parser.add_argument("--robot", choices=("franky-sim",), default=None,
+                        help="also run every plan through franky on franky-sim, a simulated FR3 served on loopback")
+    parser.add_argument("--robot-ip", metavar="ADDRESS", default=None,
+                        help="run the plans on the real FR3 at ADDRESS (read docs/franka.md's safety notes first)")
+    parser.add_argument("--robot-mode", choices=("impedance", "torque"), default="impedance",
+                        help="franky's impedance controller (default) or the project's through the torque interface")
     args = parser.parse_args(argv)
+    if args.robot is not None and args.robot_ip is not None:
+        parser.error("give --robot franky-sim or --robot-ip ADDRESS, not both")
     check_outputs(parser, folders={"--out": args.out})
-    metrics = run(args.out, args.seeds, args.workers, html=not args.no_html, plant=args.plant)
+    robot = "fr3" if args.robot_ip is not None else args.robot
+    metrics = run(args.out, args.seeds, args.workers, html=not args.no_html, plant=args.plant, robot=robot,
+                  robot_mode=args.robot_mode, robot_ip=args.robot_ip)
     print_table(metrics)
     print(f"wrote {args.out / 'metrics.json'} and the figures in {args.out}")
     return metrics

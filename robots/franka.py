@@ -357,11 +357,12 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
         r.set_ee(robot.end_effector().flatten(order="F").tolist())
         mass, com, inertia = robot.load()
         r.set_load(mass, com, inertia)
-        r.relative_dynamics_factor = approach_speed
-        r.move(franky.JointMotion(check.q[0].tolist()), asynchronous=True)
-        if not r.join_motion(timeout=30.0):
-            r.stop()
-            raise FrankaMotionError("the approach to the plan's first configuration did not finish within 30 s")
+        if np.max(np.abs(np.asarray(r.state.q) - check.q[0])) > 2e-3:  # drive to the plan's start first
+            r.relative_dynamics_factor = approach_speed
+            r.move(franky.JointMotion(check.q[0].tolist()), asynchronous=True)
+            if not r.join_motion(timeout=30.0):
+                r.stop()
+                raise FrankaMotionError("the approach to the plan's first configuration did not finish within 30 s")
     except franky.Exception as exc:  # protocol errors while preparing
         raise FrankaMotionError(f"the robot refused the preparation: {exc}") from exc
     except RuntimeError as exc:
@@ -477,7 +478,7 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
             if not started and now - wall_start > max(stall_timeout, 5.0):
                 error = FrankaMotionError("the motion did not start within 5 s", time=plan.times[0])
                 break
-            if mode == "impedance" and started and now - feed.last_feed_wall > reference_timeout:
+            if mode == "impedance" and started and feed.last_wall - feed.last_feed_wall > reference_timeout:
                 t_now = plan.times[0] + feed.k * dt
                 error = ReferenceStreamError(f"the reference stream stopped at t = {t_now:.3f} s (no reference for "
                                              f"{reference_timeout:g} s): the runner's watchdog stopped the robot",
@@ -504,7 +505,9 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
     if proj is not None and log is not None:
         loss["max_misplaced_force_N"] = float(np.max(misplaced_force(proj, log, plan)))
     tau_d = np.array([s.tau_J_d for s in feed.states]) if feed.states else None
-    stop = would_stop(log, robot, collision=collision, commanded_torque=tau_d)
+    # the external wrench: the logged contacts in simulation, the robot's own estimate on a real one
+    measured = None if server is not None else np.array([s.O_F_ext_hat_K for s in feed.states])
+    stop = would_stop(log, robot, collision=collision, commanded_torque=tau_d, external_wrench=measured)
     return FrankaRun(log, mode, stop, check, proj, loss, timing, tc, collision)
 
 

@@ -14,7 +14,9 @@ protocol's external wrench is zero in franky-sim, so the contacts are read from 
 every step (a post-step callback of the simulator) into :class:`robots.contact.ContactRecorder` rows, one per 1 ms
 step, and handed to the client on request. The side channel is a line-based JSON socket on the same loopback
 address: ``record`` (start a contact log), ``fetch`` (stop it and write it to a file), ``push`` (a force at the peg
-tip for a duration, the "external push" of the tests), ``tip`` (the simulator's own peg-tip position), ``ping``.
+tip for a duration, the "external push" of the tests), ``reset`` (the arm at rest at a configuration, between
+motions: the next run starts where its plan does, without driving the peg out of the bore), ``tip`` (the
+simulator's own peg-tip position), ``ping``.
 
 :class:`FrankySimServer` starts that process from the client, waits for it to listen (bounded), and talks to it.
 The server binds loopback addresses only (``127.x.y.z``).
@@ -192,6 +194,14 @@ class _World:
         data = self.sim.data
         with self.lock:
             if op == "ping":
+                return {"ok": True, "time": float(data.time)}
+            if op == "reset":  # between motions: the arm at rest at q, the Hand closed on the peg
+                q = np.asarray(request["q"], float)
+                data.qpos[self.qpos_addr] = q
+                data.qvel[:] = 0.0
+                data.xfrc_applied[:] = 0.0
+                self.push_until = -1.0
+                self.mujoco.mj_forward(self.sim.model, data)
                 return {"ok": True, "time": float(data.time)}
             if op == "tip":
                 return {"ok": True, "tip": self.tip().tolist(), "time": float(data.time)}
@@ -442,6 +452,10 @@ class FrankySimServer:
             except OSError:
                 pass
         return out
+
+    def reset(self, q) -> None:
+        """Put the simulated arm at rest at ``q`` (7,) between motions (no client may be in motion)."""
+        self.request("reset", q=np.asarray(q, float).tolist())
 
     def tip(self) -> np.ndarray:
         """The simulator's own peg-tip position, m."""

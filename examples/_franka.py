@@ -1,0 +1,54 @@
+"""The robot stack of the peg-in-hole example: every method's plan through franky, on franky-sim served in its own
+process on loopback (``--robot franky-sim``) or on a real FR3 (``--robot-ip``), judged physically with the FR3's
+limits checked. Imported from the scripts' own folder.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+from robots import franka_peg
+from robots.fr3 import FR3
+from robots.franka_sim import FrankySimServer, simulated_friction
+from robots.limits import DEFAULT_COLLISION
+
+#: The loopback address franky-sim serves on.
+HOSTNAME = "127.0.0.1"
+
+
+def run_on_franka(plans: dict, scene, *, mode: str = "impedance", robot_ip: str | None = None,
+                  progress: bool = True) -> dict:
+    """Every plan of ``plans`` ({seed: {method: CartesianPlan}}) on the robot stack.
+
+    Returns ``{"evaluations": {method: [FrankaEvaluation per seed]}, "wall_time_s", "n_runs", "n_errors",
+    "config"}``. With ``robot_ip`` the plans run on that robot (no contact log: its own wrench estimate is checked).
+    """
+    from tqdm import tqdm
+
+    robot = FR3()
+    evaluations: dict = {}
+    start = time.perf_counter()
+    n = sum(len(v) for v in plans.values())
+    bar = tqdm(total=n, desc=f"franky ({mode})", unit="run", disable=not progress, file=sys.stderr)
+    friction = simulated_friction() if robot_ip is None else None
+    if robot_ip is not None:  # a real robot: one plan after the other, each after a joint motion to its start
+        for seed in sorted(plans):
+            for name, plan in plans[seed].items():
+                e = franka_peg.evaluate_on_franka(None, plan, scene, robot, host=robot_ip, mode=mode)
+                evaluations.setdefault(name, []).append(e)
+                bar.update()
+    else:
+        with FrankySimServer(franka_peg.franky_world(scene, robot), hostname=HOSTNAME) as server:
+            for seed in sorted(plans):
+                for name, plan in plans[seed].items():
+                    e = franka_peg.evaluate_on_franka(server, plan, scene, robot, mode=mode, friction=friction)
+                    evaluations.setdefault(name, []).append(e)
+                    bar.update()
+    bar.close()
+    n_errors = sum(e.error is not None for v in evaluations.values() for e in v)
+    return {"evaluations": evaluations, "wall_time_s": time.perf_counter() - start, "n_runs": n,
+            "n_errors": n_errors,
+            "config": {"robot": "franky-sim (FR3, MuJoCo, 1 kHz wall clock)" if robot_ip is None else "FR3",
+                       "mode": mode, "host": HOSTNAME if robot_ip is None else robot_ip,
+                       "collision": DEFAULT_COLLISION.to_dict(), "friction_compensation": friction is not None}}

@@ -1,0 +1,153 @@
+"""The peg-in-hole task on the robot stack: a reproduction run through franky on franky-sim's scene, judged physically
+and checked against the FR3's limits (a task file on top of :mod:`robots.franka`, like :mod:`robots.contact_task`).
+
+:func:`franky_world` is the server's world of a scene (table, box, pedestal, the bore of the contact plant),
+:func:`evaluate_on_franka` one plan on it: the simulated arm is reset to the plan's first configuration
+(``reset``), the plan runs for its duration plus :data:`robots.contact_task.SETTLE`, the judge and the force
+metrics of :mod:`robots.contact` read the log and its contacts, and :func:`robots.limits.would_stop` says whether a
+real FR3 would have stopped. A communication error of the protocol (the shared machine pre-empting the 1 kHz loop)
+is reported, not raised: ``error`` holds it, the verdict is then that of the log so far.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .contact import force_metrics, judge
+from .contact_task import SETTLE
+from .fr3 import FR3, check_plan
+from .franka import FrankaRunError, run_plan
+from .franka_sim import SimWorld, world_boxes
+from .limits import DEFAULT_COLLISION, CollisionThresholds
+from .peg_in_hole import INSERT_DEPTH
+from .physics import Bore
+from .plan import CartesianPlan
+from .scene import PegInHoleScene
+
+__all__ = ["FrankaEvaluation", "franky_world", "evaluate_on_franka", "summarise_franka"]
+
+
+def franky_world(scene: PegInHoleScene, robot: FR3, bore: Bore = Bore(), friction: float = 0.3) -> SimWorld:
+    """franky-sim's world of ``scene``: the robot's peg, ``robot.q_home``, the scene's boxes and the bore."""
+    return SimWorld(robot.peg_length, robot.peg_radius, robot.peg_mass, tuple(robot.q_home),
+                    tuple(world_boxes(scene, bore, robot.peg_radius)), friction)
+
+
+@dataclass(eq=False)
+class FrankaEvaluation:
+    """One reproduction through franky: the physical verdict, the forces, and what a real FR3 would have done.
+
+    ``would_stop`` is None or ``{"time_s", "reason", "detail"}``; ``error`` the run's communication error (or
+    None); ``max_tracking_error_m`` and the per-cycle timing come from the run.
+    """
+
+    inserted: bool
+    jammed: bool
+    collided: bool
+    depth: float
+    radial_offset: float
+    peak_force_N: float
+    max_wall_force_N: float
+    box_force_N: float
+    time_to_insert_s: float | None
+    would_stop: dict | None
+    error: str | None
+    max_tracking_error_m: float
+    cycle_p99_us: float | None
+    reasons: list = field(default_factory=list)
+    log: object = field(default=None, repr=False)
+
+    def to_dict(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "log"}
+
+
+def evaluate_on_franka(server, plan: CartesianPlan, scene: PegInHoleScene, robot: FR3 | None = None, *,
+                       host: str | None = None, bore: Bore = Bore(), mode: str = "impedance", depth: float = INSERT_DEPTH,
+                       settle: float = SETTLE, collision: CollisionThresholds = DEFAULT_COLLISION, keep_log: bool = False,
+                       **options) -> FrankaEvaluation:
+    """Run ``plan`` on franky-sim's scene through franky and judge it physically.
+
+    Parameters
+    ----------
+    server : robots.franka_sim.FrankySimServer or None
+        Serving :func:`franky_world` of ``scene`` (started by the caller; reused across runs). None: a real robot at
+        ``host`` (no contact log: the judge reads the tip alone, ``would_stop`` the robot's own wrench estimate).
+    plan : CartesianPlan
+    scene : PegInHoleScene
+    robot : FR3, optional
+    host : str, optional
+        A real robot's address (with ``server=None``).
+    bore : Bore
+        The server's bore (its radius enters the judge).
+    mode : {"impedance", "torque"}
+    depth, settle : float
+        The planned depth below the rim (m) and the seconds held after the plan.
+    collision : CollisionThresholds
+    keep_log : bool
+    options
+        Passed to :func:`robots.franka.run_plan` (``friction``, ``gains_time_constant``, ...).
+    """
+    robot = FR3() if robot is None else robot
+    check = check_plan(robot, plan, every=10)
+    check.raise_for_reasons()
+    if server is not None:
+        server.reset(check.q[0])
+        host = server.host
+    elif host is None:
+        raise ValueError("give server= (franky-sim) or host= (a robot's address)")
+    error = None
+    try:
+        run = run_plan(host, plan, robot, mode=mode, server=server, hold=settle, collision=collision,
+                       **options)
+        log, stop, p99 = run.log, run.would_stop, run.timing.get("p99_us")
+    except FrankaRunError as exc:
+        if exc.log is None:
+            raise
+        from .limits import would_stop
+
+        log, error, p99 = exc.log, f"{type(exc).__name__}: {exc}", None
+        stop = would_stop(log, robot, collision=collision)
+    c = scene.cylinder
+    radius = robot.peg_radius + bore.clearance
+    contacts = log.contacts
+    if contacts is None:  # a real robot: no contact log
+        from .contact import ContactLog
+
+        contacts = ContactLog(log.t, {}, {}, np.zeros(len(log.t)), np.zeros(len(log.t), dtype=int))
+    verdict = judge(log.t, log.tool_position, contacts, c.base_center[:2], c.rim_height, radius, depth)
+    f = force_metrics(log.t, log.tool_position, contacts, c.rim_height, depth)
+    return FrankaEvaluation(verdict.inserted, verdict.jammed, verdict.collided, verdict.depth, verdict.radial_offset,
+                            f.peak_force_N, f.max_wall_force_N, f.box_force_N, f.time_to_insert_s,
+                            None if stop is None else stop.to_dict(), error,
+                            float(np.max(log.tracking_error)), p99, list(verdict.reasons),
+                            log=log if keep_log else None)
+
+
+def summarise_franka(evaluations, kinematic_success=None, mujoco_inserted=None) -> dict:
+    """Rates and medians of one method's franky runs over seeds, and the agreement with the other judges."""
+    rs = list(evaluations)
+    if not rs:
+        raise ValueError("evaluations is empty, expected at least one FrankaEvaluation")
+    out = {"insertion_rate": float(np.mean([r.inserted for r in rs])),
+           "jam_rate": float(np.mean([r.jammed for r in rs])),
+           "collision_rate": float(np.mean([r.collided for r in rs])),
+           "would_stop_rate": float(np.mean([r.would_stop is not None for r in rs])),
+           "error_rate": float(np.mean([r.error is not None for r in rs]))}
+    reasons: dict = {}
+    for r in rs:
+        if r.would_stop is not None:
+            reasons[r.would_stop["reason"]] = reasons.get(r.would_stop["reason"], 0) + 1
+    out["would_stop_reasons"] = reasons
+    times = [r.would_stop["time_s"] for r in rs if r.would_stop is not None]
+    out["median_would_stop_time_s"] = float(np.median(times)) if times else None
+    for name in ("peak_force_N", "max_wall_force_N", "box_force_N", "max_tracking_error_m"):
+        out[f"median_{name}"] = float(np.median([getattr(r, name) for r in rs]))
+    for key, other in (("agreement_kinematic", kinematic_success), ("agreement_mujoco", mujoco_inserted)):
+        if other is not None:
+            other = [bool(v) for v in other]
+            if len(other) != len(rs):
+                raise ValueError(f"{key}: {len(other)} verdicts for {len(rs)} evaluations")
+            out[key] = float(np.mean([a == r.inserted for a, r in zip(other, rs)]))
+    return out
