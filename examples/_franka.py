@@ -9,7 +9,7 @@ import sys
 import time
 
 from robots import franka_peg
-from robots.fr3 import FR3
+from robots.fr3 import FR3, check_plan
 from robots.franka_sim import FrankySimServer, simulated_friction
 from robots.limits import DEFAULT_COLLISION
 
@@ -39,7 +39,9 @@ def run_on_franka(plans: dict, scene, *, mode: str = "impedance", robot_ip: str 
                 evaluations.setdefault(name, []).append(e)
                 bar.update()
     else:
-        with FrankySimServer(franka_peg.franky_world(scene, robot), hostname=HOSTNAME) as server:
+        first = plans[min(plans)]
+        start = check_plan(robot, next(iter(first.values())), every=1000).q[0]
+        with FrankySimServer(franka_peg.franky_world(scene, robot, q0=start), hostname=HOSTNAME) as server:
             for seed in sorted(plans):
                 for name, plan in plans[seed].items():
                     e = franka_peg.evaluate_on_franka(server, plan, scene, robot, mode=mode, friction=friction)

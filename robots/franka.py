@@ -11,8 +11,8 @@ with the robot state and the motion's own clock (so the plan is indexed by exact
   franky takes a symmetric 6 × 6 stiffness in N/m and N m/rad; the plan's is an acceleration stiffness ``K_p``
   (1/s²), which the robot turns into ``Λ(q) K_p`` N/m under operational-space control: that product is not
   symmetric. :func:`project_gains` takes ``Λ(q)`` along the plan's inverse kinematics, projects ``Λ K_p`` onto
-  franky's shape (the symmetric part, its negative eigenvalues clipped: ``"symmetric"``; or the base-frame
-  diagonal, ``"diagonal"``) and reports the loss (the largest relative error, spectral norm, and the force the
+  franky's shape (``"inertia"``, the default: ``Λ^½ sym(K_p) Λ^½``; the plain symmetric part with its
+  negative eigenvalues clipped, ``"symmetric"``; or the base-frame diagonal, ``"diagonal"``) and reports the loss (the largest relative error, spectral norm, and the force the
   difference misplaces at the run's tracking errors). The damping ``sym(Λ K_d)`` is passed explicitly.
   franky smooths the gains it is given with a first-order filter of ``gains_time_constant`` (0.1 s by default); the
   runner sets it to one plan interval unless told otherwise, and :func:`gain_lag` reports what the smoothing costs
@@ -106,12 +106,15 @@ class GainProjection:
 
 
 def _symmetric_psd(A: np.ndarray) -> np.ndarray:
+    """The symmetric part with its eigenvalues clipped at 1e-9 of the largest (franky's check is exact)."""
     S = 0.5 * (A + np.swapaxes(A, -1, -2))
     w, V = np.linalg.eigh(S)
-    return (V * np.maximum(w, 0.0)[..., None, :]) @ np.swapaxes(V, -1, -2)
+    floor = 1e-9 * np.max(np.abs(w), axis=-1, keepdims=True)
+    out = (V * np.maximum(w, floor)[..., None, :]) @ np.swapaxes(V, -1, -2)
+    return 0.5 * (out + np.swapaxes(out, -1, -2))
 
 
-def project_gains(robot: FR3, plan: CartesianPlan, q_path: np.ndarray, method: str = "symmetric",
+def project_gains(robot: FR3, plan: CartesianPlan, q_path: np.ndarray, method: str = "inertia",
                   rotational_stiffness: float = ROTATIONAL_STIFFNESS) -> GainProjection:
     """Project the plan's gains onto franky's shape (see the module notes).
 
@@ -121,7 +124,12 @@ def project_gains(robot: FR3, plan: CartesianPlan, q_path: np.ndarray, method: s
     plan : CartesianPlan
     q_path : numpy.ndarray, shape (T+1, 7)
         The configuration at each plan sample (:func:`robots.fr3.check_plan`'s ``q``).
-    method : {"symmetric", "diagonal"}
+    method : {"inertia", "symmetric", "diagonal"}
+        ``"inertia"`` (default): ``Λ^½ sym(K_p) Λ^½``, congruent to ``sym(K_p)`` (positive definite when it is),
+        with the closed loop ``ë + Λ⁻¹ K e = 0`` similar to ``ë + sym(K_p) e = 0`` (equal to the plan's when ``K_p`` is
+        symmetric and commutes with Λ); ``"symmetric"``:
+        ``sym₊(Λ K_p)``, which loses a whole direction when Λ is anisotropic and ``K_p`` coupled (its symmetric
+        part is then indefinite); ``"diagonal"``: the base-frame diagonal of ``Λ K_p``.
     rotational_stiffness : float
         N m/rad, for a position plan (critically damped for a unit inertia).
 
@@ -129,8 +137,8 @@ def project_gains(robot: FR3, plan: CartesianPlan, q_path: np.ndarray, method: s
     -------
     GainProjection
     """
-    if method not in ("symmetric", "diagonal"):
-        raise ValueError(f"method must be 'symmetric' or 'diagonal', got {method!r}")
+    if method not in ("inertia", "symmetric", "diagonal"):
+        raise ValueError(f"method must be 'inertia', 'symmetric' or 'diagonal', got {method!r}")
     T = plan.n_steps
     q_path = np.asarray(q_path, float)
     if q_path.shape != (T + 1, 7):
@@ -149,7 +157,13 @@ def project_gains(robot: FR3, plan: CartesianPlan, q_path: np.ndarray, method: s
         Kfull[:, :3, :3], Dfull[:, :3, :3] = lam @ Kp, lam @ Kd
         Kfull[:, 3:, 3:] = rotational_stiffness * np.eye(3)
         Dfull[:, 3:, 3:] = 2.0 * np.sqrt(rotational_stiffness) * np.eye(3)  # critical for a unit inertia
-    if method == "symmetric":
+    if method == "inertia":  # Λ^½ sym₊(K_p) Λ^½: congruent to sym(K_p), so positive definite when it is
+        w, V = np.linalg.eigh(lam)
+        half = (V * np.sqrt(w)[:, None, :]) @ np.swapaxes(V, 1, 2)
+        K6[:], D6[:] = _symmetric_psd(Kfull), _symmetric_psd(Dfull)
+        K6[:, :3, :3] = _symmetric_psd(half @ _symmetric_psd(Kp[:, :3, :3]) @ half)
+        D6[:, :3, :3] = _symmetric_psd(half @ _symmetric_psd(Kd[:, :3, :3]) @ half)
+    elif method == "symmetric":
         K6[:], D6[:] = _symmetric_psd(Kfull), _symmetric_psd(Dfull)
     else:
         idx = np.arange(6)
@@ -269,11 +283,12 @@ class _Feed:
 
 
 def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: str = "impedance",
-             server=None, gains_time_constant: float | None = None, projection: str = "symmetric",
+             server=None, gains_time_constant: float | None = None, projection: str = "inertia",
              rotational_stiffness: float = ROTATIONAL_STIFFNESS, collision: CollisionThresholds = DEFAULT_COLLISION,
              push: Push | list | None = None, hold: float = 0.2, connect_timeout: float = 10.0,
              stall_timeout: float = 0.5, reference_timeout: float = 0.05, stop_stream_at: float | None = None,
-             approach_speed: float = 0.2, check_every: int = 1, friction: tuple | None = None) -> FrankaRun:
+             approach_speed: float = 0.2, check_every: int = 1, friction: tuple | None = None,
+             retract: float = 0.0) -> FrankaRun:
     """Run ``plan`` on the Franka at ``host`` through franky (see the module notes).
 
     Parameters
@@ -288,7 +303,7 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
         franky-sim's process: its contacts are logged and ``push`` applied through it.
     gains_time_constant : float, optional
         franky's gain smoothing, s; default one plan interval.
-    projection : {"symmetric", "diagonal"}
+    projection : {"inertia", "symmetric", "diagonal"}
         :func:`project_gains`'s method.
     rotational_stiffness : float
         N m/rad (a position plan, impedance mode).
@@ -306,6 +321,8 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
         franky's relative dynamics factor of the joint motion to the plan's first configuration.
     check_every : int, default 1
         :func:`robots.fr3.check_plan`'s ``every`` (the inverse kinematics of the gains uses every sample).
+    retract : float, default 0
+        m: before the approach, the end effector first moves straight up by this much (a peg out of its bore).
     friction : tuple of two array-likes (7,), optional
         ``(coulomb N m, viscous N m s/rad)`` of franky's friction compensation (an identified robot's joint
         friction; :func:`robots.franka_sim.simulated_friction` for franky-sim's); None: none.
@@ -359,6 +376,13 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
         r.set_load(mass, com, inertia)
         if np.max(np.abs(np.asarray(r.state.q) - check.q[0])) > 2e-3:  # drive to the plan's start first
             r.relative_dynamics_factor = approach_speed
+            if retract > 0:  # straight up first (out of a bore), then in joint space
+                pose = np.array(r.state.O_T_EE.matrix)
+                pose[2, 3] += retract
+                r.move(franky.CartesianMotion(franky.Affine(pose), franky.ReferenceType.Absolute), asynchronous=True)
+                if not r.join_motion(timeout=30.0):
+                    r.stop()
+                    raise FrankaMotionError("the retraction did not finish within 30 s")
             r.move(franky.JointMotion(check.q[0].tolist()), asynchronous=True)
             if not r.join_motion(timeout=30.0):
                 r.stop()

@@ -2,8 +2,9 @@
 and checked against the FR3's limits (a task file on top of :mod:`robots.franka`, like :mod:`robots.contact_task`).
 
 :func:`franky_world` is the server's world of a scene (table, box, pedestal, the bore of the contact plant),
-:func:`evaluate_on_franka` one plan on it: the simulated arm is reset to the plan's first configuration
-(``reset``), the plan runs for its duration plus :data:`robots.contact_task.SETTLE`, the judge and the force
+:func:`evaluate_on_franka` one plan on it: on franky-sim the arm is put at rest at the plan's first configuration
+(the side channel's ``reset``: no run inherits the last one's state); on a real robot it lifts the peg straight up
+(out of the last run's bore) and drives there. The plan runs for its duration plus :data:`robots.contact_task.SETTLE`, the judge and the force
 metrics of :mod:`robots.contact` read the log and its contacts, and :func:`robots.limits.would_stop` says whether a
 real FR3 would have stopped. A communication error of the protocol (the shared machine pre-empting the 1 kHz loop)
 is reported, not raised: ``error`` holds it, the verdict is then that of the log so far.
@@ -29,9 +30,13 @@ from .scene import PegInHoleScene
 __all__ = ["FrankaEvaluation", "franky_world", "evaluate_on_franka", "summarise_franka"]
 
 
-def franky_world(scene: PegInHoleScene, robot: FR3, bore: Bore = Bore(), friction: float = 0.3) -> SimWorld:
-    """franky-sim's world of ``scene``: the robot's peg, ``robot.q_home``, the scene's boxes and the bore."""
-    return SimWorld(robot.peg_length, robot.peg_radius, robot.peg_mass, tuple(robot.q_home),
+def franky_world(scene: PegInHoleScene, robot: FR3, bore: Bore = Bore(), friction: float = 0.3,
+                 q0=None) -> SimWorld:
+    """franky-sim's world of ``scene``: the robot's peg, the initial configuration ``q0`` (default
+    ``robot.q_home``; in the new situation the Hand there touches the box: start at a plan's first configuration),
+    the scene's boxes and the bore."""
+    q0 = robot.q_home if q0 is None else robot.check_configuration(q0, "q0")
+    return SimWorld(robot.peg_length, robot.peg_radius, robot.peg_mass, tuple(float(v) for v in q0),
                     tuple(world_boxes(scene, bore, robot.peg_radius)), friction)
 
 
@@ -66,7 +71,7 @@ class FrankaEvaluation:
 def evaluate_on_franka(server, plan: CartesianPlan, scene: PegInHoleScene, robot: FR3 | None = None, *,
                        host: str | None = None, bore: Bore = Bore(), mode: str = "impedance", depth: float = INSERT_DEPTH,
                        settle: float = SETTLE, collision: CollisionThresholds = DEFAULT_COLLISION, keep_log: bool = False,
-                       **options) -> FrankaEvaluation:
+                       retract: float = 0.12, **options) -> FrankaEvaluation:
     """Run ``plan`` on franky-sim's scene through franky and judge it physically.
 
     Parameters
@@ -86,6 +91,8 @@ def evaluate_on_franka(server, plan: CartesianPlan, scene: PegInHoleScene, robot
         The planned depth below the rim (m) and the seconds held after the plan.
     collision : CollisionThresholds
     keep_log : bool
+    retract : float, default 0.12
+        m straight up before the approach to the plan's start (the last run's peg out of the bore).
     options
         Passed to :func:`robots.franka.run_plan` (``friction``, ``gains_time_constant``, ...).
     """
@@ -93,14 +100,14 @@ def evaluate_on_franka(server, plan: CartesianPlan, scene: PegInHoleScene, robot
     check = check_plan(robot, plan, every=10)
     check.raise_for_reasons()
     if server is not None:
-        server.reset(check.q[0])
+        server.reset(check.q[0])  # between runs the simulated arm starts where the plan does (at rest)
         host = server.host
     elif host is None:
         raise ValueError("give server= (franky-sim) or host= (a robot's address)")
     error = None
     try:
         run = run_plan(host, plan, robot, mode=mode, server=server, hold=settle, collision=collision,
-                       **options)
+                       retract=retract if server is None else 0.0, **options)
         log, stop, p99 = run.log, run.would_stop, run.timing.get("p99_us")
     except FrankaRunError as exc:
         if exc.log is None:

@@ -157,6 +157,7 @@ class _World:
         self.push_force = np.zeros(3)
         self.push_until = -1.0
         self.push_from = np.inf
+        self.robot_servers: list = []
 
     def attach(self, labels_by_name: dict) -> None:
         model = self.sim.model
@@ -202,6 +203,8 @@ class _World:
                 data.xfrc_applied[:] = 0.0
                 self.push_until = -1.0
                 self.mujoco.mj_forward(self.sim.model, data)
+                for rs in self.robot_servers:  # idle, holding the new configuration (franky-sim 1.0.4's reset)
+                    rs._reset_state()
                 return {"ok": True, "time": float(data.time)}
             if op == "tip":
                 return {"ok": True, "tip": self.tip().tolist(), "time": float(data.time)}
@@ -271,6 +274,7 @@ def _build(spec: SimWorld, hostname: str):
     sim.register_post_step_callback(world.post_step)
     server = franky_sim.SimulationServer(sim, hostname_candidates=[hostname])
     server.init()
+    world.robot_servers = server.robot_servers
     world.attach(labels)
     return sim, server, world, robot
 
