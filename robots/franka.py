@@ -48,7 +48,7 @@ from .limits import DEFAULT_COLLISION, CollisionThresholds, StopEvent, would_sto
 from .plan import CartesianPlan
 from .simulation import Push, SimulationLog
 
-__all__ = ["run_plan", "FrankaRun", "FrankaRunError", "FrankaConnectionError", "FrankaMotionError",
+__all__ = ["run_plan", "connect", "FrankaRun", "FrankaRunError", "FrankaConnectionError", "FrankaMotionError",
            "ReferenceStreamError", "project_gains", "GainProjection", "gain_lag", "misplaced_force",
            "ROTATIONAL_STIFFNESS", "CONTROL_DT"]
 
@@ -241,7 +241,9 @@ class FrankaRun:
         return out
 
 
-def _connect(host: str, timeout: float):
+def connect(host: str, timeout: float = 10.0):
+    """A ``franky.Robot`` at ``host`` (realtime checks off), or :class:`FrankaConnectionError` after ``timeout`` s
+    (the connection runs in a thread, so an address that never answers cannot hang the caller)."""
     import franky
 
     box: dict = {}
@@ -367,7 +369,7 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
     omega = samples.angular_velocity if plan.has_orientation else np.zeros((n + 1, 3))
 
     # ---- connect and prepare (bounded)
-    r = _connect(host, connect_timeout)
+    r = connect(host, connect_timeout)
     try:
         r.recover_from_errors()
         r.set_collision_behavior(*collision.arguments())

@@ -90,10 +90,23 @@ def test_projection_loss_is_the_norm_of_what_is_dropped(fr3):
     w, V = np.linalg.eigh(sym)
     kept = V @ np.diag(np.maximum(w, 0)) @ V.T
     expected = np.linalg.norm(full - kept, 2) / np.linalg.norm(full, 2)
-    proj = project_gains(fr3, plan, q)
+    proj = project_gains(fr3, plan, q, method="symmetric")
     assert proj.relative_error[0] == pytest.approx(expected, rel=1e-9)
     diag = project_gains(fr3, plan, q, method="diagonal")
     assert diag.relative_error[0] >= proj.relative_error[0] - 1e-12  # the diagonal loses at least as much
+
+
+def test_inertia_projection_keeps_the_closed_loop_rates(fr3):
+    K = np.array([[900.0, 300.0, 0.0], [-200.0, 400.0, 0.0], [0.0, 0.0, 600.0]])
+    plan = _plan_with_gains(fr3, K)
+    q = np.tile(fr3.q_home, (plan.n_steps + 1, 1))
+    proj = project_gains(fr3, plan, q)  # the default, "inertia"
+    lam = fr3.translational_inertia(fr3.q_home)
+    k = proj.stiffness[0, :3, :3]
+    assert np.allclose(k, k.T) and np.all(np.linalg.eigvalsh(k) > 0)
+    # Λ⁻¹ K is similar to sym(K_p): the same closed-loop rates ë + Λ⁻¹ K e = 0 as the symmetrised plan
+    rates = np.sort(np.linalg.eigvals(np.linalg.solve(lam, k)).real)
+    assert np.allclose(rates, np.sort(np.linalg.eigvalsh(0.5 * (K + K.T))), rtol=1e-8)
 
 
 def test_gain_lag_grows_with_the_time_constant(fr3):
@@ -147,3 +160,37 @@ def test_would_stop_sees_a_collision_through_the_external_wrench(fr3):
     loose = CollisionThresholds(force_upper=[100.0] * 6, force_lower=[20.0] * 6,
                                 torque_upper=[100.0] * 7, torque_lower=[20.0] * 7)
     assert would_stop(log, fr3, collision=loose, external_wrench=wrench) is None
+
+
+def test_controller_schedule_fields(fr3, tmp_path):
+    from robots.export import PlanFileError
+    from robots.franka_export import DAMPING_RATIO, controller_schedule, read_schedule, write_schedule
+
+    start = fr3.forward_kinematics(fr3.q_home).translation
+    K = np.array([[900.0, 300.0, 0.0], [300.0, 400.0, 0.0], [0.0, 0.0, 600.0]])
+    plan = CartesianPlan.minimum_jerk(start, start + [0.05, 0.0, 0.0], 0.5, stiffness=K)
+    sched = controller_schedule(plan, fr3, rate=100.0)
+    n = len(sched["t"])
+    assert n == 51 and sched["stiffness"].shape == (n, 6, 6)
+    # panda-py's explicit damping is the matrix square root: D D = 4 ζ² K (the element-wise √K is not)
+    D = sched["panda_py_damping"]
+    assert np.allclose(D @ D, 4 * DAMPING_RATIO**2 * sched["stiffness"], rtol=1e-9, atol=1e-6)
+    elementwise = 2 * np.sqrt(np.abs(sched["stiffness"][0]))
+    assert not np.allclose(elementwise @ elementwise, 4 * sched["stiffness"][0], rtol=1e-3)
+    # the diagonal ROS gains drop the coupling, and the loss says how much (independently recomputed)
+    k = sched["stiffness"][0]
+    dropped = k - np.diag(np.diag(k))
+    assert sched["ros_diagonal_loss"][0] == pytest.approx(np.linalg.norm(dropped, 2) / np.linalg.norm(k, 2))
+    assert np.array_equal(sched["ros_stiffness_diagonal"][0], np.diag(k))
+    # unit quaternions of the vertical tool, x y z w
+    assert np.allclose(np.linalg.norm(sched["quaternion_xyzw"], axis=1), 1.0)
+    assert np.allclose(np.abs(sched["quaternion_xyzw"][0]), [1.0, 0.0, 0.0, 0.0], atol=1e-6)
+    path = tmp_path / "plan.npz"
+    write_schedule(sched, path)
+    back = read_schedule(path)
+    assert np.array_equal(back["stiffness"], sched["stiffness"]) and back["meta"]["rate_hz"] == 100.0
+    bad = dict(sched)
+    bad["stiffness"] = sched["stiffness"] + np.triu(np.ones((6, 6)), 1)
+    write_schedule(bad, tmp_path / "bad.npz")
+    with pytest.raises(PlanFileError, match="bad.npz"):
+        read_schedule(tmp_path / "bad.npz")

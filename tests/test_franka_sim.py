@@ -154,3 +154,16 @@ def test_a_plan_outside_the_reach_fails_before_connecting(robot):
     with pytest.raises(PlanLimitError, match="reach"):
         run_plan(_host(), plan, robot)
     assert time.monotonic() - t0 < 30.0
+
+
+def test_franky_sim_is_driven_from_an_exported_file_alone(robot, tmp_path):
+    from robots.franka_export import controller_schedule, run_schedule, write_schedule
+
+    plan = _free_plan(robot, stiffness=2500.0, duration=2.0)
+    path = tmp_path / "schedule.npz"
+    write_schedule(controller_schedule(plan, robot), path)
+    with FrankySimServer(SimWorld(), hostname=_host()) as server:  # the server starts at robot.q_home: the plan's start
+        out = run_schedule(server.host, path)
+    assert out["t"][-1] >= plan.duration - 1e-9
+    assert np.max(np.linalg.norm(out["tip"] - out["reference"], axis=1)) < 0.02
+    assert np.linalg.norm(out["tip"][-1] - plan.position[-1]) < 0.01
