@@ -11,7 +11,7 @@ from functools import partial
 
 import control
 from gmrgp import pipeline
-from robots import peg_in_hole as task
+from robots.peg import task
 
 N_COMPONENTS = 4  # GMM components (and MOGP kernels)
 # explicit settings, not the library's data-derived defaults: the paper's bounds scaled to a task in metres, reg at

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from robots import peg_in_hole as task
+from robots.peg import task
 
 METHOD_COLORS = {"GMR-based GP": "tab:green", "MOGP": "tab:orange", "MOGP + above-hole": "tab:purple",
                  "GMR": "tab:blue"}  # matplotlib colour names, one per method in every figure

@@ -34,7 +34,8 @@ from _cli import check_outputs, positive_int, write_json
 from threadpoolctl import threadpool_limits
 
 import robots
-from robots import peg_in_hole as task
+import robots.peg.task
+from robots.peg import task
 from robots.physics import ContactModel, MujocoPlant, plant_controller
 
 GOAL_RATIO = 3.0
@@ -82,7 +83,7 @@ def main(argv=None) -> dict:
     plants = {5e-4: MujocoPlant(panda, scene), 1e-3: MujocoPlant(panda, scene, contact=ContactModel(timestep=1e-3))}
     above = task.rim(scene) + [0.001, 0.0, 0.03]
     motions = {
-        "free": (robots.CartesianPlan.minimum_jerk(robots.START_POSITION, [0.55, 0.25, 0.33], 1.5, stiffness=400.0),
+        "free": (robots.CartesianPlan.minimum_jerk(robots.peg.task.START_POSITION, [0.55, 0.25, 0.33], 1.5, stiffness=400.0),
                  None),
         "insertion": (robots.CartesianPlan.minimum_jerk(above, above - [0.0, 0.0, 0.08], 1.5, stiffness=400.0),
                       panda.inverse_kinematics(above, panda.vertical_rotation, panda.q_home)),

@@ -175,8 +175,8 @@ def peg_models() -> dict[str, object]:
     """GMR, MOGP and the GMR-based GP of the peg-in-hole experiment (seed 0), conditioned as in the experiment."""
     import _peg  # the experiment's wiring (robots, control): imported only here
 
-    from robots import experiment
-    from robots import peg_in_hole as task
+    from robots.peg import runs as experiment
+    from robots.peg import task
 
     draw = task.draw_seed(task.SeedSpec(0))
     models, _ = experiment.fit_learners(draw.demos, _peg.learners())  # the fit's warnings are recorded, not shown

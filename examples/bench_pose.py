@@ -21,8 +21,8 @@ from _timing import wall_and_cpu
 from threadpoolctl import threadpool_limits
 
 import gmrgp
-from robots import peg_in_hole as task
-from robots import tilted_hole as th
+from robots.peg import task
+from robots.peg import tilted as th
 
 GOAL = 3.0
 

@@ -33,6 +33,7 @@ from _cli import check_outputs, positive_float, positive_int, update_bench, writ
 from threadpoolctl import threadpool_limits
 
 import robots
+import robots.peg.task
 
 REQUIRED_REAL_TIME_FACTOR = 25.0  # the simulator's speed goal, with the controller at 1 kHz (the simulator's rate)
 TARGET_OVER_ABA = 2.0  # the speed goal: a simulation step with the controller at 1 kHz against a bare ABA step
@@ -62,7 +63,7 @@ def main(argv=None) -> dict:
     panda = robots.Panda()
     sim_dt = 1e-3
     n_steps = int(round(args.duration / sim_dt))
-    plan = robots.CartesianPlan.minimum_jerk(robots.START_POSITION, [0.55, 0.25, 0.33], args.duration, stiffness=400.0)
+    plan = robots.CartesianPlan.minimum_jerk(robots.peg.task.START_POSITION, [0.55, 0.25, 0.33], args.duration, stiffness=400.0)
     q0 = panda.inverse_kinematics(plan.position[0], panda.vertical_rotation, panda.q_home)
     rows = []
 

@@ -17,7 +17,7 @@ noise the reproduction is simulated on the Panda and measured:
   ``push_saturated_steps``: > 0 when the push drove the joint torques into saturation (soft plans, scale ≲ 0.1),
   where the displacement stops measuring the compliance alone;
 - stiffness per phase (Λ K_p, mean eigenvalue, N/m), torque saturation and task success
-  (``robots.peg_in_hole.evaluate``).
+  (``robots.peg.task.evaluate``).
 
 Writes ``DIR/compliance_vs_precision.json`` (every number), ``DIR/tradeoff.png`` (via-point error vs push
 displacement, one line per method along the scale sweep, one panel per via-point noise and push) and
@@ -39,8 +39,9 @@ from _plots import METHOD_COLORS, shade_phases
 from threadpoolctl import threadpool_limits
 
 import robots
-from robots import experiment
-from robots import peg_in_hole as task
+import robots.peg.task
+from robots.peg import runs as experiment
+from robots.peg import task
 
 METHODS = tuple(experiment.METHODS)
 
@@ -72,7 +73,7 @@ def stiffness_scales(scales) -> list[float]:
 
 def measure(panda: robots.Panda, scene: robots.PegInHoleScene, posterior, via: task.ViaPoints, start: np.ndarray,
             method: str, scale: float, push: task.PushSpec, push_times: dict[str, float]) -> tuple[dict, object]:
-    """One reproduction with its pushes (``robots.peg_in_hole.evaluate``) and this sweep's summaries.
+    """One reproduction with its pushes (``robots.peg.task.evaluate``) and this sweep's summaries.
 
     Returns the metrics and the simulation log of the unpushed run.
     """

@@ -40,8 +40,9 @@ import _peg
 from _cli import check_outputs, dask_client, positive_int, save_figure, write_json
 from _plots import METHOD_COLORS
 
-from robots import contact_task
 from robots.contact import SENSOR_CUTOFF_HZ
+from robots.peg import compliance as contact_task
+from robots.peg import judge
 
 ERRORS_MM = (0.0, 0.5, 1.0, 2.0, 4.0)
 CLEARANCES_MM = (0.2, 0.5, 1.0)
@@ -106,7 +107,7 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, backend: str = "loky", q
         bar.close()
     records = [rec for s in sorted(results) for rec in results[s]["records"]]
     data = {"cells": contact_task.compliance_cells(records), "methods": list(METHODS), "axes": axes,
-            "n_seeds": n_seeds, "plant": contact_task.plant_config(),
+            "n_seeds": n_seeds, "plant": judge.plant_config(),
             "run": {"backend": backend, "workers": workers, "seeds_run": len(todo),
                     "wall_time_s": time.perf_counter() - t0,
                     "worker_cpu_s": sum(results[s]["cpu_s"] for s in todo),

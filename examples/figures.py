@@ -322,8 +322,8 @@ def fig5a(out: Path, opts) -> list[Path]:
     in the new situation, overlaid per output (bottom); seed 0 of examples/peg_in_hole.py (its wiring, _peg.py)."""
     import _peg  # the experiment's wiring (robots, control): only this figure needs it
 
-    from robots import experiment
-    from robots import peg_in_hole as task
+    from robots.peg import runs as experiment
+    from robots.peg import task
 
     draw = task.draw_seed(task.SeedSpec(0))
     models, _ = experiment.fit_learners(draw.demos, _peg.learners(mogp_iterations=5 if opts.quick else 40))

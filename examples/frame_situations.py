@@ -31,8 +31,9 @@ import numpy as np
 from _cli import check_outputs, positive_int, save_figure, write_json
 from _plots import METHOD_COLORS
 
-from robots import experiment, peg_frames
-from robots import peg_in_hole as task
+from robots.peg import frames as peg_frames
+from robots.peg import runs as experiment
+from robots.peg import task
 
 LATERALS = (0.0, 0.05, 0.10, 0.20)  # m sideways, with the 20 cm drop
 METHODS = (*peg_frames.FRAME_METHODS, *experiment.METHODS)

@@ -41,9 +41,9 @@ from _plots import METHOD_COLORS, plot_stiffness
 
 import control
 import robots
-from robots import peg_in_hole as task
-from robots import replanning
-from robots.replanning import METHODS, Cycle, Scenario, events, faults_summary, latency_summary, method_summary
+from robots.peg import online as replanning
+from robots.peg import task
+from robots.peg.online import METHODS, Cycle, Scenario, events, faults_summary, latency_summary, method_summary
 
 COLORS = {"plan once": "tab:gray", "GMR-based GP": METHOD_COLORS["GMR-based GP"], "MOGP": METHOD_COLORS["MOGP"],
           "GMR-based GP (task frames)": "tab:red"}

@@ -32,9 +32,9 @@ from _cli import check_outputs, positive_int, save_figure, write_json
 from _plots import METHOD_COLORS, plot_stiffness, shade_phases
 
 import robots
-from robots import contact_task, experiment
-from robots import peg_in_hole as task
-from robots.experiment import SeedRun
+from robots.peg import judge, task
+from robots.peg import runs as experiment
+from robots.peg.runs import SeedRun
 
 METHODS = tuple(experiment.METHODS)
 
@@ -70,9 +70,9 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, push: task.PushSpec = ta
                "summary": {name: task.summarise([r.evaluations[name] for r in runs]) for name in METHODS},
                "runs": [r.to_dict() for r in runs]}
     if plant == "mujoco":  # issue 19: physical verdicts and forces, and their agreement with the kinematic judge
-        metrics["physical"] = {name: contact_task.summarise_physical(
+        metrics["physical"] = {name: judge.summarise_physical(
             [r.physical[name] for r in runs], [r.evaluations[name].success for r in runs]) for name in METHODS}
-        metrics["config"]["plant"] = contact_task.plant_config()
+        metrics["config"]["plant"] = judge.plant_config()
     if figures:
         metrics["figures"] = make_figures(first, out)
     if html:

@@ -27,7 +27,7 @@ from _cli import check_outputs, positive_int, save_figure, write_json
 import gmrgp
 from gmrgp import manifolds
 from gmrgp.io import atomic_write
-from gmrgp.pose_eval import POSE_METHODS, fit_pose_methods, pose_errors, predict_fold
+from gmrgp.pose.baselines import POSE_METHODS, fit_pose_methods, pose_errors, predict_fold
 
 FILE = "BaxterValveDemos2.mat"
 VIA_STD = (1e-3, 0.01)  # m, rad

@@ -47,8 +47,8 @@ import numpy as np
 from _cli import check_outputs, dask_client, positive_float, positive_int, save_figure, write_json
 from _plots import METHOD_COLORS
 
-from robots import experiment
-from robots import peg_in_hole as task
+from robots.peg import runs as experiment
+from robots.peg import task
 
 METHODS = tuple(experiment.METHODS)
 DEFAULT_TIMEOUT = 120.0  # s, --timeout: the Dask client's wait to connect, and for the next seed to finish
@@ -124,7 +124,7 @@ def _median(stats: dict | None) -> float | None:
 
 
 def summarise_cell(sit: dict, runs: list[experiment.SeedRun]) -> dict:
-    """A cell of situations.json: rates and medians per method over its seeds (``robots.peg_in_hole.summarise``),
+    """A cell of situations.json: rates and medians per method over its seeds (``robots.peg.task.summarise``),
     the per-seed numbers beside."""
     runs = sorted(runs, key=lambda r: r.seed)
     records = [seed_record(r) for r in runs]

@@ -31,9 +31,9 @@ from _cli import check_outputs, positive_int, save_figure, write_json
 import control
 import gmrgp
 import robots
-from gmrgp.pose_eval import NaiveQuaternionGP
-from robots import peg_in_hole as task
-from robots import tilted_hole as th
+from gmrgp.pose.baselines import NaiveQuaternionGP
+from robots.peg import task
+from robots.peg import tilted as th
 
 METHODS = ("full pose", "naive quaternion", "position only")
 COLORS = {"full pose": "tab:green", "naive quaternion": "tab:orange", "position only": "tab:blue"}

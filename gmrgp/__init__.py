@@ -2,54 +2,93 @@
 
 Implements Jaquier, Ginsbourger & Calinon, "Learning from demonstration with model-based Gaussian process"
 (CoRL 2019): a Gaussian mixture model fitted by EM, Gaussian mixture regression, and the multi-output GP whose
-prior mean and kernel come from the GMR, conditioned on via-points.
+prior mean and kernel come from the GMR, conditioned on via-points. Needs numpy and scipy only.
+
+The package is read as a map; every public name is also here, as ``gmrgp.X``:
+
+- :mod:`gmrgp.models`: ``GaussianMixture``, ``GMR``, ``GMRGP`` (the paper's models); :mod:`gmrgp.kernels`.
+- :mod:`gmrgp.baselines`: ``MOGP``, ``ProMP``, ``KMP``, ``GMRViaPoints`` (the paper's comparison).
+- :mod:`gmrgp.pose`: the models on R^d × S³ (``PoseGMM``, ``PoseGMR``, ``PoseGMRGP``, ``PoseChart``), the manifold
+  functions (:mod:`gmrgp.manifolds`) and the pose baselines (:mod:`gmrgp.pose_eval`).
+- :mod:`gmrgp.frames`: task frames (``TaskFrames``, the task-parameterized GMM / GMR-based GP, their pose
+  counterpart) and ``Transformed``.
+- :mod:`gmrgp.data`: your demonstrations (``read_demos``, ``read_struct_demos``, ``read_task_demos``,
+  ``align_demos``, ``select_n_components``, ``make_letter_b``, ``stack_demos``).
+- :mod:`gmrgp.io` (``save`` / ``load``), :mod:`gmrgp.pipeline` (demonstrations to a fitted model in one call).
+
+The engines underneath (``gmrgp._engine``) are private.
 """
 
+import sys as _sys
+
 from ._checks import NotFittedError
-from ._gp_engine import BoundHit, BoundWarning
-from ._linalg import IllConditionedError
-from .demos import make_letter_b, resample_demos, stack_demos, time_input
-from .gmm import GaussianMixture
-from .gmr import GMR
-from .gp import GMRGP
+from ._deprecation import alias_modules as _alias_modules
+from ._engine.dense import BoundHit, BoundWarning
+from ._engine.linalg import IllConditionedError
+from ._engine.via import ViaPointMissWarning, ViaResiduals
+from .baselines import KMP, MOGP, GMRViaPoints, ProMP, condition_gmr
+from .data import (
+    Alignment,
+    ComponentSelection,
+    DemoFileError,
+    Demonstrations,
+    TaskDemonstrations,
+    align_demos,
+    dtw,
+    make_letter_b,
+    read_demos,
+    read_struct_demos,
+    read_task_demos,
+    resample_demos,
+    select_n_components,
+    stack_demos,
+    time_input,
+)
+from .frames import (
+    PoseTaskFrames,
+    TaskFrames,
+    TaskParameterizedGMM,
+    TaskParameterizedGMRGP,
+    TaskParameterizedPoseGMR,
+    Transformed,
+    pose_frames_from_affine,
+)
 from .io import ModelFileError, load, save
 from .kernels import RBF, Kernel, Matern12, Matern32, Matern52, Product, Stationary, Sum
+from .models import GMR, GMRGP, GaussianMixture
+from .pose import PoseChart, PoseGMM, PoseGMR, PoseGMRGP, manifolds
+from .pose import baselines as pose_eval
 
 __version__ = "0.1.0"
 
 __all__ = [
+    # the paper's models and kernels
     "GaussianMixture", "GMR", "GMRGP",
     "Kernel", "Stationary", "Matern52", "Matern32", "Matern12", "RBF", "Sum", "Product",
+    # the baselines
+    "KMP", "MOGP", "GMRViaPoints", "ProMP", "condition_gmr",
+    # poses (R^d × S³, quaternions (w, x, y, z))
+    "manifolds", "pose_eval", "PoseChart", "PoseGMM", "PoseGMR", "PoseGMRGP",
+    # task frames
+    "TaskFrames", "TaskParameterizedGMM", "TaskParameterizedGMRGP", "PoseTaskFrames", "TaskParameterizedPoseGMR",
+    "pose_frames_from_affine", "Transformed",
+    # your demonstrations
+    "read_demos", "Demonstrations", "DemoFileError", "read_struct_demos", "read_task_demos", "TaskDemonstrations",
+    "align_demos", "Alignment", "dtw", "select_n_components", "ComponentSelection",
     "stack_demos", "resample_demos", "make_letter_b", "time_input",
+    # files, errors and warnings
     "save", "load", "ModelFileError", "IllConditionedError", "NotFittedError", "BoundWarning", "BoundHit",
+    "ViaResiduals", "ViaPointMissWarning",
 ]
 
-# baselines of the paper's comparison (MOGP with an LMC kernel, GMR with via-points, ProMP, KMP); your own
-# demonstrations: reading files, alignment and the choice of the number of components
-from . import manifolds, pose_eval
-from ._via import ViaPointMissWarning, ViaResiduals
-from .align import Alignment, align_demos, dtw
-from .data import DemoFileError, Demonstrations, read_demos
-from .gmr_via import GMRViaPoints, condition_gmr
-from .kmp import KMP
-from .mogp import MOGP
-from .pose import PoseChart, PoseGMM, PoseGMR, PoseGMRGP
-from .promp import ProMP
-from .selection import ComponentSelection, select_n_components
-from .struct_demos import read_struct_demos
+_sys.modules.setdefault("gmrgp.manifolds", manifolds)  # the documented path of the manifold functions
 
-# task-parameterized priors (issue 21): frames per demonstration, TP-GMM / TP-GMR / the GMR-based GP at new frames
-from .tp import TaskDemonstrations, TaskFrames, TaskParameterizedGMM, TaskParameterizedGMRGP, read_task_demos
-from .tp_pose import PoseTaskFrames, TaskParameterizedPoseGMR, pose_frames_from_affine
-from .transform import Transformed
-
-__all__ += ["KMP", "MOGP", "GMRViaPoints", "ProMP", "condition_gmr"]
-__all__ += ["read_demos", "Demonstrations", "DemoFileError"]
-__all__ += ["align_demos", "Alignment", "dtw"]
-__all__ += ["select_n_components", "ComponentSelection"]
-__all__ += ["TaskFrames", "TaskParameterizedGMM", "TaskParameterizedGMRGP", "TaskDemonstrations", "read_task_demos"]
-__all__ += ["PoseTaskFrames", "TaskParameterizedPoseGMR", "pose_frames_from_affine"]
-
-__all__ += ["ViaResiduals", "ViaPointMissWarning", "Transformed"]
-# poses as outputs (R^d × S³, quaternions (w, x, y, z)): gmrgp.manifolds has the exp/log maps and transports
-__all__ += ["manifolds", "pose_eval", "PoseChart", "PoseGMM", "PoseGMR", "PoseGMRGP", "read_struct_demos"]
+# the flat modules of 0.1 (gmrgp.tp, gmrgp.gmm, ...) import as their new homes for one release, with a warning
+_alias_modules({
+    "gmrgp.gmm": "gmrgp.models.gmm", "gmrgp.gmr": "gmrgp.models.gmr", "gmrgp.gp": "gmrgp.models.gp",
+    "gmrgp.mogp": "gmrgp.baselines.mogp", "gmrgp.promp": "gmrgp.baselines.promp", "gmrgp.kmp": "gmrgp.baselines.kmp",
+    "gmrgp.gmr_via": "gmrgp.baselines.gmr_via", "gmrgp.pose_eval": "gmrgp.pose.baselines",
+    "gmrgp.tp": "gmrgp.frames.tp", "gmrgp.tp_pose": "gmrgp.frames.tp_pose", "gmrgp.transform": "gmrgp.frames.transform",
+    "gmrgp.struct_demos": "gmrgp.data.matlab", "gmrgp.align": "gmrgp.data.align",
+    "gmrgp.selection": "gmrgp.data.selection", "gmrgp.demos": "gmrgp.data.demos",
+})

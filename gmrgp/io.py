@@ -43,12 +43,12 @@ from typing import IO
 
 import numpy as np
 
-from .gmm import GaussianMixture
-from .gmr import GMR
-from .gp import GMRGP
+from .frames.tp import TaskParameterizedGMM, TaskParameterizedGMRGP
 from .kernels import kernel_from_spec
+from .models.gmm import GaussianMixture
+from .models.gmr import GMR
+from .models.gp import GMRGP
 from .pose import PoseGMM, PoseGMR, PoseGMRGP
-from .tp import TaskParameterizedGMM, TaskParameterizedGMRGP
 
 __all__ = ["save", "load", "atomic_write", "ModelFileError", "FORMAT_VERSION"]
 
@@ -120,7 +120,7 @@ def _fit_result(state, where: str):
     """The OptimizeResult of ``meta["fit_result"]``, every field checked."""
     from scipy.optimize import OptimizeResult
 
-    from ._gp_engine import BoundHit
+    from ._engine.dense import BoundHit
 
     def number(v, what):
         if v is None:

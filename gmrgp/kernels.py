@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from ._checks import real
-from ._linalg import distance
+from ._engine.linalg import distance
 
 __all__ = ["Kernel", "Stationary", "PolynomialExponential", "Matern52", "Matern32", "Matern12", "RBF", "Sum", "Product",
            "make_kernel", "kernel_from_spec"]

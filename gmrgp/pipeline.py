@@ -18,12 +18,12 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .demos import stack_demos
-from .gmm import GaussianMixture
-from .gmr import GMR
-from .gp import GMRGP
-from .mogp import MOGP
-from .tp import TaskFrames, TaskParameterizedGMM, TaskParameterizedGMRGP
+from .baselines.mogp import MOGP
+from .data.demos import stack_demos
+from .frames.tp import TaskFrames, TaskParameterizedGMM, TaskParameterizedGMRGP
+from .models.gmm import GaussianMixture
+from .models.gmr import GMR
+from .models.gp import GMRGP
 
 __all__ = ["fit_gmr", "fit_gmrgp", "fit_mogp", "fit_task_gmrgp", "fit_summary"]
 

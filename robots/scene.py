@@ -33,14 +33,10 @@ __all__ = [
     "Clearances",
     "InsertionResult",
     "PegInHoleScene",
-    "START_POSITION",
-    "CYLINDER_XY",
 ]
 
-#: Start of the demonstrated motions (peg tip), m.
-START_POSITION = np.array([0.35, -0.35, 0.40])
-#: Horizontal position of the cylinder axis, m.
-CYLINDER_XY = np.array([0.55, 0.25])
+#: Where a scene's cylinder stands when none is given: its axis at (x, y) on the table, m.
+DEFAULT_CYLINDER_XY = (0.55, 0.25)
 
 
 @dataclass(frozen=True)
@@ -184,7 +180,7 @@ class InsertionResult:
 
 
 def _default_cylinder() -> HollowCylinder:
-    return HollowCylinder(base_center=np.array([CYLINDER_XY[0], CYLINDER_XY[1], 0.0]))
+    return HollowCylinder(base_center=np.array([*DEFAULT_CYLINDER_XY, 0.0]))
 
 
 @dataclass(frozen=True)
@@ -196,7 +192,7 @@ class PegInHoleScene:
     table_height : float, default 0.0
         z of the table top (the Panda base stands on it at the world origin).
     obstacle : Box, optional
-    cylinder : HollowCylinder, default on the table at ``CYLINDER_XY``
+    cylinder : HollowCylinder, default on the table at ``DEFAULT_CYLINDER_XY``
     peg_radius : float, default 0.008
     peg_length : float, default 0.12
         Length of the peg above its tip that is checked (the part protruding from the fingers).
@@ -415,3 +411,18 @@ def _rect_sdf(x, y, x0, x1, y0, y1):
     dy = np.maximum(y0 - y, y - y1)
     return np.hypot(np.maximum(dx, 0.0), np.maximum(dy, 0.0)) + np.minimum(np.maximum(dx, dy), 0.0)
 
+
+
+def __getattr__(name: str):
+    if name in ("START_POSITION", "CYLINDER_XY"):  # the peg task's constants, here before robots.peg (warns)
+        return _moved_to_task(name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _moved_to_task(name: str):
+    import importlib
+    import warnings
+
+    warnings.warn(f"robots.scene.{name} is deprecated and will be removed in the next release: use "
+                  f"robots.peg.task.{name}", DeprecationWarning, stacklevel=3)
+    return getattr(importlib.import_module("robots.peg.task"), name)

@@ -27,6 +27,7 @@ import numpy as np
 import pinocchio as pin
 
 from ._checks import as_array, positive
+from ._deprecation import moved_name
 from .controller import OperationalSpaceController, TorqueController
 from .panda import LWA, Panda
 from .plan import CartesianPlan, PlanSamples
@@ -575,9 +576,5 @@ def _make_log(panda: Panda, s: _Setup, rows, sat, sat_joint, n_rows: int, wall: 
 
 def __getattr__(name: str):
     if name == "SimulationDiverged":  # the former name, for one release
-        import warnings
-
-        warnings.warn("robots.SimulationDiverged is deprecated, use robots.SimulationDivergedError",
-                      DeprecationWarning, stacklevel=2)
-        return SimulationDivergedError
+        return moved_name("robots.SimulationDiverged", __name__, "SimulationDivergedError")
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

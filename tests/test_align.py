@@ -3,7 +3,7 @@ import pytest
 from scipy.interpolate import make_interp_spline
 
 import gmrgp
-from gmrgp import align as align_module
+from gmrgp.data import align as align_module
 
 needs_dtaidistance = pytest.mark.skipif(align_module._dtaidistance() is None, reason="dtaidistance not installed")
 

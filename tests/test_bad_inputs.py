@@ -93,13 +93,13 @@ def panda():
 def scene():
     import robots
 
-    return robots.demonstration_scene()
+    return robots.peg.task.demonstration_scene()
 
 
 def _reachable():
     import robots
 
-    return np.asarray(robots.START_POSITION, dtype=float)
+    return np.asarray(robots.peg.task.START_POSITION, dtype=float)
 
 
 def _hold_plan():

@@ -11,8 +11,12 @@ import pytest
 pytest.importorskip("mujoco")
 
 import robots  # noqa: E402
-from robots import contact_task  # noqa: E402
-from robots import peg_in_hole as task  # noqa: E402
+import robots.peg.task
+from robots.peg import compliance as contact_task  # noqa: E402
+from robots.peg import (
+    judge,
+    task,  # noqa: E402
+)
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -29,7 +33,7 @@ def test_perceived_scene_moves_the_hole_by_the_error():
 
 
 def test_constant_stiffness_plan_keeps_the_reference_and_holds_the_gain():
-    plan = robots.CartesianPlan.minimum_jerk(robots.START_POSITION, [0.55, 0.25, 0.33], 1.0,
+    plan = robots.CartesianPlan.minimum_jerk(robots.peg.task.START_POSITION, [0.55, 0.25, 0.33], 1.0,
                                              stiffness=np.diag([100.0, 400.0, 900.0]))
     assert contact_task.median_stiffness(plan) == pytest.approx(1400.0 / 3)
     const = contact_task.constant_stiffness_plan(plan, 250.0)
@@ -68,7 +72,7 @@ def test_evaluate_physical_inserts_a_vertical_plan_and_not_a_missed_one():
         above = task.rim(scene) + [off, 0.0, 0.03]
         plan = robots.CartesianPlan.minimum_jerk(above, above - [0.0, 0.0, 0.03 + task.INSERT_DEPTH], 1.5,
                                                  stiffness=400.0)
-        results[off] = contact_task.evaluate_physical(panda, scene, plan, plant=plant, settle=0.3)
+        results[off] = judge.evaluate_physical(panda, scene, plan, plant=plant, settle=0.3)
     assert results[0.0].inserted and not results[0.0].collided
     missed = results[0.004]
     assert not missed.inserted and missed.peak_force_N > 1.0

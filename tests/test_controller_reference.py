@@ -6,6 +6,7 @@ import pinocchio as pin
 import pytest
 
 import robots
+import robots.peg.task
 from robots.physics import PlantExtras, identified_panda
 
 
@@ -74,7 +75,7 @@ def test_controller_step_equals_a_plain_transcription_of_the_law(panda, case):
     torque, joint acceleration and tool position equal the law written out with numpy solves, within 1e-12 of the
     scale of the terms they sum (gravity's): the position plan, an identified robot (armature, damping 0.5
     compensated), a singularity threshold that damps every step, and a pose plan with coupled 6 × 6 gains."""
-    plan = robots.CartesianPlan.minimum_jerk(robots.START_POSITION, [0.55, 0.25, 0.33], 1.5, stiffness=400.0)
+    plan = robots.CartesianPlan.minimum_jerk(robots.peg.task.START_POSITION, [0.55, 0.25, 0.33], 1.5, stiffness=400.0)
     log = robots.simulate(panda, plan)
     options = {"identified": {"joint_damping": 0.5}, "damped": {"singularity_threshold": 0.5,
                                                                   "singularity_check_every": 3}}.get(case, {})

@@ -111,7 +111,7 @@ def test_letter_b_is_finite_and_continuous_for_every_seed(timing_std):
 
 
 def test_min_gaps_is_the_identity_when_the_gaps_are_wide_enough():
-    from gmrgp.demos import _with_min_gaps
+    from gmrgp.data.demos import _with_min_gaps
 
     rng = np.random.default_rng(0)
     floor = 0.25 / 3

@@ -13,9 +13,11 @@ import pytest
 import control
 import gmrgp
 import robots
+import robots.peg.task
 from gmrgp import pipeline
-from robots import experiment, replanning
-from robots import peg_in_hole as task
+from robots.peg import online as replanning
+from robots.peg import runs as experiment
+from robots.peg import task
 
 BOUNDS = {"lengthscale_bounds": (0.05, 5.0), "noise_bounds": (1e-8, 1e-4)}
 SETTINGS = control.PlanSettings(R=0.1, min_variance=1e-6, max_precision=1e6, terminal_weight="hold")
@@ -72,7 +74,7 @@ def test_fit_summary_reports_the_fits_own_bound_hits(demos):
 # ------------------------------------------------------------------ the via-point triple
 def test_via_points_unpack_into_any_models_condition(demos):
     prior = _demo_mean(demos)
-    via = task.via_point_rule(prior, robots.START_POSITION, task.new_situation_scene(), via_variance=1e-6)
+    via = task.via_point_rule(prior, robots.peg.task.START_POSITION, task.new_situation_scene(), via_variance=1e-6)
     x, y, variance = via
     assert x.shape == (len(via.labels), 1) and y.shape == (len(via.labels), 3)
     np.testing.assert_array_equal(x[:, 0], via.times)

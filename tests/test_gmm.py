@@ -5,7 +5,7 @@ import pytest
 from scipy.stats import multivariate_normal
 
 import gmrgp
-from gmrgp.gmm import kbins_labels, log_gaussian
+from gmrgp.models.gmm import kbins_labels, log_gaussian
 
 
 def random_gmm(rng, n_components=3, d=3):
@@ -128,7 +128,7 @@ def test_bad_parameters():
 
 # ---------------------------------------------------------------------------------------------- k-means, fitted state
 def test_kmeans_labels_find_separated_clusters_and_are_reproducible():
-    from gmrgp.gmm import kmeans_labels
+    from gmrgp.models.gmm import kmeans_labels
 
     rng = np.random.default_rng(5)
     centres = np.array([[-20.0, 0.0], [0.0, 20.0], [20.0, 0.0], [0.0, -20.0]])
@@ -253,7 +253,7 @@ def test_fit_arguments_named():
 def test_em_steps_are_the_weighted_moments_and_the_densities():
     """One M-step (vectorised over the components) gives the responsibility-weighted sample moments + R, and the
     E-step's responsibilities are the normalised π_c N(x | μ_c, Σ_c) f_c, computed here with scipy."""
-    from gmrgp.gmm import _estep, m_step
+    from gmrgp.models.gmm import _estep, m_step
 
     rng = np.random.default_rng(5)
     x = rng.standard_normal((300, 4)) @ rng.standard_normal((4, 4))

@@ -3,6 +3,7 @@ import pytest
 from scipy.stats import multivariate_normal
 
 import gmrgp
+import gmrgp._engine.dense
 
 KERNELS = [gmrgp.Matern52(0.7), gmrgp.Matern32(0.4), gmrgp.RBF(1.3),
            gmrgp.Matern52(0.5) + gmrgp.RBF(2.0), gmrgp.Matern32(0.6) * gmrgp.RBF(1.1)]
@@ -188,11 +189,11 @@ def test_structured_likelihood_equals_naive(b_model, kernel):
     idx = np.concatenate([np.arange(0, 200, 10) + 200 * m for m in range(3)])  # 3 demos x 20 shared times
     xs, ys = x[idx], y[idx]
     gp = gmrgp.GMRGP(gmr, kernels=kernel, noise_variance=[0.02, 0.01])
-    assert gmrgp._gp_engine.repeated_input_count(xs) == 3
+    assert gmrgp._engine.dense.repeated_input_count(xs) == 3
     value = gp.log_marginal_likelihood(xs, ys)
     np.testing.assert_allclose(value, naive_lml(gp, xs, ys), rtol=1e-8)
     perm = np.random.default_rng(0).permutation(len(xs))  # no repeated blocks: the general path
-    assert gmrgp._gp_engine.repeated_input_count(xs[perm]) == 1
+    assert gmrgp._engine.dense.repeated_input_count(xs[perm]) == 1
     np.testing.assert_allclose(gp.log_marginal_likelihood(xs[perm], ys[perm]), value, rtol=1e-8)
 
 
@@ -297,7 +298,7 @@ def test_ill_conditioned_via_points_report_a_remedy(b_model):
         post.condition([[1.0 + 1e-12]], [[1.0, 1.0]], 0.0)
     # a singular matrix that no rounding makes definite: LAPACK's own failure (a zero noise on a zero-variance
     # output far from every component is an exact zero pivot) and a rounded zero pivot both raise with a remedy
-    from gmrgp._linalg import cholesky
+    from gmrgp._engine.linalg import cholesky
     with pytest.raises(gmrgp.IllConditionedError, match="raise noise_variance"):
         cholesky(np.zeros((2, 2)), "a zero matrix")
     a = np.array([[1.0, 1.0], [1.0, 1.0 + 1e-15]])  # pivot² = 1e-15 <= PIVOT_RTOL · 1: a rounded zero
@@ -443,7 +444,7 @@ def test_marginals_in_blocks_equal_point_by_point(b_model):
     """More points than one block (and an uneven tail), unsorted: each equals its own one-point prediction."""
     _, _, _, gmr = b_model
     post = gmrgp.GMRGP(gmr, lengthscales=0.25).condition([[0.2], [1.0], [1.8]], [[-4.0, -9.0], [0.5, 1.0], [-3, -9]])
-    t = np.random.default_rng(2).uniform(-0.5, 2.5, 2 * gmrgp._gp_engine.BLOCK + 37)
+    t = np.random.default_rng(2).uniform(-0.5, 2.5, 2 * gmrgp._engine.dense.BLOCK + 37)
     mean, cov = post.predict(t[:, None])
     assert mean.shape == (t.size, 2) and cov.shape == (t.size, 2, 2)
     for i in np.linspace(0, t.size - 1, 40).astype(int):
@@ -637,7 +638,7 @@ def test_one_number_takes_the_fast_path_with_the_checked_paths_result(b_model, v
 
 def test_single_thread_blas_limits_and_restores_every_blas_library():
     threadpoolctl = pytest.importorskip("threadpoolctl")
-    from gmrgp._linalg import single_thread_blas
+    from gmrgp._engine.linalg import single_thread_blas
 
     def blas_threads():
         return [i["num_threads"] for i in threadpoolctl.threadpool_info() if i["user_api"] == "blas"]

@@ -14,7 +14,7 @@ from scipy.signal import lfilter
 
 import gmrgp
 from gmrgp import _scales
-from gmrgp.data import DemoFileError
+from gmrgp.data.readers import DemoFileError
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -276,7 +276,7 @@ def test_a_bound_warning_is_issued_where_widening_changes_the_fit():
     with pytest.warns(gmrgp.BoundWarning, match=r"noise_variance_\[0\] on its upper bound 0\.05 .*widening the box "
                                                 r"gains [0-9.e+]+ in log-likelihood"):
         tight = gmrgp.GMRGP(gmr).fit(x, y, noise_bounds=(1e-3, 0.05))
-    from gmrgp._gp_engine import WIDEN_GAIN
+    from gmrgp._engine.dense import WIDEN_GAIN
     acting = [h for h in tight.fit_result_.at_bounds if h.matters]
     assert acting and all(h.gain >= WIDEN_GAIN for h in acting)
     with warnings.catch_warnings():
@@ -304,7 +304,7 @@ def test_bound_hits_without_effect_do_not_warn_and_widening_confirms_it(tmp_path
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         wide = gmrgp.GMRGP(gmr).fit(x, y, lengthscale_bounds=(_scales.lengthscale_bounds(x)[0], hi))
-    from gmrgp._gp_engine import WIDEN_GAIN
+    from gmrgp._engine.dense import WIDEN_GAIN
     assert -wide.fit_result_.fun - (-gp.fit_result_.fun) < WIDEN_GAIN
     # fit_result_ survives save/load, gains included
     gmrgp.save(gp, tmp_path / "m.npz")
@@ -444,7 +444,7 @@ def test_meshcat_import_is_quiet_and_the_page_has_a_floor(tmp_path):
     from robots.viz import SceneViewer
 
     bare = set_object_paths(SceneViewer(robots.Panda(), meshes="collision").static_html())
-    viewer = SceneViewer(robots.Panda(), robots.demonstration_scene(), meshes="collision")
+    viewer = SceneViewer(robots.Panda(), robots.peg.task.demonstration_scene(), meshes="collision")
     scene = set_object_paths(viewer.static_html())
     assert any(p.endswith("/floor") for p in bare) and not any(p.endswith("/floor") for p in scene)
     assert any(p.endswith("/table") for p in scene)

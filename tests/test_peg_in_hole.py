@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 import robots
-from robots import peg_in_hole as task
+import robots.peg.task
+from robots.peg import task
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -66,8 +67,8 @@ def test_variability_scales_the_spread_of_the_demonstrations():
 
 def test_the_default_situation_is_the_papers():
     scene = task.new_situation_scene()
-    assert robots.new_situation_scene is task.new_situation_scene  # one obstacle definition
-    np.testing.assert_allclose(scene.cylinder.base_center, [*robots.CYLINDER_XY, 0.0])  # 20 cm down, on the table
+    assert robots.peg.task.new_situation_scene is task.new_situation_scene  # one obstacle definition
+    np.testing.assert_allclose(scene.cylinder.base_center, [*robots.peg.task.CYLINDER_XY, 0.0])  # 20 cm down, on the table
     np.testing.assert_allclose(scene.obstacle.center, [*task.OBSTACLE_XY, 0.21])
     np.testing.assert_allclose(scene.obstacle.size, task.OBSTACLE_SIZE)
     assert scene.obstacle.lower[2] == pytest.approx(0.0) and scene.pedestal is None  # the box stands on the table
@@ -77,12 +78,12 @@ def test_the_default_situation_is_the_papers():
 
 def test_situations_are_built_from_their_parameters():
     on_route = task.route_point(0.5)
-    np.testing.assert_allclose(on_route, (robots.START_POSITION[:2] + robots.CYLINDER_XY) / 2)
+    np.testing.assert_allclose(on_route, (robots.peg.task.START_POSITION[:2] + robots.peg.task.CYLINDER_XY) / 2)
     side = task.route_point(0.5, lateral=0.1)
     assert np.linalg.norm(side - on_route) == pytest.approx(0.1)
-    assert np.dot(side - on_route, robots.CYLINDER_XY - robots.START_POSITION[:2]) == pytest.approx(0.0, abs=1e-12)
+    assert np.dot(side - on_route, robots.peg.task.CYLINDER_XY - robots.peg.task.START_POSITION[:2]) == pytest.approx(0.0, abs=1e-12)
     lateral = task.new_situation_scene(obstacle_xy=on_route, hole_offset=[0.0, 0.1, 0.0])
-    np.testing.assert_allclose(lateral.cylinder.base_center, [robots.CYLINDER_XY[0], robots.CYLINDER_XY[1] + 0.1,
+    np.testing.assert_allclose(lateral.cylinder.base_center, [robots.peg.task.CYLINDER_XY[0], robots.peg.task.CYLINDER_XY[1] + 0.1,
                                                              task.PEDESTAL_HEIGHT])
     assert lateral.pedestal is not None and lateral.pedestal.upper[2] == pytest.approx(task.PEDESTAL_HEIGHT)
     np.testing.assert_allclose(lateral.obstacle.center[:2], on_route)
@@ -117,19 +118,19 @@ def test_via_point_rule_follows_the_scene():
 def test_via_point_rule_mid_motion_and_retimed():
     scene = task.new_situation_scene()
     prior = _demo_mean(task.make_demos(3, random_state=1))
-    full = task.via_point_rule(prior, robots.START_POSITION, scene)
+    full = task.via_point_rule(prior, robots.peg.task.START_POSITION, scene)
     t_in, t_out = full.time_of("obstacle-in"), full.time_of("obstacle-out")
     here = prior(np.array([[0.5 * (t_in + t_out)]]))[0]
     later = task.via_point_rule(prior, here, scene, start_time=0.5 * (t_in + t_out))
     assert later.labels == ["start", "obstacle-out", "above-hole", "end"]  # the passed point is dropped
     assert later.times[0] == pytest.approx(0.5 * (t_in + t_out)) and later.time_of("obstacle-out") == t_out
-    retimed = task.via_point_rule(prior, robots.START_POSITION, scene, obstacle_out_time=t_out + 0.2)
+    retimed = task.via_point_rule(prior, robots.peg.task.START_POSITION, scene, obstacle_out_time=t_out + 0.2)
     assert retimed.time_of("obstacle-out") == pytest.approx(t_out + 0.2)
     np.testing.assert_allclose(retimed.positions[2, :2], prior(np.array([[t_out + 0.2]]))[0, :2])
     with pytest.raises(ValueError, match="start_time"):
-        task.via_point_rule(prior, robots.START_POSITION, scene, start_time=task.ALIGN_TIME)
+        task.via_point_rule(prior, robots.peg.task.START_POSITION, scene, start_time=task.ALIGN_TIME)
     with pytest.raises(ValueError, match="no via-point labelled"):
-        task.via_point_rule(prior, robots.START_POSITION, task.new_situation_scene(obstacle_xy=None)).time_of(
+        task.via_point_rule(prior, robots.peg.task.START_POSITION, task.new_situation_scene(obstacle_xy=None)).time_of(
             "obstacle-in")
 
 
@@ -138,15 +139,15 @@ def test_draw_seed_is_reproducible_and_within_its_ranges():
     a, b = task.draw_seed(spec), task.draw_seed(spec)
     np.testing.assert_array_equal(a.start, b.start)
     np.testing.assert_array_equal(np.stack(a.demos), np.stack(b.demos))
-    assert np.all(np.abs(a.start - robots.START_POSITION) <= spec.start_jitter)
+    assert np.all(np.abs(a.start - robots.peg.task.START_POSITION) <= spec.start_jitter)
     assert a.via_jitter.shape == (2, 3) and np.all(np.abs(a.via_jitter) <= spec.via_jitter)
 
 
 def test_evaluate_measures_a_plan_with_the_scenes_checks(panda):
     """A straight plan inserts (no obstacle); with the box in the way it still inserts but the task fails."""
     free = task.new_situation_scene(obstacle_xy=None)
-    plan = _two_segment_plan(robots.START_POSITION, free)
-    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0)), robots.START_POSITION,
+    plan = _two_segment_plan(robots.peg.task.START_POSITION, free)
+    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0)), robots.peg.task.START_POSITION,
                               task.new_situation_scene())
     clear = task.evaluate(panda, free, plan, via, push=None)
     assert clear.success and clear.task_success and clear.entered_from_top and not clear.wall_contact
@@ -164,10 +165,10 @@ def test_evaluate_measures_a_plan_with_the_scenes_checks(panda):
 
 def test_stiffer_plans_are_pushed_less(panda):
     scene = task.new_situation_scene(obstacle_xy=None)
-    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0)), robots.START_POSITION,
+    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0)), robots.peg.task.START_POSITION,
                               task.new_situation_scene())
     at = {"free": 0.8}
-    soft, stiff = (task.evaluate(panda, scene, _two_segment_plan(robots.START_POSITION, scene, k), via,
+    soft, stiff = (task.evaluate(panda, scene, _two_segment_plan(robots.peg.task.START_POSITION, scene, k), via,
                                  task.PushSpec(), at) for k in (400.0, 1600.0))
     assert soft.push_saturation == stiff.push_saturation == {"free": 0}  # linear regime
     # a spring-like response: four times the stiffness, between a half and a sixth of the displacement
@@ -203,9 +204,9 @@ def test_end_to_end_one_seed(tmp_path):
 def test_measure_of_a_log_agrees_with_evaluate(panda):
     """``measure`` on the log alone (the gains it applied) gives evaluate's numbers; the gain from either source."""
     scene = task.new_situation_scene(obstacle_xy=None)
-    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0)), robots.START_POSITION,
+    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0)), robots.peg.task.START_POSITION,
                               task.new_situation_scene())
-    full = task.evaluate(panda, scene, _two_segment_plan(robots.START_POSITION, scene), via, push=None)
+    full = task.evaluate(panda, scene, _two_segment_plan(robots.peg.task.START_POSITION, scene), via, push=None)
     alone = task.measure(scene, full.log, via)
     a, b = full.to_dict(), alone.to_dict()
     assert {k: v for k, v in a.items() if k != "stiffness"} == {k: v for k, v in b.items() if k != "stiffness"}

@@ -8,8 +8,9 @@ pytest.importorskip("mujoco")
 import mujoco  # noqa: E402
 
 import robots  # noqa: E402
-from robots import peg_in_hole as task  # noqa: E402
+import robots.peg.task
 from robots.contact import ContactRecorder, force_metrics, judge  # noqa: E402
+from robots.peg import task  # noqa: E402
 from robots.physics import Bore, ContactModel, FreePeg, MujocoPlant, PlantExtras  # noqa: E402
 
 G = 9.81
@@ -21,7 +22,7 @@ def panda():
 
 
 def _free_space_plan():
-    return robots.CartesianPlan.minimum_jerk(robots.START_POSITION, [0.55, 0.25, 0.33], 1.5, stiffness=400.0)
+    return robots.CartesianPlan.minimum_jerk(robots.peg.task.START_POSITION, [0.55, 0.25, 0.33], 1.5, stiffness=400.0)
 
 
 def test_plant_is_the_controllers_robot(panda):

@@ -8,6 +8,7 @@ pytest.importorskip("mujoco")
 pytest.importorskip("meshcat")
 
 import robots  # noqa: E402
+import robots.peg.task
 from robots.physics import MujocoPlant  # noqa: E402
 from robots.viz import SceneViewer  # noqa: E402
 
@@ -18,7 +19,7 @@ GREEN = (0.0, 1.0, 0.0)
 def pressed():
     """The peg 3 cm down the bore, pushed 3 mm sideways into the wall by the impedance (0.4 s)."""
     panda = robots.Panda()
-    scene = robots.new_situation_scene(obstacle_xy=None)
+    scene = robots.peg.task.new_situation_scene(obstacle_xy=None)
     plant = MujocoPlant(panda, scene)
     inside = scene.insertion_target(0.03)
     q0 = panda.inverse_kinematics(inside, panda.vertical_rotation, panda.q_home)

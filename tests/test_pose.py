@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import norm
 
 import gmrgp
+import gmrgp.pose.gmr
 from gmrgp import PoseGMM, PoseGMR, PoseGMRGP
 from gmrgp import manifolds as M
 
@@ -271,7 +272,7 @@ def test_posterior_agrees_with_dense_conditioning_and_its_samples():
     np.testing.assert_allclose(dense_mean[:, :3], mean[:, :3], atol=1e-10)
     blocks = np.stack([r_cov[6 * i:6 * i + 6, 6 * i:6 * i + 6] for i in range(9)])
     p = M.transport_matrix(prior_mean[:9, 3:], mean[:, 3:])
-    np.testing.assert_allclose(gmrgp.pose.rotate_tangent_block(blocks, p, 3), cov, atol=1e-12)
+    np.testing.assert_allclose(gmrgp.pose.gmr.rotate_tangent_block(blocks, p, 3), cov, atol=1e-12)
     # samples
     draws = post.sample(t, 20000, random_state=0)
     for i in (2, 5, 8):
@@ -326,7 +327,7 @@ def test_fast_pose_paths_equal_their_definitions():
         assert M.geodesic_angle(joint_mean[:, 3:], mean[:, 3:]).max() < 1e-12
         np.testing.assert_allclose(joint_mean[:, :3], mean[:, :3], rtol=0, atol=1e-12)
         blocks = np.stack([joint[6 * i:6 * i + 6, 6 * i:6 * i + 6] for i in range(t.shape[0])])
-        moved = gmrgp.pose.rotate_tangent_block(blocks, M.transport_matrix(gmr.predict(t)[0][:, 3:], mean[:, 3:]), 3)
+        moved = gmrgp.pose.gmr.rotate_tangent_block(blocks, M.transport_matrix(gmr.predict(t)[0][:, 3:], mean[:, 3:]), 3)
         np.testing.assert_allclose(cov, moved, rtol=0, atol=1e-12 * np.abs(moved).max())
 
 

@@ -6,7 +6,8 @@ import pytest
 
 import control
 import robots
-from robots import peg_in_hole as task
+import robots.peg.task
+from robots.peg import task
 from robots.perception import PerceptionStub
 
 
@@ -19,16 +20,16 @@ def test_make_demos_rng_is_random_state():
 
 
 def test_via_point_rule_noise_is_via_variance_and_via_points_noise_too():
-    prior = lambda x: np.tile(robots.START_POSITION, (x.shape[0], 1))  # noqa: E731
+    prior = lambda x: np.tile(robots.peg.task.START_POSITION, (x.shape[0], 1))  # noqa: E731
     scene = task.new_situation_scene()
     with pytest.warns(DeprecationWarning, match="'noise' is deprecated, use 'via_variance'"):
-        old = task.via_point_rule(prior, robots.START_POSITION, scene, noise=1e-6)
-    new = task.via_point_rule(prior, robots.START_POSITION, scene, via_variance=1e-6)
+        old = task.via_point_rule(prior, robots.peg.task.START_POSITION, scene, noise=1e-6)
+    new = task.via_point_rule(prior, robots.peg.task.START_POSITION, scene, via_variance=1e-6)
     np.testing.assert_array_equal(old.via_variance, new.via_variance)
     with pytest.warns(DeprecationWarning, match="via_variance"):
         np.testing.assert_array_equal(new.noise, new.via_variance)
     with pytest.raises(TypeError, match="give only 'via_variance'"):
-        task.via_point_rule(prior, robots.START_POSITION, scene, via_variance=1e-6, noise=1e-4)
+        task.via_point_rule(prior, robots.peg.task.START_POSITION, scene, via_variance=1e-6, noise=1e-4)
 
 
 def test_perception_noise_and_seed_are_noise_std_and_random_state():

@@ -5,6 +5,7 @@ import pinocchio as pin
 import pytest
 
 import robots
+import robots.peg.task
 
 
 @pytest.fixture(scope="module")
@@ -75,8 +76,8 @@ def test_ik_round_trip_position_only(panda):
 
 
 def test_default_workspace_reachable_with_vertical_peg(panda):
-    for situation in (robots.demonstration_scene(), robots.new_situation_scene()):
-        targets = [robots.START_POSITION, situation.approach_point(0.05), situation.insertion_target(0.04)]
+    for situation in (robots.peg.task.demonstration_scene(), robots.peg.task.new_situation_scene()):
+        targets = [robots.peg.task.START_POSITION, situation.approach_point(0.05), situation.insertion_target(0.04)]
         if situation.obstacle is not None:
             targets.append(situation.obstacle.center + [0, 0, 0.5 * situation.obstacle.size[2] + 0.05])
         for target in targets:

@@ -7,8 +7,8 @@ import functools
 import numpy as np
 import pytest
 
-from robots import peg_frames
-from robots import peg_in_hole as task
+from robots.peg import frames as peg_frames
+from robots.peg import task
 
 
 def test_demonstrations_end_in_their_own_hole_and_carry_its_frame():
@@ -54,7 +54,7 @@ def test_bad_arguments():
 def test_task_frames_gp_inserts_into_a_hole_moved_beyond_the_demonstrated_ones():
     import control
     from gmrgp import pipeline
-    from robots import experiment
+    from robots.peg import runs as experiment
 
     gmm = {"max_iter": 500, "reg": 1e-8}
     prior = functools.partial(pipeline.fit_gmr, n_components=4, gmm_options=gmm)
@@ -87,7 +87,7 @@ def test_frame_situations_example_answers_bad_arguments_and_writes_its_map(tmp_p
                     "--no-progress"], check=True, capture_output=True, timeout=900)
     data = json.loads((tmp_path / "frame_situations.json").read_text())
     assert [c["situation"]["hole_lateral_m"] for c in data["cells"]] == [0.0, 0.2]
-    from robots import experiment
+    from robots.peg import runs as experiment
 
     assert set(data["cells"][0]["methods"]) == set(peg_frames.FRAME_METHODS) | set(experiment.METHODS)
     assert (tmp_path / "frame_situations.png").stat().st_size > 0

@@ -1,4 +1,4 @@
-"""How a reproduction approaches the hole (robots.peg_in_hole.approach_metrics): the angle from vertical at the rim
+"""How a reproduction approaches the hole (robots.peg.task.approach_metrics): the angle from vertical at the rim
 and the distance from the hole's axis APPROACH_HEIGHT above it, against straight-line geometry; and in evaluate."""
 
 import json
@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import robots
-from robots import peg_in_hole as task
+import robots.peg.task
+from robots.peg import task
 
 SCENE = task.new_situation_scene(obstacle_xy=None)
 RIM = task.rim(SCENE)
@@ -78,13 +79,13 @@ def test_evaluate_reports_the_approach_of_a_vertical_insertion():
     """A plan that aligns above the hole and descends straight: ~0 degrees and ~0 mm, in to_dict and summarise."""
     panda = robots.Panda()
     above, end = RIM + [0.0, 0.0, task.PRE_INSERT], RIM - [0.0, 0.0, task.INSERT_DEPTH]
-    u = np.vstack([robots.CartesianPlan.minimum_jerk(robots.START_POSITION, above, 2.0, 900.0).acceleration,
+    u = np.vstack([robots.CartesianPlan.minimum_jerk(robots.peg.task.START_POSITION, above, 2.0, 900.0).acceleration,
                    robots.CartesianPlan.minimum_jerk(above, end, 1.0, 900.0).acceleration])
-    plan = robots.CartesianPlan.from_accelerations(robots.START_POSITION, np.zeros(3), u, task.PLAN_DT, 900.0)
+    plan = robots.CartesianPlan.from_accelerations(robots.peg.task.START_POSITION, np.zeros(3), u, task.PLAN_DT, 900.0)
     demos = task.make_demos(3, random_state=0)
     t, mean = task.demo_times(), np.mean(demos, axis=0)
     via = task.via_point_rule(lambda x: np.stack([np.interp(np.ravel(x), t, mean[:, i]) for i in range(3)], 1),
-                              robots.START_POSITION, task.new_situation_scene())
+                              robots.peg.task.START_POSITION, task.new_situation_scene())
     e = task.evaluate(panda, SCENE, plan, via, push=None)
     assert e.success
     assert e.approach_angle_deg < 5.0 and e.axis_distance_above_rim < 2e-3

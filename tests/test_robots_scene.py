@@ -4,11 +4,12 @@ import numpy as np
 import pytest
 
 import robots
+import robots.peg.task
 
 
 @pytest.fixture(scope="module")
 def scene():
-    return robots.new_situation_scene()
+    return robots.peg.task.new_situation_scene()
 
 
 def _peg_surface(tip, radius, length, n_ring=72, n_len=41):
@@ -75,12 +76,12 @@ def test_centred_peg_clearance_and_tilted_capsule(scene):
 
 
 def test_the_box_blocks_both_the_straight_line_and_the_demonstrated_route():
-    new, demo = robots.new_situation_scene(), robots.demonstration_scene()
+    new, demo = robots.peg.task.new_situation_scene(), robots.peg.task.demonstration_scene()
     s = np.linspace(0, 1, 200)[:, None]
-    straight = robots.START_POSITION + s * (new.approach_point() - robots.START_POSITION)
+    straight = robots.peg.task.START_POSITION + s * (new.approach_point() - robots.peg.task.START_POSITION)
     assert new.collides_with_obstacle(straight)
     assert new.min_clearance(straight) < 0
-    demo_route = robots.START_POSITION + s * (demo.approach_point() - robots.START_POSITION)
+    demo_route = robots.peg.task.START_POSITION + s * (demo.approach_point() - robots.peg.task.START_POSITION)
     assert not demo.collides_with_obstacle(demo_route)
     assert np.isinf(demo.obstacle_clearance(demo_route)).all()
     # the box is taller than the demonstrated route (start 0.40 m, above the old rim 0.33 m): it must be avoided
@@ -91,7 +92,7 @@ def test_the_box_blocks_both_the_straight_line_and_the_demonstrated_route():
 def _insertion(scene, depth=0.04, n=60):
     s = np.linspace(0, 1, n)[:, None]
     above, target = scene.approach_point(0.05), scene.insertion_target(depth)
-    return np.vstack([robots.START_POSITION + s * (above - robots.START_POSITION), above + s * (target - above)])
+    return np.vstack([robots.peg.task.START_POSITION + s * (above - robots.peg.task.START_POSITION), above + s * (target - above)])
 
 
 def test_insertion_through_the_top_succeeds(scene):
@@ -125,7 +126,7 @@ def test_ending_above_the_rim_or_off_axis_fails(scene):
 
 
 def test_default_geometry():
-    demo, new = robots.demonstration_scene(), robots.new_situation_scene()
+    demo, new = robots.peg.task.demonstration_scene(), robots.peg.task.new_situation_scene()
     np.testing.assert_allclose(demo.cylinder.base_center, [0.55, 0.25, 0.20])
     np.testing.assert_allclose(new.cylinder.base_center, [0.55, 0.25, 0.0])
     assert demo.obstacle is None and demo.pedestal is not None and new.obstacle is not None
@@ -142,8 +143,8 @@ def test_default_geometry():
         (lambda: robots.HollowCylinder([0, 0], 0.02), r"base_center has shape \(2,\)"),
         (lambda: robots.HollowCylinder([0, 0, 0], inner_radius=0.0), "inner_radius must be finite and > 0"),
         (lambda: robots.PegInHoleScene(peg_radius=0.03), "does not fit"),
-        (lambda: robots.new_situation_scene().obstacle_clearance(np.zeros((4, 2))), r"tip_path has shape \(4, 2\)"),
-        (lambda: robots.new_situation_scene().wall_clearance(np.zeros((2, 3)), peg_axis=[0, 0, 0]), "non-zero"),
+        (lambda: robots.peg.task.new_situation_scene().obstacle_clearance(np.zeros((4, 2))), r"tip_path has shape \(4, 2\)"),
+        (lambda: robots.peg.task.new_situation_scene().wall_clearance(np.zeros((2, 3)), peg_axis=[0, 0, 0]), "non-zero"),
     ],
 )
 def test_bad_geometry_input(make, match):

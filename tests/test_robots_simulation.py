@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 import robots
+import robots.peg.task
 
 P0 = np.array([0.45, 0.0, 0.30])
 
@@ -15,7 +16,7 @@ def panda():
 
 def test_tracks_smooth_reference_with_high_stiffness(panda):
     """Constant K_p = 400 1/s², no disturbance: the tip follows a 0.7 m minimum-jerk motion within 0.5 mm."""
-    plan = robots.CartesianPlan.minimum_jerk(robots.START_POSITION, [0.55, 0.25, 0.33], 1.5, stiffness=400.0)
+    plan = robots.CartesianPlan.minimum_jerk(robots.peg.task.START_POSITION, [0.55, 0.25, 0.33], 1.5, stiffness=400.0)
     log = robots.simulate(panda, plan)
     assert log.n_saturated == 0
     assert log.tracking_error.max() < 5e-4
@@ -33,7 +34,7 @@ def test_tracks_smooth_reference_with_high_stiffness(panda):
 
 def test_tracking_with_slower_controller(panda):
     """A 2 ms zero-order-hold controller still tracks within 1 mm."""
-    plan = robots.CartesianPlan.minimum_jerk(robots.START_POSITION, P0, 1.0, stiffness=400.0)
+    plan = robots.CartesianPlan.minimum_jerk(robots.peg.task.START_POSITION, P0, 1.0, stiffness=400.0)
     log = robots.simulate(panda, plan, control_dt=2e-3)
     assert log.control_dt == 2e-3 and np.allclose(np.diff(log.t), 2e-3)
     assert log.tracking_error.max() < 1e-3
@@ -183,7 +184,7 @@ def test_moment_push_deflects_the_orientation_task(panda):
 @pytest.mark.parametrize("push", [None, robots.Push([8.0, -3.0, 2.0], 0.3, 0.2)])
 def test_reused_controller_acceleration_equals_independent_aba(panda, push):
     """At 1 kHz the simulator reuses the acceleration of the controller's own dynamics solve; ABA agrees."""
-    plan = robots.CartesianPlan.minimum_jerk(robots.START_POSITION, [0.55, 0.25, 0.33], 1.0, stiffness=900.0)
+    plan = robots.CartesianPlan.minimum_jerk(robots.peg.task.START_POSITION, [0.55, 0.25, 0.33], 1.0, stiffness=900.0)
     fast = robots.simulate(panda, plan, joint_damping=0.3, push=push)
     aba = robots.simulate(panda, plan, joint_damping=0.3, push=push, reuse_acceleration=False)
     np.testing.assert_allclose(fast.q, aba.q, rtol=0, atol=1e-10)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import robots
+import robots.peg.task
 
 pytest.importorskip("meshcat")
 from robots.viz import SceneViewer  # noqa: E402
@@ -31,7 +32,7 @@ def _decoded_commands(html):
 def _populated_viewer(panda, scene, **kwargs):
     viewer = SceneViewer(panda, scene, **kwargs)
     s = np.linspace(0, 1, 40)[:, None]
-    start, above, inside = robots.START_POSITION, scene.approach_point(0.05), scene.insertion_target(0.04)
+    start, above, inside = robots.peg.task.START_POSITION, scene.approach_point(0.05), scene.insertion_target(0.04)
     mean = np.vstack([start + s * (above - start), above + s * (inside - above)])
     viewer.add_demos([mean + [0.0, 0.0, 0.2 - 0.2 * s[0, 0]] + 0.01 * i for i in range(3)])
     viewer.add_trajectory("gmr_gp", mean)
@@ -44,7 +45,7 @@ def _populated_viewer(panda, scene, **kwargs):
 
 
 def test_static_page_is_self_contained_and_holds_the_scene(panda, tmp_path):
-    viewer, n_frames = _populated_viewer(panda, robots.new_situation_scene(), meshes="collision")
+    viewer, n_frames = _populated_viewer(panda, robots.peg.task.new_situation_scene(), meshes="collision")
     path = viewer.save_html(tmp_path / "scene.html")
     html = open(path, encoding="utf-8").read()
     assert not re.search(r"<(script|link|img)[^>]+(src|href)=", html)  # no external assets: opens offline
@@ -94,7 +95,7 @@ def test_bad_viewer_input(panda):
 @pytest.mark.slow  # meshcat starts its server (meshcat-server) as a subprocess
 def test_live_server_on_localhost(panda):
     pytest.importorskip("zmq")
-    viewer = SceneViewer(panda, robots.demonstration_scene(), meshes="collision")
+    viewer = SceneViewer(panda, robots.peg.task.demonstration_scene(), meshes="collision")
     try:
         url = viewer.serve()
         assert url.startswith("http://127.0.0.1:")
@@ -111,7 +112,7 @@ def _magenta(img):
 @pytest.mark.browser
 def test_static_page_renders_in_headless_chromium(panda, tmp_path, screenshot):
     """The saved page opens from file:// with no server: the scene renders and the robot is visible."""
-    scene = robots.new_situation_scene()
+    scene = robots.peg.task.new_situation_scene()
     viewer, _ = _populated_viewer(panda, scene, robot_color=MAGENTA)
     img = screenshot(viewer.save_html(tmp_path / "robot.html"), tmp_path / "robot.png", tmp_path / "p1")
     assert img.shape[:2] == (600, 800)
@@ -137,7 +138,7 @@ def _cyan(img):
 def _moving_scene(scene):
     """The box slides 0.1 m along y over the first 0.4 s; the cylinder moves 3 cm along x after 0.2 s."""
     def at(t):
-        return robots.peg_in_hole.moved_scene(scene, obstacle_by=(0.0, 0.25 * min(t, 0.4), 0.0),
+        return robots.peg.task.moved_scene(scene, obstacle_by=(0.0, 0.25 * min(t, 0.4), 0.0),
                                               hole_by=(0.03 if t >= 0.2 else 0.0, 0.0, 0.0))
     return at
 
@@ -145,7 +146,7 @@ def _moving_scene(scene):
 def _two_robot_viewer(panda, scene, first_color=MAGENTA, second_color=CYAN):
     viewer = SceneViewer(panda, scene, meshes="collision", robot_color=first_color)
     assert viewer.add_robot("MOGP", color=second_color) == "robot_MOGP"
-    start = robots.START_POSITION
+    start = robots.peg.task.START_POSITION
     a = robots.simulate(panda, robots.CartesianPlan.minimum_jerk(start, start + [0.1, 0.1, 0.0], 0.5, stiffness=400.0))
     b = robots.simulate(panda, robots.CartesianPlan.minimum_jerk(start, start + [0.0, 0.2, -0.1], 0.5,
                                                                  stiffness=400.0))
@@ -163,7 +164,7 @@ def _track(animations, suffix, prop):
 def test_two_robots_and_moving_objects_in_one_animation(panda, tmp_path):
     """Each robot is its own tree entry; one animation holds both robots and the moving box and cylinder, at the
     positions of the scene at each frame and the tool positions of each log."""
-    scene = robots.new_situation_scene()
+    scene = robots.peg.task.new_situation_scene()
     viewer, logs, frames = _two_robot_viewer(panda, scene)
     html = open(viewer.save_html(tmp_path / "two.html"), encoding="utf-8").read()
     commands = _decoded_commands(html)
@@ -196,7 +197,7 @@ def test_two_robots_and_moving_objects_in_one_animation(panda, tmp_path):
 @pytest.mark.browser
 def test_each_robot_of_a_two_robot_page_renders(panda, tmp_path, screenshot):
     """Both robots render, and hiding one in the controls' tree (its visible property) leaves only the other."""
-    scene = robots.new_situation_scene()
+    scene = robots.peg.task.new_situation_scene()
     pixels = {}
     for hidden in (None, "robot", "robot_MOGP"):
         viewer, _, _ = _two_robot_viewer(panda, scene)
@@ -211,7 +212,7 @@ def test_each_robot_of_a_two_robot_page_renders(panda, tmp_path, screenshot):
 
 
 def test_save_html_is_atomic(panda, tmp_path, monkeypatch):
-    viewer = SceneViewer(panda, robots.demonstration_scene(), meshes="collision")
+    viewer = SceneViewer(panda, robots.peg.task.demonstration_scene(), meshes="collision")
     page = viewer.save_html(tmp_path / "page.html")
     before = open(page, encoding="utf-8").read()
     viewer.add_trajectory("path", np.array([[0.3, 0.0, 0.3], [0.4, 0.1, 0.3]]))  # the new page would differ

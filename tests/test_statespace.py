@@ -1,4 +1,4 @@
-"""The state-space engine (gmrgp._statespace) against the dense one: same likelihood, gradient and fit, exactly."""
+"""The state-space engine (gmrgp._engine.statespace) against the dense one: same likelihood, gradient and fit, exactly."""
 
 import warnings
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import gmrgp
-from gmrgp import _statespace as ss
+from gmrgp._engine import statespace as ss
 
 MATERNS = [gmrgp.Matern12, gmrgp.Matern32, gmrgp.Matern52]
 

@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 
 import gmrgp
-from gmrgp.manifolds import (
+from gmrgp.frames.tp_pose import (
+    PoseTaskFrames,
+    TaskParameterizedPoseGMR,
+    gaussian_product_on_poses,
+    pose_frames_from_affine,
+)
+from gmrgp.pose.gmr import rotate_tangent_block
+from gmrgp.pose.manifolds import (
     exp_map,
     geodesic_angle,
     log_map,
@@ -16,8 +23,6 @@ from gmrgp.manifolds import (
     quaternion_product,
     transport_matrix,
 )
-from gmrgp.pose import rotate_tangent_block
-from gmrgp.tp_pose import PoseTaskFrames, TaskParameterizedPoseGMR, gaussian_product_on_poses, pose_frames_from_affine
 
 T, N_DEMOS = 40, 4
 

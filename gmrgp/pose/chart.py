@@ -1,0 +1,69 @@
+"""A pose posterior seen in one chart: tangent vectors at a fixed base, for vector planners.
+
+See :mod:`gmrgp.pose` for the geometry and the conventions.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .. import _checks
+from .gmr import PoseGMR, rotate_tangent_block
+from .gp import PoseGMRGP
+from .manifolds import (
+    check_unit_quaternions,
+    continuous,
+    exp_map,
+    frechet_mean,
+    log_map,
+    transport_matrix,
+)
+
+
+class PoseChart:
+    """A pose model seen in one chart: ``predict(x)`` → ([position, Log_b(q)] (n, 6), covariance (n, 6, 6) in T_b).
+
+    Planners that work on vectors (a tracking LQR, :func:`control.plan_from_posterior`) see a pose posterior through
+    it: the rotation vector ω = Log_b(q) in the tangent space at one base b (world coordinates), the covariance
+    parallel-transported from the tangent space at each predicted mean to T_b. Near b (the trajectory's orientations
+    within a few tens of degrees of it) differences of ω are the tangent error to first order; the orientation of a
+    chart point is Exp_b(ω) = Exp(ω) ⊗ b.
+
+    Parameters
+    ----------
+    model : object with ``predict(x) -> (mean (n, n_euclidean + 4), cov (n, n_euclidean + 3, n_euclidean + 3))``
+        A :class:`PoseGMRGP`, :class:`PoseGMR`, or a baseline with the same outputs.
+    base : array-like, shape (4,)
+        The chart's base quaternion (w, x, y, z); :meth:`around` picks the Fréchet mean of the predicted ones.
+    n_euclidean : int
+        Euclidean columns before the quaternion (3 for a pose).
+    """
+
+    def __init__(self, model, base: ArrayLike, n_euclidean: int = 3):
+        if not callable(getattr(model, "predict", None)):
+            raise TypeError(f"model must have a predict(x) method, got {type(model).__name__}")
+        self.model = model
+        self.base = check_unit_quaternions(np.asarray(base, dtype=float), "base")
+        if self.base.shape != (4,):
+            raise ValueError(f"base must be one quaternion (4,), got shape {self.base.shape}")
+        self.n_euclidean = _checks.integer(n_euclidean, "n_euclidean", minimum=0)
+
+    @classmethod
+    def around(cls, model: PoseGMR | PoseGMRGP, x: ArrayLike, n_euclidean: int = 3) -> PoseChart:
+        """The chart whose base is the Fréchet mean of the orientations ``model`` predicts at inputs x."""
+        mean, _ = model.predict(x)
+        return cls(model, frechet_mean(check_unit_quaternions(mean[:, n_euclidean:], "predicted mean")), n_euclidean)
+
+    def predict(self, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Chart coordinates [Euclidean, ω] (n, D) and their covariance (n, D, D) at inputs x."""
+        mean, cov = self.model.predict(x)
+        ne = self.n_euclidean
+        q = mean[:, ne:]
+        chart = np.hstack([mean[:, :ne], log_map(q, self.base[None])])
+        return chart, rotate_tangent_block(cov, transport_matrix(q, self.base[None]), ne)
+
+    def to_pose(self, chart: ArrayLike) -> np.ndarray:
+        """Poses (n, n_euclidean + 4) of chart coordinates (n, n_euclidean + 3)."""
+        c = np.asarray(chart, dtype=float)
+        return np.hstack([c[:, :self.n_euclidean], continuous(exp_map(c[:, self.n_euclidean:], self.base[None]))])

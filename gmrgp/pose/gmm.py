@@ -1,0 +1,264 @@
+"""The pose GMM on R^d × S³: EM with each component's covariance in the tangent space at its mean.
+
+See :mod:`gmrgp.pose` for the geometry and the conventions.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .. import _checks, _scales
+from .._checks import NotFittedError, as_points, float_array
+from .._engine.linalg import IllConditionedError, single_thread_blas
+from ..models.gmm import GaussianMixture, kbins_labels, log_gaussian, log_penalty, logsumexp
+from .manifolds import (
+    check_unit_quaternions,
+    exp_map,
+    frechet_mean,
+    log_map,
+)
+
+
+def pose_log(z: np.ndarray, base: np.ndarray, n_euclidean: int) -> np.ndarray:
+    """Tangent vectors of points z (..., n_euclidean + 4) at ``base`` (same shape, broadcast): shape
+    (..., n_euclidean + 3), [Euclidean difference, rotation vector Log_base(q)]."""
+    e = z[..., :n_euclidean] - base[..., :n_euclidean]
+    return np.concatenate([e, log_map(z[..., n_euclidean:], base[..., n_euclidean:])], axis=-1)
+
+
+def pose_exp(u: np.ndarray, base: np.ndarray, n_euclidean: int) -> np.ndarray:
+    """Points Exp_base(u) (..., n_euclidean + 4) of tangent vectors u (..., n_euclidean + 3) at ``base``."""
+    e = base[..., :n_euclidean] + u[..., :n_euclidean]
+    return np.concatenate([e, exp_map(u[..., n_euclidean:], base[..., n_euclidean:])], axis=-1)
+
+
+def check_pose_rows(y, name: str, n_cols: int | None, orientation: bool, n_rows: int | None = None) -> np.ndarray:
+    """y (n, n_cols) finite, its last 4 columns unit quaternions (normalised) when ``orientation``."""
+    arr = as_points(float_array(y, name), name, n_cols, "columns: Euclidean, then a quaternion (w, x, y, z)"
+                    if orientation else "")
+    if n_rows is not None and arr.shape[0] != n_rows:
+        raise ValueError(f"{name} has {arr.shape[0]} rows, expected {n_rows}")
+    if orientation:
+        if arr.shape[1] < 4:
+            raise ValueError(f"{name} has {arr.shape[1]} columns: a pose needs a quaternion (w, x, y, z) in the last 4")
+        arr = arr.copy()
+        arr[:, -4:] = check_unit_quaternions(arr[:, -4:], f"{name}[:, -4:]")
+    return arr
+
+
+# ---------------------------------------------------------------------------------------------- GMM
+class PoseGMM:
+    """Gaussian mixture on R^d × S³, fitted by EM in the tangent spaces of its components (Calinon 2020).
+
+    Parameters
+    ----------
+    n_components : int
+    n_inputs : int
+        Number of leading input columns (time: 1). They and the following Euclidean columns form the R^d part.
+    orientation : bool
+        True (default): the last 4 columns are a unit quaternion (w, x, y, z). False: all columns are Euclidean
+        and the mixture is :class:`gmrgp.GaussianMixture` (same fit, same default ``reg``).
+    reg : float or None
+        Regularisation added to every covariance in tangent coordinates. None (default): 1e-6 times the variance of
+        each input column, and 1e-6 times the mean variance of the Euclidean outputs and of the rotation vectors
+        (at the data's Fréchet mean) on their blocks (isotropic within each block, so that EM is equivariant to a
+        rotation of the world); a float: ``reg`` · I.
+    tol, max_iter, min_iter
+        As :class:`gmrgp.GaussianMixture` (k-bins initialisation).
+
+    Attributes
+    ----------
+    mixture_ : GaussianMixture
+        The parameters in tangent coordinates ([inputs, Euclidean outputs, rotation vector]); the rotation block of
+        every mean is 0 (the component's base point is ``orientations_[ℓ]``).
+    orientations_ : ndarray, shape (n_components, 4) or None
+        The base quaternion μ_ℓ of every component, w >= 0 (None without orientation).
+    reg_ : ndarray, shape (n_tangent,)
+    converged_, n_iter_, log_likelihood_history_
+        As :class:`gmrgp.GaussianMixture` (the penalised log-likelihood of the tangent Gaussians).
+    """
+
+    def __init__(self, n_components: int, *, n_inputs: int = 1, orientation: bool = True, reg: float | None = None,
+                 tol: float = 1e-5, max_iter: int = 100, min_iter: int = 5):
+        self.n_components = _checks.integer(n_components, "n_components", minimum=1)
+        self.n_inputs = _checks.integer(n_inputs, "n_inputs", minimum=1)
+        if not isinstance(orientation, (bool, np.bool_)):
+            raise TypeError(f"orientation must be a bool, got {type(orientation).__name__}")
+        self.orientation = bool(orientation)
+        self.reg = None if reg is None else _checks.real(reg, "reg", low=0.0)
+        self.tol = _checks.real(tol, "tol", low=0.0, low_open=True)
+        self.max_iter = _checks.integer(max_iter, "max_iter", minimum=1)
+        self.min_iter = _checks.integer(min_iter, "min_iter", minimum=0)
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_params(cls, mixture: GaussianMixture, orientations: ArrayLike | None, n_inputs: int = 1) -> PoseGMM:
+        """A mixture from tangent-coordinate parameters and base quaternions (no fitting; used by :mod:`gmrgp.io`)."""
+        if not isinstance(mixture, GaussianMixture):
+            raise TypeError(f"mixture must be a GaussianMixture, got {type(mixture).__name__}")
+        mixture.check_fitted()
+        model = cls(mixture.n_components, n_inputs=n_inputs, orientation=orientations is not None, reg=mixture.reg)
+        if orientations is not None:
+            check_unit_quaternions(orientations, "orientations")
+            ori = np.array(orientations, dtype=float)  # kept as given (unit to UNIT_ATOL): a file reloads exactly
+            if ori.shape != (mixture.n_components, 4):
+                raise ValueError(f"orientations must have shape ({mixture.n_components}, 4), got {ori.shape}")
+            if mixture.n_features < n_inputs + 3 or np.abs(mixture.means_[:, -3:]).max() > 0:
+                raise ValueError("mixture's means must have a zero rotation block (the last 3 tangent dimensions)")
+            model.orientations_ = ori
+        else:
+            model.orientations_ = None
+        model.mixture_ = mixture
+        model.reg_ = getattr(mixture, "reg_", None)
+        model.converged_, model.n_iter_, model.log_likelihood_history_ = True, 0, np.empty(0)
+        return model
+
+    @property
+    def is_fitted(self) -> bool:
+        """True once :meth:`fit` or :meth:`from_params` has given the mixture its parameters."""
+        return hasattr(self, "mixture_")
+
+    def check_fitted(self) -> None:
+        """Raise :class:`NotFittedError` unless the mixture is fitted."""
+        if not self.is_fitted:
+            raise NotFittedError("this PoseGMM is not fitted yet: call fit or use from_params")
+
+    @property
+    def n_euclidean(self) -> int:
+        """Number of Euclidean columns (inputs included) of a data row."""
+        self.check_fitted()
+        return self.mixture_.n_features - (3 if self.orientation else 0)
+
+    @property
+    def n_features(self) -> int:
+        """Number of columns of a data row (a quaternion counts 4)."""
+        return self.n_euclidean + (4 if self.orientation else 0)
+
+    # ------------------------------------------------------------------ fitting
+    def _regularisation(self, x: np.ndarray, tangent: np.ndarray) -> np.ndarray:
+        d = tangent.shape[1]
+        if self.reg is not None:
+            return np.full(d, self.reg)
+        var = np.var(tangent, axis=0)
+        ni, ne = self.n_inputs, d - 3
+        out = _scales.GMM_REG * var
+        out[ni:ne] = _scales.GMM_REG * var[ni:ne].mean() if ne > ni else out[ni:ne]
+        out[ne:] = _scales.GMM_REG * var[ne:].mean()
+        return out
+
+    def fit(self, X: ArrayLike, n_demos: int | None = None) -> PoseGMM:
+        """Fit by EM on the manifold (k-bins start) and return the fitted model.
+
+        Parameters
+        ----------
+        X : array-like, shape (n_samples, n_features)
+            Rows [inputs, Euclidean outputs, quaternion (w, x, y, z)]; ``n_demos`` equal-length demonstrations
+            stacked one after the other. Quaternions must be unit (to 1e-4; they are normalised) and may have
+            either sign.
+        n_demos : int, optional
+            Number of demonstrations (default 1).
+
+        Raises
+        ------
+        ValueError
+            A non-unit quaternion (naming ``X``), a bad shape.
+        IllConditionedError
+            A fitted covariance is singular relative to its scale: raise ``reg``.
+        """
+        if not self.orientation:
+            gmm = GaussianMixture(self.n_components, reg=self.reg, tol=self.tol, max_iter=self.max_iter,
+                                  min_iter=self.min_iter).fit(X, n_demos)
+            self.mixture_, self.orientations_, self.reg_ = gmm, None, gmm.reg_
+            self.converged_, self.n_iter_, self.log_likelihood_history_ = (gmm.converged_, gmm.n_iter_,
+                                                                          gmm.log_likelihood_history_)
+            return self
+        z = check_pose_rows(X, "X", None, True)
+        n, c = z.shape[0], self.n_components
+        ne = z.shape[1] - 4
+        if ne < self.n_inputs:
+            raise ValueError(f"X has {z.shape[1]} columns: fewer than n_inputs={self.n_inputs} plus a quaternion")
+        n_demos = 1 if n_demos is None else _checks.integer(n_demos, "n_demos", minimum=1)
+        if n % n_demos or n // n_demos < c:
+            raise ValueError(f"X has {n} samples, which does not split into n_demos={n_demos} demonstrations of equal "
+                             f"length of at least n_components={c} samples")
+        xe, q = z[:, :ne], z[:, ne:]
+        centre = frechet_mean(q)
+        tangent_all = np.hstack([xe - xe.mean(0), log_map(q, centre)])
+        reg = self.reg_ = self._regularisation(xe, tangent_all)
+        d = reg.size
+        labels = kbins_labels(n, n_demos, c)
+        weights, means_e, bases, covs = np.empty(c), np.empty((c, ne)), np.empty((c, 4)), np.empty((c, d, d))
+        global_cov = np.cov(tangent_all.T) + np.diag(reg)
+        for k in range(c):
+            m = labels == k
+            weights[k] = m.sum()
+            means_e[k] = xe[m].mean(0)
+            bases[k] = frechet_mean(q[m])
+            u = np.hstack([xe[m] - means_e[k], log_map(q[m], bases[k])])
+            covs[k] = u.T @ u / max(m.sum() - 1, 1) + np.diag(reg)
+            if m.sum() <= d:
+                covs[k] = 0.5 * (covs[k] + global_cov)
+        weights /= weights.sum()
+        history, self.converged_ = [], False
+        with single_thread_blas():
+            log_resp, ll = self._estep(xe, q, weights, means_e, bases, covs, reg)
+            history.append(ll)
+            for it in range(1, self.max_iter + 1):
+                weights, means_e, bases, covs = self._mstep(xe, q, log_resp, reg, means_e, bases, covs)
+                log_resp, ll = self._estep(xe, q, weights, means_e, bases, covs, reg)
+                history.append(ll)
+                if it >= self.min_iter and abs(history[-1] - history[-2]) < self.tol:
+                    self.converged_ = True
+                    break
+        self.n_iter_, self.log_likelihood_history_ = it, np.asarray(history)
+        bad = _checks.singular_covariances(covs)
+        if bad.size:
+            raise IllConditionedError(f"the tangent covariance of component {int(bad[0])} is singular relative to its "
+                                      f"scale: raise reg (now {self.reg})")
+        if not self.converged_:
+            warnings.warn(f"EM did not converge in {self.max_iter} iterations; raise max_iter or tol", RuntimeWarning,
+                          stacklevel=2)
+        means = np.hstack([means_e, np.zeros((c, 3))])
+        self.mixture_ = GaussianMixture.from_params(weights, means, 0.5 * (covs + np.swapaxes(covs, 1, 2)),
+                                                    reg=self.reg)
+        self.mixture_.reg_ = reg
+        self.orientations_ = bases
+        return self
+
+    @staticmethod
+    def _estep(xe, q, weights, means_e, bases, covs, reg):
+        """Log-responsibilities (n, C) and the mean penalised log-likelihood of the tangent Gaussians."""
+        chols = np.linalg.cholesky(covs)
+        zero = np.zeros((1, covs.shape[1]))
+        joint = np.empty((xe.shape[0], weights.size))
+        with np.errstate(divide="ignore"):
+            logw = np.log(weights)
+        for k in range(weights.size):  # loop over components, vectorised over samples
+            u = np.hstack([xe - means_e[k], log_map(q, bases[k])])  # Log_μℓ(z), Calinon 2020 eq. 10
+            joint[:, k] = log_gaussian(u, zero, chols[k:k + 1])[:, 0] + logw[k]
+        joint += log_penalty(chols, reg)
+        norm = logsumexp(joint, axis=1)
+        return joint - norm[:, None], float(norm.mean())
+
+    @staticmethod
+    def _mstep(xe, q, log_resp, reg, means_e, bases, covs):
+        n = xe.shape[0]
+        resp = np.exp(log_resp)
+        nk = resp.sum(0)
+        alive = nk > 10 * np.finfo(float).eps * n
+        means_e, bases, covs = means_e.copy(), bases.copy(), covs.copy()
+        for k in np.flatnonzero(alive):
+            means_e[k] = resp[:, k] @ xe / nk[k]
+            bases[k] = frechet_mean(q, resp[:, k], start=bases[k])  # weighted Fréchet mean, Calinon 2020 eq. 7
+            u = np.hstack([xe - means_e[k], log_map(q, bases[k])])
+            covs[k] = (resp[:, k, None] * u).T @ u / nk[k] + np.diag(reg)
+        return np.maximum(nk, 0.0) / n, means_e, bases, 0.5 * (covs + np.swapaxes(covs, 1, 2))
+
+    def __repr__(self) -> str:
+        return f"PoseGMM(n_components={self.n_components}, n_inputs={self.n_inputs}, orientation={self.orientation})"
+
+
+# ---------------------------------------------------------------------------------------------- GMR

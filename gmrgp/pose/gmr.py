@@ -1,0 +1,289 @@
+"""The pose GMR on R^d × S³: the mean pose by Gauss-Newton on S³, the covariance transported to it.
+
+See :mod:`gmrgp.pose` for the geometry and the conventions.
+"""
+
+from __future__ import annotations
+
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .. import _checks
+from .._checks import as_points, float_array
+from ..models.gmr import GMR
+from .gmm import PoseGMM
+from .manifolds import (
+    continuous,
+    log_relative,
+    quaternion_conjugate,
+    quaternion_product,
+    tangent_basis,
+    transport_matrix_entries,
+    transport_matrix_relative,
+    transport_relative,
+)
+
+
+def rotate_tangent_block(cov: np.ndarray, p: np.ndarray, start: int) -> np.ndarray:
+    """diag(I, P) C diag(I, P)ᵀ for covariances C (..., D, D) and rotations P (..., 3, 3) acting on dims
+    ``start`` … D − 1 (the rotation vector): a tangent covariance moved by the transport P."""
+    shape = np.broadcast_shapes(cov.shape[:-2], p.shape[:-2]) + cov.shape[-2:]
+    a = np.broadcast_to(np.eye(cov.shape[-1]), shape).copy()
+    a[..., start:, start:] = p
+    return a @ cov @ np.swapaxes(a, -1, -2)
+
+
+def rotate_tangent_entries(cov: np.ndarray, p: np.ndarray, start: int) -> np.ndarray:
+    """:func:`rotate_tangent_block` entry-first: covariances (D, D, N), rotations (3, 3, N), in place; returns cov."""
+    r = slice(start, cov.shape[0])
+    cols = cov[:, r].copy()  # C Pᵀ on the rotation columns: Σ_b C_ib P_ab, one (D, N) slab at a time
+    for a in range(3):
+        cov[:, start + a] = cols[:, 0] * p[a, 0] + cols[:, 1] * p[a, 1] + cols[:, 2] * p[a, 2]
+    rows = cov[r].copy()  # P (C Pᵀ) on the rotation rows
+    for a in range(3):
+        cov[start + a] = p[a, 0] * rows[0] + p[a, 1] * rows[1] + p[a, 2] * rows[2]
+    return cov
+
+
+def transported_sum(weights: np.ndarray, cov: np.ndarray, p: np.ndarray | None, start: int) -> np.ndarray:
+    """Σ_ℓ w_ℓ A_ℓ C_ℓ A_ℓᵀ with A_ℓ = diag(I, P_ℓ): shape (D, D, N), entry-first with the points last.
+
+    weights (C, N); covariances C_ℓ (C, D, D); rotations P (3, 3, C, N) acting on dims ``start`` … D − 1 (None: the
+    identity). The blocks are Σ_ℓ w_ℓ C_EE (one product), Σ_ℓ C_ER (w_ℓ P_ℓ)ᵀ (one product with the weights
+    w_ℓ P_ℓ[a, b] in rows (b, ℓ)) and Σ_ℓ (w_ℓ P_ℓ) (C_RR P_ℓᵀ), entry by entry over the long axis (numpy's
+    batched 3 × 3 products cost far more than their arithmetic).
+    """
+    s = np.ascontiguousarray(cov.transpose(1, 2, 0))  # (D, D, C)
+    d = s.shape[0]
+    out = np.tensordot(s, weights, axes=1)  # Σ_ℓ w_ℓ C_ℓ, (D, D, N): every block when P = I
+    if p is None:
+        return out
+    c, n = weights.shape
+    e, r = slice(0, start), slice(start, d)
+    wp = np.multiply(p.transpose(1, 2, 0, 3), weights[None, :, None, :], out=np.empty((3, c, 3, n)))  # (w P)[a, b]
+    out[e, r] = (s[e, r].reshape(start, 3 * c) @ wp.reshape(3 * c, 3 * n)).reshape(start, 3, n)  # at [b, ℓ, a, n]
+    out[r, e] = out[e, r].transpose(1, 0, 2)  # (C_ER Pᵀ)_ia = Σ_b C_ib P_ab: one product over rows (b, ℓ)
+    right = np.matmul(cov[:, None, r, r], p.transpose(2, 0, 1, 3))  # (C_RR P_ℓᵀ)[b, a'] at [ℓ, a', b, n]
+    for a in range(3):  # Σ_ℓ Σ_b (w P)_ab (C_RR Pᵀ)_ba', symmetric
+        for b in range(a + 1):
+            out[start + a, start + b] = out[start + b, start + a] = np.einsum("bcn,cbn->n", wp[:, :, a], right[:, b])
+    return out
+
+
+def _mean_quaternion_plan(bases: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """What :func:`mean_quaternion` needs of the bases μ_ℓ (C, 4) alone: the matrix (4 C, 4) of q ↦ μ_ℓ ⊗ q*
+    (rows: entry i, then ℓ), [μ_ℓ | E_ℓ] (4, 4 C) and the signs sign(μ_ℓ · μ_k) (C, C)."""
+    c = bases.shape[0]
+    left = quaternion_product(bases[:, None, :], quaternion_conjugate(np.eye(4))[None])  # (C, j, i)
+    left = np.ascontiguousarray(left.transpose(2, 0, 1).reshape(4 * c, 4))
+    combine = np.hstack([bases.T, tangent_basis(bases).transpose(1, 2, 0).reshape(4, 3 * c)])
+    return left, combine, np.where(bases @ bases.T < 0, -1.0, 1.0)
+
+
+def mean_quaternion(h: np.ndarray, bases: np.ndarray, offset: np.ndarray, max_iter: int = 30,
+                    tol: float = 1e-13, plan: tuple | None = None) -> np.ndarray:
+    """The GMR's mean quaternion ŷ (N, 4): the solution of Σ_ℓ h_ℓ ξ_ℓ = 0, ξ_ℓ = Log_ŷ(μ_ℓ) + P_ℓ g_ℓ, in T_ŷ.
+
+    h (C, N) weights, bases μ_ℓ (C, 4), offsets g_ℓ (C, N, 3) (rotation vectors at μ_ℓ). Gauss-Newton from the
+    chordal mean: ŷ ← Exp(Σ_ℓ h_ℓ ξ_ℓ) ⊗ ŷ until the step is below ``tol`` rad at every point (at most ``max_iter``
+    steps). Each step works on S³'s embedding in R⁴, where every term is a product with the fixed μ_ℓ and
+    E_ℓ = E(μ_ℓ) (:func:`gmrgp.manifolds.tangent_basis`): μ_ℓ ⊗ ŷ* = (μ_ℓ · ŷ, −E_ℓᵀ ŷ) is one product for all ℓ;
+    with s_ℓ = sign(μ_ℓ · ŷ), c_ℓ = |μ_ℓ · ŷ| = cos θ_ℓ, Log_ŷ(μ_ℓ) = 2 (θ_ℓ / sin θ_ℓ) E(ŷ)ᵀ s_ℓ μ_ℓ and
+    P_ℓ g_ℓ = E(ŷ)ᵀ s_ℓ (E_ℓ g_ℓ − μ_ℓ (E_ℓᵀ ŷ) · g_ℓ / (1 + c_ℓ)) (the sphere's transport; E(ŷ)ᵀ ŷ = 0), so
+    Σ_ℓ h_ℓ ξ_ℓ = E(ŷ)ᵀ U = vec(U ⊗ ŷ*), U = Σ_ℓ h_ℓ [(2 s_ℓ θ_ℓ / sin θ_ℓ − (E_ℓᵀ ŷ) · g_ℓ / (1 + c_ℓ)) μ_ℓ
+    + s_ℓ E_ℓ g_ℓ]: two products with (4 C, N) arrays per step, the iterates of the tangent-space formulas to
+    rounding. The start, the chordal mean of the first-order conditional quaternions μ_ℓ + E_ℓ g_ℓ / 2 with the
+    signs of the most responsible one's base, only sets how many steps are taken. ``plan``: what depends on the bases
+    alone (computed when None; :class:`PoseGMR` keeps it).
+    """
+    c, n = h.shape
+    g = np.ascontiguousarray(offset.transpose(2, 0, 1))  # entry-first (3, C, N)
+    left, combine, signs = _mean_quaternion_plan(bases) if plan is None else plan
+    z = np.empty((4 * c, n))  # the weights of U: [coefficient of μ_ℓ (C) | s_ℓ h_ℓ g_ℓ (3 C)]
+    zg = z[c:].reshape(3, c, n)
+    hs = h * signs[:, np.argmax(h, axis=0)]  # signs of the most responsible component's base
+    z[:c] = hs
+    np.multiply(g, 0.5 * hs, out=zg)
+    mean_q = combine @ z  # (4, N)
+    mean_q /= np.sqrt(np.sum(mean_q * mean_q, axis=0))
+    r, prod = np.empty((4, c, n)), np.empty((3, c, n))  # reused by every step
+    for _ in range(max_iter):
+        np.matmul(left, mean_q, out=r.reshape(4 * c, n))  # (μ_ℓ · ŷ, −E_ℓᵀ ŷ)
+        cm = r[0]
+        s = np.where(cm < 0, -1.0, 1.0)
+        cos = np.minimum(cm * s, 1.0)
+        sin2 = (1.0 - cos) * (1.0 + cos)
+        ratio = np.divide(np.arccos(cos), np.sqrt(sin2), out=np.ones_like(cos), where=sin2 > 1e-16)  # θ / sin θ
+        hs = h * s
+        dot = np.sum(np.multiply(r[1:], g, out=prod), axis=0)  # −(E_ℓᵀ ŷ) · g_ℓ
+        z[:c] = 2.0 * hs * ratio + h * dot / (1.0 + cos)
+        np.multiply(g, hs, out=zg)
+        step = _vec_times_conjugate(combine @ z, mean_q)  # E(ŷ)ᵀ U = vec(U ⊗ ŷ*), (3, N)
+        mean_q = exp_columns(step, mean_q)
+        if np.abs(step).max() < tol:
+            break
+    return np.ascontiguousarray(mean_q.T)
+
+
+def _vec_times_conjugate(u: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """The vector part of u ⊗ q* for entry-first quaternions (4, N): u_v q_w − u_w q_v − u_v × q_v, (3, N)."""
+    uw, ux, uy, uz = u
+    qw, qx, qy, qz = q
+    return np.stack([ux * qw - uw * qx - (uy * qz - uz * qy),
+                     uy * qw - uw * qy - (uz * qx - ux * qz),
+                     uz * qw - uw * qz - (ux * qy - uy * qx)])
+
+
+def exp_columns(step: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """:func:`gmrgp.manifolds.exp_map` for entry-first rotation vectors (3, N) and quaternions (4, N):
+    cos(|u|/2) q + sin(|u|/2)/|u| (0, u) ⊗ q, with (0, u) ⊗ q = (−u · q_v, q_w u + u × q_v)."""
+    theta = np.sqrt(np.sum(step * step, axis=0))
+    half = np.divide(np.sin(0.5 * theta), theta, out=np.full_like(theta, 0.5), where=theta > 0)
+    ux, uy, uz = step
+    qw, qx, qy, qz = q
+    tangent = np.stack([-(ux * qx + uy * qy + uz * qz), qw * ux + uy * qz - uz * qy, qw * uy + uz * qx - ux * qz,
+                        qw * uz + ux * qy - uy * qx])
+    return np.cos(0.5 * theta) * q + half * tangent
+
+
+class PoseGMR:
+    """Gaussian mixture regression of the pose on the inputs of a :class:`PoseGMM` (Calinon 2020, Section IV).
+
+    Parameters
+    ----------
+    gmm : PoseGMM
+        Fitted; its first ``gmm.n_inputs`` columns are the inputs.
+    max_iter : int
+        Gauss-Newton iterations of the mean quaternion (default 30).
+    tol : float
+        They stop when the update is below ``tol`` rad at every input (default 1e-13).
+
+    Attributes
+    ----------
+    gmr : GMR
+        The Euclidean GMR of the tangent-coordinate mixture: h_ℓ(x), the components' conditional means in their own
+        tangent spaces, Σ̂_ℓ (``conditional_covariances_``) (built on first use).
+    """
+
+    def __init__(self, gmm: PoseGMM, max_iter: int = 30, tol: float = 1e-13):
+        if not isinstance(gmm, PoseGMM):
+            raise TypeError(f"gmm must be a PoseGMM, got {type(gmm).__name__}")
+        gmm.check_fitted()
+        self.gmm = gmm
+        self.max_iter = _checks.integer(max_iter, "max_iter", minimum=1)
+        self.tol = _checks.real(tol, "tol", low=0.0, low_open=True)
+
+    @cached_property
+    def gmr(self) -> GMR:
+        """The Euclidean GMR of the tangent-coordinate mixture (built on first use)."""
+        return GMR(self.gmm.mixture_, self.gmm.n_inputs)
+
+    @property
+    def n_components(self) -> int:
+        """Number of components of the mixture."""
+        return self.gmm.n_components
+
+    @property
+    def n_inputs(self) -> int:
+        """Number of input dimensions."""
+        return self.gmm.n_inputs
+
+    @property
+    def orientation(self) -> bool:
+        """Whether the output ends with a unit quaternion."""
+        return self.gmm.orientation
+
+    @property
+    def n_euclidean_outputs(self) -> int:
+        """Number of Euclidean output columns (before the quaternion)."""
+        return self.gmm.n_euclidean - self.n_inputs
+
+    @property
+    def n_outputs(self) -> int:
+        """Columns of a predicted mean (a quaternion counts 4)."""
+        return self.n_euclidean_outputs + (4 if self.orientation else 0)
+
+    @property
+    def n_tangent(self) -> int:
+        """Dimension of the output's tangent space (a quaternion counts 3)."""
+        return self.gmr.n_outputs
+
+    def _inputs(self, x: ArrayLike, name: str = "x") -> np.ndarray:
+        return as_points(float_array(x, name), name, self.n_inputs, "input dimensions")
+
+    def terms(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+        """For checked inputs x (N, n_inputs): h (C, N), the mean pose ŷ (N, n_outputs), the transports P_ℓ from the
+        components' base quaternions to ŷ (C, N, 3, 3) (None without orientation) and the component means ξ_ℓ in
+        T_ŷ minus their weighted mean (C, N, n_tangent)."""
+        h, comp, mean_e, mean_q, rel = self._solve(x)
+        ne = self.n_euclidean_outputs
+        if mean_q is None:
+            return h, mean_e, None, comp - mean_e
+        rel = np.moveaxis(rel, 0, -1)
+        xi = log_relative(rel) + transport_relative(comp[:, :, ne:], rel)  # ξ_ℓ at the solution
+        xi -= np.einsum("cn,cni->ni", h, xi)  # the residual of the iteration (below tol)
+        dev = np.concatenate([comp[:, :, :ne] - mean_e, xi], axis=-1)
+        return h, np.hstack([mean_e, continuous(mean_q)]), transport_matrix_relative(rel), dev
+
+    def prior_terms(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """h (C, N), the mean pose (N, n_outputs) and the transports entry-first, P_ℓ[a, b] at [a, b, ℓ, n]
+        (3, 3, C, N) (None without orientation): :meth:`terms` as the GMR-based GP needs them."""
+        h, comp, mean_e, mean_q, rel = self._solve(x)
+        if mean_q is None:
+            return h, mean_e, None
+        return h, np.hstack([mean_e, continuous(mean_q)]), transport_matrix_entries(rel)
+
+    def _solve(self, x: np.ndarray):
+        """h (C, N), the component means (C, N, D) in their tangent spaces, the Euclidean mean (N, n_euclidean), the
+        mean quaternion (N, 4) (signs as iterated) and the relative quaternions canonical(μ_ℓ ⊗ ŷ*) (C, N, 4) (None,
+        None without orientation)."""
+        h = self.gmr.responsibilities(x).T  # (C, N), eq. 3
+        comp = self.gmr.component_means(x).transpose(1, 0, 2)  # (C, N, D), each in its component's tangent space
+        ne = self.n_euclidean_outputs
+        mean_e = np.einsum("cn,cnd->nd", h, comp[:, :, :ne])  # eq. 2
+        if not self.orientation:
+            return h, comp, mean_e, None, None
+        mean_q = mean_quaternion(h, self.gmm.orientations_, comp[:, :, ne:], self.max_iter, self.tol, self._plan)
+        c = self.n_components
+        rel = (self._plan[0] @ mean_q.T).reshape(4, c, -1)  # μ_ℓ ⊗ ŷ*, entry-first (4, C, N): linear in ŷ
+        rel *= np.where(rel[0] < 0, -1.0, 1.0)  # canonical
+        return h, comp, mean_e, mean_q, rel
+
+    @cached_property
+    def _plan(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The bases' constants of :func:`mean_quaternion`; its first, q ↦ μ_ℓ ⊗ q* (4 C, 4), gives every relative
+        quaternion in one product."""
+        return _mean_quaternion_plan(self.gmm.orientations_)
+
+    def predict(self, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Mean pose and tangent covariance.
+
+        Parameters
+        ----------
+        x : array-like, shape (n_points, n_inputs)
+
+        Returns
+        -------
+        mean : ndarray, shape (n_points, n_outputs)
+            [Euclidean mean, quaternion (w, x, y, z)] (continuous signs, the first with w >= 0).
+        cov : ndarray, shape (n_points, n_tangent, n_tangent)
+            Σ_ℓ h_ℓ (A_ℓ Σ̂_ℓ A_ℓᵀ + ξ_ℓ ξ_ℓᵀ) in the tangent space at the mean (law of total covariance).
+        """
+        if not self.orientation:
+            return self.gmr.predict(x)
+        h, mean, p, dev = self.terms(self._inputs(x))
+        pt = np.ascontiguousarray(p.transpose(2, 3, 0, 1))  # (3, 3, C, N)
+        cov = transported_sum(h, self.gmr.conditional_covariances_, pt, self.n_euclidean_outputs)  # (D, D, N)
+        hd = (h[:, :, None] * dev).transpose(2, 0, 1)  # (D, C, N)
+        dv = dev.transpose(2, 0, 1)
+        for i in range(cov.shape[0]):  # Σ_ℓ h_ℓ ξ_ℓ ξ_ℓᵀ, entry rows (short axis)
+            cov[i] += np.einsum("cn,dcn->dn", hd[i], dv)
+        return mean, np.ascontiguousarray(cov.transpose(2, 0, 1))
+
+    def __repr__(self) -> str:
+        return f"PoseGMR(n_components={self.n_components}, orientation={self.orientation})"
+
+
+# ---------------------------------------------------------------------------------------------- GMR-based GP

@@ -1,0 +1,222 @@
+"""The tilted-hole situation: demonstrations insert vertically, the new bore's axis is tilted (a slanted face).
+
+Everything is generated, as in :mod:`robots.peg_in_hole` (whose demonstrated positions, times and via-point
+heights it reuses), and orientations are plain arrays: rotation matrices, or unit quaternions (w, x, y, z) for the
+models. Units: metres, seconds, radians.
+
+- :func:`make_pose_demos`: the peg-in-hole demonstrations with the peg's orientation, (100, 7) rows
+  [x, y, z, qw, qx, qy, qz]: vertical with a few degrees of random tilt during the free motion, vertical (to a
+  fraction of a degree) over the hole and during the insertion.
+- :class:`TiltedBore`: the bore, its rim at the demonstrated cylinder's and its axis tilted by ``TILT`` (25°) about
+  the horizontal x axis; :func:`tilted_bore`.
+- :func:`pose_via_points`: start (the robot's pose), above the hole (``PRE_INSERT`` out along the tilted axis,
+  the peg aligned with it), at the rim and the end (``INSERT_DEPTH`` inside, aligned), with a 6 × 6 tangent noise
+  each.
+- :func:`evaluate_pose_plan` (kinematic judge): simulate a plan on the Panda and measure the angle between the peg
+  and bore axes when the tip crosses the rim, how deep the tip gets, whether it ends on the axis, and the smallest
+  clearance of the peg (a capsule sampled along its axis) to the bore's wall: negative means the peg would
+  penetrate the wall (no contact is simulated).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import ArrayLike
+
+from .._checks import as_array, positive
+from ..panda import VERTICAL_ROTATION, Panda
+from ..plan import CartesianPlan
+from ..simulation import SimulationLog, simulate
+from .task import ALIGN_TIME, DURATION, INSERT_DEPTH, PRE_INSERT, demo_times, demonstration_scene, make_demos
+from .task import rim as scene_rim
+
+__all__ = ["TILT", "ORIENTATION_VIA_STD", "TiltedBore", "tilted_bore", "tilt_rotation", "make_pose_demos",
+           "quaternion_from_rotation", "rotation_from_quaternion", "peg_axes", "PoseViaPoints", "pose_via_points",
+           "PoseEvaluation", "measure_pose", "evaluate_pose_plan"]
+
+#: Tilt of the new bore's axis from the vertical, rad (about the world x axis).
+TILT = np.radians(25.0)
+#: Standard deviation of the orientation via-poses, rad (1e-4 rad ≈ 0.006°, as exact as the 0.1 mm of the positions).
+ORIENTATION_VIA_STD = 1e-4
+
+
+def tilt_rotation(angle: float = TILT) -> np.ndarray:
+    """The rotation by ``angle`` about the world x axis, (3, 3)."""
+    return pin.exp3(np.array([float(angle), 0.0, 0.0]))
+
+
+def quaternion_from_rotation(rotation: ArrayLike) -> np.ndarray:
+    """Unit quaternions (..., 4) (w, x, y, z), w >= 0, of rotation matrices (..., 3, 3) (pinocchio's)."""
+    r = np.asarray(rotation, dtype=float)
+    flat = r.reshape(-1, 3, 3)
+    out = np.empty((len(flat), 4))
+    for i, m in enumerate(flat):
+        c = pin.Quaternion(m).coeffs()  # (x, y, z, w)
+        out[i] = [c[3], c[0], c[1], c[2]]
+    out[out[:, 0] < 0] *= -1.0
+    return out.reshape(r.shape[:-2] + (4,))
+
+
+def rotation_from_quaternion(q: ArrayLike) -> np.ndarray:
+    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4) (w, x, y, z) (pinocchio's)."""
+    q = np.asarray(q, dtype=float)
+    flat = q.reshape(-1, 4)
+    out = np.array([pin.Quaternion(w, x, y, z).normalized().toRotationMatrix() for w, x, y, z in flat])
+    return out.reshape(q.shape[:-1] + (3, 3))
+
+
+def peg_axes(rotation: ArrayLike) -> np.ndarray:
+    """The peg's axis (unit, from the tip up the peg) of tool rotations (..., 3, 3): −R e_z (the tool's z points
+    from the peg into the hole; +z of the world for the vertical peg)."""
+    return -np.asarray(rotation, dtype=float)[..., :, 2]
+
+
+@dataclass(frozen=True)
+class TiltedBore:
+    """A straight bore: rim centre (3,), unit axis pointing out of the bore (3,), inner radius, depth (m)."""
+
+    rim: np.ndarray
+    axis: np.ndarray
+    inner_radius: float = 0.02
+    depth: float = 0.08
+
+    def __post_init__(self):
+        object.__setattr__(self, "rim", as_array(self.rim, (3,), "rim", "centre of the opening, m"))
+        axis = as_array(self.axis, (3,), "axis", "unit vector out of the bore")
+        if not np.linalg.norm(axis) > 0:
+            raise ValueError("axis must be non-zero")
+        object.__setattr__(self, "axis", axis / np.linalg.norm(axis))
+        object.__setattr__(self, "inner_radius", positive(self.inner_radius, "inner_radius"))
+        object.__setattr__(self, "depth", positive(self.depth, "depth"))
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """The tool rotation that aligns the peg with the axis (the vertical one tilted like the bore), (3, 3)."""
+        tilt = np.cross([0.0, 0.0, 1.0], self.axis)
+        angle = np.arctan2(np.linalg.norm(tilt), self.axis[2])
+        vec = np.zeros(3) if angle == 0 else tilt / np.linalg.norm(tilt) * angle
+        return pin.exp3(vec) @ VERTICAL_ROTATION
+
+    def local(self, points: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Height along the axis above the rim (negative inside) and distance from the axis of points (..., 3)."""
+        d = np.asarray(points, dtype=float) - self.rim
+        h = d @ self.axis
+        return h, np.linalg.norm(d - h[..., None] * self.axis, axis=-1)
+
+    def point(self, height: float) -> np.ndarray:
+        """The point of the axis ``height`` above the rim (negative: inside), (3,)."""
+        return self.rim + float(height) * self.axis
+
+
+def tilted_bore(angle: float = TILT) -> TiltedBore:
+    """The bore at the demonstrated cylinder's rim, its axis tilted by ``angle`` about the world x axis."""
+    return TiltedBore(scene_rim(demonstration_scene()), tilt_rotation(angle) @ np.array([0.0, 0.0, 1.0]))
+
+
+def make_pose_demos(n_demos: int = 3, random_state: int | np.random.Generator | None = 0,
+                    tilt_std: float = np.radians(4.0), aligned_std: float = np.radians(0.3)) -> list[np.ndarray]:
+    """Demonstrations with orientation, each (100, 7): :func:`robots.peg_in_hole.make_demos` positions and the peg
+    vertical, tilted during the free motion by a random smooth rotation (standard deviation ``tilt_std`` per
+    axis at mid-motion, zero at the start and at the alignment) plus ``aligned_std`` of constant wobble."""
+    rng = np.random.default_rng(random_state)
+    positions = make_demos(n_demos, rng)
+    t = demo_times()
+    s = np.clip(t / ALIGN_TIME, 0.0, 1.0)
+    bump = 64.0 * s**3 * (1.0 - s) ** 3
+    out = []
+    for p in positions:
+        a, wobble = rng.standard_normal(3) * tilt_std, rng.standard_normal(3) * aligned_std
+        rot = np.array([pin.exp3(b * a + wobble) @ VERTICAL_ROTATION for b in bump])
+        out.append(np.hstack([p, quaternion_from_rotation(rot)]))
+    return out
+
+
+@dataclass(frozen=True)
+class PoseViaPoints:
+    """Via-poses: times (V,), poses (V, 7) [x, y, z, qw, qx, qy, qz], labels, 6 × 6 tangent noises (V, 6, 6)."""
+
+    times: np.ndarray
+    poses: np.ndarray
+    labels: tuple[str, ...]
+    noise: np.ndarray
+
+    def to_dict(self) -> dict:
+        """Plain lists (JSON-ready): times, poses, labels."""
+        return {"times": self.times.tolist(), "poses": self.poses.tolist(), "labels": list(self.labels)}
+
+
+def pose_via_points(start: ArrayLike, bore: TiltedBore, position_variance: float = 1e-8,
+                    orientation_variance: float = ORIENTATION_VIA_STD ** 2) -> PoseViaPoints:
+    """Start (t = 0, the peg vertical at ``start``), above the hole (``ALIGN_TIME``, ``PRE_INSERT`` out along the
+    axis), at the rim (half-way through the insertion, when the demonstrations cross their rim) and the end
+    (``DURATION``, ``INSERT_DEPTH`` inside), the last three with the peg aligned with the bore: the demonstrations
+    descend vertically, so the tilted straight insertion is given by three points of its axis."""
+    start = as_array(start, (3,), "start", "peg-tip position, m")
+    q_start = quaternion_from_rotation(VERTICAL_ROTATION)
+    q_bore = quaternion_from_rotation(bore.rotation)
+    poses = np.array([np.r_[start, q_start], np.r_[bore.point(PRE_INSERT), q_bore], np.r_[bore.point(0.0), q_bore],
+                      np.r_[bore.point(-INSERT_DEPTH), q_bore]])
+    noise = np.diag([positive(position_variance, "position_variance", allow_zero=True)] * 3
+                    + [positive(orientation_variance, "orientation_variance", allow_zero=True)] * 3)
+    times = np.array([0.0, ALIGN_TIME, 0.5 * (ALIGN_TIME + DURATION), DURATION])
+    return PoseViaPoints(times, poses, ("start", "above-hole", "rim", "end"), np.tile(noise, (4, 1, 1)))
+
+
+@dataclass(frozen=True)
+class PoseEvaluation:
+    """What the kinematic judge measures on one reproduction (angles in degrees, lengths in metres)."""
+
+    rim_angle_deg: float  # angle between the peg and bore axes when the tip crosses the rim (nan: never)
+    final_depth: float  # how far the tip ends below the rim, along the axis
+    final_offset: float  # the tip's final distance from the axis
+    min_wall_clearance: float  # smallest clearance of the peg to the bore's wall while inside (negative: through it)
+    inserted: bool  # final depth >= 0.8 INSERT_DEPTH, tip within (inner radius - peg radius) of the axis, no wall hit
+    max_tracking_error: float  # of the tip, m
+    log: SimulationLog | None = None
+
+    def to_dict(self) -> dict:
+        """The numbers as plain floats and bools (JSON-ready), without the log."""
+        return {k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v)) for k, v in self.__dict__.items()
+                if k != "log"}
+
+
+def measure_pose(bore: TiltedBore, tip: ArrayLike, rotation: ArrayLike, peg_radius: float = 0.008,
+                 peg_length: float = 0.12, n_samples: int = 25) -> dict:
+    """The judge's numbers for a tip path (T, 3) and tool rotations (T, 3, 3) (see :class:`PoseEvaluation`)."""
+    tip = as_array(tip, (-1, 3), "tip", "peg-tip positions, m")
+    rot = as_array(rotation, (len(tip), 3, 3), "rotation", "tool rotation per sample")
+    axes = peg_axes(rot)
+    h_tip, rho_tip = bore.local(tip)
+    below = np.flatnonzero(h_tip <= 0.0)
+    angle = np.nan
+    if below.size:
+        k = int(below[0])
+        a = axes[k] if k == 0 else axes[k - 1] + (axes[k] - axes[k - 1]) * h_tip[k - 1] / (h_tip[k - 1] - h_tip[k])
+        angle = float(np.degrees(np.arccos(np.clip(a @ bore.axis / np.linalg.norm(a), -1.0, 1.0))))
+    s = np.linspace(0.0, peg_length, n_samples)
+    pts = tip[:, None, :] + s[None, :, None] * axes[:, None, :]
+    h, rho = bore.local(pts)
+    inside = h < 0.0
+    clearance = np.where(inside, bore.inner_radius - peg_radius - rho, np.inf)
+    min_clear = float(clearance.min()) if inside.any() else np.inf
+    depth, offset = float(-h_tip[-1]), float(rho_tip[-1])
+    inserted = bool(depth >= 0.8 * INSERT_DEPTH and offset <= bore.inner_radius - peg_radius and min_clear >= 0.0)
+    return {"rim_angle_deg": angle, "final_depth": depth, "final_offset": offset, "min_wall_clearance": min_clear,
+            "inserted": inserted}
+
+
+def evaluate_pose_plan(panda: Panda, bore: TiltedBore, plan: CartesianPlan, *, keep_log: bool = False,
+                       **simulate_kwargs) -> PoseEvaluation:
+    """Simulate ``plan`` on the Panda (operational-space control; a pose plan drives the orientation, a position
+    plan holds the peg vertical) and judge it kinematically (:func:`measure_pose`)."""
+    log = simulate(panda, plan, **simulate_kwargs)
+    numbers = measure_pose(bore, log.tool_position, log.tool_rotation, panda.peg_radius, panda.peg_length)
+    return PoseEvaluation(**numbers, max_tracking_error=float(log.tracking_error.max()),
+                          log=log if keep_log else None)
+
+
+# re-exported so that a wiring script needs only this module for the task's constants
+__all__ += ["ALIGN_TIME", "DURATION", "INSERT_DEPTH", "PRE_INSERT"]
