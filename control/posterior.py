@@ -6,6 +6,8 @@ where the demonstrations (or the via-points) agree the plan is stiff, where they
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -79,29 +81,40 @@ def _unclipped_inverse(unit: np.ndarray, bound: float) -> tuple[np.ndarray, np.n
     return ok, co / det[:, None, None]
 
 
+def _power_of_four(top: float) -> int:
+    """The even exponent e with top <= 2^e < 4 top: the matrices are divided by 2^e, which is exact."""
+    e = math.frexp(top)[1]
+    return e + (e & 1)
+
+
 def _spectrum(cov: np.ndarray, top: float | None = None, rows: np.ndarray | None = None
-              ) -> tuple[np.ndarray, np.ndarray]:
-    """Eigenvalues (T, D) and eigenvectors (T, D, D) of a trajectory of covariances, rounding clipped.
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Eigenvalues (T, D) and eigenvectors (T, D, D) of a trajectory of covariances, rounding clipped, and each
+    matrix's lowest eigenvalue before the clipping (T,).
 
     Definiteness is judged against the scale of the whole trajectory (its largest entry): a covariance made exact
     by a noise-free via-point is zero up to rounding, and rounding of zero is not an indefinite matrix. Eigenvalues
     down to −COVARIANCE_RTOL times that scale count as zero (and are clipped to it); below, the covariance is not
-    positive semi-definite. The matrices are divided by the scale first, so no entry up to the largest float
+    positive semi-definite. The matrices are divided by the power of four next to the scale first (exactly, so
+    each matrix's result does not depend on the trajectory it is part of), so no entry up to the largest float
     overflows. ``top``: that scale when ``cov`` holds the ``rows`` of a trajectory (named in the error).
     """
     if top is None:
         top = float(np.abs(cov).max(initial=0.0))
     if top == 0.0:
-        return np.zeros(cov.shape[:2]), np.broadcast_to(np.eye(cov.shape[1]), cov.shape).copy()
-    unit = cov / top
+        return (np.zeros(cov.shape[:2]), np.broadcast_to(np.eye(cov.shape[1]), cov.shape).copy(),
+                np.zeros(cov.shape[0]))
+    e = _power_of_four(top)
+    unit = np.ldexp(cov, -e)
     variances, vectors = np.linalg.eigh(0.5 * unit + 0.5 * unit.transpose(0, 2, 1))
-    negative = variances.min(axis=1, initial=0.0) < -COVARIANCE_RTOL
+    lowest = np.ldexp(variances.min(axis=1, initial=0.0), e)
+    negative = lowest < -COVARIANCE_RTOL * top
     if negative.any():
         t = int(np.argmax(negative))
         where = t if rows is None else int(rows[t])
-        raise ValueError(f"cov[{where}] is not positive semi-definite (eigenvalue {variances[t].min() * top:.3g}, "
+        raise ValueError(f"cov[{where}] is not positive semi-definite (eigenvalue {lowest[t]:.3g}, "
                          f"below −{COVARIANCE_RTOL:g} times the largest entry of the trajectory, {top:.3g})")
-    return np.maximum(variances, 0.0) * top, vectors
+    return np.ldexp(np.maximum(variances, 0.0), e), vectors, lowest
 
 
 def precision_from_covariance(cov: ArrayLike, scale: float = 1.0, min_variance: float = DEFAULT_MIN_VARIANCE,
@@ -137,6 +150,13 @@ def precision_from_covariance(cov: ArrayLike, scale: float = 1.0, min_variance: 
     -------
     Q : ndarray, shape (T, order · D, order · D)
     """
+    return _precision_terms(cov, scale, min_variance, max_precision, velocity_precision, order)[0]
+
+
+def _precision_terms(cov: ArrayLike, scale: float, min_variance: float, max_precision: float,
+                     velocity_precision: float, order: int) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+    """:func:`precision_from_covariance` (arguments checked) with the largest entry of ``cov`` and the rows' kinds
+    and lowest eigenvalues (:func:`_position_precision`)."""
     cov = float_array(cov, "cov")
     if cov.ndim != 3 or cov.shape[1] != cov.shape[2] or cov.shape[1] == 0:
         raise ValueError(f"cov has shape {cov.shape}, expected (T, D, D)")
@@ -150,50 +170,82 @@ def precision_from_covariance(cov: ArrayLike, scale: float = 1.0, min_variance: 
     T, D = cov.shape[0], cov.shape[1]
     Q = np.zeros((T, order * D, order * D))
     top = float(np.abs(cov).max(initial=0.0))
+    kind, lowest = _position_precision(cov, top, scale, min_variance, max_precision, Q)
+    if order >= 2 and velocity_precision > 0:
+        Q[:, D : 2 * D, D : 2 * D] = velocity_precision * np.eye(D)
+    return Q, top, kind, lowest
+
+
+_UNCLIPPED, _HELD, _EIGEN = 0, 1, 2  # how a row's precision was formed (what decides it: _position_precision)
+
+
+def _position_precision(cov: np.ndarray, top: float, scale: float, min_variance: float, max_precision: float,
+                        Q: np.ndarray, rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The position block of :func:`precision_from_covariance` into Q[:, :D, :D] for covariances ``cov`` (T', D,
+    D), the ``rows`` of a trajectory whose largest entry is ``top`` (default: all of it).
+
+    Row by row: each precision depends on its own covariance and on ``top`` only through the tolerance of the
+    semi-definiteness check (the matrices are divided by the power of four next to ``top``, exactly). Returns each
+    row's kind (_UNCLIPPED: closed-form inverse, _HELD: every eigenvalue clipped, _EIGEN: eigen-decomposition) and
+    its lowest eigenvalue (NaN where not computed): what a receding planner needs to reuse rows for another
+    ``top`` (:func:`_cached_precision`).
+    """
+    T, D = cov.shape[0], cov.shape[1]
+    rows = np.arange(T) if rows is None else rows
+    kind = np.full(T, _EIGEN, dtype=np.int8)
+    lowest = np.full(T, np.nan)
     rest = np.arange(T)
     if D <= 3 and top > 0.0:  # times without clipping: Q = scale Σ⁻¹ in closed form; the others by eigenvalues
-        unit = cov / top
+        e = _power_of_four(top)
+        unit = np.ldexp(cov, -e)
         unit = 0.5 * unit + 0.5 * unit.transpose(0, 2, 1)
-        bound = max(min_variance, scale / max_precision) / top  # the eigenvalues below it are clipped
+        bound = math.ldexp(max(min_variance, scale / max_precision), -e)  # the eigenvalues below it are clipped
         ok, inv = _unclipped_inverse(unit, bound)
         ok &= scale / D >= top * np.finfo(float).tiny  # no precision underflows (the unit matrices' trace <= D)
-        Q[ok, :D, :D] = (scale / top) * inv[ok]
+        Q[rows[ok], :D, :D] = math.ldexp(scale, -e) * inv[ok]
+        kind[ok] = _UNCLIPPED
         # every eigenvalue clipped (exact via-points): Q = min(scale / min_variance, max_precision) I, as the
         # eigen-decomposition gives it, once no eigenvalue is above the bound nor below −COVARIANCE_RTOL
         held = min(scale / min_variance, max_precision)
         if held >= np.finfo(float).tiny:
-            eye = np.eye(D)
-            flat = ~ok & _definite(bound * eye - unit) & _definite(unit + COVARIANCE_RTOL * eye)
-            Q[flat, :D, :D] = held * eye
+            flat = ~ok & _every_eigenvalue_clipped(unit, bound, math.ldexp(COVARIANCE_RTOL * top, -e))
+            Q[rows[flat], :D, :D] = held * np.eye(D)
+            kind[flat] = _HELD
             ok |= flat
         rest = np.flatnonzero(~ok)
     if rest.size:
-        _clipped_precision(cov, rest, top, scale, min_variance, max_precision, Q)
-    if not np.isfinite(Q[:, :D, :D]).all():  # only with max_precision = inf and an extreme scale / min_variance
+        lowest[rest] = _clipped_precision(cov, rest, top, scale, min_variance, max_precision, Q, rows)
+    if not np.isfinite(Q[rows, :D, :D]).all():  # only with max_precision = inf and an extreme scale / min_variance
         raise ValueError(f"the precision overflows (scale / min_variance = {scale / min_variance:.3g} with "
                          "max_precision = inf); give a finite max_precision")
-    if order >= 2 and velocity_precision > 0:
-        Q[:, D : 2 * D, D : 2 * D] = velocity_precision * np.eye(D)
-    return Q
+    return kind, lowest
 
 
-def _clipped_precision(cov: np.ndarray, rows: np.ndarray, top: float, scale: float, min_variance: float,
-                       max_precision: float, Q: np.ndarray) -> None:
-    """V diag(min(scale / max(λ, min_variance), max_precision)) Vᵀ into Q[rows, :D, :D] (eigen-decompositions,
-    definiteness judged against the whole trajectory's largest entry ``top``)."""
+def _every_eigenvalue_clipped(unit: np.ndarray, bound: float, tolerance: float) -> np.ndarray:
+    """Which matrices (T, D, D), D <= 3, have no eigenvalue above ``bound`` nor below −``tolerance`` (Sylvester's
+    criterion on bound I − unit and on unit + tolerance I)."""
+    eye = np.eye(unit.shape[1])
+    return _definite(bound * eye - unit) & _definite(unit + tolerance * eye)
+
+
+def _clipped_precision(cov: np.ndarray, rest: np.ndarray, top: float, scale: float, min_variance: float,
+                       max_precision: float, Q: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """V diag(min(scale / max(λ, min_variance), max_precision)) Vᵀ of cov[rest] into Q[rows[rest], :D, :D]
+    (eigen-decompositions, definiteness judged against the whole trajectory's largest entry ``top``); returns
+    their lowest eigenvalues."""
     D = cov.shape[1]
-    variances, vectors = _spectrum(cov[rows], top, rows)
-    variances_t = variances
-    precisions = scale / np.maximum(variances_t, min_variance)
+    variances, vectors, lowest = _spectrum(cov[rest], top, rows[rest])
+    precisions = scale / np.maximum(variances, min_variance)
     underflow = precisions.min(axis=1, initial=np.inf) < np.finfo(float).tiny
     if underflow.any():
         i = int(np.argmax(underflow))
-        raise ValueError(f"cov[{rows[i]}] has a variance of {variances_t[i].max():.3g} m², whose precision (scale / "
-                         f"variance = {precisions[i].min():.3g}) underflows; check the units of the posterior (m²) "
-                         "and scale")
+        raise ValueError(f"cov[{rows[rest[i]]}] has a variance of {variances[i].max():.3g} m², whose precision "
+                         f"(scale / variance = {precisions[i].min():.3g}) underflows; check the units of the "
+                         "posterior (m²) and scale")
     precisions = np.minimum(precisions, max_precision)  # clipped spectrum
     block = (vectors * precisions[:, None, :]) @ vectors.transpose(0, 2, 1)  # V diag(q) Vᵀ
-    Q[rows, :D, :D] = 0.5 * block + 0.5 * block.transpose(0, 2, 1)  # (the closed forms are symmetric as computed)
+    Q[rows[rest], :D, :D] = 0.5 * block + 0.5 * block.transpose(0, 2, 1)  # (the closed forms are symmetric)
+    return lowest
 
 
 def uniform_times(times: ArrayLike) -> tuple[np.ndarray, float]:
@@ -286,14 +338,13 @@ def tracking_plan(lqr: TrackingLQR, times: np.ndarray, mean: np.ndarray, cov: np
     does not depend on them) take the end of the precisions instead of being bounded and inverted again.
     """
     order = lqr.system.n_states // mean.shape[1]
-    Q = _cached_precision(precision_cache, cov[1:], (scale, min_variance, max_precision, velocity_precision, order))
+    settings = (scale, min_variance, max_precision, velocity_precision, order)
+    Q = _cached_precision(precision_cache, cov[1:], settings)
     if Q is None:
-        Q = precision_from_covariance(cov[1:], scale, min_variance, max_precision,
-                                      velocity_precision=velocity_precision, order=order)
+        Q, top, kind, lowest = _precision_terms(cov[1:], *settings)
         if precision_cache is not None:
             Q.setflags(write=False)  # shared by the plans that take its end
-            precision_cache["entry"] = (cov[1:].copy(), Q,
-                                        (scale, min_variance, max_precision, velocity_precision, order))
+            precision_cache["entry"] = _KeptPrecision(cov[1:].copy(), Q, settings, top, kind, lowest)
     derivatives = [mean]
     for _ in range(order - 1):
         derivatives.append(_gradient(derivatives[-1], lqr.system.dt))  # finite differences of the mean
@@ -324,20 +375,65 @@ def _gradient(f: np.ndarray, dt: float) -> np.ndarray:
     return out
 
 
+@dataclass(frozen=True)
+class _KeptPrecision:
+    """The covariances and precisions of a receding planner's last cycle, with the largest entry of the covariances
+    and each row's kind and lowest eigenvalue (:func:`_position_precision`)."""
+
+    cov: np.ndarray
+    Q: np.ndarray
+    settings: tuple
+    top: float
+    kind: np.ndarray
+    lowest: np.ndarray
+
+
 def _cached_precision(cache: dict | None, cov: np.ndarray, settings: tuple) -> np.ndarray | None:
-    """The end of the kept precisions when ``cov`` equals the end of the kept covariances, with the same settings
-    and the same largest entry (each row's precision depends on nothing else: it is then the same number), else
-    None."""
+    """The precisions of ``cov`` from the kept ones when ``cov`` equals the end of the kept covariances with the
+    same settings, else None.
+
+    A row's precision depends on its covariance alone, and on the trajectory's largest entry only through the
+    semi-definiteness tolerance (:func:`_position_precision`): with the same largest entry the end of the kept
+    precisions is returned as is; with another one (it left the horizon) the rows that tolerance decides (every
+    eigenvalue clipped, or a negative lowest eigenvalue) are judged again and the others kept, so every row is
+    the one :func:`precision_from_covariance` gives for ``cov``.
+    """
     entry = None if cache is None else cache.get("entry")
-    if entry is None or entry[2] != settings:
+    if entry is None or entry.settings != settings:
         return None
-    kept, Q, n = entry[0], entry[1], cov.shape[0]
+    kept, n = entry.cov, cov.shape[0]
     m = kept.shape[0] - n
     if m < 0 or kept.shape[1:] != cov.shape[1:] or not np.array_equal(kept[m:], cov):
         return None
-    if m and float(np.abs(cov).max(initial=0.0)) != float(np.abs(kept).max(initial=0.0)):
-        return None  # the scale of the trajectory (its largest entry) changed: the rows would be judged anew
-    return Q[m:]
+    top = float(np.abs(cov).max(initial=0.0))
+    if top == entry.top:
+        return entry.Q[m:]
+    scale, min_variance, max_precision, _, _ = settings
+    D = cov.shape[1]
+    if top == 0.0 or not scale / D >= entry.top * np.finfo(float).tiny:
+        return None  # (a trajectory of zeros; a precision that underflowed at the old scale: judged anew)
+    kind, lowest = entry.kind[m:].copy(), entry.lowest[m:].copy()
+    Q = entry.Q[m:].copy()
+    again = kind != _UNCLIPPED  # (the closed-form rows do not depend on the tolerance)
+    redo = (kind == _HELD) | ((kind == _EIGEN) & ~(lowest >= -COVARIANCE_RTOL * top))  # unless held again
+    held = min(scale / min_variance, max_precision)
+    if D <= 3 and again.any() and held >= np.finfo(float).tiny:
+        e = _power_of_four(top)
+        unit = np.ldexp(cov[again], -e)
+        unit = 0.5 * unit + 0.5 * unit.transpose(0, 2, 1)
+        flat = np.zeros(n, dtype=bool)
+        flat[again] = _every_eigenvalue_clipped(unit, math.ldexp(max(min_variance, scale / max_precision), -e),
+                                                math.ldexp(COVARIANCE_RTOL * top, -e))
+        Q[flat, :D, :D] = held * np.eye(D)
+        redo &= ~flat
+        kind[flat], lowest[flat] = _HELD, np.nan
+    redo = np.flatnonzero(redo)
+    if redo.size:  # rows no longer held, or below the new tolerance (then the error of a first computation)
+        lowest[redo] = _clipped_precision(cov, redo, top, scale, min_variance, max_precision, Q, np.arange(n))
+        kind[redo] = _EIGEN
+    Q.setflags(write=False)
+    cache["entry"] = _KeptPrecision(entry.cov[m:], Q, settings, top, kind, lowest)
+    return Q
 
 
 def holding_weight(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> np.ndarray:

@@ -299,6 +299,11 @@ class Factor:
     def size(self) -> int:
         return self.z.shape[0]
 
+    def with_residual(self, resid: np.ndarray) -> Factor:
+        """The same factor for another residual y − m(x) of the same conditioning set (its inputs and noises): what
+        :meth:`extend` of an empty factor gives for that residual, without factorising again."""
+        return Factor(self.chol, self.inv, resid, self.inv @ resid)
+
     def extend(self, k21: np.ndarray, k22: np.ndarray, r2: np.ndarray, what: str, remedy: str) -> Factor:
         """The factor of the set extended by a block: K₂₁ (k, n) with the old set, K₂₂ + N₂ (k, k), residual r₂.
 
@@ -497,14 +502,22 @@ class GPConditioning:
     def _fresh(self) -> None:
         self.__dict__.pop("_unchanged", None)  # what a model that reuses gains learns of its parent
 
-    def _extended(self, factor: Factor, x_obs: np.ndarray | None, via) -> tuple:
-        """(factor, x_obs) with the points of ``via`` appended (block extension)."""
+    def _set_terms(self, via) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The rows of ``via``'s points (:meth:`_points`), their prior mean (V, D) and K(x_v, x_v) + blockdiag(Σ_v):
+        what the factor of a block needs besides the values y."""
         d = via.y.shape[1]
         v = len(via)
         pts, mean = self._points(via.x)
         k22 = self._cross_cov(pts, pts)
         idx = np.arange(v)
         k22.reshape(v, d, v, d)[idx, :, idx, :] += via.noise  # + blockdiag(Σ_v)
+        return pts, mean, k22
+
+    def _extended(self, factor: Factor, x_obs: np.ndarray | None, via) -> tuple:
+        """(factor, x_obs) with the points of ``via`` appended (block extension)."""
+        d = via.y.shape[1]
+        v = len(via)
+        pts, mean, k22 = self._set_terms(via)
         r2 = (via.y - mean).ravel()
         if x_obs is None:
             return factor.extend(np.zeros((v * d, 0)), k22, r2, self._what, self._remedy), pts

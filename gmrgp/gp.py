@@ -44,6 +44,30 @@ from .kernels import Kernel, Stationary
 __all__ = ["GMRGP"]
 
 
+class _ConditioningSet:
+    """What conditioning the prior on one set of via-point inputs and noises costs, whatever their values y.
+
+    A GP's factor of K_vv + Σ, the rows of the set, the prior mean there and the covariance gains do not depend on
+    y_v; nor do the prior mean, the weights w_vℓ(x) and the marginal covariances at the inputs x of a prediction.
+    A prior keeps the last set it was conditioned on (``condition`` with the same inputs and noises takes its factor
+    and gains, and forms only the residual and the mean gain), and the posteriors of one set share the terms of the
+    last marginal prediction: a prediction at the end of those inputs (a receding horizon's remaining grid) is a
+    slice plus one product for the mean. Each value is the one the full computation gives for these inputs (the
+    same operations on the same numbers), except the mean's last product, computed on its own (equal to rounding).
+    """
+
+    __slots__ = ("key", "pts", "mean", "factor", "blocks", "prediction")
+
+    def __init__(self, key: tuple, pts: np.ndarray, mean: np.ndarray, factor: Factor):
+        self.key, self.pts, self.mean, self.factor = key, pts, mean, factor
+        self.blocks: list[np.ndarray] | None = None  # the covariance gains (GMRGP._cov_blocks), set once
+        self.prediction: tuple | None = None  # (x, prior mean (D, N), weights (V C, N), covariances (D², N))
+
+    @staticmethod
+    def key_of(via) -> tuple:
+        return (via.x.shape, via.x.tobytes(), via.noise.tobytes())
+
+
 class GMRGP(Derived, GPConditioning, ViaPointModel):
     """Multi-output GP whose prior mean and kernel come from a GMR (the GMR-based GP).
 
@@ -107,7 +131,8 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         self.lengthscales, self.noise_variance, self.kernels = lengthscales, noise_variance, kernels
 
     _derived_names = frozenset({"_kernels", "noise_variance_", "_inv_ls", "_sigma_scale", "_k0", "_point",
-                                "_point_path", "_factor", "_x_obs", "_local", "_cov", "_cov_flat", "_cov_flat_t"})
+                                "_point_path", "_factor", "_x_obs", "_local", "_cov", "_cov_flat", "_cov_flat_t",
+                                "_set", "_last_set"})
 
     def _derive(self) -> None:
         """The initial kernels and noise from the constructor's arguments (the data's scales, from the GMR's
@@ -128,6 +153,8 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         state.setdefault("_factor", Factor.empty())
         state.setdefault("_x_obs", None)
         state.setdefault("_local", threading.local())
+        state.setdefault("_set", None)
+        state.setdefault("_last_set", None)
         self._cov = gmr.conditional_covariances_  # Σ̂_ℓ, (C, D, D)
         self._cov_flat = self._cov.reshape(gmr.n_components, -1)
         self._cov_flat_t = np.ascontiguousarray(self._cov_flat.T)  # (D², C)
@@ -175,6 +202,7 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         self._k0 = None if np.all(k0 == 1.0) else k0[:, None]
         self._point = None  # the one-point plan, rebuilt on demand
         self._point_path = self._inv_ls is not None and self.gmr.n_inputs == 1
+        self._last_set = None  # the conditioning set of the last condition (other kernels, another factor)
 
     def _scalar_kernels(self, r: np.ndarray) -> np.ndarray:
         """k_ℓ at the distances r (n, m), stacked (C, n, m)."""
@@ -220,15 +248,51 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         return kron_blocks(w, self._cov_flat)
 
     def _fresh(self) -> None:
-        """A copy gets its own scratch arrays and one-point plan, and the gains of its factor."""
+        """A copy gets its own scratch arrays and one-point plan, and the gains of its factor; it shares a
+        conditioning set only when made from it (``_set_of``), and keeps none of its parent's."""
         self._local = threading.local()
         self._point = None
+        self._last_set = None
+        self._set = self.__dict__.pop("_set_of", None)
         unchanged = self.__dict__.pop("_unchanged", 0)
         if self.x_via_ is not None:
             self._gains(unchanged)
 
+    def _conditioned(self, keep: np.ndarray, append):
+        """The prior conditioned on a new set: with the factor and gains of the last set when its inputs and noises
+        are the same (only the residual y − m(x_v) is new), else as every conditioning (the set is then kept)."""
+        if self.x_via_ is not None or keep.size or not len(append):
+            return super()._conditioned(keep, append)
+        key = _ConditioningSet.key_of(append)
+        shared = self.__dict__.get("_last_set")
+        if shared is None or shared.key != key:
+            pts, mean, k22 = self._set_terms(append)
+            r2 = (append.y - mean).ravel()
+            factor = Factor.empty().extend(np.zeros((r2.size, 0)), k22, r2, self._what, self._remedy)
+            shared = _ConditioningSet(key, pts, mean, factor)
+            self._last_set = shared
+        else:
+            factor = shared.factor.with_residual((append.y - shared.mean).ravel())
+        return self._with_via(append, _factor=factor, _x_obs=shared.pts, _unchanged=0, _set_of=shared)
+
     def _gains(self, start: int = 0) -> None:
-        """The matrices of the marginal and one-point paths, from the factor L of K_vv + Σ.
+        """The matrices of the marginal and one-point paths: the covariance gains (:meth:`_cov_blocks`, those of
+        the conditioning set when it has them) and the mean gain Σ̂ α, stacked under the last block."""
+        v, d = self.y_via_.shape
+        shared = self._set
+        blocks = None if shared is None else shared.blocks
+        if blocks is None:
+            blocks = self._cov_blocks(start)
+            if shared is not None:
+                shared.blocks = blocks
+        h_v = np.ascontiguousarray(self._x_obs[:, self.n_inputs:].T)  # h_ℓ(x_v), (C, V)
+        mean_gain = np.einsum("cde,ve,cv->dvc", self._cov, self._factor.alpha.reshape(v, d), h_v).reshape(d, -1)
+        self._tri_blocks = blocks
+        self._tri_gains = blocks[:-1] + [np.vstack([blocks[-1], mean_gain])]
+        self._mean_gain = mean_gain
+
+    def _cov_blocks(self, start: int = 0) -> list[np.ndarray]:
+        """The covariance gains of the marginal and one-point paths, from the factor L of K_vv + Σ.
 
         K(x, x_v) = Σ_ℓ h_ℓ(x) k_ℓ(x, x_v) h_ℓ(x_v) Σ̂_ℓ: the weights w_vℓ(x) = h_ℓ(x) k_ℓ(x, x_v) go v-major, and
         h_ℓ(x_v) and Σ̂_ℓ are folded into the solved factors once, so a query is products with the (V C, N) weights.
@@ -241,16 +305,13 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         """
         v, d = self.y_via_.shape
         h_v = np.ascontiguousarray(self._x_obs[:, self.n_inputs:].T)  # h_ℓ(x_v), (C, V), from the rows of the set
-        linv, alpha = self._factor.inv, self._factor.alpha  # L⁻¹, (K_vv + Σ)⁻¹ (y_v − m(x_v))
+        linv = self._factor.inv  # L⁻¹
         rows = linv[start * d:].reshape(v - start, d, v, d).transpose(2, 3, 0, 1)  # L⁻ᵀ[(v, e), (g, k)], g >= start
         rows = np.ascontiguousarray(rows)
         full = np.einsum("cde,vegk,cv->gdkvc", self._cov, rows, h_v)  # (V − start, D, D, V, C)
         blocks = self._tri_blocks[:start] if start else []
-        blocks = blocks + [np.ascontiguousarray(full[g - start, :, :, : g + 1].reshape(d * d, -1))
-                           for g in range(start, v)]
-        mean_gain = np.einsum("cde,ve,cv->dvc", self._cov, alpha.reshape(v, d), h_v).reshape(d, -1)
-        self._tri_blocks = blocks
-        self._tri_gains = blocks[:-1] + [np.vstack([blocks[-1], mean_gain])]
+        return blocks + [np.ascontiguousarray(full[g - start, :, :, : g + 1].reshape(d * d, -1))
+                         for g in range(start, v)]
 
     # ------------------------------------------------------------------ prediction
     def _predict_one(self, x) -> tuple[np.ndarray, np.ndarray] | None:
@@ -276,7 +337,9 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
 
     def _predict_marginal(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         n, d = x.shape[0], self.n_outputs
-        if n <= BLOCK:
+        if n <= BLOCK and self._set is not None:
+            mean, cov = self._shared_marginals_t(x)
+        elif n <= BLOCK:
             mean, cov = self._marginals_t(x)
         else:  # blocks of points keep the temporaries small and in cache
             mean, cov = np.empty((d, n)), np.empty((d * d, n))
@@ -364,9 +427,12 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
     def _via_products(self, x: np.ndarray, h: np.ndarray) -> np.ndarray:
         """L⁻¹ K(x_v, x) in rows (g, d, k) (block g, output row d, column k of the block), then the mean
         correction K(x, x_v) (K_vv + Σ)⁻¹ (y_v − m(x_v)) in the last D rows: shape (V D² + D, N), a workspace array."""
-        n, c, dd = x.shape[0], self.n_components, self.n_outputs ** 2
-        ws = self._workspace(n)
-        w = self._via_kernels_t(x, h, ws)
+        ws = self._workspace(x.shape[0])
+        return self._via_products_of(self._via_kernels_t(x, h, ws), x.shape[0], ws)
+
+    def _via_products_of(self, w: np.ndarray, n: int, ws: dict[str, np.ndarray]) -> np.ndarray:
+        """:meth:`_via_products` from the weights w (V C, N) of :meth:`_via_kernels_t`."""
+        c, dd = self.n_components, self.n_outputs ** 2
         b = ws["b"]
         for g, gain in enumerate(self._tri_gains):
             np.matmul(gain, w[: (g + 1) * c], out=b[g * dd: g * dd + gain.shape[0]])
@@ -384,9 +450,32 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
             cov -= red.reshape(d * d, n)  # eq. 6, marginals only
         return mean, cov
 
+    def _shared_marginals_t(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_marginals_t` through the conditioning set's last prediction: at the end of its inputs, the
+        prior mean, weights and covariances are sliced from it and the mean is m(x) + (Σ̂ α-gain) w(x); otherwise
+        computed in full and kept for the next call (the arrays handed out are always new)."""
+        last = self._set.prediction
+        n = x.shape[0]
+        if last is not None and last[0].shape[0] >= n and np.array_equal(last[0][last[0].shape[0] - n:], x):
+            s = last[0].shape[0] - n
+            mean = self._mean_gain @ last[2][:, s:]
+            mean += last[1][:, s:]  # m(x) + K(x, x_v) (K_vv + Σ)⁻¹ (y_v − m(x_v)), eq. 5
+            return mean, last[3][:, s:].copy()
+        prior, h, cov = self._prior_t(x)
+        d = prior.shape[0]
+        ws = self._workspace(n)
+        w = self._via_kernels_t(x, h, ws).copy()
+        b = self._via_products_of(w, n, ws)
+        mean = prior + b[-d:]  # eq. 5
+        g_rows = b[:-d].reshape(-1, d, d, n)
+        cov -= np.einsum("gdkn,gekn->den", g_rows, g_rows, out=ws["red"]).reshape(d * d, n)  # eq. 6
+        self._set.prediction = (x.copy(), prior, w, cov.copy())
+        return mean, cov
+
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state.pop("_local", None)  # per-thread scratch arrays
+        state["_set"] = state["_last_set"] = None  # shared caches (a copy computes its own)
         return state
 
     def __setstate__(self, state: dict) -> None:
