@@ -32,9 +32,7 @@ simulate the same rigid-body dynamics with the same semi-implicit Euler step.
 from __future__ import annotations
 
 import os
-import time
 import xml.etree.ElementTree as ET
-from collections.abc import Callable
 from dataclasses import dataclass, replace
 from functools import cached_property
 from typing import TYPE_CHECKING
@@ -43,13 +41,13 @@ import numpy as np
 import pinocchio as pin
 
 from ._checks import as_array, count, positive
+from .contact import ContactRecorder
+from .controller import OperationalSpaceController
 from .panda import Panda
+from .scene import PegInHoleScene
 
 if TYPE_CHECKING:
     import mujoco
-
-    from .controller import OperationalSpaceController
-from .scene import PegInHoleScene
 
 __all__ = ["Bore", "ContactModel", "PlantExtras", "MujocoPlant", "mujoco_urdf", "BODY_LABELS", "FreePeg",
            "bore_boxes"]
@@ -455,115 +453,56 @@ class MujocoPlant:
                                          self.bore)):
             add(b["label"], f"bore_{i}", b["pos"], b["half"], b["quat"], rgba=(0.2, 0.45, 0.75, 1.0))
 
-    def new_data(self) -> mujoco.MjData:
-        """A fresh ``mujoco.MjData`` of :attr:`model`."""
-        return _import_mujoco().MjData(self.model)
+    @property
+    def timestep(self) -> float:
+        """MuJoCo's time step, s (:func:`robots.simulate` runs an integer number of them per control period)."""
+        return float(self.model.opt.timestep)
+
+    def new_data(self, q: np.ndarray | None = None, dq: np.ndarray | None = None) -> mujoco.MjData:
+        """A fresh ``mujoco.MjData`` of :attr:`model`; with ``q`` and ``dq`` (7,), the robot at that state
+        (forward-computed: its contacts are those of that state)."""
+        mujoco = _import_mujoco()
+        data = mujoco.MjData(self.model)
+        if q is not None:
+            data.qpos[:7], data.qvel[:7] = q, dq
+            mujoco.mj_forward(self.model, data)
+        return data
+
+    @cached_property
+    def _stepping(self) -> tuple:
+        mujoco, model = _import_mujoco(), self.model
+        return mujoco.mj_step, mujoco.mj_applyFT, model.site("peg_tip").id, model.body("panda_link7").id
+
+    def step(self, data: mujoco.MjData, tau: np.ndarray, wrench: np.ndarray | None = None) -> tuple:
+        """One MuJoCo step of the robot under joint torques ``tau`` (7,) and ``wrench`` (6,) ``[force, moment]`` at
+        the peg tip (world axes, or None): the plant side of :func:`robots.simulate` (:class:`robots.simulation.Plant`).
+
+        Returns
+        -------
+        q, dq : numpy.ndarray, shape (7,)
+            The new joint state (fresh arrays).
+        contacts : mujoco.MjData or None
+            ``data`` when the step has contacts (what :meth:`contact_recorder`'s recorder reads), else None.
+        """
+        mj_step, apply_ft, tip_site, hand = self._stepping
+        model, qfrc = self.model, data.qfrc_applied
+        qfrc[:] = tau
+        if wrench is not None:
+            apply_ft(model, data, wrench[:3], wrench[3:], data.site_xpos[tip_site], hand, qfrc)
+        mj_step(model, data)
+        return data.qpos[:7].copy(), data.qvel[:7].copy(), data if data.ncon else None
+
+    def contact_recorder(self, data: mujoco.MjData, n_rows: int) -> ContactRecorder:
+        """A :class:`robots.contact.ContactRecorder` of ``n_rows`` control instants, row 0 holding the contacts of
+        ``data``'s state."""
+        recorder = ContactRecorder(self, n_rows)
+        if data.ncon:
+            recorder.record(0, data)
+        return recorder
 
     def geom_ids(self, label: str) -> np.ndarray:
         """Indices of the geoms of one part (``"peg"``, ``"box"``, ``"bore wall"``, ...)."""
         return np.flatnonzero(self.geom_labels == label)
-
-    def run(self, panda: Panda, q: np.ndarray, dq: np.ndarray, step: Callable, n_ctrl: int, sub_time: float,
-            pushes_ext: np.ndarray, pushes_active: list, torque_limits: np.ndarray, callback: Callable | None,
-            t_ctrl: np.ndarray, tool_position: Callable[[], np.ndarray]) -> tuple:
-        """The physical loop (see :func:`robots.simulate` with ``plant=``): the plant side of one simulation.
-
-        Parameters
-        ----------
-        panda : Panda
-        q, dq : numpy.ndarray, shape (7,)
-            Initial state.
-        step : callable
-            The controller's ``step(k, q, dq) -> (tau, ddq or None)``.
-        n_ctrl : int
-            Control steps.
-        sub_time : float
-            Control period, s; an integer multiple of the MuJoCo time step.
-        pushes_ext : numpy.ndarray, shape (n_ctrl, 6)
-            External [force, moment] at the peg tip per control step.
-        pushes_active : list of bool
-        torque_limits : numpy.ndarray, shape (7,)
-        callback : callable or None
-            ``callback(k, t, q, dq)`` before the controller.
-        t_ctrl : numpy.ndarray, shape (n_ctrl + 1,)
-        tool_position : callable
-            Returns the controller's tool position after its step.
-
-        Returns
-        -------
-        rows : tuple of lists
-            q, dq, tau, tool position per control instant.
-        saturated : numpy.ndarray of bool, shape (n_ctrl + 1,)
-        saturated_joint : numpy.ndarray of int, shape (7,)
-        n_rows : int
-        wall_time : float
-        contacts : robots.contact.ContactLog
-        """
-        from .contact import ContactRecorder
-
-        mujoco = _import_mujoco()
-        model = self.model
-        ratio = sub_time / model.opt.timestep
-        sub = int(round(ratio))
-        if sub < 1 or abs(ratio - sub) > 1e-9 * max(1.0, ratio):
-            raise ValueError(f"control_dt={sub_time} s is not an integer multiple of the plant's timestep "
-                             f"{model.opt.timestep} s")
-        data = mujoco.MjData(model)
-        data.qpos[:7], data.qvel[:7] = q, dq
-        mujoco.mj_forward(model, data)
-        recorder = ContactRecorder(self, n_ctrl + 1)
-        record = recorder.record
-        rows = ([], [], [], [])
-        log_q, log_dq, log_tau, log_p = (r.append for r in rows)
-        sat, sat_joint = np.zeros(n_ctrl + 1, dtype=bool), np.zeros(7, dtype=int)
-        lim = np.asarray(torque_limits, float)
-        w1, w2, w3, w4, w5, w6, w7 = (1.0 / lim**2).tolist()  # Σ (τ_i / τ_max,i)² <= 1 rules out saturation
-        mj_step, apply_ft, qfrc = mujoco.mj_step, mujoco.mj_applyFT, data.qfrc_applied
-        tip_site, hand = model.site("peg_tip").id, model.body("panda_link7").id
-        qpos, qvel = data.qpos, data.qvel
-        pushed = any(pushes_active)
-        if data.ncon:
-            record(0, data)
-        weight = 1.0 / sub
-        start = time.perf_counter()
-        for k in range(n_ctrl + 1):
-            if callback is not None:
-                callback(k, float(t_ctrl[k]), q, dq)
-            tau, _ = step(k, q, dq)
-            t1, t2, t3, t4, t5, t6, t7 = tau.tolist()  # the pre-filter in Python floats, unrolled (cheapest)
-            if (t1 * t1 * w1 + t2 * t2 * w2 + t3 * t3 * w3 + t4 * t4 * w4 + t5 * t5 * w5 + t6 * t6 * w6
-                    + t7 * t7 * w7 > 0.999):
-                over = np.abs(tau) > lim
-                if over.any():
-                    sat[k] = True
-                    sat_joint += over
-                    np.clip(tau, -lim, lim, out=tau)
-            log_q(q)
-            log_dq(dq)
-            log_tau(tau)
-            log_p(tool_position())
-            if k == n_ctrl:
-                break
-            qfrc[:] = tau
-            if pushed and pushes_active[k]:
-                apply_ft(model, data, pushes_ext[k, :3], pushes_ext[k, 3:], data.site_xpos[tip_site], hand, qfrc)
-            if sub == 1:
-                mj_step(model, data)
-                if data.ncon:
-                    record(k + 1, data)
-            else:  # every step's contacts: the row holds the period's mean force
-                for _ in range(sub):
-                    mj_step(model, data)
-                    if data.ncon:
-                        record(k + 1, data, weight)
-            q, dq = qpos[:7], qvel[:7]  # fresh arrays (slices copied below) for the log and the controller
-            q, dq = q.copy(), dq.copy()
-            if not dq.dot(dq) < 1e8:  # also catches NaN
-                from .simulation import SimulationDivergedError
-
-                raise SimulationDivergedError(f"the MuJoCo plant diverged at control step {k + 1}: reduce the gains or "
-                                         "the contact stiffness", k + 1, float(t_ctrl[k + 1]), None)
-        return rows, sat, sat_joint, n_ctrl + 1, time.perf_counter() - start, recorder.log(t_ctrl)
 
 
 # ---------------------------------------------------------------------------------------------------- wiring
@@ -594,7 +533,5 @@ def plant_controller(panda: Panda, plant: MujocoPlant, **options) -> Operational
     The dry joint friction and the contacts stay unknown to the controller. ``options`` go to
     :class:`~robots.OperationalSpaceController`.
     """
-    from .controller import OperationalSpaceController
-
     model_panda = panda if not np.any(plant.extras.armature) else identified_panda(panda, plant.extras)
     return OperationalSpaceController(model_panda, joint_damping=plant.extras.joint_damping, **options)

@@ -12,6 +12,11 @@ simulation step after each control instant starts from the very state the contro
 controller models this robot (same ``Model`` object and joint damping) and the torque is applied unmodified (not
 clipped, no push), its ``q̈`` replaces the ABA pass (they agree to rounding; the speed-up is measured by
 ``examples/bench_robots.py``). All other steps use ABA on the simulator's own ``Data``.
+
+Plants: the same loop steps any world with the small interface of :class:`Plant` (its ``timestep``, ``new_data``
+and ``step(data, τ, wrench) -> (q, q̇, contacts)``), such as the MuJoCo contact plant of :mod:`robots.physics`:
+saturation, pushes, log, callback and the divergence check (:class:`SimulationDivergedError`, with the log and the
+index of the integration step) are the same on every plant.
 """
 
 from __future__ import annotations
@@ -19,26 +24,23 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from contextlib import nullcontext
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from functools import cached_property
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 import pinocchio as pin
 
 from ._checks import as_array, positive
 from ._deprecation import moved_name
+from ._threads import single_blas_thread
 from .controller import OperationalSpaceController, TorqueController
 from .panda import LWA, Panda
+from .physics import MujocoPlant, plant_controller, resolve_plant
 from .plan import CartesianPlan, PlanSamples
 
-try:
-    from threadpoolctl import threadpool_limits
-except ImportError:  # optional: only affects speed
-    threadpool_limits = None
-
-__all__ = ["Push", "SimulationLog", "SimulationDivergedError", "SimulationWarning", "push_schedule", "simulate",
-           "DAMPED_WARN_S", "TRACKING_WARN_M"]
+__all__ = ["Plant", "Push", "SimulationLog", "SimulationDivergedError", "SimulationWarning", "push_schedule",
+           "simulate", "substeps", "DAMPED_WARN_S", "TRACKING_WARN_M"]
 
 #: |q̇|² beyond which the state is declared diverged even if finite, (rad/s)².
 _DIVERGED_SPEED2 = 1e8
@@ -216,30 +218,18 @@ class SimulationDivergedError(RuntimeError):
         self.log = log
 
 
-def simulate(
-    panda: Panda,
-    plan: CartesianPlan,
-    controller: TorqueController | None = None,
-    q0: np.ndarray | None = None,
-    dq0: np.ndarray | None = None,
-    *,
-    sim_dt: float = 1e-3,
-    control_dt: float = 1e-3,
-    duration: float | None = None,
-    push: Push | list[Push] | None = None,
-    joint_damping: float | np.ndarray = 0.0,
-    single_thread_blas: bool = True,
-    reuse_acceleration: bool = True,
-    callback: Callable[[int, float, np.ndarray, np.ndarray], None] | None = None,
-    plant: object = "pinocchio",
-    warn: bool = True,
-) -> SimulationLog:
-    """Simulate the Panda tracking ``plan``.
+def simulate(panda: Panda, plan: CartesianPlan, controller: TorqueController | None = None,
+             q0: np.ndarray | None = None, dq0: np.ndarray | None = None, *, sim_dt: float = 1e-3,
+             control_dt: float = 1e-3, duration: float | None = None, push: Push | list[Push] | None = None,
+             joint_damping: float | np.ndarray = 0.0, single_thread_blas: bool = True, reuse_acceleration: bool = True,
+             callback: Callable[[int, float, np.ndarray, np.ndarray], None] | None = None,
+             plant: object = "pinocchio", warn: bool = True) -> SimulationLog:
+    """Simulate the Panda tracking ``plan``: one loop (controller, saturation, log, divergence check, pushes,
+    callback) stepping Pinocchio's ABA or a plant (:class:`Plant`).
 
-    After the run, read ``log.summary()`` (tracking error, singularity damping, saturation); a
-    :class:`SimulationWarning` says when the damping was active for more than :data:`DAMPED_WARN_S` (0.1 s) or,
-    in a run without pushes of an operational-space controller on the Pinocchio plant (no contact), the tracking
-    error exceeded :data:`TRACKING_WARN_M` (10 mm), with what to change.
+    After the run, read ``log.summary()``; a :class:`SimulationWarning` says when the singularity damping was active
+    for more than :data:`DAMPED_WARN_S` or, in a run without pushes of an operational-space controller on the
+    Pinocchio plant (no contact), the tracking error exceeded :data:`TRACKING_WARN_M`, with what to change.
 
     Parameters
     ----------
@@ -247,39 +237,34 @@ def simulate(
     plan : CartesianPlan
         Use ``CartesianPlan.from_lqr(lqr_plan)`` for the control package's plans.
     controller : TorqueController, optional
-        Defaults to ``OperationalSpaceController(panda, joint_damping=joint_damping)`` (a perfect model,
-        including the joint damping).
-    q0 : array-like, shape (7,), optional
-        Initial configuration; defaults to the inverse kinematics of ``plan.position[0]`` with the
-        controller's tool orientation (peg vertical), seeded at ``panda.q_home``.
-    dq0 : array-like, shape (7,), optional
-        Initial joint velocity; defaults to the minimum-norm velocity giving the tool the plan's initial
-        velocity and no rotation.
+        Defaults to ``OperationalSpaceController(panda, joint_damping=joint_damping)`` (a perfect model), or for a
+        MuJoCo plant the one that compensates its damping and models its armature (``physics.plant_controller``).
+    q0, dq0 : array-like, shape (7,), optional
+        Initial state; default: the inverse kinematics of ``plan.position[0]`` with the controller's tool orientation
+        (seeded at ``panda.q_home``), and the minimum-norm velocity giving the tool the plan's initial velocity.
     sim_dt : float, default 1e-3
-        Integration step, s.
+        Integration step of the Pinocchio plant, s (a plant object steps at its own ``timestep``).
     control_dt : float, default 1e-3
-        Controller period, an integer multiple of ``sim_dt``; the torque is held in between.
+        Controller period, an integer multiple of the integration step; the torque is held in between.
     duration : float, optional
         Simulated time, s; defaults to ``plan.duration`` (the plan holds its last sample afterwards).
     push : Push or list of Push, optional
         External wrenches on the tool, times in seconds from the start (the controller does not know them).
     joint_damping : float or array-like, shape (7,), default 0
-        Viscous joint damping ``b`` of the simulated robot, N m s/rad.
+        Viscous joint damping ``b`` of the Pinocchio plant, N m s/rad.
     single_thread_blas : bool, default True
-        Limit BLAS to one thread during the loop (threadpoolctl, when installed): tiny matrices only lose
-        from threading.
+        Limit BLAS to one thread during the loop (threadpoolctl, when installed).
     reuse_acceleration : bool, default True
-        Use the joint acceleration a controller's step returns in place of an ABA pass when it is valid for this
-        robot (see the module notes); ``False`` runs ABA on every step (same result to rounding).
+        On the Pinocchio plant, use the joint acceleration a controller's step returns in place of an ABA pass when
+        it is valid for this robot (see the module notes); ``False`` runs ABA on every step (same to rounding).
     callback : callable, optional
         ``callback(k, t, q, dq)`` at every control instant ``k`` (time ``t``), before the controller; the state
         arrays must not be modified. It may switch the controller's plan from step ``k`` on
         (:meth:`OperationalSpaceController.set_plan`).
-    plant : {"pinocchio", "mujoco"} or robots.physics.MujocoPlant, default "pinocchio"
-        The simulated world: Pinocchio's ABA (no contact; ``sim_dt``, ``joint_damping`` apply), or MuJoCo with
-        contacts (``"mujoco"``: the robot over a table; a ``MujocoPlant`` carries its scene, bore and extras; its
-        own time step; the default controller then compensates the plant's damping and armature). The log of a
-        MuJoCo run carries ``contacts`` (:class:`robots.contact.ContactLog`).
+    plant : {"pinocchio", "mujoco"}, robots.physics.MujocoPlant or a Plant, default "pinocchio"
+        Pinocchio's ABA (no contact), MuJoCo with contacts (``"mujoco"``: the robot over a table; a ``MujocoPlant``
+        carries its scene and bore), or any object with :class:`Plant`'s interface. The log of a plant with contacts
+        carries ``contacts`` (:class:`robots.contact.ContactLog`); its ``sim_dt`` is the plant's ``timestep``.
     warn : bool, default True
         Issue the :class:`SimulationWarning` of the checks above.
 
@@ -290,34 +275,61 @@ def simulate(
     Raises
     ------
     SimulationDivergedError
-        When the state becomes non-finite, with the step index and time.
+        When the state becomes non-finite (or beyond 1e4 rad/s), on every plant: with the index of the
+        integration step, its time and the log up to the last finite control instant.
     ValueError
         For configurations of the wrong size, non-finite inputs or inconsistent step sizes.
     """
-    physical = not (isinstance(plant, str) and plant == "pinocchio")
-    if physical:  # the MuJoCo plant (robots.physics): its own step, the same setup and log
-        from .physics import plant_controller, resolve_plant
-
-        plant = resolve_plant(plant, panda)
-        controller = plant_controller(panda, plant) if controller is None else controller
-    setup = _setup(panda, plan, controller, q0, dq0, sim_dt, control_dt, duration, push, joint_damping)
+    world, controller = _world(panda, plant, controller)
+    setup = _setup(panda, plan, controller, q0, dq0, sim_dt, control_dt, duration, push, joint_damping, world)
     if callback is not None and not callable(callback):
         raise TypeError(f"callback must be callable, got {type(callback).__name__}")
-    if physical:
-        log = _run_plant(panda, setup, plant, callback)
-        if warn:  # in contact the tracking error is the contact's: only the damping is checked
-            for message in run_warnings(log, tracking=False):
-                warnings.warn(message, SimulationWarning, stacklevel=2)
-        return log
-    setup.reuse = bool(reuse_acceleration) and setup.controller.model is panda.model and np.array_equal(
-        setup.controller.joint_damping, setup.b)
-    blas = threadpool_limits(limits=1, user_api="blas") if single_thread_blas and threadpool_limits else nullcontext()
-    with blas:
-        log = _run(panda, setup, callback)
-    if warn:
-        for message in run_warnings(log, isinstance(setup.controller, OperationalSpaceController)):
+    with single_blas_thread(single_thread_blas):
+        log = _run(panda, setup, callback, world, bool(reuse_acceleration))
+    if warn:  # in contact the tracking error is the contact's: only the damping is checked
+        tracking = world is None and isinstance(setup.controller, OperationalSpaceController)
+        for message in run_warnings(log, tracking):
             warnings.warn(message, SimulationWarning, stacklevel=2)
     return log
+
+
+@runtime_checkable
+class Plant(Protocol):
+    """The small interface of a simulated world that :func:`simulate` steps (:class:`robots.physics.MujocoPlant` is
+    one). The loop, the saturation, the pushes' schedule, the log and the divergence check are :func:`simulate`'s.
+
+    ``timestep`` : float
+        Its integration step, s (the control period is an integer number of them).
+    ``new_data(q, dq)``
+        A fresh state of the world with the robot at joint positions ``q`` and velocities ``dq`` (7,).
+    ``step(data, tau, wrench) -> (q, dq, contacts)``
+        One ``timestep`` under joint torques ``tau`` (7,) and ``wrench`` (6,) ``[force, moment]`` at the tool in world
+        axes (or None); returns the robot's new joint positions and velocities (fresh arrays) and the step's
+        contacts (None without contact), which ``contact_recorder``'s ``record(row, contacts, weight)`` reads.
+    ``contact_recorder(data, n_rows)`` (optional)
+        A recorder of the contacts of a run of ``n_rows`` control instants starting at ``data``'s state, with
+        ``record(row, contacts, weight)`` and ``log(t) -> robots.contact.ContactLog``.
+    """
+
+    timestep: float
+
+    def new_data(self, q: np.ndarray, dq: np.ndarray) -> object: ...
+
+    def step(self, data: object, tau: np.ndarray, wrench: np.ndarray | None
+             ) -> tuple[np.ndarray, np.ndarray, object]: ...
+
+
+def _world(panda: Panda, plant: object, controller: TorqueController | None):
+    """The plant object of ``plant`` (None: Pinocchio's ABA) and the controller (the plant's default when None)."""
+    if isinstance(plant, str) and plant == "pinocchio":
+        return None, controller
+    if isinstance(plant, (str, MujocoPlant)):
+        plant = resolve_plant(plant, panda)
+        return plant, plant_controller(panda, plant) if controller is None else controller
+    if not isinstance(plant, Plant):
+        raise TypeError("plant must be 'pinocchio', 'mujoco', a robots.physics.MujocoPlant or an object with "
+                        f"timestep, new_data and step (robots.simulation.Plant), got {type(plant).__name__}")
+    return plant, controller
 
 
 def run_warnings(log: SimulationLog, tracking: bool = True) -> list[str]:
@@ -375,20 +387,16 @@ class _Setup:
     pushes: tuple
     ext: np.ndarray  # (n_sim, 6) external [force, moment] per simulation step
     active: list  # (n_sim,) a push acts during that simulation step
-    reuse: bool = False
 
 
-def _setup(panda, plan, controller, q0, dq0, sim_dt, control_dt, duration, push, joint_damping) -> _Setup:
+def _setup(panda, plan, controller, q0, dq0, sim_dt, control_dt, duration, push, joint_damping, world) -> _Setup:
     if not isinstance(panda, Panda):
         raise TypeError(f"panda must be a robots.Panda, got {type(panda).__name__}")
     if not isinstance(plan, CartesianPlan):
         raise TypeError(f"plan must be a robots.CartesianPlan (use CartesianPlan.from_lqr), got {type(plan).__name__}")
-    sim_dt = positive(sim_dt, "sim_dt")
+    sim_dt = positive(sim_dt, "sim_dt") if world is None else positive(world.timestep, "plant timestep")
     control_dt = positive(control_dt, "control_dt")
-    ratio = control_dt / sim_dt
-    sub = int(round(ratio))
-    if sub < 1 or abs(ratio - sub) > 1e-9 * max(1.0, ratio):
-        raise ValueError(f"control_dt={control_dt} s is not an integer multiple of sim_dt={sim_dt} s")
+    sub = substeps(control_dt, sim_dt, "sim_dt" if world is None else "the plant's timestep")
     duration = plan.duration if duration is None else positive(duration, "duration")
     n_ctrl = max(1, int(round(duration / control_dt)))
     b = np.asarray(joint_damping, dtype=float)
@@ -452,16 +460,61 @@ def push_schedule(pushes: Sequence[Push], n_steps: int, sim_dt: float) -> tuple[
     return ext, active
 
 
-def _run(panda: Panda, s: _Setup, callback) -> SimulationLog:
-    """The integration loop: controller (zero-order hold), saturation, semi-implicit Euler, divergence check, log.
+def substeps(control_dt: float, sim_dt: float, what: str = "sim_dt") -> int:
+    """The number of integration steps of ``sim_dt`` per control period ``control_dt`` (ValueError when it is not an
+    integer); ``what`` names the integration step in the message."""
+    ratio = control_dt / sim_dt
+    sub = int(round(ratio))
+    if sub < 1 or abs(ratio - sub) > 1e-9 * max(1.0, ratio):
+        raise ValueError(f"control_dt={control_dt} s is not an integer multiple of {what}={sim_dt} s")
+    return sub
+
+
+def _aba_stepper(panda: Panda, s: _Setup) -> Callable:
+    """Pinocchio's plant: ``advance(q, dq, tau, wrench, ddq) -> (q, dq, None)``, one semi-implicit Euler step of
+    ``q̈ = ABA(q, q̇, τ - b q̇ + J_pᵀ F_ext)`` (``ddq``: the controller's q̈ at this state, used in place of ABA)."""
+    model, data, fid, b = panda.model, panda.model.createData(), panda.tool_frame_id, s.b
+    damped = bool(np.any(b))
+    dt_vec = np.full(7, s.sim_dt)  # array-array products are cheaper than scalar-array ones on 7-vectors
+    aba, integrate, frame_jacobian = pin.aba, pin.integrate, pin.computeFrameJacobian
+
+    def advance(q, dq, tau, wrench, ddq):
+        if ddq is not None and wrench is None:  # the controller's q̈ at this very state, unmodified torque
+            ddq = ddq * dt_vec
+        else:
+            u = tau - b * dq if damped else tau
+            if wrench is not None:
+                u = u + wrench.dot(frame_jacobian(model, data, q, fid, LWA))  # Jᵀ [F; M]
+            ddq = aba(model, data, q, dq, u)  # q̈ = ABA(q, q̇, τ)
+            ddq *= dt_vec
+        dq = dq + ddq  # semi-implicit Euler: velocity first,
+        return integrate(model, q, dq * dt_vec), dq, None  # then the configuration with the new velocity
+
+    return advance
+
+
+def _run(panda: Panda, s: _Setup, callback, world, reuse: bool) -> SimulationLog:
+    """The loop: controller (zero-order hold), saturation, the plant's steps, divergence check, log.
 
     The loop appends references to the fresh arrays each step produces (q, dq, tau, pose are new objects every
     step and never mutated afterwards) instead of copying rows into preallocated arrays. Saturation and divergence
     are pre-filtered in Python floats (cheaper than numpy calls on 7-vectors); see ``examples/bench_robots.py``.
     """
-    model, sdata, fid, controller = panda.model, panda.model.createData(), panda.tool_frame_id, s.controller
-    q, dq, sub, ext, active, b, t_ctrl, reuse = s.q, s.dq, s.sub, s.ext, s.active, s.b, s.t_ctrl, s.reuse
+    controller, q, dq, sub, ext, active, t_ctrl = s.controller, s.q, s.dq, s.sub, s.ext, s.active, s.t_ctrl
     n_ctrl = len(t_ctrl) - 1
+    recorder = None
+    if world is None:  # the controller's q̈ is valid when it models this robot (same Model, same damping)
+        advance = _aba_stepper(panda, s)
+        reuse = reuse and controller.model is panda.model and np.array_equal(controller.joint_damping, s.b)
+    else:
+        data, reuse = world.new_data(q, dq), False
+        if callable(getattr(world, "contact_recorder", None)):
+            recorder = world.contact_recorder(data, n_ctrl + 1)
+
+        def advance(q, dq, tau, wrench, ddq):
+            return world.step(data, tau, wrench)
+
+    record, weight = (recorder.record if recorder is not None else None), 1.0 / sub
     step = controller.start(s.samples)
     rows = ([], [], [], [])  # q, dq, tau, tool position per control instant
     log_q, log_dq, log_tau, log_p = (r.append for r in rows)
@@ -469,9 +522,7 @@ def _run(panda: Panda, s: _Setup, callback) -> SimulationLog:
     lim = panda.torque_limits.copy()
     inv_lim = 1.0 / lim
     w1, w2, w3, w4, w5, w6, w7 = (inv_lim * inv_lim).tolist()  # saturation-bound weights 1 / τ_max,i²
-    damped = bool(np.any(b))
-    dt_vec = np.full(7, s.sim_dt)  # array-array products are cheaper than scalar-array ones on 7-vectors
-    aba, integrate, frame_jacobian, clip, absolute = pin.aba, pin.integrate, pin.computeFrameJacobian, np.clip, np.abs
+    clip, absolute = np.clip, np.abs
     i = 0
     start = time.perf_counter()
     for k in range(n_ctrl + 1):
@@ -480,21 +531,21 @@ def _run(panda: Panda, s: _Setup, callback) -> SimulationLog:
         out = step(k, q, dq)  # the controller protocol: (tau, ddq or None)
         if type(out) is not tuple:
             raise _not_a_step_result(out)
-        tau, ddq_ctrl = out
+        tau, ddq = out
         if not reuse:
-            ddq_ctrl = None
+            ddq = None
         # Saturation: Σ (τ_i / τ_max,i)² bounds max |τ_i / τ_max,i|² from above, so it pre-filters the exact
         # per-joint test; the threshold sits just below 1 so that rounding never hides a saturation; NaN never
         # saturates (the divergence check catches it).
         t1, t2, t3, t4, t5, t6, t7 = tau.tolist()
         bound = t1 * t1 * w1 + t2 * t2 * w2 + t3 * t3 * w3 + t4 * t4 * w4 + t5 * t5 * w5 + t6 * t6 * w6 + t7 * t7 * w7
         if bound > 0.999:
-            over = absolute(tau * inv_lim) > 1.0
+            over = absolute(tau) > lim
             if over.any():
                 sat[k] = True
                 sat_joint += over
                 clip(tau, -lim, lim, out=tau)
-                ddq_ctrl = None  # the applied torque is no longer the controller's
+                ddq = None  # the applied torque is no longer the controller's
         log_q(q)
         log_dq(dq)
         log_tau(tau)
@@ -502,34 +553,16 @@ def _run(panda: Panda, s: _Setup, callback) -> SimulationLog:
         if k == n_ctrl:
             break
         for _ in range(sub):
-            if ddq_ctrl is not None and not active[i]:  # first sub-step, unmodified torque: reuse q̈
-                ddq = ddq_ctrl * dt_vec
-                ddq_ctrl = None
-            else:
-                u = tau - b * dq if damped else tau
-                if active[i]:
-                    u = u + ext[i].dot(frame_jacobian(model, sdata, q, fid, LWA))  # Jᵀ [F; M]
-                ddq = aba(model, sdata, q, dq, u)  # q̈ = ABA(q, q̇, τ)
-                ddq *= dt_vec
-            dq = dq + ddq  # semi-implicit Euler: velocity first,
-            q = integrate(model, q, dq * dt_vec)  # then the configuration with the new velocity
+            q, dq, contacts = advance(q, dq, tau, ext[i] if active[i] else None, ddq)
+            ddq = None  # valid at the control instant's state only
+            if contacts is not None:  # every step's contacts: the row holds the period's mean force
+                record(k + 1, contacts, weight)
             i += 1
             v1, v2, v3, v4, v5, v6, v7 = dq.tolist()  # |q̇|²: False for NaN/inf too
             if not v1 * v1 + v2 * v2 + v3 * v3 + v4 * v4 + v5 * v5 + v6 * v6 + v7 * v7 < _DIVERGED_SPEED2:
-                log = _make_log(panda, s, rows, sat, sat_joint, k + 1, time.perf_counter() - start)
+                log = _make_log(panda, s, rows, sat, sat_joint, k + 1, time.perf_counter() - start, recorder)
                 raise _diverged(dq, i, float(t_ctrl[0]) + i * s.sim_dt, log)
-    return _make_log(panda, s, rows, sat, sat_joint, n_ctrl + 1, time.perf_counter() - start)
-
-
-def _run_plant(panda: Panda, s: _Setup, plant, callback) -> SimulationLog:
-    """A run on an external plant (``plant.run``: the MuJoCo loop of robots.physics), logged as :func:`_run` logs."""
-    controller = s.controller
-    step = controller.start(s.samples)
-    rows, sat, sat_joint, n_rows, wall, contacts = plant.run(
-        panda, s.q, s.dq, step, len(s.t_ctrl) - 1, s.control_dt, s.ext[:: s.sub], s.active[:: s.sub],
-        panda.torque_limits, callback, s.t_ctrl, lambda: controller.tool_position)
-    log = _make_log(panda, s, rows, sat, sat_joint, n_rows, wall)
-    return replace(log, sim_dt=float(plant.model.opt.timestep), contacts=contacts)
+    return _make_log(panda, s, rows, sat, sat_joint, n_ctrl + 1, time.perf_counter() - start, recorder)
 
 
 def _not_a_step_result(out) -> TypeError:
@@ -544,7 +577,8 @@ def _diverged(dq: np.ndarray, i: int, t: float, log: SimulationLog) -> Simulatio
         "gains, or check the plan for non-physical values", i, t, log)
 
 
-def _make_log(panda: Panda, s: _Setup, rows, sat, sat_joint, n_rows: int, wall: float) -> SimulationLog:
+def _make_log(panda: Panda, s: _Setup, rows, sat, sat_joint, n_rows: int, wall: float, recorder=None
+              ) -> SimulationLog:
     sl = slice(0, n_rows)
     samples = s.controller.samples if s.controller.samples is not None else s.samples  # a switched plan's
     ext_ctrl = np.zeros((len(s.t_ctrl), 6))
@@ -571,6 +605,7 @@ def _make_log(panda: Panda, s: _Setup, rows, sat, sat_joint, n_rows: int, wall: 
         wall_time=wall,
         pushes=s.pushes,
         panda=panda,
+        contacts=None if recorder is None else recorder.log(s.t_ctrl),
     )
 
 
