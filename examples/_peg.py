@@ -68,5 +68,5 @@ def config(push: task.PushSpec, spec: task.SeedSpec) -> dict:
                                                                    "gmm": GMM_OPTIONS, "initial": INITIAL,
                                                                    "mogp_iterations": MOGP_ITERATIONS},
             "push": asdict(push), "robustness": asdict(spec), "duration_s": task.DURATION,
-            "plan_dt_s": task.PLAN_DT, "demo_dt_s": task.DEMO_DT, "via_variance_m2": task.VIA_NOISE,
+            "plan_dt_s": task.PLAN_DT, "demo_dt_s": task.DEMO_DT, "via_variance_m2": task.VIA_VARIANCE,
             "obstacle": {"center": box.center.tolist(), "size": box.size.tolist()}}

@@ -61,8 +61,8 @@ def used_labels(method: str, via: task.ViaPoints) -> list[str]:
 
 
 def stiffness_noise(noises) -> float:
-    """The via-point noise of the stiffness figure: the sweep's level closest (in log) to ``task.VIA_NOISE``."""
-    return float(min(noises, key=lambda v: abs(np.log10(v / task.VIA_NOISE))))
+    """The via-point noise of the stiffness figure: the sweep's level closest (in log) to ``task.VIA_VARIANCE``."""
+    return float(min(noises, key=lambda v: abs(np.log10(v / task.VIA_VARIANCE))))
 
 
 def stiffness_scales(scales) -> list[float]:

@@ -62,7 +62,7 @@ def grid(quick: bool = False) -> dict:
 
 
 def jobs(axes: dict, seeds) -> list:
-    """``(function, args)`` per seed: ``robots.contact_task.compliance_seed`` with the experiment's learners and
+    """``(function, args)`` per seed: ``robots.peg.compliance.compliance_seed`` with the experiment's learners and
     planners (``_peg``'s partials of installed packages), picklable by reference (a worker needs no examples)."""
     planners = {float(s): _peg.planner(s) for s in axes["scales"]}
     return [(contact_task.compliance_seed, (seed, _peg.learners(), planners, axes["errors_mm"], axes["clearances_mm"],
@@ -99,8 +99,8 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, backend: str = "loky", q
     if todo:
         bar = tqdm(total=len(todo), desc="seeds", unit="seed", disable=not progress, file=sys.stderr)
         with parallel_config(backend=backend, n_jobs=workers if backend == "loky" else -1):
-            for r in Parallel(return_as="generator_unordered")(delayed(f)(*a) for f, a in jobs(axes, todo)):
-                r["axes"] = axes
+            for run_ in Parallel(return_as="generator_unordered")(delayed(f)(*a) for f, a in jobs(axes, todo)):
+                r = {"seed": run_.seed, **run_.details, "wall_s": run_.wall_s, "cpu_s": run_.cpu_s, "axes": axes}
                 write_json(_seed_path(out, r["seed"]), r)
                 results[r["seed"]] = r
                 bar.update()

@@ -44,6 +44,7 @@ import robots
 from robots.peg import online as replanning
 from robots.peg import task
 from robots.peg.online import METHODS, Cycle, Scenario, events, faults_summary, latency_summary, method_summary
+from robots.peg.runs import SeedRun
 
 COLORS = {"plan once": "tab:gray", "GMR-based GP": METHOD_COLORS["GMR-based GP"], "MOGP": METHOD_COLORS["MOGP"],
           "GMR-based GP (task frames)": "tab:red"}
@@ -55,16 +56,16 @@ def make_planner() -> partial:
     return partial(control.RecedingPlanner, settings=_peg.plan_settings())
 
 
-def seed0_record(first: dict) -> dict:
+def seed0_record(first: SeedRun) -> dict:
     """Seed 0 in detail: every cycle of the re-planning methods, the initial via-points, the prior's clearance."""
     def cycle(c: Cycle) -> dict:
         return {"t": c.t, "status": c.status, "outlier": c.outlier, "plan_from": c.plan_from,
                 "ignored": list(c.ignored), "reasons": list(c.reasons)}
 
-    initial = first["initial_via"]
-    return {"cycles": {m: [cycle(c) for c in first["runs"][m].cycles] for m in METHODS[1:]},
+    initial = first.details["initial_via"]
+    return {"cycles": {m: [cycle(c) for c in first.method_runs()[m].cycles] for m in METHODS[1:]},
             "initial_via_points": {"labels": list(initial.labels), "times_s": initial.times.tolist()},
-            "prior_route_obstacle_clearance_m": first["prior_route_clearance"]}
+            "prior_route_obstacle_clearance_m": first.details["prior_route_clearance"]}
 
 
 # ---------------------------------------------------------------------------------------------------- outputs
@@ -89,20 +90,21 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, scenario: Scenario = Sce
         results.append(r)
         bar.update()
     bar.close()
-    first = next(r for r in results if r["seed"] == 0)
-    results = [r if r is not first else {**r, "runs": {m: x.light() for m, x in r["runs"].items()}} for r in results]
-    results.sort(key=lambda r: r["seed"])
-    metrics = {"methods": {m: method_summary([r["runs"][m] for r in results]) for m in METHODS},
+    first = next(r for r in results if r.seed == 0)
+    results = [r if r is not first else r.light() for r in results]
+    results.sort(key=lambda r: r.seed)
+    metrics = {"methods": {m: method_summary([r.method_runs()[m] for r in results]) for m in METHODS},
                "latency": latency_summary(results, scenario.period), "n_seeds": n_seeds,
                "faults": faults_summary(results, scenario), "scenario": scenario.to_dict(),
-               "events_seed0": events(first["runs"]["GMR-based GP"].cycles, scenario),
-               "riccati_functions_built_in_loop": sum(r["runs"][m].built_in_loop for r in results for m in METHODS),
+               "events_seed0": events(first.method_runs()["GMR-based GP"].cycles, scenario),
+               "riccati_functions_built_in_loop": sum(r.method_runs()[m].built_in_loop for r in results
+                                                      for m in METHODS),
                "seed0": seed0_record(first),
-               "per_seed": [{"seed": r["seed"], **{m: {"task": r["runs"][m].evaluation.task_success,
-                                                       "collision": bool(r["runs"][m].evaluation.obstacle_collision),
-                                                       "clearance_m": r["runs"][m].evaluation.obstacle_clearance,
-                                                       "end_error_m": r["runs"][m].evaluation.via_point_error["end"]}
-                                                   for m in METHODS}} for r in results]}
+               "per_seed": [{"seed": r.seed, **{m: {"task": e.task_success, "collision": bool(e.obstacle_collision),
+                                                   "clearance_m": e.obstacle_clearance,
+                                                   "end_error_m": e.via_point_error["end"]}
+                                               for m, e in ((m, r.evaluations[m]) for m in METHODS)}}
+                            for r in results]}
     if figures:
         metrics["figures"] = make_figures(first, results, scenario, out)
     if html:
@@ -123,16 +125,16 @@ def _circle(ax, cyl, **kw):
         ax.plot(cyl.base_center[0] + r * np.cos(a), cyl.base_center[1] + r * np.sin(a), **kw)
 
 
-def _paths(plt, first: dict, scenario: Scenario, path: Path) -> Path:
+def _paths(plt, first: SeedRun, scenario: Scenario, path: Path) -> Path:
     fig, (top, side) = plt.subplots(1, 2, figsize=(12, 5.2), width_ratios=(1, 1.6))
     s0, s1 = scenario.initial_scene, scenario.final_scene
     _footprint(top, s0.obstacle, color="tab:red", ls=":", lw=1.2, label="box at t = 0 (planned for)")
     _footprint(top, s1.obstacle, color="tab:red", lw=1.5, label=f"box from t = {sum(scenario.box_slide):.1f} s")
     _circle(top, s0.cylinder, color="tab:blue", ls=":", lw=1)
     _circle(top, s1.cylinder, color="tab:blue", lw=1.5)
-    for d in first["draw"].demos:
+    for d in first.draw.demos:
         top.plot(d[:, 0], d[:, 1], color="0.75", lw=0.8)
-    for name, r in first["runs"].items():
+    for name, r in first.method_runs().items():
         e = r.evaluation
         tip = r.log.tool_position
         top.plot(tip[:, 0], tip[:, 1], color=COLORS[name], lw=2,
@@ -149,7 +151,7 @@ def _paths(plt, first: dict, scenario: Scenario, path: Path) -> Path:
         side.axvspan(a, a + b, color={"drop-out": "0.8", "ghost": "tab:pink"}.get(name, "0.9"), lw=0)
         side.text(a + b / 2, 1.045 if name == "ghost" else 1.01, name, transform=side.get_xaxis_transform(),
                   ha="center", fontsize=7)
-    via = first["via"]
+    via = first.via
     used = np.array([lab != "above-hole" for lab in via.labels])
     side.plot(via.times[used], via.positions[used, 2], "o", color="red", ms=4, label="via-points (final scene)")
     side.plot(via.times[~used], via.positions[~used, 2], "o", mfc="none", color="red", ms=5,
@@ -162,9 +164,9 @@ def _paths(plt, first: dict, scenario: Scenario, path: Path) -> Path:
     return path
 
 
-def _stiffness(plt, first: dict, scenario: Scenario, path: Path) -> Path:
+def _stiffness(plt, first: SeedRun, scenario: Scenario, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(9, 4.5))
-    plot_stiffness(ax, {name: r.log for name, r in first["runs"].items()}, COLORS, lw=1.2)
+    plot_stiffness(ax, {name: r.log for name, r in first.method_runs().items()}, COLORS, lw=1.2)
     for name, t in (("box slides", scenario.box_slide[0]), ("cylinder moves", scenario.hole_move[0]),
                     ("drop-out", scenario.dropout[0])):
         ax.axvline(t, color="k", ls=":", lw=0.8)
@@ -176,14 +178,15 @@ def _stiffness(plt, first: dict, scenario: Scenario, path: Path) -> Path:
     return path
 
 
-def _latency(plt, results: list[dict], scenario: Scenario, path: Path) -> Path:
+def _latency(plt, results: list[SeedRun], scenario: Scenario, path: Path) -> Path:
     fig, ax = plt.subplots(figsize=(8, 4.2))
     period_ms = 1e3 * scenario.period
     for name in METHODS[1:]:
-        lat = 1e3 * np.array([c.latency for r in results for c in r["runs"][name].cycles if c.status == "replanned"])
+        cycles = [c for r in results for c in r.method_runs()[name].cycles if c.status == "replanned"]
+        lat = 1e3 * np.array([c.latency for c in cycles])
         ax.hist(lat, bins=np.geomspace(0.2, 2 * period_ms, 50), color=COLORS[name], alpha=0.6,
                 label=f"{name}: median {np.median(lat):.2f} ms, p99 {np.percentile(lat, 99):.2f} ms")
-        full = 1e3 * np.array([c.cycle_s for r in results for c in r["runs"][name].cycles if c.status == "replanned"])
+        full = 1e3 * np.array([c.cycle_s for c in cycles])
         ax.hist(full, bins=np.geomspace(0.2, 2 * period_ms, 50), histtype="step", color=COLORS[name], lw=1.2,
                 label=f"{name}, whole cycle (+ rule, set_plan): median {np.median(full):.2f} ms")
     ax.axvline(period_ms, color="red", lw=1.2, label=f"re-planning period {period_ms:.0f} ms")
@@ -198,7 +201,7 @@ def _latency(plt, results: list[dict], scenario: Scenario, path: Path) -> Path:
     return path
 
 
-def make_figures(first: dict, results: list[dict], scenario: Scenario, out: Path) -> list[str]:
+def make_figures(first: SeedRun, results: list[SeedRun], scenario: Scenario, out: Path) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -209,7 +212,7 @@ def make_figures(first: dict, results: list[dict], scenario: Scenario, out: Path
             str(_latency(plt, results, scenario, out / "online_latency.png"))]
 
 
-def save_html(first: dict, panda: robots.Panda, scenario: Scenario, path: Path) -> Path:
+def save_html(first: SeedRun, panda: robots.Panda, scenario: Scenario, path: Path) -> Path:
     """The meshcat page: the moving box and cylinder, one robot per re-planning method, every method's path."""
     from matplotlib.colors import to_rgb
 
@@ -218,11 +221,11 @@ def save_html(first: dict, panda: robots.Panda, scenario: Scenario, path: Path) 
     viewer = SceneViewer(panda, scenario.initial_scene, meshes="collision",
                          robot_color=to_rgb(COLORS["GMR-based GP"]))
     viewer.add_robot("MOGP", color=to_rgb(COLORS["MOGP"]))
-    for name, r in first["runs"].items():
+    for name, r in first.method_runs().items():
         viewer.add_trajectory(name, r.log.tool_position, color=to_rgb(COLORS[name]))
-    viewer.add_via_points(first["via"].positions)
-    viewer.animate(first["runs"]["GMR-based GP"].log, fps=30, scene_at=scenario.scene_at)
-    viewer.animate(first["runs"]["MOGP"].log, fps=30, robot="MOGP")
+    viewer.add_via_points(first.via.positions)
+    viewer.animate(first.method_runs()["GMR-based GP"].log, fps=30, scene_at=scenario.scene_at)
+    viewer.animate(first.method_runs()["MOGP"].log, fps=30, robot="MOGP")
     viewer.save_html(path)
     viewer.close()
     return path

@@ -14,8 +14,8 @@ __all__ = ["single_blas_thread"]
 
 
 def single_blas_thread(enabled: bool = True) -> AbstractContextManager:
-    """A context in which BLAS runs on one thread (threadpoolctl, when installed; else, or when not ``enabled``, a
-    context that changes nothing)."""
+    """A context in which BLAS (and any OpenMP pool) runs on one thread (threadpoolctl, when installed; else, or
+    when not ``enabled``, a context that changes nothing)."""
     if enabled and threadpool_limits is not None:
-        return threadpool_limits(limits=1, user_api="blas")
+        return threadpool_limits(limits=1)
     return nullcontext()

@@ -4,7 +4,9 @@ constant-stiffness controls; its per-seed runs and per-cell summaries. The verdi
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import replace
 
 import numpy as np
 
@@ -13,8 +15,9 @@ from ..panda import Panda
 from ..physics import Bore, MujocoPlant
 from ..plan import CartesianPlan
 from ..scene import PegInHoleScene
-from . import runs as experiment
-from .judge import PhysicalEvaluation, cell_entry, evaluate_physical, finite_median
+from .judge import PhysicalEvaluation, cell_entry, evaluate_physical
+from .runs import METHODS, PRIOR, SeedRun, fit_learners, in_process, plan_reproduction, posteriors, prior_mean
+from .stats import finite_median
 from .task import SeedSpec, draw_seed, moved_scene, new_situation_scene, via_point_rule
 
 __all__ = ["constant_stiffness_plan", "median_stiffness", "perceived_scene", "error_direction", "physical_plants",
@@ -54,8 +57,6 @@ def perceived_scene(scene: PegInHoleScene, error: float, direction: np.ndarray) 
 def physical_plants(panda: Panda, scene: PegInHoleScene, clearances: Sequence[float],
                     bore: Bore = Bore(), **options) -> Mapping[float, MujocoPlant]:
     """One plant per clearance (m) of the true ``scene`` (``options``: ``contact``, ``extras``)."""
-    from dataclasses import replace
-
     return {float(c): MujocoPlant(panda, scene, replace(bore, clearance=float(c)), **options) for c in clearances}
 
 
@@ -135,41 +136,39 @@ DIRECTION_STREAM = 19
 
 def compliance_seed(seed: int, learners: Mapping[str, Callable], planners: Mapping[float, Callable],
                     errors_mm: Sequence[float], clearances_mm: Sequence[float],
-                    methods: Sequence[str] = (REFERENCE_METHOD, "MOGP")) -> dict:
-    """One seed of the compliance experiment, the unit of work of a process or a cluster worker.
+                    methods: Sequence[str] = (REFERENCE_METHOD, "MOGP")) -> SeedRun:
+    """One seed of the compliance experiment, the unit of work of a process or a cluster worker (one BLAS thread).
 
-    The seed's demonstrations, start and via-point jitter (:func:`robots.peg_in_hole.draw_seed`), the models of
-    ``learners`` (:func:`robots.experiment.fit_learners`), and for every perception error and precision scale the
+    The seed's demonstrations, start and via-point jitter (:func:`robots.peg.task.draw_seed`), the models of
+    ``learners`` (:func:`robots.peg.runs.fit_learners`), and for every perception error and precision scale the
     plans of ``methods`` to the perceived hole (``planners[scale]``: the planner of
-    :func:`robots.experiment.plan_reproduction`), run by :func:`compliance_runs` on the true scene (the paper's new
+    :func:`robots.peg.runs.plan_reproduction`), run by :func:`compliance_runs` on the true scene (the paper's new
     situation) for every clearance. Learners and planners are picklable pieces of installed packages.
 
     Returns
     -------
-    dict
-        ``seed``, ``direction`` (the error's unit vector), ``records`` (:func:`compliance_runs`), ``wall_s``, ``cpu_s``.
+    SeedRun
+        Its ``details``: ``direction`` (the error's unit vector) and ``records`` (:func:`compliance_runs`); no
+        kinematic evaluations (``via`` is None: the via-points follow each perceived hole).
     """
-    import time
+    return in_process(_compliance_seed, seed, learners, planners, errors_mm, clearances_mm, methods)
 
-    t0, c0 = time.perf_counter(), time.process_time()
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover - optional
-        from contextlib import nullcontext as threadpool_limits
-    with threadpool_limits(1):
-        panda = Panda()
-        draw = draw_seed(SeedSpec(seed))
-        models, _ = experiment.fit_learners(draw.demos, learners)
-        chosen = {m: experiment.METHODS[m] for m in methods}
-        prior = experiment.prior_mean(models[experiment.PRIOR])
 
-        def plans_for(perceived: PegInHoleScene, scale: float) -> dict:
-            via = via_point_rule(prior, draw.start, perceived, jitter=draw.via_jitter)
-            posts = experiment.posteriors(models, via, chosen)
-            return {m: experiment.plan_reproduction(planners[scale], posts[m], draw.start) for m in chosen}
+def _compliance_seed(seed, learners, planners, errors_mm, clearances_mm, methods) -> SeedRun:
+    wall, cpu = time.perf_counter(), time.process_time()
+    panda = Panda()
+    draw = draw_seed(SeedSpec(seed))
+    models, caught = fit_learners(draw.demos, learners)
+    chosen = {m: METHODS[m] for m in methods}
+    prior = prior_mean(models[PRIOR])
 
-        direction = error_direction(np.random.SeedSequence([seed, DIRECTION_STREAM]))
-        records = compliance_runs(panda, new_situation_scene(), plans_for, [e / 1000 for e in errors_mm],
-                                  [c / 1000 for c in clearances_mm], list(planners), direction)
-    return {"seed": int(seed), "direction": direction.tolist(), "records": records,
-            "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}
+    def plans_for(perceived: PegInHoleScene, scale: float) -> dict:
+        via = via_point_rule(prior, draw.start, perceived, jitter=draw.via_jitter)
+        posts = posteriors(models, via, chosen)
+        return {m: plan_reproduction(planners[scale], posts[m], draw.start) for m in chosen}
+
+    direction = error_direction(np.random.SeedSequence([seed, DIRECTION_STREAM]))
+    records = compliance_runs(panda, new_situation_scene(), plans_for, [e / 1000 for e in errors_mm],
+                              [c / 1000 for c in clearances_mm], list(planners), direction)
+    return SeedRun(int(seed), draw.start, None, None, {}, caught, wall_s=time.perf_counter() - wall,
+                   cpu_s=time.process_time() - cpu, details={"direction": direction.tolist(), "records": records})

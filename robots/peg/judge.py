@@ -20,6 +20,7 @@ from ..physics import Bore, ContactModel, MujocoPlant, PlantExtras
 from ..plan import CartesianPlan
 from ..scene import PegInHoleScene
 from ..simulation import SimulationLog, simulate
+from .stats import finite_median
 from .task import INSERT_DEPTH
 
 __all__ = ["SETTLE", "PhysicalEvaluation", "evaluate_physical", "summarise_physical", "cell_entry", "plant_config",
@@ -105,13 +106,6 @@ def evaluate_physical(panda: Panda, scene: PegInHoleScene, plan: CartesianPlan, 
                               f.peak_force_N, f.rms_force_N, f.impulse_Ns, f.max_wall_force_N, f.box_force_N,
                               f.time_to_insert_s, list(verdict.reasons), log=log if keep_log else None,
                               raw_peak_force_N=f.raw_peak_force_N)
-
-
-def finite_median(values) -> float | None:
-    """The median of the finite values among ``values`` (``None`` counts as missing), or None when there is none."""
-    v = np.asarray([np.nan if x is None else x for x in values], float)
-    v = v[np.isfinite(v)]
-    return float(np.median(v)) if v.size else None
 
 
 def summarise_physical(evaluations: Sequence[PhysicalEvaluation], kinematic_success: Sequence[bool] | None = None

@@ -16,9 +16,8 @@ and the via-point rule gives only the start and the obstacle's via-points. The s
 from __future__ import annotations
 
 import time
-import warnings
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -27,10 +26,11 @@ from ..panda import REACH, Panda
 from ..perception import PerceptionStub, piecewise_motion
 from ..plan import CartesianPlan
 from ..scene import PegInHoleScene
-from ..simulation import SimulationLog, simulate
+from ..simulation import simulate
 from . import task
-from .frames import draw_frame_seed, frame_prior
-from .runs import PRIOR, fit_learners, prior_mean
+from .frames import draw_frame_seed
+from .runs import PRIOR, MethodRun, SeedRun, fit_learners, fit_models, frame_prior, in_process, prior_mean
+from .stats import finite_stats
 
 __all__ = ["METHODS", "REPLANNED", "FRAME_REPLANNED", "Scenario", "Cycle", "OnlineRun", "replanning_run",
            "run_online_seed",
@@ -137,19 +137,9 @@ class Cycle:
     plan_from: float = float("nan")  # start time of the plan followed after the cycle (the last feasible one)
 
 
-@dataclass(eq=False)
-class OnlineRun:
-    """One method's run: the simulation log, its evaluation and its cycles (empty for "plan once")."""
-
-    log: SimulationLog | None
-    evaluation: task.Evaluation
-    cycles: list[Cycle] = field(default_factory=list)
-    built_in_loop: int = 0  # Riccati functions built or compiled during the run, after the planner's prepare
-
-    def light(self) -> OnlineRun:
-        """Without the log and the plan: what crosses a process boundary."""
-        return OnlineRun(None, task.Evaluation(**{**self.evaluation.__dict__, "plan": None, "log": None}),
-                         self.cycles, self.built_in_loop)
+#: One method's run (its log, evaluation and cycles): :class:`robots.peg.runs.MethodRun`, from
+#: :meth:`SeedRun.method_runs() <robots.peg.runs.SeedRun.method_runs>`.
+OnlineRun = MethodRun
 
 
 def replanning_run(panda: Panda, planner, via_of: Callable, perception: PerceptionStub, start: np.ndarray,
@@ -195,7 +185,7 @@ def replanning_run(panda: Panda, planner, via_of: Callable, perception: Percepti
 def run_online_seed(seed: int, learners: Mapping[str, Callable], make_planner: Callable, *,
                     panda: Panda | None = None, scenario: Scenario = Scenario(), keep: bool = False,
                     riccati_counter: Callable[[], int] | None = None,
-                    frame_learners: Mapping[str, Callable] | None = None) -> dict:
+                    frame_learners: Mapping[str, Callable] | None = None) -> SeedRun:
     """Every method of :data:`METHODS` on one seed (demonstrations, start, via-point jitter).
 
     Parameters
@@ -203,131 +193,148 @@ def run_online_seed(seed: int, learners: Mapping[str, Callable], make_planner: C
     seed : int
         The robustness run (``SeedSpec(seed=seed)``) and the perception's ``random_state``.
     learners : mapping
-        As in :func:`robots.experiment.run_seed`; needs :data:`~robots.experiment.PRIOR` and the learners of
+        As in :func:`robots.peg.runs.run_seed`; needs :data:`~robots.peg.runs.PRIOR` and the learners of
         :data:`REPLANNED`.
     make_planner : callable
         ``make_planner(model, times, *, via_variance, reachable)`` -> a re-planner (see the module).
     panda : Panda, optional
     scenario : Scenario
     keep : bool
-        Keep the logs, the draw and the models (else every run is :meth:`OnlineRun.light`).
+        Keep the logs, the draw and the models (else the run is :meth:`SeedRun.light`).
     riccati_counter : callable, optional
         ``() -> int``, the planner library's count of compiled functions (``control.riccati_functions_built``):
-        ``OnlineRun.built_in_loop`` is its increase during a run (0 when not given).
+        ``details["built_in_loop"]`` holds its increase during each method's run (0 when not given).
     frame_learners : mapping, optional
-        name -> ``(demos, dt, frames) -> model`` (with ``at_frames``), as :func:`robots.peg_frames.run_frame_seed`'s;
+        name -> ``(demos, dt, frames) -> model`` (with ``at_frames``), as :func:`robots.peg.frames.run_frame_seed`'s;
         with the learners of :data:`FRAME_REPLANNED` it adds those methods: fitted on the seed's multi-position
-        demonstrations (:func:`~robots.peg_frames.draw_frame_seed`), started from the same start with the same
+        demonstrations (:func:`~robots.peg.frames.draw_frame_seed`), started from the same start with the same
         via-point jitter and perception, and judged at the same via-points.
 
     Returns
     -------
-    dict
-        ``seed``, ``runs`` ({method: OnlineRun}), ``via`` (the final scene's via-points: where the errors are
-        measured), ``initial_via``, ``prior_route_clearance`` (the prior mean's clearance to the box, at t = 0 and
-        at the end), and with ``keep`` the ``draw`` and the ``models``.
+    SeedRun
+        ``evaluations`` by method (measured at ``via``, the final scene's via-points), and ``details``:
+        ``cycles`` and ``built_in_loop`` by method, ``initial_via`` and ``prior_route_clearance`` (the prior mean's
+        clearance to the box, at t = 0 and at the end); :meth:`~robots.peg.runs.SeedRun.method_runs` gives each
+        method's :class:`OnlineRun`.
     """
+    wall, cpu = time.perf_counter(), time.process_time()
     panda = Panda() if panda is None else panda
     count = riccati_counter or (lambda: 0)
     draw = task.draw_seed(task.SeedSpec(seed=seed))
-    models, _ = fit_learners(draw.demos, learners)
+    models, caught = fit_learners(draw.demos, learners)
     mean_of = prior_mean(models[PRIOR])
 
     def via_for(scene: PegInHoleScene) -> task.ViaPoints:
         return task.via_point_rule(mean_of, draw.start, scene, jitter=draw.via_jitter)
 
+    initial = via_for(scenario.initial_scene).without("above-hole")
+    truth = via_for(scenario.final_scene)  # the via-points of the final scene: what the errors are measured at
+    runs = _replanned(panda, models, make_planner, via_for, initial, truth, draw.start, scenario, seed, count)
+    if frame_learners:
+        chosen = {name: frame_learners[learner] for name, learner in FRAME_REPLANNED.items()}
+        frame_models, more = _frame_models(seed, chosen)
+        models.update(frame_models)
+        caught += more
+        for name, model in frame_models.items():
+            runs[name] = _frame_replanned(panda, model, make_planner, truth, draw.start, draw.via_jitter, scenario,
+                                          seed, count)
+    runs = {name: runs[name] for name in METHODS if name in runs}
+    route = mean_of(task.plan_times()[:, None])
+    clearance = {"initial": float(scenario.initial_scene.obstacle_clearance(route).min()),
+                 "final": float(scenario.final_scene.obstacle_clearance(route).min())}
+    details = {"cycles": {name: r.cycles for name, r in runs.items() if r.cycles},
+               "built_in_loop": {name: r.built_in_loop for name, r in runs.items()}, "initial_via": initial,
+               "prior_route_clearance": clearance}
+    run = SeedRun(seed, draw.start, truth, None, {name: r.evaluation for name, r in runs.items()}, caught,
+                  wall_s=time.perf_counter() - wall, cpu_s=time.process_time() - cpu, draw=draw, models=models,
+                  details=details)
+    return run if keep else run.light()
+
+
+def _replanned(panda, models, make_planner, via_for, initial, truth, start, scenario, seed, count) -> dict:
+    """The re-planning methods of plain learners (and "plan once", the GMR-based GP's first plan kept)."""
+
     def via_of(report) -> tuple[np.ndarray, np.ndarray]:
         x, y, _ = via_for(scenario.scene_from(report.positions)).without("above-hole")
         return x, y
 
-    initial = via_for(scenario.initial_scene).without("above-hole")
-    initial_via = tuple(initial)[:2]
-    truth = via_for(scenario.final_scene)  # the via-points of the final scene: what the errors are measured at
     runs = {}
     for name, learner in REPLANNED.items():
-        planner = make_planner(models[learner], task.plan_times(), via_variance=task.VIA_NOISE,
+        planner = make_planner(models[learner], task.plan_times(), via_variance=task.VIA_VARIANCE,
                                reachable=panda.reachable).prepare()
         built = count()
-        log, cycles, first_plan = replanning_run(panda, planner, via_of, scenario.perception(seed), draw.start,
-                                                 initial_via, scenario)
-        runs[name] = OnlineRun(log, task.measure(scenario.final_scene, log, truth), cycles, count() - built)
+        log, cycles, first_plan = replanning_run(panda, planner, via_of, scenario.perception(seed), start,
+                                                 tuple(initial)[:2], scenario)
+        runs[name] = MethodRun(log, task.measure(scenario.final_scene, log, truth), cycles, count() - built)
         if name == "GMR-based GP":  # the same first plan, never changed
             once = simulate(panda, CartesianPlan.from_lqr(first_plan))
-            runs["plan once"] = OnlineRun(once, task.measure(scenario.final_scene, once, truth))
-    for name, learner in FRAME_REPLANNED.items() if frame_learners else ():
-        demos = draw_frame_seed(task.SeedSpec(seed=seed))
-        with warnings.catch_warnings():  # as fit_learners: a fit's warnings are not the run's
-            warnings.simplefilter("ignore")
-            models[name] = model = frame_learners[learner](demos.demos, task.DEMO_DT, demos.frames)
+            runs["plan once"] = MethodRun(once, task.measure(scenario.final_scene, once, truth))
+    return runs
 
-        def frame_via_of(report, model=model) -> tuple[np.ndarray, np.ndarray, object]:
-            prior, via = frame_prior(model, draw.start, scenario.scene_from(report.positions), draw.via_jitter)
-            return via.times[:, None], via.positions, prior
 
-        prior, via = frame_prior(model, draw.start, scenario.initial_scene, draw.via_jitter)
-        planner = make_planner(prior, task.plan_times(), via_variance=task.VIA_NOISE,
-                               reachable=panda.reachable).prepare()
-        built = count()
-        log, cycles, _ = replanning_run(panda, planner, frame_via_of, scenario.perception(seed), draw.start,
-                                        (via.times[:, None], via.positions), scenario)
-        runs[name] = OnlineRun(log, task.measure(scenario.final_scene, log, truth), cycles, count() - built)
-    runs = {name: runs[name] if keep else runs[name].light() for name in METHODS if name in runs}
-    route = mean_of(task.plan_times()[:, None])
-    clearance = {"initial": float(scenario.initial_scene.obstacle_clearance(route).min()),
-                 "final": float(scenario.final_scene.obstacle_clearance(route).min())}
-    out = {"seed": seed, "runs": runs, "via": truth, "initial_via": initial, "prior_route_clearance": clearance}
-    if keep:
-        out.update(draw=draw, models=models)
-    return out
+def _frame_models(seed: int, frame_learners: Mapping[str, Callable]) -> tuple[dict, tuple[str, ...]]:
+    """The frame learners fitted on the seed's multi-position demonstrations (:func:`draw_frame_seed`)."""
+    demos = draw_frame_seed(task.SeedSpec(seed=seed))
+    return fit_models(demos.demos, frame_learners, demos.frames)
+
+
+def _frame_replanned(panda, model, make_planner, truth, start, jitter, scenario, seed, count) -> MethodRun:
+    """A task-parameterized re-planning method: the prior moves with the perceived hole's frame."""
+
+    def frame_via_of(report) -> tuple[np.ndarray, np.ndarray, object]:
+        prior, via = frame_prior(model, start, scenario.scene_from(report.positions), jitter)
+        return via.times[:, None], via.positions, prior
+
+    prior, via = frame_prior(model, start, scenario.initial_scene, jitter)
+    planner = make_planner(prior, task.plan_times(), via_variance=task.VIA_VARIANCE,
+                           reachable=panda.reachable).prepare()
+    built = count()
+    log, cycles, _ = replanning_run(panda, planner, frame_via_of, scenario.perception(seed), start,
+                                    (via.times[:, None], via.positions), scenario)
+    return MethodRun(log, task.measure(scenario.final_scene, log, truth), cycles, count() - built)
 
 
 def run_online_seed_in_process(seed: int, learners: Mapping[str, Callable], make_planner: Callable,
-                               **kwargs) -> dict:
-    """:func:`run_online_seed` with its own Panda and one BLAS thread: the unit of work of a joblib process."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover - optional
-        return run_online_seed(seed, learners, make_planner, **kwargs)
-    with threadpool_limits(1):
-        return run_online_seed(seed, learners, make_planner, **kwargs)
+                               **kwargs) -> SeedRun:
+    """:func:`run_online_seed` with its own Panda and one BLAS thread (:func:`robots.peg.runs.in_process`)."""
+    return in_process(run_online_seed, seed, learners, make_planner, **kwargs)
 
 
 # ---------------------------------------------------------------------------------------------------- summaries
-def _replanning(all_runs: list[dict]) -> list[str]:
+def _replanning(all_runs: list[SeedRun]) -> list[str]:
     """The re-planning methods of the runs, in :data:`METHODS` order."""
-    return [m for m in METHODS if (m in REPLANNED or m in FRAME_REPLANNED) and m in all_runs[0]["runs"]]
+    return [m for m in METHODS if (m in REPLANNED or m in FRAME_REPLANNED) and m in all_runs[0].evaluations]
 
 
-def _stats(values) -> dict[str, float] | None:
-    v = np.asarray([x for x in values if x is not None and np.isfinite(x)], float)
-    if v.size == 0:
-        return None
-    return {"median": float(np.median(v)), "mean": float(v.mean()), "min": float(v.min()), "max": float(v.max())}
+def _cycles(run: SeedRun, method: str) -> list[Cycle]:
+    return run.details.get("cycles", {}).get(method, [])
 
 
-def method_summary(runs: list[OnlineRun]) -> dict:
+def method_summary(runs: list[MethodRun]) -> dict:
     """The numbers of one method over the seeds: rates, clearance, end error, stiffness per phase, cycles."""
     ev = [r.evaluation for r in runs]
     phases = ev[0].stiffness.keys()
     out = {"task": float(np.mean([e.task_success for e in ev])), "insertion": float(np.mean([e.success for e in ev])),
            "collision": float(np.mean([e.obstacle_collision for e in ev])),
-           "clearance_m": _stats([e.obstacle_clearance for e in ev]),
-           "end_error_m": _stats([e.via_point_error["end"] for e in ev]),
-           "stiffness_N_per_m": {ph: _stats([e.stiffness[ph]["N_per_m"] for e in ev]) for ph in phases},
-           "torque_saturation": _stats([e.torque_saturation for e in ev])}
+           "clearance_m": finite_stats([e.obstacle_clearance for e in ev]),
+           "end_error_m": finite_stats([e.via_point_error["end"] for e in ev]),
+           "stiffness_N_per_m": {ph: finite_stats([e.stiffness[ph]["N_per_m"] for e in ev]) for ph in phases},
+           "torque_saturation": finite_stats([e.torque_saturation for e in ev])}
     if runs[0].cycles:
         status = [[c.status for c in r.cycles] for r in runs]
-        out["cycles"] = {s: _stats([st.count(s) for st in status]) for s in ("replanned", "no update", "rejected")}
-        out["cycles"]["with_ignored_via_points"] = _stats([sum(bool(c.ignored) for c in r.cycles) for r in runs])
-        out["switch_jump_m_s2"] = _stats([max((c.switch_jump for c in r.cycles if np.isfinite(c.switch_jump)),
+        out["cycles"] = {s: finite_stats([st.count(s) for st in status])
+                         for s in ("replanned", "no update", "rejected")}
+        out["cycles"]["with_ignored_via_points"] = finite_stats([sum(bool(c.ignored) for c in r.cycles) for r in runs])
+        out["switch_jump_m_s2"] = finite_stats([max((c.switch_jump for c in r.cycles if np.isfinite(c.switch_jump)),
                                               default=np.nan) for r in runs])
     return out
 
 
-def latency_summary(all_runs: list[dict], period: float) -> dict:
+def latency_summary(all_runs: list[SeedRun], period: float) -> dict:
     """Planner latency of every re-planning cycle (and the whole cycle with the switch) over methods and seeds."""
     replanning = _replanning(all_runs)
-    cycles = [c for r in all_runs for m in replanning for c in r["runs"][m].cycles if c.status == "replanned"]
+    cycles = [c for r in all_runs for m in replanning for c in _cycles(r, m) if c.status == "replanned"]
 
     def stats(cs: list[Cycle]) -> dict:
         lat, full = np.array([c.latency for c in cs]), np.array([c.cycle_s for c in cs])
@@ -338,14 +345,14 @@ def latency_summary(all_runs: list[dict], period: float) -> dict:
                                 "what": "perception poll + via-point rule + planner cycle + CartesianPlan + set_plan"}}
 
     out = stats(cycles)
-    out["per_method"] = {m: stats([c for r in all_runs for c in r["runs"][m].cycles if c.status == "replanned"])
+    out["per_method"] = {m: stats([c for r in all_runs for c in _cycles(r, m) if c.status == "replanned"])
                          for m in replanning}
     return out
 
 
-def faults_summary(all_runs: list[dict], scenario: Scenario) -> dict:
+def faults_summary(all_runs: list[SeedRun], scenario: Scenario) -> dict:
     """How the three faults were handled, counted over the re-planning runs."""
-    cycles = [c for r in all_runs for m in _replanning(all_runs) for c in r["runs"][m].cycles]
+    cycles = [c for r in all_runs for m in _replanning(all_runs) for c in _cycles(r, m)]
     d0, d1 = scenario.dropout
     in_dropout = [c for c in cycles if d0 + scenario.latency <= c.t < d1]
     rejected = [c for c in cycles if c.status == "rejected"]

@@ -27,11 +27,12 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .._checks import as_array, positive
-from .._deprecation import UNSET, renamed
+from .._deprecation import UNSET, moved_name, renamed
 from ..panda import Panda
 from ..plan import CartesianPlan
 from ..scene import DEFAULT_CYLINDER_XY, Box, HollowCylinder, PegInHoleScene
 from ..simulation import Push, SimulationLog, simulate
+from .stats import finite_stats
 
 #: Start of the demonstrated motions (peg tip), m.
 START_POSITION = np.array([0.35, -0.35, 0.40])
@@ -39,8 +40,8 @@ START_POSITION = np.array([0.35, -0.35, 0.40])
 CYLINDER_XY = np.array(DEFAULT_CYLINDER_XY)
 
 __all__ = [
-    "START_POSITION", "CYLINDER_XY", "DURATION", "DEMO_DT", "PLAN_DT", "ALIGN_TIME", "PRE_INSERT", "INSERT_DEPTH", "CLEARANCE", "FOOTPRINT_MARGIN",
-    "VIA_NOISE", "OBSTACLE_XY", "OBSTACLE_SIZE", "HOLE_OFFSET", "PEDESTAL_HEIGHT",
+    "START_POSITION", "CYLINDER_XY", "DURATION", "DEMO_DT", "PLAN_DT", "ALIGN_TIME", "PRE_INSERT", "INSERT_DEPTH",
+    "CLEARANCE", "FOOTPRINT_MARGIN", "VIA_VARIANCE", "OBSTACLE_XY", "OBSTACLE_SIZE", "HOLE_OFFSET", "PEDESTAL_HEIGHT",
     "demonstration_scene", "new_situation_scene", "situation_scene", "moved_scene", "route_point", "rim",
     "DemoVariability", "demo_times", "plan_times", "make_demos", "check_feasible",
     "ViaPoints", "ViaTriple", "via_point_rule", "phases", "PushSpec", "push_times", "SeedSpec", "SeedDraw", "draw_seed",
@@ -55,7 +56,7 @@ PRE_INSERT = 0.05  # m, tip height above the rim when aligned
 INSERT_DEPTH = 0.05  # m, tip depth below the rim at the end
 CLEARANCE = 0.06  # m, via-points over the obstacle: this far above its top
 FOOTPRINT_MARGIN = 0.04  # m, ... where the prior path comes within this distance of the obstacle's footprint
-VIA_NOISE = 1e-8  # m², variance of every via-point (0.1 mm standard deviation: where the robot must be)
+VIA_VARIANCE = 1e-8  # m², variance of every via-point (0.1 mm standard deviation: where the robot must be)
 PEDESTAL_HEIGHT = 0.20  # m, the cylinder's support in the demonstrations
 #: Horizontal centre of the new situation's box, m: between the start and the cylinder.
 OBSTACLE_XY = np.array([0.46, -0.06])
@@ -338,7 +339,7 @@ class ViaPoints:
 
 
 def via_point_rule(prior_mean: Callable[[np.ndarray], np.ndarray], start: np.ndarray, scene: PegInHoleScene,
-                   via_variance: float = VIA_NOISE, jitter: np.ndarray | None = None, *, start_time: float = 0.0,
+                   via_variance: float = VIA_VARIANCE, jitter: np.ndarray | None = None, *, start_time: float = 0.0,
                    obstacle_out_time: float | None = None, noise: float = UNSET) -> ViaPoints:
     """The via-point rule, computed from the scene and the prior, the same for every method.
 
@@ -358,7 +359,7 @@ def via_point_rule(prior_mean: Callable[[np.ndarray], np.ndarray], start: np.nda
     scene : PegInHoleScene
         The situation (or the perceived one).
     via_variance : float
-        Variance of every via-point, m² (``VIA_NOISE``: 0.1 mm standard deviation). Formerly ``noise``, which
+        Variance of every via-point, m² (``VIA_VARIANCE``: 0.1 mm standard deviation). Formerly ``noise``, which
         still works with a DeprecationWarning.
     jitter : array-like, shape (2, 3), optional
         Offsets added to the two obstacle via-points (robustness runs).
@@ -368,7 +369,7 @@ def via_point_rule(prior_mean: Callable[[np.ndarray], np.ndarray], start: np.nda
         Moves the ``obstacle-out`` via-point to this time (the prior's position then, lifted over the obstacle).
     """
     start = as_array(start, (3,), "start", "peg-tip position, m")
-    via_variance = positive(renamed("noise", "via_variance", noise, via_variance, "via_point_rule", VIA_NOISE),
+    via_variance = positive(renamed("noise", "via_variance", noise, via_variance, "via_point_rule", VIA_VARIANCE),
                             "via_variance", allow_zero=True)
     start_time = positive(start_time, "start_time", allow_zero=True)
     if start_time >= ALIGN_TIME:
@@ -669,15 +670,6 @@ def _pushes(panda: Panda, plan: CartesianPlan, log: SimulationLog, push: PushSpe
     return displacement, saturation
 
 
-def _stats(values) -> dict[str, float] | None:
-    v = np.asarray([np.nan if x is None else x for x in values], float)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return None
-    return {"mean": float(v.mean()), "std": float(v.std()), "min": float(v.min()), "median": float(np.median(v)),
-            "max": float(v.max()), "n": int(v.size)}
-
-
 def summarise(evaluations: Sequence[Evaluation]) -> dict:
     """Success rates and metric distributions (mean, std, min, median, max, and n: the runs where the metric is
     defined) of one method over robustness runs."""
@@ -690,19 +682,25 @@ def summarise(evaluations: Sequence[Evaluation]) -> dict:
         "entered_from_top_rate": float(np.mean([r.entered_from_top for r in rs])),
         "wall_contact_rate": float(np.mean([r.wall_contact for r in rs])),
         "obstacle_collision_rate": float(np.mean([r.obstacle_collision for r in rs])),
-        "obstacle_clearance": _stats([r.obstacle_clearance for r in rs]),
-        "via_point_error": {lab: _stats([r.via_point_error[lab] for r in rs]) for lab in rs[0].via_point_error},
-        "stiffness_per_phase": {ph: {unit: _stats([r.stiffness[ph][unit] for r in rs]) for unit in rs[0].stiffness[ph]}
-                                for ph in rs[0].stiffness},
-        "torque_saturation": _stats([r.torque_saturation for r in rs]),
-        "peak_speed": _stats([r.peak_speed for r in rs]),
-        "rim_speed": _stats([r.rim_speed for r in rs]),
-        "approach_angle_deg": _stats([r.approach_angle_deg for r in rs]),
-        "axis_distance_above_rim": _stats([r.axis_distance_above_rim for r in rs]),
-        "height_above_rim_at_alignment": _stats([r.height_above_rim_at_alignment for r in rs]),
-        "axis_distance_at_alignment": _stats([r.axis_distance_at_alignment for r in rs]),
+        "obstacle_clearance": finite_stats([r.obstacle_clearance for r in rs]),
+        "via_point_error": {lab: finite_stats([r.via_point_error[lab] for r in rs]) for lab in rs[0].via_point_error},
+        "stiffness_per_phase": {ph: {unit: finite_stats([r.stiffness[ph][unit] for r in rs])
+                                     for unit in rs[0].stiffness[ph]} for ph in rs[0].stiffness},
+        "torque_saturation": finite_stats([r.torque_saturation for r in rs]),
+        "peak_speed": finite_stats([r.peak_speed for r in rs]),
+        "rim_speed": finite_stats([r.rim_speed for r in rs]),
+        "approach_angle_deg": finite_stats([r.approach_angle_deg for r in rs]),
+        "axis_distance_above_rim": finite_stats([r.axis_distance_above_rim for r in rs]),
+        "height_above_rim_at_alignment": finite_stats([r.height_above_rim_at_alignment for r in rs]),
+        "axis_distance_at_alignment": finite_stats([r.axis_distance_at_alignment for r in rs]),
     }
     if rs[0].push_displacement is not None:
-        entry["push_displacement"] = {k: _stats([r.push_displacement[k] for r in rs]) for k in rs[0].push_displacement}
+        entry["push_displacement"] = {k: finite_stats([r.push_displacement[k] for r in rs])
+                                      for k in rs[0].push_displacement}
     return entry
 
+
+def __getattr__(name: str):
+    if name == "VIA_NOISE":  # the former name of VIA_VARIANCE (a variance, m²), for one release
+        return moved_name("robots.peg.task.VIA_NOISE", __name__, "VIA_VARIANCE")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
