@@ -253,7 +253,8 @@ def test_fit_arguments_named():
 def test_em_steps_are_the_weighted_moments_and_the_densities():
     """One M-step (vectorised over the components) gives the responsibility-weighted sample moments + R, and the
     E-step's responsibilities are the normalised π_c N(x | μ_c, Σ_c) f_c, computed here with scipy."""
-    from gmrgp.models.gmm import _estep, m_step
+    from gmrgp._engine.em import gaussian_e_step as _estep
+    from gmrgp._engine.em import gaussian_m_step as m_step
 
     rng = np.random.default_rng(5)
     x = rng.standard_normal((300, 4)) @ rng.standard_normal((4, 4))

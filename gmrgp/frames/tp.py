@@ -37,7 +37,6 @@ on via-points as usual.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -46,24 +45,19 @@ from numpy.typing import ArrayLike
 
 from .. import _checks, _scales
 from .._checks import NotFittedError, as_points, float_array
+from .._engine import em
 from .._engine.dense import FitBox, GPConditioning, kernel_list, kernel_theta_names
-from .._engine.linalg import IllConditionedError, single_thread_blas
+from .._engine.em import cholesky_stack, kbins_labels, kmeans_labels, log_gaussian, log_penalty, params_from_labels
+from .._engine.linalg import IllConditionedError
 from ..kernels import Kernel
-from ..models.gmm import (
-    GaussianMixture,
-    cholesky_stack,
-    kbins_labels,
-    kmeans_labels,
-    log_gaussian,
-    log_penalty,
-    logsumexp,
-    m_step,
-    params_from_labels,
-)
+from ..models.gmm import GaussianMixture
 from ..models.gmr import GMR
 from ..models.gp import GMRGP
 
 __all__ = ["TaskFrames", "TaskParameterizedGMM", "TaskParameterizedGMRGP"]
+
+#: the attributes a fit sets (besides :data:`gmrgp._engine.em.RECORDED`)
+_FITTED = ("reg_", "weights_", "means_", "covariances_", "_chols", "_log_weights")
 
 #: a frame's A whose smallest singular value is at most this times its largest is singular
 FRAME_RTOL = 1e-10
@@ -201,9 +195,15 @@ def _log_joint(z: np.ndarray, log_weights: np.ndarray, means: np.ndarray, chols:
 
 def _estep(z, log_weights, means, chols, reg, n_in):
     """Log-responsibilities (n, C) and the objective per sample."""
-    joint = _log_joint(z, log_weights, means, chols, reg, n_in)
-    log_norm = logsumexp(joint, axis=1)
-    return joint - log_norm[:, None], float(log_norm.mean())
+    return em.normalise(_log_joint(z, log_weights, means, chols, reg, n_in))
+
+
+def _mstep(z, log_resp, reg, means, covs, n_in):
+    """The GaussianMixture M-step in every frame (its input blocks made equal): weights, means, covariances."""
+    steps = [em.gaussian_m_step(zj, log_resp, rj, mj, cj) for zj, rj, mj, cj in zip(z, reg, means, covs)]
+    means, covs = np.stack([s[1] for s in steps]), np.stack([s[2] for s in steps])
+    _share_inputs(means, covs, n_in)
+    return steps[0][0], means, covs
 
 
 def _share_inputs(means: np.ndarray, covs: np.ndarray, n_in: int) -> None:
@@ -272,13 +272,11 @@ class TaskParameterizedGMM:
 
     def __init__(self, n_components: int, *, n_inputs: int = 1, init: str = "kbins", reg: float | None = None,
                  tol: float = 1e-5, max_iter: int = 100, min_iter: int = 5, random_state=None):
-        self.n_components = _checks.integer(n_components, "n_components", minimum=1)
+        n_components, reg, tol, max_iter, min_iter = em.check_settings(n_components, reg, tol, max_iter, min_iter)
+        self.n_components = n_components
         self.n_inputs = _checks.integer(n_inputs, "n_inputs", minimum=1)
         self.init = _checks.choice(init, "init", ("kbins", "kmeans"))
-        self.reg = None if reg is None else _checks.real(reg, "reg", low=0.0)
-        self.tol = _checks.real(tol, "tol", low=0.0, low_open=True)
-        self.max_iter = _checks.integer(max_iter, "max_iter", minimum=1)
-        self.min_iter = _checks.integer(min_iter, "min_iter", minimum=0)
+        self.reg, self.tol, self.max_iter, self.min_iter = reg, tol, max_iter, min_iter
         if random_state is not None:
             _checks.random_state(random_state)
         self.random_state = random_state
@@ -311,8 +309,7 @@ class TaskParameterizedGMM:
     def _set_params(self, weights, means, covs):
         self.weights_, self.means_, self.covariances_ = weights, means, covs
         self._chols = np.stack([cholesky_stack(c, self.reg or 0.0) for c in covs])
-        with np.errstate(divide="ignore"):
-            self._log_weights = np.log(weights)
+        self._log_weights = em.log_weights(weights)
 
     # ------------------------------------------------------------------ fitting
     def _labels(self, z: np.ndarray, n_demos: int) -> np.ndarray:
@@ -352,46 +349,35 @@ class TaskParameterizedGMM:
         if frames[0].n_outputs != y.shape[1]:
             raise ValueError(f"frames act on {frames[0].n_outputs} outputs, y has {y.shape[1]} columns")
         z = _local_data(x, y, frames)
-        p, n, d = z.shape
         labels = self._labels(z, len(frames))
-        reg = np.stack([_scales.gmm_regularisation(zj) if self.reg is None else np.full(d, self.reg) for zj in z])
-        reg[1:, :self.n_inputs] = reg[0, :self.n_inputs]
-        self.reg_ = reg
+        reg = np.stack([_scales.gmm_regularisation(zj) if self.reg is None else np.full(z.shape[2], self.reg)
+                        for zj in z])
+        n_in = self.n_inputs
+        reg[1:, :n_in] = reg[0, :n_in]
         init = [params_from_labels(zj, labels, self.n_components, rj) for zj, rj in zip(z, reg)]
         means, covs = np.stack([m for _, m, _ in init]), np.stack([c for _, _, c in init])
-        _share_inputs(means, covs, self.n_inputs)
-        self._set_params(init[0][0], means, covs)
-        self.converged_ = False
-        n_in = self.n_inputs
-        with single_thread_blas():
-            log_resp, ll = _estep(z, self._log_weights, self.means_, self._chols, reg, n_in)
-            history = [ll]
-            for it in range(1, self.max_iter + 1):
-                steps = [m_step(zj, log_resp, rj, mj, cj) for zj, rj, mj, cj in zip(z, reg, self.means_,
-                                                                                    self.covariances_)]
-                means, covs = np.stack([s[1] for s in steps]), np.stack([s[2] for s in steps])
-                _share_inputs(means, covs, n_in)
-                self._set_params(steps[0][0], means, covs)
-                log_resp, ll = _estep(z, self._log_weights, self.means_, self._chols, reg, n_in)
-                history.append(ll)
-                if it >= self.min_iter and abs(history[-1] - history[-2]) < self.tol:
-                    self.converged_ = True
-                    break
-        self.n_iter_ = it
-        self.log_likelihood_history_ = np.asarray(history)
-        for j in range(p):
-            bad = _checks.singular_covariances(self.covariances_[j], self.means_[j])
-            if bad.size:
-                for name in ("reg_", "weights_", "means_", "covariances_", "converged_", "n_iter_",
-                             "log_likelihood_history_", "_chols", "_log_weights"):
-                    delattr(self, name)
-                raise IllConditionedError(
-                    f"the covariance of component {int(bad[0])} in frame {j} is singular relative to its scale: the "
-                    f"demonstrations seen from frame {j} are degenerate in some direction; raise reg (now {self.reg})")
-        if not self.converged_:
-            warnings.warn(f"EM did not converge in {self.max_iter} iterations (last gain "
-                          f"{history[-1] - history[-2]:.3g} > tol={self.tol}); raise max_iter or tol",
-                          RuntimeWarning, stacklevel=2)
+        _share_inputs(means, covs, n_in)
+        jitter = self.reg or 0.0
+
+        def factored(weights, means, covs):  # the parameters with the factors the E-step needs
+            return weights, means, covs, np.stack([cholesky_stack(c, jitter) for c in covs]), em.log_weights(weights)
+
+        run = em.run(lambda q: _estep(z, q[4], q[1], q[3], reg, n_in),
+                     lambda log_resp, q: factored(*_mstep(z, log_resp, reg, q[1], q[2], n_in)),
+                     factored(init[0][0], means, covs), tol=self.tol, max_iter=self.max_iter, min_iter=self.min_iter)
+
+        def install(params):
+            self.reg_ = reg
+            self.weights_, self.means_, self.covariances_, self._chols, self._log_weights = params
+            for j in range(z.shape[0]):
+                bad = _checks.singular_covariances(self.covariances_[j], self.means_[j])
+                if bad.size:
+                    raise IllConditionedError(
+                        f"the covariance of component {int(bad[0])} in frame {j} is singular relative to its scale: "
+                        f"the demonstrations seen from frame {j} are degenerate in some direction; raise reg (now "
+                        f"{self.reg})")
+
+        em.finish(self, run, _FITTED, install, tol=self.tol)
         return self
 
     # ------------------------------------------------------------------ evaluation

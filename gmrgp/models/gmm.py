@@ -2,205 +2,27 @@
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.cluster.vq import kmeans2
 
 from .. import _checks, _scales
 from .._checks import NotFittedError, as_points, check_covariances, check_finite
-from .._engine.linalg import IllConditionedError, single_thread_blas
+from .._engine import em
+from .._engine.em import (  # noqa: F401  (the mixture's building blocks: importable from here as before)
+    cholesky_stack,
+    kbins_labels,
+    kmeans_labels,
+    log_gaussian,
+    log_penalty,
+    logsumexp,
+    params_from_labels,
+)
+from .._engine.linalg import IllConditionedError
 
 __all__ = ["GaussianMixture", "log_gaussian", "logsumexp"]
 
-_LOG_2PI = np.log(2.0 * np.pi)
-
-
-def logsumexp(a: np.ndarray, axis: int = -1) -> np.ndarray:
-    """log Σ exp(a) along ``axis``, stable for large magnitudes and for rows that are all −inf."""
-    amax = np.max(a, axis=axis, keepdims=True)
-    amax = np.where(np.isfinite(amax), amax, 0.0)
-    out = np.log(np.sum(np.exp(a - amax), axis=axis, keepdims=True)) + amax
-    return np.squeeze(out, axis=axis)
-
-
-def log_gaussian(x: np.ndarray, means: np.ndarray, chols: np.ndarray) -> np.ndarray:
-    """log N(x | μ_c, Σ_c) for every sample and component.
-
-    Parameters
-    ----------
-    x : ndarray, shape (n_points, d)
-    means : ndarray, shape (n_components, d)
-    chols : ndarray, shape (n_components, d, d)
-        Lower Cholesky factors of the covariances.
-
-    Returns
-    -------
-    ndarray, shape (n_points, n_components)
-    """
-    n, d = x.shape
-    if d == 1:  # one input: vectorised over components and samples at once
-        sd = chols[:, 0, 0]
-        z = (x - means[:, 0]) / sd
-        return -0.5 * (z * z + _LOG_2PI) - np.log(sd)
-    return _log_gaussian_from_inverse(x, means, _inverse_factors(chols), chols).T
-
-
-def _inverse_factors(chols: np.ndarray) -> np.ndarray:
-    """L_c⁻¹ of a stack of lower Cholesky factors (C, d, d): forward substitution row by row, vectorised over the
-    components (d small: the features)."""
-    d = chols.shape[-1]
-    inv = np.zeros_like(chols)
-    for i in range(d):  # row i of L⁻¹: (e_i − L[i, :i] L⁻¹[:i]) / L[i, i]
-        inv[:, i, i] = 1.0
-        if i:
-            inv[:, i, :i] -= np.einsum("cj,cjk->ck", chols[:, i, :i], inv[:, :i, :i])
-        inv[:, i, : i + 1] /= chols[:, i, i, None]
-    return inv
-
-
-def _log_gaussian_from_inverse(x: np.ndarray, means: np.ndarray, inv: np.ndarray, chols: np.ndarray) -> np.ndarray:
-    """:func:`log_gaussian` (d >= 2), transposed (C, n), from the inverse factors L_c⁻¹: z = L_c⁻¹ (x − μ_c) for
-    every component in one batched product instead of C triangular solves, the samples on the contiguous axis."""
-    d = x.shape[1]
-    z = inv @ (x.T[None, :, :] - means[:, :, None])  # (C, d, n)
-    maha = np.einsum("cdn,cdn->cn", z, z)
-    return -0.5 * (maha + d * _LOG_2PI) - np.log(np.diagonal(chols, axis1=1, axis2=2)).sum(1)[:, None]
-
-
-def cholesky_stack(cov: np.ndarray, reg: float) -> np.ndarray:
-    """Cholesky factors of a stack of covariances, adding jitter to any that is numerically singular."""
-    try:
-        return np.linalg.cholesky(cov)
-    except np.linalg.LinAlgError:
-        d = cov.shape[-1]
-        out = np.empty_like(cov)
-        for c, s in enumerate(cov):
-            jitter = max(reg, 1e-12 * max(np.trace(s) / d, 1e-300))
-            while True:
-                try:
-                    out[c] = np.linalg.cholesky(s + jitter * np.eye(d))
-                    break
-                except np.linalg.LinAlgError:
-                    jitter *= 10.0
-        return out
-
-
-def log_penalty(chols: np.ndarray, reg: np.ndarray) -> np.ndarray:
-    """−tr(R Σ_c⁻¹) / 2 of every component, R = diag(reg), from the Cholesky factors: shape (n_components,).
-
-    tr(R Σ⁻¹) = Σ_j r_j ‖(L⁻¹)_{:, j}‖² with Σ = L Lᵀ. Zero when ``reg`` is zero.
-    """
-    if not np.any(reg):
-        return np.zeros(chols.shape[0])
-    return _penalty_from_inverse(_inverse_factors(chols), reg)
-
-
-def _penalty_from_inverse(inv: np.ndarray, reg: np.ndarray) -> np.ndarray:
-    """:func:`log_penalty` from the inverse factors L_c⁻¹ (C, d, d)."""
-    return -0.5 * np.einsum("cij,cij,j->c", inv, inv, reg)
-
-
-def _estep(x, log_weights, means, chols, penalty=None, reg=None):
-    """Log-responsibilities (n, C) and the average objective per sample (1/n) Σ_i log Σ_c π_c N(x_i | μ_c, Σ_c) f_c,
-    with the factors log f_c = ``penalty`` (C,) or :func:`log_penalty` of ``reg`` (computed from the same inverse
-    factors as the densities); neither: the plain log-likelihood."""
-    if x.shape[1] >= 2:  # (C, n): the reductions over the components go across rows
-        inv = _inverse_factors(chols)
-        joint = _log_gaussian_from_inverse(x, means, inv, chols)
-        joint += log_weights[:, None]
-        if reg is not None and np.any(reg):
-            penalty = _penalty_from_inverse(inv, reg)
-        if penalty is not None:
-            joint += penalty[:, None]
-        log_norm = logsumexp(joint, axis=0)
-        return (joint - log_norm).T, float(log_norm.mean())
-    joint = log_gaussian(x, means, chols) + log_weights
-    if reg is not None:
-        penalty = log_penalty(chols, reg)
-    if penalty is not None:
-        joint += penalty
-    log_norm = logsumexp(joint, axis=1)
-    return joint - log_norm[:, None], float(log_norm.mean())
-
-
-def m_step(x: np.ndarray, log_resp: np.ndarray, reg: np.ndarray, prev_means: np.ndarray,
-           prev_covs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The M-step (shared with :mod:`gmrgp.tp`): weights, means and covariances maximising the expected complete
-    penalised log-likelihood.
-
-    With the factor f_c = exp(−tr(R Σ_c⁻¹) / 2), R = diag(reg), the covariance part of component c is
-    −N_c / 2 (log |Σ_c| + tr(Σ_c⁻¹ (S_c / N_c + R))), maximal at Σ_c = S_c / N_c + R; the means and weights are those
-    of plain EM (f_c does not depend on them).
-
-    A component that holds (almost) no sample keeps its previous mean and covariance with a vanishing weight,
-    so it never produces NaN.
-    """
-    n, d = x.shape
-    resp = np.exp(log_resp)
-    nk = resp.sum(0)
-    alive = nk > 10 * np.finfo(float).eps * n
-    means = prev_means.copy()
-    covs = prev_covs.copy()
-    means[alive] = (resp[:, alive].T @ x) / nk[alive, None]
-    diff = x.T[None, :, :] - means[alive][:, :, None]  # (alive, d, n): the samples on the contiguous axis
-    weighted = resp.T[alive][:, None, :] * diff
-    covs[alive] = weighted @ diff.transpose(0, 2, 1) / nk[alive, None, None] + np.diag(reg)  # S_c / N_c + R
-    covs = 0.5 * (covs + np.swapaxes(covs, 1, 2))
-    weights = np.maximum(nk, 0.0) / n
-    return weights, means, covs
-
-
-def params_from_labels(x: np.ndarray, labels: np.ndarray, n_components: int,
-                       reg: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Initial weights (C,), means (C, d) and covariances (C, d, d) from hard labels (n,), each covariance + R.
-
-    A cluster with too few points for a full covariance is averaged with the data's covariance; an empty one gets
-    the data's mean and covariance. Shared with the task-parameterized mixture (:mod:`gmrgp.tp`).
-    """
-    d = x.shape[1]
-    weights = np.empty(n_components)
-    means = np.empty((n_components, d))
-    covs = np.empty((n_components, d, d))
-    global_cov = np.atleast_2d(np.cov(x.T)) + np.diag(reg)
-    for c in range(n_components):
-        members = x[labels == c]
-        weights[c] = members.shape[0]
-        if members.shape[0] == 0:
-            means[c], covs[c] = x.mean(0), global_cov
-        else:
-            means[c] = members.mean(0)
-            diff = members - means[c]
-            covs[c] = diff.T @ diff / max(members.shape[0] - 1, 1) + np.diag(reg)
-            if members.shape[0] <= d:  # too few points for a full covariance
-                covs[c] = 0.5 * (covs[c] + global_cov)
-    return weights / weights.sum(), means, covs
-
-
-def kbins_labels(n_samples: int, n_demos: int, n_components: int) -> np.ndarray:
-    """Component labels splitting each of ``n_demos`` equal-length demonstrations into equal time bins."""
-    n_per_demo = n_samples // n_demos
-    edges = np.round(np.linspace(0, n_per_demo, n_components + 1)).astype(int)
-    per_demo = np.searchsorted(edges, np.arange(n_per_demo), side="right") - 1
-    return np.tile(per_demo, n_demos)
-
-
-def kmeans_labels(x: np.ndarray, n_components: int, rng: np.random.Generator, max_iter: int = 20) -> np.ndarray:
-    """k-means++ seeding followed by ``max_iter`` Lloyd iterations (scipy's ``kmeans2``); returns the labels (n,).
-
-    An empty cluster is allowed (the initialisation gives it the data's mean and covariance), so scipy's warning
-    about it is silenced. Measured against the former hand-written loop on the letter B (1000 × 3, 6 clusters,
-    20 seeds): same mean inertia at 20 iterations, in less time.
-    """
-    with warnings.catch_warnings(), np.errstate(invalid="ignore"):  # identical samples: k-means++ divides 0 by 0
-        warnings.filterwarnings("ignore", message="One of the clusters is empty")
-        try:
-            _, labels = kmeans2(x, n_components, iter=max_iter, minit="++", rng=rng, check_finite=False)
-        except TypeError:  # scipy < 1.15 calls the generator ``seed``
-            _, labels = kmeans2(x, n_components, iter=max_iter, minit="++", seed=rng, check_finite=False)
-    return labels
-
+#: the attributes a fit sets (besides :data:`gmrgp._engine.em.RECORDED`)
+_FITTED = ("reg_", "weights_", "means_", "covariances_", "_chols", "_log_weights")
 
 class GaussianMixture:
     """Gaussian mixture model with full covariances, fitted by EM.
@@ -270,20 +92,16 @@ class GaussianMixture:
         min_iter: int = 5,
         random_state=None,
     ):
-        n_components = _checks.integer(n_components, "n_components", minimum=1)
+        n_components, reg, tol, max_iter, min_iter = em.check_settings(n_components, reg, tol, max_iter, min_iter)
         _checks.choice(init, "init", ("kbins", "kmeans"))
-        reg = None if reg is None else _checks.real(reg, "reg", low=0.0)
-        tol = _checks.real(tol, "tol", low=0.0, low_open=True)
-        max_iter = _checks.integer(max_iter, "max_iter", minimum=1)
-        min_iter = _checks.integer(min_iter, "min_iter", minimum=0)
         if random_state is not None:
             _checks.random_state(random_state)  # a bad seed is reported here, not at fit time
-        self.n_components = int(n_components)
+        self.n_components = n_components
         self.init = init
         self.reg = reg
-        self.tol = float(tol)
-        self.max_iter = int(max_iter)
-        self.min_iter = int(min_iter)
+        self.tol = tol
+        self.max_iter = max_iter
+        self.min_iter = min_iter
         self.random_state = random_state
 
     # ------------------------------------------------------------------ construction
@@ -329,8 +147,7 @@ class GaussianMixture:
         self.means_ = means
         self.covariances_ = covariances
         self._chols = cholesky_stack(covariances, self.reg or 0.0)
-        with np.errstate(divide="ignore"):
-            self._log_weights = np.log(weights)
+        self._log_weights = em.log_weights(weights)
 
     # ------------------------------------------------------------------ fitting
     def fit(self, X: ArrayLike, n_demos: int | None = None) -> GaussianMixture:
@@ -350,55 +167,44 @@ class GaussianMixture:
             CPU): the data are degenerate in some direction; raise ``reg``.
         """
         x = as_points(X, "X")
-        n, d = x.shape
+        labels = self._labels(x, n_demos)
+        reg = _scales.gmm_regularisation(x) if self.reg is None else np.full(x.shape[1], self.reg)
+        jitter = self.reg or 0.0
+
+        def factored(weights, means, covs):  # the parameters with the factors the E-step needs
+            return weights, means, covs, cholesky_stack(covs, jitter), em.log_weights(weights)
+
+        run = em.run(lambda p: em.gaussian_e_step(x, p[4], p[1], p[3], reg=reg),
+                     lambda log_resp, p: factored(*em.gaussian_m_step(x, log_resp, reg, p[1], p[2])),
+                     factored(*params_from_labels(x, labels, self.n_components, reg)),
+                     tol=self.tol, max_iter=self.max_iter, min_iter=self.min_iter)
+
+        def install(params):
+            self.reg_ = reg
+            self.weights_, self.means_, self.covariances_, self._chols, self._log_weights = params
+            self._check_degenerate()  # a failed fit leaves the mixture unfitted, not holding singular parameters
+
+        em.finish(self, run, _FITTED, install, tol=self.tol)
+        return self
+
+    def _labels(self, x: np.ndarray, n_demos: int | None) -> np.ndarray:
+        """The initial hard labels of the samples (``init``), after the checks of X against the settings."""
+        n = x.shape[0]
         if self.n_components > n:
             raise ValueError(f"n_components={self.n_components} is larger than the number of samples in X ({n})")
-        if self.init == "kbins":
-            n_demos = 1 if n_demos is None else _checks.integer(n_demos, "n_demos", minimum=1)
-            if n % n_demos:
-                raise ValueError(
-                    f"X has {n} samples, which does not split into n_demos={n_demos} demonstrations of equal "
-                    "length (k-bins needs equal lengths: resample them with gmrgp.resample_demos)"
-                )
-            if n // n_demos < self.n_components:
-                raise ValueError(
-                    f"each demonstration has {n // n_demos} samples, fewer than n_components={self.n_components}"
-                )
-            labels = kbins_labels(n, n_demos, self.n_components)
-        else:
-            labels = kmeans_labels(x, self.n_components, _checks.random_state(self.random_state))
-        reg = self.reg_ = _scales.gmm_regularisation(x) if self.reg is None else np.full(d, self.reg)
-        weights, means, covs = params_from_labels(x, labels, self.n_components, reg)
-        self._set_params(weights, means, covs)
-
-        self.converged_ = False
-        with single_thread_blas():
-            log_resp, ll = _estep(x, self._log_weights, self.means_, self._chols, reg=reg)
-            history = [ll]
-            for it in range(1, self.max_iter + 1):
-                self._set_params(*m_step(x, log_resp, reg, self.means_, self.covariances_))
-                log_resp, ll = _estep(x, self._log_weights, self.means_, self._chols, reg=reg)
-                history.append(ll)
-                if it >= self.min_iter and abs(history[-1] - history[-2]) < self.tol:
-                    self.converged_ = True
-                    break
-        self.n_iter_ = it
-        self.log_likelihood_history_ = np.asarray(history)
-        try:
-            self._check_degenerate()
-        except IllConditionedError:
-            for name in ("reg_", "weights_", "means_", "covariances_", "converged_", "n_iter_",
-                         "log_likelihood_history_", "_chols", "_log_weights"):
-                delattr(self, name)  # a failed fit leaves the mixture unfitted, not holding singular parameters
-            raise
-        if not self.converged_:
-            warnings.warn(
-                f"EM did not converge in {self.max_iter} iterations (last gain "
-                f"{history[-1] - history[-2]:.3g} > tol={self.tol}); raise max_iter or tol",
-                RuntimeWarning,
-                stacklevel=2,
+        if self.init != "kbins":
+            return kmeans_labels(x, self.n_components, _checks.random_state(self.random_state))
+        n_demos = 1 if n_demos is None else _checks.integer(n_demos, "n_demos", minimum=1)
+        if n % n_demos:
+            raise ValueError(
+                f"X has {n} samples, which does not split into n_demos={n_demos} demonstrations of equal "
+                "length (k-bins needs equal lengths: resample them with gmrgp.resample_demos)"
             )
-        return self
+        if n // n_demos < self.n_components:
+            raise ValueError(
+                f"each demonstration has {n // n_demos} samples, fewer than n_components={self.n_components}"
+            )
+        return kbins_labels(n, n_demos, self.n_components)
 
     def _check_degenerate(self) -> None:
         """Raise when a fitted covariance is singular relative to its scale (e.g. a constant column, reg=0).
@@ -449,7 +255,7 @@ class GaussianMixture:
         """Posterior probability of each component for each sample, shape (n_samples, n_components)."""
         self.check_fitted()
         x = as_points(X, "X", self.n_features, "features")
-        return np.exp(_estep(x, self._log_weights, self.means_, self._chols)[0])
+        return np.exp(em.gaussian_e_step(x, self._log_weights, self.means_, self._chols)[0])
 
     def n_parameters(self) -> int:
         d = self.n_features

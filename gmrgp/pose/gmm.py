@@ -5,15 +5,15 @@ See :mod:`gmrgp.pose` for the geometry and the conventions.
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 from numpy.typing import ArrayLike
 
 from .. import _checks, _scales
 from .._checks import NotFittedError, as_points, float_array
-from .._engine.linalg import IllConditionedError, single_thread_blas
-from ..models.gmm import GaussianMixture, kbins_labels, log_gaussian, log_penalty, logsumexp
+from .._engine import em
+from .._engine.em import cholesky_stack, kbins_labels, log_gaussian, log_penalty
+from .._engine.linalg import IllConditionedError
+from ..models.gmm import GaussianMixture
 from .manifolds import (
     check_unit_quaternions,
     exp_map,
@@ -50,7 +50,38 @@ def check_pose_rows(y, name: str, n_cols: int | None, orientation: bool, n_rows:
 
 
 # ---------------------------------------------------------------------------------------------- GMM
+#: the attributes a fit sets (besides :data:`gmrgp._engine.em.RECORDED`)
+_FITTED = ("reg_", "mixture_", "orientations_")
+
+
+def _pose_estep(xe, q, weights, means_e, bases, covs, reg, jitter):
+    """Log-responsibilities (n, C) and the mean penalised log-likelihood of the tangent Gaussians."""
+    chols = cholesky_stack(covs, jitter)
+    zero = np.zeros((1, covs.shape[1]))
+    joint = np.empty((xe.shape[0], weights.size))
+    logw = em.log_weights(weights)
+    for k in range(weights.size):  # loop over components, vectorised over samples
+        u = np.hstack([xe - means_e[k], log_map(q, bases[k])])  # Log_μℓ(z), Calinon 2020 eq. 10
+        joint[:, k] = log_gaussian(u, zero, chols[k:k + 1])[:, 0] + logw[k]
+    joint += log_penalty(chols, reg)
+    return em.normalise(joint)
+
+
+def _pose_mstep(xe, q, log_resp, reg, means_e, bases, covs):
+    """The weights, the Euclidean means, the base quaternions (weighted Fréchet means) and the tangent scatter at
+    them + R, a component that holds no sample unchanged."""
+    resp, nk, alive = em.responsibility_sums(log_resp)
+    means_e, bases, covs = means_e.copy(), bases.copy(), covs.copy()
+    for k in np.flatnonzero(alive):
+        means_e[k] = resp[:, k] @ xe / nk[k]
+        bases[k] = frechet_mean(q, resp[:, k], start=bases[k])  # weighted Fréchet mean, Calinon 2020 eq. 7
+        u = np.hstack([xe - means_e[k], log_map(q, bases[k])])
+        covs[k] = (resp[:, k, None] * u).T @ u / nk[k] + np.diag(reg)
+    return em.mixture_weights(nk, xe.shape[0]), means_e, bases, em.symmetrised(covs)
+
+
 class PoseGMM:
+
     """Gaussian mixture on R^d × S³, fitted by EM in the tangent spaces of its components (Calinon 2020).
 
     Parameters
@@ -83,15 +114,12 @@ class PoseGMM:
 
     def __init__(self, n_components: int, *, n_inputs: int = 1, orientation: bool = True, reg: float | None = None,
                  tol: float = 1e-5, max_iter: int = 100, min_iter: int = 5):
-        self.n_components = _checks.integer(n_components, "n_components", minimum=1)
-        self.n_inputs = _checks.integer(n_inputs, "n_inputs", minimum=1)
+        n_components, reg, tol, max_iter, min_iter = em.check_settings(n_components, reg, tol, max_iter, min_iter)
+        n_inputs = _checks.integer(n_inputs, "n_inputs", minimum=1)
         if not isinstance(orientation, (bool, np.bool_)):
             raise TypeError(f"orientation must be a bool, got {type(orientation).__name__}")
-        self.orientation = bool(orientation)
-        self.reg = None if reg is None else _checks.real(reg, "reg", low=0.0)
-        self.tol = _checks.real(tol, "tol", low=0.0, low_open=True)
-        self.max_iter = _checks.integer(max_iter, "max_iter", minimum=1)
-        self.min_iter = _checks.integer(min_iter, "min_iter", minimum=0)
+        self.n_components, self.n_inputs, self.orientation = n_components, n_inputs, orientation
+        self.reg, self.tol, self.max_iter, self.min_iter = reg, tol, max_iter, min_iter
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -170,7 +198,13 @@ class PoseGMM:
         """
         if not self.orientation:
             gmm = GaussianMixture(self.n_components, reg=self.reg, tol=self.tol, max_iter=self.max_iter,
-                                  min_iter=self.min_iter).fit(X, n_demos)
+                                  min_iter=self.min_iter)
+            try:
+                gmm.fit(X, n_demos)
+            except IllConditionedError:  # unfitted, as GaussianMixture is (em.finish)
+                for name in (*_FITTED, *em.RECORDED):
+                    self.__dict__.pop(name, None)
+                raise
             self.mixture_, self.orientations_, self.reg_ = gmm, None, gmm.reg_
             self.converged_, self.n_iter_, self.log_likelihood_history_ = (gmm.converged_, gmm.n_iter_,
                                                                           gmm.log_likelihood_history_)
@@ -187,75 +221,32 @@ class PoseGMM:
         xe, q = z[:, :ne], z[:, ne:]
         centre = frechet_mean(q)
         tangent_all = np.hstack([xe - xe.mean(0), log_map(q, centre)])
-        reg = self.reg_ = self._regularisation(xe, tangent_all)
-        d = reg.size
-        labels = kbins_labels(n, n_demos, c)
-        weights, means_e, bases, covs = np.empty(c), np.empty((c, ne)), np.empty((c, 4)), np.empty((c, d, d))
-        global_cov = np.cov(tangent_all.T) + np.diag(reg)
-        for k in range(c):
-            m = labels == k
-            weights[k] = m.sum()
-            means_e[k] = xe[m].mean(0)
-            bases[k] = frechet_mean(q[m])
-            u = np.hstack([xe[m] - means_e[k], log_map(q[m], bases[k])])
-            covs[k] = u.T @ u / max(m.sum() - 1, 1) + np.diag(reg)
-            if m.sum() <= d:
-                covs[k] = 0.5 * (covs[k] + global_cov)
-        weights /= weights.sum()
-        history, self.converged_ = [], False
-        with single_thread_blas():
-            log_resp, ll = self._estep(xe, q, weights, means_e, bases, covs, reg)
-            history.append(ll)
-            for it in range(1, self.max_iter + 1):
-                weights, means_e, bases, covs = self._mstep(xe, q, log_resp, reg, means_e, bases, covs)
-                log_resp, ll = self._estep(xe, q, weights, means_e, bases, covs, reg)
-                history.append(ll)
-                if it >= self.min_iter and abs(history[-1] - history[-2]) < self.tol:
-                    self.converged_ = True
-                    break
-        self.n_iter_, self.log_likelihood_history_ = it, np.asarray(history)
-        bad = _checks.singular_covariances(covs)
-        if bad.size:
-            raise IllConditionedError(f"the tangent covariance of component {int(bad[0])} is singular relative to its "
-                                      f"scale: raise reg (now {self.reg})")
-        if not self.converged_:
-            warnings.warn(f"EM did not converge in {self.max_iter} iterations; raise max_iter or tol", RuntimeWarning,
-                          stacklevel=2)
-        means = np.hstack([means_e, np.zeros((c, 3))])
-        self.mixture_ = GaussianMixture.from_params(weights, means, 0.5 * (covs + np.swapaxes(covs, 1, 2)),
-                                                    reg=self.reg)
-        self.mixture_.reg_ = reg
-        self.orientations_ = bases
+        reg = self._regularisation(xe, tangent_all)
+
+        def cluster(mask):  # a cluster's mean pose and its samples' tangent vectors there
+            mean_e, base = xe[mask].mean(0), frechet_mean(q[mask])
+            return (mean_e, base), np.hstack([xe[mask] - mean_e, log_map(q[mask], base)])
+
+        weights, locations, covs = em.moments_from_labels(kbins_labels(n, n_demos, c), c, reg, cluster,
+                                                          (xe.mean(0), centre), np.cov(tangent_all.T))
+        start = weights, np.stack([m for m, _ in locations]), np.stack([b for _, b in locations]), covs
+        jitter = self.reg or 0.0
+        run = em.run(lambda p: _pose_estep(xe, q, *p, reg, jitter), lambda r, p: _pose_mstep(xe, q, r, reg, *p[1:]),
+                     start, tol=self.tol, max_iter=self.max_iter, min_iter=self.min_iter)
+
+        def install(params):
+            weights, means_e, bases, covs = params
+            bad = _checks.singular_covariances(covs)
+            if bad.size:
+                raise IllConditionedError(f"the tangent covariance of component {int(bad[0])} is singular relative to "
+                                          f"its scale: raise reg (now {self.reg})")
+            means = np.hstack([means_e, np.zeros((c, 3))])
+            self.mixture_ = GaussianMixture.from_params(weights, means, em.symmetrised(covs), reg=self.reg)
+            self.mixture_.reg_ = self.reg_ = reg
+            self.orientations_ = bases
+
+        em.finish(self, run, _FITTED, install, tol=self.tol)
         return self
-
-    @staticmethod
-    def _estep(xe, q, weights, means_e, bases, covs, reg):
-        """Log-responsibilities (n, C) and the mean penalised log-likelihood of the tangent Gaussians."""
-        chols = np.linalg.cholesky(covs)
-        zero = np.zeros((1, covs.shape[1]))
-        joint = np.empty((xe.shape[0], weights.size))
-        with np.errstate(divide="ignore"):
-            logw = np.log(weights)
-        for k in range(weights.size):  # loop over components, vectorised over samples
-            u = np.hstack([xe - means_e[k], log_map(q, bases[k])])  # Log_μℓ(z), Calinon 2020 eq. 10
-            joint[:, k] = log_gaussian(u, zero, chols[k:k + 1])[:, 0] + logw[k]
-        joint += log_penalty(chols, reg)
-        norm = logsumexp(joint, axis=1)
-        return joint - norm[:, None], float(norm.mean())
-
-    @staticmethod
-    def _mstep(xe, q, log_resp, reg, means_e, bases, covs):
-        n = xe.shape[0]
-        resp = np.exp(log_resp)
-        nk = resp.sum(0)
-        alive = nk > 10 * np.finfo(float).eps * n
-        means_e, bases, covs = means_e.copy(), bases.copy(), covs.copy()
-        for k in np.flatnonzero(alive):
-            means_e[k] = resp[:, k] @ xe / nk[k]
-            bases[k] = frechet_mean(q, resp[:, k], start=bases[k])  # weighted Fréchet mean, Calinon 2020 eq. 7
-            u = np.hstack([xe - means_e[k], log_map(q, bases[k])])
-            covs[k] = (resp[:, k, None] * u).T @ u / nk[k] + np.diag(reg)
-        return np.maximum(nk, 0.0) / n, means_e, bases, 0.5 * (covs + np.swapaxes(covs, 1, 2))
 
     def __repr__(self) -> str:
         return f"PoseGMM(n_components={self.n_components}, n_inputs={self.n_inputs}, orientation={self.orientation})"
