@@ -10,7 +10,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -23,8 +23,8 @@ from .._deprecation import renamed_keywords
 from ..kernels import Kernel, make_kernel
 from .linalg import cholesky, distance, gaussian_log_likelihood, single_thread_blas
 
-__all__ = ["BoundHit", "BoundWarning", "Factor", "RepeatedInputs", "kron_blocks", "repeated_input_count",
-           "repeated_inputs"]
+__all__ = ["BoundHit", "BoundWarning", "Factor", "FitBox", "GPConditioning", "RepeatedInputs", "fit_box", "maximise",
+           "kron_blocks", "repeated_input_count", "repeated_inputs"]
 
 _LOG_2PI = np.log(2.0 * np.pi)
 BLOCK = 2048  # points per block in marginal predictions: bounds the workspace (about 2 MB at V = 5, C = 6, D = 3)
@@ -345,6 +345,64 @@ class Factor:
 _Model = TypeVar("_Model")  # condition returns a new model of the caller's class
 
 
+def fit_box(x: np.ndarray, y: np.ndarray, lengthscale_bounds, noise_bounds) -> FitBox:
+    """The box of the fit (:class:`FitBox`): the given (low, high), or when None the data's by the rule of
+    :mod:`gmrgp._scales` (the sampling step and extent of x, the variance of each output of y)."""
+    if lengthscale_bounds is None:
+        ls = _scales.lengthscale_bounds(x)
+    else:
+        ls = bounds_pair(lengthscale_bounds, "lengthscale_bounds")
+    if noise_bounds is None:
+        var = _scales.output_variances(y)
+        noise = _scales.noise_bounds(var)
+        box = FitBox(np.log(ls), np.log(noise), np.sqrt(var), 0.5 * y.shape[0] * float(np.log(var).sum()))
+    else:
+        box = FitBox(np.log(ls), np.log(np.tile(bounds_pair(noise_bounds, "noise_bounds"), (y.shape[1], 1))))
+    return box
+
+
+def maximise(model: _Model, terms, bounds: list, names: list, max_iter: int, box: FitBox | None = None,
+             units: np.ndarray | None = None) -> tuple[_Model, Any]:
+    """Maximum-likelihood θ of ``model`` (a :class:`GPConditioning`: its ``theta`` and the hooks ``_with_theta``
+    and ``_lml``) by L-BFGS-B with analytic gradients, from ``theta`` clipped into ``bounds``.
+
+    In the data's units when the box came from the data (``box.std`` set): L-BFGS-B stops when the objective
+    gains less than a fraction of its own size, and takes steps of the size of the entries of θ, so the
+    objective is the log-likelihood of the outputs divided by their standard deviations (``box.offset``) and the
+    entries of θ that are not in log space are optimised divided by ``units`` (e.g. σ_d for MOGP's W and mean):
+    the same iterations in any units. With an explicit noise box, the log-likelihood and θ as they are (as
+    before that rule). ``fun`` of the result is −log-likelihood.
+
+    Returns the model with the optimal θ and the optimiser's result, whose ``at_bounds`` lists a
+    :class:`BoundHit` for every hyperparameter ``names[i]`` that ended on a bound (a :class:`BoundWarning`
+    names them; fixed ones, low == high, and unnamed ones are not reported). Warns when it did not converge.
+    """
+    lo = np.array([-np.inf if b[0] is None else b[0] for b in bounds])
+    hi = np.array([np.inf if b[1] is None else b[1] for b in bounds])
+    offset = 0.0 if box is None else box.offset
+    u = np.ones(lo.size) if units is None or box is None or box.std is None else units  # θ = u ∘ (θ / u)
+    scaled = [(None if a is None else a / s, None if b is None else b / s) for (a, b), s in zip(bounds, u)]
+
+    def objective(v):
+        value, grad = model._with_theta(v * u)._lml(terms)
+        return -(value + offset), -grad * u
+
+    with single_thread_blas():
+        result = minimize(objective, np.clip(model.theta, lo, hi) / u, jac=True, method="L-BFGS-B", bounds=scaled,
+                          options={"maxiter": integer(max_iter, "max_iter", minimum=1)})
+    result.x = result.x * u
+    result.fun = float(result.fun) + offset
+    if not result.success:
+        warnings.warn(f"hyperparameter optimisation did not converge: {result.message}", RuntimeWarning,
+                      stacklevel=3)
+    fitted = model._with_theta(result.x)
+    result.at_bounds = _widening_gains(fitted, terms, _bound_hits(result.x, lo, hi, names), names, result.x)
+    message = bound_message(result.at_bounds)
+    if message:
+        warnings.warn(message, BoundWarning, stacklevel=3)
+    return fitted, result
+
+
 class GPConditioning:
     """Conditioning of a GP by block updates of its factor, for GMRGP and MOGP.
 
@@ -394,60 +452,14 @@ class GPConditioning:
         value, grad = self._lml(self._likelihood_terms(x, y, engine), eval_gradient)
         return (value, grad) if eval_gradient else value
 
-    def _fit_box(self, x: np.ndarray, y: np.ndarray, lengthscale_bounds, noise_bounds) -> FitBox:
-        """The box of the fit (:class:`FitBox`): the given (low, high), or when None the data's by the rule of
-        :mod:`gmrgp._scales` (the sampling step and extent of x, the variance of each output of y)."""
-        if lengthscale_bounds is None:
-            ls = _scales.lengthscale_bounds(x)
-        else:
-            ls = bounds_pair(lengthscale_bounds, "lengthscale_bounds")
-        if noise_bounds is None:
-            var = _scales.output_variances(y)
-            noise = _scales.noise_bounds(var)
-            box = FitBox(np.log(ls), np.log(noise), np.sqrt(var), 0.5 * y.shape[0] * float(np.log(var).sum()))
-        else:
-            box = FitBox(np.log(ls), np.log(np.tile(bounds_pair(noise_bounds, "noise_bounds"), (y.shape[1], 1))))
-        return box
+    def _lml(self, terms, need_grad: bool = True) -> tuple[float, np.ndarray]:
+        """The hook :func:`maximise` needs: the log marginal likelihood of ``terms`` (what ``_likelihood_terms``
+        made of the data) and, with ``need_grad``, its gradient w.r.t. ``theta``."""
+        raise NotImplementedError
 
-    def _maximise(self, terms, bounds: list, names: list, max_iter: int, box: FitBox | None = None,
-                  units: np.ndarray | None = None):
-        """Maximum-likelihood θ by L-BFGS-B with analytic gradients, from ``theta`` clipped into ``bounds``.
-
-        In the data's units when the box came from the data (``box.std`` set): L-BFGS-B stops when the objective
-        gains less than a fraction of its own size, and takes steps of the size of the entries of θ, so the
-        objective is the log-likelihood of the outputs divided by their standard deviations (``box.offset``) and the
-        entries of θ that are not in log space are optimised divided by ``units`` (e.g. σ_d for MOGP's W and mean):
-        the same iterations in any units. With an explicit noise box, the log-likelihood and θ as they are (as
-        before that rule). ``fun`` of the result is −log-likelihood.
-
-        Returns the model with the optimal θ and the optimiser's result, whose ``at_bounds`` lists a
-        :class:`BoundHit` for every hyperparameter ``names[i]`` that ended on a bound (a :class:`BoundWarning`
-        names them; fixed ones, low == high, and unnamed ones are not reported). Warns when it did not converge.
-        """
-        lo = np.array([-np.inf if b[0] is None else b[0] for b in bounds])
-        hi = np.array([np.inf if b[1] is None else b[1] for b in bounds])
-        offset = 0.0 if box is None else box.offset
-        u = np.ones(lo.size) if units is None or box is None or box.std is None else units  # θ = u ∘ (θ / u)
-        scaled = [(None if a is None else a / s, None if b is None else b / s) for (a, b), s in zip(bounds, u)]
-
-        def objective(v):
-            value, grad = self._with_theta(v * u)._lml(terms)
-            return -(value + offset), -grad * u
-
-        with single_thread_blas():
-            result = minimize(objective, np.clip(self.theta, lo, hi) / u, jac=True, method="L-BFGS-B", bounds=scaled,
-                              options={"maxiter": integer(max_iter, "max_iter", minimum=1)})
-        result.x = result.x * u
-        result.fun = float(result.fun) + offset
-        if not result.success:
-            warnings.warn(f"hyperparameter optimisation did not converge: {result.message}", RuntimeWarning,
-                          stacklevel=3)
-        fitted = self._with_theta(result.x)
-        result.at_bounds = _widening_gains(fitted, terms, _bound_hits(result.x, lo, hi, names), names, result.x)
-        message = bound_message(result.at_bounds)
-        if message:
-            warnings.warn(message, BoundWarning, stacklevel=3)
-        return fitted, result
+    def _with_theta(self: _Model, theta: np.ndarray) -> _Model:
+        """The hook :func:`maximise` needs: a copy of the model with hyperparameters ``theta``."""
+        raise NotImplementedError
 
     # ------------------------------------------------------------------ prediction
     def _predict_one(self, x) -> tuple[np.ndarray, np.ndarray] | None:

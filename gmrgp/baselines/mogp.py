@@ -29,7 +29,7 @@ from .._checks import NotFittedError, check_finite, choice, float_array, integer
 from .._deprecation import renamed_keywords, warn_deprecated
 from .._derived import Derived
 from .._engine import dense as engine
-from .._engine.dense import Factor, GPConditioning, kron_blocks
+from .._engine.dense import Factor, GPConditioning, fit_box, kron_blocks, maximise
 from .._engine.linalg import distance, single_thread_blas
 from .._engine.via import ViaPointModel, ViaPoints
 from ..kernels import Kernel
@@ -357,7 +357,7 @@ class MOGP(Derived, GPConditioning, ViaPointModel):
             ``fit_result_.at_bounds``).
         """
         x, y = self._data(x, y)
-        box = self._fit_box(x, y, lengthscale_bounds, noise_bounds)
+        box = fit_box(x, y, lengthscale_bounds, noise_bounds)
         if random_state is not None:
             warn_deprecated("MOGP.fit(random_state=...)", "MOGP(random_state=...)")
         if self.W_ is None:
@@ -375,7 +375,7 @@ class MOGP(Derived, GPConditioning, ViaPointModel):
         names = (engine.kernel_theta_names(self.kernels_) + [None] * (q * d * r)
                  + [f"kappa_[{i}, {j}]" for i in range(q) for j in range(d)]
                  + [f"noise_variance_[{j}]" for j in range(d)] + [None] * n_mean)
-        fitted, self.fit_result_ = self._maximise(self._likelihood_terms(x, y), bounds, names, max_iter, box, units)
+        fitted, self.fit_result_ = maximise(self, self._likelihood_terms(x, y), bounds, names, max_iter, box, units)
         self.kernels_, self.W_, self.kappa_ = fitted.kernels_, fitted.W_, fitted.kappa_
         self.noise_variance_, self.mean_value_ = fitted.noise_variance_, fitted.mean_value_
         with single_thread_blas():

@@ -46,7 +46,7 @@ from numpy.typing import ArrayLike
 from .. import _checks, _scales
 from .._checks import NotFittedError, as_points, float_array
 from .._engine import em
-from .._engine.dense import FitBox, GPConditioning, kernel_list, kernel_theta_names
+from .._engine.dense import FitBox, GPConditioning, fit_box, kernel_list, kernel_theta_names, maximise
 from .._engine.em import cholesky_stack, kbins_labels, kmeans_labels, log_gaussian, log_penalty, params_from_labels
 from .._engine.linalg import IllConditionedError
 from ..kernels import Kernel
@@ -616,7 +616,7 @@ class TaskParameterizedGMRGP:
         """
         x, ys = self._demos(x, y, frames)
         lik = self._initial()
-        boxes = [lik._fit_box(x, yj, lengthscale_bounds, noise_bounds) for yj in ys]
+        boxes = [fit_box(x, yj, lengthscale_bounds, noise_bounds) for yj in ys]
         box = FitBox(boxes[0].lengthscales, np.concatenate([b.noise for b in boxes]),
                      None if boxes[0].std is None else np.concatenate([b.std for b in boxes]),
                      float(sum(b.offset for b in boxes)))
@@ -624,7 +624,7 @@ class TaskParameterizedGMRGP:
         bounds = [tuple(box.lengthscales)] * n_kernel + [tuple(b) for b in box.noise]
         names = kernel_theta_names(lik.kernels_) + [f"noise_variance_[{j}, {d}]" for j in range(len(ys))
                                                     for d in range(self.n_outputs)]
-        fitted, self.fit_result_ = lik._maximise((x, ys), bounds, names, max_iter, box)
+        fitted, self.fit_result_ = maximise(lik, (x, ys), bounds, names, max_iter, box)
         self.kernels_, self.noise_variance_ = fitted.kernels_, fitted.noise_variance_
         return self
 

@@ -28,10 +28,12 @@ from .._engine.dense import (
     BoundWarning,
     Factor,
     GPConditioning,
+    fit_box,
     kernel_gradients,
     kernel_list,
     kernel_theta_names,
     kron_blocks,
+    maximise,
     repeated_input_count,
     repeated_inputs,
     repeated_lml,
@@ -469,7 +471,7 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         if self.x_via_ is not None:
             raise ValueError("fit the prior model before conditioning it on via-points")
         x, y = self._data(x, y)
-        box = self._fit_box(x, y, lengthscale_bounds, noise_bounds)
+        box = fit_box(x, y, lengthscale_bounds, noise_bounds)
         n_kernel = self.theta.size - self.n_outputs
         bounds = [tuple(box.lengthscales)] * n_kernel + [tuple(b) for b in box.noise]
         names = kernel_theta_names(self.kernels_) + [f"noise_variance_[{d}]" for d in range(self.n_outputs)]
@@ -482,16 +484,16 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         start, coarse_nfev, units = self, [], None
         for step in steps:  # warm starts, coarsest first, each in its own data's box
             keep = ss.subsample(x[:, 0], step)
-            coarse = self._fit_box(x[keep], y[keep], lengthscale_bounds, noise_bounds)  # (its own sampling step)
+            coarse = fit_box(x[keep], y[keep], lengthscale_bounds, noise_bounds)  # (its own sampling step)
             with warnings.catch_warnings():  # an intermediate fit: only the last one's bounds and convergence count
                 warnings.simplefilter("ignore", BoundWarning)
                 warnings.simplefilter("ignore", RuntimeWarning)
-                start, res = start._maximise(start._likelihood_terms(x[keep], y[keep], "statespace"),
+                start, res = maximise(start, start._likelihood_terms(x[keep], y[keep], "statespace"),
                                              [tuple(coarse.lengthscales)] * n_kernel + [tuple(b) for b in coarse.noise],
                                              names, max_iter, coarse, units)
             coarse_nfev.append(int(res.nfev))
             units = ss.preconditioner(res.hess_inv, units)
-        fitted, self.fit_result_ = start._maximise(terms, bounds, names, max_iter, box, units)
+        fitted, self.fit_result_ = maximise(start, terms, bounds, names, max_iter, box, units)
         self.fit_result_.engine = "statespace" if statespace else "dense"
         self.fit_result_.coarse_nfev = coarse_nfev
         self.kernels_, self.noise_variance_ = fitted.kernels_, fitted.noise_variance_

@@ -19,8 +19,10 @@ from .._engine.dense import (
     FitBox,
     GPConditioning,
     bounds_pair,
+    fit_box,
     kernel_list,
     kernel_theta_names,
+    maximise,
     repeated_inputs,
     repeated_lml,
 )
@@ -523,11 +525,11 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
                 noise = np.tile(bounds_pair(noise_bounds, "noise_bounds"), (self._n_noise, 1))
             box = FitBox(np.log(ls), np.log(noise))
         else:  # per dimension: GMRGP's box and standardised objective
-            box = self._fit_box(x, resid, lengthscale_bounds, noise_bounds)
+            box = fit_box(x, resid, lengthscale_bounds, noise_bounds)
         n_kernel = self.theta.size - self._n_noise
         bounds = [tuple(box.lengthscales)] * n_kernel + [tuple(b) for b in box.noise]
         names = kernel_theta_names(self.kernels_) + [f"noise_variance_[{d}]" for d in range(self._n_noise)]
-        fitted, self.fit_result_ = self._maximise(self._likelihood_terms(x, resid), bounds, names, max_iter, box)
+        fitted, self.fit_result_ = maximise(self, self._likelihood_terms(x, resid), bounds, names, max_iter, box)
         self.kernels_, self.noise_variance_ = fitted.kernels_, fitted.noise_variance_
         return self
 
