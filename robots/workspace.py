@@ -8,7 +8,7 @@ translation p (the recording frame's pose in the robot's base frame),
     K_p → R K_p Rᵀ,   K_d → R K_d Rᵀ.
 
 For the plans of ``control`` (an LQR on an isotropic double integrator with R = r I) this is exact: the plan of
-the transformed posterior (mean R m + p, covariance R Σ Rᵀ) is the transformed plan (``tests/test_newcomer.py``
+the transformed posterior (mean R m + p, covariance R Σ Rᵀ) is the transformed plan (``tests/test_recordings.py``
 checks it). The stiffness ellipsoids turn with the motion, so a motion stiff along the recording's z stays stiff
 along the rotated axis.
 

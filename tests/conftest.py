@@ -1,10 +1,12 @@
 import os
+import re
 import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.io import savemat
 from threadpoolctl import threadpool_limits
 
 # small dense problems: one BLAS thread (two competing threads are many times slower on this size)
@@ -82,3 +84,48 @@ def screenshot():
         return mpimg.imread(png_path)[..., :3]
 
     return take
+
+
+def set_object_paths(html: str) -> set[str]:
+    """The scene-tree paths a static meshcat page draws (its base64 msgpack commands, decoded)."""
+    import base64
+
+    import umsgpack
+
+    blobs = re.findall(r'fetch\("data:application/octet-binary;base64,([A-Za-z0-9+/=]+)"\)', html)
+    commands = [umsgpack.unpackb(base64.b64decode(b)) for b in blobs]
+    return {c.get("path", "") for c in commands if c["type"] == "set_object"}
+
+
+def kuka_like(path, n_demos=15, random_state=0):
+    """Reaching motions recorded on another robot, in metres and seconds, each at its own speed: an (N, 1) cell
+    'data' of 6 x T arrays [position; velocity] and the sample time 'dt', as a KUKA LWR recording is saved."""
+    rng = np.random.default_rng(random_state)
+    dt = 0.01
+    cells = np.empty((n_demos, 1), dtype=object)
+    for k in range(n_demos):
+        T = int(rng.integers(150, 220))
+        s = np.linspace(0.0, 1.0, T) ** rng.uniform(0.8, 1.25)
+        s = 3 * s**2 - 2 * s**3
+        start = np.array([-0.25, 0.10, 0.15]) + 0.01 * rng.standard_normal(3)
+        goal = np.array([0.05, -0.20, 0.0]) + 0.002 * rng.standard_normal(3)
+        bump = np.array([0.0, 0.0, 0.12 + 0.02 * rng.standard_normal()]) * np.sin(np.pi * s)[:, None]
+        p = start + (goal - start) * s[:, None] + bump + 0.0005 * rng.standard_normal((T, 3))
+        cells[k, 0] = np.vstack([p.T, np.gradient(p, dt, axis=0).T])
+    savemat(path, {"data": cells, "dt": dt})
+    return cells, dt
+
+
+def pose_plan():
+    """A 6-D plan: positions along x, the tool turning about y, coupled 6 x 6 gains."""
+    import pinocchio as pin
+
+    import robots
+
+    n = 20
+    t = 0.01 * np.arange(n + 1)
+    rot = np.array([pin.exp3(np.array([0.0, 0.3 * s, 0.1])) for s in np.linspace(0, 1, n + 1)])
+    K = np.diag([400.0, 500.0, 600.0, 20.0, 30.0, 40.0]) + 5.0 * (np.eye(6, k=1) + np.eye(6, k=-1))
+    return robots.CartesianPlan(t, np.column_stack([0.4 + t, 0 * t, 0.3 + 0 * t]), np.tile([1.0, 0, 0], (n + 1, 1)),
+                                np.zeros((n, 3)), K, 2 * np.sqrt(np.diag(np.diag(K))), rotation=rot,
+                                angular_velocity=np.tile([0.0, 0.3, 0.0], (n + 1, 1)))

@@ -659,7 +659,7 @@ def test_save_load_round_trip_is_the_identity(tmp_path, which):
             np.testing.assert_array_equal(a, b)
 
 
-# a save that fills the disk (a real write failure, in a child process): tests/test_demos_io.py
+# a save that fills the disk (a real write failure, in a child process): tests/test_io.py
 
 
 def test_a_save_that_fails_before_the_replace_keeps_the_previous_file(tmp_path, monkeypatch):
@@ -700,7 +700,7 @@ def test_a_writer_that_raises_mid_write_keeps_the_previous_file(tmp_path, monkey
         pass
     monkeypatch.undo()
     if not calls:
-        pytest.skip("save does not write through numpy.savez (the disk-full test of test_demos_io.py covers it)")
+        pytest.skip("save does not write through numpy.savez (the disk-full test of test_io.py covers it)")
     assert path.read_bytes() == before
     assert isinstance(gmrgp.load(path), gmrgp.GaussianMixture)
 

@@ -1,9 +1,11 @@
+
 import numpy as np
 import pytest
-from conftest import letter_b_path
+from conftest import kuka_like, letter_b_path
 from scipy.io import savemat
 
 import gmrgp
+from gmrgp.data.readers import DemoFileError
 
 
 def _demos(lengths=(50, 60, 55), n_outputs=2, seed=0):
@@ -201,3 +203,72 @@ def test_csv_without_header_with_bom_and_comments(tmp_path):
     np.testing.assert_array_equal(got.demos[0][:, 0], [3.0, 6.0])
     with pytest.raises(gmrgp.DemoFileError, match="column 5 .* out of range"):
         gmrgp.read_demos(tmp_path / "plain.csv", header=False, outputs=5)
+
+
+def test_kuka_cell_array_orientation_and_errors_name_the_file_and_the_variable(tmp_path):
+    cells, dt = kuka_like(tmp_path / "k.mat", n_demos=3)
+    rows = np.empty((3, 1), dtype=object)
+    for k in range(3):
+        rows[k, 0] = cells[k, 0].T
+    other = np.empty((2, 1), dtype=object)
+    other[0, 0], other[1, 0] = np.ones((2, 2)), np.zeros((2, 2))
+    savemat(tmp_path / "rows.mat", {"data": rows, "period": np.array([[0.01]]), "other": other})
+    by_rows = gmrgp.read_demos(tmp_path / "rows.mat", variable="data", orientation="rows", outputs=[3, 4, 5],
+                               dt="period")
+    by_cols = gmrgp.read_demos(tmp_path / "k.mat", outputs=["data3", "data4", "data5"], dt=0.01)  # the only cell
+    for a, b, cell in zip(by_rows, by_cols, cells[:, 0]):
+        np.testing.assert_array_equal(a, cell[3:].T)
+        np.testing.assert_array_equal(b, a)
+    np.testing.assert_allclose(by_rows.times[2], by_cols.times[2])
+    # a time channel instead of dt
+    t_cells = np.empty((2, 1), dtype=object)
+    for k in range(2):
+        t_cells[k, 0] = np.vstack([0.5 * np.arange(10), np.arange(10.0) ** 2])
+    savemat(tmp_path / "t.mat", {"data": t_cells})
+    got = gmrgp.read_demos(tmp_path / "t.mat", time=0)
+    np.testing.assert_array_equal(got.times[1], 0.5 * np.arange(10))
+    assert got.output_names == ("data1",)
+    bad = {"num": np.ones((3, 4)), "cells": np.empty((1, 1), dtype=object), "dt": np.array([0.1, 0.2])}
+    bad["cells"][0, 0] = np.array(["text"])
+    savemat(tmp_path / "bad.mat", bad)
+    f = str(tmp_path / "bad.mat")
+    for kwargs, message in [
+        ({"variable": "data"}, r"bad\.mat: no variable 'data'; the variables are \['cells', 'dt', 'num'\]"),
+        ({"variable": "num"}, r"bad\.mat: variable 'num' must be a non-empty cell array.*3x4 float64"),
+        ({"variable": "cells"}, r"bad\.mat\[cells\{1\}\]: expected a numeric matrix"),
+        ({"variable": "cells", "dt": "dt"}, r"bad\.mat: variable 'dt' \(dt\) must hold one positive sample time"),
+        ({"variable": "cells", "dt": "tau"}, r"bad\.mat: no variable 'tau' \(dt\)"),
+    ]:
+        with pytest.raises(DemoFileError, match=message):
+            gmrgp.read_demos(f, **kwargs)
+    with pytest.raises(DemoFileError, match=r"no variable 'demos' and 2 cell arrays.*variable="):
+        gmrgp.read_demos(tmp_path / "rows.mat")
+    with pytest.raises(DemoFileError, match=r"both a time column 'data0' and a sample time dt"):
+        gmrgp.read_demos(tmp_path / "t.mat", time=0, dt=0.1)
+    with pytest.raises(ValueError, match="orientation must be 'columns'"):
+        gmrgp.read_demos(tmp_path / "k.mat", orientation="cols")
+    np.savez(tmp_path / "a.npz", np.ones((5, 2)))
+    with pytest.raises(ValueError, match=r"dt='dt' names a variable of a \.mat file"):
+        gmrgp.read_demos(tmp_path / "a.npz", dt="dt")
+
+
+def test_demonstrations_and_alignment_are_sequences_with_short_reprs(tmp_path):
+    kuka_like(tmp_path / "k.mat", n_demos=4)
+    demos = gmrgp.read_demos(tmp_path / "k.mat", outputs=[0, 1, 2], dt="dt")
+    assert len(demos) == 4 and [d.shape for d in demos] == [d.shape for d in demos.demos]
+    assert demos[-1] is demos.demos[3] and list(demos)[1] is demos.demos[1]
+    part = demos[1:3]
+    assert isinstance(part, gmrgp.Demonstrations) and part.sources == demos.sources[1:3]
+    assert part.times[0] is demos.times[1] and demos[[0, 2]].demos[1] is demos.demos[2]
+    assert "4 demonstrations" in repr(demos) and "time 't' 0.." in repr(demos) and len(repr(demos)) < 300
+    aligned = gmrgp.align_demos(demos, "dtw")
+    assert len(aligned) == 4 and all(a.shape == aligned[0].shape for a in aligned)
+    sub = aligned[:2]
+    assert isinstance(sub, gmrgp.Alignment) and len(sub.paths) == 2 and sub.distances.shape == (2,)
+    np.testing.assert_array_equal(sub[1], aligned.demos[1])
+    assert "method='dtw'" in repr(aligned) and len(repr(aligned)) < 300
+    # what takes a sequence of arrays takes them
+    np.testing.assert_array_equal(gmrgp.stack_demos(aligned)[1], gmrgp.stack_demos(aligned.demos)[1])
+    with pytest.raises(TypeError, match="index must be"):
+        demos["a"]
+

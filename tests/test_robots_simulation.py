@@ -1,5 +1,7 @@
 """Operational-space control and forward-dynamics simulation of the Panda: physical outcomes."""
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -360,3 +362,55 @@ def test_a_step_that_returns_a_bare_torque_is_a_named_error(panda):
 
     with pytest.raises(TypeError, match=r"must return the tuple \(tau, ddq or None\)"):
         robots.simulate(panda, robots.CartesianPlan.hold(P0, 0.01, stiffness=100.0), Bare(panda), q0=panda.q_home)
+
+
+@pytest.mark.slow
+def test_simulate_warns_when_damping_is_long_or_tracking_is_poor_and_says_true_things():
+    import robots
+    from robots.simulation import DAMPED_WARN_S, TRACKING_WARN_M, SimulationWarning
+
+    panda = robots.Panda()
+    # towards a stretched arm: 28 cm along x in 1 s, to x = 0.78 m with the tool vertical (out of the safe region)
+    move = robots.CartesianPlan.minimum_jerk([0.5, 0.0, 0.35], [0.78, 0.0, 0.35], 1.0, 400.0)
+    far = robots.CartesianPlan.from_accelerations(move.position[0], np.zeros(3), move.acceleration, 0.01, 400.0)
+    check = robots.check_reach(panda, far.position[::10])
+    with pytest.warns(SimulationWarning) as rec:
+        log = robots.simulate(panda, far, duration=1.5)
+    said = " ".join(str(w.message) for w in rec)
+    summary = log.summary()
+    assert summary["damped_s"] > DAMPED_WARN_S and not check.all_ok  # the check said so beforehand
+    assert f"active for {log.n_damped} control steps" in said and "robots.check_reach" in said
+    assert summary["max_tracking_error_m"] > TRACKING_WARN_M
+    assert f"{1e3 * summary['max_tracking_error_m']:.1f} mm" in said
+    # the same motion inside the region: reached with margin, no warning
+    near = robots.transform_plan(far, translation=[-0.2, 0.0, 0.0])
+    assert robots.check_reach(panda, near.position[::10]).all_ok
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SimulationWarning)
+        assert robots.simulate(panda, near, duration=1.5).summary()["n_damped"] == 0
+    # soft and fast: a 30 cm move in 0.4 s at a low stiffness lags by centimetres
+    soft = robots.CartesianPlan.minimum_jerk([0.4, -0.15, 0.3], [0.4, 0.15, 0.3], 0.4, 2.0)
+    soft = robots.CartesianPlan(soft.times, soft.position, soft.velocity, 0 * soft.acceleration, soft.stiffness,
+                                soft.damping)  # no feedforward: only the springs pull
+    with pytest.warns(SimulationWarning, match=r"mm from the plan's reference") as rec:
+        log = robots.simulate(panda, soft)
+    assert log.summary()["max_tracking_error_m"] > TRACKING_WARN_M
+    assert "no damping, no saturation and no jump" in " ".join(str(w.message) for w in rec)
+    # a run that starts off the plan says so (not a cause it did not have)
+    hold = robots.CartesianPlan.hold([0.45, 0.0, 0.3], 0.2, 400.0)
+    q0 = panda.inverse_kinematics([0.45, 0.02, 0.3], panda.vertical_rotation)
+    with pytest.warns(SimulationWarning, match=r"started 20\.0 mm from the plan's first position"):
+        robots.simulate(panda, hold, q0=q0)
+    # a switch to a plan that starts 3 cm away: the jump is named
+    controller = robots.OperationalSpaceController(panda)
+    other = robots.CartesianPlan.hold([0.45, 0.03, 0.3], 0.2, 400.0)
+
+    def switch(k, t, q, dq):
+        if k == 100:
+            controller.set_plan(other, from_step=k)
+
+    with pytest.warns(SimulationWarning, match=r"the reference jumped by 30\.0 mm at t = 0\.10 s"):
+        robots.simulate(panda, hold, controller, callback=switch)
+    assert not any("damping of the task inertia was active" in str(w.message) for w in rec)
+    assert log.summary()["damped_s"] <= DAMPED_WARN_S
+

@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import set_object_paths
 
 import robots
 import robots.peg.task
@@ -226,3 +227,23 @@ def test_save_html_is_atomic(panda, tmp_path, monkeypatch):
     monkeypatch.undo()
     assert open(page, encoding="utf-8").read() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["page.html"]  # no temporary file left behind
+
+
+@pytest.mark.slow
+def test_meshcat_import_is_quiet_and_the_page_has_a_floor(tmp_path):
+    import subprocess
+    import sys
+
+    code = "import robots.viz as v; v._import_meshcat()"
+    run = subprocess.run([sys.executable, "-W", "error::DeprecationWarning", "-c", code], capture_output=True,
+                         text=True)
+    assert run.returncode == 0, run.stderr
+    import robots
+    from robots.viz import SceneViewer
+
+    bare = set_object_paths(SceneViewer(robots.Panda(), meshes="collision").static_html())
+    viewer = SceneViewer(robots.Panda(), robots.peg.task.demonstration_scene(), meshes="collision")
+    scene = set_object_paths(viewer.static_html())
+    assert any(p.endswith("/floor") for p in bare) and not any(p.endswith("/floor") for p in scene)
+    assert any(p.endswith("/table") for p in scene)
+

@@ -101,3 +101,32 @@ def test_selection_argument_errors():
         gmrgp.select_n_components(z, init="random")
     with pytest.raises(ValueError, match="non-finite"):
         gmrgp.select_n_components(np.full((10, 2), np.nan))
+
+
+def test_knee_rule_and_warnings_fit_the_criterion_in_use():
+    demos = gmrgp.make_letter_b(4, 60, random_state=1)
+    x, y = gmrgp.stack_demos(demos)
+    X = np.hstack([x, y])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        low = gmrgp.select_n_components(X, range(2, 8), n_demos=4)
+        knee = gmrgp.select_n_components(X, range(2, 8), n_demos=4, rule="knee", fraction=0.5)
+        cv = gmrgp.select_n_components(X, range(2, 8), n_demos=4, criterion="cv")
+    s = knee.scores
+    np.testing.assert_array_equal(s, low.scores)  # the same fits, another rule
+    assert knee.n_components == knee.candidates[np.flatnonzero(s <= s[0] - 0.5 * (s[0] - s.min()))[0]]
+    assert low.n_components == low.candidates[np.argmin(s)] >= knee.n_components
+    messages = [str(w.message) for w in caught if issubclass(w.category, UserWarning)]
+    for sel, crit in ((low, "bic"), (cv, "cv")):
+        mine = [m for m in messages if f"{crit} " in m or f"({crit})" in m]
+        assert bool(mine) == sel.on_boundary  # a warning exactly when the choice is the largest candidate
+        for m in mine:
+            assert "rule='knee'" in m and ("criterion='cv'" in m) == (crit != "cv")  # never advise what is in use
+    assert "knee at 50%" in repr(knee) and len(repr(knee)) < 200
+    # the convergence warning names the max_iter in use, and raising it (the default, 500) converges
+    with pytest.warns(UserWarning, match=r"EM did not converge for the chosen C = \d+ in max_iter=2 iterations"):
+        gmrgp.select_n_components(X, [knee.n_components], n_demos=4, max_iter=2)
+    assert knee.converged.all() and low.converged.all()
+    with pytest.raises(ValueError, match="rule must be one of"):
+        gmrgp.select_n_components(X, range(2, 4), n_demos=4, rule="elbow")
+

@@ -25,7 +25,7 @@ covariances, and every one of the n_demos × n_points samples rewards it, while 
 of each other (BIC's and AIC's penalties count them as independent). Leaving a demonstration out does not stop it:
 the held-out demonstration was warped onto the same clock, so it lies in the same tube, and the timing variation
 that would have penalised narrow components was removed by the alignment. On 15 such synthetic reaching motions
-(``tests/test_newcomer.py``'s data, candidates 2..10) BIC and AIC are lowest at C = 10, the largest, and the
+(``tests/test_recordings.py``'s data, candidates 2..10) BIC and AIC are lowest at C = 10, the largest, and the
 held-out deviance at C = 9. The score's decrease, though, is concentrated in the first few components (there the
 knee is C = 6 for BIC and cv, 7 for AIC): ``rule="knee"`` takes the smallest C that reaches 80 % of it, a model
 that follows the demonstrations' mean without one component per bend of the noise.
