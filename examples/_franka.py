@@ -8,7 +8,7 @@ from __future__ import annotations
 import sys
 import time
 
-from robots import franka_peg
+from robots.peg import franka as franka_peg
 from robots.fr3 import FR3, check_plan
 from robots.franka_sim import FrankySimServer, simulated_friction
 from robots.limits import DEFAULT_COLLISION
