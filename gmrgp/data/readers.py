@@ -17,6 +17,7 @@ import os
 import re
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path as _Path
 from typing import NamedTuple
 
 import numpy as np
@@ -195,7 +196,12 @@ def _natural_key(text: str) -> list:
 def _expand_paths(path) -> list[str]:
     if isinstance(path, (str, os.PathLike)):
         p = os.fspath(path)
+        if _is_bag(p):
+            return [p]
         if os.path.isdir(p):
+            bags = [os.path.join(p, f) for f in os.listdir(p) if _is_bag(os.path.join(p, f))]
+            if bags:  # a folder of ROS 2 bags: one source each
+                return sorted(bags, key=_natural_key)
             files = [os.path.join(p, f) for f in os.listdir(p) if f.lower().endswith(_EXTENSIONS)]
             if not files:
                 raise DemoFileError(f"path {p!r} is a directory without .csv, .npz or .mat files")
@@ -491,6 +497,117 @@ def _read_mat(path: str, sel: _Selection, field: str, variable: str | None, orie
     return out
 
 
+# ---------------------------------------------------------------------------------------------- ROS 2 bags
+_BAG_TYPES = {"geometry_msgs/msg/PoseStamped": "pose", "tf2_msgs/msg/TFMessage": "tf",
+              "sensor_msgs/msg/JointState": "joints"}
+_POSE_NAMES = ["x", "y", "z", "qw", "qx", "qy", "qz"]
+
+
+def _is_bag(p: str) -> bool:
+    """A rosbag2 folder (its ``metadata.yaml``), or a ``.mcap`` / ``.db3`` file inside one."""
+    if os.path.isdir(p):
+        return os.path.isfile(os.path.join(p, "metadata.yaml"))
+    return p.lower().endswith((".mcap", ".db3")) and os.path.isfile(os.path.join(os.path.dirname(p) or ".",
+                                                                                 "metadata.yaml"))
+
+
+def _stamp(header) -> float:
+    return float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
+
+
+def _read_bag(path: str, bag: _BagOptions) -> list[_Part]:
+    """The demonstrations of one ROS 2 bag (see :func:`read_demos`): one, or one per ``split_topic`` segment."""
+    try:
+        from rosbags.highlevel import AnyReader
+        from rosbags.typesys import Stores, get_typestore
+    except ImportError as exc:
+        raise ImportError(f"reading ROS 2 bags needs rosbags (pip install 'gmrgp[rosbag]'): {exc}") from None
+    folder = path if os.path.isdir(path) else os.path.dirname(path)
+    try:
+        reader = AnyReader([_Path(folder)], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+        reader.open()
+    except Exception as exc:  # rosbags' own errors (a damaged or foreign file) name no file: ours does
+        raise DemoFileError(f"{folder}: not a readable ROS 2 bag ({type(exc).__name__}: {exc})") from None
+    try:
+        topics = {c.topic: c.msgtype for c in reader.connections}
+        if bag.topic is None or bag.topic not in topics:
+            listed = ", ".join(f"{t} ({m})" for t, m in sorted(topics.items()))
+            raise DemoFileError(f"{folder}: topic {bag.topic!r} is not in the bag; topics: {listed}")
+        kind = _BAG_TYPES.get(topics[bag.topic])
+        if kind is None:
+            raise DemoFileError(f"{folder}: topic {bag.topic!r} carries {topics[bag.topic]}; read_demos reads "
+                                f"{', '.join(_BAG_TYPES)}")
+        if kind == "tf" and bag.child_frame is None:
+            raise ValueError("child_frame is required to read transforms (the frame whose pose is demonstrated)")
+        if kind == "joints" and bag.forward_kinematics is None:
+            raise ValueError("forward_kinematics is required to read sensor_msgs/JointState: a callable joint "
+                             "positions (n_joints,) -> outputs (d,), since gmrgp knows no robot")
+        if bag.split_topic is not None and bag.split_topic not in topics:
+            raise DemoFileError(f"{folder}: split_topic {bag.split_topic!r} is not in the bag")
+        times, rows, splits, joint_names = [], [], [], None
+        wanted = [c for c in reader.connections if c.topic in (bag.topic, bag.split_topic)]
+        for connection, stamp, raw in reader.messages(connections=wanted):
+            if connection.topic == bag.split_topic:
+                splits.append(1e-9 * stamp)
+                continue
+            msg = reader.deserialize(raw, connection.msgtype)
+            if kind == "pose":
+                p, o = msg.pose.position, msg.pose.orientation
+                times.append(_stamp(msg.header))
+                rows.append([p.x, p.y, p.z, o.w, o.x, o.y, o.z])
+            elif kind == "tf":
+                for tr in msg.transforms:
+                    if tr.child_frame_id == bag.child_frame:
+                        p, o = tr.transform.translation, tr.transform.rotation
+                        times.append(_stamp(tr.header))
+                        rows.append([p.x, p.y, p.z, o.w, o.x, o.y, o.z])
+            else:
+                names = list(msg.name)
+                order = names if bag.joint_names is None else list(bag.joint_names)
+                missing = [n for n in order if n not in names]
+                if missing:
+                    raise DemoFileError(f"{folder}: JointState on {bag.topic!r} lacks joints {missing}")
+                joint_names = order
+                q = np.asarray(msg.position, float)[[names.index(n) for n in order]]
+                times.append(_stamp(msg.header))
+                rows.append(np.asarray(bag.forward_kinematics(q), float).ravel())
+    finally:
+        reader.close()
+    if not rows:
+        what = f" with child frame {bag.child_frame!r}" if kind == "tf" else ""
+        raise DemoFileError(f"{folder}: no message on {bag.topic!r}{what}")
+    try:
+        y = np.array(rows, dtype=float)
+    except ValueError:
+        raise DemoFileError(f"{folder}: forward_kinematics returned outputs of different sizes") from None
+    if y.ndim != 2 or not np.all(np.isfinite(y)):
+        raise DemoFileError(f"{folder}: a message on {bag.topic!r} holds a non-finite value")
+    t = np.array(times)
+    order = np.argsort(t, kind="stable")
+    t, y = t[order], y[order]
+    names = _POSE_NAMES if kind != "joints" else [f"fk{i}" for i in range(y.shape[1])]
+    edges = [-np.inf] + sorted(splits) + [np.inf]
+    parts = []
+    for i, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+        inside = (t >= a) & (t < b)
+        if inside.sum() < 2:
+            continue
+        source = folder if len(edges) == 2 else f"{folder}[{bag.split_topic} segment {i}]"
+        parts.append(_Part(y[inside], t[inside] - t[inside][0], None, list(names), "t", [], source))
+    if not parts:
+        raise DemoFileError(f"{folder}: no segment of {bag.topic!r} holds two samples")
+    return parts
+
+
+@dataclass(frozen=True)
+class _BagOptions:
+    topic: str | None = None
+    child_frame: str | None = None
+    forward_kinematics: object = None
+    split_topic: str | None = None
+    joint_names: tuple | None = None
+
+
 def _with_sample_time(parts: list[_Part], dt: float | None) -> list[_Part]:
     """Parts with times ``dt · (0, 1, ...)`` when a sample time is given (a time column and dt exclude each
     other)."""
@@ -504,8 +621,11 @@ def _with_sample_time(parts: list[_Part], dt: float | None) -> list[_Part]:
 
 
 def _read_file(f: str, sel: _Selection, delimiter: str | None, header: bool, key: str | None,
-               field: str, variable: str | None = None, orientation: str = "columns") -> list[_Part]:
+               field: str, variable: str | None = None, orientation: str = "columns",
+               bag: _BagOptions | None = None) -> list[_Part]:
     """The demonstrations of one file, by the reader of its extension."""
+    if _is_bag(f):
+        return _read_bag(f, bag or _BagOptions())
     ext = os.path.splitext(f)[1].lower()
     if ext not in _EXTENSIONS:
         raise DemoFileError(f"{f}: unknown extension {ext!r}; read_demos reads {', '.join(_EXTENSIONS)}")
@@ -572,8 +692,13 @@ def read_demos(
     variable: str | None = None,
     orientation: str = "columns",
     dt: float | str | None = None,
+    topic: str | None = None,
+    child_frame: str | None = None,
+    forward_kinematics=None,
+    split_topic: str | None = None,
+    joint_names: Sequence[str] | None = None,
 ) -> Demonstrations:
-    """Read demonstrations from CSV, NPZ or ``.mat`` files.
+    """Read demonstrations from CSV, NPZ or ``.mat`` files, or ROS 2 bags.
 
     Formats (chosen by the file extension):
 
@@ -592,6 +717,15 @@ def read_demos(
       columns); ``orientation="rows"`` for samples × channels. A cell may also be a struct, whose ``field`` is the
       matrix: the layout of the 2-D handwritten letters (``demos{i}.pos``, 2 × 200; channels ``pos0``,
       ``pos1``).
+
+    - **ROS 2 bags** (rosbag2 folders with their ``metadata.yaml``, MCAP or SQLite storage; read with the
+      ``rosbags`` package, no ROS install: ``pip install 'gmrgp[rosbag]'``): the messages of ``topic``, each bag one
+      demonstration, or one per segment between the messages of ``split_topic``. ``geometry_msgs/PoseStamped``
+      and ``tf2_msgs/TFMessage`` (``/tf``; the transforms whose ``child_frame_id`` is ``child_frame``) give the
+      outputs ``x, y, z, qw, qx, qy, qz`` (position and unit quaternion, w first); ``sensor_msgs/JointState``
+      gives ``forward_kinematics(q)`` (a callable of the joint positions, in the order of ``joint_names`` or of the
+      message, returning the outputs ``fk0, fk1, ...``: gmrgp knows no robot). Times are the header stamps, from
+      the first sample of each demonstration.
 
     Times come from a time column, or from a sample time ``dt``: a number of seconds, or (for ``.mat``) the name
     of a variable of the file holding it; then the times of every demonstration are ``dt · (0, 1, ..., n − 1)``
@@ -625,6 +759,8 @@ def read_demos(
     dt : float or str, optional
         Sample time in seconds (files without a time column; pass ``time=None`` if they have one), or the name of
         the ``.mat`` variable holding it.
+    topic, child_frame, forward_kinematics, split_topic, joint_names
+        ROS 2 bags (see above).
 
     Returns
     -------
@@ -644,9 +780,16 @@ def read_demos(
                      demo_id=demo_id, dt=None if dt is None else dt if isinstance(dt, str) else float(dt))
     if time != "auto" and time is not None:
         _as_columns(time, "time")
+    if forward_kinematics is not None and not callable(forward_kinematics):
+        raise TypeError(f"forward_kinematics must be a callable q -> outputs, got {type(forward_kinematics).__name__}")
+    for name, value in (("topic", topic), ("child_frame", child_frame), ("split_topic", split_topic)):
+        if value is not None and not isinstance(value, str):
+            raise TypeError(f"{name} must be a str, got {type(value).__name__}")
+    bag = _BagOptions(topic, child_frame, forward_kinematics, split_topic,
+                      None if joint_names is None else tuple(joint_names))
     parts = []
     for f in _expand_paths(path):
-        parts += _read_file(f, sel, delimiter, header, key, field, variable, orientation)
+        parts += _read_file(f, sel, delimiter, header, key, field, variable, orientation, bag)
     _check_same_columns(parts)
     first = parts[0]
     return Demonstrations(
