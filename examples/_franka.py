@@ -8,10 +8,10 @@ from __future__ import annotations
 import sys
 import time
 
-from robots.peg import franka as franka_peg
 from robots.fr3 import FR3, check_plan
 from robots.franka_sim import FrankySimServer, simulated_friction
 from robots.limits import DEFAULT_COLLISION
+from robots.peg import franka as franka_peg
 
 #: The loopback address franky-sim serves on.
 HOSTNAME = "127.0.0.1"

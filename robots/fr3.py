@@ -42,8 +42,8 @@ HAND_INERTIA = np.array([0.001, 0.0025, 0.0017])
 TCP_OFFSET = 0.1034
 _TCP_YAW = -np.pi / 4
 
-#: Nominal posture of the FR3: the peg vertical with its tip at (0.45, 0.0, 0.30) m for ``peg_length=0.12`` (the
-#: same angles as the Panda's :data:`robots.Q_HOME`: the two arms share their kinematics; ``tests/test_fr3.py`` checks it).
+#: Nominal posture of the FR3: the peg vertical with its tip at (0.45, 0.0, 0.30) m for ``peg_length=0.12``, the
+#: Panda's :data:`robots.Q_HOME` (the two arms share their kinematics; ``tests/test_fr3.py`` checks it).
 FR3_Q_HOME = np.array([0.0, -0.3467, 0.0, -2.2, 0.0, 1.8533, 0.7854])
 
 

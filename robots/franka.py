@@ -11,9 +11,10 @@ with the robot state and the motion's own clock (so the plan is indexed by exact
   franky takes a symmetric 6 × 6 stiffness in N/m and N m/rad; the plan's is an acceleration stiffness ``K_p``
   (1/s²), which the robot turns into ``Λ(q) K_p`` N/m under operational-space control: that product is not
   symmetric. :func:`project_gains` takes ``Λ(q)`` along the plan's inverse kinematics, projects ``Λ K_p`` onto
-  franky's shape (``"inertia"``, the default: ``Λ^½ sym(K_p) Λ^½``; the plain symmetric part with its
-  negative eigenvalues clipped, ``"symmetric"``; or the base-frame diagonal, ``"diagonal"``) and reports the loss (the largest relative error, spectral norm, and the force the
-  difference misplaces at the run's tracking errors). The damping ``sym(Λ K_d)`` is passed explicitly.
+  franky's shape (``"inertia"``, the default: ``Λ^½ sym(K_p) Λ^½``, the formula of :mod:`robots.export`; the
+  plain symmetric part with its negative eigenvalues clipped, ``"symmetric"``; or the base-frame diagonal,
+  ``"diagonal"``) and reports the loss (the largest relative error, spectral norm, and the force the difference
+  misplaces at the run's tracking errors). The damping (the same projection of ``Λ K_d``) is passed explicitly.
   franky smooths the gains it is given with a first-order filter of ``gains_time_constant`` (0.1 s by default); the
   runner sets it to one plan interval unless told otherwise, and :func:`gain_lag` reports what the smoothing costs
   (the largest deviation of the filtered from the planned stiffness, relative).
@@ -48,7 +49,9 @@ from .limits import DEFAULT_COLLISION, CollisionThresholds, StopEvent, would_sto
 from .plan import CartesianPlan
 from .simulation import Push, SimulationLog
 
-__all__ = ["run_plan", "connect", "FrankaRun", "FrankaRunError", "FrankaConnectionError", "FrankaMotionError",
+__all__ = ["run_plan", "connect", "FrankaRun", "ImpedanceCycle", "TorqueCycle", "CycleFeed", "warm_up",
+           "FrankaRunError",
+           "FrankaConnectionError", "FrankaMotionError",
            "ReferenceStreamError", "project_gains", "GainProjection", "gain_lag", "misplaced_force",
            "ROTATIONAL_STIFFNESS", "CONTROL_DT"]
 
@@ -269,7 +272,7 @@ def _quat_xyzw(R: np.ndarray) -> np.ndarray:
     return np.array([q.x, q.y, q.z, q.w])
 
 
-class _Feed:
+class CycleFeed:
     """What the motion callback reads and writes: everything precomputed, so a cycle is a few look-ups."""
 
     def __init__(self, n: int):
@@ -282,6 +285,94 @@ class _Feed:
         self.n = n
         self.stop_at = n + 10
         self.error: BaseException | None = None
+
+
+def warm_up(controller: OperationalSpaceController, step, n: int, q: np.ndarray) -> None:
+    """Build the controller's per-step data of all ``n + 1`` cycles before the loop starts: the controller builds it
+    lazily in doubling chunks, and the chunk of 2,048 steps took 14 ms inside one cycle (``bench_franka.py``).
+    One step at the last index builds everything; the damping counters it touched are reset."""
+    step(n, q, np.zeros(len(q)))
+    controller.n_damped, controller.damped = 0, False
+
+
+class ImpedanceCycle:
+    """The impedance mode's work in each control cycle (franky's motion callback): log the state, set the next
+    cycle's reference and, when its plan interval changes, its gains; everything else is precomputed.
+
+    Parameters
+    ----------
+    motion : franky.CartesianImpedanceTrackingMotion
+    refs : list of franky.CartesianReference
+        One per cycle (index = the motion's clock in ms).
+    gains : list of franky.CartesianImpedanceGains
+        One per plan interval.
+    segment : numpy.ndarray of int
+        The plan interval of each cycle.
+    n : int
+        The last cycle.
+    feed : CycleFeed
+    """
+
+    def __init__(self, motion, refs, gains, segment, n: int, feed: CycleFeed):
+        self.motion, self.refs, self.gains, self.segment, self.n, self.feed = motion, refs, gains, segment, n, feed
+        self.last = int(segment[0])
+
+    def __call__(self, state, step, rel, absolute, signal) -> None:
+        t0 = time.perf_counter()
+        feed = self.feed
+        k = int(round(rel.to_sec() / CONTROL_DT))
+        feed.states.append(state)
+        feed.k = k
+        feed.last_wall = time.monotonic()
+        j = min(k + 1, self.n)
+        if j < feed.stop_at:
+            self.motion.set_reference(self.refs[j])
+            s = self.segment[j]
+            if s != self.last:
+                self.motion.set_gains(self.gains[s])
+                self.last = int(s)
+            feed.last_feed_wall = feed.last_wall
+        if k >= self.n:
+            feed.done.set()
+        feed.work.append(time.perf_counter() - t0)
+
+
+class TorqueCycle:
+    """The torque mode's work in each control cycle: the operational-space controller's step at the next cycle's
+    plan sample, minus the model's gravity (the robot adds its own), clipped, published with ``set_torque``.
+
+    Parameters
+    ----------
+    motion : franky.SimpleTorqueMotion
+    step : callable
+        :meth:`robots.OperationalSpaceController.start`'s ``step(k, q, dq) -> (tau, ddq)``.
+    robot : FR3
+    n : int
+    feed : CycleFeed
+    """
+
+    def __init__(self, motion, step, robot: FR3, n: int, feed: CycleFeed):
+        self.motion, self.step, self.n, self.feed = motion, step, n, feed
+        self.model, self.data = robot.model, robot.model.createData()
+        self.limits = robot.torque_limits
+
+    def __call__(self, state, step, rel, absolute, signal) -> None:
+        t0 = time.perf_counter()
+        feed = self.feed
+        k = int(round(rel.to_sec() / CONTROL_DT))
+        feed.states.append(state)
+        feed.k = k
+        feed.last_wall = time.monotonic()
+        j = min(k + 1, self.n)
+        if j < feed.stop_at:
+            q, dq = np.array(state.q), np.array(state.dq)
+            tau, _ = self.step(j, q, dq)
+            g = pin.computeGeneralizedGravity(self.model, self.data, q)
+            self.motion.set_torque(np.clip(tau, -self.limits, self.limits) - g)
+            feed.last_feed_wall = feed.last_wall
+        if k >= self.n:
+            feed.done.set()
+        feed.work.append(time.perf_counter() - t0)
 
 
 def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: str = "impedance",
@@ -400,7 +491,7 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
     if friction is not None:
         coulomb, viscous = (np.asarray(v, float) for v in friction)
         comp = franky.FrictionCompensationParams(coulomb.tolist(), viscous.tolist(), (2.0 * coulomb + 0.5).tolist())
-    feed = _Feed(n)
+    feed = CycleFeed(n)
     if stop_stream_at is not None:
         feed.stop_at = int(round((float(stop_stream_at) - plan.times[0]) / dt))
     if mode == "impedance":
@@ -421,47 +512,15 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
         motion = franky.CartesianImpedanceTrackingMotion(gains_time_constant=tc, friction=comp)
         motion.set_gains(gains[seg[0]])
         motion.set_reference(refs[0])
-        last_seg = [int(seg[0])]
-
-        def callback(state, step, rel, absolute, signal):
-            t0 = time.perf_counter()
-            k = int(round(rel.to_sec() / dt))
-            feed.states.append(state)
-            feed.k = k
-            feed.last_wall = time.monotonic()
-            j = min(k + 1, n)
-            if j < feed.stop_at:
-                motion.set_reference(refs[j])
-                if seg[j] != last_seg[0]:
-                    motion.set_gains(gains[seg[j]])
-                    last_seg[0] = int(seg[j])
-                feed.last_feed_wall = feed.last_wall
-            if k >= n:
-                feed.done.set()
-            feed.work.append(time.perf_counter() - t0)
+        callback = ImpedanceCycle(motion, refs, gains, seg, n, feed)
     else:
         controller = OperationalSpaceController(robot, posture=check.q[0],
                                                 rotation=robot.vertical_rotation if not plan.has_orientation else None)
         step_fn = controller.start(samples)
-        model, gdata = robot.model, robot.model.createData()
+        warm_up(controller, step_fn, n, check.q[0])
         motion = franky.SimpleTorqueMotion(signal_timeout=reference_timeout, friction=comp)
 
-        def callback(state, step, rel, absolute, signal):
-            t0 = time.perf_counter()
-            k = int(round(rel.to_sec() / dt))
-            feed.states.append(state)
-            feed.k = k
-            feed.last_wall = time.monotonic()
-            j = min(k + 1, n)
-            if j < feed.stop_at:
-                q, dq = np.array(state.q), np.array(state.dq)
-                tau, _ = step_fn(j, q, dq)
-                g = pin.computeGeneralizedGravity(model, gdata, q)
-                motion.set_torque(np.clip(tau, -robot.torque_limits, robot.torque_limits) - g)
-                feed.last_feed_wall = feed.last_wall
-            if k >= n:
-                feed.done.set()
-            feed.work.append(time.perf_counter() - t0)
+        callback = TorqueCycle(motion, step_fn, robot, n, feed)
 
     def guarded(*args):
         try:
@@ -550,7 +609,7 @@ def _stop(r) -> None:
         pass
 
 
-def _timing(feed: _Feed) -> dict:
+def _timing(feed: CycleFeed) -> dict:
     work = np.array(feed.work) * 1e6
     if not len(work):
         return {"n_cycles": 0}

@@ -231,7 +231,8 @@ class _World:
             else:
                 return {"ok": False, "error": f"unknown op {op!r}"}
         del recorder
-        arrays = {"times": times, "q": joints, "push": pushes, "penetration": log.penetration[:n], "n_contacts": log.n_contacts[:n]}
+        arrays = {"times": times, "q": joints, "push": pushes, "penetration": log.penetration[:n],
+                  "n_contacts": log.n_contacts[:n]}
         pairs = []
         for i, (pair, force) in enumerate(log.forces.items()):
             pairs.append(list(pair))
@@ -441,13 +442,15 @@ class FrankySimServer:
 
     def fetch(self) -> dict:
         """Stop the contact log and return it: ``times`` (n,), ``q`` (n, 7) (the arm after each step, which the
-        protocol's state of that step carries: the key that aligns the rows with a client's log), ``forces`` {(robot part, scene part): (n, 3)},
+        protocol's state of that step carries: the key that aligns the rows with a client's log), ``push`` (n, 3),
+        ``forces`` {(robot part, scene part): (n, 3)},
         ``points``, ``penetration``, ``n_contacts``."""
         reply = self.request("fetch", timeout=30.0)
         try:
             with np.load(reply["path"]) as z:
                 pairs = [tuple(p) for p in json.loads(str(z["pairs"]))]
-                out = {"times": z["times"], "q": z["q"], "push": z["push"], "penetration": z["penetration"], "n_contacts": z["n_contacts"],
+                out = {"times": z["times"], "q": z["q"], "push": z["push"],
+                       "penetration": z["penetration"], "n_contacts": z["n_contacts"],
                        "forces": {p: z[f"force_{i}"] for i, p in enumerate(pairs)},
                        "points": {p: z[f"point_{i}"] for i, p in enumerate(pairs)}}
         finally:

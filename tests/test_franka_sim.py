@@ -22,7 +22,6 @@ from robots.franka import (  # noqa: E402
     FrankaConnectionError,
     FrankaMotionError,
     ReferenceStreamError,
-    project_gains,
     run_plan,
 )
 from robots.franka_sim import FrankySimServer, SimWorld, simulated_friction  # noqa: E402

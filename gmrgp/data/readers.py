@@ -544,7 +544,7 @@ def _read_bag(path: str, bag: _BagOptions) -> list[_Part]:
                              "positions (n_joints,) -> outputs (d,), since gmrgp knows no robot")
         if bag.split_topic is not None and bag.split_topic not in topics:
             raise DemoFileError(f"{folder}: split_topic {bag.split_topic!r} is not in the bag")
-        times, rows, splits, joint_names = [], [], [], None
+        times, rows, splits = [], [], []
         wanted = [c for c in reader.connections if c.topic in (bag.topic, bag.split_topic)]
         for connection, stamp, raw in reader.messages(connections=wanted):
             if connection.topic == bag.split_topic:
@@ -567,7 +567,6 @@ def _read_bag(path: str, bag: _BagOptions) -> list[_Part]:
                 missing = [n for n in order if n not in names]
                 if missing:
                     raise DemoFileError(f"{folder}: JointState on {bag.topic!r} lacks joints {missing}")
-                joint_names = order
                 q = np.asarray(msg.position, float)[[names.index(n) for n in order]]
                 times.append(_stamp(msg.header))
                 rows.append(np.asarray(bag.forward_kinematics(q), float).ravel())

@@ -67,12 +67,24 @@ class FrankaEvaluation:
     log: object = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
-        return {k: v for k, v in self.__dict__.items() if k != "log"}
+        """The numbers as a JSON-ready dict (numpy values as Python ones; without the log)."""
+        return {k: _plain(v) for k, v in self.__dict__.items() if k != "log"}
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, (np.ndarray, np.generic)):
+        return value.tolist()
+    return value
 
 
 def evaluate_on_franka(server, plan: CartesianPlan, scene: PegInHoleScene, robot: FR3 | None = None, *,
-                       host: str | None = None, bore: Bore = Bore(), mode: str = "impedance", depth: float = INSERT_DEPTH,
-                       settle: float = SETTLE, collision: CollisionThresholds = DEFAULT_COLLISION, keep_log: bool = False,
+                       host: str | None = None, bore: Bore = Bore(), mode: str = "impedance",
+                       depth: float = INSERT_DEPTH, settle: float = SETTLE,
+                       collision: CollisionThresholds = DEFAULT_COLLISION, keep_log: bool = False,
                        retract: float = 0.12, **options) -> FrankaEvaluation:
     """Run ``plan`` on franky-sim's scene through franky and judge it physically.
 
@@ -147,7 +159,7 @@ def summarise_franka(evaluations, kinematic_success=None, mujoco_inserted=None) 
         if r.would_stop is not None:
             reasons[r.would_stop["reason"]] = reasons.get(r.would_stop["reason"], 0) + 1
     out["would_stop_reasons"] = reasons
-    times = [r.would_stop["time_s"] for r in rs if r.would_stop is not None]
+    times = [float(r.would_stop["time_s"]) for r in rs if r.would_stop is not None]
     out["median_would_stop_time_s"] = float(np.median(times)) if times else None
     for name in ("peak_force_N", "max_wall_force_N", "box_force_N", "max_tracking_error_m"):
         out[f"median_{name}"] = float(np.median([getattr(r, name) for r in rs]))
