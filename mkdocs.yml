@@ -51,6 +51,7 @@ nav:
   - User guide:
       - Your own demonstrations: own-data.md
       - Your recordings on the robot: recordings.md
+      - On a Franka: franka.md
       - Errors: errors.md
       - Equations and conventions: equations.md
   - Experiments:

@@ -98,6 +98,7 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, push: task.PushSpec = ta
     if robot is not None:  # issue 27: the plans through franky on the robot stack
         import _franka
 
+        from gmrgp.io import atomic_write
         from robots.peg import franka as franka_peg
 
         stack = _franka.run_on_franka(plans, task.new_situation_scene(), mode=robot_mode, robot_ip=robot_ip,
@@ -110,6 +111,8 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, push: task.PushSpec = ta
         metrics["franka_runs"] = {name: [e.to_dict() for e in v] for name, v in stack["evaluations"].items()}
         metrics["config"]["franka"] = {**stack["config"], "wall_time_s": stack["wall_time_s"],
                                        "n_runs": stack["n_runs"], "n_communication_errors": stack["n_errors"]}
+        with atomic_write(out / "franka_table.md", "w", encoding="utf-8") as fh:
+            fh.write(_franka.table_markdown(metrics))
     if figures:
         metrics["figures"] = make_figures(first, out)
     if html:
