@@ -40,8 +40,8 @@ def run_on_franka(plans: dict, scene, *, mode: str = "impedance", robot_ip: str 
                 bar.update()
     else:
         first = plans[min(plans)]
-        start = check_plan(robot, next(iter(first.values())), every=1000).q[0]
-        with FrankySimServer(franka_peg.franky_world(scene, robot, q0=start), hostname=HOSTNAME) as server:
+        q_start = check_plan(robot, next(iter(first.values())), every=1000).q[0]
+        with FrankySimServer(franka_peg.franky_world(scene, robot, q0=q_start), hostname=HOSTNAME) as server:
             for seed in sorted(plans):
                 for name, plan in plans[seed].items():
                     e = franka_peg.evaluate_on_franka(server, plan, scene, robot, mode=mode, friction=friction)
@@ -76,3 +76,16 @@ def table_markdown(metrics: dict) -> str:
             max(reasons, key=reasons.get) if reasons else "-", f"{f['median_peak_force_N']:.0f}",
             f"{1000 * f['median_max_tracking_error_m']:.1f} |"]))
     return "\n".join(lines) + "\n"
+
+
+def plain(value):
+    """``value`` with numpy arrays and scalars as Python lists and numbers (JSON-ready), recursively."""
+    import numpy as np
+
+    if isinstance(value, dict):
+        return {k: plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [plain(v) for v in value]
+    if isinstance(value, (np.ndarray, np.generic)):
+        return value.tolist()
+    return value

@@ -193,12 +193,12 @@ def gain_lag(projection: GainProjection, plan: CartesianPlan, time_constant: flo
     t = plan.times[0] + dt * np.arange(int(round(plan.duration / dt)) + 1)
     target = projection.stiffness[plan.sample(t).segment][:, :3, :3]
     alpha = 1.0 - np.exp(-dt / time_constant)
-    state = target[0].copy()
-    worst = 0.0
-    for k in range(1, len(t)):
-        state += alpha * (target[k] - state)
-        worst = max(worst, float(np.linalg.norm(state - target[k], 2) / np.linalg.norm(target[k], 2)))
-    return worst
+    filtered = np.empty_like(target)
+    filtered[0] = target[0]
+    for k in range(1, len(t)):  # the filter's recursion (cheap); the norms below in one batch
+        filtered[k] = filtered[k - 1] + alpha * (target[k] - filtered[k - 1])
+    deviation = np.linalg.norm(filtered - target, 2, axis=(1, 2)) / np.linalg.norm(target, 2, axis=(1, 2))
+    return float(np.max(deviation))
 
 
 # ---------------------------------------------------------------------------------------------------- the run
@@ -380,7 +380,7 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
              rotational_stiffness: float = ROTATIONAL_STIFFNESS, collision: CollisionThresholds = DEFAULT_COLLISION,
              push: Push | list | None = None, hold: float = 0.2, connect_timeout: float = 10.0,
              stall_timeout: float = 0.5, reference_timeout: float = 0.05, stop_stream_at: float | None = None,
-             approach_speed: float = 0.2, check_every: int = 1, friction: tuple | None = None,
+             approach_speed: float = 0.2, friction: tuple | None = None,
              retract: float = 0.0) -> FrankaRun:
     """Run ``plan`` on the Franka at ``host`` through franky (see the module notes).
 
@@ -412,8 +412,6 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
         Fault drill: stop feeding references (torques) from this plan time on, as a crashed planner would.
     approach_speed : float, default 0.2
         franky's relative dynamics factor of the joint motion to the plan's first configuration.
-    check_every : int, default 1
-        :func:`robots.fr3.check_plan`'s ``every`` (the inverse kinematics of the gains uses every sample).
     retract : float, default 0
         m: before the approach, the end effector first moves straight up by this much (a peg out of its bore).
     friction : tuple of two array-likes (7,), optional

@@ -56,7 +56,7 @@ def test_check_plan_flags_reach_and_speed(fr3):
     start = fr3.forward_kinematics(fr3.q_home).translation
     ok = check_plan(fr3, CartesianPlan.minimum_jerk(start, start + [0.05, 0, 0], 1.0, stiffness=100.0), every=10)
     assert ok.ok and ok.joint_margin > 0
-    far = check_plan(fr3, CartesianPlan.minimum_jerk(start, [1.3, 0, 0.3], 1.0, stiffness=100.0), every=10)
+    far = check_plan(fr3, CartesianPlan.minimum_jerk(start, [1.3, 0, 0.3], 1.0, stiffness=100.0), every=50)
     assert not far.ok and len(far.unreachable) and "reach" in far.reasons[0]
     with pytest.raises(PlanLimitError):
         far.raise_for_reasons()

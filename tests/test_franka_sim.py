@@ -166,3 +166,38 @@ def test_franky_sim_is_driven_from_an_exported_file_alone(robot, tmp_path):
     assert out["t"][-1] >= plan.duration - 1e-9
     assert np.max(np.linalg.norm(out["tip"] - out["reference"], axis=1)) < 0.02
     assert np.linalg.norm(out["tip"][-1] - plan.position[-1]) < 0.01
+
+
+def test_contacts_are_read_from_the_simulator_and_balance_the_controller(robot):
+    """The peg pressed onto the table: the logged contact force balances the controller's spring (torque mode)."""
+    from robots.peg.franka import franky_world
+    from robots.peg.task import new_situation_scene
+
+    scene = new_situation_scene()
+    above = np.array([0.35, 0.25, 0.02])  # 2 cm over the table, clear of the box and the bore
+    times = np.arange(0.0, 2.0 + 1e-9, 0.01)
+    T = len(times) - 1
+    target = np.where(times[:, None] < 0.5, above, above - [0.0, 0.0, 0.03])  # 1 cm below the table top
+    plan = CartesianPlan(times, target, np.zeros((T + 1, 3)), np.zeros((T, 3)), 400.0, 40.0)
+    q0 = robot.inverse_kinematics(above, robot.vertical_rotation, robot.q_home)
+    with FrankySimServer(franky_world(scene, robot, q0=q0), hostname=_host()) as server:
+        run = run_plan(server.host, plan, robot, mode="torque", server=server, friction=simulated_friction())
+    log = run.log
+    late = log.t > 1.5
+    table = log.contacts.force("peg", "table")[late].mean(axis=0)
+    assert table[2] > 1.0  # the table pushes the peg up
+    lam = robot.translational_inertia(log.q[-1])
+    spring = lam @ (400.0 * (log.reference[late] - log.tool_position[late]).mean(axis=0))  # the controller's force
+    assert table[2] == pytest.approx(-spring[2], rel=0.2)
+    assert abs(log.tool_position[late, 2].mean() - scene.table_height) < 2e-3  # the tip rests on the table
+
+
+def test_the_example_refuses_two_robots_in_one_line():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "examples" / "peg_in_hole.py"
+    out = subprocess.run([sys.executable, str(script), "--robot", "franky-sim", "--robot-ip", "192.0.2.1"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and "not both" in out.stderr
