@@ -169,27 +169,29 @@ def test_franky_sim_is_driven_from_an_exported_file_alone(robot, tmp_path):
 
 
 def test_contacts_are_read_from_the_simulator_and_balance_the_controller(robot):
-    """The peg pressed onto the table: the logged contact force balances the controller's spring (torque mode)."""
+    """The peg pressed onto the box's top: the logged contact force balances the controller's spring (torque
+    mode)."""
     from robots.peg.franka import franky_world
     from robots.peg.task import new_situation_scene
 
     scene = new_situation_scene()
-    above = np.array([0.35, 0.25, 0.02])  # 2 cm over the table, clear of the box and the bore
+    top = float(scene.obstacle.upper[2])
+    above = np.r_[scene.obstacle.center[:2], top + 0.02]  # 2 cm over the middle of the box's top
     times = np.arange(0.0, 2.0 + 1e-9, 0.01)
     T = len(times) - 1
-    target = np.where(times[:, None] < 0.5, above, above - [0.0, 0.0, 0.03])  # 1 cm below the table top
+    target = np.where(times[:, None] < 0.5, above, above - [0.0, 0.0, 0.03])  # 1 cm below the top
     plan = CartesianPlan(times, target, np.zeros((T + 1, 3)), np.zeros((T, 3)), 400.0, 40.0)
     q0 = robot.inverse_kinematics(above, robot.vertical_rotation, robot.q_home)
     with FrankySimServer(franky_world(scene, robot, q0=q0), hostname=_host()) as server:
         run = run_plan(server.host, plan, robot, mode="torque", server=server, friction=simulated_friction())
     log = run.log
     late = log.t > 1.5
-    table = log.contacts.force("peg", "table")[late].mean(axis=0)
-    assert table[2] > 1.0  # the table pushes the peg up
+    box = log.contacts.force("peg", "box")[late].mean(axis=0)
+    assert box[2] > 1.0  # the box pushes the peg up
     lam = robot.translational_inertia(log.q[-1])
     spring = lam @ (400.0 * (log.reference[late] - log.tool_position[late]).mean(axis=0))  # the controller's force
-    assert table[2] == pytest.approx(-spring[2], rel=0.2)
-    assert abs(log.tool_position[late, 2].mean() - scene.table_height) < 2e-3  # the tip rests on the table
+    assert box[2] == pytest.approx(-spring[2], rel=0.2)
+    assert abs(log.tool_position[late, 2].mean() - top) < 2e-3  # the tip rests on the box
 
 
 def test_the_example_refuses_two_robots_in_one_line():
