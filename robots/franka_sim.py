@@ -330,6 +330,8 @@ def main(argv: list[str] | None = None) -> int:
 class FrankySimServer:
     """A franky-sim server in its own process on a loopback address, as a robot on the network.
 
+    Use as a context manager; :meth:`kill` ends the process at once (a robot that disappears).
+
     Parameters
     ----------
     world : SimWorld, default SimWorld()
@@ -337,8 +339,6 @@ class FrankySimServer:
         Loopback address to serve on (libfranka's port 1337 is fixed, so two servers need two addresses).
     ready_timeout : float, default READY_TIMEOUT_S
         Seconds to wait for the server to listen.
-
-    Use as a context manager; :meth:`kill` ends the process at once (a robot that disappears).
     """
 
     def __init__(self, world: SimWorld | None = None, hostname: str = "127.0.0.1",
