@@ -3,7 +3,10 @@
 A trajectory is y_d(t) = φ(t)ᵀ w_d + ε with N normalised Gaussian basis functions φ of normalised time
 z = (t − t₀) / (t₁ − t₀) over the demonstrations' time range. Each demonstration gives a weight vector by ridge
 regression; the weight distribution N(μ_w, Σ_w) over all outputs together (full joint covariance across outputs and
-time) is their sample mean and covariance. Via-points condition the weight distribution (Gaussian conditioning of
+time) is their sample mean and covariance, shrunk towards a multiple of the identity (:func:`shrunk_covariance`):
+M demonstrations give a sample covariance of rank M − 1 in D N dimensions, which lets via-points move the trajectory
+only within the span of the demonstrations' deviations (movement_primitives' ProMP, without shrinkage, is
+``shrinkage=0``). Via-points condition the weight distribution (Gaussian conditioning of
 w on y_v = H_v w + ε_v, with one covariance per via-point).
 
 Weights are ordered output-major (w = [w_1; …; w_D], w_d ∈ R^N); predictions are time-major like every model here.
@@ -18,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.linalg import cho_solve, solve_triangular
 
-from ._checks import NotFittedError, as_points, demo_list, float_array, integer, real
+from ._checks import NotFittedError, as_points, choice, demo_list, float_array, integer, real
 from ._deprecation import renamed_attribute, renamed_keywords
 from ._gp_engine import repeated_input_count
 from ._linalg import cholesky, gaussian_log_likelihood, single_thread_blas
@@ -26,7 +29,7 @@ from ._via import ViaPointModel, ViaPoints
 from .demos import time_input
 from .gmm import logsumexp
 
-__all__ = ["ProMP"]
+__all__ = ["ProMP", "shrunk_covariance", "ledoit_wolf_shrinkage"]
 
 
 def _split_demos(x: np.ndarray, y: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -37,6 +40,47 @@ def _split_demos(x: np.ndarray, y: np.ndarray) -> list[tuple[np.ndarray, np.ndar
         return [(x[i * n:(i + 1) * n], y[i * n:(i + 1) * n]) for i in range(m)]
     starts = np.r_[0, np.flatnonzero(np.diff(x[:, 0]) < 0) + 1, x.shape[0]]
     return [(x[a:b], y[a:b]) for a, b in itertools.pairwise(starts)]
+
+
+def ledoit_wolf_shrinkage(samples: np.ndarray) -> float:
+    """The Ledoit-Wolf intensity a in [0, 1] of the shrinkage towards (tr S / p) I (J. Multivariate Anal. 88, 2004).
+
+    Parameters
+    ----------
+    samples : ndarray, shape (n_samples, p)
+
+    Returns
+    -------
+    float
+        a = min(b̄², d²) / d² with S = XᵀX / n of the centred samples X, m = tr S / p, d² = ‖S − m I‖²_F and
+        b̄² = Σ_k ‖x_k x_kᵀ − S‖²_F / n² (1 when d² = 0: the samples are isotropic or identical).
+    """
+    x = samples - samples.mean(0)
+    n, p = x.shape
+    s = x.T @ x / n
+    m = np.trace(s) / p
+    d2 = float(((s - m * np.eye(p)) ** 2).sum())
+    if not d2 > 0.0:
+        return 1.0
+    # Σ_k ‖x_k x_kᵀ − S‖²_F = Σ_k ‖x_k‖⁴ − n ‖S‖²_F (expanded: no (n, p, p) array)
+    b2 = float(((x * x).sum(1) ** 2).sum() - n * (s * s).sum()) / n ** 2
+    return min(max(b2, 0.0), d2) / d2
+
+
+def shrunk_covariance(samples: np.ndarray, shrinkage: float | str = "ledoit-wolf") -> tuple[np.ndarray, float]:
+    """Sample covariance of ``samples`` (n_samples, p), unbiased, shrunk: (1 − a) S + a (tr S / p) I.
+
+    ``shrinkage`` is a in [0, 1] or 'ledoit-wolf' (:func:`ledoit_wolf_shrinkage`). Returns the covariance and a.
+    """
+    n, p = samples.shape
+    dev = samples - samples.mean(0)
+    cov = dev.T @ dev / max(n - 1, 1)
+    cov = 0.5 * (cov + cov.T)
+    a = ledoit_wolf_shrinkage(samples) if isinstance(shrinkage, str) else float(shrinkage)
+    if a > 0.0:
+        cov *= 1.0 - a
+        cov[np.diag_indices(p)] += a * np.trace(dev.T @ dev / max(n - 1, 1)) / p
+    return cov, a
 
 
 class ProMP(ViaPointModel):
@@ -51,6 +95,11 @@ class ProMP(ViaPointModel):
     reg : float
         Ridge added to ΦᵀΦ in the per-demonstration regressions, to the diagonal of Σ_w, and floor of the fitted
         observation noise.
+    shrinkage : float or {'ledoit-wolf'}
+        Shrinkage a of the weights' sample covariance S towards (tr S / p) I: Σ_w = (1 − a) S + a (tr S / p) I + reg I.
+        'ledoit-wolf' (default) estimates a from the weights (:func:`ledoit_wolf_shrinkage`); 0 is the plain sample
+        covariance (the former behaviour, and movement_primitives'). With few demonstrations S has rank
+        M − 1 < D N, and via-points away from the demonstrations' span bend the whole trajectory without it.
 
     Attributes
     ----------
@@ -59,6 +108,8 @@ class ProMP(ViaPointModel):
         The weight distribution (conditioned on the via-points, if any).
     weights_ : ndarray, shape (n_demos, n_outputs * n_basis)
         The weights of every demonstration.
+    shrinkage_ : float
+        The shrinkage intensity a used for Σ_w.
     noise_variance_ : ndarray, shape (n_outputs,)
         Mean squared residual of the regressions (the default noise of via-points).
     time_range_ : (float, float)
@@ -74,10 +125,13 @@ class ProMP(ViaPointModel):
     width_ = renamed_attribute("width_", "basis_std_")
 
     @renamed_keywords(width="basis_std")
-    def __init__(self, n_basis: int = 20, basis_std: float | None = None, reg: float = 1e-6):
+    def __init__(self, n_basis: int = 20, basis_std: float | None = None, reg: float = 1e-6,
+                 shrinkage: float | str = "ledoit-wolf"):
         self.n_basis = integer(n_basis, "n_basis", minimum=2)
         self.basis_std = None if basis_std is None else real(basis_std, "basis_std", low=0.0, low_open=True)
         self.reg = real(reg, "reg", low=0.0)
+        self.shrinkage = (choice(shrinkage, "shrinkage", ("ledoit-wolf",)) if isinstance(shrinkage, str)
+                          else real(shrinkage, "shrinkage", low=0.0, high=1.0))
 
     # ------------------------------------------------------------------ basis
     def _check_ready(self) -> None:
@@ -152,9 +206,8 @@ class ProMP(ViaPointModel):
         self.weights_ = np.array(weights)
         self.n_demos_ = len(demos)
         self.weight_mean_ = self.weights_.mean(0)
-        dev = self.weights_ - self.weight_mean_
-        cov = dev.T @ dev / max(self.n_demos_ - 1, 1)
-        self.weight_cov_ = 0.5 * (cov + cov.T) + self.reg * np.eye(d * nb)
+        cov, self.shrinkage_ = shrunk_covariance(self.weights_, self.shrinkage)
+        self.weight_cov_ = cov + self.reg * np.eye(d * nb)
         self.noise_variance_ = np.maximum(sq / count, self.reg)
         self._prior_weights = (self.weight_mean_, self.weight_cov_)
         self.x_via_ = self.y_via_ = self.via_variance_ = None
@@ -246,4 +299,4 @@ class ProMP(ViaPointModel):
         state = "unfitted" if not hasattr(self, "weight_mean_") else f"{self.n_demos_} demonstrations"
         if self.x_via_ is not None:
             state += f", {self.x_via_.shape[0]} via-points"
-        return f"ProMP(n_basis={self.n_basis}, basis_std={self.basis_std!r}, {state})"
+        return f"ProMP(n_basis={self.n_basis}, basis_std={self.basis_std!r}, shrinkage={self.shrinkage!r}, {state})"
