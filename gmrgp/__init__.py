@@ -32,6 +32,8 @@ from .data import (
     ComponentSelection,
     DemoFileError,
     Demonstrations,
+    ModelCandidate,
+    ModelSelection,
     TaskDemonstrations,
     align_demos,
     dtw,
@@ -40,6 +42,7 @@ from .data import (
     read_struct_demos,
     read_task_demos,
     resample_demos,
+    select_model,
     select_n_components,
     stack_demos,
     time_input,
@@ -75,6 +78,7 @@ __all__ = [
     # your demonstrations
     "read_demos", "Demonstrations", "DemoFileError", "read_struct_demos", "read_task_demos", "TaskDemonstrations",
     "align_demos", "Alignment", "dtw", "select_n_components", "ComponentSelection",
+    "select_model", "ModelSelection", "ModelCandidate",
     "stack_demos", "resample_demos", "make_letter_b", "time_input",
     # files, errors and warnings
     "save", "load", "ModelFileError", "IllConditionedError", "NotFittedError", "BoundWarning", "BoundHit",

@@ -1,0 +1,347 @@
+"""A model chosen for what it is used for: adapting to new via-points (leave one demonstration out).
+
+:func:`select_model` scores every candidate by leave-one-demonstration-out conditioning: for each demonstration in
+turn, the candidate is fitted to the others, conditioned on via-points taken from the held-out one (by default at
+its start, middle and end) and scored on the held-out trajectory by
+
+- the root-mean-square error of the posterior mean, RMSE = (mean over samples of ‖y_t − ŷ_t‖²)^½, and
+- the mean log predictive density of the held-out samples, mean over t of log N(y_t | ŷ_t, Σ_t + Σ_ε), each sample
+  on its own (the marginals, not the joint density of the trajectory).
+
+The candidate with the lowest mean RMSE over the folds (``criterion="rmse"``), or the highest mean log density
+(``criterion="log_density"``), is chosen and fitted to all the demonstrations.
+
+A candidate (:class:`ModelCandidate`) of the GMR-based GP is the number of components, the kernel family
+(Matérn 1/2, 3/2, 5/2 or RBF) and the noise model: ``"per-output"`` (one maximum-likelihood variance per output,
+:meth:`gmrgp.GMRGP.fit`) or ``"shared"`` (one variance for every output: the geometric mean of the per-output
+maximum-likelihood variances, with the lengthscales fitted again at it; an approximation of the tied
+maximum-likelihood fit, which the engine does not have). ``options`` carries what other families need (e.g. a
+pose model's ``isotropic_noise``); a family other than the GMR-based GP is fitted by the ``fitter`` given to
+:func:`select_model`.
+
+Cost: one fit per candidate and fold, plus one on all the demonstrations. What is exact to share is shared: the
+mixture of a fold and a number of components is fitted once and used by every kernel and noise model (EM does not
+depend on them), and the per-output fit of a kernel is the warm start of its shared-noise fit. With joblib
+installed, ``n_jobs`` runs the folds in parallel processes (joblib is optional: without it the folds run in turn).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from .._checks import choice, demo_list, integer, real
+from .._engine.dense import BoundWarning
+from ..models.gmm import GaussianMixture
+from ..models.gmr import GMR
+from ..models.gp import GMRGP
+from .demos import stack_demos, time_input
+
+__all__ = ["select_model", "ModelCandidate", "ModelSelection", "KERNEL_FAMILIES", "NOISE_MODELS",
+           "heldout_scores", "fit_candidate"]
+
+#: the kernel families of the GMR-based GP a candidate may have
+KERNEL_FAMILIES = ("matern12", "matern32", "matern52", "rbf")
+#: the noise models of a candidate ("isotropic" / "per-axis" are the pose models', fitted by their own fitter)
+NOISE_MODELS = ("per-output", "shared", "isotropic", "per-axis")
+#: the default via-points: fractions of the held-out demonstration's samples (its start, middle and end)
+VIA_FRACTIONS = (0.0, 0.5, 1.0)
+
+
+@dataclass(frozen=True)
+class ModelCandidate:
+    """One model to score: the number of components, the kernel family and the noise model.
+
+    Attributes
+    ----------
+    n_components : int
+    kernel : str
+        One of :data:`KERNEL_FAMILIES`.
+    noise : str
+        "per-output" or "shared" (the GMR-based GP); "isotropic" or "per-axis" for a pose model's fitter.
+    options : tuple of (str, value) pairs
+        Further keywords for a custom ``fitter`` (e.g. ``(("isotropic_noise", False),)``); sorted, hashable.
+    """
+
+    n_components: int
+    kernel: str = "matern52"
+    noise: str = "per-output"
+    options: tuple = field(default=())
+
+    def __post_init__(self):
+        integer(self.n_components, "n_components", minimum=1)
+        choice(self.kernel, "kernel", KERNEL_FAMILIES)
+        choice(self.noise, "noise", NOISE_MODELS)
+        if not isinstance(self.options, tuple):
+            raise TypeError(f"options must be a tuple of (name, value) pairs, got {type(self.options).__name__}")
+
+    def label(self) -> str:
+        extra = "".join(f", {k}={v!r}" for k, v in self.options)
+        return f"C={self.n_components}, {self.kernel}, {self.noise} noise{extra}"
+
+
+@dataclass(frozen=True)
+class ModelSelection:
+    """The scores of every candidate and the chosen one, fitted to all the demonstrations.
+
+    Attributes
+    ----------
+    candidates : tuple of ModelCandidate
+    rmse : ndarray, shape (n_candidates, n_demos)
+        RMSE of the conditioned posterior mean on each held-out demonstration (inf when the fit failed).
+    log_density : ndarray, shape (n_candidates, n_demos)
+        Mean log predictive density of each held-out demonstration's samples (−inf when the fit failed).
+    predictions : ndarray, shape (n_candidates, n_demos, n_points, n_outputs)
+        The conditioned posterior mean on each held-out demonstration (NaN when the fit failed): the scores can be
+        recomputed from it.
+    criterion : str
+        "rmse" (lowest mean RMSE) or "log_density" (highest mean log density).
+    best_index : int
+    best : ModelCandidate
+    model : object
+        The best candidate fitted to all the demonstrations (a :class:`gmrgp.GMRGP` with the default fitter).
+    via_fractions : tuple of float
+        Where the via-points were taken, as fractions of each held-out demonstration's samples.
+    via_variance : float or None
+        Their variance (None: each model's own default noise).
+    n_fits : int
+        Model fits done (candidates × folds, plus the final one).
+    seconds : float
+        Wall time of the selection.
+    """
+
+    candidates: tuple
+    rmse: np.ndarray
+    log_density: np.ndarray
+    predictions: np.ndarray
+    criterion: str
+    best_index: int
+    best: ModelCandidate
+    model: object
+    via_fractions: tuple
+    via_variance: float | None
+    n_fits: int
+    seconds: float
+
+    @property
+    def scores(self) -> np.ndarray:
+        """The criterion of every candidate, lower is better (mean RMSE, or minus the mean log density)."""
+        return _scores(self.rmse, self.log_density, self.criterion)
+
+    def rows(self) -> list[dict]:
+        """The table of scores: one dict per candidate (``n_components``, ``kernel``, ``noise``, ``options``,
+        ``rmse_mean``, ``rmse_median``, ``log_density_mean``, ``chosen``)."""
+        return [{"n_components": c.n_components, "kernel": c.kernel, "noise": c.noise, "options": dict(c.options),
+                 "rmse_mean": float(np.mean(r)), "rmse_median": float(np.median(r)),
+                 "log_density_mean": float(np.mean(ld)), "chosen": i == self.best_index}
+                for i, (c, r, ld) in enumerate(zip(self.candidates, self.rmse, self.log_density))]
+
+    def __repr__(self) -> str:
+        return (f"ModelSelection({self.best.label()} by {self.criterion} of {len(self.candidates)} candidates, "
+                f"{self.rmse.shape[1]} folds, {self.n_fits} fits in {self.seconds:.1f} s)")
+
+
+def _scores(rmse: np.ndarray, log_density: np.ndarray, criterion: str) -> np.ndarray:
+    if criterion == "rmse":
+        return rmse.mean(axis=1)
+    return -log_density.mean(axis=1)
+
+
+def heldout_scores(model, x: np.ndarray, y: np.ndarray) -> tuple[float, float, np.ndarray]:
+    """RMSE and mean log predictive density (noise included) of a model's marginals at x against y (n, D), and
+    the model's mean at x."""
+    mean, cov = model.predict(x, include_noise=True)
+    err = y - mean
+    rmse = float(np.sqrt(np.mean(np.sum(err * err, axis=1))))
+    chol = np.linalg.cholesky(cov)  # (n, D, D)
+    z = np.linalg.solve(chol, err[:, :, None])[:, :, 0]
+    logdet = 2.0 * np.log(np.diagonal(chol, axis1=1, axis2=2)).sum(axis=1)
+    d = y.shape[1]
+    logpdf = -0.5 * (np.sum(z * z, axis=1) + logdet + d * np.log(2.0 * np.pi))
+    return rmse, float(np.mean(logpdf)), mean
+
+
+def _gmr(demos: list[np.ndarray], dt: float, n_components: int, gmm_options: Mapping) -> GMR:
+    x, y = stack_demos(demos, dt=dt)
+    gmm = GaussianMixture(n_components, **dict(gmm_options)).fit(np.hstack([x, y]), n_demos=len(demos))
+    return GMR(gmm, 1)
+
+
+def fit_candidate(candidate: ModelCandidate, demos: Sequence[ArrayLike], dt: float, *,
+                  gmm_options: Mapping | None = None, fit_options: Mapping | None = None,
+                  gmr: GMR | None = None) -> GMRGP:
+    """The GMR-based GP of a candidate fitted to the demonstrations (``gmr``: its mixture, when already fitted).
+
+    Parameters
+    ----------
+    candidate : ModelCandidate
+        With ``noise`` "per-output" or "shared".
+    demos : sequence of array-like, each shape (n_points, n_outputs)
+    dt : float
+    gmm_options, fit_options : mapping, optional
+        Keywords of :class:`gmrgp.GaussianMixture` and of :meth:`gmrgp.GMRGP.fit`.
+    gmr : GMR, optional
+        The mixture's regression of these demonstrations with ``candidate.n_components`` (fitted when None).
+    """
+    if candidate.noise not in ("per-output", "shared"):
+        raise ValueError(f"candidate.noise {candidate.noise!r} is a pose model's: give select_model a fitter for it")
+    demos = demo_list(demos)
+    if gmr is None:
+        gmr = _gmr(demos, dt, candidate.n_components, gmm_options or {})
+    x, y = stack_demos(demos, dt=dt)
+    fit_options = dict(fit_options or {})
+    gp = GMRGP(gmr, kernels=candidate.kernel, **dict(candidate.options)).fit(x, y, **fit_options)
+    if candidate.noise == "shared":  # one variance for all outputs, the lengthscales fitted again at it
+        shared = float(np.exp(np.mean(np.log(gp.noise_variance_))))
+        fit_options["noise_bounds"] = (shared, shared)
+        gp = GMRGP(gmr, lengthscales=gp.lengthscales_, noise_variance=shared,
+                   kernels=candidate.kernel, **dict(candidate.options)).fit(x, y, **fit_options)
+    return gp
+
+
+def _via_indices(n_points: int, fractions: Sequence[float]) -> np.ndarray:
+    return np.unique(np.round(np.asarray(fractions) * (n_points - 1)).astype(int))
+
+
+def _fold(k: int, demos: list[np.ndarray], dt: float, candidates: tuple, via_fractions: tuple,
+          via_variance: float | None, fitter: Callable | None, gmm_options: Mapping,
+          fit_options: Mapping) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The scores of every candidate on held-out demonstration k (mixtures shared across kernels and noises)."""
+    train = [d for i, d in enumerate(demos) if i != k]
+    test = demos[k]
+    x_test = time_input(test.shape[0], dt)
+    via = _via_indices(test.shape[0], via_fractions)
+    rmse = np.full(len(candidates), np.inf)
+    logd = np.full(len(candidates), -np.inf)
+    means = np.full((len(candidates),) + test.shape, np.nan)
+    mixtures: dict[int, GMR] = {}
+    for i, cand in enumerate(candidates):  # loop over candidates (short axis)
+        try:
+            with warnings.catch_warnings():  # a fold's fit on a bound or not converged is scored as it is
+                warnings.simplefilter("ignore", BoundWarning)
+                warnings.simplefilter("ignore", RuntimeWarning)
+                if fitter is not None:
+                    model = fitter(train, dt, cand)
+                else:
+                    if cand.n_components not in mixtures:
+                        mixtures[cand.n_components] = _gmr(train, dt, cand.n_components, gmm_options)
+                    model = fit_candidate(cand, train, dt, fit_options=fit_options, gmr=mixtures[cand.n_components])
+                post = model.condition(x_test[via], test[via], via_variance=via_variance)
+                rmse[i], logd[i], means[i] = heldout_scores(post, x_test, test)
+        except (ValueError, np.linalg.LinAlgError):  # a degenerate fit (e.g. too many components): never chosen
+            continue
+    return rmse, logd, means
+
+
+def select_model(
+    demos: Sequence[ArrayLike],
+    dt: float = 0.01,
+    *,
+    n_components: Sequence[int] = (4, 6, 8),
+    kernels: Sequence[str] = ("matern52",),
+    noise: Sequence[str] = ("per-output",),
+    candidates: Sequence[ModelCandidate] | None = None,
+    criterion: str = "rmse",
+    via_fractions: Sequence[float] = VIA_FRACTIONS,
+    via_variance: float | None = None,
+    fitter: Callable | None = None,
+    gmm_options: Mapping | None = None,
+    fit_options: Mapping | None = None,
+    n_jobs: int = 1,
+) -> ModelSelection:
+    """Choose the model that adapts best to new via-points, by leave-one-demonstration-out conditioning.
+
+    Parameters
+    ----------
+    demos : sequence of array-like, each shape (n_points, n_outputs)
+        At least 3 demonstrations of equal length (resample them first: :func:`gmrgp.resample_demos`).
+    dt : float
+        Sampling period (sample i, from 1, at i · dt).
+    n_components, kernels, noise : sequences
+        The grid of candidates (every combination), used when ``candidates`` is None. The defaults, for a quick
+        start: 3 candidates, C in (4, 6, 8) with the Matérn 5/2 kernel and per-output noise;
+        ``kernels=KERNEL_FAMILIES`` adds Matérn 1/2, 3/2 and RBF (4 × the cost).
+    candidates : sequence of ModelCandidate, optional
+        The candidates, instead of the grid.
+    criterion : {'rmse', 'log_density'}
+        The lowest mean RMSE over the folds (default), or the highest mean log predictive density.
+    via_fractions : sequence of float in [0, 1]
+        Where the via-points are taken in each held-out demonstration, as fractions of its samples (default its
+        start, middle and end).
+    via_variance : float, optional
+        Their variance; None: each model's own default (the fitted noise).
+    fitter : callable, optional
+        ``fitter(train_demos, dt, candidate) -> model`` with ``condition`` and ``predict``: for other families
+        (e.g. pose models with ``noise="isotropic"`` / ``"per-axis"``). None: the GMR-based GP (:func:`fit_candidate`).
+    gmm_options, fit_options : mapping, optional
+        Keywords of :class:`gmrgp.GaussianMixture` and of :meth:`gmrgp.GMRGP.fit` (default fitter only).
+    n_jobs : int
+        Parallel processes for the folds (joblib, when installed; 1: in turn).
+
+    Returns
+    -------
+    ModelSelection
+        The scores table, the chosen candidate and the chosen model fitted to all the demonstrations.
+
+    Notes
+    -----
+    Cost: (n_candidates × n_demos + 1) model fits; the mixtures are fitted once per fold and number of
+    components. On 7 demonstrations of 100 samples in 2-D one fit takes about 0.4 s of CPU, so the default
+    grid (22 fits) about 9 s and the four kernel families (85 fits) about 35 s.
+    """
+    t_start = time.perf_counter()
+    dt = real(dt, "dt", low=0.0, low_open=True)
+    demos = demo_list(demos)
+    if len(demos) < 3:
+        raise ValueError(f"demos must hold at least 3 demonstrations (one is held out in turn), got {len(demos)}")
+    if len({d.shape for d in demos}) != 1:
+        raise ValueError("demos must have equal lengths and outputs; resample them first with resample_demos")
+    criterion = choice(criterion, "criterion", ("rmse", "log_density"))
+    fractions = tuple(real(f, "via_fractions", low=0.0, high=1.0) for f in via_fractions)
+    if not fractions:
+        raise ValueError("via_fractions must hold at least one fraction")
+    if via_variance is not None:
+        via_variance = real(via_variance, "via_variance", low=0.0)
+    n_jobs = integer(n_jobs, "n_jobs", minimum=1)
+    if candidates is None:
+        for kern in kernels:
+            choice(kern, "kernels", KERNEL_FAMILIES)
+        cands = tuple(ModelCandidate(int(c), k, nz) for c in n_components for k in kernels for nz in noise)
+    else:
+        cands = tuple(candidates)
+        for c in cands:
+            if not isinstance(c, ModelCandidate):
+                raise TypeError(f"candidates must hold ModelCandidate, got {type(c).__name__}")
+    if not cands:
+        raise ValueError("no candidates to score")
+    args = (demos, dt, cands, fractions, via_variance, fitter, dict(gmm_options or {}), dict(fit_options or {}))
+    folds = None
+    if n_jobs > 1:
+        try:
+            import joblib
+        except ImportError:
+            joblib = None
+        if joblib is not None:
+            folds = joblib.Parallel(n_jobs=n_jobs)(joblib.delayed(_fold)(k, *args) for k in range(len(demos)))
+    if folds is None:
+        folds = [_fold(k, *args) for k in range(len(demos))]
+    rmse = np.column_stack([f[0] for f in folds])
+    logd = np.column_stack([f[1] for f in folds])
+    means = np.stack([f[2] for f in folds], axis=1)
+    scores = _scores(rmse, logd, criterion)
+    if not np.isfinite(scores).any():
+        raise ValueError("every candidate failed on some fold: give fewer components or other kernels")
+    best = int(np.argmin(scores))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", BoundWarning)
+        if fitter is not None:
+            model = fitter(demos, dt, cands[best])
+        else:
+            model = fit_candidate(cands[best], demos, dt, gmm_options=gmm_options, fit_options=fit_options)
+    return ModelSelection(cands, rmse, logd, means, criterion, best, cands[best], model, fractions, via_variance,
+                          len(cands) * len(demos) + 1, time.perf_counter() - t_start)
