@@ -82,7 +82,7 @@ def run_set(demos: list[np.ndarray], args, with_mogp: bool) -> tuple[dict, dict,
     demos = gmrgp.resample_demos(demos, n)
     dt = 1.0 / (n - 1)
     t = gmrgp.time_input(n, dt)
-    via = np.unique(np.round(np.asarray(args.via_fractions) * (n - 1)).astype(int))
+    via = gmrgp.data.model_selection.via_indices(n, args.via_fractions)
     via_variance = float((args.via_std * np.vstack(demos).std()) ** 2)
     candidates = [gmrgp.ModelCandidate(c, k) for c in args.components for k in args.kernels]
     fixed = gmrgp.ModelCandidate(6, "matern52")

@@ -203,6 +203,41 @@ def test_promp_conditioning_equals_direct_gaussian_conditioning():
     assert post.sample(xs, 3, random_state=0).shape == (3, len(xs), 2)
 
 
+def test_promp_ledoit_wolf_intensity_and_the_shrunk_covariance():
+    from gmrgp.baselines.promp import ledoit_wolf_shrinkage
+
+    rng = np.random.default_rng(5)
+    w = rng.standard_normal((6, 8)) @ rng.standard_normal((8, 8))
+    # independent: the Ledoit-Wolf formula with the (n, p, p) outer products written out
+    x = w - w.mean(0)
+    s = x.T @ x / 6
+    m = np.trace(s) / 8
+    d2 = np.sum((s - m * np.eye(8)) ** 2)
+    b2 = sum(np.sum((np.outer(xk, xk) - s) ** 2) for xk in x) / 36
+    assert ledoit_wolf_shrinkage(w) == pytest.approx(min(b2, d2) / d2, rel=1e-12)
+    t = np.linspace(0.0, 1.0, 40)[:, None]
+    demos = gmrgp.make_letter_b(5, 40, random_state=1)
+    x, y = np.tile(t, (5, 1)), np.vstack(demos)
+    plain = gmrgp.ProMP(8, reg=1e-6, shrinkage=0.0).fit(x, y)
+    np.testing.assert_allclose(plain.weight_cov_, np.cov(plain.weights_.T) + 1e-6 * np.eye(16), atol=1e-12)
+    half = gmrgp.ProMP(8, reg=1e-6, shrinkage=0.5).fit(x, y)
+    sample = np.cov(half.weights_.T)
+    np.testing.assert_allclose(half.weight_cov_, 0.5 * sample + (0.5 * np.trace(sample) / 16 + 1e-6) * np.eye(16),
+                               atol=1e-12)
+    lw = gmrgp.ProMP(8, reg=1e-6).fit(x, y)  # the default: Ledoit-Wolf, full rank with 5 demonstrations
+    assert lw.shrinkage_ == pytest.approx(ledoit_wolf_shrinkage(lw.weights_)) and 0.0 < lw.shrinkage_ < 1.0
+    assert np.linalg.matrix_rank(plain.weight_cov_ - 1e-6 * np.eye(16)) == 4
+    assert np.linalg.eigvalsh(lw.weight_cov_).min() > 0.1 * np.trace(lw.weight_cov_) / 16 * lw.shrinkage_
+    np.testing.assert_allclose(lw.weight_mean_, plain.weight_mean_)  # the mean is untouched
+
+
+@pytest.mark.parametrize("value, error", [(-0.1, ValueError), (1.5, ValueError), ("oas", ValueError),
+                                          (True, TypeError)])
+def test_promp_shrinkage_is_checked(value, error):
+    with pytest.raises(error, match="shrinkage"):
+        gmrgp.ProMP(shrinkage=value)
+
+
 def test_promp_log_marginal_likelihood_is_the_sum_over_demonstrations():
     x, y = gmrgp.stack_demos(gmrgp.make_letter_b(3, 40, random_state=4))
     promp = gmrgp.ProMP(8).fit(x, y)

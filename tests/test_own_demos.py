@@ -89,3 +89,15 @@ def test_readme_library_snippet_runs_and_meets_its_via_points(library_snippet):
     prior_sd = np.sqrt(np.diagonal(ns["gp"].predict(x_via)[1], axis1=1, axis2=2))
     # with noise 1e-4 the posterior passes within a few noise standard deviations of every via-point
     assert np.all(np.abs(mean - y_via) < 0.05 + 0.05 * prior_sd)
+
+
+def test_own_data_select_model_snippet_runs_and_chooses_the_lowest_error(capsys):
+    ns = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        exec(snippet("docs/own-data.md", "Choosing the model for via-points"), ns)
+    choice = ns["choice"]
+    assert "<- chosen" in capsys.readouterr().out
+    assert choice.best_index == int(np.argmin(choice.rmse.mean(axis=1)))
+    mean, _ = ns["post"].predict([[0.05], [2.0]])
+    np.testing.assert_allclose(mean, [ns["demos"][0][0], ns["demos"][0][-1]], atol=0.5)

@@ -43,7 +43,7 @@ from ..models.gp import GMRGP
 from .demos import stack_demos, time_input
 
 __all__ = ["select_model", "ModelCandidate", "ModelSelection", "KERNEL_FAMILIES", "NOISE_MODELS",
-           "heldout_scores", "fit_candidate"]
+           "heldout_scores", "fit_candidate", "via_indices"]
 
 #: the kernel families of the GMR-based GP a candidate may have
 KERNEL_FAMILIES = ("matern12", "matern32", "matern52", "rbf")
@@ -204,8 +204,9 @@ def fit_candidate(candidate: ModelCandidate, demos: Sequence[ArrayLike], dt: flo
     return gp
 
 
-def _via_indices(n_points: int, fractions: Sequence[float]) -> np.ndarray:
-    return np.unique(np.round(np.asarray(fractions) * (n_points - 1)).astype(int))
+def via_indices(n_points: int, fractions: Sequence[float]) -> np.ndarray:
+    """The samples nearest to fraction × (n − 1), halves up (0.5 → sample n // 2)."""
+    return np.unique(np.floor(np.asarray(fractions) * (n_points - 1) + 0.5).astype(int))
 
 
 def _fold(k: int, demos: list[np.ndarray], dt: float, candidates: tuple, via_fractions: tuple,
@@ -215,7 +216,7 @@ def _fold(k: int, demos: list[np.ndarray], dt: float, candidates: tuple, via_fra
     train = [d for i, d in enumerate(demos) if i != k]
     test = demos[k]
     x_test = time_input(test.shape[0], dt)
-    via = _via_indices(test.shape[0], via_fractions)
+    via = via_indices(test.shape[0], via_fractions)
     rmse = np.full(len(candidates), np.inf)
     logd = np.full(len(candidates), -np.inf)
     means = np.full((len(candidates),) + test.shape, np.nan)

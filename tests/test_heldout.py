@@ -1,0 +1,77 @@
+"""examples/heldout.py: every method with one protocol; its JSON is recomputed from its predictions; the docs' table
+is the JSON a run wrote (docs/data/heldout_lasa.json)."""
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import gmrgp
+
+REPO = Path(__file__).resolve().parents[1]
+SCRIPT = REPO / "examples" / "heldout.py"
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, str(SCRIPT), *map(str, args)], capture_output=True, text=True,
+                          timeout=900)
+
+
+def _write_demos(folder: Path, n_demos: int = 4) -> list[np.ndarray]:
+    folder.mkdir()
+    demos = gmrgp.make_letter_b(n_demos, 40, random_state=2)
+    for k, d in enumerate(demos):
+        np.savetxt(folder / f"demo{k}.csv", np.column_stack([np.arange(40) * 0.05, d]), delimiter=",",
+                   header="t,x,y", comments="")
+    return demos
+
+
+@pytest.mark.slow
+def test_the_errors_are_recomputed_from_the_predictions(tmp_path):
+    _write_demos(tmp_path / "demos")
+    done = _run("--data", tmp_path / "demos", "--out", tmp_path / "out", "--n-points", 30, "--components", 2, 3,
+                "--mogp-sets", 1, "--mogp-iter", 20, "--no-progress")
+    assert done.returncode == 0, done.stderr[-3000:]
+    result = json.loads((tmp_path / "out" / "heldout.json").read_text())
+    arrays = np.load(tmp_path / "out" / "predictions.npz")
+    (name,) = result["sets"]
+    assert set(result["per_set"][name]) == {"gmr", "gmrgp", "gmrgp_c6", "promp", "promp_sample_cov", "kmp", "mogp"}
+    for method, errors in result["per_set"][name].items():
+        again = [np.sqrt(np.mean(np.sum((arrays[f"{name}/{method}/{k}"] - arrays[f"{name}/held_out/{k}"]) ** 2, 1)))
+                 for k in range(4)]
+        np.testing.assert_allclose(errors, again, rtol=1e-12)
+        row = result["summary"][method]
+        assert row["median"] == pytest.approx(np.median(again)) and row["mean"] == pytest.approx(np.mean(again))
+    # the held-out demonstrations are the files' resampled, and the via-points pass the conditioned models
+    demos = gmrgp.resample_demos(list(gmrgp.read_demos(tmp_path / "demos")), 30)
+    via = arrays["via_indices"]
+    for k in range(4):
+        np.testing.assert_allclose(arrays[f"{name}/held_out/{k}"], demos[k])
+        for method in ("gmrgp", "promp", "kmp"):
+            assert np.abs(arrays[f"{name}/{method}/{k}"][via] - demos[k][via]).max() < 0.5
+    assert result["summary"]["promp_sample_cov"]["median_ratio"] == 1.0
+
+
+@pytest.mark.slow
+def test_bad_arguments_end_with_one_line(tmp_path):
+    done = _run("--data", tmp_path / "missing", "--out", tmp_path / "out")
+    assert done.returncode == 2 and "--data" in done.stderr.strip().splitlines()[-1]
+    (tmp_path / "empty").mkdir()
+    done = _run("--data", tmp_path / "empty", "--out", tmp_path / "out")
+    assert done.returncode == 2 and "--data" in done.stderr.strip().splitlines()[-1]
+
+
+def test_docs_table_is_the_json_a_run_wrote():
+    result = json.loads((REPO / "docs" / "data" / "heldout_lasa.json").read_text())
+    text = (REPO / "docs" / "heldout.md").read_text(encoding="utf-8")
+    rows = {m.group(1): (float(m.group(2)), float(m.group(3)))
+            for m in re.finditer(r"^\| `(\w+)` \| ([\d.]+) \| ([\d.]+) \|", text, re.M)}
+    assert set(rows) == set(result["summary"])
+    for method, (median, mean) in rows.items():
+        assert median == pytest.approx(result["summary"][method]["median"], abs=0.0051)
+        assert mean == pytest.approx(result["summary"][method]["mean"], abs=0.0051)
+
