@@ -61,6 +61,7 @@ nav:
       - Online re-planning: online.md
       - The paper's figures and the baselines: figures.md
       - Benchmarks: benchmarks.md
+      - "Held-out demonstrations: every method, one protocol": heldout.md
       - How the cost grows: cost.md
       - "Full pose: orientation, 6-D plan and impedance, the tilted hole": pose.md
       - "Contact: what compliance buys": contact.md

@@ -129,7 +129,7 @@ def summarise(per_set: dict) -> dict:
     table = {m: {"median": float(np.median(e)), "mean": float(np.mean(e)), "n_folds": len(e)}
              for m, e in pooled.items()}
     ref = table.get(REFERENCE)
-    for m, row in table.items():
+    for row in table.values():
         if ref is not None and row["n_folds"] == ref["n_folds"]:
             row["median_ratio"] = row["median"] / ref["median"]
             row["mean_ratio"] = row["mean"] / ref["mean"]

@@ -65,13 +65,19 @@ def test_bad_arguments_end_with_one_line(tmp_path):
     assert done.returncode == 2 and "--data" in done.stderr.strip().splitlines()[-1]
 
 
-def test_docs_table_is_the_json_a_run_wrote():
-    result = json.loads((REPO / "docs" / "data" / "heldout_lasa.json").read_text())
-    text = (REPO / "docs" / "heldout.md").read_text(encoding="utf-8")
-    rows = {m.group(1): (float(m.group(2)), float(m.group(3)))
-            for m in re.finditer(r"^\| `(\w+)` \| ([\d.]+) \| ([\d.]+) \|", text, re.M)}
+def _table(text: str, heading: str) -> dict:
+    """The rows | `method` | median | mean | of the section under ``heading`` (up to the next ## heading)."""
+    section = text.split(f"## {heading}\n", 1)[1].split("\n## ", 1)[0]
+    return {m.group(1): (float(m.group(2)), float(m.group(3)))
+            for m in re.finditer(r"^\| `(\w+)` \| ([\d.]+) \| ([\d.]+) \|", section, re.M)}
+
+
+@pytest.mark.parametrize("heading, name", [("LASA handwriting", "heldout_lasa.json"),
+                                           ("Baxter valve, position", "heldout_baxter.json")])
+def test_docs_tables_are_the_json_a_run_wrote(heading, name):
+    result = json.loads((REPO / "docs" / "data" / name).read_text())
+    rows = _table((REPO / "docs" / "heldout.md").read_text(encoding="utf-8"), heading)
     assert set(rows) == set(result["summary"])
     for method, (median, mean) in rows.items():
         assert median == pytest.approx(result["summary"][method]["median"], abs=0.0051)
         assert mean == pytest.approx(result["summary"][method]["mean"], abs=0.0051)
-

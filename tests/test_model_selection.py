@@ -58,7 +58,8 @@ def test_scores_agree_with_a_refit_per_fold(demos, selection):
 
 def test_the_choice_is_the_argmin_and_its_model_is_fitted_to_all_demos(demos, selection):
     means = selection.rmse.mean(axis=1)
-    assert selection.best_index == int(np.argmin(means)) and selection.best is selection.candidates[selection.best_index]
+    assert selection.best_index == int(np.argmin(means))
+    assert selection.best is selection.candidates[selection.best_index]
     np.testing.assert_allclose(selection.scores, means)
     rows = selection.rows()
     assert [r["chosen"] for r in rows].count(True) == 1 and rows[selection.best_index]["chosen"]
