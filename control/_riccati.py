@@ -132,11 +132,43 @@ def _symmetric(M: ca.SX) -> ca.SX:
     return ca.tril2symm(ca.tril(M))
 
 
-def riccati_step(n: int, m: int, sp_A: ca.Sparsity, sp_B: ca.Sparsity) -> ca.Function:
+def n_factors(n: int, m: int) -> int:
+    """Numbers per step of the factors a Riccati function keeps (kind "factors"): vec(K_tᵀ) (n m), vec(W_tᵀ)
+    (n m), the strictly lower entries of L_t and its reciprocal diagonal (m (m + 1) / 2); the function also
+    returns P̃_t's lower triangle (n (n + 1) / 2) per step, apart."""
+    return 2 * n * m + m * (m + 1) // 2
+
+
+def _factor_column(K_T: ca.SX, W: ca.SX, L, inv_diag) -> ca.SX:
+    """One step's factors as a column (:func:`n_factors`)."""
+    m = len(inv_diag)
+    strict = [L[i][j] for i in range(m) for j in range(i)]
+    return ca.vertcat(ca.vec(K_T), ca.vec(W.T), *strict, *inv_diag)
+
+
+def _unpack_factors(column: ca.SX, n: int, m: int):
+    """(K_tᵀ (n, m), W_t (m, n), L (strictly lower entries as ``L[i][j]``), reciprocal diagonal) from a column of
+    :func:`_factor_column`."""
+    K_T = ca.reshape(column[: n * m], n, m)
+    W = ca.reshape(column[n * m : 2 * n * m], n, m).T
+    at = 2 * n * m
+    L: list[list[ca.SX]] = [[ca.SX(0)] * m for _ in range(m)]
+    for i in range(m):
+        for j in range(i):
+            L[i][j] = column[at]
+            at += 1
+    inv_diag = [column[at + j] for j in range(m)]
+    return K_T, W, L, inv_diag
+
+
+def riccati_step(n: int, m: int, sp_A: ca.Sparsity, sp_B: ca.Sparsity, factors: bool = False) -> ca.Function:
     """One backward step (P̃_{t+1}, p̃_{t+1}, c̃_{t+1}, Q_{t+1}, r_{t+1}, R_t, A, B) -> (P̃_t, p̃_t, c̃_t, K_tᵀ, k_t).
 
     P̃ and Q are stored as their lower triangles. c̃ is the constant of the
     cost-to-go, so that the optimal cost from x0 is x0ᵀ P̃_0 x0 − 2 p̃_0ᵀ x0 + c̃_0 without a second pass over Q.
+    With ``factors``, a sixth output holds what the step's affine part needs (:func:`n_factors`) and a seventh
+    P̃_t's lower triangle, so that a problem with the same Q and another reference can be solved by
+    :func:`affine_step` alone.
     """
     sp_P = ca.Sparsity.lower(n)
     P_next, p_next, c_next = ca.SX.sym("P", sp_P), ca.SX.sym("p", n), ca.SX.sym("c")
@@ -157,10 +189,33 @@ def riccati_step(n: int, m: int, sp_A: ca.Sparsity, sp_B: ca.Sparsity) -> ca.Fun
     P_t = ca.project(ca.tril(ca.mtimes(A.T, PA) - ca.mtimes(W.T, W)), sp_P)  # P̃_t = AᵀPA − GᵀH⁻¹G
     p_t = ca.mtimes(A.T, p) - ca.mtimes(W.T, w)  # p̃_t = Aᵀp − GᵀH⁻¹g
     c_t = c - ca.dot(w, w)  # c̃_t = c − gᵀH⁻¹g
-    return ca.Function(
-        "riccati_step", [P_next, p_next, c_next, Q, r, R, A, B], [P_t, p_t, c_t, K.T, k],
-        ["P_next", "p_next", "c_next", "Q", "r", "R", "A", "B"], ["P", "p", "c", "K_T", "k"],
-    )
+    outputs, names = [P_t, p_t, c_t, K.T, k], ["P", "p", "c", "K_T", "k"]
+    if factors:
+        outputs += [_factor_column(K.T, W, L, inv_diag), P_t.nz[:]]
+        names += ["F", "P_lower"]
+    return ca.Function("riccati_step", [P_next, p_next, c_next, Q, r, R, A, B], outputs,
+                       ["P_next", "p_next", "c_next", "Q", "r", "R", "A", "B"], names)
+
+
+def affine_step(n: int, m: int, sp_A: ca.Sparsity, sp_B: ca.Sparsity) -> ca.Function:
+    """The affine part of :func:`riccati_step` from its kept factors: (p̃_{t+1}, c̃_{t+1}, Q_{t+1}, r_{t+1}, F_t, B)
+    -> (p̃_t, c̃_t, k_t), with the same operations (W_t and L_t depend on the Q's alone, the reference enters only
+    here)."""
+    sp_P = ca.Sparsity.lower(n)
+    p_next, c_next = ca.SX.sym("p", n), ca.SX.sym("c")
+    Q, r, F = ca.SX.sym("Q", sp_P), ca.SX.sym("r", n), ca.SX.sym("F", n_factors(n, m))
+    A, B = ca.SX.sym("A", sp_A), ca.SX.sym("B", sp_B)
+    _, W, L, inv_diag = _unpack_factors(F, n, m)
+    q = ca.mtimes(ca.tril2symm(Q), r)
+    p = p_next + q
+    c = c_next + ca.dot(r, q)
+    g = ca.mtimes(B.T, p)  # g = Bᵀ p
+    w = _forward_substitution(L, inv_diag, g)
+    k = _backward_substitution(L, inv_diag, w)  # k = H⁻¹g
+    p_t = ca.mtimes(A.T, p) - ca.mtimes(W.T, w)  # p̃_t = Aᵀp − GᵀH⁻¹g
+    c_t = c - ca.dot(w, w)  # c̃_t = c − gᵀH⁻¹g
+    return ca.Function("affine_step", [p_next, c_next, Q, r, F, A, B], [p_t, c_t, k],
+                       ["p_next", "c_next", "Q", "r", "F", "A", "B"], ["p", "c", "k"])
 
 
 def rollout_step(n: int, m: int, sp_A: ca.Sparsity, sp_B: ca.Sparsity) -> ca.Function:
@@ -201,24 +256,45 @@ def psd_failures(n: int) -> ca.Function:
     return ca.Function("psd_failures", [Q], [failures], ["Q"], ["failures"])
 
 
-def riccati_block(n: int, m: int, sp_A: ca.Sparsity, sp_B: ca.Sparsity, steps: int, R_varying: bool) -> ca.Function:
+def riccati_block(n: int, m: int, sp_A: ca.Sparsity, sp_B: ca.Sparsity, steps: int, R_varying: bool,
+                  factors: bool = False) -> ca.Function:
     """``steps`` consecutive :func:`riccati_step` calls as one SX function (same signature; the per-step
     inputs and outputs stacked horizontally in the order they are consumed, R too if ``R_varying``)."""
-    step = riccati_step(n, m, sp_A, sp_B)
+    step = riccati_step(n, m, sp_A, sp_B, factors)
     sp_P = ca.Sparsity.lower(n)
     P, p, c = ca.SX.sym("P", sp_P), ca.SX.sym("p", n), ca.SX.sym("c")
     Q, r = ca.SX.sym("Q", ca.repmat(sp_P, 1, steps)), ca.SX.sym("r", n, steps)
     R = ca.SX.sym("R", m, m * steps if R_varying else m)
     A, B = ca.SX.sym("A", sp_A), ca.SX.sym("B", sp_B)
     inputs = [P, p, c, Q, r, R, A, B]
-    gains, feedforward = [], []
+    gains, feedforward, kept = [], [], []
     for j in range(steps):
         R_j = R[:, j * m : (j + 1) * m] if R_varying else R
-        P, p, c, K_T, k = step(P, p, c, Q[:, j * n : (j + 1) * n], r[:, j], R_j, A, B)
+        P, p, c, K_T, k, *F = step(P, p, c, Q[:, j * n : (j + 1) * n], r[:, j], R_j, A, B)
         gains.append(K_T)
         feedforward.append(k)
-    return ca.Function("riccati_block", inputs, [P, p, c, ca.horzcat(*gains), ca.horzcat(*feedforward)],
-                       step.name_in(), step.name_out())
+        kept.append(F)
+    outputs = [P, p, c, ca.horzcat(*gains), ca.horzcat(*feedforward)]
+    if factors:
+        outputs += [ca.horzcat(*[F[0] for F in kept]), ca.horzcat(*[F[1] for F in kept])]
+    return ca.Function("riccati_block", inputs, outputs, step.name_in(), step.name_out())
+
+
+def affine_block(n: int, m: int, sp_A: ca.Sparsity, sp_B: ca.Sparsity, steps: int) -> ca.Function:
+    """``steps`` consecutive :func:`affine_step` calls as one SX function (inputs and outputs stacked as in
+    :func:`riccati_block`)."""
+    step = affine_step(n, m, sp_A, sp_B)
+    sp_P = ca.Sparsity.lower(n)
+    p, c = ca.SX.sym("p", n), ca.SX.sym("c")
+    Q, r = ca.SX.sym("Q", ca.repmat(sp_P, 1, steps)), ca.SX.sym("r", n, steps)
+    F = ca.SX.sym("F", n_factors(n, m), steps)
+    A, B = ca.SX.sym("A", sp_A), ca.SX.sym("B", sp_B)
+    inputs = [p, c, Q, r, F, A, B]
+    feedforward = []
+    for j in range(steps):
+        p, c, k = step(p, c, Q[:, j * n : (j + 1) * n], r[:, j], F[:, j], A, B)
+        feedforward.append(k)
+    return ca.Function("affine_block", inputs, [p, c, ca.horzcat(*feedforward)], step.name_in(), step.name_out())
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -237,6 +313,7 @@ class RiccatiKey:
     B_nonzeros: tuple[tuple[int, int], ...]
     R_varying: bool
     jit: bool
+    kind: str = "full"  # "full"; "factors": also the per-step factors; "affine": the affine pass from them
 
 
 def sparsity_key(M: np.ndarray) -> tuple[tuple[int, int], ...]:
@@ -277,34 +354,50 @@ class RiccatiFunction:
     def __init__(self, key: RiccatiKey):
         self.key = key
         t_start = time.perf_counter()
-        inputs, outputs = _graph(key)
+        if key.kind == "affine":
+            inputs, outputs = _affine_graph(key)
+            names_in, names_out = ["Q", "r", "F", "params"], ["k", "X", "U", "cost"]
+        else:
+            inputs, outputs = _graph(key)
+            names_in, names_out = ["Q", "r", "R", "params"], ["K", "k", "X", "U", "cost", "failures"]
+            if key.kind == "factors":
+                names_out += ["F", "P_lower"]
         self.build_time = time.perf_counter() - t_start
         t_start = time.perf_counter()
-        self.function, self.jit = _make_function(
-            "tracking_lqr", inputs, outputs, ["Q", "r", "R", "params"], ["K", "k", "X", "U", "cost", "failures"],
-            key.jit,
-        )
+        self.function, self.jit = _make_function(f"tracking_lqr_{key.kind}", inputs, outputs, names_in, names_out,
+                                                 key.jit)
         self.compile_time = time.perf_counter() - t_start if self.jit else 0.0
         self._sizes_in = [self.function.nnz_in(i) for i in range(self.function.n_in())]
         self._buffer, self._evaluate = self.function.buffer()
         self._lock = threading.Lock()
         # outputs read under the lock and not handed out: bound once
         self._cost = np.empty(1)
-        self._failures = np.empty(key.T)
-        self._buffer.set_res(4, memoryview(self._cost))
-        self._buffer.set_res(5, memoryview(self._failures))
+        self._failures = np.zeros(key.T)
+        if key.kind == "affine":
+            self._buffer.set_res(3, memoryview(self._cost))
+        else:
+            self._buffer.set_res(4, memoryview(self._cost))
+            self._buffer.set_res(5, memoryview(self._failures))
 
     def __call__(self, Q: np.ndarray, r: np.ndarray, R: np.ndarray, params: np.ndarray) -> dict:
         """Evaluate on C-contiguous float64 arrays (see the module docstring for the layouts).
 
         Returns a dict with gains (T, m, n), feedforward (T, m), states x_1..x_T in rows 1..T of a (T+1, n)
         array (row 0 is for the caller), controls (T, m), cost (float) and ``invalid_Q``: the first index t
-        whose Q[t] failed the symmetry / semi-definiteness check, or None.
+        whose Q[t] failed the symmetry / semi-definiteness check, or None; with ``kind`` "factors" also
+        ``factors`` (T, :func:`n_factors`) and ``cost_to_go`` (T, n (n + 1) / 2). The affine function (``kind`` "affine") takes the factors in place of
+        R and returns no gains (they are the first n m numbers of each step's factors) and checks no Q.
         """
         n, m, T = self.key.n, self.key.m, self.key.T
-        out = {"gains": np.empty((T, m, n)), "feedforward": np.empty((T, m)), "states": np.empty((T + 1, n)),
-               "controls": np.empty((T, m))}
-        results = (out["gains"], out["feedforward"], out["states"][1:], out["controls"])
+        out = {"feedforward": np.empty((T, m)), "states": np.empty((T + 1, n)), "controls": np.empty((T, m))}
+        results = (out["feedforward"], out["states"][1:], out["controls"])
+        if self.key.kind != "affine":
+            out["gains"] = np.empty((T, m, n))
+            results = (out["gains"],) + results
+        if self.key.kind == "factors":
+            out["factors"] = np.empty((T, n_factors(n, m)))
+            out["cost_to_go"] = np.empty((T, n * (n + 1) // 2))  # P̃_t's lower triangle (column-major)
+            results += (None, None, out["factors"], out["cost_to_go"])
         with self._lock:
             buffer = self._buffer
             for i, (a, size) in enumerate(zip((Q, r, R, params), self._sizes_in)):
@@ -312,7 +405,8 @@ class RiccatiFunction:
                     raise RuntimeError(f"Riccati function input {i} has {a.size} values, expected {size}")
                 buffer.set_arg(i, memoryview(a.reshape(-1)))
             for i, res in enumerate(results):
-                buffer.set_res(i, memoryview(res.reshape(-1)))
+                if res is not None:  # (cost and failures are bound once)
+                    buffer.set_res(i, memoryview(res.reshape(-1)))
             self._evaluate()  # the buffer now points into this call's arrays: always rebind before evaluating
             status = buffer.ret()
             out["invalid_Q"] = int(np.flatnonzero(self._failures)[0]) if self._failures.any() else None
@@ -356,9 +450,10 @@ def _graph(key: RiccatiKey) -> tuple[list[ca.MX], list[ca.MX]]:
         R_rev = ca.reshape(R_rev, m, m * (T + pad))
     else:
         R_rev = R
-    block = riccati_block(n, m, sp_A, sp_B, _UNROLL, key.R_varying)
+    factors = key.kind == "factors"
+    block = riccati_block(n, m, sp_A, sp_B, _UNROLL, key.R_varying, factors)
     backward = block.mapaccum("riccati", blocks, 3, {"base": _MAPACCUM_BASE})
-    P, p, c, K_T_rev, k_rev = backward(
+    P, p, c, K_T_rev, k_rev, *F_rev = backward(
         ca.MX(ca.Sparsity.lower(n), 0), ca.MX.zeros(n), 0,
         ca.sparsity_cast(Q_lower, ca.repmat(ca.Sparsity.lower(n), 1, T + pad)), ca.reshape(r_rev, n, T + pad),
         R_rev, A, B,
@@ -373,7 +468,56 @@ def _graph(key: RiccatiKey) -> tuple[list[ca.MX], list[ca.MX]]:
     forward = rollout_step(n, m, sp_A, sp_B).mapaccum("rollout", T, 1, {"base": _MAPACCUM_BASE})
     X, U = forward(x0, K_T, k, A, B)
     failures = psd_failures(n).map(T, "serial")(Q)
-    return [Q, r, R, params], [K_T, k, X, U, cost, failures]
+    outputs = [K_T, k, X, U, cost, failures]
+    if factors:
+        nf, n_lower = n_factors(n, m), n * (n + 1) // 2
+        outputs.append(ca.reshape(F_rev[0].nz[_block_index(steps_back, np.arange(nf), nf)], nf, T))
+        outputs.append(ca.reshape(F_rev[1].nz[_block_index(steps_back, np.arange(n_lower), n_lower)], n_lower, T))
+    return [Q, r, R, params], outputs
+
+
+def _reversed_problem(key: RiccatiKey, Q: ca.MX, r: ca.MX, Q_f: ca.MX) -> tuple[int, int, ca.MX, ca.MX]:
+    """(blocks, pad, lower triangles of Q reversed and padded with the terminal weight on Q_T, r reversed and
+    padded): the inputs of the backward mapaccum."""
+    n, T = key.n, key.T
+    blocks = -(-T // _UNROLL)
+    pad = blocks * _UNROLL - T
+    rows, cols = np.tril_indices(n)
+    lower = np.sort(cols * n + rows)  # column-major positions of the lower triangle
+    reversed_blocks = np.arange(T - 1, -1, -1)
+    Q_lower = ca.vertcat(
+        ca.MX.zeros(pad * lower.size),
+        Q.nz[_block_index(reversed_blocks[:1], lower, n * n)] + Q_f[lower.tolist()],  # terminal weight
+        Q.nz[_block_index(reversed_blocks[1:], lower, n * n)],
+    )
+    r_rev = ca.vertcat(ca.MX.zeros(pad * n), r.nz[_block_index(reversed_blocks, np.arange(n), n)])
+    return blocks, pad, Q_lower, r_rev
+
+
+def _affine_graph(key: RiccatiKey) -> tuple[list[ca.MX], list[ca.MX]]:
+    """The affine pass (:func:`affine_step`) and the rollout from the factors of a "factors" function:
+    (Q, r, F (n_factors, T), params = [x0, nz(A), nz(B), vec(Q_f), P̃_0's lower triangle]) -> (k, X, U, cost)."""
+    n, m, T = key.n, key.m, key.T
+    nf = n_factors(n, m)
+    sp_A, sp_B = _sparsity((n, n), key.A_nonzeros), _sparsity((n, m), key.B_nonzeros)
+    Q, r, F = ca.MX.sym("Q", n, n * T), ca.MX.sym("r", n, T), ca.MX.sym("F", nf, T)
+    n_lower = n * (n + 1) // 2
+    params = ca.MX.sym("params", n + sp_A.nnz() + sp_B.nnz() + n * n + n_lower)
+    x0, A_nz, B_nz, Q_f, P_0 = ca.vertsplit(params, np.cumsum([0, n, sp_A.nnz(), sp_B.nnz(), n * n, n_lower]).tolist())
+    A, B = ca.sparsity_cast(A_nz, sp_A), ca.sparsity_cast(B_nz, sp_B)
+    blocks, pad, Q_lower, r_rev = _reversed_problem(key, Q, r, Q_f)
+    F_rev = ca.vertcat(ca.MX.zeros(pad * nf), F.nz[_block_index(np.arange(T - 1, -1, -1), np.arange(nf), nf)])
+    backward = affine_block(n, m, sp_A, sp_B, _UNROLL).mapaccum("affine", blocks, 2, {"base": _MAPACCUM_BASE})
+    p, c, k_rev = backward(ca.MX.zeros(n), 0, ca.sparsity_cast(Q_lower, ca.repmat(ca.Sparsity.lower(n), 1, T + pad)),
+                           ca.reshape(r_rev, n, T + pad), ca.reshape(F_rev, nf, T + pad), A, B)
+    P_0 = ca.tril2symm(ca.sparsity_cast(P_0, ca.Sparsity.lower(n)))
+    cost = ca.bilin(P_0, x0, x0) - 2 * ca.dot(p[:, blocks - 1], x0) + c[:, blocks - 1]  # V_0(x0)
+    steps_back = T + pad - 1 - np.arange(T)
+    k = ca.reshape(k_rev.nz[_block_index(steps_back, np.arange(m), m)], m, T)
+    K_T = ca.reshape(F[: n * m, :], n, m * T)
+    forward = rollout_step(n, m, sp_A, sp_B).mapaccum("rollout", T, 1, {"base": _MAPACCUM_BASE})
+    X, U = forward(x0, K_T, k, A, B)
+    return [Q, r, F, params], [k, X, U, cost]
 
 
 def _compiler() -> str | None:

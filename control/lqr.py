@@ -245,25 +245,32 @@ class TrackingLQR:
         self._B_key = _riccati.sparsity_key(system.B)
         self._A_nz = _riccati.nonzero_values(system.A, self._A_key)
         self._B_nz = _riccati.nonzero_values(system.B, self._B_key)
-        self._horizons: dict[int, tuple[_riccati.RiccatiFunction, np.ndarray]] = {}  # T -> (function, dt · (0..T))
+        self._horizons: dict[tuple[int, str], tuple[_riccati.RiccatiFunction, np.ndarray]] = {}  # (function, times)
+        self._checked_terminal: np.ndarray | None = None  # the last terminal weight that passed the check
 
-    def _riccati_function(self, T: int) -> tuple[_riccati.RiccatiFunction, np.ndarray]:
-        if T not in self._horizons:
+    def _riccati_function(self, T: int, kind: str = "full") -> tuple[_riccati.RiccatiFunction, np.ndarray]:
+        if (T, kind) not in self._horizons:
             key = _riccati.RiccatiKey(self.system.n_states, self.system.n_controls, T, self._A_key, self._B_key,
-                                    self.R.ndim == 3, self.jit)
+                                    self.R.ndim == 3, self.jit, kind)
             time_axis = self.system.dt * np.arange(T + 1)
             time_axis.setflags(write=False)
-            self._horizons[T] = (_riccati.get_riccati_function(key), time_axis)
-        return self._horizons[T]
+            self._horizons[T, kind] = (_riccati.get_riccati_function(key), time_axis)
+        return self._horizons[T, kind]
 
-    def prepare(self, T: int) -> RiccatiFunctionInfo:
-        """Build (and compile) the Riccati function for horizon T now instead of at the first :meth:`solve`."""
+    def prepare(self, T: int, *, reuse: bool = False) -> RiccatiFunctionInfo:
+        """Build (and compile) the Riccati function for horizon T now instead of at the first :meth:`solve`.
+
+        ``reuse``: the two functions that :meth:`solve` with a ``factor_cache`` uses instead (the recursion that
+        keeps its factors, and the affine pass from them); the times reported are their sums.
+        """
         T = integer(T, "T", minimum=1)
-        function, _ = self._riccati_function(T)
-        return RiccatiFunctionInfo(T, function.jit, function.build_time, function.compile_time)
+        kinds = ("factors", "affine") if flag(reuse, "reuse") and self.R.ndim == 2 else ("full",)
+        functions = [self._riccati_function(T, kind)[0] for kind in kinds]
+        return RiccatiFunctionInfo(T, all(f.jit for f in functions), sum(f.build_time for f in functions),
+                                   sum(f.compile_time for f in functions))
 
     def solve(self, x0: ArrayLike, reference: ArrayLike, Q: ArrayLike, *, terminal_weight: ArrayLike | None = None,
-              t0: float = 0.0, horizon: int | None = None) -> TrackingPlan:
+              t0: float = 0.0, horizon: int | None = None, factor_cache: dict | None = None) -> TrackingPlan:
         """Optimal plan from x0 tracking ``reference`` with precision ``Q``.
 
         Parameters
@@ -285,6 +292,12 @@ class TrackingLQR:
             lengths share one compiled function (a receding horizon). The steps after T get Q = 0, the terminal
             weight is added to Q_T: zero-cost steps leave a zero cost-to-go at zero, so the plan (T steps) is
             the same as without padding.
+        factor_cache : dict, optional
+            Kept between calls (a receding horizon): the per-step factors of the recursion (gains, L⁻¹ G, the
+            Cholesky factor of R + BᵀPB and P̃), which depend on Q, R and the terminal weight alone. When Q is
+            the end of the Q of the call that filled it and the terminal weight is the same, only the affine part
+            (the reference's) and the rollout run, with the same operations: the plan is that of a full solve (to
+            rounding). Not for a time-varying R.
 
         Returns
         -------
@@ -304,9 +317,12 @@ class TrackingLQR:
         T_fn = T if horizon is None else integer(horizon, "horizon", minimum=1)
         if T_fn < T:
             raise ValueError(f"horizon is {T_fn}, expected at least T = {T} (the steps of reference)")
-        Q_in, r_in, R_in, Q_f_in = self._padded(Q, reference, Q_f, T_fn)
-        function, time_axis = self._riccati_function(T_fn)
-        out = function(Q_in, r_in, R_in, np.concatenate((x0, self._A_nz, self._B_nz, Q_f_in.ravel())))
+        if factor_cache is None or self.R.ndim == 3:
+            Q_in, r_in, R_in, Q_f_in = self._padded(Q, reference, Q_f, T_fn)
+            function, time_axis = self._riccati_function(T_fn)
+            out = function(Q_in, r_in, R_in, np.concatenate((x0, self._A_nz, self._B_nz, Q_f_in.ravel())))
+        else:
+            out, time_axis = self._solve_with_factors(factor_cache, x0, reference, Q, Q_f, T_fn)
         _raise_on_fault(out, reference, Q)
         out["states"][0] = x0
         if T_fn > T:
@@ -320,6 +336,43 @@ class TrackingLQR:
             controls=out["controls"], gains=out["gains"], feedforward=out["feedforward"], reference=reference,
             Q=Q, cost=out["cost"], position_dim=self.system.position_dim,
         )
+
+    def _solve_with_factors(self, cache: dict, x0: np.ndarray, reference: np.ndarray, Q: np.ndarray,
+                            Q_f: np.ndarray, T_fn: int) -> tuple[dict, np.ndarray]:
+        """The compiled solve through ``cache`` (:meth:`solve`'s ``factor_cache``): the affine pass from the kept
+        factors when Q is the end of the kept Q with the same terminal weight, else the recursion that keeps them.
+
+        The kept arrays run T + T_fn rows, zero after the T steps of the solve that kept them (the terminal weight
+        on its last Q): the affine pass of a problem of T' <= T steps, the end of that one, takes rows
+        T − T' … T − T' + T_fn' − 1 of them as they are (views: zero factors and Q after its end are zero-cost steps).
+        """
+        T, n, m = Q.shape[0], self.system.n_states, self.system.n_controls
+        entry = cache.get("entry")
+        kept = None if entry is None or entry["lqr"] is not self else entry["Q"]
+        if kept is not None and kept.shape[0] >= T and kept.shape[0] - T + T_fn <= entry["factors"].shape[0] \
+                and np.array_equal(entry["Q_f"], Q_f) and np.array_equal(kept[kept.shape[0] - T:], Q):
+            shift = kept.shape[0] - T
+            r_in = np.zeros((T_fn, n))
+            r_in[:T] = reference
+            params = np.concatenate((x0, self._A_nz, self._B_nz, np.zeros(n * n), entry["cost_to_go"][shift]))
+            function, time_axis = self._riccati_function(T_fn, "affine")
+            out = function(entry["Q_in"][shift : shift + T_fn], r_in, entry["factors"][shift : shift + T_fn], params)
+            out["gains"] = entry["gains"][shift : shift + T_fn]  # read-only: the plans' views of it
+            return out, time_axis
+        Q_in, r_in, R_in, Q_f_in = self._padded(Q, reference, Q_f, T_fn)
+        function, time_axis = self._riccati_function(T_fn, "factors")
+        out = function(Q_in, r_in, R_in, np.concatenate((x0, self._A_nz, self._B_nz, Q_f_in.ravel())))
+        if out["invalid_Q"] is None and np.isfinite(out["cost"]):
+            rows = T + T_fn
+            factors, gains, Q_kept = np.zeros((rows, out["factors"].shape[1])), np.zeros((rows, m, n)), \
+                np.zeros((rows, n, n))
+            factors[:T], gains[:T], Q_kept[:T] = out["factors"][:T], out["gains"][:T], Q
+            Q_kept[T - 1] += Q_f  # the terminal weight on Q_T, as _padded puts it
+            for array in (factors, gains, Q_kept):
+                array.setflags(write=False)
+            cache["entry"] = {"lqr": self, "Q": Q if not Q.flags.writeable else Q.copy(), "Q_f": Q_f.copy(),
+                              "factors": factors, "gains": gains, "Q_in": Q_kept, "cost_to_go": out["cost_to_go"]}
+        return out, time_axis
 
     def _checked_problem(self, x0: ArrayLike, reference: ArrayLike,
                          Q: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
@@ -372,7 +425,10 @@ class TrackingLQR:
             return real(float(Q_f), "terminal_weight", non_negative=True) * np.eye(n)
         if Q_f.shape != (n, n):
             raise ValueError(f"terminal_weight has shape {Q_f.shape}, expected ({n}, {n})")
-        _check_symmetric_psd(Q_f, "terminal_weight")
+        checked = self._checked_terminal  # a receding planner passes the same weight at every cycle: checked once
+        if checked is None or not np.array_equal(checked, Q_f):
+            _check_symmetric_psd(Q_f, "terminal_weight")
+            self._checked_terminal = Q_f.copy()
         return Q_f
 
     def __repr__(self) -> str:

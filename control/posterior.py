@@ -328,7 +328,8 @@ def checked_prediction(N: int, mean: ArrayLike, cov: ArrayLike) -> tuple[np.ndar
 def tracking_plan(lqr: TrackingLQR, times: np.ndarray, mean: np.ndarray, cov: np.ndarray, x0: ArrayLike | None, *,
                   scale: float, min_variance: float, max_precision: float, velocity_precision: float,
                   terminal_weight: ArrayLike | str | None, horizon: int | None = None,
-                  hold_cache: dict | None = None, precision_cache: dict | None = None) -> TrackingPlan:
+                  hold_cache: dict | None = None, precision_cache: dict | None = None,
+                  factor_cache: dict | None = None) -> TrackingPlan:
     """The plan of :func:`plan_from_mean_covariance` on a given LQR (its system's dt is the step of ``times``).
 
     ``horizon`` pads the LQR problem (:meth:`TrackingLQR.solve`); ``hold_cache`` (a dict) keeps the holding
@@ -336,6 +337,8 @@ def tracking_plan(lqr: TrackingLQR, times: np.ndarray, mean: np.ndarray, cov: np
     ``precision_cache`` (a dict) keeps the last covariances and their precisions: covariances equal to the end of
     those (a receding planner's remaining horizon, when only the via-points' positions moved: a GP's covariance
     does not depend on them) take the end of the precisions instead of being bounded and inverted again.
+    ``factor_cache`` (a dict): :meth:`TrackingLQR.solve`'s, the recursion's factors of the last precisions, so
+    that a plan for the end of them runs only the reference's affine pass.
     """
     order = lqr.system.n_states // mean.shape[1]
     settings = (scale, min_variance, max_precision, velocity_precision, order)
@@ -362,7 +365,8 @@ def tracking_plan(lqr: TrackingLQR, times: np.ndarray, mean: np.ndarray, cov: np
                                              lqr.R if lqr.R.ndim == 2 else lqr.R[-1])
             if hold_cache is not None:
                 hold_cache.update(Q=Q[-1].copy(), weight=terminal_weight)
-    return lqr.solve(x0, reference, Q, terminal_weight=terminal_weight, t0=times[0], horizon=horizon)
+    return lqr.solve(x0, reference, Q, terminal_weight=terminal_weight, t0=times[0], horizon=horizon,
+                     factor_cache=factor_cache)
 
 
 def _gradient(f: np.ndarray, dt: float) -> np.ndarray:

@@ -46,7 +46,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._checks import float_array, integer, real
+from ._checks import flag, float_array, integer, real
 from .lqr import RiccatiFunctionInfo, TrackingLQR, TrackingPlan
 from .posterior import (
     checked_prediction,
@@ -175,6 +175,12 @@ class RecedingPlanner:
         (and added ones appended with ``condition`` on the posterior); more, and the prior is conditioned from
         scratch. Default 0: at a handful of via-points a GMR-based GP conditioned from scratch was measured
         faster than moving one point (``examples/bench_control.py`` prints both); raise it for many via-points.
+    reuse : bool, default True
+        Reuse the last cycle's work where the remaining horizon's is the same (a GP's covariance does not depend on
+        the via-points' values): the precisions of covariances equal to the end of the last ones, and the Riccati
+        recursion's factors of those precisions (``TrackingLQR.solve(factor_cache=)``), so that a cycle runs only
+        the reference's affine pass and the rollout. The plans are those of a cycle from scratch (to rounding:
+        tested to 1e-10 relative). False: every cycle from scratch (a reference for benchmarks).
 
     Attributes
     ----------
@@ -196,7 +202,8 @@ class RecedingPlanner:
                  terminal_weight: ArrayLike | str | None = _UNSET, order: int = _UNSET,
                  horizons: tuple[int, ...] | None = None,
                  reachable: Callable[[np.ndarray], ArrayLike] | None = None, min_lead: float = 0.0,
-                 max_incremental: int = 0, jit: bool | None = _UNSET, noise_variance: float | None = _UNSET):
+                 max_incremental: int = 0, jit: bool | None = _UNSET, noise_variance: float | None = _UNSET,
+                 reuse: bool = True):
         via_variance = renamed_keyword("noise_variance", "via_variance", noise_variance, via_variance,
                                        "RecedingPlanner")
         for method in ("condition", "predict"):
@@ -230,6 +237,7 @@ class RecedingPlanner:
         self.reachable = reachable
         self.min_lead = real(min_lead, "min_lead", non_negative=True)
         self.max_incremental = integer(max_incremental, "max_incremental", minimum=0)
+        self.reuse = flag(reuse, "reuse")
         self.jit = settings.jit
         self.plan_: TrackingPlan | None = None
         self.posterior_ = None
@@ -242,6 +250,7 @@ class RecedingPlanner:
         self._model_index: list[int] = []  # accepted via-point i is via-point _model_index[i] of posterior_
         self._hold_cache: dict = {}
         self._precision_cache: dict = {}  # the last covariances and precisions (tracking_plan)
+        self._factor_cache: dict = {}  # the recursion's factors of the last full solve (TrackingLQR.solve)
         self._last_update_time: float | None = None
 
     @property
@@ -266,7 +275,7 @@ class RecedingPlanner:
             lqr = TrackingLQR(DoubleIntegrator(self._n_outputs, self.dt, order=self.order), self.R, jit=self.jit)
             if lqr.R.ndim == 3:
                 raise ValueError("R is time-varying; a receding planner needs one R for every horizon")
-            self.riccati_functions_ = tuple(lqr.prepare(h) for h in self.horizons)
+            self.riccati_functions_ = tuple(lqr.prepare(h, reuse=self.reuse) for h in self.horizons)
             self._lqr = lqr
         return self
 
@@ -404,7 +413,9 @@ class RecedingPlanner:
                                   min_variance=self.min_variance, max_precision=self.max_precision,
                                   velocity_precision=self.velocity_precision,
                                   terminal_weight=self.terminal_weight, horizon=horizon,
-                                  hold_cache=self._hold_cache, precision_cache=self._precision_cache)
+                                  hold_cache=self._hold_cache,
+                                  precision_cache=self._precision_cache if self.reuse else None,
+                                  factor_cache=self._factor_cache if self.reuse else None)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             raise _Rejected(f"planning failed: {exc}") from None
         timings["solve_s"] = time.perf_counter() - clock

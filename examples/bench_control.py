@@ -20,13 +20,14 @@ from __future__ import annotations
 
 import argparse
 import os
+import pickle
 import platform
 import time
 from pathlib import Path
 
 import casadi
 import numpy as np
-from _cli import check_outputs, positive_int, update_bench, write_json
+from _cli import check_outputs, machine, positive_int, update_bench, write_json
 from _timing import wall_and_cpu
 from threadpoolctl import threadpool_limits
 
@@ -100,13 +101,17 @@ def replanning_problem(seed: int = 0, model_kind: str = "gmrgp"):
     return model, 0.01 * np.arange(301), x_via, y_via
 
 
-def replanning_cycle(repeat: int, jit: bool, max_incremental: int = 0, model_kind: str = "gmrgp") -> dict:
+def replanning_cycle(repeat: int, jit: bool, max_incremental: int = 0, model_kind: str = "gmrgp",
+                     reuse: bool = True) -> dict:
     """Latency of RecedingPlanner cycles (condition + predict + padded LQR solve) over a 3 s motion, re-planning
     every 20 ms with the obstacle via-points perceived with 2 mm of noise, as ratios to the period and to one LQR
-    solve of the full horizon measured in the same run."""
+    solve of the full horizon measured in the same run. ``reuse=False``: every cycle from scratch (the planner's
+    ``reuse=False``, and a prior that has kept nothing of its last conditioning: a fresh copy before each cycle,
+    outside the timed call), the reference of the reuse."""
     model, times, x_via, y_via = replanning_problem(model_kind=model_kind)
     planner = control.RecedingPlanner(model, times, via_variance=1e-8, R=0.1, max_precision=1e6, jit=jit,
-                                      max_incremental=max_incremental).prepare()
+                                      max_incremental=max_incremental, reuse=reuse).prepare()
+    pickled = pickle.dumps(model)
     rng = np.random.default_rng(1)
     state = np.r_[y_via[0], 0.0, 0.0, 0.0]
     planner.update(0.0, state, x_via, y_via)  # first cycle (warm-up)
@@ -116,6 +121,8 @@ def replanning_cycle(repeat: int, jit: bool, max_incremental: int = 0, model_kin
         for t in cycle_times:
             noisy = y_via.copy()
             noisy[1:3] += rng.normal(0.0, 0.002, (2, 3))
+            if not reuse:
+                planner.model = pickle.loads(pickled)
             c0 = time.thread_time()
             results.append(planner.update(float(t), state, x_via, noisy))
             cpu.append(time.thread_time() - c0)
@@ -192,6 +199,9 @@ def main(argv=None) -> dict:
         times["numpy_rollout"] = timeit(lambda: numpy_rollout(system, x0, plan.gains, plan.feedforward),
                                         max(3, args.repeat // 50))
         replanning = replanning_cycle(args.repeat, jit_info.jit)
+        scratch = replanning_cycle(args.repeat, jit_info.jit, reuse=False)
+        replanning["from_scratch"] = {key: scratch[key] for key in ("median_s", "p99_s", "median_cpu_s", "p99_cpu_s",
+                                                                   "parts_median_s")}
         replanning["incremental_median_s"] = replanning_cycle(args.repeat, jit_info.jit, max_incremental=2)["median_s"]
         mogp_cycle = replanning_cycle(args.repeat, jit_info.jit, model_kind="mogp")
         croc = crocoddyl_ratio(T, args.repeat, times["casadi_jit"]["median_s"])
@@ -231,6 +241,11 @@ def main(argv=None) -> dict:
           f"{replanning['median_over_period']:.1%} of the {REPLAN_PERIOD_S * 1e3:g} ms period, p99 "
           f"{replanning['p99_over_period']:.1%}; {replanning['median_over_lqr_solve']:.1f}x one LQR solve of the "
           f"horizon ({ms(replanning['lqr_solve_median_s']).strip()})")
+    print(f"  every cycle from scratch in the same run (no reuse of the last cycle's work): median "
+          f"{ms(scratch['median_cpu_s']).strip()} CPU, p99 {ms(scratch['p99_cpu_s']).strip()}; with reuse "
+          f"{ms(replanning['median_cpu_s']).strip()} and {ms(replanning['p99_cpu_s']).strip()} CPU "
+          f"({replanning['median_cpu_s'] / scratch['median_cpu_s']:.2f}x and "
+          f"{replanning['p99_cpu_s'] / scratch['p99_cpu_s']:.2f}x)")
     print(f"  parts (median): condition {ms(parts['condition_s']).strip()}, predict {ms(parts['predict_s']).strip()}, "
           f"precision + LQR {ms(parts['solve_s']).strip()}; moving points incrementally (replace_via_point): "
           f"{replanning['incremental_median_s'] / replanning['median_s']:.2f}x the from-scratch cycle")
@@ -253,6 +268,11 @@ def main(argv=None) -> dict:
          "target": f"<= {TARGET_P99_FRACTION:g}", "met": mogp_cycle["p99_over_period"] <= TARGET_P99_FRACTION},
         {"name": "GMR-based GP re-planning cycle median (s, CPU time)", "value": replanning["median_cpu_s"],
          "target": f"<= {TARGET_GMRGP_MEDIAN_S:g}", "met": replanning["median_cpu_s"] <= TARGET_GMRGP_MEDIAN_S},
+        {"name": "GMR-based GP re-planning cycle p99 (s, CPU time)", "value": replanning["p99_cpu_s"],
+         "target": f"<= {TARGET_P99_FRACTION * FAST_PERIOD_S:g}",
+         "met": replanning["p99_cpu_s"] <= TARGET_P99_FRACTION * FAST_PERIOD_S},
+        {"name": "GMR-based GP re-planning cycle median, reuse / from scratch (CPU time)",
+         "value": replanning["median_cpu_s"] / scratch["median_cpu_s"], "target": None, "met": None},
         {"name": "GMR-based GP re-planning cycle p99 (CPU time) / 4 ms period",
          "value": replanning["p99_cpu_s"] / FAST_PERIOD_S, "target": f"<= {TARGET_P99_FRACTION:g}",
          "met": replanning["p99_cpu_s"] / FAST_PERIOD_S <= TARGET_P99_FRACTION},
@@ -272,15 +292,15 @@ def main(argv=None) -> dict:
           f"(condition {ms(mp['condition_s']).strip()}, predict {ms(mp['predict_s']).strip()}, precision + LQR "
           f"{ms(mp['solve_s']).strip()})")
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
-    print(f"load average {load}: on a shared machine pre-emption inflates wall times; CPU times beside them")
+    print(f"load average {load}: on a shared machine pre-emption inflates wall times; CPU times beside them; "
+          f"CPU flags {machine()['cpu_flags']}")
     for row in goal_rows:
         verdict = "" if row["met"] is None else ("met" if row["met"] else "NOT met")
         print(f"  speed goal: {row['name']}: {row['value']:.4g} (target {row['target']}) {verdict}")
     update_bench(args.bench_json, "control", goal_rows)
 
     result = {
-        "machine": {"python": platform.python_version(), "numpy": np.__version__, "casadi": casadi.__version__,
-                    "processor": platform.processor() or platform.machine()},
+        "machine": machine() | {"casadi": casadi.__version__, "processor": platform.processor() or platform.machine()},
         "problem": {"T": T, "n_states": 6, "n_controls": 3, "dt": system.dt, "Q": "random full PSD, time-varying",
                     "R": R},
         "jit": jit_info.jit,
