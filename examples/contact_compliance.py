@@ -40,8 +40,9 @@ import _peg
 from _cli import check_outputs, dask_client, positive_int, save_figure, write_json
 from _plots import METHOD_COLORS
 
-from robots import contact_task
 from robots.contact import SENSOR_CUTOFF_HZ
+from robots.peg import compliance as contact_task
+from robots.peg import judge
 
 ERRORS_MM = (0.0, 0.5, 1.0, 2.0, 4.0)
 CLEARANCES_MM = (0.2, 0.5, 1.0)
@@ -61,7 +62,7 @@ def grid(quick: bool = False) -> dict:
 
 
 def jobs(axes: dict, seeds) -> list:
-    """``(function, args)`` per seed: ``robots.contact_task.compliance_seed`` with the experiment's learners and
+    """``(function, args)`` per seed: ``robots.peg.compliance.compliance_seed`` with the experiment's learners and
     planners (``_peg``'s partials of installed packages), picklable by reference (a worker needs no examples)."""
     planners = {float(s): _peg.planner(s) for s in axes["scales"]}
     return [(contact_task.compliance_seed, (seed, _peg.learners(), planners, axes["errors_mm"], axes["clearances_mm"],
@@ -98,15 +99,15 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, backend: str = "loky", q
     if todo:
         bar = tqdm(total=len(todo), desc="seeds", unit="seed", disable=not progress, file=sys.stderr)
         with parallel_config(backend=backend, n_jobs=workers if backend == "loky" else -1):
-            for r in Parallel(return_as="generator_unordered")(delayed(f)(*a) for f, a in jobs(axes, todo)):
-                r["axes"] = axes
+            for run_ in Parallel(return_as="generator_unordered")(delayed(f)(*a) for f, a in jobs(axes, todo)):
+                r = {"seed": run_.seed, **run_.details, "wall_s": run_.wall_s, "cpu_s": run_.cpu_s, "axes": axes}
                 write_json(_seed_path(out, r["seed"]), r)
                 results[r["seed"]] = r
                 bar.update()
         bar.close()
     records = [rec for s in sorted(results) for rec in results[s]["records"]]
     data = {"cells": contact_task.compliance_cells(records), "methods": list(METHODS), "axes": axes,
-            "n_seeds": n_seeds, "plant": contact_task.plant_config(),
+            "n_seeds": n_seeds, "plant": judge.plant_config(),
             "run": {"backend": backend, "workers": workers, "seeds_run": len(todo),
                     "wall_time_s": time.perf_counter() - t0,
                     "worker_cpu_s": sum(results[s]["cpu_s"] for s in todo),
