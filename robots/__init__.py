@@ -16,6 +16,7 @@ imported lazily. Errors: a wrong type raises ``TypeError``, a wrong value ``Valu
 """
 
 from ._deprecation import alias_modules as _alias_modules
+from ._deprecation import moved_name as _moved_name
 from .controller import GravityCompensation, OperationalSpaceController, TorqueController
 from .panda import Q_HOME, VERTICAL_ROTATION, IKError, Panda, panda_urdf_path
 from .plan import CartesianPlan, PlanSamples
@@ -62,10 +63,8 @@ _alias_modules({
 
 
 def __getattr__(name: str):
-    from ._deprecation import moved_name
-
     if name == "SimulationDiverged":  # the former name, for one release (warns)
-        return moved_name("robots.SimulationDiverged", "robots.simulation", "SimulationDivergedError")
+        return _moved_name("robots.SimulationDiverged", "robots.simulation", "SimulationDivergedError")
     if name in _TASK_NAMES:
-        return moved_name(f"robots.{name}", "robots.peg.task", name)
+        return _moved_name(f"robots.{name}", "robots.peg.task", name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

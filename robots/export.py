@@ -42,6 +42,7 @@ from numpy.typing import ArrayLike
 from ._checks import as_array, positive
 from ._files import atomic_write
 from .plan import CartesianPlan
+from .rotations import quaternion_from_rotation
 
 __all__ = ["PLAN_FORMAT_VERSION", "PlanFile", "PlanFileError", "filter_deviation", "first_order_filter",
            "plan_file", "read_plan_file", "write_plan_file"]
@@ -200,39 +201,10 @@ def plan_file(plan: CartesianPlan, rate: float = 1000.0, *, inertia: float | Arr
     units = ("1/s^2", "1/s") if inertia is None else ("N/m", "N s/m")
     pose, names = s.position, ["x", "y", "z"]
     if s.rotation is not None:  # a pose plan: the reference rotation as a unit quaternion (w, x, y, z)
-        pose, names = np.column_stack([pose, _quaternions(s.rotation)]), names + ["qw", "qx", "qy", "qz"]
+        pose, names = np.column_stack([pose, quaternion_from_rotation(s.rotation)]), names + ["qw", "qx", "qy", "qz"]
     meta = {"format": _FORMAT, "version": PLAN_FORMAT_VERSION, "pose_names": names, "rate": rate,
             "frame": frame, "stiffness_unit": units[0], "damping_unit": units[1], "dropped_asymmetry": dropped}
     return _validated(t, pose, sym_K, sym_D, meta, "the plan to export")
-
-
-def _quaternions(rotations: np.ndarray) -> np.ndarray:
-    """Unit quaternions (w, x, y, z), w >= 0, of rotation matrices (n, 3, 3) (Shepperd's method, largest pivot)."""
-    R = rotations
-    tr = np.trace(R, axis1=1, axis2=2)
-    cand = np.stack([tr, R[:, 0, 0], R[:, 1, 1], R[:, 2, 2]], axis=1)
-    pick = np.argmax(cand, axis=1)
-    q = np.empty((len(R), 4))
-    for i in range(4):  # the short axis: four pivots
-        m = pick == i
-        if not m.any():
-            continue
-        r = R[m]
-        if i == 0:
-            w = 0.5 * np.sqrt(1.0 + tr[m])
-            q[m] = np.column_stack([w, (r[:, 2, 1] - r[:, 1, 2]) / (4 * w), (r[:, 0, 2] - r[:, 2, 0]) / (4 * w),
-                                    (r[:, 1, 0] - r[:, 0, 1]) / (4 * w)])
-        else:
-            a, b, c = i - 1, i % 3, (i + 1) % 3
-            v = 0.5 * np.sqrt(1.0 + r[:, a, a] - r[:, b, b] - r[:, c, c])
-            out = np.empty((m.sum(), 4))
-            out[:, 0] = (r[:, c, b] - r[:, b, c]) / (4 * v)
-            out[:, 1 + a] = v
-            out[:, 1 + b] = (r[:, b, a] + r[:, a, b]) / (4 * v)
-            out[:, 1 + c] = (r[:, c, a] + r[:, a, c]) / (4 * v)
-            q[m] = out
-    q *= np.where(q[:, :1] < 0, -1.0, 1.0)
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
 def _k_names(prefix: str, k: int) -> list[str]:

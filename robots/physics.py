@@ -44,6 +44,7 @@ from ._checks import as_array, count, positive
 from .contact import ContactRecorder
 from .controller import OperationalSpaceController
 from .panda import Panda
+from .rotations import quaternion_from_rotation
 from .scene import PegInHoleScene
 
 if TYPE_CHECKING:
@@ -301,11 +302,6 @@ def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
                      w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
 
 
-def _rotation_quat(R: np.ndarray) -> np.ndarray:
-    q = pin.Quaternion(R)
-    return np.array([q.w, q.x, q.y, q.z])
-
-
 # ---------------------------------------------------------------------------------------------------- the plant
 class MujocoPlant:
     """The Panda with its peg and the scene in MuJoCo: the world the controller acts on.
@@ -415,9 +411,9 @@ class MujocoPlant:
         L, r = panda.peg_length, panda.peg_radius
         centre = tip.act(np.array([0.0, 0.0, -0.5 * L]))  # the peg runs from the tip up the tool's -z axis
         link7.add_geom(name="peg", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[r, 0.5 * L, 0.0], pos=centre,
-                       quat=_rotation_quat(tip.rotation), mass=0.0, contype=1, conaffinity=0,
+                       quat=quaternion_from_rotation(tip.rotation), mass=0.0, contype=1, conaffinity=0,
                        rgba=[0.85, 0.65, 0.13, 1.0])
-        link7.add_site(name="peg_tip", pos=tip.translation, quat=_rotation_quat(tip.rotation))
+        link7.add_site(name="peg_tip", pos=tip.translation, quat=quaternion_from_rotation(tip.rotation))
         labels["peg"] = "peg"
 
     def _free_peg(self, spec, mujoco, labels):

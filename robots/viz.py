@@ -31,6 +31,8 @@ from numpy.typing import ArrayLike
 from ._checks import as_array, positive
 from ._files import atomic_write
 from .panda import Panda
+from .physics import bore_boxes
+from .rotations import rotation_from_quaternion
 from .scene import PegInHoleScene
 
 __all__ = ["SceneViewer", "rgb_to_hex", "METHOD_COLORS"]
@@ -507,8 +509,6 @@ class SceneViewer:
     def add_bore(self, plant: object, opacity: float = 0.3, color: ArrayLike = (0.20, 0.45, 0.75)) -> None:
         """Draw the physical bore of ``plant`` (a ``robots.physics.MujocoPlant``: its boxes, chamfer included)
         transparent, in place of the scene's kinematic cylinder (hidden), so the peg shows inside the hole."""
-        from .physics import bore_boxes
-
         if self.scene is None or getattr(plant, "scene", None) is None:
             raise ValueError("add_bore needs a viewer made with a scene and a plant with one")
         g, c = self._mc.geometry, plant.scene.cylinder
@@ -519,8 +519,7 @@ class SceneViewer:
         for i, b in enumerate(boxes):
             path = f"scene/bore/{i}"
             self.vis[path].set_object(g.Box((2.0 * b["half"]).tolist()), material)
-            w, x, y, z = b["quat"]
-            T = pin.SE3(pin.Quaternion(w, x, y, z).toRotationMatrix(), np.asarray(b["pos"], float)).homogeneous
+            T = pin.SE3(rotation_from_quaternion(b["quat"]), np.asarray(b["pos"], float)).homogeneous
             self.vis[path].set_transform(T)
 
     def add_contact_forces(self, log: object, fps: float = 30.0, newtons_per_metre: float = 2000.0,

@@ -32,6 +32,12 @@ def test_via_point_rule_noise_is_via_variance_and_via_points_noise_too():
         task.via_point_rule(prior, robots.peg.task.START_POSITION, scene, via_variance=1e-6, noise=1e-4)
 
 
+def test_via_noise_is_via_variance():
+    with pytest.warns(DeprecationWarning, match="VIA_VARIANCE"):
+        old = task.VIA_NOISE
+    assert old == task.VIA_VARIANCE == 1e-8
+
+
 def test_perception_noise_and_seed_are_noise_std_and_random_state():
     truth = lambda t: {"box": np.array([t, 0.0, 0.0])}  # noqa: E731
     with pytest.warns(DeprecationWarning) as caught:

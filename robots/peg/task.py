@@ -571,6 +571,11 @@ def _last_descent(z: np.ndarray, level: float, until: int | None = None) -> int 
     return int(k[-1]) if k.size else None
 
 
+def _tip_path(t: ArrayLike, tip_path: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    tip = as_array(tip_path, (-1, 3), "tip_path", "peg-tip positions, m")
+    return as_array(t, (tip.shape[0],), "t", "sample times, s"), tip
+
+
 def approach_metrics(scene: PegInHoleScene, t: ArrayLike, tip_path: ArrayLike) -> tuple[float | None, float | None]:
     """How the tip approaches the hole: its angle at the rim and its offset from the axis above it.
 
@@ -596,8 +601,7 @@ def approach_metrics(scene: PegInHoleScene, t: ArrayLike, tip_path: ArrayLike) -
         the rim (linear interpolation between samples), m. ``None`` when it never descends through that plane
         (before its last crossing of the rim's plane, if any).
     """
-    tip = as_array(tip_path, (-1, 3), "tip_path", "peg-tip positions, m")
-    t = as_array(t, (tip.shape[0],), "t", "sample times, s")
+    t, tip = _tip_path(t, tip_path)
     z_rim, axis = scene.cylinder.rim_height, scene.cylinder.base_center[:2]
     k_rim = _last_descent(tip[:, 2], z_rim)
     angle = None
@@ -617,13 +621,7 @@ def approach_metrics(scene: PegInHoleScene, t: ArrayLike, tip_path: ArrayLike) -
 def alignment_metrics(scene: PegInHoleScene, t: ArrayLike, tip_path: ArrayLike) -> tuple[float, float]:
     """Where the tip is at ``ALIGN_TIME``, when the demonstrator is aligned above the hole (linear interpolation).
 
-    Parameters
-    ----------
-    scene : PegInHoleScene
-    t : array-like, shape (n_samples,)
-        Sample times, s (increasing).
-    tip_path : array-like, shape (n_samples, 3)
-        Peg-tip positions, m.
+    The arguments are :func:`approach_metrics`'s: the scene, the sample times (s) and the peg-tip path (m).
 
     Returns
     -------
@@ -632,8 +630,7 @@ def alignment_metrics(scene: PegInHoleScene, t: ArrayLike, tip_path: ArrayLike) 
     axis_distance : float
         Its horizontal distance from the hole's axis, m.
     """
-    tip = as_array(tip_path, (-1, 3), "tip_path", "peg-tip positions, m")
-    t = as_array(t, (tip.shape[0],), "t", "sample times, s")
+    t, tip = _tip_path(t, tip_path)
     at = np.array([np.interp(ALIGN_TIME, t, tip[:, i]) for i in range(3)])
     top = rim(scene)
     return float(at[2] - top[2]), float(np.linalg.norm(at[:2] - top[:2]))

@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike
 from .._checks import as_array, positive
 from ..panda import VERTICAL_ROTATION, Panda
 from ..plan import CartesianPlan
+from ..rotations import quaternion_from_rotation, rotation_from_quaternion
 from ..simulation import SimulationLog, simulate
 from .task import ALIGN_TIME, DURATION, INSERT_DEPTH, PRE_INSERT, demo_times, demonstration_scene, make_demos
 from .task import rim as scene_rim
@@ -46,26 +47,6 @@ ORIENTATION_VIA_STD = 1e-4
 def tilt_rotation(angle: float = TILT) -> np.ndarray:
     """The rotation by ``angle`` about the world x axis, (3, 3)."""
     return pin.exp3(np.array([float(angle), 0.0, 0.0]))
-
-
-def quaternion_from_rotation(rotation: ArrayLike) -> np.ndarray:
-    """Unit quaternions (..., 4) (w, x, y, z), w >= 0, of rotation matrices (..., 3, 3) (pinocchio's)."""
-    r = np.asarray(rotation, dtype=float)
-    flat = r.reshape(-1, 3, 3)
-    out = np.empty((len(flat), 4))
-    for i, m in enumerate(flat):
-        c = pin.Quaternion(m).coeffs()  # (x, y, z, w)
-        out[i] = [c[3], c[0], c[1], c[2]]
-    out[out[:, 0] < 0] *= -1.0
-    return out.reshape(r.shape[:-2] + (4,))
-
-
-def rotation_from_quaternion(q: ArrayLike) -> np.ndarray:
-    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4) (w, x, y, z) (pinocchio's)."""
-    q = np.asarray(q, dtype=float)
-    flat = q.reshape(-1, 4)
-    out = np.array([pin.Quaternion(w, x, y, z).normalized().toRotationMatrix() for w, x, y, z in flat])
-    return out.reshape(q.shape[:-1] + (3, 3))
 
 
 def peg_axes(rotation: ArrayLike) -> np.ndarray:
