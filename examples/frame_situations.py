@@ -51,13 +51,10 @@ def situation(lateral: float, fraction: float | None) -> dict:
 
 def run_one(sit: dict, seed: int, plant: str = "pinocchio") -> dict:
     """One run of one cell, reduced to numbers (a joblib worker's unit)."""
-    from threadpoolctl import threadpool_limits
-
     wall = time.perf_counter()
     scene = task.situation_scene(sit["obstacle_fraction"], sit["hole_lateral_m"], sit["hole_drop_m"])
-    with threadpool_limits(1):
-        run = peg_frames.run_frame_seed(task.SeedSpec(seed=seed), _peg.learners(), _peg.frame_learners(),
-                                        _peg.planner(), scene=scene, plant=plant)
+    run = experiment.in_process(peg_frames.run_frame_seed, task.SeedSpec(seed=seed), _peg.learners(),
+                                _peg.frame_learners(), _peg.planner(), scene=scene, plant=plant)
     return {"seed": seed, "wall_s": time.perf_counter() - wall, "via_points": run.via.to_dict(),
             "frame_via_points": {k: v.to_dict() for k, v in run.frame_via.items()},
             "methods": {name: {"insertion": e.success, "task": e.task_success,
