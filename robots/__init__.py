@@ -3,8 +3,9 @@
 - :class:`Panda` (:mod:`robots.panda`): kinematics, inverse kinematics and the reach of a 7-joint Panda with a peg.
 - Controllers (:mod:`robots.controller`): operational-space impedance driven by a :class:`CartesianPlan`
   (:mod:`robots.plan`: the LQR's gains as stiffness), gravity compensation, joint torques.
-- Plants: :func:`simulate` (:mod:`robots.simulation`) steps Pinocchio's forward dynamics at 1 kHz, or the MuJoCo
-  contact plant of :mod:`robots.physics` (contact forces in :mod:`robots.contact`).
+- Plants: :func:`simulate` (:mod:`robots.simulation`) is the one loop; it steps Pinocchio's forward dynamics at
+  1 kHz, the MuJoCo contact plant of :mod:`robots.physics` (contact forces in :mod:`robots.contact`), or any object
+  with the small interface of :class:`robots.simulation.Plant`. Rotations and quaternions: :mod:`robots.rotations`.
 - The world: :class:`PegInHoleScene` and its geometric checks (:mod:`robots.scene`), perception
   (:mod:`robots.perception`), reach checks and rigid moves of a plan (:mod:`robots.workspace`), plan files for
   other controllers (:mod:`robots.export`), meshcat pages (:mod:`robots.viz`).
