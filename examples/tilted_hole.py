@@ -45,62 +45,70 @@ POSE_REG = 1e-5
 CONTROL_WEIGHT, MIN_VARIANCE = 0.1, 1e-6
 
 
-def fit_models(demos: list[np.ndarray], n_components: int = 4) -> dict:
-    """The three models of the comparison, fitted on the demonstrations (each (100, 7))."""
+def _xy(demos: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     t = task.demo_times()[:, None]
-    x, y = np.tile(t, (len(demos), 1)), np.vstack(demos)
+    return np.tile(t, (len(demos), 1)), np.vstack(demos)
+
+
+def fit_pose(demos: list[np.ndarray], dt: float, n_components: int = 4) -> gmrgp.PoseGMRGP:
+    """The full-pose model (R³ × S³) on the demonstrations (each (100, 7))."""
+    x, y = _xy(demos)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", gmrgp.BoundWarning)
         gmm = gmrgp.PoseGMM(n_components, reg=POSE_REG, max_iter=500).fit(np.hstack([x, y]), n_demos=len(demos))
-        pose = gmrgp.PoseGMRGP(gmrgp.PoseGMR(gmm), lengthscales=0.5).fit(x, y, **BOUNDS)
-        naive = NaiveQuaternionGP(n_components, reg=POSE_REG).fit(x, y, len(demos))
+        return gmrgp.PoseGMRGP(gmrgp.PoseGMR(gmm), lengthscales=0.5).fit(x, y, **BOUNDS)
+
+
+def fit_naive(demos: list[np.ndarray], dt: float, n_components: int = 4) -> NaiveQuaternionGP:
+    x, y = _xy(demos)
+    return NaiveQuaternionGP(n_components, reg=POSE_REG).fit(x, y, len(demos))
+
+
+def fit_position(demos: list[np.ndarray], dt: float, n_components: int = 4) -> gmrgp.GMRGP:
+    """Today's GMR-based GP on the positions alone."""
+    x, y = _xy(demos)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", gmrgp.BoundWarning)
         g3 = gmrgp.GaussianMixture(n_components, max_iter=500, reg=1e-8).fit(np.hstack([x, y[:, :3]]),
                                                                               n_demos=len(demos))
-        position = gmrgp.GMRGP(gmrgp.GMR(g3, 1), lengthscales=0.5, noise_variance=1e-6).fit(x, y[:, :3], **BOUNDS)
-    return {"full pose": pose, "naive quaternion": naive, "position only": position}
+        return gmrgp.GMRGP(gmrgp.GMR(g3, 1), lengthscales=0.5, noise_variance=1e-6).fit(x, y[:, :3], **BOUNDS)
 
 
-def pose_plan(posterior, times: np.ndarray) -> tuple[robots.CartesianPlan, object]:
-    """posterior (pose outputs) → one chart → 6-D tracking LQR → a pose plan with (T, 6, 6) stiffness."""
+#: the three models of the comparison, in the order they are fitted
+LEARNERS = {"full pose": fit_pose, "naive quaternion": fit_naive, "position only": fit_position}
+
+
+def pose_plan(posterior, times: np.ndarray, start: np.ndarray | None = None) -> robots.CartesianPlan:
+    """posterior (pose outputs) → one chart → 6-D tracking LQR → a pose plan with (T, 6, 6) stiffness (it starts at
+    the chart's predicted start)."""
     chart = gmrgp.PoseChart.around(posterior, times[:, None])
-    start = chart.predict(times[:1, None])[0][0]
-    plan = control.plan_from_posterior(chart, times, np.r_[start, np.zeros(6)], R=CONTROL_WEIGHT,
+    first = chart.predict(times[:1, None])[0][0]
+    plan = control.plan_from_posterior(chart, times, np.r_[first, np.zeros(6)], R=CONTROL_WEIGHT,
                                        min_variance=MIN_VARIANCE, max_precision=1.0 / MIN_VARIANCE,
                                        terminal_weight="hold", jit=False)
-    base = th.rotation_from_quaternion(chart.base)
-    return robots.CartesianPlan.from_lqr(plan, base_rotation=base), plan
+    return robots.CartesianPlan.from_lqr(plan, base_rotation=th.rotation_from_quaternion(chart.base))
 
 
-def position_plan(posterior, times: np.ndarray, start: np.ndarray) -> tuple[robots.CartesianPlan, object]:
+def position_plan(posterior, times: np.ndarray, start: np.ndarray) -> robots.CartesianPlan:
     plan = control.plan_from_posterior(posterior, times, np.r_[start, 0.0, 0.0, 0.0], R=CONTROL_WEIGHT,
                                        min_variance=MIN_VARIANCE, max_precision=1.0 / MIN_VARIANCE,
                                        terminal_weight="hold", jit=False)
-    return robots.CartesianPlan.from_lqr(plan), plan
+    return robots.CartesianPlan.from_lqr(plan)
 
 
-def run_seed(seed: int, panda: robots.Panda, bore: th.TiltedBore, keep: bool = False) -> dict:
-    demos = th.make_pose_demos(N_DEMOS, seed)
-    models = fit_models(demos)
-    start = demos[0][0, :3]
-    via = th.pose_via_points(start, bore)
-    tv = via.times[:, None]
-    times = task.plan_times()
-    out = {"seed": seed, "via": via.to_dict(), "methods": {}}
-    kept = {"demos": demos, "via": via, "plans": {}, "evaluations": {}}
-    for name in METHODS:
-        model = models[name]
-        if name == "position only":
-            post = model.condition(tv, via.poses[:, :3], via.noise[:, 0, 0])
-            cplan, plan = position_plan(post, times, start)
-        else:
-            post = model.condition(tv, via.poses, via.noise)
-            cplan, plan = pose_plan(post, times)
-        ev = th.evaluate_pose_plan(panda, bore, cplan, keep_log=keep)
-        row = ev.to_dict()
-        row["stiffness_shape"] = list(plan.stiffness.shape)
-        out["methods"][name] = row
-        kept["plans"][name], kept["evaluations"][name] = cplan, ev
-    return (out, kept) if keep else (out, None)
+PLANNERS = {"full pose": pose_plan, "naive quaternion": pose_plan, "position only": position_plan}
+
+
+def run_seed(seed: int, panda: robots.Panda, bore: th.TiltedBore, keep: bool = False) -> tuple[dict, dict | None]:
+    """One seed (``robots.peg.tilted.run_tilted_seed``) as the JSON row, and with ``keep`` what the figures draw."""
+    run = th.run_tilted_seed(seed, LEARNERS, PLANNERS, panda=panda, bore=bore, n_demos=N_DEMOS, keep=True)
+    out = {"seed": seed, "via": run.via.to_dict(),
+           "methods": {name: {**run.evaluations[name].to_dict(),
+                              "stiffness_shape": list(run.evaluations[name].plan.stiffness.shape)}
+                       for name in METHODS}}
+    kept = {"demos": run.draw.demos, "via": run.via, "evaluations": run.evaluations,
+            "plans": {name: e.plan for name, e in run.evaluations.items()}}
+    return out, kept if keep else None
 
 
 def summarise(runs: list[dict]) -> dict:

@@ -78,7 +78,7 @@ def test_lqr_on_the_tangent_error_uses_the_tangent_precision():
     gmm = gmrgp.PoseGMM(4, reg=1e-5, max_iter=500).fit(np.hstack([x, y]), n_demos=5)
     model = gmrgp.PoseGMRGP(gmrgp.PoseGMR(gmm), lengthscales=0.5, noise_variance=[1e-6, 1e-6])
     via = th.pose_via_points(demos[0][0, :3], th.tilted_bore())
-    post = model.condition(via.times[:, None], via.poses, via.noise)
+    post = model.condition(via.times[:, None], via.poses, via.via_variance)
     times = robots.peg.task.plan_times()
     chart = gmrgp.PoseChart.around(post, times[:, None])
     mean, cov = chart.predict(times[:, None])

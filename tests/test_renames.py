@@ -38,6 +38,15 @@ def test_via_noise_is_via_variance():
     assert old == task.VIA_VARIANCE == 1e-8
 
 
+def test_pose_via_points_noise_is_via_variance():
+    from robots.peg import tilted
+
+    via = tilted.pose_via_points(robots.peg.task.START_POSITION, tilted.tilted_bore())
+    with pytest.warns(DeprecationWarning, match="via_variance"):
+        np.testing.assert_array_equal(via.noise, via.via_variance)
+    assert via.via_variance.shape == (4, 6, 6)
+
+
 def test_perception_noise_and_seed_are_noise_std_and_random_state():
     truth = lambda t: {"box": np.array([t, 0.0, 0.0])}  # noqa: E731
     with pytest.warns(DeprecationWarning) as caught:

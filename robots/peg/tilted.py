@@ -10,17 +10,22 @@ models. Units: metres, seconds, radians.
 - :class:`TiltedBore`: the bore, its rim at the demonstrated cylinder's and its axis tilted by ``TILT`` (25°) about
   the horizontal x axis; :func:`tilted_bore`.
 - :func:`pose_via_points`: start (the robot's pose), above the hole (``PRE_INSERT`` out along the tilted axis,
-  the peg aligned with it), at the rim and the end (``INSERT_DEPTH`` inside, aligned), with a 6 × 6 tangent noise
-  each.
+  the peg aligned with it), at the rim and the end (``INSERT_DEPTH`` inside, aligned), with a 6 × 6 tangent
+  variance each.
 - :func:`evaluate_pose_plan` (kinematic judge): simulate a plan on the Panda and measure the angle between the peg
   and bore axes when the tip crosses the rim, how deep the tip gets, whether it ends on the axis, and the smallest
   clearance of the peg (a capsule sampled along its axis) to the bore's wall: negative means the peg would
   penetrate the wall (no contact is simulated).
+- :func:`run_tilted_seed`: one seed of the experiment (draw, fit, via-poses, posteriors, plans, judge), a
+  :class:`robots.peg.runs.SeedRun` like every experiment's, from the learners and planners it is given.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
+import warnings
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 
 import numpy as np
 import pinocchio as pin
@@ -31,12 +36,23 @@ from ..panda import VERTICAL_ROTATION, Panda
 from ..plan import CartesianPlan
 from ..rotations import quaternion_from_rotation, rotation_from_quaternion
 from ..simulation import SimulationLog, simulate
-from .task import ALIGN_TIME, DURATION, INSERT_DEPTH, PRE_INSERT, demo_times, demonstration_scene, make_demos
+from .runs import SeedRun, fit_models
+from .task import (
+    ALIGN_TIME,
+    DURATION,
+    INSERT_DEPTH,
+    PRE_INSERT,
+    demo_times,
+    demonstration_scene,
+    make_demos,
+    plan_times,
+)
 from .task import rim as scene_rim
 
 __all__ = ["TILT", "ORIENTATION_VIA_STD", "TiltedBore", "tilted_bore", "tilt_rotation", "make_pose_demos",
            "quaternion_from_rotation", "rotation_from_quaternion", "peg_axes", "PoseViaPoints", "pose_via_points",
-           "PoseEvaluation", "measure_pose", "evaluate_pose_plan"]
+           "PoseEvaluation", "measure_pose", "evaluate_pose_plan", "PoseMethod", "POSE_METHODS", "PoseSeedDraw",
+           "run_tilted_seed"]
 
 #: Tilt of the new bore's axis from the vertical, rad (about the world x axis).
 TILT = np.radians(25.0)
@@ -117,12 +133,20 @@ def make_pose_demos(n_demos: int = 3, random_state: int | np.random.Generator | 
 
 @dataclass(frozen=True)
 class PoseViaPoints:
-    """Via-poses: times (V,), poses (V, 7) [x, y, z, qw, qx, qy, qz], labels, 6 × 6 tangent noises (V, 6, 6)."""
+    """Via-poses: times (V,), poses (V, 7) [x, y, z, qw, qx, qy, qz], labels, 6 × 6 tangent variances (V, 6, 6)
+    (``via_variance``, formerly ``noise``)."""
 
     times: np.ndarray
     poses: np.ndarray
     labels: tuple[str, ...]
-    noise: np.ndarray
+    via_variance: np.ndarray
+
+    @property
+    def noise(self) -> np.ndarray:
+        """Deprecated name of :attr:`via_variance`."""
+        warnings.warn("PoseViaPoints.noise is deprecated, use PoseViaPoints.via_variance", DeprecationWarning,
+                      stacklevel=2)
+        return self.via_variance
 
     def to_dict(self) -> dict:
         """Plain lists (JSON-ready): times, poses, labels."""
@@ -140,10 +164,10 @@ def pose_via_points(start: ArrayLike, bore: TiltedBore, position_variance: float
     q_bore = quaternion_from_rotation(bore.rotation)
     poses = np.array([np.r_[start, q_start], np.r_[bore.point(PRE_INSERT), q_bore], np.r_[bore.point(0.0), q_bore],
                       np.r_[bore.point(-INSERT_DEPTH), q_bore]])
-    noise = np.diag([positive(position_variance, "position_variance", allow_zero=True)] * 3
+    variance = np.diag([positive(position_variance, "position_variance", allow_zero=True)] * 3
                     + [positive(orientation_variance, "orientation_variance", allow_zero=True)] * 3)
     times = np.array([0.0, ALIGN_TIME, 0.5 * (ALIGN_TIME + DURATION), DURATION])
-    return PoseViaPoints(times, poses, ("start", "above-hole", "rim", "end"), np.tile(noise, (4, 1, 1)))
+    return PoseViaPoints(times, poses, ("start", "above-hole", "rim", "end"), np.tile(variance, (4, 1, 1)))
 
 
 @dataclass(frozen=True)
@@ -157,11 +181,12 @@ class PoseEvaluation:
     inserted: bool  # final depth >= 0.8 INSERT_DEPTH, tip within (inner radius - peg radius) of the axis, no wall hit
     max_tracking_error: float  # of the tip, m
     log: SimulationLog | None = None
+    plan: CartesianPlan | None = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
-        """The numbers as plain floats and bools (JSON-ready), without the log."""
+        """The numbers as plain floats and bools (JSON-ready), without the log and the plan."""
         return {k: (bool(v) if isinstance(v, (bool, np.bool_)) else float(v)) for k, v in self.__dict__.items()
-                if k != "log"}
+                if k not in ("log", "plan")}
 
 
 def measure_pose(bore: TiltedBore, tip: ArrayLike, rotation: ArrayLike, peg_radius: float = 0.008,
@@ -196,7 +221,77 @@ def evaluate_pose_plan(panda: Panda, bore: TiltedBore, plan: CartesianPlan, *, k
     log = simulate(panda, plan, **simulate_kwargs)
     numbers = measure_pose(bore, log.tool_position, log.tool_rotation, panda.peg_radius, panda.peg_length)
     return PoseEvaluation(**numbers, max_tracking_error=float(log.tracking_error.max()),
-                          log=log if keep_log else None)
+                          log=log if keep_log else None, plan=plan if keep_log else None)
+
+
+@dataclass(frozen=True)
+class PoseMethod:
+    """A reproduction of the tilted-hole experiment: learner ``learner``'s model conditioned on the via-poses, or on
+    their positions alone (``positions_only``: a position model, the peg held vertical)."""
+
+    learner: str
+    positions_only: bool = False
+
+
+#: The comparison: the full pose (R³ × S³), the naive quaternion baseline, and the positions alone.
+POSE_METHODS: dict[str, PoseMethod] = {"full pose": PoseMethod("full pose"),
+                                       "naive quaternion": PoseMethod("naive quaternion"),
+                                       "position only": PoseMethod("position only", positions_only=True)}
+
+
+@dataclass(frozen=True, eq=False)
+class PoseSeedDraw:
+    """What one seed draws: pose demonstrations (n_demos of (100, 7)) and the start (3,), the first one's."""
+
+    demos: list[np.ndarray]
+    start: np.ndarray
+
+
+def run_tilted_seed(seed: int, learners: Mapping[str, Callable], planners: Mapping[str, Callable], *,
+                    methods: Mapping[str, PoseMethod] = POSE_METHODS, panda: Panda | None = None,
+                    bore: TiltedBore | None = None, n_demos: int = 5, keep: bool = False) -> SeedRun:
+    """One seed of the tilted-hole experiment: draw -> fit -> via-poses -> posteriors -> plans -> kinematic judge.
+
+    Parameters
+    ----------
+    seed : int
+        The demonstrations' ``random_state`` (:func:`make_pose_demos`).
+    learners : mapping of str to callable (demos, dt) -> model
+        Models with ``condition(x_via, y_via, via_variance)`` (fitting warnings are recorded,
+        :func:`robots.peg.runs.fit_models`).
+    planners : mapping of str to callable (posterior, times, start) -> CartesianPlan
+        One per method (a pose plan for a pose posterior).
+    methods : mapping of str to PoseMethod
+    panda : Panda, optional
+    bore : TiltedBore, optional
+        Default :func:`tilted_bore`.
+    n_demos : int, default 5
+    keep : bool
+        Keep the draw, models, posteriors, plans and logs.
+
+    Returns
+    -------
+    SeedRun
+        ``via``: the :class:`PoseViaPoints`; ``evaluations``: method -> :class:`PoseEvaluation`.
+    """
+    wall, cpu = time.perf_counter(), time.process_time()
+    panda = Panda() if panda is None else panda
+    bore = tilted_bore() if bore is None else bore
+    draw = make_pose_demos(n_demos, seed)
+    draw = PoseSeedDraw(draw, draw[0][0, :3])
+    models, caught = fit_models(draw.demos, learners)
+    via = pose_via_points(draw.start, bore)
+    tv, posts, evaluations = via.times[:, None], {}, {}
+    for name, m in methods.items():
+        if m.positions_only:
+            posts[name] = models[m.learner].condition(tv, via.poses[:, :3], via.via_variance[:, 0, 0])
+        else:
+            posts[name] = models[m.learner].condition(tv, via.poses, via.via_variance)
+        plan = planners[name](posts[name], plan_times(), draw.start)
+        evaluations[name] = evaluate_pose_plan(panda, bore, plan, keep_log=True)
+    run = SeedRun(int(seed), draw.start, via, None, evaluations, caught, wall_s=time.perf_counter() - wall,
+                  cpu_s=time.process_time() - cpu, draw=draw, models=models, posteriors=posts)
+    return run if keep else run.light()
 
 
 # re-exported so that a wiring script needs only this module for the task's constants
