@@ -103,3 +103,23 @@ def test_a_custom_fitter_scores_other_families(demos):
 def test_bad_arguments_are_named(demos, call, error, name):
     with pytest.raises(error, match=name):
         call(demos)
+
+
+def test_a_custom_scorer_and_a_model_without_observation_noise(demos):
+    def fitter(train, dt, cand):  # KMP: its predict has no include_noise
+        x, y = gmrgp.stack_demos(train, dt=dt)
+        gmr = gmrgp.GMR(gmrgp.GaussianMixture(cand.n_components).fit(np.hstack([x, y]), n_demos=len(train)), 1)
+        return gmrgp.KMP(gmr, x[:30], lengthscale=0.3)
+
+    def largest_miss(post, x, y):
+        mean, cov = post.predict(x)
+        return float(np.abs(mean - y).max()), 0.0, mean
+
+    cands = [gmrgp.ModelCandidate(2), gmrgp.ModelCandidate(3)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sel = gmrgp.select_model(demos, DT, candidates=cands, via_variance=1e-3, fitter=fitter, scorer=largest_miss)
+        default = gmrgp.select_model(demos, DT, candidates=cands[:1], via_variance=1e-3, fitter=fitter)
+    np.testing.assert_allclose(sel.rmse, np.abs(sel.predictions - np.array(demos)[None]).max(axis=(2, 3)))
+    np.testing.assert_allclose(default.predictions[0], sel.predictions[0])
+    assert np.isfinite(default.log_density).all()

@@ -27,6 +27,7 @@ installed, ``n_jobs`` runs the folds in parallel processes (joblib is optional: 
 
 from __future__ import annotations
 
+import inspect
 import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
@@ -153,9 +154,15 @@ def _scores(rmse: np.ndarray, log_density: np.ndarray, criterion: str) -> np.nda
 
 
 def heldout_scores(model, x: np.ndarray, y: np.ndarray) -> tuple[float, float, np.ndarray]:
-    """RMSE and mean log predictive density (noise included) of a model's marginals at x against y (n, D), and
-    the model's mean at x."""
-    mean, cov = model.predict(x, include_noise=True)
+    """RMSE and mean log predictive density of a model's marginals at x against y (n, D), and the model's mean at x.
+
+    The density includes the observation noise when ``predict`` takes ``include_noise`` (GMRGP, MOGP, ProMP), else
+    it is the posterior's own (KMP, GMRViaPoints).
+    """
+    if "include_noise" in inspect.signature(model.predict).parameters:
+        mean, cov = model.predict(x, include_noise=True)
+    else:  # a model without an observation noise
+        mean, cov = model.predict(x)
     err = y - mean
     rmse = float(np.sqrt(np.mean(np.sum(err * err, axis=1))))
     chol = np.linalg.cholesky(cov)  # (n, D, D)
@@ -210,7 +217,7 @@ def via_indices(n_points: int, fractions: Sequence[float]) -> np.ndarray:
 
 
 def _fold(k: int, demos: list[np.ndarray], dt: float, candidates: tuple, via_fractions: tuple,
-          via_variance: float | None, fitter: Callable | None, gmm_options: Mapping,
+          via_variance: float | None, fitter: Callable | None, scorer: Callable, gmm_options: Mapping,
           fit_options: Mapping) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The scores of every candidate on held-out demonstration k (mixtures shared across kernels and noises)."""
     train = [d for i, d in enumerate(demos) if i != k]
@@ -233,7 +240,7 @@ def _fold(k: int, demos: list[np.ndarray], dt: float, candidates: tuple, via_fra
                         mixtures[cand.n_components] = _gmr(train, dt, cand.n_components, gmm_options)
                     model = fit_candidate(cand, train, dt, fit_options=fit_options, gmr=mixtures[cand.n_components])
                 post = model.condition(x_test[via], test[via], via_variance=via_variance)
-                rmse[i], logd[i], means[i] = heldout_scores(post, x_test, test)
+                rmse[i], logd[i], means[i] = scorer(post, x_test, test)
         except (ValueError, np.linalg.LinAlgError):  # a degenerate fit (e.g. too many components): never chosen
             continue
     return rmse, logd, means
@@ -251,6 +258,7 @@ def select_model(
     via_fractions: Sequence[float] = VIA_FRACTIONS,
     via_variance: float | None = None,
     fitter: Callable | None = None,
+    scorer: Callable = heldout_scores,
     gmm_options: Mapping | None = None,
     fit_options: Mapping | None = None,
     n_jobs: int = 1,
@@ -279,6 +287,9 @@ def select_model(
     fitter : callable, optional
         ``fitter(train_demos, dt, candidate) -> model`` with ``condition`` and ``predict``: for other families
         (e.g. pose models with ``noise="isotropic"`` / ``"per-axis"``). None: the GMR-based GP (:func:`fit_candidate`).
+    scorer : callable
+        ``scorer(posterior, x, y) -> (error, log_density, mean)`` of a held-out demonstration y at its inputs x:
+        :func:`heldout_scores` by default (Euclidean RMSE; a pose model needs its own, e.g. with geodesic errors).
     gmm_options, fit_options : mapping, optional
         Keywords of :class:`gmrgp.GaussianMixture` and of :meth:`gmrgp.GMRGP.fit` (default fitter only).
     n_jobs : int
@@ -320,7 +331,10 @@ def select_model(
                 raise TypeError(f"candidates must hold ModelCandidate, got {type(c).__name__}")
     if not cands:
         raise ValueError("no candidates to score")
-    args = (demos, dt, cands, fractions, via_variance, fitter, dict(gmm_options or {}), dict(fit_options or {}))
+    if not callable(scorer):
+        raise TypeError(f"scorer must be callable, got {type(scorer).__name__}")
+    args = (demos, dt, cands, fractions, via_variance, fitter, scorer, dict(gmm_options or {}),
+            dict(fit_options or {}))
     folds = None
     if n_jobs > 1:
         try:
