@@ -493,7 +493,7 @@ class GPConditioning:
             out = self._predict_joint(x) if full_cov else self._predict_marginal(x)
         mean, cov = out
         if include_noise:
-            noise = self._default_via_noise()  # Σ_ε
+            noise = self._default_via_variance()  # Σ_ε
             if full_cov:
                 cov[np.diag_indices(cov.shape[0])] += np.tile(noise, mean.shape[0])
             else:
@@ -516,7 +516,7 @@ class GPConditioning:
         pts, mean = self._points(via.x)
         k22 = self._cross_cov(pts, pts)
         idx = np.arange(v)
-        k22.reshape(v, d, v, d)[idx, :, idx, :] += via.noise  # + blockdiag(Σ_v)
+        k22.reshape(v, d, v, d)[idx, :, idx, :] += via.via_variance  # + blockdiag(Σ_v)
         r2 = (via.y - mean).ravel()
         if x_obs is None:
             return factor.extend(np.zeros((v * d, 0)), k22, r2, self._what, self._remedy), pts

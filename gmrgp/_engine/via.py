@@ -47,21 +47,24 @@ Y_RTOL = 1e-9
 
 @dataclass(frozen=True)
 class ViaPoints:
-    """Via-points: inputs x (V, n_inputs), values y (V, n_outputs), noise covariances (V, n_outputs, n_outputs)."""
+    """Via-points: inputs x (V, n_inputs), values y (V, n_outputs), their noise covariances ``via_variance``
+    (V, n_outputs, n_outputs)."""
 
     x: np.ndarray
     y: np.ndarray
-    noise: np.ndarray
+    via_variance: np.ndarray
+
+    noise = renamed_attribute("noise", "via_variance")
 
     def __len__(self) -> int:
         return self.x.shape[0]
 
     def take(self, idx) -> ViaPoints:
-        return ViaPoints(self.x[idx], self.y[idx], self.noise[idx])
+        return ViaPoints(self.x[idx], self.y[idx], self.via_variance[idx])
 
     def then(self, other: ViaPoints) -> ViaPoints:
         return ViaPoints(np.vstack([self.x, other.x]), np.vstack([self.y, other.y]),
-                         np.concatenate([self.noise, other.noise]))
+                         np.concatenate([self.via_variance, other.via_variance]))
 
 
 class ViaPointMissWarning(UserWarning):
@@ -117,7 +120,7 @@ class ViaResiduals:
                 f"({self.ratio.max():.3g} x its std), {self.missed.size} missed beyond {self.factor:g} x std)")
 
 
-def _noise_blocks(noise: ArrayLike | None, default: np.ndarray, n_via: int, n_out: int) -> np.ndarray:
+def _via_variance_blocks(noise: ArrayLike | None, default: np.ndarray, n_via: int, n_out: int) -> np.ndarray:
     """Per-via-point noise covariances, shape (n_via, n_out, n_out)."""
     if noise is None:
         out = np.zeros((n_via, n_out, n_out))
@@ -146,13 +149,13 @@ def _noise_blocks(noise: ArrayLike | None, default: np.ndarray, n_via: int, n_ou
 
 
 def via_points(x_via: ArrayLike, y_via: ArrayLike, via_variance: ArrayLike | None, n_inputs: int | None,
-               n_outputs: int, default_noise: np.ndarray, input_name: str = "input dimensions") -> ViaPoints:
+               n_outputs: int, default_variance: np.ndarray, input_name: str = "input dimensions") -> ViaPoints:
     """Checked via-points of any model: x (V, n_inputs), y (V, n_outputs) and noise covariances (V, D, D)."""
     xv = as_points(float_array(x_via, "x_via"), "x_via", n_inputs, input_name)
     yv = as_points(float_array(y_via, "y_via"), "y_via", n_outputs, "output dimensions")
     if yv.shape[0] != xv.shape[0]:
         raise ValueError(f"y_via has {yv.shape[0]} rows but x_via has {xv.shape[0]} (one per via-point)")
-    return ViaPoints(xv, yv, _noise_blocks(via_variance, default_noise, xv.shape[0], n_outputs))
+    return ViaPoints(xv, yv, _via_variance_blocks(via_variance, default_variance, xv.shape[0], n_outputs))
 
 
 def _fuse(y1, n1, y2, n2, scale: float, names: tuple[str, str], x) -> tuple[np.ndarray, np.ndarray]:
@@ -204,7 +207,7 @@ def merge_via_points(old: ViaPoints | None, new: ViaPoints, scale: float = 1.0) 
         clear = not (gap <= tol).any()
     if clear:  # the common case: no duplicate
         return np.arange(n_old), new
-    xs, ys, ns = list(full.x), list(full.y), list(full.noise)
+    xs, ys, ns = list(full.x), list(full.y), list(full.via_variance)
     alive = np.ones(len(full), dtype=bool)
     for j in range(n_old, len(full)):  # each new point against every earlier one (short axis)
         dist = np.sqrt(((full.x[:j] - full.x[j]) ** 2).sum(axis=1))
@@ -217,12 +220,13 @@ def merge_via_points(old: ViaPoints | None, new: ViaPoints, scale: float = 1.0) 
                               for k, n in enumerate(names))
             ys[i], ns[i] = _fuse(ys[i], ns[i], ys[j], ns[j], scale, names, xs[i])
             alive[j] = False
-    changed = np.array([i < n_old and (not np.array_equal(ys[i], full.y[i]) or not np.array_equal(ns[i], full.noise[i]))
-                        for i in range(len(full))], dtype=bool)
+    changed = np.array([i < n_old and (not np.array_equal(ys[i], full.y[i])
+                                       or not np.array_equal(ns[i], full.via_variance[i])) for i in range(len(full))],
+                       dtype=bool)
     keep = np.flatnonzero(alive[:n_old] & ~changed[:n_old])
     rest = np.r_[np.flatnonzero(changed[:n_old]), n_old + np.flatnonzero(alive[n_old:])].astype(int)
     merged = ViaPoints(np.array(xs)[rest].reshape(-1, full.x.shape[1]), np.array(ys)[rest].reshape(-1, full.y.shape[1]),
-                       np.array(ns)[rest].reshape(-1, *full.noise.shape[1:]))
+                       np.array(ns)[rest].reshape(-1, *full.via_variance.shape[1:]))
     return keep, merged
 
 
@@ -233,7 +237,7 @@ class ViaPointModel:
     """Base of the models that condition on via-points: validation, merging, copies and joint samples.
 
     Subclasses set ``x_via_``, ``y_via_``, ``via_variance_`` (None before any via-point) and define
-    :meth:`_conditioned` and, when they have one, :meth:`_default_via_noise`; ``n_inputs`` and ``n_outputs`` are
+    :meth:`_conditioned` and, when they have one, :meth:`_default_via_variance`; ``n_inputs`` and ``n_outputs`` are
     those of the attribute ``gmr`` unless a subclass defines them.
     """
 
@@ -255,7 +259,7 @@ class ViaPointModel:
         """Number of output dimensions (those of the model's GMR unless the model says otherwise)."""
         return self.gmr.n_outputs
 
-    def _default_via_noise(self) -> np.ndarray:
+    def _default_via_variance(self) -> np.ndarray:
         """The noise variances (n_outputs,) of via-points given without one: zero unless the model has Σ_ε."""
         return np.zeros(self.n_outputs)
 
@@ -298,10 +302,10 @@ class ViaPointModel:
         """:meth:`_replace` that also sets the via-point attributes."""
         if via is None or len(via) == 0:
             return self._replace(x_via_=None, y_via_=None, via_variance_=None, **changes)
-        return self._replace(x_via_=via.x, y_via_=via.y, via_variance_=via.noise, **changes)
+        return self._replace(x_via_=via.x, y_via_=via.y, via_variance_=via.via_variance, **changes)
 
     def _checked_via(self, x_via, y_via, via_variance) -> ViaPoints:
-        return via_points(x_via, y_via, via_variance, self.n_inputs, self.n_outputs, self._default_via_noise(),
+        return via_points(x_via, y_via, via_variance, self.n_inputs, self.n_outputs, self._default_via_variance(),
                           self._input_name)
 
     def _plan(self, new: ViaPoints, drop: int | None = None) -> tuple[np.ndarray, ViaPoints]:

@@ -54,7 +54,7 @@ class GMRViaPoints(ViaPointModel):
     def _conditioned(self, keep: np.ndarray, append: ViaPoints) -> GMRViaPoints:
         """The via-points appended after those the model holds; exact ones must not share a window."""
         via = append if self.via is None else self.via.take(keep).then(append)
-        exact = np.flatnonzero(np.all(via.noise == 0, axis=(1, 2)))
+        exact = np.flatnonzero(np.all(via.via_variance == 0, axis=(1, 2)))
         if exact.size > 1:
             r = distance(via.x[exact], via.x[exact])
             r[np.diag_indices_from(r)] = np.inf

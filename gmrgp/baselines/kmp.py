@@ -212,11 +212,11 @@ class KMP(Derived, ViaPointModel):
             dist = distance(append.x[v:v + 1], x_db)[0]
             j = int(np.argmin(dist))
             if dist[j] < replace_radius or dist[j] <= same:
-                x_db[j], mean_db[j], cov_db[j] = append.x[v], append.y[v], append.noise[v]
+                x_db[j], mean_db[j], cov_db[j] = append.x[v], append.y[v], append.via_variance[v]
             else:
                 x_db = np.vstack([x_db, append.x[v:v + 1]])
                 mean_db = np.vstack([mean_db, append.y[v:v + 1]])
-                cov_db = np.concatenate([cov_db, append.noise[v:v + 1]])
+                cov_db = np.concatenate([cov_db, append.via_variance[v:v + 1]])
         via = append if self.via is None else self.via.take(keep).then(append)
         new = self._with_via(via, x_db_=x_db, mean_db_=mean_db, cov_db_=cov_db)
         new._factorise()

@@ -252,7 +252,7 @@ class MOGP(Derived, GPConditioning, ViaPointModel):
     def _points(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return x, self._prior_mean(x.shape[0])
 
-    def _default_via_noise(self) -> np.ndarray:
+    def _default_via_variance(self) -> np.ndarray:
         return self.noise_variance_
 
     def _via_scale(self) -> float:

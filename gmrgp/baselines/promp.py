@@ -168,7 +168,7 @@ class ProMP(ViaPointModel):
         return self.fit(x, np.vstack(demos))
 
     # ------------------------------------------------------------------ conditioning and prediction
-    def _default_via_noise(self) -> np.ndarray:
+    def _default_via_variance(self) -> np.ndarray:
         return self.noise_variance_
 
     def _via_scale(self) -> float:
@@ -183,7 +183,7 @@ class ProMP(ViaPointModel):
         h = self._design(self._phi(via.x))
         with single_thread_blas():
             s = h @ cov0 @ h.T
-            s.reshape(v, d, v, d)[np.arange(v), :, np.arange(v), :] += via.noise  # H Σ_w Hᵀ + blockdiag(Σ_v)
+            s.reshape(v, d, v, d)[np.arange(v), :, np.arange(v), :] += via.via_variance  # H Σ_w Hᵀ + blockdiag(Σ_v)
             chol = cholesky(0.5 * (s + s.T), "the via-point covariance of the ProMP",
                             "raise via_variance (the via-points' noise)")
             hs = h @ cov0  # H Σ_w

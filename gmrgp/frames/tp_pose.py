@@ -40,6 +40,7 @@ from numpy.typing import ArrayLike
 
 from .. import _checks
 from .._checks import NotFittedError, float_array
+from .._engine import em
 from ..pose.gmm import PoseGMM, pose_exp
 from ..pose.gmr import PoseGMR, rotate_tangent_block
 from ..pose.manifolds import (
@@ -53,7 +54,7 @@ from ..pose.manifolds import (
 )
 from .tp import TaskFrames
 
-__all__ = ["PoseTaskFrames", "TaskParameterizedPoseGMR", "pose_frames_from_affine", "gaussian_product_on_poses"]
+__all__ = ["PoseTaskFrames", "TaskParameterizedPoseGMR", "pose_frames_from_affine"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -203,12 +204,9 @@ class TaskParameterizedPoseGMR:
 
     def __init__(self, n_components: int, *, n_inputs: int = 1, reg: float | None = None, tol: float = 1e-5,
                  max_iter: int = 100, min_iter: int = 5):
-        self.n_components = n_components
-        self.n_inputs = n_inputs
-        self.reg = reg
-        self.tol = tol
-        self.max_iter = max_iter
-        self.min_iter = min_iter
+        n_components, reg, tol, max_iter, min_iter = em.check_settings(n_components, reg, tol, max_iter, min_iter)
+        self.n_components, self.n_inputs = n_components, _checks.integer(n_inputs, "n_inputs", minimum=1)
+        self.reg, self.tol, self.max_iter, self.min_iter = reg, tol, max_iter, min_iter
 
     def _gmm(self) -> PoseGMM:
         return PoseGMM(self.n_components, n_inputs=self.n_inputs, orientation=True, reg=self.reg, tol=self.tol,
@@ -225,7 +223,6 @@ class TaskParameterizedPoseGMR:
         frames : sequence of PoseTaskFrames
             One per demonstration (the same number of frames in each).
         """
-        self._gmm()  # validates the settings
         x, y = float_array(x, "x"), float_array(y, "y")
         if isinstance(frames, PoseTaskFrames) or not isinstance(frames, Sequence) or not frames:
             raise TypeError("frames must be a non-empty sequence of PoseTaskFrames, one per demonstration")

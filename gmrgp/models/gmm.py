@@ -19,7 +19,7 @@ from .._engine.em import (  # noqa: F401  (the mixture's building blocks: import
 )
 from .._engine.linalg import IllConditionedError
 
-__all__ = ["GaussianMixture", "log_gaussian", "logsumexp"]
+__all__ = ["GaussianMixture"]
 
 #: the attributes a fit sets (besides :data:`gmrgp._engine.em.RECORDED`)
 _FITTED = ("reg_", "weights_", "means_", "covariances_", "_chols", "_log_weights")

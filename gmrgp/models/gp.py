@@ -203,7 +203,7 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         return mean, h, self._cov_flat_t @ hh
 
     # ------------------------------------------------------------------ conditioning
-    def _default_via_noise(self) -> np.ndarray:
+    def _default_via_variance(self) -> np.ndarray:
         return self.noise_variance_
 
     def _via_scale(self) -> float:

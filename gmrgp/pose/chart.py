@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .. import _checks
+from .._derived import Derived
 from .gmr import PoseGMR, rotate_tangent_block
 from .gp import PoseGMRGP
 from .manifolds import (
@@ -20,8 +21,18 @@ from .manifolds import (
     transport_matrix,
 )
 
+__all__ = ["PoseChart"]
 
-class PoseChart:
+
+def _unit_base(base: ArrayLike) -> np.ndarray:
+    """The chart's base as a unit quaternion (4,), checked (ValueError naming ``base``)."""
+    unit = check_unit_quaternions(np.asarray(base, dtype=float), "base")
+    if unit.shape != (4,):
+        raise ValueError(f"base must be one quaternion (4,), got shape {unit.shape}")
+    return unit
+
+
+class PoseChart(Derived):
     """A pose model seen in one chart: ``predict(x)`` → ([position, Log_b(q)] (n, 6), covariance (n, 6, 6) in T_b).
 
     Planners that work on vectors (a tracking LQR, :func:`control.plan_from_posterior`) see a pose posterior through
@@ -43,11 +54,16 @@ class PoseChart:
     def __init__(self, model, base: ArrayLike, n_euclidean: int = 3):
         if not callable(getattr(model, "predict", None)):
             raise TypeError(f"model must have a predict(x) method, got {type(model).__name__}")
+        _unit_base(base)  # checked here, normalised on first use
         self.model = model
-        self.base = check_unit_quaternions(np.asarray(base, dtype=float), "base")
-        if self.base.shape != (4,):
-            raise ValueError(f"base must be one quaternion (4,), got shape {self.base.shape}")
+        self.base = base
         self.n_euclidean = _checks.integer(n_euclidean, "n_euclidean", minimum=0)
+
+    _derived_names = frozenset({"_base"})
+
+    def _derive(self) -> None:
+        if "_base" not in self.__dict__:
+            self._base = _unit_base(self.base)
 
     @classmethod
     def around(cls, model: PoseGMR | PoseGMRGP, x: ArrayLike, n_euclidean: int = 3) -> PoseChart:
@@ -60,10 +76,10 @@ class PoseChart:
         mean, cov = self.model.predict(x)
         ne = self.n_euclidean
         q = mean[:, ne:]
-        chart = np.hstack([mean[:, :ne], log_map(q, self.base[None])])
-        return chart, rotate_tangent_block(cov, transport_matrix(q, self.base[None]), ne)
+        chart = np.hstack([mean[:, :ne], log_map(q, self._base[None])])
+        return chart, rotate_tangent_block(cov, transport_matrix(q, self._base[None]), ne)
 
     def to_pose(self, chart: ArrayLike) -> np.ndarray:
         """Poses (n, n_euclidean + 4) of chart coordinates (n, n_euclidean + 3)."""
         c = np.asarray(chart, dtype=float)
-        return np.hstack([c[:, :self.n_euclidean], continuous(exp_map(c[:, self.n_euclidean:], self.base[None]))])
+        return np.hstack([c[:, :self.n_euclidean], continuous(exp_map(c[:, self.n_euclidean:], self._base[None]))])

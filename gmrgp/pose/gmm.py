@@ -21,6 +21,8 @@ from .manifolds import (
     log_map,
 )
 
+__all__ = ["PoseGMM", "pose_log", "pose_exp"]
+
 
 def pose_log(z: np.ndarray, base: np.ndarray, n_euclidean: int) -> np.ndarray:
     """Tangent vectors of points z (..., n_euclidean + 4) at ``base`` (same shape, broadcast): shape

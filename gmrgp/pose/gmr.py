@@ -25,6 +25,8 @@ from .manifolds import (
     transport_relative,
 )
 
+__all__ = ["PoseGMR"]
+
 
 def rotate_tangent_block(cov: np.ndarray, p: np.ndarray, start: int) -> np.ndarray:
     """diag(I, P) C diag(I, P)ᵀ for covariances C (..., D, D) and rotations P (..., 3, 3) acting on dims

@@ -39,6 +39,8 @@ from .manifolds import (
     transport_matrix_entries,
 )
 
+__all__ = ["PoseGMRGP"]
+
 
 class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
     """The GMR-based GP on poses: a GP on the tangent residual around the GMR's mean pose.
@@ -233,7 +235,7 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
             out += np.einsum("nm,nab,mcb->namc", w[c], s1, a2[c], optimize=True)
         return out.reshape(n1 * d, n2 * d)
 
-    def _default_via_noise(self) -> np.ndarray:
+    def _default_via_variance(self) -> np.ndarray:
         return self.noise_variance_
 
     def _via_scale(self) -> float:
@@ -249,10 +251,10 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         resid = pose_log(yv, mean, gmr.n_euclidean_outputs) if gmr.orientation else yv - mean
         from .._engine.via import via_points
 
-        via = via_points(xv, resid, noise_variance, gmr.n_inputs, self.n_outputs, self._default_via_noise())
+        via = via_points(xv, resid, noise_variance, gmr.n_inputs, self.n_outputs, self._default_via_variance())
         if gmr.orientation and noise_variance is not None:  # given at the via-pose: moved to the prior mean's space
             back = transport_matrix(yv[:, -4:], mean[:, -4:])
-            via = ViaPoints(via.x, via.y, rotate_tangent_block(via.noise, back, gmr.n_euclidean_outputs))
+            via = ViaPoints(via.x, via.y, rotate_tangent_block(via.via_variance, back, gmr.n_euclidean_outputs))
         return via
 
     def condition(self, x_via: ArrayLike, y_via: ArrayLike, via_variance: ArrayLike | None = None) -> PoseGMRGP:
@@ -282,7 +284,7 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         """
         from .._engine.via import via_points
 
-        via = via_points(x_via, r_via, via_variance, self.gmr.n_inputs, self.n_outputs, self._default_via_noise())
+        via = via_points(x_via, r_via, via_variance, self.gmr.n_inputs, self.n_outputs, self._default_via_variance())
         return self._conditioned(*self._plan(via))
 
     @property
