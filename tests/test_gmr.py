@@ -120,7 +120,8 @@ def test_public_fast_path_terms_equal_the_checked_api():
 
 # ---------------------------------------------------------------------------------------------- scikit-learn rule
 def _constructed():
-    """Every estimator of gmrgp, built with non-default arguments, and the arguments it was given."""
+    """The Euclidean estimators, built with non-default arguments, and the arguments they were given (the
+    ``__init__`` rule itself is tested on every estimator in test_estimators.py)."""
     x, y = gmrgp.stack_demos(gmrgp.make_letter_b(3, 40, random_state=0))
     gmm = gmrgp.GaussianMixture(2, max_iter=300).fit(np.hstack([x, y]), n_demos=3)
     gmr = gmrgp.GMR(gmm, [0])
@@ -137,19 +138,6 @@ def _constructed():
         gmrgp.GMRViaPoints: dict(gmr=gmr, window=0.05),
     }
     return [(cls, kw, cls(**kw)) for cls, kw in args.items()], x
-
-
-def test_init_only_stores_its_arguments_as_given():
-    """scikit-learn's rule: after __init__ a model holds exactly its constructor's arguments, under their names and
-    as given (nothing computed from them, no fitted attribute); what follows from them is computed on first use."""
-    import inspect
-
-    for cls, kw, model in _constructed()[0]:
-        names = set(inspect.signature(cls).parameters)
-        assert set(vars(model)) == names, f"{cls.__name__}: {sorted(set(vars(model)) ^ names)}"
-        for name, value in kw.items():
-            held = getattr(model, name)
-            assert held is value or (np.ndim(value) == 0 and held == value), f"{cls.__name__}.{name}: {held!r}"
 
 
 def test_the_values_derived_on_first_use_equal_the_eager_ones():

@@ -282,19 +282,3 @@ def test_task_frames_example_writes_its_outputs_and_tp_gmr_reaches_the_moved_val
     bad = subprocess.run([sys.executable, str(repo / "examples" / "task_frames.py"), "--data", str(tmp_path),
                           "--out", str(tmp_path)], capture_output=True, text=True)
     assert bad.returncode == 2 and "error: argument --data" in bad.stderr.strip().splitlines()[-1]
-
-
-def test_init_only_stores_its_arguments_as_given(fitted):
-    import inspect
-
-    tp = fitted[3]
-    kwargs = {TaskParameterizedGMM: dict(n_components=3, n_inputs=1, init="kmeans", reg=1e-7, tol=1e-4, max_iter=50,
-                                         min_iter=2, random_state=5),
-              TaskParameterizedGMRGP: dict(tpgmm=tp, lengthscales=[0.1] * 5, noise_variance=1e-3,
-                                           kernels="matern32")}
-    for cls, kw in kwargs.items():
-        model = cls(**kw)
-        assert set(vars(model)) == set(inspect.signature(cls).parameters)
-        for name, value in kw.items():
-            held = getattr(model, name)
-            assert held is value or (np.ndim(value) == 0 and held == value), f"{cls.__name__}.{name}"

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._checks import as_points, float_array
+from .._checks import as_points, float_array, integer, real
 from ..baselines.promp import ProMP
 from ..models.gmm import GaussianMixture
 from ..models.gmr import GMR
@@ -74,6 +74,9 @@ class NaiveQuaternionGP:
     """
 
     def __init__(self, n_components: int, reg: float | None = None):
+        integer(n_components, "n_components", minimum=1)
+        if reg is not None:
+            real(reg, "reg", low=0.0)
         self.n_components, self.reg = n_components, reg
 
     def fit(self, x: ArrayLike, y: ArrayLike, n_demos: int, gp_stride: int = 1) -> NaiveQuaternionGP:
@@ -131,6 +134,7 @@ class TangentProMP:
     """
 
     def __init__(self, n_basis: int = 20):
+        integer(n_basis, "n_basis", minimum=2)
         self.n_basis = n_basis
 
     def fit(self, x: ArrayLike, y: ArrayLike) -> TangentProMP:
