@@ -28,6 +28,24 @@ class NotFittedError(RuntimeError):
     """A model was used before :meth:`fit` (or ``from_params``) gave it its fitted attributes."""
 
 
+class FittedCheck:
+    """Mixin of the fitted models: :attr:`is_fitted` (the attribute ``_fitted_by`` exists) and :meth:`check_fitted`
+    (:class:`NotFittedError` otherwise, with the hint ``_fit_hint``)."""
+
+    _fitted_by = "means_"
+    _fit_hint = "call fit or use from_params"
+
+    @property
+    def is_fitted(self) -> bool:
+        """True once :meth:`fit` (or ``from_params``) has given the model its fitted attributes."""
+        return hasattr(self, self._fitted_by)
+
+    def check_fitted(self) -> None:
+        """Raise :class:`NotFittedError` unless the model is fitted."""
+        if not self.is_fitted:
+            raise NotFittedError(f"this {type(self).__name__} is not fitted yet: {self._fit_hint}")
+
+
 def integer(value, name: str, minimum: int | None = None) -> int:
     """``value`` as an int: TypeError for a non-integer type (bools, strings, fractional floats are not integers),
     ValueError below ``minimum``."""

@@ -8,7 +8,9 @@ first time one of those attributes is read, and is an ordinary attribute afterwa
 
 from __future__ import annotations
 
-__all__ = ["Derived"]
+import operator
+
+__all__ = ["Derived", "forwarded"]
 
 
 class Derived:
@@ -42,3 +44,9 @@ class Derived:
             if name in self.__dict__:
                 return self.__dict__[name]
         raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+
+
+def forwarded(path: str, doc: str) -> property:
+    """A read-only property: the attribute at the dotted ``path`` of the instance (``"gmm.n_components"``), for
+    the sizes a model takes from the model it wraps."""
+    return property(operator.attrgetter(path), doc=doc)

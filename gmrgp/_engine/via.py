@@ -29,6 +29,7 @@ from numpy.typing import ArrayLike
 from .._checks import as_points, float_array, integer
 from .._checks import random_state as checked_random_state
 from .._deprecation import renamed_attribute, renamed_keywords
+from .._derived import forwarded
 from .linalg import IllConditionedError
 
 __all__ = ["ViaPointModel", "ViaPoints", "ViaResiduals", "ViaPointMissWarning", "merge_via_points", "via_points",
@@ -249,15 +250,10 @@ class ViaPointModel:
     _joint = True  # predict(x, full_cov=True) exists: joint samples
 
     # ------------------------------------------------------------------ hooks
-    @property
-    def n_inputs(self) -> int:
-        """Number of input dimensions (those of the model's GMR unless the model says otherwise)."""
-        return self.gmr.n_inputs
-
-    @property
-    def n_outputs(self) -> int:
-        """Number of output dimensions (those of the model's GMR unless the model says otherwise)."""
-        return self.gmr.n_outputs
+    n_inputs = forwarded("gmr.n_inputs", "Number of input dimensions (those of the model's GMR unless the model "
+                                         "says otherwise).")
+    n_outputs = forwarded("gmr.n_outputs", "Number of output dimensions (those of the model's GMR unless the model "
+                                           "says otherwise).")
 
     def _default_via_variance(self) -> np.ndarray:
         """The noise variances (n_outputs,) of via-points given without one: zero unless the model has Σ_ε."""

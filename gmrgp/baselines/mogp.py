@@ -317,15 +317,8 @@ class MOGP(Derived, GPConditioning, ViaPointModel):
             self.kernels_ = [k.with_theta(k.theta + np.log(2.0) * (i - (q - 1) / 2))
                              for i, k in enumerate(self.kernels_)]
 
-    def fit(
-        self,
-        x: ArrayLike,
-        y: ArrayLike,
-        lengthscale_bounds: tuple[float, float] | None = None,
-        noise_bounds: tuple[float, float] | None = None,
-        random_state=None,
-        max_iter: int = 300,
-    ) -> MOGP:
+    def fit(self, x: ArrayLike, y: ArrayLike, lengthscale_bounds: tuple[float, float] | None = None,
+            noise_bounds: tuple[float, float] | None = None, random_state=None, max_iter: int = 300) -> MOGP:
         """Maximum-likelihood hyperparameters (L-BFGS-B, analytic gradients), then condition on the demonstrations.
 
         Learns the lengthscales, W_q, log κ_q, the log noise variances and the constant mean (if any). Without W

@@ -44,7 +44,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .. import _checks, _scales
-from .._checks import NotFittedError, as_points, float_array
+from .._checks import FittedCheck, as_points, float_array
+from .._derived import forwarded
 from .._engine import em
 from .._engine.dense import FitBox, GPConditioning, fit_box, kernel_list, kernel_theta_names, maximise
 from .._engine.em import cholesky_stack, kbins_labels, kmeans_labels, log_gaussian, log_penalty, params_from_labels
@@ -240,7 +241,7 @@ def _product_at(weights, means, covs, frames: TaskFrames, n_in: int) -> Gaussian
     return GaussianMixture.from_params(weights, out_means, out_covs)
 
 
-class TaskParameterizedGMM:
+class TaskParameterizedGMM(FittedCheck):
     """Task-parameterized Gaussian mixture model over P frames, fitted by exact EM (see the module docstring).
 
     Parameters
@@ -382,15 +383,6 @@ class TaskParameterizedGMM:
 
     # ------------------------------------------------------------------ evaluation
     @property
-    def is_fitted(self) -> bool:
-        return hasattr(self, "means_")
-
-    def check_fitted(self) -> None:
-        """Raise :class:`NotFittedError` unless the model is fitted."""
-        if not self.is_fitted:
-            raise NotFittedError("this TaskParameterizedGMM is not fitted yet: call fit or use from_params")
-
-    @property
     def n_frames(self) -> int:
         self.check_fitted()
         return self.means_.shape[0]
@@ -480,7 +472,7 @@ class _FrameLikelihood(GPConditioning):
         return value, np.concatenate([grad_k] + grad_noise)
 
 
-class TaskParameterizedGMRGP:
+class TaskParameterizedGMRGP(FittedCheck):
     """The GMR-based GP on a task-parameterized mixture: prior mean and kernel from the frames' product.
 
     Parameters
@@ -528,26 +520,10 @@ class TaskParameterizedGMRGP:
         model.kernels_, model.noise_variance_ = lik.kernels_, lik.noise_variance_
         return model
 
-    @property
-    def n_components(self) -> int:
-        return self.tpgmm.n_components
-
-    @property
-    def n_inputs(self) -> int:
-        return self.tpgmm.n_inputs
-
-    @property
-    def n_outputs(self) -> int:
-        return self.tpgmm.n_outputs
-
-    @property
-    def is_fitted(self) -> bool:
-        return hasattr(self, "noise_variance_")
-
-    def check_fitted(self) -> None:
-        """Raise :class:`NotFittedError` unless the model is fitted."""
-        if not self.is_fitted:
-            raise NotFittedError("this TaskParameterizedGMRGP is not fitted yet: call fit or use from_params")
+    n_components = forwarded("tpgmm.n_components", "Number of components of the mixture (one kernel each).")
+    n_inputs = forwarded("tpgmm.n_inputs", "Number of input dimensions.")
+    n_outputs = forwarded("tpgmm.n_outputs", "Number of output dimensions.")
+    _fitted_by = "noise_variance_"
 
     @property
     def lengthscales_(self) -> np.ndarray:

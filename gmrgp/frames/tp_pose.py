@@ -39,7 +39,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .. import _checks
-from .._checks import NotFittedError, float_array
+from .._checks import FittedCheck, float_array
+from .._derived import forwarded
 from .._engine import em
 from ..pose.gmm import PoseGMM, pose_exp
 from ..pose.gmr import PoseGMR, rotate_tangent_block
@@ -86,16 +87,10 @@ class PoseTaskFrames:
         object.__setattr__(self, "R", positions.A)
         object.__setattr__(self, "b", positions.b)
         object.__setattr__(self, "q", q)
+        object.__setattr__(self, "_positions", positions)
 
-    @property
-    def n_frames(self) -> int:
-        """Number of frames."""
-        return self.R.shape[0]
-
-    @property
-    def n_euclidean(self) -> int:
-        """Dimension of the frames' Euclidean part (that of the position)."""
-        return self.R.shape[1]
+    n_frames = forwarded("_positions.n_frames", "Number of frames.")
+    n_euclidean = forwarded("_positions.n_outputs", "Dimension of the frames' Euclidean part (that of the position).")
 
     def to_local(self, y: ArrayLike) -> np.ndarray:
         """World poses y (n, d + 4) seen from every frame: shape (n_frames, n, d + 4)."""
@@ -103,9 +98,9 @@ class PoseTaskFrames:
         d = self.n_euclidean
         if y.ndim != 2 or y.shape[1] != d + 4:
             raise ValueError(f"y must have shape (n, {d + 4}) (positions and a quaternion), got {y.shape}")
-        return np.stack([np.hstack([np.linalg.solve(r, (y[:, :d] - b).T).T,
-                                    quaternion_product(quaternion_conjugate(q), y[:, d:])])
-                         for r, b, q in zip(self.R, self.b, self.q)])
+        positions = self._positions.to_local(y[:, :d])  # (n_frames, n, d)
+        return np.stack([np.hstack([p, quaternion_product(quaternion_conjugate(q), y[:, d:])])
+                         for p, q in zip(positions, self.q)])
 
     def moved(self, rotation: ArrayLike, translation: ArrayLike, quaternion: ArrayLike) -> PoseTaskFrames:
         """The frames after a rigid motion of the world (p ↦ rotation p + translation, Q ↦ quaternion ⊗ Q);
@@ -185,7 +180,7 @@ def gaussian_product_on_poses(means: np.ndarray, covs: np.ndarray, n_euclidean: 
     return mu, 0.5 * (cov + np.swapaxes(cov, 1, 2))
 
 
-class TaskParameterizedPoseGMR:
+class TaskParameterizedPoseGMR(FittedCheck):
     """Task-parameterized GMR on R^d × S³: a :class:`~gmrgp.PoseGMM` per frame, the product of their GMR outputs.
 
     Parameters
@@ -201,6 +196,8 @@ class TaskParameterizedPoseGMR:
         One per frame, in that frame's coordinates.
     n_euclidean_ : int
     """
+
+    _fitted_by, _fit_hint = "gmrs_", "call fit(x, y, frames) first"
 
     def __init__(self, n_components: int, *, n_inputs: int = 1, reg: float | None = None, tol: float = 1e-5,
                  max_iter: int = 100, min_iter: int = 5):
@@ -240,11 +237,6 @@ class TaskParameterizedPoseGMR:
         self.gmrs_ = [PoseGMR(self._gmm().fit(np.hstack([x, local[j]]), n_demos=n_demos)) for j in range(n_frames)]
         self.n_euclidean_ = frames[0].n_euclidean
         return self
-
-    def check_fitted(self) -> None:
-        """Raise :class:`NotFittedError` unless the model is fitted."""
-        if not hasattr(self, "gmrs_"):
-            raise NotFittedError("this TaskParameterizedPoseGMR is not fitted: call fit(x, y, frames) first")
 
     def frame_predictions(self, x: ArrayLike, frames: PoseTaskFrames) -> tuple[np.ndarray, np.ndarray]:
         """Every frame's GMR in world coordinates at ``frames``: means (P, N, d + 4), covariances (P, N, d+3, d+3)."""

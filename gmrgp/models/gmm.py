@@ -6,7 +6,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .. import _checks, _scales
-from .._checks import NotFittedError, as_points, check_covariances, check_finite
+from .._checks import FittedCheck, as_points, check_covariances, check_finite
 from .._engine import em
 from .._engine.em import (  # noqa: F401  (the mixture's building blocks: importable from here as before)
     cholesky_stack,
@@ -24,7 +24,7 @@ __all__ = ["GaussianMixture"]
 #: the attributes a fit sets (besides :data:`gmrgp._engine.em.RECORDED`)
 _FITTED = ("reg_", "weights_", "means_", "covariances_", "_chols", "_log_weights")
 
-class GaussianMixture:
+class GaussianMixture(FittedCheck):
     """Gaussian mixture model with full covariances, fitted by EM.
 
     Parameters
@@ -226,16 +226,6 @@ class GaussianMixture:
             )
 
     # ------------------------------------------------------------------ evaluation
-    @property
-    def is_fitted(self) -> bool:
-        """True once :meth:`fit` or :meth:`from_params` has given the mixture its parameters."""
-        return hasattr(self, "means_")
-
-    def check_fitted(self) -> None:
-        """Raise :class:`NotFittedError` unless the mixture is fitted."""
-        if not self.is_fitted:
-            raise NotFittedError("this GaussianMixture is not fitted yet: call fit or use from_params")
-
     @property
     def n_features(self) -> int:
         self.check_fitted()

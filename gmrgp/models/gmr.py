@@ -11,7 +11,7 @@ from numpy.typing import ArrayLike
 
 from .._checks import as_points, float_array, integer, single_time
 from .._deprecation import renamed_attribute
-from .._derived import Derived
+from .._derived import Derived, forwarded
 from .gmm import GaussianMixture, log_gaussian, logsumexp
 
 __all__ = ["GMR"]
@@ -100,17 +100,9 @@ class GMR(Derived):
 
     out_dims = renamed_attribute("out_dims", "out_dims_")
 
-    @property
-    def n_components(self) -> int:
-        return self.gmm.n_components
-
-    @property
-    def n_inputs(self) -> int:
-        return self.in_dims_.size
-
-    @property
-    def n_outputs(self) -> int:
-        return self.out_dims_.size
+    n_components = forwarded("gmm.n_components", "Number of components of the mixture.")
+    n_inputs = forwarded("in_dims_.size", "Number of input dimensions.")
+    n_outputs = forwarded("out_dims_.size", "Number of output dimensions.")
 
     def _inputs(self, x: ArrayLike, name: str = "x") -> np.ndarray:
         return as_points(float_array(x, name), name, self.n_inputs, "input dimensions")

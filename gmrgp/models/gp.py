@@ -21,7 +21,7 @@ from numpy.typing import ArrayLike
 
 from .. import _scales
 from .._checks import float_array, positive_vector, single_time
-from .._derived import Derived
+from .._derived import Derived, forwarded
 from .._engine import statespace as ss
 from .._engine.dense import (
     BLOCK,
@@ -135,9 +135,7 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         self._cov_flat_t = np.ascontiguousarray(self._cov_flat.T)  # (D², C)
 
     # ------------------------------------------------------------------ hyperparameters
-    @property
-    def n_components(self) -> int:
-        return self.gmr.n_components
+    n_components = forwarded("gmr.n_components", "Number of components of the mixture (one kernel each).")
 
     @property
     def lengthscales_(self) -> np.ndarray:

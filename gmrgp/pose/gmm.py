@@ -9,7 +9,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .. import _checks, _scales
-from .._checks import NotFittedError, as_points, float_array
+from .._checks import FittedCheck, as_points, float_array
 from .._engine import em
 from .._engine.em import cholesky_stack, kbins_labels, log_gaussian, log_penalty
 from .._engine.linalg import IllConditionedError
@@ -82,7 +82,7 @@ def _pose_mstep(xe, q, log_resp, reg, means_e, bases, covs):
     return em.mixture_weights(nk, xe.shape[0]), means_e, bases, em.symmetrised(covs)
 
 
-class PoseGMM:
+class PoseGMM(FittedCheck):
 
     """Gaussian mixture on R^d × S³, fitted by EM in the tangent spaces of its components (Calinon 2020).
 
@@ -113,6 +113,8 @@ class PoseGMM:
     converged_, n_iter_, log_likelihood_history_
         As :class:`gmrgp.GaussianMixture` (the penalised log-likelihood of the tangent Gaussians).
     """
+
+    _fitted_by = "mixture_"
 
     def __init__(self, n_components: int, *, n_inputs: int = 1, orientation: bool = True, reg: float | None = None,
                  tol: float = 1e-5, max_iter: int = 100, min_iter: int = 5):
@@ -145,16 +147,6 @@ class PoseGMM:
         model.reg_ = getattr(mixture, "reg_", None)
         model.converged_, model.n_iter_, model.log_likelihood_history_ = True, 0, np.empty(0)
         return model
-
-    @property
-    def is_fitted(self) -> bool:
-        """True once :meth:`fit` or :meth:`from_params` has given the mixture its parameters."""
-        return hasattr(self, "mixture_")
-
-    def check_fitted(self) -> None:
-        """Raise :class:`NotFittedError` unless the mixture is fitted."""
-        if not self.is_fitted:
-            raise NotFittedError("this PoseGMM is not fitted yet: call fit or use from_params")
 
     @property
     def n_euclidean(self) -> int:

@@ -12,6 +12,7 @@ from numpy.typing import ArrayLike
 
 from .. import _checks
 from .._checks import as_points, float_array
+from .._derived import forwarded
 from ..models.gmr import GMR
 from .gmm import PoseGMM
 from .manifolds import (
@@ -182,20 +183,9 @@ class PoseGMR:
         """The Euclidean GMR of the tangent-coordinate mixture (built on first use)."""
         return GMR(self.gmm.mixture_, self.gmm.n_inputs)
 
-    @property
-    def n_components(self) -> int:
-        """Number of components of the mixture."""
-        return self.gmm.n_components
-
-    @property
-    def n_inputs(self) -> int:
-        """Number of input dimensions."""
-        return self.gmm.n_inputs
-
-    @property
-    def orientation(self) -> bool:
-        """Whether the output ends with a unit quaternion."""
-        return self.gmm.orientation
+    n_components = forwarded("gmm.n_components", "Number of components of the mixture.")
+    n_inputs = forwarded("gmm.n_inputs", "Number of input dimensions.")
+    orientation = forwarded("gmm.orientation", "Whether the output ends with a unit quaternion.")
 
     @property
     def n_euclidean_outputs(self) -> int:
@@ -207,10 +197,7 @@ class PoseGMR:
         """Columns of a predicted mean (a quaternion counts 4)."""
         return self.n_euclidean_outputs + (4 if self.orientation else 0)
 
-    @property
-    def n_tangent(self) -> int:
-        """Dimension of the output's tangent space (a quaternion counts 3)."""
-        return self.gmr.n_outputs
+    n_tangent = forwarded("gmr.n_outputs", "Dimension of the output's tangent space (a quaternion counts 3).")
 
     def _inputs(self, x: ArrayLike, name: str = "x") -> np.ndarray:
         return as_points(float_array(x, name), name, self.n_inputs, "input dimensions")
@@ -265,6 +252,7 @@ class PoseGMR:
         Parameters
         ----------
         x : array-like, shape (n_points, n_inputs)
+            The inputs (e.g. times, one column).
 
         Returns
         -------

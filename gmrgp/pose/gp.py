@@ -13,16 +13,15 @@ from numpy.typing import ArrayLike
 
 from .. import _checks, _scales
 from .._checks import as_points, float_array, positive_vector
-from .._derived import Derived
+from .._derived import Derived, forwarded
+from .._engine import dense
 from .._engine.dense import (
     Factor,
     FitBox,
     GPConditioning,
     bounds_pair,
-    fit_box,
     kernel_list,
     kernel_theta_names,
-    maximise,
     repeated_inputs,
     repeated_lml,
 )
@@ -48,6 +47,7 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
     Parameters
     ----------
     gmr : PoseGMR
+        The pose GMR that gives the prior mean pose, the responsibilities h_ℓ and the tangent covariances Σ̂_ℓ.
     lengthscales : None, float or array-like, shape (n_components,)
         Of the scalar kernels k_ℓ (None: the inputs' standard deviation, from the mixture).
     noise_variance : None, float or array-like
@@ -141,15 +141,8 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         self.__dict__["_noise"] = np.asarray(noise, dtype=float)
 
     # ------------------------------------------------------------------ blocks of the noise
-    @property
-    def n_outputs(self) -> int:
-        """Tangent dimension of the output (the GP's output dimension)."""
-        return self.gmr.n_tangent
-
-    @property
-    def n_components(self) -> int:
-        """Number of components of the mixture (one kernel each)."""
-        return self.gmr.n_components
+    n_outputs = forwarded("gmr.n_tangent", "Tangent dimension of the output (the GP's output dimension).")
+    n_components = forwarded("gmr.n_components", "Number of components of the mixture (one kernel each).")
 
     @property
     def _blocks(self) -> list[slice]:
@@ -527,11 +520,11 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
                 noise = np.tile(bounds_pair(noise_bounds, "noise_bounds"), (self._n_noise, 1))
             box = FitBox(np.log(ls), np.log(noise))
         else:  # per dimension: GMRGP's box and standardised objective
-            box = fit_box(x, resid, lengthscale_bounds, noise_bounds)
+            box = dense.fit_box(x, resid, lengthscale_bounds, noise_bounds)
         n_kernel = self.theta.size - self._n_noise
         bounds = [tuple(box.lengthscales)] * n_kernel + [tuple(b) for b in box.noise]
         names = kernel_theta_names(self.kernels_) + [f"noise_variance_[{d}]" for d in range(self._n_noise)]
-        fitted, self.fit_result_ = maximise(self, self._likelihood_terms(x, resid), bounds, names, max_iter, box)
+        fitted, self.fit_result_ = dense.maximise(self, self._likelihood_terms(x, resid), bounds, names, max_iter, box)
         self.kernels_, self.noise_variance_ = fitted.kernels_, fitted.noise_variance_
         return self
 
