@@ -558,21 +558,11 @@ def _check_options(header, delimiter, key, field, variable=None, orientation="co
 
 
 # ---------------------------------------------------------------------------------------------- public reader
-def read_demos(
-    path: str | os.PathLike | Sequence[str | os.PathLike],
-    *,
-    time: Column | None = "auto",
-    outputs: Column | Sequence[Column] | None = None,
-    inputs: Column | Sequence[Column] | None = None,
-    demo_id: Column | None = None,
-    delimiter: str | None = None,
-    header: bool = True,
-    key: str | None = None,
-    field: str = "pos",
-    variable: str | None = None,
-    orientation: str = "columns",
-    dt: float | str | None = None,
-) -> Demonstrations:
+def read_demos(path: str | os.PathLike | Sequence[str | os.PathLike], *, time: Column | None = "auto",
+               outputs: Column | Sequence[Column] | None = None, inputs: Column | Sequence[Column] | None = None,
+               demo_id: Column | None = None, delimiter: str | None = None, header: bool = True, key: str | None = None,
+               field: str = "pos", variable: str | None = None, orientation: str = "columns",
+               dt: float | str | None = None) -> Demonstrations:
     """Read demonstrations from CSV, NPZ or ``.mat`` files.
 
     Formats (chosen by the file extension):
@@ -592,10 +582,6 @@ def read_demos(
       columns); ``orientation="rows"`` for samples × channels. A cell may also be a struct, whose ``field`` is the
       matrix: the layout of the 2-D handwritten letters (``demos{i}.pos``, 2 × 200; channels ``pos0``,
       ``pos1``).
-
-    Times come from a time column, or from a sample time ``dt``: a number of seconds, or (for ``.mat``) the name
-    of a variable of the file holding it; then the times of every demonstration are ``dt · (0, 1, ..., n − 1)``
-    and ``time_name`` is ``"t"``.
 
     Parameters
     ----------
@@ -624,7 +610,8 @@ def read_demos(
         MAT: "columns" when each column of a matrix is a sample (MATLAB's channels × samples), "rows" otherwise.
     dt : float or str, optional
         Sample time in seconds (files without a time column; pass ``time=None`` if they have one), or the name of
-        the ``.mat`` variable holding it.
+        the ``.mat`` variable holding it: then the times of every demonstration are ``dt · (0, 1, ..., n − 1)``,
+        named ``"t"``.
 
     Returns
     -------
@@ -647,6 +634,11 @@ def read_demos(
     parts = []
     for f in _expand_paths(path):
         parts += _read_file(f, sel, delimiter, header, key, field, variable, orientation)
+    return _demonstrations(parts)
+
+
+def _demonstrations(parts: list[_Part]) -> Demonstrations:
+    """The :class:`Demonstrations` of the parts read (the same columns in every one)."""
     _check_same_columns(parts)
     first = parts[0]
     return Demonstrations(

@@ -45,7 +45,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._checks import as_points, integer, real
+from .._checks import as_points, choice, integer, real
 from .._engine.linalg import IllConditionedError
 from ..models.gmm import GaussianMixture
 
@@ -211,6 +211,17 @@ def _score_candidates(x: np.ndarray, cands: np.ndarray, criterion: str, n_demos:
     return scores, loglik, n_params, converged, fits
 
 
+def _warn_choice(on_boundary: bool, converged: bool, criterion: str, rule: str, fraction: float, chosen: int,
+                 max_iter: int) -> None:
+    """The warnings of a choice: on the largest candidate, or a chosen fit that did not converge (at the caller of
+    :func:`select_n_components`)."""
+    if on_boundary:
+        warnings.warn(_boundary_message(criterion, rule, fraction, chosen), UserWarning, stacklevel=3)
+    if not converged:
+        warnings.warn(f"EM did not converge for the chosen C = {chosen} in max_iter={max_iter} iterations: raise "
+                      "max_iter (or tol)", UserWarning, stacklevel=3)
+
+
 def select_n_components(
     X: ArrayLike,
     candidates: Iterable[int] = range(2, 13),
@@ -268,10 +279,7 @@ def select_n_components(
     x = as_points(X, "X")
     cands = _candidates(candidates)
     n_demos, init, n_init = _checked_options(x, cands, n_demos, criterion, init, n_init)
-    if not isinstance(rule, str):
-        raise TypeError(f"rule must be a str, got {type(rule).__name__}")
-    if rule not in _RULES:
-        raise ValueError(f"rule must be one of {_RULES}, got {rule!r}")
+    choice(rule, "rule", _RULES)
     fraction = real(fraction, "fraction", low=0.0, high=1.0, low_open=True)
     gmm_kwargs.setdefault("max_iter", DEFAULT_MAX_ITER)
     rng = np.random.default_rng(random_state)
@@ -289,11 +297,7 @@ def select_n_components(
         if not ok:
             converged[best] = False
     on_boundary = cands.size > 1 and best == cands.size - 1
-    if on_boundary:
-        warnings.warn(_boundary_message(criterion, rule, fraction, chosen), UserWarning, stacklevel=2)
-    if not converged[best]:
-        warnings.warn(f"EM did not converge for the chosen C = {chosen} in max_iter={gmm_kwargs['max_iter']} "
-                      "iterations: raise max_iter (or tol)", UserWarning, stacklevel=2)
+    _warn_choice(on_boundary, bool(converged[best]), criterion, rule, fraction, chosen, gmm_kwargs["max_iter"])
     return ComponentSelection(n_components=chosen, criterion=criterion, candidates=cands, scores=scores,
                               log_likelihood=loglik, n_parameters=n_params, converged=converged, model=model,
                               on_boundary=bool(on_boundary), rule=rule, fraction=fraction)

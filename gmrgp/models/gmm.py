@@ -267,3 +267,12 @@ class GaussianMixture(FittedCheck):
 
     def __repr__(self) -> str:
         return f"GaussianMixture(n_components={self.n_components}, init={self.init!r}, reg={self.reg!r})"
+
+
+def __getattr__(name: str):
+    if name == "m_step":  # the M-step moved to the EM core with the other mixtures' steps
+        from .._deprecation import warn_deprecated
+
+        warn_deprecated("gmrgp.models.gmm.m_step", "gmrgp._engine.em.gaussian_m_step (internal)")
+        return em.gaussian_m_step
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
