@@ -7,6 +7,7 @@ from numpy.typing import ArrayLike
 
 from .. import _checks, _scales
 from .._checks import FittedCheck, as_points, check_covariances, check_finite
+from .._deprecation import warn_deprecated
 from .._engine import em
 from .._engine.em import (  # noqa: F401  (the mixture's building blocks: importable from here as before)
     cholesky_stack,
@@ -271,8 +272,6 @@ class GaussianMixture(FittedCheck):
 
 def __getattr__(name: str):
     if name == "m_step":  # the M-step moved to the EM core with the other mixtures' steps
-        from .._deprecation import warn_deprecated
-
         warn_deprecated("gmrgp.models.gmm.m_step", "gmrgp._engine.em.gaussian_m_step (internal)")
         return em.gaussian_m_step
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
