@@ -42,7 +42,9 @@ from collections.abc import Iterator
 from typing import IO
 
 import numpy as np
+from scipy.optimize import OptimizeResult
 
+from ._engine.dense import BoundHit
 from .frames.tp import TaskParameterizedGMM, TaskParameterizedGMRGP
 from .kernels import kernel_from_spec
 from .models.gmm import GaussianMixture
@@ -118,9 +120,6 @@ def _fit_result_state(result) -> dict:
 
 def _fit_result(state, where: str):
     """The OptimizeResult of ``meta["fit_result"]``, every field checked."""
-    from scipy.optimize import OptimizeResult
-
-    from ._engine.dense import BoundHit
 
     def number(v, what):
         if v is None:

@@ -591,8 +591,6 @@ class GPConditioning:
         via_variance : None, float or array-like
             As in :meth:`condition` (None: the model's default rule).
         """
-        from .._checks import integer
-
         n = 0 if self.x_via_ is None else self.x_via_.shape[0]
         i = integer(index, "index")
         if not -n <= i < n:

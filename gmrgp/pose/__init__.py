@@ -39,6 +39,8 @@ Without a quaternion block (``orientation=False``) every model is the Euclidean 
 """
 
 
+from .._deprecation import warn_deprecated
+from . import gmr as _gmr
 from .chart import PoseChart
 from .gmm import PoseGMM, pose_exp, pose_log
 from .gmr import PoseGMR
@@ -50,14 +52,11 @@ __all__ = ["PoseGMM", "PoseGMR", "PoseGMRGP", "PoseChart", "pose_log", "pose_exp
 #: model's module; the old names work for one release, with a DeprecationWarning
 _MOVED = {"mean_quaternion": "gmr", "rotate_tangent_block": "gmr", "rotate_tangent_entries": "gmr",
           "transported_sum": "gmr"}
+_MODULES = {"gmr": _gmr}
 
 
 def __getattr__(name: str):
     if name in _MOVED:
-        import importlib
-
-        from .._deprecation import warn_deprecated
-
         warn_deprecated(f"gmrgp.pose.{name}", f"gmrgp.pose.{_MOVED[name]}.{name} (internal)")
-        return getattr(importlib.import_module(f"{__name__}.{_MOVED[name]}"), name)
+        return getattr(_MODULES[_MOVED[name]], name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

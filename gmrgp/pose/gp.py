@@ -26,7 +26,7 @@ from .._engine.dense import (
     repeated_lml,
 )
 from .._engine.linalg import distance
-from .._engine.via import ViaPointModel, ViaPoints
+from .._engine.via import ViaPointModel, ViaPoints, via_points
 from ..kernels import Kernel, Stationary
 from .gmm import check_pose_rows, pose_exp, pose_log
 from .gmr import PoseGMR, exp_columns, rotate_tangent_block, rotate_tangent_entries, transported_sum
@@ -235,17 +235,15 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         return float(np.diagonal(self.gmr.gmr.conditional_covariances_, axis1=1, axis2=2).max())
 
     # ------------------------------------------------------------------ via-poses
-    def _checked_via(self, x_via, y_via, noise_variance) -> ViaPoints:
+    def _checked_via(self, x_via, y_via, via_variance) -> ViaPoints:
         """Via-poses as tangent residuals at the prior mean, their noise transported there."""
         gmr = self.gmr
         xv = as_points(float_array(x_via, "x_via"), "x_via", gmr.n_inputs, "input dimensions")
         yv = check_pose_rows(y_via, "y_via", gmr.n_outputs, gmr.orientation, xv.shape[0])
         _, mean, p, _ = gmr.terms(xv)
         resid = pose_log(yv, mean, gmr.n_euclidean_outputs) if gmr.orientation else yv - mean
-        from .._engine.via import via_points
-
-        via = via_points(xv, resid, noise_variance, gmr.n_inputs, self.n_outputs, self._default_via_variance())
-        if gmr.orientation and noise_variance is not None:  # given at the via-pose: moved to the prior mean's space
+        via = via_points(xv, resid, via_variance, gmr.n_inputs, self.n_outputs, self._default_via_variance())
+        if gmr.orientation and via_variance is not None:  # given at the via-pose: moved to the prior mean's space
             back = transport_matrix(yv[:, -4:], mean[:, -4:])
             via = ViaPoints(via.x, via.y, rotate_tangent_block(via.via_variance, back, gmr.n_euclidean_outputs))
         return via
@@ -275,8 +273,6 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         via_variance : array-like, shape (n_via, D, D)
             In the tangent space of the prior mean.
         """
-        from .._engine.via import via_points
-
         via = via_points(x_via, r_via, via_variance, self.gmr.n_inputs, self.n_outputs, self._default_via_variance())
         return self._conditioned(*self._plan(via))
 
