@@ -176,7 +176,10 @@ def _precision_terms(cov: ArrayLike, scale: float, min_variance: float, max_prec
     return Q, top, kind, lowest
 
 
-_UNCLIPPED, _HELD, _EIGEN = 0, 1, 2  # how a row's precision was formed (what decides it: _position_precision)
+# how a row's precision was formed (_position_precision): closed-form inverse; every eigenvalue clipped; by
+# eigen-decomposition with an eigenvalue above the bound (or no test of the clipped ones); by eigen-decomposition with
+# none above it, but one below the semi-definiteness tolerance (which alone decides between it and _HELD)
+_UNCLIPPED, _HELD, _EIGEN, _EIGEN_LOW = 0, 1, 2, 3
 
 
 def _position_precision(cov: np.ndarray, top: float, scale: float, min_variance: float, max_precision: float,
@@ -188,7 +191,8 @@ def _position_precision(cov: np.ndarray, top: float, scale: float, min_variance:
     semi-definiteness check (the matrices are divided by the power of four next to ``top``, exactly). Returns each
     row's kind (_UNCLIPPED: closed-form inverse, _HELD: every eigenvalue clipped, _EIGEN: eigen-decomposition) and
     its lowest eigenvalue (NaN where not computed): what a receding planner needs to reuse rows for another
-    ``top`` (:func:`_cached_precision`).
+    ``top`` (:func:`_cached_precision`). ``_EIGEN_LOW`` marks the eigen-decomposed rows with no eigenvalue above
+    the bound.
     """
     T, D = cov.shape[0], cov.shape[1]
     rows = np.arange(T) if rows is None else rows
@@ -208,9 +212,11 @@ def _position_precision(cov: np.ndarray, top: float, scale: float, min_variance:
         # eigen-decomposition gives it, once no eigenvalue is above the bound nor below −COVARIANCE_RTOL
         held = min(scale / min_variance, max_precision)
         if held >= np.finfo(float).tiny:
-            flat = ~ok & _every_eigenvalue_clipped(unit, bound, math.ldexp(COVARIANCE_RTOL * top, -e))
+            below = ~ok & _definite(bound * np.eye(D) - unit)  # no eigenvalue above the bound
+            flat = below & _tolerated(unit, math.ldexp(COVARIANCE_RTOL * top, -e))
             Q[rows[flat], :D, :D] = held * np.eye(D)
             kind[flat] = _HELD
+            kind[below & ~flat] = _EIGEN_LOW
             ok |= flat
         rest = np.flatnonzero(~ok)
     if rest.size:
@@ -221,11 +227,10 @@ def _position_precision(cov: np.ndarray, top: float, scale: float, min_variance:
     return kind, lowest
 
 
-def _every_eigenvalue_clipped(unit: np.ndarray, bound: float, tolerance: float) -> np.ndarray:
-    """Which matrices (T, D, D), D <= 3, have no eigenvalue above ``bound`` nor below −``tolerance`` (Sylvester's
-    criterion on bound I − unit and on unit + tolerance I)."""
-    eye = np.eye(unit.shape[1])
-    return _definite(bound * eye - unit) & _definite(unit + tolerance * eye)
+def _tolerated(unit: np.ndarray, tolerance: float) -> np.ndarray:
+    """Which matrices (T, D, D), D <= 3, have no eigenvalue below −``tolerance`` (Sylvester's criterion on
+    unit + tolerance I)."""
+    return _definite(unit + tolerance * np.eye(unit.shape[1]))
 
 
 def _clipped_precision(cov: np.ndarray, rest: np.ndarray, top: float, scale: float, min_variance: float,
@@ -416,26 +421,26 @@ def _cached_precision(cache: dict | None, cov: np.ndarray, settings: tuple) -> n
     D = cov.shape[1]
     if top == 0.0 or not scale / D >= entry.top * np.finfo(float).tiny:
         return None  # (a trajectory of zeros; a precision that underflowed at the old scale: judged anew)
-    kind, lowest = entry.kind[m:].copy(), entry.lowest[m:].copy()
-    Q = entry.Q[m:].copy()
-    again = kind != _UNCLIPPED  # (the closed-form rows do not depend on the tolerance)
-    redo = (kind == _HELD) | ((kind == _EIGEN) & ~(lowest >= -COVARIANCE_RTOL * top))  # unless held again
+    kind, lowest, Q = entry.kind[m:], entry.lowest[m:], entry.Q[m:]
     held = min(scale / min_variance, max_precision)
-    if D <= 3 and again.any() and held >= np.finfo(float).tiny:
+    flat = again = np.zeros(0, dtype=int)
+    if D <= 3 and held >= np.finfo(float).tiny:  # the rows with no eigenvalue above the bound: the tolerance
+        candidates = np.flatnonzero((kind == _HELD) | (kind == _EIGEN_LOW))  # decides (a τ-free test decided the rest)
         e = _power_of_four(top)
-        unit = np.ldexp(cov[again], -e)
-        unit = 0.5 * unit + 0.5 * unit.transpose(0, 2, 1)
-        flat = np.zeros(n, dtype=bool)
-        flat[again] = _every_eigenvalue_clipped(unit, math.ldexp(max(min_variance, scale / max_precision), -e),
-                                                math.ldexp(COVARIANCE_RTOL * top, -e))
+        unit = np.ldexp(cov[candidates], -e)
+        tolerated = _tolerated(0.5 * unit + 0.5 * unit.transpose(0, 2, 1), math.ldexp(COVARIANCE_RTOL * top, -e))
+        flat = candidates[tolerated & (kind[candidates] == _EIGEN_LOW)]  # held now
+        again = candidates[~tolerated & (kind[candidates] == _HELD)]  # no longer held: eigen-decomposed
+    below = np.flatnonzero(((kind == _EIGEN) | (kind == _EIGEN_LOW)) & (lowest < -COVARIANCE_RTOL * top))
+    redo = np.union1d(np.setdiff1d(below, flat), again) if below.size else again  # (an error, as a first time)
+    if flat.size or redo.size:
+        kind, lowest, Q = kind.copy(), lowest.copy(), Q.copy()
         Q[flat, :D, :D] = held * np.eye(D)
-        redo &= ~flat
         kind[flat], lowest[flat] = _HELD, np.nan
-    redo = np.flatnonzero(redo)
-    if redo.size:  # rows no longer held, or below the new tolerance (then the error of a first computation)
-        lowest[redo] = _clipped_precision(cov, redo, top, scale, min_variance, max_precision, Q, np.arange(n))
-        kind[redo] = _EIGEN
-    Q.setflags(write=False)
+        if redo.size:
+            lowest[redo] = _clipped_precision(cov, redo, top, scale, min_variance, max_precision, Q, np.arange(n))
+            kind[redo] = _EIGEN_LOW
+        Q.setflags(write=False)
     cache["entry"] = _KeptPrecision(entry.cov[m:], Q, settings, top, kind, lowest)
     return Q
 

@@ -279,8 +279,8 @@ def test_tracking_plan_reuses_the_precisions_of_equal_covariances_only():
     assert not np.shares_memory(other.Q, first.Q)
     np.testing.assert_array_equal(other.Q, control.precision_from_covariance(moved[11:], min_variance=1e-6,
                                                                              max_precision=1e6))
-    shorter = plan(45, moved)  # the largest entry dropped: computed anew (it scales the definiteness judgement)
-    assert not np.shares_memory(shorter.Q, other.Q)
+    shorter = plan(45, moved)  # the largest entry dropped: the rows kept, judged again where its tolerance decides
+    assert np.shares_memory(shorter.Q, other.Q)
     np.testing.assert_array_equal(shorter.Q, control.precision_from_covariance(moved[46:], min_variance=1e-6,
                                                                                max_precision=1e6))
     stiffer = plan(10, moved, scale=2.0)  # other settings: computed anew
