@@ -83,8 +83,8 @@ def main(argv=None) -> dict:
     plants = {5e-4: MujocoPlant(panda, scene), 1e-3: MujocoPlant(panda, scene, contact=ContactModel(timestep=1e-3))}
     above = task.rim(scene) + [0.001, 0.0, 0.03]
     motions = {
-        "free": (robots.CartesianPlan.minimum_jerk(robots.peg.task.START_POSITION, [0.55, 0.25, 0.33], 1.5, stiffness=400.0),
-                 None),
+        "free": (robots.CartesianPlan.minimum_jerk(robots.peg.task.START_POSITION, [0.55, 0.25, 0.33], 1.5,
+                                                   stiffness=400.0), None),
         "insertion": (robots.CartesianPlan.minimum_jerk(above, above - [0.0, 0.0, 0.08], 1.5, stiffness=400.0),
                       panda.inverse_kinematics(above, panda.vertical_rotation, panda.q_home)),
     }

@@ -63,7 +63,8 @@ def main(argv=None) -> dict:
     panda = robots.Panda()
     sim_dt = 1e-3
     n_steps = int(round(args.duration / sim_dt))
-    plan = robots.CartesianPlan.minimum_jerk(robots.peg.task.START_POSITION, [0.55, 0.25, 0.33], args.duration, stiffness=400.0)
+    plan = robots.CartesianPlan.minimum_jerk(robots.peg.task.START_POSITION, [0.55, 0.25, 0.33], args.duration,
+                                             stiffness=400.0)
     q0 = panda.inverse_kinematics(plan.position[0], panda.vertical_rotation, panda.q_home)
     rows = []
 

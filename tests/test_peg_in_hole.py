@@ -68,7 +68,8 @@ def test_variability_scales_the_spread_of_the_demonstrations():
 def test_the_default_situation_is_the_papers():
     scene = task.new_situation_scene()
     assert robots.peg.task.new_situation_scene is task.new_situation_scene  # one obstacle definition
-    np.testing.assert_allclose(scene.cylinder.base_center, [*robots.peg.task.CYLINDER_XY, 0.0])  # 20 cm down, on the table
+    # 20 cm down, on the table
+    np.testing.assert_allclose(scene.cylinder.base_center, [*robots.peg.task.CYLINDER_XY, 0.0])
     np.testing.assert_allclose(scene.obstacle.center, [*task.OBSTACLE_XY, 0.21])
     np.testing.assert_allclose(scene.obstacle.size, task.OBSTACLE_SIZE)
     assert scene.obstacle.lower[2] == pytest.approx(0.0) and scene.pedestal is None  # the box stands on the table
@@ -81,10 +82,11 @@ def test_situations_are_built_from_their_parameters():
     np.testing.assert_allclose(on_route, (robots.peg.task.START_POSITION[:2] + robots.peg.task.CYLINDER_XY) / 2)
     side = task.route_point(0.5, lateral=0.1)
     assert np.linalg.norm(side - on_route) == pytest.approx(0.1)
-    assert np.dot(side - on_route, robots.peg.task.CYLINDER_XY - robots.peg.task.START_POSITION[:2]) == pytest.approx(0.0, abs=1e-12)
+    route = robots.peg.task.CYLINDER_XY - robots.peg.task.START_POSITION[:2]
+    assert np.dot(side - on_route, route) == pytest.approx(0.0, abs=1e-12)
     lateral = task.new_situation_scene(obstacle_xy=on_route, hole_offset=[0.0, 0.1, 0.0])
-    np.testing.assert_allclose(lateral.cylinder.base_center, [robots.peg.task.CYLINDER_XY[0], robots.peg.task.CYLINDER_XY[1] + 0.1,
-                                                             task.PEDESTAL_HEIGHT])
+    np.testing.assert_allclose(lateral.cylinder.base_center,
+                               [task.CYLINDER_XY[0], task.CYLINDER_XY[1] + 0.1, task.PEDESTAL_HEIGHT])
     assert lateral.pedestal is not None and lateral.pedestal.upper[2] == pytest.approx(task.PEDESTAL_HEIGHT)
     np.testing.assert_allclose(lateral.obstacle.center[:2], on_route)
     assert task.new_situation_scene(obstacle_xy=None).obstacle is None

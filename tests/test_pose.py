@@ -327,7 +327,8 @@ def test_fast_pose_paths_equal_their_definitions():
         assert M.geodesic_angle(joint_mean[:, 3:], mean[:, 3:]).max() < 1e-12
         np.testing.assert_allclose(joint_mean[:, :3], mean[:, :3], rtol=0, atol=1e-12)
         blocks = np.stack([joint[6 * i:6 * i + 6, 6 * i:6 * i + 6] for i in range(t.shape[0])])
-        moved = gmrgp.pose.gmr.rotate_tangent_block(blocks, M.transport_matrix(gmr.predict(t)[0][:, 3:], mean[:, 3:]), 3)
+        transport = M.transport_matrix(gmr.predict(t)[0][:, 3:], mean[:, 3:])
+        moved = gmrgp.pose.gmr.rotate_tangent_block(blocks, transport, 3)
         np.testing.assert_allclose(cov, moved, rtol=0, atol=1e-12 * np.abs(moved).max())
 
 

@@ -92,7 +92,8 @@ def test_the_box_blocks_both_the_straight_line_and_the_demonstrated_route():
 def _insertion(scene, depth=0.04, n=60):
     s = np.linspace(0, 1, n)[:, None]
     above, target = scene.approach_point(0.05), scene.insertion_target(depth)
-    return np.vstack([robots.peg.task.START_POSITION + s * (above - robots.peg.task.START_POSITION), above + s * (target - above)])
+    start = robots.peg.task.START_POSITION
+    return np.vstack([start + s * (above - start), above + s * (target - above)])
 
 
 def test_insertion_through_the_top_succeeds(scene):
@@ -143,8 +144,10 @@ def test_default_geometry():
         (lambda: robots.HollowCylinder([0, 0], 0.02), r"base_center has shape \(2,\)"),
         (lambda: robots.HollowCylinder([0, 0, 0], inner_radius=0.0), "inner_radius must be finite and > 0"),
         (lambda: robots.PegInHoleScene(peg_radius=0.03), "does not fit"),
-        (lambda: robots.peg.task.new_situation_scene().obstacle_clearance(np.zeros((4, 2))), r"tip_path has shape \(4, 2\)"),
-        (lambda: robots.peg.task.new_situation_scene().wall_clearance(np.zeros((2, 3)), peg_axis=[0, 0, 0]), "non-zero"),
+        (lambda: robots.peg.task.new_situation_scene().obstacle_clearance(np.zeros((4, 2))),
+         r"tip_path has shape \(4, 2\)"),
+        (lambda: robots.peg.task.new_situation_scene().wall_clearance(np.zeros((2, 3)), peg_axis=[0, 0, 0]),
+         "non-zero"),
     ],
 )
 def test_bad_geometry_input(make, match):

@@ -1,4 +1,5 @@
-"""The state-space engine (gmrgp._engine.statespace) against the dense one: same likelihood, gradient and fit, exactly."""
+"""The state-space engine (gmrgp._engine.statespace) against the dense one: same likelihood, gradient and fit,
+exactly."""
 
 import warnings
 
