@@ -3,8 +3,9 @@
 - :class:`Panda` (:mod:`robots.panda`): kinematics, inverse kinematics and the reach of a 7-joint Panda with a peg.
 - Controllers (:mod:`robots.controller`): operational-space impedance driven by a :class:`CartesianPlan`
   (:mod:`robots.plan`: the LQR's gains as stiffness), gravity compensation, joint torques.
-- Plants: :func:`simulate` (:mod:`robots.simulation`) steps Pinocchio's forward dynamics at 1 kHz, or the MuJoCo
-  contact plant of :mod:`robots.physics` (contact forces in :mod:`robots.contact`).
+- Plants: :func:`simulate` (:mod:`robots.simulation`) is the one loop; it steps Pinocchio's forward dynamics at
+  1 kHz, the MuJoCo contact plant of :mod:`robots.physics` (contact forces in :mod:`robots.contact`), or any object
+  with the small interface of :class:`robots.simulation.Plant`. Rotations and quaternions: :mod:`robots.rotations`.
 - The world: :class:`PegInHoleScene` and its geometric checks (:mod:`robots.scene`), perception
   (:mod:`robots.perception`), reach checks and rigid moves of a plan (:mod:`robots.workspace`), plan files for
   other controllers (:mod:`robots.export`), meshcat pages (:mod:`robots.viz`).
@@ -16,6 +17,7 @@ imported lazily. Errors: a wrong type raises ``TypeError``, a wrong value ``Valu
 """
 
 from ._deprecation import alias_modules as _alias_modules
+from ._deprecation import moved_name as _moved_name
 from .controller import GravityCompensation, OperationalSpaceController, TorqueController
 from .panda import Q_HOME, VERTICAL_ROTATION, IKError, Panda, panda_urdf_path
 from .plan import CartesianPlan, PlanSamples
@@ -62,10 +64,8 @@ _alias_modules({
 
 
 def __getattr__(name: str):
-    from ._deprecation import moved_name
-
     if name == "SimulationDiverged":  # the former name, for one release (warns)
-        return moved_name("robots.SimulationDiverged", "robots.simulation", "SimulationDivergedError")
+        return _moved_name("robots.SimulationDiverged", "robots.simulation", "SimulationDivergedError")
     if name in _TASK_NAMES:
-        return moved_name(f"robots.{name}", "robots.peg.task", name)
+        return _moved_name(f"robots.{name}", "robots.peg.task", name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -13,21 +13,20 @@ from numpy.typing import ArrayLike
 
 from .. import _checks, _scales
 from .._checks import as_points, float_array, positive_vector
-from .._derived import Derived
+from .._derived import Derived, forwarded
+from .._engine import dense
 from .._engine.dense import (
     Factor,
     FitBox,
     GPConditioning,
     bounds_pair,
-    fit_box,
     kernel_list,
     kernel_theta_names,
-    maximise,
     repeated_inputs,
     repeated_lml,
 )
 from .._engine.linalg import distance
-from .._engine.via import ViaPointModel, ViaPoints
+from .._engine.via import ViaPointModel, ViaPoints, via_points
 from ..kernels import Kernel, Stationary
 from .gmm import check_pose_rows, pose_exp, pose_log
 from .gmr import PoseGMR, exp_columns, rotate_tangent_block, rotate_tangent_entries, transported_sum
@@ -39,6 +38,8 @@ from .manifolds import (
     transport_matrix_entries,
 )
 
+__all__ = ["PoseGMRGP"]
+
 
 class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
     """The GMR-based GP on poses: a GP on the tangent residual around the GMR's mean pose.
@@ -46,6 +47,7 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
     Parameters
     ----------
     gmr : PoseGMR
+        The pose GMR that gives the prior mean pose, the responsibilities h_ℓ and the tangent covariances Σ̂_ℓ.
     lengthscales : None, float or array-like, shape (n_components,)
         Of the scalar kernels k_ℓ (None: the inputs' standard deviation, from the mixture).
     noise_variance : None, float or array-like
@@ -139,15 +141,8 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         self.__dict__["_noise"] = np.asarray(noise, dtype=float)
 
     # ------------------------------------------------------------------ blocks of the noise
-    @property
-    def n_outputs(self) -> int:
-        """Tangent dimension of the output (the GP's output dimension)."""
-        return self.gmr.n_tangent
-
-    @property
-    def n_components(self) -> int:
-        """Number of components of the mixture (one kernel each)."""
-        return self.gmr.n_components
+    n_outputs = forwarded("gmr.n_tangent", "Tangent dimension of the output (the GP's output dimension).")
+    n_components = forwarded("gmr.n_components", "Number of components of the mixture (one kernel each).")
 
     @property
     def _blocks(self) -> list[slice]:
@@ -233,26 +228,24 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
             out += np.einsum("nm,nab,mcb->namc", w[c], s1, a2[c], optimize=True)
         return out.reshape(n1 * d, n2 * d)
 
-    def _default_via_noise(self) -> np.ndarray:
+    def _default_via_variance(self) -> np.ndarray:
         return self.noise_variance_
 
     def _via_scale(self) -> float:
         return float(np.diagonal(self.gmr.gmr.conditional_covariances_, axis1=1, axis2=2).max())
 
     # ------------------------------------------------------------------ via-poses
-    def _checked_via(self, x_via, y_via, noise_variance) -> ViaPoints:
+    def _checked_via(self, x_via, y_via, via_variance) -> ViaPoints:
         """Via-poses as tangent residuals at the prior mean, their noise transported there."""
         gmr = self.gmr
         xv = as_points(float_array(x_via, "x_via"), "x_via", gmr.n_inputs, "input dimensions")
         yv = check_pose_rows(y_via, "y_via", gmr.n_outputs, gmr.orientation, xv.shape[0])
         _, mean, p, _ = gmr.terms(xv)
         resid = pose_log(yv, mean, gmr.n_euclidean_outputs) if gmr.orientation else yv - mean
-        from .._engine.via import via_points
-
-        via = via_points(xv, resid, noise_variance, gmr.n_inputs, self.n_outputs, self._default_via_noise())
-        if gmr.orientation and noise_variance is not None:  # given at the via-pose: moved to the prior mean's space
+        via = via_points(xv, resid, via_variance, gmr.n_inputs, self.n_outputs, self._default_via_variance())
+        if gmr.orientation and via_variance is not None:  # given at the via-pose: moved to the prior mean's space
             back = transport_matrix(yv[:, -4:], mean[:, -4:])
-            via = ViaPoints(via.x, via.y, rotate_tangent_block(via.noise, back, gmr.n_euclidean_outputs))
+            via = ViaPoints(via.x, via.y, rotate_tangent_block(via.via_variance, back, gmr.n_euclidean_outputs))
         return via
 
     def condition(self, x_via: ArrayLike, y_via: ArrayLike, via_variance: ArrayLike | None = None) -> PoseGMRGP:
@@ -280,9 +273,7 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         via_variance : array-like, shape (n_via, D, D)
             In the tangent space of the prior mean.
         """
-        from .._engine.via import via_points
-
-        via = via_points(x_via, r_via, via_variance, self.gmr.n_inputs, self.n_outputs, self._default_via_noise())
+        via = via_points(x_via, r_via, via_variance, self.gmr.n_inputs, self.n_outputs, self._default_via_variance())
         return self._conditioned(*self._plan(via))
 
     @property
@@ -525,11 +516,11 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
                 noise = np.tile(bounds_pair(noise_bounds, "noise_bounds"), (self._n_noise, 1))
             box = FitBox(np.log(ls), np.log(noise))
         else:  # per dimension: GMRGP's box and standardised objective
-            box = fit_box(x, resid, lengthscale_bounds, noise_bounds)
+            box = dense.fit_box(x, resid, lengthscale_bounds, noise_bounds)
         n_kernel = self.theta.size - self._n_noise
         bounds = [tuple(box.lengthscales)] * n_kernel + [tuple(b) for b in box.noise]
         names = kernel_theta_names(self.kernels_) + [f"noise_variance_[{d}]" for d in range(self._n_noise)]
-        fitted, self.fit_result_ = maximise(self, self._likelihood_terms(x, resid), bounds, names, max_iter, box)
+        fitted, self.fit_result_ = dense.maximise(self, self._likelihood_terms(x, resid), bounds, names, max_iter, box)
         self.kernels_, self.noise_variance_ = fitted.kernels_, fitted.noise_variance_
         return self
 
