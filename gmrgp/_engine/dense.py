@@ -498,7 +498,7 @@ class GPConditioning:
             out = self._predict_joint(x) if full_cov else self._predict_marginal(x)
         mean, cov = out
         if include_noise:
-            noise = self._default_via_noise()  # Σ_ε
+            noise = self._default_via_variance()  # Σ_ε
             if full_cov:
                 cov[np.diag_indices(cov.shape[0])] += np.tile(noise, mean.shape[0])
             else:
@@ -522,7 +522,7 @@ class GPConditioning:
         pts, mean = self._points(via.x)
         k22 = self._cross_cov(pts, pts)
         idx = np.arange(v)
-        k22.reshape(v, d, v, d)[idx, :, idx, :] += via.noise  # + blockdiag(Σ_v)
+        k22.reshape(v, d, v, d)[idx, :, idx, :] += via.via_variance  # + blockdiag(Σ_v)
         return pts, mean, k22
 
     def _extended(self, factor: Factor, x_obs: np.ndarray | None, via) -> tuple:
@@ -604,8 +604,6 @@ class GPConditioning:
         via_variance : None, float or array-like
             As in :meth:`condition` (None: the model's default rule).
         """
-        from .._checks import integer
-
         n = 0 if self.x_via_ is None else self.x_via_.shape[0]
         i = integer(index, "index")
         if not -n <= i < n:
