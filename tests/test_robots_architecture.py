@@ -2,6 +2,7 @@
 inside a function, no import circle, no use of another module's private (underscore) names."""
 
 import ast
+from functools import cache
 from pathlib import Path
 
 import pytest
@@ -29,9 +30,19 @@ def _target(module: str, path: Path, node: ast.ImportFrom) -> str:
     return ".".join(base + ([node.module] if node.module else []))
 
 
-def _imports(module: str, path: Path):
-    """(imported robots module, name or None, inside a function) of every import of ``module``."""
-    tree = ast.parse(path.read_text(encoding="utf-8"))
+@cache
+def _tree(path: Path) -> ast.Module:
+    return ast.parse(path.read_text(encoding="utf-8"))
+
+
+@cache
+def _imports(module: str, path: Path) -> tuple:
+    """(imported module, name or None, inside a function) of every import of ``module``."""
+    return tuple(_walk_imports(module, path))
+
+
+def _walk_imports(module: str, path: Path):
+    tree = _tree(path)
     inside = {id(n) for f in ast.walk(tree) if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef))
               for n in ast.walk(f) if n is not f}
     checking = {id(n) for i in ast.walk(tree) if isinstance(i, ast.If) and "TYPE_CHECKING" in ast.unparse(i.test)
@@ -51,7 +62,7 @@ def _imports(module: str, path: Path):
 
 def test_no_library_function_is_longer_than_80_lines():
     long = [f"{m}.{n.name}: {n.end_lineno - n.lineno + 1}" for m, p in MODULES.items()
-            for n in ast.walk(ast.parse(p.read_text(encoding="utf-8")))
+            for n in ast.walk(_tree(p))
             if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef)) and n.end_lineno - n.lineno + 1 > MAX_LINES]
     assert not long
 
