@@ -456,6 +456,8 @@ class RecedingPlanner:
             return xv, yv, [], []
         accepted = (self.x_via_, self.y_via_)
         same_count = accepted[0].shape[0] == xv.shape[0]
+        if same_count and not (past & ~((xv == accepted[0]).all(axis=1) & (yv == accepted[1]).all(axis=1))).any():
+            return xv, yv, [], []  # the past ones as accepted: nothing to keep or drop
         xv, yv = xv.copy(), yv.copy()
         keep = np.ones(xv.shape[0], dtype=bool)
         ignored, reasons = [], []

@@ -9,7 +9,9 @@ thread. The goal is a median solve <= 0.5 ms after the first build.
 A second part times control.RecedingPlanner cycles on the peg-in-hole sizes (condition + predict + padded LQR
 solve, re-planning every 20 ms) as ratios to the re-planning period and to one LQR solve of the same run, for the
 GMR-based GP (conditioned on the via-points only) and for MOGP (its factor of the demonstrations is computed once by
-``fit``; each cycle extends it by the via-points' block).
+``fit``; each cycle extends it by the via-points' block). The GMR-based GP's cycles run twice: reusing the last
+cycle's work (the default) and every cycle from scratch (``RecedingPlanner(reuse=False)`` and a prior that has kept
+nothing), the reference of the reuse in the same run.
 
 The speed goals are printed as ratios and written into the collected ``bench.json`` (``--bench-json``): the
 LQR against the numpy Riccati recursion (>= 150x; against Crocoddyl's DDP when it is installed), the GMR-based GP's
