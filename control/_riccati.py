@@ -385,8 +385,9 @@ class RiccatiFunction:
         Returns a dict with gains (T, m, n), feedforward (T, m), states x_1..x_T in rows 1..T of a (T+1, n)
         array (row 0 is for the caller), controls (T, m), cost (float) and ``invalid_Q``: the first index t
         whose Q[t] failed the symmetry / semi-definiteness check, or None; with ``kind`` "factors" also
-        ``factors`` (T, :func:`n_factors`) and ``cost_to_go`` (T, n (n + 1) / 2). The affine function (``kind`` "affine") takes the factors in place of
-        R and returns no gains (they are the first n m numbers of each step's factors) and checks no Q.
+        ``factors`` (T, :func:`n_factors`) and ``cost_to_go`` (T, n (n + 1) / 2). The affine function (``kind``
+        "affine") takes the factors in place of R and returns no gains (they are the first n m numbers of each
+        step's factors) and checks no Q.
         """
         n, m, T = self.key.n, self.key.m, self.key.T
         out = {"feedforward": np.empty((T, m)), "states": np.empty((T + 1, n)), "controls": np.empty((T, m))}
