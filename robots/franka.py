@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pinocchio as pin
 
+from .contact import ContactLog
 from .controller import OperationalSpaceController
 from .fr3 import FR3, PlanCheck, check_plan
 from .limits import DEFAULT_COLLISION, CollisionThresholds, StopEvent, would_stop
@@ -429,10 +430,38 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
     FrankaConnectionError, FrankaMotionError, ReferenceStreamError
         With ``log`` (the cycles so far) and ``time``.
     """
-    import franky
-
     if mode not in ("impedance", "torque"):
         raise ValueError(f"mode must be 'impedance' or 'torque', got {mode!r}")
+    s = _setup_run(plan, robot, mode, push, server, hold, gains_time_constant, projection, rotational_stiffness,
+                   stop_stream_at)
+    r = connect(host, connect_timeout)
+    _prepare(r, s.robot, s.check, collision, approach_speed, retract)
+    make = _impedance_motion if mode == "impedance" else _torque_motion
+    motion = make(s, _friction(friction), reference_timeout)
+    error, wall = _supervise(r, motion, s, server, stall_timeout, reference_timeout)
+    return _finish(s, server, wall, error, collision)
+
+
+@dataclass(eq=False)
+class _RunSetup:
+    """What a run computes before it connects."""
+
+    plan: CartesianPlan
+    robot: FR3
+    mode: str
+    check: PlanCheck
+    pushes: tuple
+    n: int
+    samples: object
+    tc: float
+    projection: GainProjection | None
+    loss: dict
+    feed: CycleFeed
+
+
+def _setup_run(plan, robot, mode, push, server, hold, gains_time_constant, projection, rotational_stiffness,
+               stop_stream_at) -> _RunSetup:
+    """Validate, check the plan against the robot, and precompute every cycle's reference (and the gains)."""
     if not isinstance(plan, CartesianPlan):
         raise TypeError(f"plan must be a robots.CartesianPlan, got {type(plan).__name__}")
     robot = FR3() if robot is None else robot
@@ -443,22 +472,24 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
         raise ValueError("push needs server= (the simulator applies it)")
     check = check_plan(robot, plan, every=1)
     check.raise_for_reasons()
-    dt = CONTROL_DT
-    n_plan = int(round(plan.duration / dt))
-    n = n_plan + int(round(hold / dt)) + 1
-    t_rel = dt * np.arange(n + 1)
-    samples = plan.sample(plan.times[0] + t_rel)
+    n = int(round(plan.duration / CONTROL_DT)) + int(round(hold / CONTROL_DT)) + 1
+    samples = plan.sample(plan.times[0] + CONTROL_DT * np.arange(n + 1))
     tc = float(np.min(np.diff(plan.times))) if gains_time_constant is None else float(gains_time_constant)
-    proj = None
-    loss: dict = {}
+    proj, loss = None, {}
     if mode == "impedance":
         proj = project_gains(robot, plan, check.q, projection, rotational_stiffness)
         loss = {"max_relative_error": proj.max_relative_error, "gain_lag": gain_lag(proj, plan, tc)}
-    rotation = samples.rotation if plan.has_orientation else np.broadcast_to(robot.vertical_rotation, (n + 1, 3, 3))
-    omega = samples.angular_velocity if plan.has_orientation else np.zeros((n + 1, 3))
+    feed = CycleFeed(n)
+    if stop_stream_at is not None:
+        feed.stop_at = int(round((float(stop_stream_at) - plan.times[0]) / CONTROL_DT))
+    return _RunSetup(plan, robot, mode, check, pushes, n, samples, tc, proj, loss, feed)
 
-    # ---- connect and prepare (bounded)
-    r = connect(host, connect_timeout)
+
+def _prepare(r, robot: FR3, check: PlanCheck, collision: CollisionThresholds, approach_speed: float,
+             retract: float) -> None:
+    """Collision behaviour, end effector and load; then to the plan's first configuration (bounded)."""
+    import franky
+
     try:
         r.recover_from_errors()
         r.set_collision_behavior(*collision.arguments())
@@ -485,84 +516,104 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
             raise
         raise FrankaMotionError(f"the robot refused the preparation: {exc}") from exc
 
-    comp = None
-    if friction is not None:
-        coulomb, viscous = (np.asarray(v, float) for v in friction)
-        comp = franky.FrictionCompensationParams(coulomb.tolist(), viscous.tolist(), (2.0 * coulomb + 0.5).tolist())
-    feed = CycleFeed(n)
-    if stop_stream_at is not None:
-        feed.stop_at = int(round((float(stop_stream_at) - plan.times[0]) / dt))
-    if mode == "impedance":
-        # the feed-forward force Λ u* rides on the reference: K (p* + K⁻¹ Λ u* − p) = K (p* − p) + Λ u*
-        seg = samples.segment
-        lam_u = np.einsum("nij,nj->ni", robot.translational_inertias(check.q[np.minimum(seg, plan.n_steps - 1)]),
-                          samples.acceleration)
-        offset = np.linalg.solve(proj.stiffness[seg, :3, :3] + 1e-9 * np.eye(3), lam_u[..., None])[..., 0]
-        refs = [franky.CartesianReference(
-            franky.Affine(samples.position[k] + offset[k], _quat_xyzw(rotation[k])),
-            franky.Twist(samples.velocity[k], omega[k]),
-            ) for k in range(n + 1)]
-        gains = []
-        for s in range(plan.n_steps):
-            g = franky.CartesianImpedanceGains()
-            g.stiffness, g.damping = proj.stiffness[s], proj.damping[s]
-            gains.append(g)
-        motion = franky.CartesianImpedanceTrackingMotion(gains_time_constant=tc, friction=comp)
-        motion.set_gains(gains[seg[0]])
-        motion.set_reference(refs[0])
-        callback = ImpedanceCycle(motion, refs, gains, seg, n, feed)
-    else:
-        controller = OperationalSpaceController(robot, posture=check.q[0],
-                                                rotation=robot.vertical_rotation if not plan.has_orientation else None)
-        step_fn = controller.start(samples)
-        warm_up(controller, step_fn, n, check.q[0])
-        motion = franky.SimpleTorqueMotion(signal_timeout=reference_timeout, friction=comp)
 
-        callback = TorqueCycle(motion, step_fn, robot, n, feed)
+def _friction(friction):
+    """franky's friction compensation from ``(coulomb, viscous)``, or None."""
+    import franky
+
+    if friction is None:
+        return None
+    coulomb, viscous = (np.asarray(v, float) for v in friction)
+    return franky.FrictionCompensationParams(coulomb.tolist(), viscous.tolist(), (2.0 * coulomb + 0.5).tolist())
+
+
+def _guarded(motion, callback, feed: CycleFeed):
+    """Register ``callback``, which must never raise into libfranka: an error ends the run through the feed."""
 
     def guarded(*args):
         try:
             callback(*args)
-        except Exception as exc:  # reported by the main loop: the callback must never raise into libfranka
+        except Exception as exc:  # reported by the supervising loop
             feed.error = exc
             feed.done.set()
 
     motion.register_callback(guarded)
+    return motion
+
+
+def _impedance_motion(s: _RunSetup, comp, reference_timeout: float):
+    """franky's tracking motion with every cycle's reference and every interval's gains built."""
+    import franky
+
+    plan, robot, samples, proj, n, check = s.plan, s.robot, s.samples, s.projection, s.n, s.check
+    rotation = samples.rotation if plan.has_orientation else np.broadcast_to(robot.vertical_rotation, (n + 1, 3, 3))
+    omega = samples.angular_velocity if plan.has_orientation else np.zeros((n + 1, 3))
+    # the feed-forward force Λ u* rides on the reference: K (p* + K⁻¹ Λ u* − p) = K (p* − p) + Λ u*
+    seg = samples.segment
+    lam_u = np.einsum("nij,nj->ni", robot.translational_inertias(check.q[np.minimum(seg, plan.n_steps - 1)]),
+                      samples.acceleration)
+    offset = np.linalg.solve(proj.stiffness[seg, :3, :3] + 1e-9 * np.eye(3), lam_u[..., None])[..., 0]
+    refs = [franky.CartesianReference(franky.Affine(samples.position[k] + offset[k], _quat_xyzw(rotation[k])),
+                                      franky.Twist(samples.velocity[k], omega[k])) for k in range(n + 1)]
+    gains = []
+    for i in range(plan.n_steps):
+        g = franky.CartesianImpedanceGains()
+        g.stiffness, g.damping = proj.stiffness[i], proj.damping[i]
+        gains.append(g)
+    motion = franky.CartesianImpedanceTrackingMotion(gains_time_constant=s.tc, friction=comp)
+    motion.set_gains(gains[seg[0]])
+    motion.set_reference(refs[0])
+    return _guarded(motion, ImpedanceCycle(motion, refs, gains, seg, n, s.feed), s.feed)
+
+
+def _torque_motion(s: _RunSetup, comp, reference_timeout: float):
+    """franky's torque motion fed by the operational-space controller, its per-step data built beforehand."""
+    import franky
+
+    plan, robot, q0 = s.plan, s.robot, s.check.q[0]
+    controller = OperationalSpaceController(robot, posture=q0,
+                                            rotation=robot.vertical_rotation if not plan.has_orientation else None)
+    step = controller.start(s.samples)
+    warm_up(controller, step, s.n, q0)
+    motion = franky.SimpleTorqueMotion(signal_timeout=reference_timeout, friction=comp)
+    return _guarded(motion, TorqueCycle(motion, step, robot, s.n, s.feed), s.feed)
+
+
+def _supervise(r, motion, s: _RunSetup, server, stall_timeout: float, reference_timeout: float):
+    """Start the motion and watch it until the plan's last cycle or a fault; returns (error or None, wall s)."""
+    feed, t0, dt = s.feed, s.plan.times[0], CONTROL_DT
     if server is not None:
-        server.record(rows=n + 4000)
-    error: FrankaRunError | None = None
+        server.record(rows=s.n + 4000)
+    error = None
     wall_start = time.monotonic()
-    pending = sorted(pushes, key=lambda p: p.start)
+    pending = sorted(s.pushes, key=lambda p: p.start)
     try:
         r.move(motion, asynchronous=True)
         while not feed.done.is_set():
             time.sleep(0.002)
-            now = time.monotonic()
+            now, t_now = time.monotonic(), t0 + max(feed.k, 0) * dt
             try:
                 r.poll_motion()  # raises what the motion raised
             except Exception as exc:  # franky's ControlException, NetworkException, TorqueSignalTimeoutException
                 name = type(exc).__name__
-                t_now = plan.times[0] + max(feed.k, 0) * dt
                 if "Timeout" in name:
                     error = ReferenceStreamError(f"franky's watchdog ended the motion at t = {t_now:.3f} s: no "
                                                  f"torque within {reference_timeout:g} s ({exc})", time=t_now)
                 else:
                     error = FrankaMotionError(f"the motion stopped at t = {t_now:.3f} s: {name}: {exc}", time=t_now)
                 break
-            if pending and feed.k >= 0 and plan.times[0] + feed.k * dt >= pending[0].start:
+            if pending and feed.k >= 0 and t_now >= pending[0].start:
                 p = pending.pop(0)
                 server.push(p.force, p.duration)
             started = feed.k >= 0
             if started and now - feed.last_wall > stall_timeout:
-                t_now = plan.times[0] + feed.k * dt
                 error = FrankaMotionError(f"no control cycle for {stall_timeout:g} s at t = {t_now:.3f} s: the "
                                           "connection to the robot is lost", time=t_now)
                 break
             if not started and now - wall_start > max(stall_timeout, 5.0):
-                error = FrankaMotionError("the motion did not start within 5 s", time=plan.times[0])
+                error = FrankaMotionError("the motion did not start within 5 s", time=t0)
                 break
-            if mode == "impedance" and started and feed.last_wall - feed.last_feed_wall > reference_timeout:
-                t_now = plan.times[0] + feed.k * dt
+            if s.mode == "impedance" and started and feed.last_wall - feed.last_feed_wall > reference_timeout:
                 error = ReferenceStreamError(f"the reference stream stopped at t = {t_now:.3f} s (no reference for "
                                              f"{reference_timeout:g} s): the runner's watchdog stopped the robot",
                                              time=t_now)
@@ -571,28 +622,31 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
         _stop(r)
     if feed.error is not None and error is None:
         error = FrankaMotionError(f"the control callback failed: {type(feed.error).__name__}: {feed.error}",
-                                  time=plan.times[0] + max(feed.k, 0) * dt)
-    wall = time.monotonic() - wall_start
+                                  time=t0 + max(feed.k, 0) * dt)
+    return error, time.monotonic() - wall_start
+
+
+def _finish(s: _RunSetup, server, wall: float, error, collision: CollisionThresholds) -> FrankaRun:
+    """The log (with the simulator's contacts), then the error with it, or the run with ``would_stop``."""
+    feed, plan, robot = s.feed, s.plan, s.robot
     contacts, ext_force = None, None
     if server is not None and server.alive():
         try:
-            raw = server.fetch()
-            contacts, ext_force = _contact_log(raw, feed.states, plan.times[0])
+            contacts, ext_force = _contact_log(server.fetch(), feed.states, plan.times[0])
         except RuntimeError:
             contacts = None
-    log = _make_log(robot, feed.states, plan, wall, contacts, ext_force, pushes)
-    timing = _timing(feed)
+    log = _make_log(robot, feed.states, plan, wall, contacts, ext_force, s.pushes)
     if error is not None:
         error.log = log
         raise error
-    if proj is not None and log is not None:
-        loss["max_misplaced_force_N"] = float(np.max(misplaced_force(proj, log, plan)))
-    tau_d = np.array([s.tau_J_d for s in feed.states]) if feed.states else None
+    loss = dict(s.loss)
+    if s.projection is not None and log is not None:
+        loss["max_misplaced_force_N"] = float(np.max(misplaced_force(s.projection, log, plan)))
+    tau_d = np.array([st.tau_J_d for st in feed.states]) if feed.states else None
     # the external wrench: the logged contacts in simulation, the robot's own estimate on a real one
-    measured = None if server is not None else np.array([s.O_F_ext_hat_K for s in feed.states])
+    measured = None if server is not None else np.array([st.O_F_ext_hat_K for st in feed.states])
     stop = would_stop(log, robot, collision=collision, commanded_torque=tau_d, external_wrench=measured)
-    return FrankaRun(log, mode, stop, check, proj, loss, timing, tc, collision)
-
+    return FrankaRun(log, s.mode, stop, s.check, s.projection, loss, _timing(feed), s.tc, collision)
 
 def _stop(r) -> None:
     """Stop the motion (bounded: franky's stop returns at once; join with a timeout; a preempted motion's
@@ -643,8 +697,6 @@ def _make_log(robot: FR3, states: list, plan: CartesianPlan, wall: float, contac
 def _contact_log(raw: dict, states: list, t_start: float):
     """Align the server's per-step contact rows with the client's cycles by the joint state each step sent (the
     protocol carries it in float32: equal bytes, in order)."""
-    from .contact import ContactLog
-
     n = len(states)
     keys = {}
     server_q = np.asarray(raw["q"], np.float32)

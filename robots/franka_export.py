@@ -32,7 +32,7 @@ import numpy as np
 from ._files import atomic_write
 from .export import PlanFileError
 from .fr3 import FR3, check_plan
-from .franka import CONTROL_DT, ROTATIONAL_STIFFNESS, project_gains
+from .franka import CONTROL_DT, ROTATIONAL_STIFFNESS, FrankaMotionError, connect, project_gains
 from .plan import CartesianPlan
 
 __all__ = ["controller_schedule", "write_schedule", "read_schedule", "run_schedule", "SCHEDULE_VERSION",
@@ -142,8 +142,6 @@ def run_schedule(host: str, path: str | os.PathLike, *, gains_time_constant: flo
     robot's end effector) and ``reference`` (n, 3) (the file's position at the same cycle).
     """
     import franky
-
-    from .franka import FrankaMotionError, connect
 
     sched = read_schedule(path)
     meta = sched["meta"]

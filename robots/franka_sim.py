@@ -36,6 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .contact import ContactRecorder
+from .fr3 import fr3_urdf_path
 from .physics import Bore, bore_boxes
 from .scene import PegInHoleScene
 
@@ -78,8 +80,6 @@ def simulated_friction() -> tuple[np.ndarray, np.ndarray]:
     """The joint friction of franky-sim's MuJoCo FR3, ``(frictionloss N m, damping N m s/rad)`` per joint, read from
     the model it installs (``franky_sim/assets/fr3.xml``): what an identification of the simulated robot finds."""
     import xml.etree.ElementTree as ET
-
-    from .fr3 import fr3_urdf_path
 
     root = ET.parse(os.path.join(os.path.dirname(fr3_urdf_path()), "fr3.xml")).getroot()
     default = {}
@@ -209,8 +209,6 @@ class _World:
             if op == "tip":
                 return {"ok": True, "tip": self.tip().tolist(), "time": float(data.time)}
             if op == "record":
-                from .contact import ContactRecorder
-
                 self.recorder_rows = int(request.get("rows", 600_000))
                 self.recorder = ContactRecorder(self.labels, self.recorder_rows)
                 self.rows, self.times, self.joints, self.pushes = 0, [], [], []

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ._checks import as_array
+from .contact import sensor_force
 from .fr3 import PANDA_LIMITS, FrankaLimits
 
 __all__ = ["CollisionThresholds", "StopEvent", "would_stop", "contact_wrench", "DEFAULT_COLLISION"]
@@ -94,8 +95,6 @@ class StopEvent:
 
 def contact_wrench(contacts, t: np.ndarray) -> np.ndarray:
     """The external force on the robot from a contact log, (N, 3), through the 30 Hz sensor filter."""
-    from .contact import sensor_force
-
     if contacts is None:
         return np.zeros((len(t), 3))
     return sensor_force(t, contacts.force(None, None))

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..contact import force_metrics, judge
+from ..contact import ContactLog, force_metrics, judge
 from ..fr3 import FR3, check_plan
 from ..franka import FrankaRunError, run_plan
 from ..franka_sim import SimWorld, world_boxes
@@ -132,8 +132,6 @@ def evaluate_on_franka(server, plan: CartesianPlan, scene: PegInHoleScene, robot
     radius = robot.peg_radius + bore.clearance
     contacts = log.contacts
     if contacts is None:  # a real robot: no contact log
-        from ..contact import ContactLog
-
         contacts = ContactLog(log.t, {}, {}, np.zeros(len(log.t)), np.zeros(len(log.t), dtype=int))
     verdict = judge(log.t, log.tool_position, contacts, c.base_center[:2], c.rim_height, radius, depth)
     f = force_metrics(log.t, log.tool_position, contacts, c.rim_height, depth)
