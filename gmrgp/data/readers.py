@@ -544,32 +544,7 @@ def _read_bag(path: str, bag: _BagOptions) -> list[_Part]:
                              "positions (n_joints,) -> outputs (d,), since gmrgp knows no robot")
         if bag.split_topic is not None and bag.split_topic not in topics:
             raise DemoFileError(f"{folder}: split_topic {bag.split_topic!r} is not in the bag")
-        times, rows, splits = [], [], []
-        wanted = [c for c in reader.connections if c.topic in (bag.topic, bag.split_topic)]
-        for connection, stamp, raw in reader.messages(connections=wanted):
-            if connection.topic == bag.split_topic:
-                splits.append(1e-9 * stamp)
-                continue
-            msg = reader.deserialize(raw, connection.msgtype)
-            if kind == "pose":
-                p, o = msg.pose.position, msg.pose.orientation
-                times.append(_stamp(msg.header))
-                rows.append([p.x, p.y, p.z, o.w, o.x, o.y, o.z])
-            elif kind == "tf":
-                for tr in msg.transforms:
-                    if tr.child_frame_id == bag.child_frame:
-                        p, o = tr.transform.translation, tr.transform.rotation
-                        times.append(_stamp(tr.header))
-                        rows.append([p.x, p.y, p.z, o.w, o.x, o.y, o.z])
-            else:
-                names = list(msg.name)
-                order = names if bag.joint_names is None else list(bag.joint_names)
-                missing = [n for n in order if n not in names]
-                if missing:
-                    raise DemoFileError(f"{folder}: JointState on {bag.topic!r} lacks joints {missing}")
-                q = np.asarray(msg.position, float)[[names.index(n) for n in order]]
-                times.append(_stamp(msg.header))
-                rows.append(np.asarray(bag.forward_kinematics(q), float).ravel())
+        times, rows, splits = _bag_rows(reader, bag, kind, folder)
     finally:
         reader.close()
     if not rows:
@@ -596,6 +571,37 @@ def _read_bag(path: str, bag: _BagOptions) -> list[_Part]:
     if not parts:
         raise DemoFileError(f"{folder}: no segment of {bag.topic!r} holds two samples")
     return parts
+
+
+def _bag_rows(reader, bag: _BagOptions, kind: str, folder: str) -> tuple[list, list, list]:
+    """The stamps and output rows of ``bag.topic``'s messages, and the stamps of ``bag.split_topic``'s."""
+    times, rows, splits = [], [], []
+    wanted = [c for c in reader.connections if c.topic in (bag.topic, bag.split_topic)]
+    for connection, stamp, raw in reader.messages(connections=wanted):
+        if connection.topic == bag.split_topic:
+            splits.append(1e-9 * stamp)
+            continue
+        msg = reader.deserialize(raw, connection.msgtype)
+        if kind == "pose":
+            p, o = msg.pose.position, msg.pose.orientation
+            times.append(_stamp(msg.header))
+            rows.append([p.x, p.y, p.z, o.w, o.x, o.y, o.z])
+        elif kind == "tf":
+            for tr in msg.transforms:
+                if tr.child_frame_id == bag.child_frame:
+                    p, o = tr.transform.translation, tr.transform.rotation
+                    times.append(_stamp(tr.header))
+                    rows.append([p.x, p.y, p.z, o.w, o.x, o.y, o.z])
+        else:
+            names = list(msg.name)
+            order = names if bag.joint_names is None else list(bag.joint_names)
+            missing = [n for n in order if n not in names]
+            if missing:
+                raise DemoFileError(f"{folder}: JointState on {bag.topic!r} lacks joints {missing}")
+            q = np.asarray(msg.position, float)[[names.index(n) for n in order]]
+            times.append(_stamp(msg.header))
+            rows.append(np.asarray(bag.forward_kinematics(q), float).ravel())
+    return times, rows, splits
 
 
 @dataclass(frozen=True)
