@@ -91,13 +91,13 @@ def panda():
 
 @functools.cache
 def scene():
-    import robots
+    import robots.peg.task
 
     return robots.peg.task.demonstration_scene()
 
 
 def _reachable():
-    import robots
+    import robots.peg.task
 
     return np.asarray(robots.peg.task.START_POSITION, dtype=float)
 

@@ -26,7 +26,7 @@ from typing import TypeVar
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._checks import as_points, float_array, integer
+from .._checks import as_points, float_array, integer, real
 from .._checks import random_state as checked_random_state
 from .._deprecation import renamed_attribute, renamed_keywords
 from .linalg import IllConditionedError
@@ -273,6 +273,16 @@ class ViaPointModel:
     def _fresh(self) -> None:
         """Reset per-object caches of a copy (see :meth:`_replace`)."""
 
+    def _posterior_at_via(self) -> tuple[np.ndarray, np.ndarray]:
+        """y_via_ − the posterior mean at x_via_ (n_via, D) and the posterior's marginal variances there (n_via, D),
+        in the coordinates of ``y_via_`` and ``via_variance_`` (a pose model: tangent residuals at its prior mean)."""
+        mean, cov = self.predict(self.x_via_)
+        return self.y_via_ - mean, np.einsum("vii->vi", cov)
+
+    def _condition_held(self, x_via: np.ndarray, y_via: np.ndarray, via_variance: np.ndarray) -> ViaPointModel:
+        """:meth:`condition` on points given in the coordinates of ``y_via_`` and ``via_variance_``."""
+        return self.condition(x_via, y_via, via_variance)
+
     def _ensure_derived(self) -> None:
         """Compute what the model derives from its constructor's arguments on first use (:mod:`gmrgp._derived`)."""
 
@@ -353,19 +363,18 @@ class ViaPointModel:
         -------
         ViaResiduals
         """
-        factor = float(factor)
-        if not (np.isfinite(factor) and factor > 0):
-            raise ValueError(f"factor must be a positive number, got {factor!r}")
+        factor = real(factor, "factor", low=0.0, low_open=True)
+        if not isinstance(warn, (bool, np.bool_)):
+            raise TypeError(f"warn must be a bool, got {type(warn).__name__} {warn!r}")
         if self.x_via_ is None:
             raise ValueError(f"this {type(self).__name__} holds no via-points: condition it first")
-        mean, cov = self.predict(self.x_via_)
-        residual = self.y_via_ - mean
+        residual, post_var = self._posterior_at_via()
         via_var = np.einsum("vii->vi", self.via_variance_)
         via_std = np.sqrt(np.maximum(via_var, 0.0))
         floor = np.sqrt(NOISE_RTOL * self._via_scale())  # an exact point: hit to rounding
         ratio = (np.abs(residual) / np.maximum(via_std, floor)).max(axis=1)
         out = ViaResiduals(self.x_via_.copy(), residual, via_std,
-                           np.sqrt(np.maximum(np.einsum("vii->vi", cov), 0.0)), ratio, factor)
+                           np.sqrt(np.maximum(post_var, 0.0)), ratio, factor)
         if warn and out.missed.size:
             lines = []
             for v in out.missed:
@@ -394,7 +403,7 @@ class ViaPointModel:
         x, y = self.x_via_[v:v + 1], self.y_via_[v:v + 1]
         divisor = max(2.0, (residuals.ratio[v] / residuals.factor) ** 2)  # the miss ∝ the variance when it is small
         for _ in range(tries):
-            post = self.condition(x, y, self.via_variance_[v:v + 1] / (divisor - 1.0))
+            post = self._condition_held(x, y, self.via_variance_[v:v + 1] / (divisor - 1.0))
             at = int(np.argmin(np.abs(post.x_via_ - x).sum(axis=1)))  # the merged point
             if post.via_residuals(residuals.factor, warn=False).ratio[at] <= residuals.factor:
                 return divisor

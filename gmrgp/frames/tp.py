@@ -172,13 +172,32 @@ def _frames_per_demo(frames, n_demos: int | None = None) -> list[TaskFrames]:
     return out
 
 
+def check_demo_count(x: np.ndarray, n_demos: int, name: str = "frames") -> int:
+    """The length of each of ``n_demos`` equal-length demonstrations stacked in x, or ValueError.
+
+    Where the first input (the time) restarts, a demonstration ends: when it restarts, the restarts must be the
+    boundaries of ``n_demos`` equal parts, so that frames of another count than the demonstrations are refused
+    rather than fitted to the wrong samples. Inputs without a restart (or that go back and forth, not a time) say
+    nothing of where demonstrations end and are only split evenly.
+    """
+    n = x.shape[0]
+    if n % n_demos:
+        raise ValueError(f"x has {n} rows, which does not split into {n_demos} demonstrations of equal length (one "
+                         f"per entry of {name}; resample them with gmrgp.resample_demos)")
+    t = n // n_demos
+    restarts = np.flatnonzero(np.diff(x[:, 0]) < 0) + 1  # first row of each later demonstration
+    if restarts.size and np.diff(np.r_[0, restarts, n]).min() >= 2:  # a time column: runs of increasing inputs
+        found = restarts.size + 1
+        if found != n_demos or (restarts % t).any():
+            raise ValueError(f"x's first input restarts at rows {restarts[:5].tolist()}"
+                             f"{' ...' if restarts.size > 5 else ''}: x holds {found} demonstrations, but {name} has "
+                             f"{n_demos} entries (one per demonstration, in order)")
+    return t
+
+
 def _local_data(x: np.ndarray, y: np.ndarray, frames: list[TaskFrames]) -> np.ndarray:
     """z_j = [x, X⁽ʲ⁾] of equal-length demonstrations stacked one after the other: shape (P, n, n_inputs + D)."""
-    n, m = x.shape[0], len(frames)
-    if n % m:
-        raise ValueError(f"x has {n} rows, which does not split into {m} demonstrations of equal length (one per "
-                         "entry of frames; resample them with gmrgp.resample_demos)")
-    t = n // m
+    t = check_demo_count(x, len(frames))
     local = np.concatenate([f.to_local(y[k * t:(k + 1) * t]) for k, f in enumerate(frames)], axis=1)  # (P, n, D)
     return np.concatenate([np.broadcast_to(x, (local.shape[0],) + x.shape), local], axis=2)
 

@@ -51,7 +51,7 @@ from ..pose.manifolds import (
     quaternion_product,
     transport_matrix,
 )
-from .tp import TaskFrames
+from .tp import TaskFrames, check_demo_count
 
 __all__ = ["PoseTaskFrames", "TaskParameterizedPoseGMR", "pose_frames_from_affine", "gaussian_product_on_poses"]
 
@@ -110,7 +110,17 @@ class PoseTaskFrames:
         """The frames after a rigid motion of the world (p ↦ rotation p + translation, Q ↦ quaternion ⊗ Q);
         ``rotation`` is ``quaternion``'s matrix for a rigid motion."""
         r, p = float_array(rotation, "rotation"), float_array(translation, "translation")
-        q = check_unit_quaternions(float_array(quaternion, "quaternion"), "quaternion")
+        d = self.n_euclidean
+        if r.shape != (d, d):
+            raise ValueError(f"rotation must have shape ({d}, {d}) (the frames' Euclidean part), got {r.shape}")
+        if p.shape != (d,):
+            raise ValueError(f"translation must have shape ({d},), got {p.shape}")
+        q = float_array(quaternion, "quaternion")
+        if q.shape != (4,):
+            raise ValueError(f"quaternion must have shape (4,) (w, x, y, z), got {q.shape}")
+        _checks.check_finite(r, "rotation")
+        _checks.check_finite(p, "translation")
+        q = check_unit_quaternions(q, "quaternion")
         return PoseTaskFrames(r @ self.R, self.b @ r.T + p, quaternion_product(q, self.q))
 
     def __repr__(self) -> str:
@@ -236,8 +246,8 @@ class TaskParameterizedPoseGMR:
             raise ValueError("every demonstration needs the same frames")
         if x.ndim != 2 or x.shape[1] != self.n_inputs or y.ndim != 2 or y.shape[0] != x.shape[0]:
             raise ValueError(f"x must have shape (n, {self.n_inputs}) and y (n, d + 4), got {x.shape}, {y.shape}")
-        if x.shape[0] % n_demos:
-            raise ValueError(f"x has {x.shape[0]} rows, which does not split into {n_demos} equal demonstrations")
+        _checks.check_finite(x, "x")
+        check_demo_count(x, n_demos)
         t = x.shape[0] // n_demos
         local = np.concatenate([f.to_local(y[k * t:(k + 1) * t]) for k, f in enumerate(frames)], axis=1)
         self.gmrs_ = [PoseGMR(self._gmm().fit(np.hstack([x, local[j]]), n_demos=n_demos)) for j in range(n_frames)]

@@ -95,6 +95,13 @@ class Transformed:
         noise = via_variance
         if noise is not None:
             arr = float_array(noise, "via_variance")
+            n = R.shape[0]
+            if arr.ndim == 3 and arr.shape != (y.shape[0], n, n):
+                raise ValueError(f"via_variance has shape {arr.shape}: a covariance per via-point must have shape "
+                                 f"({y.shape[0]}, {n}, {n}) (n_via, n_outputs, n_outputs)")
+            if arr.ndim > 3:
+                raise ValueError(f"via_variance must be a scalar, shape ({y.shape[0]},) or ({y.shape[0]}, {n}, {n}), "
+                                 f"got shape {arr.shape}")
             noise = R.T @ arr @ R if arr.ndim == 3 else arr
         return Transformed(self.model.condition(x_via, (y - p) @ R, noise), self.rotation, self.translation)
 

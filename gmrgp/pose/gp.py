@@ -283,6 +283,15 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         via = via_points(x_via, r_via, via_variance, self.gmr.n_inputs, self.n_outputs, self._default_via_noise())
         return self._conditioned(*self._plan(via))
 
+    def _posterior_at_via(self) -> tuple[np.ndarray, np.ndarray]:
+        """Residual and posterior variances at the via-poses, in the tangent space of the prior mean (that of
+        ``y_via_`` and ``via_variance_``)."""
+        mean_r, cov_r, _ = self._residual_marginals(self.x_via_)
+        return self.y_via_ - mean_r, np.einsum("iiv->vi", cov_r)
+
+    def _condition_held(self, x_via: np.ndarray, y_via: np.ndarray, via_variance: np.ndarray) -> PoseGMRGP:
+        return self.condition_residuals(x_via, y_via, via_variance)
+
     @property
     def pose_via_(self) -> np.ndarray | None:
         """The via-poses (n_via, n_outputs) (Exp of the residuals at the prior mean)."""
@@ -334,13 +343,13 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
     def _kernel_plan(self) -> tuple[np.ndarray | None, np.ndarray]:
         """1 / ℓ_ℓ (C, 1, 1) when every k_ℓ is the same stationary type (one vectorised call; else None) and
         k_ℓ(x, x) (C, 1), kept with the kernels they come from."""
-        plan = self.__dict__.get("_plan")
+        plan = self.__dict__.get("_kernel_plan_cache")  # not "_plan": that is ViaPointModel's method
         if plan is None or plan[0] is not self.kernels_:
             kernels = self.kernels_
             same = len({type(k) for k in kernels}) == 1 and isinstance(kernels[0], Stationary)
             inv_ls = np.array([1.0 / k.lengthscale for k in kernels])[:, None, None] if same else None
             k0 = np.array([k.from_distance(np.zeros((1, 1)))[0, 0] for k in kernels])[:, None]
-            plan = self.__dict__["_plan"] = (kernels, inv_ls, k0)
+            plan = self.__dict__["_kernel_plan_cache"] = (kernels, inv_ls, k0)
         return plan[1], plan[2]
 
     def _workspace(self, n: int) -> dict[str, np.ndarray]:
