@@ -142,6 +142,17 @@ class _Rejected(Exception):
     """An update that cannot be used; its message goes into ``ReplanResult.reasons``."""
 
 
+def _check_model(model, name: str) -> None:
+    """TypeError naming ``name`` unless ``model`` is an object with ``condition`` and ``predict`` (a class itself,
+    e.g. ``gmrgp.GMRGP`` instead of a fitted one, is refused by name rather than failing on its first call)."""
+    if isinstance(model, type):
+        raise TypeError(f"{name} must be a fitted model (an instance), got the class {model.__module__}."
+                        f"{model.__qualname__} itself: construct and fit it first")
+    for method in ("condition", "predict"):
+        if not callable(getattr(model, method, None)):
+            raise TypeError(f"{name} is a {type(model).__name__} without a {method} method")
+
+
 class RecedingPlanner:
     """Re-plans the rest of a motion from the measured state whenever perception reports the via-points.
 
@@ -199,9 +210,7 @@ class RecedingPlanner:
                  max_incremental: int = 0, jit: bool | None = _UNSET, noise_variance: float | None = _UNSET):
         via_variance = renamed_keyword("noise_variance", "via_variance", noise_variance, via_variance,
                                        "RecedingPlanner")
-        for method in ("condition", "predict"):
-            if not callable(getattr(model, method, None)):
-                raise TypeError(f"model is a {type(model).__name__} without a {method} method")
+        _check_model(model, "model")
         if reachable is not None and not callable(reachable):
             raise TypeError(f"reachable is a {type(reachable).__name__}, expected a callable or None")
         given = {"R": R, "scale": scale, "min_variance": min_variance, "max_precision": max_precision,
@@ -321,13 +330,12 @@ class RecedingPlanner:
             return ReplanResult(self.plan_, status, time.perf_counter() - start, reasons, t, math.nan,
                                 tuple(ignored), False, timings)
 
+        if prior is not None:
+            _check_model(prior, "prior")
         steps = int(round((self.times[-1] - t) / self.dt))
         if steps < 1:
             return kept(PlanStatus.FINISHED, (f"t = {t:.6g} s is within dt / 2 of the end of the horizon",))
         if prior is not None:
-            for method in ("condition", "predict"):
-                if not callable(getattr(prior, method, None)):
-                    raise TypeError(f"prior is a {type(prior).__name__} without a {method} method")
             if x_via is None and y_via is None:
                 if self.x_via_ is None:
                     return kept(PlanStatus.REJECTED, ("a new prior without via-points, and none accepted yet; "

@@ -7,15 +7,22 @@ columns: 3 positions now, more when the orientation is planned too), and a k × 
 (3 × 3 for a position plan, 6 × 6 for a full pose; nothing here depends on k). Files:
 
 - ``.npz``: arrays ``t`` (n,), ``pose`` (n, p), ``stiffness`` (n, k, k), ``damping`` (n, k, k), and ``meta``, a JSON
-  string ``{"format": "gmrgp-plan", "version": 1, "pose_names": [...], "stiffness_unit": ..., ...}``;
-- ``.csv``: comment lines ``# gmrgp-plan version 1`` and ``# {meta as JSON}``, a header ``t, <pose names>, K_ij...,
+  string ``{"format": "gmrgp-plan", "version": 2, "pose_names": [...], "stiffness_unit": ..., "n_samples": n,
+  "sha256": ..., ...}``;
+- ``.csv``: comment lines ``# gmrgp-plan`` and ``# {meta as JSON}``, a header ``t, <pose names>, K_ij...,
   D_ij...`` (row-major) and one row per time.
 
+The version is the one field ``meta["version"]`` (version 1 CSV files also carried it on their first line,
+``# gmrgp-plan version 1``: both must agree). Since version 2 ``meta`` records the number of samples
+``n_samples`` and ``sha256``, the SHA-256 of the metadata without it (JSON, sorted keys) followed by the arrays as
+little-endian float64 (t, pose, stiffness, damping): a file cut at a row boundary, or edited, no longer matches and
+is refused (17 significant digits in the CSV give the same float64 back). Version 1 files read as before.
+
 :func:`read_plan_file` validates what it reads (format, version, shapes, a uniform increasing time, finite values,
-symmetric positive semi-definite stiffness and damping) and raises :class:`PlanFileError` naming the file and the
-field. The LQR's stiffness K_p is not symmetric in general (a coupled precision); controllers take symmetric
-matrices, so :func:`plan_file` exports the symmetric part and records the largest relative size of the part it
-dropped (``meta["dropped_asymmetry"]``).
+symmetric positive semi-definite stiffness and damping, then the row count and the checksum) and raises
+:class:`PlanFileError` naming the file and the field. The LQR's stiffness K_p is not symmetric in general (a
+coupled precision); controllers take symmetric matrices, so :func:`plan_file` exports the symmetric part and
+records the largest relative size of the part it dropped (``meta["dropped_asymmetry"]``).
 
 Units: the plan's gains are accelerations per metre (1/s²) and per m/s (1/s). A controller wants N/m and N s/m:
 pass the task-space mass Λ (kg; a number, or the simulated ``log.task_inertia`` along the path) as ``inertia``.
@@ -31,9 +38,12 @@ and :func:`filter_deviation` reports the largest deviation it causes, relative t
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
+import zipfile
+import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -46,8 +56,10 @@ from .plan import CartesianPlan
 __all__ = ["PLAN_FORMAT_VERSION", "PlanFile", "PlanFileError", "filter_deviation", "first_order_filter",
            "plan_file", "read_plan_file", "write_plan_file"]
 
-PLAN_FORMAT_VERSION = 1
+PLAN_FORMAT_VERSION = 2
+_READABLE_VERSIONS = (1, 2)  # version 1: no row count, no checksum
 _FORMAT = "gmrgp-plan"
+_SEALS = ("n_samples", "sha256")  # what the writer computes: never taken from a PlanFile's meta
 _SYM_RTOL = 1e-9
 _TIME_RTOL = 1e-6
 
@@ -115,10 +127,10 @@ def _validated(t, pose, stiffness, damping, meta: dict, where: str) -> PlanFile:
     version = meta.get("version")
     if isinstance(version, bool) or not isinstance(version, int):
         raise PlanFileError(f"{where}: version must be an integer, got {version!r}")
-    if version != PLAN_FORMAT_VERSION:
+    if version not in _READABLE_VERSIONS:
         newer = " (written by a newer version: upgrade)" if version > PLAN_FORMAT_VERSION else ""
         raise PlanFileError(f"{where}: plan file version {version} is not supported{newer}; this reads "
-                            f"{PLAN_FORMAT_VERSION}")
+                            f"{', '.join(map(str, _READABLE_VERSIONS))}")
     names = meta.get("pose_names")
     if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
         raise PlanFileError(f"{where}: pose_names must be a list of names, got {names!r}")
@@ -239,12 +251,39 @@ def _k_names(prefix: str, k: int) -> list[str]:
     return [f"{prefix}{i}{j}" for i in range(k) for j in range(k)]
 
 
+def _checksum(meta: dict, arrays) -> str:
+    """SHA-256 of ``meta`` without its checksum (JSON, sorted keys) and the arrays as little-endian float64."""
+    h = hashlib.sha256(json.dumps({k: v for k, v in meta.items() if k != "sha256"}, sort_keys=True,
+                                  allow_nan=False).encode())
+    for a in arrays:
+        h.update(np.ascontiguousarray(a, dtype="<f8").tobytes())
+    return h.hexdigest()
+
+
+def _check_seal(meta: dict, arrays, where: str) -> None:
+    """The row count and checksum of a version-2 file (module notes); version 1 files have neither."""
+    if meta["version"] < 2:
+        return
+    n, digest = meta.get("n_samples"), meta.get("sha256")
+    if isinstance(n, bool) or not isinstance(n, int) or not isinstance(digest, str):
+        raise PlanFileError(f"{where}: a version {meta['version']} plan file records n_samples (an integer) and "
+                            f"sha256 (a string) in its metadata, got {n!r} and {digest!r}")
+    rows = len(arrays[0])
+    if rows != n:
+        raise PlanFileError(f"{where}: holds {rows} samples but records n_samples={n}: the file is truncated or "
+                            f"rows were added")
+    if _checksum(meta, arrays) != digest:
+        raise PlanFileError(f"{where}: the checksum (sha256) does not match the contents: the file was edited or "
+                            "damaged after it was written (write edited plans with write_plan_file)")
+
+
 def write_plan_file(plan: PlanFile, path: str | os.PathLike) -> None:
     """Write a :class:`PlanFile` to ``path`` (.npz or .csv, by the extension), atomically (module notes).
 
     Any :class:`PlanFile` can be written, whatever its number of pose columns and the size k of its gains (a
     6 × 6 pose plan as well as a 3 × 3 position plan); it is validated as :func:`read_plan_file` validates, so a
-    file that is written reads back (PlanFileError otherwise).
+    file that is written reads back (PlanFileError otherwise). The file records its number of samples and a
+    checksum (module notes), computed here: those of ``plan.meta`` are replaced.
     """
     if not isinstance(plan, PlanFile):
         raise TypeError(f"plan must be a robots.export.PlanFile (see plan_file), got {type(plan).__name__}")
@@ -252,15 +291,24 @@ def write_plan_file(plan: PlanFile, path: str | os.PathLike) -> None:
         raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
     path = os.fspath(path)
     ext = os.path.splitext(path)[1].lower()
-    meta = {**plan.meta, "format": _FORMAT, "version": PLAN_FORMAT_VERSION, "pose_names": list(plan.pose_names),
+    if ext not in (".npz", ".csv"):
+        raise ValueError(f"path must end in .npz or .csv, got {path!r}")
+    meta = {**{k: v for k, v in plan.meta.items() if k not in _SEALS}, "format": _FORMAT,
+            "version": PLAN_FORMAT_VERSION, "pose_names": list(plan.pose_names),
             "stiffness_unit": plan.stiffness_unit, "damping_unit": plan.damping_unit}
     plan = _validated(plan.t, plan.pose, plan.stiffness, plan.damping, meta, "the plan to write")  # writes what loads
-    text = json.dumps(meta, allow_nan=False)
+    arrays = (plan.t, plan.pose, plan.stiffness, plan.damping)
+    meta["n_samples"] = int(plan.t.size)
+    try:
+        meta["sha256"] = _checksum(meta, arrays)
+        text = json.dumps(meta, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"plan.meta must hold JSON values (str, finite numbers, lists, dicts): {exc}") from None
     if ext == ".npz":
         with atomic_write(path, "wb") as f:
             np.savez(f, meta=np.array(text), t=plan.t, pose=plan.pose, stiffness=plan.stiffness,
                      damping=plan.damping)
-    elif ext == ".csv":
+    else:
         k = plan.stiffness.shape[1]
         header = ["t", *plan.pose_names, *_k_names("K", k), *_k_names("D", k)]
         table = np.column_stack([plan.t, plan.pose, plan.stiffness.reshape(len(plan.t), -1),
@@ -268,55 +316,130 @@ def write_plan_file(plan: PlanFile, path: str | os.PathLike) -> None:
         buf = io.StringIO()
         np.savetxt(buf, table, delimiter=",", fmt="%.17g", header=",".join(header), comments="")
         with atomic_write(path, "w") as f:
-            f.write(f"# {_FORMAT} version {PLAN_FORMAT_VERSION}\n# {text}\n")
+            f.write(f"# {_FORMAT}\n# {text}\n")
             f.write(buf.getvalue())
-    else:
-        raise ValueError(f"path must end in .npz or .csv, got {path!r}")
+
+
+def _read_npz(path: str, where: str) -> tuple[dict, tuple]:
+    with open(path, "rb") as f:  # a missing or unreadable file is an OSError, as for open()
+        raw = f.read()
+    if raw[:4] != b"PK\x03\x04":
+        raise PlanFileError(f"{where} is not a readable plan file: not an .npz (zip) archive")
+    try:
+        with np.load(io.BytesIO(raw), allow_pickle=False) as f:
+            data = {k: f[k] for k in f.files}
+    except ValueError as exc:  # object (pickled) arrays, refused with allow_pickle=False
+        raise PlanFileError(f"{where} holds a pickled object array, which plan files never hold: {exc}") from None
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error, KeyError) as exc:
+        raise PlanFileError(f"{where} is not a readable plan file (truncated or corrupt): {exc}") from None
+    missing = sorted({"meta", "t", "pose", "stiffness", "damping"} - set(data))
+    if missing:
+        raise PlanFileError(f"{where}: missing arrays {missing}")
+    raw_meta = data["meta"]
+    if raw_meta.ndim != 0 or raw_meta.dtype.kind != "U":
+        raise PlanFileError(f"{where}: 'meta' must be a JSON string, got an array of {raw_meta.dtype} shape "
+                            f"{raw_meta.shape}")
+    for name in ("t", "pose", "stiffness", "damping"):
+        if data[name].dtype.kind not in "biuf":
+            raise PlanFileError(f"{where}: array {name!r} must be numeric, got {data[name].dtype}")
+    return _json_meta(str(raw_meta), where), (data["t"], data["pose"], data["stiffness"], data["damping"])
+
+
+def _json_meta(text: str, where: str) -> dict:
+    try:
+        meta = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise PlanFileError(f"{where}: the metadata is not valid JSON ({exc})") from None
+    if not isinstance(meta, dict):
+        raise PlanFileError(f"{where}: meta must be a JSON object, got {type(meta).__name__}")
+    return meta
+
+
+def _read_csv(path: str, where: str) -> tuple[dict, tuple]:
+    try:
+        with open(path, encoding="utf-8") as f:
+            first, second, header = f.readline(), f.readline(), f.readline()
+            body = f.read()
+    except UnicodeDecodeError as exc:
+        raise PlanFileError(f"{where} is not a readable plan file: not UTF-8 text ({exc})") from None
+    magic = f"# {_FORMAT}"
+    words = first.strip().split()
+    if words[:2] != ["#", _FORMAT] or len(words) not in (2, 4) or (len(words) == 4 and words[2] != "version"):
+        raise PlanFileError(f"{where} is not a gmrgp plan file (first line {first.strip()!r}, expected {magic!r})")
+    if not second.startswith("#"):
+        raise PlanFileError(f"{where}, line 2: expected the metadata as '# {{JSON}}', got {second.strip()[:40]!r}")
+    meta = _json_meta(second[1:].strip(), where)
+    if len(words) == 4:  # version 1 wrote the version twice: they must agree
+        if words[3] != str(meta.get("version")):
+            raise PlanFileError(f"{where}: the first line says version {words[3]} but the metadata version "
+                                f"{meta.get('version')!r}: the two version fields disagree (the file was edited)")
+    elif meta.get("version") == 1:
+        raise PlanFileError(f"{where}: a version 1 plan file names its version on its first line ('{magic} version "
+                            "1'); this one does not (the file was edited)")
+    names = meta.get("pose_names")
+    p = len(names) if isinstance(names, list) else 0
+    cols = header.strip().split(",")
+    k = int(round(np.sqrt(max(len(cols) - 1 - p, 0) / 2)))
+    if len(cols) != 1 + p + 2 * k * k:
+        raise PlanFileError(f"{where}, line 3: {len(cols)} header columns do not make t, {p} pose columns and two "
+                            "k x k gains")
+    lines = body.splitlines()
+    while lines and not lines[-1].strip():
+        lines.pop()
+    for i, line in enumerate(lines):  # one row per line, each checked: a cut line is named, never misread
+        if line.count(",") != len(cols) - 1:
+            what = "an empty line" if not line.strip() else f"{line.count(',') + 1} fields"
+            raise PlanFileError(f"{where}, line {i + 4}: {what}, the header has {len(cols)} fields (a cut or edited "
+                                "row)")
+    try:
+        table = np.loadtxt(io.StringIO("\n".join(lines)), delimiter=",", ndmin=2).reshape(-1, len(cols))
+    except ValueError:
+        i, bad = next((i, c) for i, line in enumerate(lines) for c in line.split(",") if not _is_float(c))
+        raise PlanFileError(f"{where}, line {i + 4}: {bad.strip()!r} is not a number") from None
+    n = table.shape[0]
+    return meta, (table[:, 0], table[:, 1:1 + p], table[:, 1 + p:1 + p + k * k].reshape(n, k, k),
+                  table[:, 1 + p + k * k:].reshape(n, k, k))
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def read_plan_file(path: str | os.PathLike) -> PlanFile:
-    """Read and validate a plan file written by :func:`write_plan_file` (PlanFileError naming the file)."""
+    """Read and validate a plan file written by :func:`write_plan_file` (version 1 or 2; module notes).
+
+    Raises
+    ------
+    TypeError
+        ``path`` is not a str or os.PathLike.
+    ValueError
+        ``path`` does not end in .npz or .csv.
+    OSError
+        The file does not exist or cannot be read (``FileNotFoundError``, ...), as for ``open``.
+    PlanFileError
+        (a ValueError) Anything else, naming the file and the field (or the CSV line): not a plan file, a
+        truncated or corrupt archive, invalid JSON metadata, another or a future version, version fields that
+        disagree, wrong shapes, a non-uniform time, non-finite values, gains that are not symmetric positive
+        semi-definite, a row count or checksum that does not match (a truncated or edited file).
+    """
     if not isinstance(path, (str, os.PathLike)):
         raise TypeError(f"path must be a str or os.PathLike, got {type(path).__name__}")
     path = os.fspath(path)
     where = repr(path)
     ext = os.path.splitext(path)[1].lower()
-    try:
-        if ext == ".npz":
-            with np.load(path, allow_pickle=False) as f:
-                data = {k: f[k] for k in f.files}
-            missing = sorted({"meta", "t", "pose", "stiffness", "damping"} - set(data))
-            if missing:
-                raise PlanFileError(f"{where}: missing arrays {missing}")
-            meta = json.loads(str(data["meta"]))
-            arrays = data["t"], data["pose"], data["stiffness"], data["damping"]
-        elif ext == ".csv":
-            with open(path, encoding="utf-8") as f:
-                first, second, header = f.readline(), f.readline(), f.readline()
-                body = f.read()
-            if not first.startswith(f"# {_FORMAT} version"):
-                raise PlanFileError(f"{where} is not a gmrgp plan file (first line {first.strip()!r})")
-            meta = json.loads(second[1:].strip())
-            table = np.loadtxt(io.StringIO(body), delimiter=",", ndmin=2)
-            names = meta.get("pose_names") if isinstance(meta, dict) else None
-            p = len(names) if isinstance(names, list) else 0
-            cols = header.strip().split(",")
-            k = int(round(np.sqrt((len(cols) - 1 - p) / 2)))
-            if len(cols) != 1 + p + 2 * k * k or table.shape[1] != len(cols):
-                raise PlanFileError(f"{where}: {len(cols)} header columns and {table.shape[1]} data columns do not "
-                                    f"make t, {p} pose columns and two k x k gains")
-            n = table.shape[0]
-            arrays = (table[:, 0], table[:, 1:1 + p], table[:, 1 + p:1 + p + k * k].reshape(n, k, k),
-                      table[:, 1 + p + k * k:].reshape(n, k, k))
-        else:
-            raise ValueError(f"path must end in .npz or .csv, got {path!r}")
-    except (json.JSONDecodeError, OSError, ValueError) as exc:
-        if isinstance(exc, (PlanFileError, FileNotFoundError)) or type(exc) is ValueError and "must end" in str(exc):
-            raise
-        raise PlanFileError(f"{where} is not a readable plan file: {exc}") from exc
-    if not isinstance(meta, dict):
-        raise PlanFileError(f"{where}: meta must be a JSON object")
-    return _validated(*arrays, meta, where)
+    if ext == ".npz":
+        meta, arrays = _read_npz(path, where)
+    elif ext == ".csv":
+        meta, arrays = _read_csv(path, where)
+    else:
+        raise ValueError(f"path must end in .npz or .csv, got {path!r}")
+    plan = _validated(*arrays, meta, where)
+    _check_seal(meta, (plan.t, plan.pose, plan.stiffness, plan.damping), where)
+    return plan
 
 
 def first_order_filter(values: ArrayLike, dt: float, time_constant: float, initial: ArrayLike | None = None

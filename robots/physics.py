@@ -44,6 +44,7 @@ import pinocchio as pin
 
 from ._checks import as_array, count, positive
 from .panda import Panda
+from .sanity import check_start
 
 if TYPE_CHECKING:
     import mujoco
@@ -511,6 +512,7 @@ class MujocoPlant:
         data = mujoco.MjData(model)
         data.qpos[:7], data.qvel[:7] = q, dq
         mujoco.mj_forward(model, data)
+        check_start(self, data)  # robots.sanity: no start inside a body
         recorder = ContactRecorder(self, n_ctrl + 1)
         record = recorder.record
         rows = ([], [], [], [])

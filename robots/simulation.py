@@ -31,6 +31,7 @@ from ._deprecation import moved_name
 from .controller import OperationalSpaceController, TorqueController
 from .panda import LWA, Panda
 from .plan import CartesianPlan, PlanSamples
+from .sanity import physical_checks, physical_warnings
 
 try:
     from threadpoolctl import threadpool_limits
@@ -187,7 +188,7 @@ class SimulationLog:
                 "rms_tracking_error_m": float(np.sqrt(np.mean(err**2))), "final_error_m": float(err[-1]),
                 "n_damped": int(self.n_damped), "damped_s": float(self.n_damped * self.control_dt),
                 "n_saturated": int(self.n_saturated), "tracking_warn_m": TRACKING_WARN_M,
-                "damped_warn_s": DAMPED_WARN_S}
+                "damped_warn_s": DAMPED_WARN_S, **physical_checks(self)}
 
     def __repr__(self) -> str:
         s = self.summary()
@@ -306,7 +307,7 @@ def simulate(
     if physical:
         log = _run_plant(panda, setup, plant, callback)
         if warn:  # in contact the tracking error is the contact's: only the damping is checked
-            for message in run_warnings(log, tracking=False):
+            for message in run_warnings(log, tracking=False) + physical_warnings(log):
                 warnings.warn(message, SimulationWarning, stacklevel=2)
         return log
     setup.reuse = bool(reuse_acceleration) and setup.controller.model is panda.model and np.array_equal(

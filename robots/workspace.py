@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._checks import as_array, positive
+from ._checks import as_array, count, positive
 from .panda import IKError, Panda
 from .plan import CartesianPlan
 
@@ -165,6 +165,9 @@ def check_reach(panda: Panda, positions: ArrayLike, rotation: ArrayLike | None =
     if not isinstance(panda, Panda):
         raise TypeError(f"panda must be a robots.Panda, got {type(panda).__name__}")
     pts = as_array(positions, (-1, 3), "positions", "tool positions, m")
+    if pts.shape[0] == 0:
+        raise ValueError("positions is empty: give at least one tool position (shape (n, 3), n >= 1)")
+    restarts = count(restarts, "restarts", minimum=0)
     R = panda.vertical_rotation if rotation is None else _rotation(rotation)
     threshold = positive(singularity_threshold, "singularity_threshold")
     margin = positive(margin, "margin")
@@ -202,7 +205,13 @@ def vertical_workspace(panda: Panda, x: ArrayLike, y: ArrayLike, z: ArrayLike, *
     -------
     ok : ndarray of bool, shape (n_x, n_y, n_z)
     """
-    xs, ys, zs = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (x, y, z))
+    if not isinstance(panda, Panda):
+        raise TypeError(f"panda must be a robots.Panda, got {type(panda).__name__}")
+    xs, ys, zs = (as_array(np.atleast_1d(a) if not isinstance(a, (str, bytes)) else a, (-1,), name, "grid, m")
+                  for a, name in ((x, "x"), (y, "y"), (z, "z")))
+    for a, name in ((xs, "x"), (ys, "y"), (zs, "z")):
+        if a.size == 0:
+            raise ValueError(f"{name} is empty: give at least one grid coordinate")
     ok = np.zeros((xs.size, ys.size, zs.size), dtype=bool)
     for k, zk in enumerate(zs):
         for i, xi in enumerate(xs):

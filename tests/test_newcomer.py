@@ -358,7 +358,7 @@ def test_plan_files_are_dimension_generic_and_validated(tmp_path):
     # a file that is not what the writer wrote is refused, naming the file and the field
     text = (tmp_path / "six.csv").read_text().splitlines()
     cases = {
-        "version": (1, lambda m: {**m, "version": 2}, r"version 2 is not supported \(written by a newer"),
+        "version": (1, lambda m: {**m, "version": 3}, r"version 3 is not supported \(written by a newer"),
         "units": (1, lambda m: {**m, "stiffness_unit": "lbf/in"}, r"units must be"),
     }
     for name, (line, change, message) in cases.items():
