@@ -4,7 +4,8 @@
 - Controllers (:mod:`robots.controller`): operational-space impedance driven by a :class:`CartesianPlan`
   (:mod:`robots.plan`: the LQR's gains as stiffness), gravity compensation, joint torques.
 - Plants: :func:`simulate` (:mod:`robots.simulation`) steps Pinocchio's forward dynamics at 1 kHz, or the MuJoCo
-  contact plant of :mod:`robots.physics` (contact forces in :mod:`robots.contact`).
+  contact plant of :mod:`robots.physics` (contact forces in :mod:`robots.contact`, its physical sanity checks in
+  :mod:`robots.sanity`).
 - The world: :class:`PegInHoleScene` and its geometric checks (:mod:`robots.scene`), perception
   (:mod:`robots.perception`), reach checks and rigid moves of a plan (:mod:`robots.workspace`), plan files for
   other controllers (:mod:`robots.export`), meshcat pages (:mod:`robots.viz`).
@@ -19,6 +20,7 @@ from ._deprecation import alias_modules as _alias_modules
 from .controller import GravityCompensation, OperationalSpaceController, TorqueController
 from .panda import Q_HOME, VERTICAL_ROTATION, IKError, Panda, panda_urdf_path
 from .plan import CartesianPlan, PlanSamples
+from .sanity import PenetrationError
 from .scene import Box, Clearances, HollowCylinder, InsertionResult, PegInHoleScene
 from .simulation import Push, SimulationDivergedError, SimulationLog, SimulationWarning, simulate
 from .workspace import ReachCheck, check_reach, rotation_about_z, transform_plan
@@ -34,6 +36,7 @@ __all__ = [
     "OperationalSpaceController",
     "Panda",
     "PegInHoleScene",
+    "PenetrationError",
     "PlanSamples",
     "Push",
     "Q_HOME",
