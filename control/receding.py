@@ -36,6 +36,7 @@ measured state instead.
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from collections.abc import Callable
@@ -151,6 +152,15 @@ def _check_model(model, name: str) -> None:
     for method in ("condition", "predict"):
         if not callable(getattr(model, method, None)):
             raise TypeError(f"{name} is a {type(model).__name__} without a {method} method")
+        try:
+            params = inspect.signature(getattr(model, method)).parameters.values()
+        except (TypeError, ValueError):  # a builtin without a signature: nothing to check
+            continue
+        needed = [p.name for p in params if p.kind is p.KEYWORD_ONLY and p.default is p.empty]
+        if needed:
+            raise TypeError(f"{name}.{method} needs the keyword argument(s) {needed}, which the planner does not "
+                            f"pass: give {name} a model of x alone (a task-parameterized model at its frames, e.g. "
+                            "model.at_frames(frames))")
 
 
 class RecedingPlanner:

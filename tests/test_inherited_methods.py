@@ -15,11 +15,10 @@ import warnings
 
 import numpy as np
 import pytest
+from _round2 import euclidean, frames, pose, quiet, rotation_z
 
 import gmrgp
 from gmrgp import manifolds as M
-
-from _round2 import euclidean, frames, pose, quiet, rotation_z
 
 
 def _model_classes() -> list[type]:
@@ -61,7 +60,7 @@ def _states(cls: type) -> list:
     if name == "GMRGP":
         return _via_states(gmrgp.GMRGP(e.gmr).fit(e.x, e.y, max_iter=3), e)
     if name == "MOGP":
-        return _via_states(gmrgp.MOGP().fit(e.x, e.y, max_iter=3, random_state=0), e)
+        return _via_states(gmrgp.MOGP(random_state=0).fit(e.x, e.y, max_iter=3), e)
     if name == "KMP":
         return _via_states(gmrgp.KMP(e.gmr, np.linspace(0, 1, 20)[:, None]), e)
     if name == "GMRViaPoints":

@@ -44,7 +44,7 @@ class PoseChart:
         if not callable(getattr(model, "predict", None)):
             raise TypeError(f"model must have a predict(x) method, got {type(model).__name__}")
         self.model = model
-        self.base = check_unit_quaternions(np.asarray(base, dtype=float), "base")
+        self.base = check_unit_quaternions(_checks.float_array(base, "base"), "base")
         if self.base.shape != (4,):
             raise ValueError(f"base must be one quaternion (4,), got shape {self.base.shape}")
         self.n_euclidean = _checks.integer(n_euclidean, "n_euclidean", minimum=0)
@@ -65,5 +65,10 @@ class PoseChart:
 
     def to_pose(self, chart: ArrayLike) -> np.ndarray:
         """Poses (n, n_euclidean + 4) of chart coordinates (n, n_euclidean + 3)."""
-        c = np.asarray(chart, dtype=float)
+        c = _checks.float_array(chart, "chart")
+        d = self.n_euclidean + 3
+        if c.ndim != 2 or c.shape[1] != d:
+            raise ValueError(f"chart must have shape (n, {d}) (the Euclidean columns and a rotation vector), got "
+                             f"{c.shape}")
+        _checks.check_finite(c, "chart")
         return np.hstack([c[:, :self.n_euclidean], continuous(exp_map(c[:, self.n_euclidean:], self.base[None]))])

@@ -280,6 +280,7 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         """
         from .._engine.via import via_points
 
+        r_via = as_points(float_array(r_via, "r_via"), "r_via", self.n_outputs, "tangent dimensions")
         via = via_points(x_via, r_via, via_variance, self.gmr.n_inputs, self.n_outputs, self._default_via_noise())
         return self._conditioned(*self._plan(via))
 
