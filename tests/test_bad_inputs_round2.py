@@ -824,8 +824,8 @@ def test_a_run_thrown_by_the_contact_solver_warns_with_the_time_and_the_bodies()
     assert any("kN between peg / table at t = " in m for m in messages)
     assert any("rad/s at t = " in m and "joint" in m for m in messages)
     s = log.summary()
-    assert s["max_contact_force_N"] > sanity.CONTACT_FORCE_WARN_N and s["max_contact_pair"] == "peg / table"
-    assert s["max_joint_speed_rad_s"] > sanity.JOINT_SPEED_WARN_RAD_S
+    assert s["max_contact_force_N"] > max(1e5, sanity.CONTACT_FORCE_WARN_N) and s["max_contact_pair"] == "peg / table"
+    assert s["max_joint_speed_rad_s"] > max(20.0, sanity.JOINT_SPEED_WARN_RAD_S)
     assert s["physical_warnings"] == sanity.physical_warnings(log) and len(s["physical_warnings"]) == 2
     # the log's own numbers: the largest force of the contact log, the largest joint speed of log.dq
     forces = np.linalg.norm(log.contacts.force("peg", "table"), axis=1)
