@@ -165,6 +165,8 @@ _CLASS_CALLS = {
     ("PoseGMR", "prior_terms"): lambda m, c: m.prior_terms(c.xs),
     ("PoseGMRGP", "condition_residuals"): lambda m, c: m.condition_residuals(c.x_more, np.zeros((1, 6)),
                                                                                1e-4 * np.eye(6)[None]),
+    ("PoseGMRGP", "fit"): lambda m, c: quiet(lambda: gmrgp.PoseGMRGP(_p().gmr).fit(_p().x, _p().y, max_iter=2))()
+    if m.x_via_ is None else _refused(ValueError, "fit the prior", m.fit, _p().x, _p().y),
     ("PoseGMRGP", "residuals"): lambda m, c: m.residuals(c.xs, m.predict(c.xs)[0]),
     ("PoseGMRGP", "log_marginal_likelihood"): lambda m, c: m.log_marginal_likelihood(_p().x, _p().y),
     ("PoseChart", "around"): lambda m, c: type(m).around(_p().gmr, c.xs),

@@ -84,7 +84,8 @@ class ViaResiduals:
     x : ndarray, shape (n_via, n_inputs)
         The via-points' inputs (as the model holds them: duplicates merged).
     residual : ndarray, shape (n_via, n_outputs)
-        y_via − posterior mean at x.
+        y_via − posterior mean at x (a pose model, :class:`gmrgp.PoseGMRGP`: the tangent residuals at its prior
+        mean, shape (n_via, D), the coordinates of its ``y_via_`` and ``via_variance_``).
     via_std : ndarray, shape (n_via, n_outputs)
         Each point's own standard deviation per output (the square root of its variance's diagonal).
     posterior_std : ndarray, shape (n_via, n_outputs)
