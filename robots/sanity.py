@@ -13,8 +13,9 @@ These checks catch that, with thresholds far beyond any physical robot's, so tha
   hardest strikes 10 kN) and a joint speed above :data:`JOINT_SPEED_WARN_RAD_S` (10 rad/s, four times the Panda's
   fastest joint, 2.61 rad/s), each named with its time and, for the force, the pair of bodies.
 
-The functions read only a plant and a log (duck-typed: ``t``, ``dq``, ``contacts``), so that the simulation loop
-calls them from one place whatever its structure.
+The functions read only a plant, its data and a log (duck-typed: ``t``, ``dq``, ``contacts``): the simulation loop
+calls :func:`check_start` once, after the plant's ``new_data``, and ``SimulationLog.summary()`` and
+:func:`robots.simulate`'s warnings call the others.
 """
 
 from __future__ import annotations
@@ -43,12 +44,12 @@ def check_start(plant, data) -> None:
     Parameters
     ----------
     plant : robots.physics.MujocoPlant
-        For its geoms' labels (``plant.geom_labels``).
+        For its geoms' labels (``plant.geom_labels``); a plant without them is not checked.
     data : mujoco.MjData
-        The initial state, contacts computed.
+        The initial state, contacts computed (``plant.new_data(q, dq)``).
     """
-    n = int(data.ncon)
-    if n == 0:
+    n = int(getattr(data, "ncon", 0))  # another kind of plant (robots.simulation.Plant) has no MuJoCo contacts
+    if n == 0 or not hasattr(plant, "geom_labels"):
         return
     dist = np.asarray(data.contact.dist[:n], dtype=float)
     i = int(np.argmin(dist))
