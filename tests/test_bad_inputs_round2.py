@@ -216,6 +216,17 @@ def files(tmp_path_factory) -> SimpleNamespace:
         {**json.loads(str(a["meta"])), "version": 3})))
     f.npz_meta_array = _npz_with(f.npz, d / "meta_array.npz", meta=np.zeros(3))
     f.npz_text_t = _npz_with(f.npz, d / "text_t.npz", t=np.array(["a"] * 20))
+    # --- model files of the round-2 kinds (gmrgp.save / load)
+    f.pose_model = d / "pose_gp.npz"
+    gmrgp.save(_pose_post(), f.pose_model)
+    f.pose_model_cut = _truncate(f.pose_model, d / "pose_gp_cut.npz")
+    f.pose_model_nan = _npz_with(f.pose_model, d / "pose_gp_nan.npz", orientations=lambda a: a["orientations"] * np.nan)
+    f.pose_model_unit = _npz_with(f.pose_model, d / "pose_gp_unit.npz", orientations=lambda a: 2 * a["orientations"])
+    f.pose_model_via = _npz_with(f.pose_model, d / "pose_gp_via.npz", y_via=lambda a: a["y_via"][:, :-1])
+    f.tp_model = d / "tp_gp.npz"
+    gmrgp.save(frames().tpgp, f.tp_model)
+    f.tp_model_noise = _npz_with(f.tp_model, d / "tp_gp_noise.npz", noise_variance=lambda a: a["noise_variance"][:1])
+    f.tp_model_cov = _npz_with(f.tp_model, d / "tp_gp_cov.npz", covariances=lambda a: -a["covariances"])
     f.npz_not_zip = d / "not_zip.npz"
     f.npz_not_zip.write_text("plain text")
     f.npz_pickled = d / "pickled.npz"
@@ -598,6 +609,19 @@ def _binary_csv(f) -> Path:
     return path
 
 
+MODEL_FILES = [
+    case("load-pose-model-truncated", lambda f: gmrgp.load(f.pose_model_cut), gmrgp.ModelFileError, "pose_gp_cut.npz",
+         "truncated"),
+    case("load-pose-model-nan", lambda f: gmrgp.load(f.pose_model_nan), gmrgp.ModelFileError, "pose_gp_nan.npz"),
+    case("load-pose-model-non-unit", lambda f: gmrgp.load(f.pose_model_unit), gmrgp.ModelFileError,
+         "pose_gp_unit.npz"),
+    case("load-pose-model-via-shape", lambda f: gmrgp.load(f.pose_model_via), gmrgp.ModelFileError,
+         "pose_gp_via.npz"),
+    case("load-tp-model-noise-shape", lambda f: gmrgp.load(f.tp_model_noise), gmrgp.ModelFileError,
+         "tp_gp_noise.npz"),
+    case("load-tp-model-covariances", lambda f: gmrgp.load(f.tp_model_cov), gmrgp.ModelFileError, "tp_gp_cov.npz"),
+]
+
 TRANSFORMS = [
     case("Transformed-model-without-predict", lambda f: gmrgp.Transformed(object(), np.eye(2)).predict([[0.5]]), T,
          "model"),
@@ -722,7 +746,7 @@ REPLANNER = [
         T, "prior", "frames", "at_frames"),
 ]
 
-CASES = POSE + TASK_FRAMES + READERS + PLAN_FILES + TRANSFORMS + REACH + PLANT + REPLANNER
+CASES = POSE + TASK_FRAMES + READERS + PLAN_FILES + MODEL_FILES + TRANSFORMS + REACH + PLANT + REPLANNER
 
 
 @pytest.mark.parametrize("call, exc, names", CASES)
