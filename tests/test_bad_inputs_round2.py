@@ -825,25 +825,20 @@ def test_frames_matching_the_time_restarts_still_fit():
         gmrgp.TaskParameterizedGMM(3, max_iter=5).fit(increasing, f.y, f.frames)
 
 
-@pytest.mark.slow
-def test_a_run_thrown_by_the_contact_solver_warns_with_the_time_and_the_bodies():
+def test_a_run_thrown_by_the_contact_solver_warns_with_the_time_and_the_bodies(monkeypatch):
     """The issue's run: a plan starting 5 cm inside the table. Before the check it returned a finite log without a
     word (146 kN, 30 rad/s); now it is refused before running, and when started anyway (the start check off) the
     SimulationWarning names the time and the bodies, and log.summary() holds the numbers."""
     _mujoco()
-    import robots.physics as physics
     import robots.sanity as sanity
+    import robots.simulation as simulation
 
     plan = _hold((0.45, 0.0, -0.05), 0.2)
     with pytest.raises(ROBOTS.PenetrationError, match="50.0 mm inside 'table'"):
         ROBOTS.simulate(_panda(), plan, plant="mujoco")
-    original = physics.check_start
-    physics.check_start = lambda plant, data: None
-    try:
-        with pytest.warns(ROBOTS.SimulationWarning) as record:
-            log = ROBOTS.simulate(_panda(), plan, plant="mujoco")
-    finally:
-        physics.check_start = original
+    monkeypatch.setattr(simulation, "check_start", lambda plant, data: None)  # started anyway
+    with pytest.warns(ROBOTS.SimulationWarning) as record:
+        log = ROBOTS.simulate(_panda(), plan, plant="mujoco")
     messages = [str(w.message) for w in record]
     assert any("kN between peg / table at t = " in m for m in messages)
     assert any("rad/s at t = " in m and "joint" in m for m in messages)
