@@ -68,6 +68,13 @@ def random_state(value, name: str = "random_state") -> np.random.Generator:
     return np.random.default_rng(seed)
 
 
+def flag(value, name: str) -> bool:
+    """``value`` as a bool: TypeError unless it is one (an array's truth value is never guessed)."""
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be True or False, got {type(value).__name__} {value!r}")
+    return bool(value)
+
+
 def choice(value, name: str, options: tuple[str, ...]) -> str:
     """``value`` when it is one of the strings ``options``: TypeError for a non-string, ValueError otherwise."""
     if not isinstance(value, str):

@@ -62,6 +62,7 @@ _FORMAT = "gmrgp-plan"
 _SEALS = ("n_samples", "sha256")  # what the writer computes: never taken from a PlanFile's meta
 _SYM_RTOL = 1e-9
 _TIME_RTOL = 1e-6
+_MAX_SAMPLES = 1e8  # a file of more samples than this (27 h at 1 kHz) is a wrong rate or duration
 
 
 class PlanFileError(ValueError):
@@ -190,6 +191,9 @@ def plan_file(plan: CartesianPlan, rate: float = 1000.0, *, inertia: float | Arr
     if not isinstance(frame, str):
         raise TypeError(f"frame must be a str, got {type(frame).__name__}")
     duration = plan.duration if duration is None else positive(duration, "duration")
+    if duration * rate > _MAX_SAMPLES:
+        raise ValueError(f"rate={rate:g} Hz over duration={duration:g} s gives {duration * rate:.3g} samples, more "
+                         f"than {_MAX_SAMPLES:.0e}: lower the rate or the duration")
     n = int(np.floor(duration * rate + 1e-9)) + 1
     t = plan.times[0] + np.arange(n) / rate
     s = plan.sample(t)
@@ -199,11 +203,11 @@ def plan_file(plan: CartesianPlan, rate: float = 1000.0, *, inertia: float | Arr
     dropped = max(float(np.abs(K - sym_K).max() / max(np.abs(K).max(), 1e-300)),
                   float(np.abs(D - sym_D).max() / max(np.abs(D).max(), 1e-300)))
     if inertia is not None:
-        m = np.asarray(inertia, dtype=float)
-        if m.ndim == 0:
-            root = np.sqrt(positive(float(m), "inertia")) * np.eye(k)
+        if np.ndim(inertia) == 0:  # a number (a str or an object: TypeError naming inertia)
+            root = np.sqrt(positive(inertia, "inertia")) * np.eye(k)
         else:
-            m = as_array(m, (k, k) if m.ndim == 2 else (n, k, k), "inertia", f"kg: one ({k}, {k}) or one per sample")
+            m = as_array(inertia, (k, k) if np.ndim(inertia) == 2 else (n, k, k), "inertia",
+                         f"kg: one ({k}, {k}) or one per sample")
             vals, vecs = np.linalg.eigh(0.5 * (m + np.swapaxes(m, -1, -2)))
             if (vals <= 0).any():
                 raise ValueError("inertia must be symmetric positive definite")
@@ -277,6 +281,24 @@ def _check_seal(meta: dict, arrays, where: str) -> None:
                             "damaged after it was written (write edited plans with write_plan_file)")
 
 
+def _check_field_types(plan: PlanFile) -> None:
+    """TypeError naming the field of a PlanFile built by hand with a value of the wrong type."""
+    for name in ("t", "pose", "stiffness", "damping"):
+        value = getattr(plan, name)
+        try:
+            np.asarray(value, dtype=float)
+        except (TypeError, ValueError):
+            raise TypeError(f"plan.{name} must be an array of numbers, got {type(value).__name__}") from None
+    names = plan.pose_names
+    if isinstance(names, str) or not isinstance(names, (tuple, list)) or not all(isinstance(n, str) for n in names):
+        raise TypeError(f"plan.pose_names must be a tuple of str, got {names!r}")
+    for name in ("stiffness_unit", "damping_unit"):
+        if not isinstance(getattr(plan, name), str):
+            raise TypeError(f"plan.{name} must be a str, got {type(getattr(plan, name)).__name__}")
+    if not isinstance(plan.meta, dict):
+        raise TypeError(f"plan.meta must be a dict, got {type(plan.meta).__name__}")
+
+
 def write_plan_file(plan: PlanFile, path: str | os.PathLike) -> None:
     """Write a :class:`PlanFile` to ``path`` (.npz or .csv, by the extension), atomically (module notes).
 
@@ -293,6 +315,7 @@ def write_plan_file(plan: PlanFile, path: str | os.PathLike) -> None:
     ext = os.path.splitext(path)[1].lower()
     if ext not in (".npz", ".csv"):
         raise ValueError(f"path must end in .npz or .csv, got {path!r}")
+    _check_field_types(plan)
     meta = {**{k: v for k, v in plan.meta.items() if k not in _SEALS}, "format": _FORMAT,
             "version": PLAN_FORMAT_VERSION, "pose_names": list(plan.pose_names),
             "stiffness_unit": plan.stiffness_unit, "damping_unit": plan.damping_unit}

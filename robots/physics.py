@@ -172,8 +172,9 @@ class PlantExtras:
 
     def __post_init__(self):
         for name in ("joint_damping", "armature", "frictionloss"):
-            v = np.asarray(getattr(self, name), dtype=float)
-            v = np.full(7, float(v)) if v.ndim == 0 else as_array(v, (7,), name, "one value per joint")
+            v = getattr(self, name)
+            v = np.full(7, positive(v, name, allow_zero=True)) if np.ndim(v) == 0 else as_array(
+                v, (7,), name, "one value per joint")
             if np.any(v < 0) or not np.all(np.isfinite(v)):
                 raise ValueError(f"{name} must be finite and non-negative, got {v}")
             object.__setattr__(self, name, v)

@@ -18,7 +18,7 @@ from scipy.linalg import lapack
 from scipy.optimize import minimize
 
 from .. import _scales
-from .._checks import as_points, float_array, integer, positive_vector
+from .._checks import as_points, flag, float_array, integer, positive_vector
 from .._deprecation import renamed_keywords
 from ..kernels import Kernel, make_kernel
 from .linalg import cholesky, distance, gaussian_log_likelihood, single_thread_blas
@@ -453,6 +453,7 @@ class GPConditioning:
         float, or (float, ndarray of the shape of ``theta``) with ``eval_gradient``
         """
         self._check_ready()
+        eval_gradient = flag(eval_gradient, "eval_gradient")
         x, y = self._data(x, y)
         value, grad = self._lml(self._likelihood_terms(x, y, engine), eval_gradient)
         return (value, grad) if eval_gradient else value
@@ -492,6 +493,7 @@ class GPConditioning:
         cov : ndarray, shape (n_points, n_outputs, n_outputs) or (n_points * n_outputs, n_points * n_outputs)
         """
         self._check_ready()
+        full_cov, include_noise = flag(full_cov, "full_cov"), flag(include_noise, "include_noise")
         out = None if full_cov else self._predict_one(x)
         if out is None:
             x = as_points(float_array(x, "x"), "x", self.n_inputs, "input dimensions")

@@ -126,6 +126,8 @@ class TaskFrames:
         d = self.n_outputs
         if r.shape != (d, d) or p.shape != (d,):
             raise ValueError(f"rotation must have shape ({d}, {d}) and translation ({d},), got {r.shape}, {p.shape}")
+        _checks.check_finite(r, "rotation")
+        _checks.check_finite(p, "translation")
         return TaskFrames(r @ self.A, self.b @ r.T + p)
 
     def __repr__(self) -> str:

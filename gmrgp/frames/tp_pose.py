@@ -75,7 +75,12 @@ class PoseTaskFrames:
     q: np.ndarray
 
     def __post_init__(self):
-        positions = TaskFrames(self.R, self.b)  # validates shapes, finiteness, invertibility
+        r, b = float_array(self.R, "R"), float_array(self.b, "b")
+        try:
+            positions = TaskFrames(r, b)  # validates shapes, finiteness, invertibility
+        except ValueError as exc:  # TaskFrames names its A: here it is R
+            raise ValueError(str(exc).replace("A[", "R[").replace("A must", "R must").replace("A contains",
+                                                                                          "R contains")) from None
         q = check_unit_quaternions(np.atleast_2d(float_array(self.q, "q")), "q")
         if q.shape != (positions.n_frames, 4):
             raise ValueError(f"q must have shape ({positions.n_frames}, 4) (one quaternion per frame), got "
@@ -139,6 +144,7 @@ def pose_frames_from_affine(frames: TaskFrames, n_euclidean: int = 3, atol: floa
     if not isinstance(frames, TaskFrames):
         raise TypeError(f"frames must be a gmrgp.TaskFrames, got {type(frames).__name__}")
     d = _checks.integer(n_euclidean, "n_euclidean", minimum=1)
+    atol = _checks.real(atol, "atol", low=0.0)
     if frames.n_outputs != d + 4:
         raise ValueError(f"frames act on {frames.n_outputs} outputs, expected {d + 4} (positions and a quaternion)")
     a, b = frames.A, frames.b

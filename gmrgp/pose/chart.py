@@ -41,8 +41,8 @@ class PoseChart:
     """
 
     def __init__(self, model, base: ArrayLike, n_euclidean: int = 3):
-        if not callable(getattr(model, "predict", None)):
-            raise TypeError(f"model must have a predict(x) method, got {type(model).__name__}")
+        if isinstance(model, type) or not callable(getattr(model, "predict", None)):
+            raise TypeError(f"model must be a fitted model with a predict(x) method, got {type(model).__name__}")
         self.model = model
         self.base = check_unit_quaternions(_checks.float_array(base, "base"), "base")
         if self.base.shape != (4,):
@@ -52,7 +52,13 @@ class PoseChart:
     @classmethod
     def around(cls, model: PoseGMR | PoseGMRGP, x: ArrayLike, n_euclidean: int = 3) -> PoseChart:
         """The chart whose base is the Fréchet mean of the orientations ``model`` predicts at inputs x."""
+        if isinstance(model, type) or not callable(getattr(model, "predict", None)):
+            raise TypeError(f"model must be a fitted model with a predict(x) method, got {type(model).__name__}")
+        n_euclidean = _checks.integer(n_euclidean, "n_euclidean", minimum=0)
         mean, _ = model.predict(x)
+        if mean.ndim != 2 or mean.shape[1] != n_euclidean + 4:
+            raise ValueError(f"model predicts {mean.shape[-1]} columns, but n_euclidean={n_euclidean} needs "
+                             f"{n_euclidean + 4} (the Euclidean columns and a quaternion)")
         return cls(model, frechet_mean(check_unit_quaternions(mean[:, n_euclidean:], "predicted mean")), n_euclidean)
 
     def predict(self, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]:

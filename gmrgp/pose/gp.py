@@ -244,7 +244,9 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         """Via-poses as tangent residuals at the prior mean, their noise transported there."""
         gmr = self.gmr
         xv = as_points(float_array(x_via, "x_via"), "x_via", gmr.n_inputs, "input dimensions")
-        yv = check_pose_rows(y_via, "y_via", gmr.n_outputs, gmr.orientation, xv.shape[0])
+        yv = check_pose_rows(y_via, "y_via", gmr.n_outputs, gmr.orientation)
+        if yv.shape[0] != xv.shape[0]:
+            raise ValueError(f"y_via has {yv.shape[0]} rows but x_via has {xv.shape[0]} (one per via-pose)")
         _, mean, p, _ = gmr.terms(xv)
         resid = pose_log(yv, mean, gmr.n_euclidean_outputs) if gmr.orientation else yv - mean
         from .._engine.via import via_points
@@ -425,6 +427,7 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         cov : ndarray, shape (n_points, D, D)
             In the tangent space at the predicted mean pose (D = 6 for a pose: position m², rotation vector rad²).
         """
+        full_cov, include_noise = _checks.flag(full_cov, "full_cov"), _checks.flag(include_noise, "include_noise")
         x = as_points(float_array(x, "x"), "x", self.gmr.n_inputs, "input dimensions")
         if full_cov:
             mean_r, cov_r, prior = self._residual_joint(x)
@@ -505,6 +508,7 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
     def log_marginal_likelihood(self, x: ArrayLike, y: ArrayLike,
                                 eval_gradient: bool = False) -> float | tuple[float, np.ndarray]:
         """log p(residuals of the poses y | x) under the prior (see :meth:`gmrgp.GMRGP.log_marginal_likelihood`)."""
+        eval_gradient = _checks.flag(eval_gradient, "eval_gradient")
         x = as_points(float_array(x, "x"), "x", self.gmr.n_inputs, "input dimensions")
         value, grad = self._lml(self._likelihood_terms(x, self.residuals(x, y)), eval_gradient)
         return (value, grad) if eval_gradient else value
