@@ -4,8 +4,9 @@
 - Controllers (:mod:`robots.controller`): operational-space impedance driven by a :class:`CartesianPlan`
   (:mod:`robots.plan`: the LQR's gains as stiffness), gravity compensation, joint torques.
 - Plants: :func:`simulate` (:mod:`robots.simulation`) is the one loop; it steps Pinocchio's forward dynamics at
-  1 kHz, the MuJoCo contact plant of :mod:`robots.physics` (contact forces in :mod:`robots.contact`), or any object
-  with the small interface of :class:`robots.simulation.Plant`. Rotations and quaternions: :mod:`robots.rotations`.
+  1 kHz, the MuJoCo contact plant of :mod:`robots.physics` (contact forces in :mod:`robots.contact`, its physical
+  sanity checks in :mod:`robots.sanity`), or any object with the small interface of
+  :class:`robots.simulation.Plant`. Rotations and quaternions: :mod:`robots.rotations`.
 - The world: :class:`PegInHoleScene` and its geometric checks (:mod:`robots.scene`), perception
   (:mod:`robots.perception`), reach checks and rigid moves of a plan (:mod:`robots.workspace`), plan files for
   other controllers (:mod:`robots.export`), meshcat pages (:mod:`robots.viz`).
@@ -21,6 +22,7 @@ from ._deprecation import moved_name as _moved_name
 from .controller import GravityCompensation, OperationalSpaceController, TorqueController
 from .panda import Q_HOME, VERTICAL_ROTATION, IKError, Panda, panda_urdf_path
 from .plan import CartesianPlan, PlanSamples
+from .sanity import PenetrationError
 from .scene import Box, Clearances, HollowCylinder, InsertionResult, PegInHoleScene
 from .simulation import Push, SimulationDivergedError, SimulationLog, SimulationWarning, simulate
 from .workspace import ReachCheck, check_reach, rotation_about_z, transform_plan
@@ -36,6 +38,7 @@ __all__ = [
     "OperationalSpaceController",
     "Panda",
     "PegInHoleScene",
+    "PenetrationError",
     "PlanSamples",
     "Push",
     "Q_HOME",

@@ -26,7 +26,7 @@ __all__ = ["PoseChart"]
 
 def _unit_base(base: ArrayLike) -> np.ndarray:
     """The chart's base as a unit quaternion (4,), checked (ValueError naming ``base``)."""
-    unit = check_unit_quaternions(np.asarray(base, dtype=float), "base")
+    unit = check_unit_quaternions(_checks.float_array(base, "base"), "base")
     if unit.shape != (4,):
         raise ValueError(f"base must be one quaternion (4,), got shape {unit.shape}")
     return unit
@@ -52,8 +52,8 @@ class PoseChart(Derived):
     """
 
     def __init__(self, model, base: ArrayLike, n_euclidean: int = 3):
-        if not callable(getattr(model, "predict", None)):
-            raise TypeError(f"model must have a predict(x) method, got {type(model).__name__}")
+        if isinstance(model, type) or not callable(getattr(model, "predict", None)):
+            raise TypeError(f"model must be a fitted model with a predict(x) method, got {type(model).__name__}")
         _unit_base(base)  # checked here, normalised on first use
         self.model = model
         self.base = base
@@ -68,7 +68,13 @@ class PoseChart(Derived):
     @classmethod
     def around(cls, model: PoseGMR | PoseGMRGP, x: ArrayLike, n_euclidean: int = 3) -> PoseChart:
         """The chart whose base is the Fréchet mean of the orientations ``model`` predicts at inputs x."""
+        if isinstance(model, type) or not callable(getattr(model, "predict", None)):
+            raise TypeError(f"model must be a fitted model with a predict(x) method, got {type(model).__name__}")
+        n_euclidean = _checks.integer(n_euclidean, "n_euclidean", minimum=0)
         mean, _ = model.predict(x)
+        if mean.ndim != 2 or mean.shape[1] != n_euclidean + 4:
+            raise ValueError(f"model predicts {mean.shape[-1]} columns, but n_euclidean={n_euclidean} needs "
+                             f"{n_euclidean + 4} (the Euclidean columns and a quaternion)")
         return cls(model, frechet_mean(check_unit_quaternions(mean[:, n_euclidean:], "predicted mean")), n_euclidean)
 
     def predict(self, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
@@ -81,5 +87,10 @@ class PoseChart(Derived):
 
     def to_pose(self, chart: ArrayLike) -> np.ndarray:
         """Poses (n, n_euclidean + 4) of chart coordinates (n, n_euclidean + 3)."""
-        c = np.asarray(chart, dtype=float)
+        c = _checks.float_array(chart, "chart")
+        d = self.n_euclidean + 3
+        if c.ndim != 2 or c.shape[1] != d:
+            raise ValueError(f"chart must have shape (n, {d}) (the Euclidean columns and a rotation vector), got "
+                             f"{c.shape}")
+        _checks.check_finite(c, "chart")
         return np.hstack([c[:, :self.n_euclidean], continuous(exp_map(c[:, self.n_euclidean:], self._base[None]))])
