@@ -16,6 +16,11 @@ demonstrations agree and compliant where they vary (Calinon 2016).
 :class:`RecedingPlanner` re-plans during the motion: each cycle conditions the model on the via-points perception
 reports, predicts the rest of the horizon and re-solves from the measured state, on compiled functions built once.
 
+The modules: :mod:`control.systems` (``DoubleIntegrator``, ``LinearSystem``), :mod:`control.lqr` (``TrackingLQR``,
+``TrackingPlan``; the compiled Riccati function, built once per shape and cached, underneath), :mod:`control.posterior`
+(posterior → precision → plan: ``precision_from_covariance``, ``plan_from_posterior``), :mod:`control.receding`
+(``RecedingPlanner``) and :mod:`control.settings` (``PlanSettings``, the one settings object of both).
+
 Depends on numpy and casadi (and scipy for :func:`holding_weight`); never on ``gmrgp`` or ``robots``.
 (Not python-control, which shares the import name.)
 

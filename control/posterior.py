@@ -13,7 +13,7 @@ from numpy.typing import ArrayLike
 
 from ._checks import float_array, integer, real
 from .lqr import DEFAULT_CONTROL_WEIGHT, TrackingLQR, TrackingPlan
-from .settings import _UNSET, DEFAULT_MAX_PRECISION, DEFAULT_MIN_VARIANCE, PlanSettings, resolve_settings
+from .settings import DEFAULT_MAX_PRECISION, DEFAULT_MIN_VARIANCE, UNSET, PlanSettings, resolve_settings
 from .systems import DoubleIntegrator
 
 # the building blocks (uniform_times, predict_pair, checked_prediction, tracking_plan) are public to the package's
@@ -374,10 +374,10 @@ def predict_pair(posterior: Posterior, x: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def plan_from_posterior(posterior: Posterior, times: ArrayLike, x0: ArrayLike | None = None, *,
-                        settings: PlanSettings | None = None, R: ArrayLike = _UNSET, scale: float = _UNSET,
-                        min_variance: float = _UNSET, max_precision: float = _UNSET,
-                        velocity_precision: float = _UNSET, terminal_weight: ArrayLike | str | None = _UNSET,
-                        order: int = _UNSET, jit: bool | None = _UNSET) -> TrackingPlan:
+                        settings: PlanSettings | None = None, R: ArrayLike = UNSET, scale: float = UNSET,
+                        min_variance: float = UNSET, max_precision: float = UNSET,
+                        velocity_precision: float = UNSET, terminal_weight: ArrayLike | str | None = UNSET,
+                        order: int = UNSET, jit: bool | None = UNSET) -> TrackingPlan:
     """Predict, turn the covariance into precision, and plan, in one call.
 
     Calls ``posterior.predict(times.reshape(-1, 1))`` once, at all T+1 times (times[0] gives the default x0

@@ -55,7 +55,7 @@ from .posterior import (
     tracking_plan,
     uniform_times,
 )
-from .settings import _UNSET, PlanSettings, renamed_keyword, resolve_settings
+from .settings import UNSET, PlanSettings, renamed_keyword, resolve_settings
 from .systems import DoubleIntegrator
 
 __all__ = ["ConditionableModel", "CycleTimings", "PlanStatus", "RecedingPlanner", "ReplanResult"]
@@ -191,12 +191,12 @@ class RecedingPlanner:
     """
 
     def __init__(self, model: ConditionableModel, times: ArrayLike, *, settings: PlanSettings | None = None,
-                 via_variance: float | None = None, R: ArrayLike = _UNSET, scale: float = _UNSET,
-                 min_variance: float = _UNSET, max_precision: float = _UNSET, velocity_precision: float = _UNSET,
-                 terminal_weight: ArrayLike | str | None = _UNSET, order: int = _UNSET,
+                 via_variance: float | None = None, R: ArrayLike = UNSET, scale: float = UNSET,
+                 min_variance: float = UNSET, max_precision: float = UNSET, velocity_precision: float = UNSET,
+                 terminal_weight: ArrayLike | str | None = UNSET, order: int = UNSET,
                  horizons: tuple[int, ...] | None = None,
                  reachable: Callable[[np.ndarray], ArrayLike] | None = None, min_lead: float = 0.0,
-                 max_incremental: int = 0, jit: bool | None = _UNSET, noise_variance: float | None = _UNSET):
+                 max_incremental: int = 0, jit: bool | None = UNSET, noise_variance: float | None = UNSET):
         via_variance = renamed_keyword("noise_variance", "via_variance", noise_variance, via_variance,
                                        "RecedingPlanner")
         for method in ("condition", "predict"):
@@ -207,7 +207,7 @@ class RecedingPlanner:
         given = {"R": R, "scale": scale, "min_variance": min_variance, "max_precision": max_precision,
                  "velocity_precision": velocity_precision, "terminal_weight": terminal_weight, "order": order,
                  "jit": jit}
-        if settings is None and terminal_weight is _UNSET:
+        if settings is None and terminal_weight is UNSET:
             given["terminal_weight"] = "hold"  # the re-planner's default: stay stiff at the end
         self.settings = settings = resolve_settings(settings, given, "RecedingPlanner")
         self.model = model

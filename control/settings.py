@@ -30,7 +30,8 @@ class _Default:
         return "<PlanSettings default>"
 
 
-_UNSET = _Default()
+UNSET = _Default()
+"""The default of every plan keyword of `plan_from_posterior` and `RecedingPlanner`: not passed (settings decide)."""
 
 
 @dataclass(frozen=True)
@@ -83,9 +84,9 @@ _FIELDS = tuple(f.name for f in fields(PlanSettings))
 
 
 def resolve_settings(settings: PlanSettings | None, given: dict, where: str) -> PlanSettings:
-    """The settings a function plans with: ``settings``, or the keywords ``given`` (name -> value, ``_UNSET`` when
+    """The settings a function plans with: ``settings``, or the keywords ``given`` (name -> value, ``UNSET`` when
     the caller did not pass it) on top of the defaults. Passing both raises TypeError naming the keywords."""
-    passed = {k: v for k, v in given.items() if v is not _UNSET}
+    passed = {k: v for k, v in given.items() if v is not UNSET}
     if settings is None:
         return PlanSettings(**passed)
     if not isinstance(settings, PlanSettings):
@@ -99,7 +100,7 @@ def resolve_settings(settings: PlanSettings | None, given: dict, where: str) -> 
 def renamed_keyword(old: str, new: str, old_value: object, new_value: object, where: str,
                     default: object = None) -> object:
     """The value of a renamed keyword: ``new_value``, or ``old_value`` with a DeprecationWarning (both: TypeError)."""
-    if old_value is _UNSET:
+    if old_value is UNSET:
         return new_value
     if new_value is not default:
         raise TypeError(f"{where}: {old!r} is the deprecated name of {new!r}; give only {new!r}")

@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.io import savemat
 from threadpoolctl import threadpool_limits
 
 # small dense problems: one BLAS thread (two competing threads are many times slower on this size)
@@ -99,21 +98,13 @@ def set_object_paths(html: str) -> set[str]:
 
 def kuka_like(path, n_demos=15, random_state=0):
     """Reaching motions recorded on another robot, in metres and seconds, each at its own speed: an (N, 1) cell
-    'data' of 6 x T arrays [position; velocity] and the sample time 'dt', as a KUKA LWR recording is saved."""
-    rng = np.random.default_rng(random_state)
-    dt = 0.01
-    cells = np.empty((n_demos, 1), dtype=object)
-    for k in range(n_demos):
-        T = int(rng.integers(150, 220))
-        s = np.linspace(0.0, 1.0, T) ** rng.uniform(0.8, 1.25)
-        s = 3 * s**2 - 2 * s**3
-        start = np.array([-0.25, 0.10, 0.15]) + 0.01 * rng.standard_normal(3)
-        goal = np.array([0.05, -0.20, 0.0]) + 0.002 * rng.standard_normal(3)
-        bump = np.array([0.0, 0.0, 0.12 + 0.02 * rng.standard_normal()]) * np.sin(np.pi * s)[:, None]
-        p = start + (goal - start) * s[:, None] + bump + 0.0005 * rng.standard_normal((T, 3))
-        cells[k, 0] = np.vstack([p.T, np.gradient(p, dt, axis=0).T])
-    savemat(path, {"data": cells, "dt": dt})
-    return cells, dt
+    'data' of 6 x T arrays [position; velocity] and the sample time 'dt', as a KUKA LWR recording is saved. The
+    generator is docs/recordings.md's first block (one definition: the page's), run here."""
+    text = (REPO / "docs" / "recordings.md").read_text(encoding="utf-8")
+    ns = {}
+    exec(text.split("```python\n")[1].split("\n```")[0].replace('record_kuka_like("kuka_demos.mat")', ""), ns)
+    return ns["record_kuka_like"](path, n_demos=n_demos, random_state=random_state)
+
 
 
 def pose_plan():

@@ -482,13 +482,13 @@ def test_a_pose_model_file_without_its_orientations_is_refused(tmp_path):
 
 @pytest.mark.slow
 def test_docs_pose_models_snippet_runs_as_printed(tmp_path, monkeypatch):
-    """docs/pose.md's first snippet ("The models"), read from the page and run as printed: shapes as its comments
-    say, the via-poses met, and the saved model predicts what it predicted."""
+    """docs/pose.md's snippets ("The models", "A 6-D plan and a 6-D impedance"), read from the page and run as
+    printed: shapes as its comments say, the via-poses met, the saved model predicts what it predicted, and the
+    6-D plan is tracked by the simulated Panda."""
     from pathlib import Path
 
     text = (Path(__file__).resolve().parents[1] / "docs" / "pose.md").read_text(encoding="utf-8")
-    section = text[text.index("## The models"):]
-    code = section[section.index("```python\n") + len("```python\n"):].split("\n```", 1)[0]
+    code = "\n".join(block.split("\n```", 1)[0] for block in text.split("```python\n")[1:])  # every block, in order
     monkeypatch.chdir(tmp_path)
     ns = {}
     with warnings.catch_warnings():
@@ -503,3 +503,9 @@ def test_docs_pose_models_snippet_runs_as_printed(tmp_path, monkeypatch):
     via = ns["pose_via"]
     assert np.abs(mean[[0, 99], :3] - via[:, :3]).max() < 1e-2  # 1 mm via-pose noise
     assert np.degrees(M.geodesic_angle(mean[[0, 99], 3:], via[:, 3:])).max() < 1.0
+    plan, log = ns["plan"], ns["log"]
+    assert plan.stiffness.shape == (99, 6, 6)
+    # the controller follows the 6-D plan: the tool within 10 mm of its reference, no damping, no saturation
+    summary = log.summary()
+    assert summary["max_tracking_error_m"] < summary["tracking_warn_m"] and summary["n_damped"] == 0
+    assert summary["n_saturated"] == 0

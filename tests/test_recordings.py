@@ -7,7 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import kuka_like, set_object_paths
+from conftest import set_object_paths
+from scipy.io import loadmat
 from scipy.signal import lfilter
 
 import gmrgp
@@ -27,7 +28,6 @@ def test_the_recordings_page_runs_as_printed_and_every_step_holds(tmp_path, monk
     from robots.export import PlanFile, read_plan_file
     from robots.simulation import DAMPED_WARN_S, TRACKING_WARN_M
 
-    cells, dt = kuka_like(tmp_path / "kuka_demos.mat")
     monkeypatch.chdir(tmp_path)
     ns = {}
     with warnings.catch_warnings(record=True) as caught:
@@ -38,6 +38,10 @@ def test_the_recordings_page_runs_as_printed_and_every_step_holds(tmp_path, monk
     out = capsys.readouterr().out
     assert out.startswith("Demonstrations(15 demonstrations, ") and len(out.splitlines()) < 20  # short reprs
 
+    # 0. the file the page wrote, read independently (scipy)
+    recorded = loadmat(tmp_path / "kuka_demos.mat")
+    cells, dt = recorded["data"], float(recorded["dt"][0, 0])
+    assert cells.shape == (15, 1) and all(c.shape[0] == 6 and 150 <= c.shape[1] < 220 for c in cells[:, 0])
     # 1. read: the positions of every cell, with times dt * (0, 1, ...)
     demos = ns["demos"]
     assert len(demos) == 15 and demos.output_names == ("data0", "data1", "data2")

@@ -1,6 +1,9 @@
-"""The documentation's snippets run as printed: README's first library example ("The library in a few lines") and
-docs/own-data.md ("Your own demonstrations": CSV files in, a posterior and a plan out)."""
+"""Every documented snippet runs as printed: each ```python block of README.md and of every page in docs/, in the
+page's order, with no DeprecationWarning (the docs use today's names). README's library example and
+docs/own-data.md are also checked for what they claim; docs/recordings.md runs in tests/test_recordings.py and
+pose.md's first block is checked in tests/test_pose.py as well."""
 
+import re
 import warnings
 from pathlib import Path
 
@@ -14,6 +17,45 @@ def python_blocks(path: Path) -> list[str]:
     """Every ```python block of a Markdown file, in order: the tests run what a reader sees."""
     text = (REPO / path).read_text(encoding="utf-8")
     return [block.split("\n```", 1)[0] for block in text.split("```python\n")[1:]]
+
+
+#: pages whose blocks a test of their own runs, and that test (it also checks what the page claims)
+RUN_ELSEWHERE = {"docs/recordings.md": "tests/test_recordings.py", "docs/pose.md": "tests/test_pose.py",
+                 "README.md": "tests/test_doc_snippets.py"}
+#: pages whose blocks need files the reader has (the own-data test writes them first)
+NEEDS_FILES = {"docs/own-data.md"}
+#: pages whose blocks take more than a few seconds (a simulation, a fit on thousands of samples)
+SLOW_PAGES = {"docs/cluster.md", "docs/cost.md"}
+
+
+def pages_with_snippets() -> list[str]:
+    pages = ["README.md"] + sorted(p.relative_to(REPO).as_posix() for p in (REPO / "docs").rglob("*.md"))
+    return [p for p in pages if python_blocks(Path(p))]
+
+
+def test_every_page_with_snippets_is_run_by_a_test():
+    for page, test in RUN_ELSEWHERE.items():
+        assert python_blocks(Path(page)), f"{page} has no python block any more: drop it from RUN_ELSEWHERE"
+        assert page.split("/")[-1] in (REPO / test).read_text(encoding="utf-8"), f"{test} does not read {page}"
+        assert page in pages_with_snippets()
+    assert set(pages_with_snippets()) >= NEEDS_FILES | SLOW_PAGES
+
+
+@pytest.mark.parametrize("page", [pytest.param(p, marks=pytest.mark.slow) if p in SLOW_PAGES else p
+                                  for p in pages_with_snippets() if p not in set(RUN_ELSEWHERE) | NEEDS_FILES])
+def test_the_pages_snippets_run_as_printed(page, tmp_path, monkeypatch, capsys):
+    """All blocks of the page, in order, in one namespace (a later block continues an earlier one), in an empty
+    folder; a DeprecationWarning (an old name in the docs) fails."""
+    monkeypatch.chdir(tmp_path)
+    ns = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        for block in python_blocks(Path(page)):
+            exec(compile(block, page, "exec"), ns)
+    if page == "docs/task_frames.md":  # what its last line prints, as its comment says
+        printed = capsys.readouterr().out.strip().splitlines()[-1]
+        claimed = re.search(r"# (\[.*\])\s*$", python_blocks(Path(page))[-1]).group(1)
+        assert printed.split() == claimed.split()
 
 
 def snippet(path: str, heading: str) -> str:
@@ -89,3 +131,25 @@ def test_readme_library_snippet_runs_and_meets_its_via_points(library_snippet):
     prior_sd = np.sqrt(np.diagonal(ns["gp"].predict(x_via)[1], axis1=1, axis2=2))
     # with noise 1e-4 the posterior passes within a few noise standard deviations of every via-point
     assert np.all(np.abs(mean - y_via) < 0.05 + 0.05 * prior_sd)
+
+
+def test_readmes_figures_about_the_library_snippet_are_the_fits(library_snippet):
+    """README's paragraph after the snippet quotes the fitted lengthscales' range and the box's upper bound: they
+    are read from README and compared with the fit."""
+    _, ns = library_snippet
+    text = section_text("README.md", "The library in a few lines")
+    low, high = map(float, re.search(r"all five lengthscales end inside their box \(([0-9.]+)–([0-9.]+) s\)",
+                                     text).groups())
+    lengthscales = np.array([k.lengthscale for k in ns["gp"].kernels_])
+    assert (round(lengthscales.min(), 2), round(lengthscales.max(), 2)) == (low, high)
+    bound = float(re.search(r"5 × the time range, ([0-9.]+) s\)", text).group(1))
+    x = ns["x"]
+    assert bound == pytest.approx(5 * np.ptp(x), abs=0.005)
+
+
+def section_text(path: str, heading: str) -> str:
+    """The text under the heading ``heading`` of the Markdown file ``path``, to the next heading."""
+    text = (REPO / path).read_text(encoding="utf-8")
+    start = text.index(f"## {heading}")
+    end = text.find("\n## ", start + 1)
+    return text[start:end if end > 0 else None]
