@@ -91,9 +91,10 @@ class PlanFile:
 
     def __repr__(self) -> str:
         k = self.stiffness.shape[1]
-        tr = np.trace(self.stiffness, axis1=1, axis2=2) / k
+        eig = np.linalg.eigvalsh(self.stiffness)  # the range the controller renders, over every sample and axis
         return (f"PlanFile({self.t.size} samples at {self.rate:g} Hz, t = {self.t[0]:g}..{self.t[-1]:g} s, pose "
-                f"{list(self.pose_names)}, {k}x{k} stiffness {tr.min():.3g}..{tr.max():.3g} {self.stiffness_unit})")
+                f"{list(self.pose_names)}, {k}x{k} stiffness eigenvalues {eig.min():.3g}..{eig.max():.3g} "
+                f"{self.stiffness_unit})")
 
 
 def _check_gains(K: np.ndarray, name: str, where: str) -> None:

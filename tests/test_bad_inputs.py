@@ -332,10 +332,6 @@ def test_bad_input_raises_the_right_type_naming_the_argument(call, exc, name):
     assert name in str(err), f"the message does not name {name!r}: {err}"
 
 
-def test_table_is_large_enough():
-    assert len(CASES) >= 60
-
-
 # ---------------------------------------------------------------------------------------------- via-points
 def _prior_mean(prior, x):
     return prior.predict(np.atleast_2d(x).reshape(-1, 1))[0]

@@ -62,3 +62,19 @@ def test_a_pose_plan_is_exported_with_its_orientation(tmp_path):
     np.testing.assert_allclose(q, expected, atol=1e-12)
     write_plan_file(exported, tmp_path / "pose.csv")
     np.testing.assert_allclose(read_plan_file(tmp_path / "pose.csv").pose, exported.pose, rtol=1e-15)
+
+
+def test_the_repr_gives_the_range_of_the_stiffness_eigenvalues():
+    """A stiffness with known eigenvalues (87 to 19,100 N/m, turned by a rotation per sample): the repr states
+    their range, not a mean over the axes."""
+    from robots.export import PlanFile
+
+    n = 4
+    t = 0.001 * np.arange(n)
+    eig = np.array([[87.0, 400.0, 900.0], [500.0, 500.0, 500.0], [1200.0, 3000.0, 19100.0], [300.0, 310.0, 320.0]])
+    rng = np.random.default_rng(0)
+    turns = np.linalg.qr(rng.standard_normal((n, 3, 3)))[0]
+    K = turns @ (eig[:, :, None] * np.eye(3)) @ np.swapaxes(turns, 1, 2)
+    plan = PlanFile(t, np.zeros((n, 3)), K, 2 * np.sqrt(K.max()) * np.tile(np.eye(3), (n, 1, 1)), ("x", "y", "z"),
+                    "N/m", "N s/m", {"rate": 1000.0})
+    assert "stiffness eigenvalues 87..1.91e+04 N/m" in repr(plan)

@@ -81,7 +81,7 @@ def test_frame_situations_example_answers_bad_arguments_and_writes_its_map(tmp_p
 
     script = Path(__file__).resolve().parents[1] / "examples" / "frame_situations.py"
     bad = subprocess.run([sys.executable, str(script), "--out", str(tmp_path), "--fractions", "2"],
-                         capture_output=True, text=True)
+                         capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "argument --fractions" in bad.stderr
     subprocess.run([sys.executable, str(script), "--out", str(tmp_path), "--quick", "--seeds", "1", "--workers", "1",
                     "--no-progress"], check=True, capture_output=True, timeout=900)

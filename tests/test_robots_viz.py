@@ -236,7 +236,7 @@ def test_meshcat_import_is_quiet_and_the_page_has_a_floor(tmp_path):
 
     code = "import robots.viz as v; v._import_meshcat()"
     run = subprocess.run([sys.executable, "-W", "error::DeprecationWarning", "-c", code], capture_output=True,
-                         text=True)
+                         text=True, timeout=300)
     assert run.returncode == 0, run.stderr
     import robots
     from robots.viz import SceneViewer

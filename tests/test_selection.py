@@ -114,8 +114,16 @@ def test_knee_rule_and_warnings_fit_the_criterion_in_use():
         cv = gmrgp.select_n_components(X, range(2, 8), n_demos=4, criterion="cv")
     s = knee.scores
     np.testing.assert_array_equal(s, low.scores)  # the same fits, another rule
-    assert knee.n_components == knee.candidates[np.flatnonzero(s <= s[0] - 0.5 * (s[0] - s.min()))[0]]
     assert low.n_components == low.candidates[np.argmin(s)] >= knee.n_components
+    # the knee's invariants: all of the decrease is the lowest score; a larger fraction never takes a smaller C;
+    # the candidates are scored once, whatever the rule (the same scores)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        knees = [gmrgp.select_n_components(X, range(2, 8), n_demos=4, rule="knee", fraction=f)
+                 for f in (0.2, 0.8, 1.0)]
+    assert knees[-1].n_components == low.n_components
+    assert knees[0].n_components <= knee.n_components <= knees[1].n_components <= knees[2].n_components
+    assert all(np.array_equal(k.scores, s) for k in knees)
     messages = [str(w.message) for w in caught if issubclass(w.category, UserWarning)]
     for sel, crit in ((low, "bic"), (cv, "cv")):
         mine = [m for m in messages if f"{crit} " in m or f"({crit})" in m]

@@ -24,10 +24,10 @@ def test_a_missed_via_point_warns_with_a_variance_that_hits_it():
     with pytest.warns(gmrgp.ViaPointMissWarning, match=r"via-point 0 .* x its std") as rec:
         res = gp.condition(t, far, var).via_residuals()
     assert res.missed.tolist() == [0] and res.ratio[0] > 3
-    # the rule of the miss, for one point: |y − m| s_v² / (s_p² + s_v²) per output (exact when the prior's
-    # covariance there is diagonal; here within its correlation)
-    rule = np.abs(far - m)[0] * var / (s_p2 + var)
-    np.testing.assert_allclose(np.abs(res.residual[0]), rule, rtol=0.3)
+    # the miss against a dense reference: the Gaussian conditional of the prior's (D, D) covariance C at the point,
+    # y − mean = s_v² (C + s_v² I)⁻¹ (y − m) (the documented rule |y − m| s_v² / (s_p² + s_v²) when C is diagonal)
+    reference = var * np.linalg.solve(c[0] + var * np.eye(2), (far - m)[0])
+    np.testing.assert_allclose(res.residual[0], reference, rtol=1e-8, atol=1e-12 * np.abs(far).max())
     divisor = float(re.search(r"divided by ([0-9.e+]+)", str(rec[0].message)).group(1))
     with warnings.catch_warnings():
         warnings.simplefilter("error", gmrgp.ViaPointMissWarning)  # the advice is true: no miss with it
