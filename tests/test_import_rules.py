@@ -202,20 +202,17 @@ def private_reaches() -> list[str]:
     return sorted(set(found))
 
 
-@pytest.mark.xfail(strict=False, reason="robots.physics <-> robots.simulation (two control loops): being merged")
 def test_no_import_circles():
     assert not circles(), circles()
 
 
-@pytest.mark.xfail(strict=False, reason="imports in functions in gmrgp (dense, io, pose) and robots (physics, "
-                   "simulation, viz, __init__): being moved to module level with the robots and gmrgp restructuring")
+@pytest.mark.xfail(strict=False, reason="imports in functions: gmrgp (_engine/dense, io, pose/__init__, "
+                   "pose/gp) and robots (__init__, viz): being moved with the robots and gmrgp restructuring")
 def test_no_project_import_inside_a_function():
     """A project module imported inside a function hides a circle or a layer break from the reader; third-party
     optional packages (meshcat, mujoco, matplotlib) may be imported lazily."""
     assert not function_imports(), function_imports()
 
 
-@pytest.mark.xfail(strict=False, reason="tp.py and gp.py call _maximise/_fit_box, dense.py calls the models' "
-                   "_lml/_with_theta: being made a small internal interface with the gmrgp restructuring")
 def test_no_private_reaches_across_modules():
     assert not private_reaches(), private_reaches()

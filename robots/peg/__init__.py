@@ -8,4 +8,5 @@
 - One module per experiment on top of the runs: :mod:`robots.peg.frames` (task frames), :mod:`robots.peg.online`
   (re-planning while the scene moves), :mod:`robots.peg.tilted` (the tilted bore, full pose),
   :mod:`robots.peg.compliance` (perception error × clearance × precision on the contact plant).
+- :mod:`robots.peg.stats`: the one reduction of a metric over runs (finite values, their statistics).
 """
