@@ -219,3 +219,20 @@ def test_bench_reports_table1_on_both_data_sets_and_the_numpy_ratio(tmp_path):
     assert ratio == pytest.approx(pipe["total_s"] / ref["total_s"])
     assert set(result["machine"]["cpu_flags"]) == {"avx2", "avx512f"}
     assert "pipeline / numpy reference" in stdout and "peg-in-hole" in stdout
+
+
+@pytest.mark.slow
+def test_the_default_comparison_warns_only_what_its_page_explains(tmp_path):
+    """compare_methods.py with its defaults (the generated B, the paper's boxes): every warning it prints is a
+    BoundWarning whose hyperparameter, side and bound docs/figures.md names."""
+    import re
+
+    done = _run("compare_methods", "--json", tmp_path / "c.json", "--repeat", "1")
+    assert done.returncode == 0, done.stderr[-3000:]
+    page = " ".join((EXAMPLES.parent / "docs" / "figures.md").read_text(encoding="utf-8").split())
+    warned = re.findall(r"(\w+Warning): (.*)", done.stderr)
+    assert warned, "the page explains a warning that the run no longer prints: update docs/figures.md"
+    for category, message in warned:
+        assert category == "BoundWarning", message
+        for name, side, bound in re.findall(r"(\S+) on its (upper|lower) bound (\S+?)[ ;(]", message):
+            assert f"{name} on its {side} bound {bound}" in page, f"docs/figures.md does not explain {name}"
