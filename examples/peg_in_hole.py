@@ -37,6 +37,7 @@ from robots.peg import runs as experiment
 from robots.peg.runs import SeedRun
 
 METHODS = tuple(experiment.METHODS)
+SIDE_BY_SIDE_M = 1.4  # the second robot of the page stands this far along y (the tables, 1.4 m wide, abut)
 
 
 def run(out: Path, n_seeds: int = 20, workers: int = 2, push: task.PushSpec = task.PushSpec(),
@@ -179,10 +180,11 @@ def make_figures(first: SeedRun, out: Path) -> list[str]:
 
 def save_scene_html(first: SeedRun, panda: robots.Panda, path: Path) -> Path:
     """The meshcat page: scene, demonstrations, every method's path, the GMR-based GP's tube, and two robots
-    reproducing the motion side by side in time, the GMR-based GP's (green) and the MOGP's (orange).
+    reproducing the motion at the same time side by side, the GMR-based GP's (green, on the left) and the MOGP's
+    (orange, on the right, in its own copy of the scene 1.4 m along y), with a legend.
 
     Each robot is an entry of the meshcat controls (``robot``: GMR-based GP, ``robot_MOGP``): tick one off to
-    compare them as the paper's snapshots do. Collision meshes keep the two-robot page small (~2 MB). With a physical
+    see one at a time. Collision meshes keep the two-robot page small (~2 MB). With a physical
     run (``--plant mujoco``) the GMR-based GP's robot plays its MuJoCo run, the bore is drawn transparent and the
     contact forces are arrows.
     """
@@ -191,12 +193,20 @@ def save_scene_html(first: SeedRun, panda: robots.Panda, path: Path) -> Path:
     from robots.viz import SceneViewer
 
     rgb = {name: to_rgb(c) for name, c in METHOD_COLORS.items()}  # the figures' colours
-    viewer = SceneViewer(panda, task.new_situation_scene(), meshes="collision", robot_color=rgb["GMR-based GP"])
-    viewer.add_robot("MOGP", color=rgb["MOGP"])
+    # the MOGP robot beside the first one, in its own copy of the scene (in one place the two would z-fight);
+    # the camera looks at the middle of the two tables, from the front, so both holes show
+    viewer = SceneViewer(panda, task.new_situation_scene(), meshes="collision", robot_color=rgb["GMR-based GP"],
+                         camera_position=(1.55, SIDE_BY_SIDE_M / 2, 1.0), camera_target=(0.45, SIDE_BY_SIDE_M / 2, 0.1))
+    viewer.add_robot("MOGP", color=rgb["MOGP"], offset=(0.0, SIDE_BY_SIDE_M, 0.0))
     viewer.add_demos(first.draw.demos)
     t = task.plan_times()
     for name, e in first.evaluations.items():
         viewer.add_trajectory(name, e.log.tool_position, color=rgb[name])
+    if "MOGP" in first.evaluations:
+        viewer.add_trajectory("MOGP", first.evaluations["MOGP"].log.tool_position, color=rgb["MOGP"], robot="MOGP")
+    viewer.add_legend({"left robot: GMR-based GP" + (" (MuJoCo run, contact forces red)" if first.physical else ""):
+                       rgb["GMR-based GP"], "right robot: MOGP": rgb["MOGP"],
+                       **{f"path: {name}": rgb[name] for name in first.evaluations}, "demonstrations": (0.55,) * 3})
     mean, cov = first.posteriors["GMR-based GP"].predict(t[:, None])
     viewer.add_covariance_tube("GMR-based GP tube", mean, cov, color=rgb["GMR-based GP"], every=10)
     viewer.add_via_points(first.via.positions)

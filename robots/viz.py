@@ -18,11 +18,12 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import html
 import io
 import logging
 import os
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 
 import numpy as np
 import pinocchio as pin
@@ -204,6 +205,9 @@ class SceneViewer:
         self._data = panda.model.createData()
         self._meshes = meshes
         self._robots: dict[str, list] = {}  # root path -> [(relative path, offset)] of its links and peg
+        self._scene_roots: dict[str, str] = {"robot": "scene"}  # robot root -> the tree entry of its scene
+        self._sides: dict[str, str] = {}  # robot root -> "side_<name>/", the entry of what is drawn beside it
+        self._legend: list[tuple[str, int]] = []  # (label, colour) rows of the page's legend
         self._animation = None  # one meshcat Animation holds every track (robots and moving objects)
         self._load_robot(meshes, "robot", self.robot_color)
         self._setup_view(camera_position, camera_target)
@@ -260,18 +264,41 @@ class SceneViewer:
         self._peg_offset = pin.SE3(pin.utils.rotate("x", np.pi / 2), np.array([0.0, 0.0, -L / 2])).homogeneous
         self._robots[root] = [None if path is None else path[len(root) + 1:] for path in self._link_paths]
 
-    def add_robot(self, name: str, color: ArrayLike | int | None = None, q: ArrayLike | None = None) -> str:
+    def add_robot(self, name: str, color: ArrayLike | int | None = None, q: ArrayLike | None = None,
+                  offset: ArrayLike | None = None) -> str:
         """A further Panda on the page (e.g. one per method), under the tree entry ``robot_<name>``.
 
         Each robot is its own entry of the meshcat controls (tick it to show or hide it); :meth:`animate` and
         :meth:`show` take ``robot=name``. Uses the first robot's meshes. Returns the entry's path.
+
+        ``offset`` (3,), m, world frame, puts this robot beside the first one instead of in its place (two robots
+        in one place z-fight: their surfaces coincide wherever their motions agree). The robot's base moves by
+        ``offset``, and so does everything drawn for it: with a scene, a copy of the scene (``side_<name>/scene``,
+        moved by ``animate(..., robot=name, scene_at=...)``), and the paths given to ``add_trajectory(...,
+        robot=name)``. Its joint motion is unchanged: it inserts into its own copy of the hole.
         """
         root = f"robot_{_clean(name)}"
         if root in self._robots:
             raise ValueError(f"a robot named {name!r} is already on the page")
         self._load_robot(self._meshes, root, rgb_to_hex(_ROBOT_COLOR if color is None else color))
+        if offset is not None:
+            shift = self._mc.transformations.translation_matrix(as_array(offset, (3,), "offset", "m, world frame"))
+            self.vis[root].set_transform(shift)
+            side = f"side_{_clean(name)}"
+            self.vis[side].set_transform(shift)
+            self._sides[root] = f"{side}/"
+            if self.scene is not None:
+                self._draw_scene(self.scene, f"{side}/scene")
+                self._scene_roots[root] = f"{side}/scene"
         self.show(self.panda.q_home if q is None else q, robot=name)
         return root
+
+    def add_legend(self, entries: Mapping[str, ArrayLike | int]) -> None:
+        """A legend on the page: one row per ``label: colour`` (e.g. each method and its robot's colour), in the
+        top left corner of the static page, above the scene. Further calls add rows."""
+        if not isinstance(entries, Mapping) or not entries:
+            raise TypeError("entries must be a non-empty mapping label -> colour")
+        self._legend += [(str(label), rgb_to_hex(color)) for label, color in entries.items()]
 
     def _root(self, robot: str | None) -> str:
         root = "robot" if robot is None else f"robot_{_clean(robot)}"
@@ -309,8 +336,10 @@ class SceneViewer:
         target = as_array(camera_target, (3,), "camera_target", "m, world frame")
         self.vis["/Grid"].set_property("visible", False)
         self.vis["/Axes"].set_property("visible", False)
-        # the orbit target is the origin of /Cameras/default; the camera itself sits in a y-up frame below it
-        self.vis["/Cameras/default"].set_transform(self._mc.transformations.translation_matrix(target))
+        # meshcat's orbit controls look at the world origin, whatever the camera's frames: the scene's root
+        # (/meshcat, under which everything of this page is drawn) is moved by -target, so the camera looks at
+        # camera_target; the camera sits at camera_position - camera_target in a y-up frame
+        self.vis.set_transform(self._mc.transformations.translation_matrix(-target))
         rel = cam - target
         self.vis["/Cameras/default/rotated/<object>"].set_property("position", [rel[0], rel[2], -rel[1]])
 
@@ -321,14 +350,14 @@ class SceneViewer:
                                      g.MeshLambertMaterial(color=rgb_to_hex((0.80, 0.80, 0.78))))
         self.vis["floor"].set_transform(tf.translation_matrix([0.3, 0.0, -0.005]))
 
-    def _draw_scene(self, scene: PegInHoleScene):
+    def _draw_scene(self, scene: PegInHoleScene, prefix: str = "scene"):
         g = self._mc.geometry
         tf = self._mc.transformations
         top = scene.table_height
-        self.vis["scene/table"].set_object(
+        self.vis[f"{prefix}/table"].set_object(
             g.Box([1.4, 1.4, 0.03]), g.MeshLambertMaterial(color=rgb_to_hex((0.62, 0.47, 0.33)))
         )
-        self.vis["scene/table"].set_transform(tf.translation_matrix([0.3, 0.0, top - 0.015]))
+        self.vis[f"{prefix}/table"].set_transform(tf.translation_matrix([0.3, 0.0, top - 0.015]))
         for name, box, color, opacity in (
             ("obstacle", scene.obstacle, (0.80, 0.20, 0.20), 0.85),
             ("pedestal", scene.pedestal, (0.45, 0.45, 0.50), 1.0),
@@ -336,20 +365,21 @@ class SceneViewer:
             if box is None:
                 continue
             material = g.MeshLambertMaterial(color=rgb_to_hex(color), opacity=opacity, transparent=opacity < 1)
-            self.vis[f"scene/{name}"].set_object(g.Box(box.size.tolist()), material)
-            self.vis[f"scene/{name}"].set_transform(tf.translation_matrix(box.center))
+            self.vis[f"{prefix}/{name}"].set_object(g.Box(box.size.tolist()), material)
+            self.vis[f"{prefix}/{name}"].set_transform(tf.translation_matrix(box.center))
         c = scene.cylinder
         vertices, faces = _tube_mesh(c.inner_radius, c.outer_radius, c.height)
-        self.vis["scene/cylinder"].set_object(
+        self.vis[f"{prefix}/cylinder"].set_object(
             g.TriangularMeshGeometry(vertices, faces),
             g.MeshLambertMaterial(color=rgb_to_hex((0.20, 0.45, 0.75)), side=2),
         )
-        self.vis["scene/cylinder"].set_transform(tf.translation_matrix(c.base_center))
+        self.vis[f"{prefix}/cylinder"].set_transform(tf.translation_matrix(c.base_center))
 
     # ------------------------------------------------------------------ overlays
     def add_trajectory(self, name: str, points: ArrayLike, color: ArrayLike | None = None,
-                       linewidth: float = 3.0) -> None:
-        """A polyline through ``points`` (T, 3), e.g. one method's reference; colours cycle if omitted."""
+                       linewidth: float = 3.0, robot: str | None = None) -> None:
+        """A polyline through ``points`` (T, 3), e.g. one method's reference; colours cycle if omitted. With
+        ``robot``, drawn beside that robot (moved by its ``offset``, see :meth:`add_robot`)."""
         pts = as_array(points, (-1, 3), "points", "positions, m")
         if len(pts) < 2:
             raise ValueError(f"points has {len(pts)} rows, a trajectory needs at least 2")
@@ -359,7 +389,8 @@ class SceneViewer:
         g = self._mc.geometry
         material = g.LineBasicMaterial(color=rgb_to_hex(color), linewidth=linewidth)
         line = g.Line(g.PointsGeometry(pts.T.astype(np.float32)), material)
-        self.vis[f"trajectories/{_clean(name)}"].set_object(line)
+        side = self._sides.get(self._root(robot), "") if robot is not None else ""
+        self.vis[f"{side}trajectories/{_clean(name)}"].set_object(line)
 
     def add_demos(self, demos: list[ArrayLike], color: ArrayLike = _DEMO_GRAY) -> None:
         """Demonstrated trajectories, a list of (T_i, 3) arrays, as thin gray lines."""
@@ -483,24 +514,24 @@ class SceneViewer:
         for f, (i, t_frame) in enumerate(zip(idx, frames)):
             transforms = self._link_transforms(q[i], root)
             if scene_at is not None:
-                transforms.update(self._scene_transforms(scene_at(float(t_frame)), tf))
+                transforms.update(self._scene_transforms(scene_at(float(t_frame)), tf, self._scene_roots[root]))
             with anim.at_frame(self.vis, f) as frame:
                 for path, T in transforms.items():
                     frame[path].set_transform(T)
         self.vis.set_animation(anim, play=True, repetitions=repetitions)
         return len(idx)
 
-    def _scene_transforms(self, scene: PegInHoleScene, tf) -> dict[str, np.ndarray]:
+    def _scene_transforms(self, scene: PegInHoleScene, tf, prefix: str = "scene") -> dict[str, np.ndarray]:
         if not isinstance(scene, PegInHoleScene):
             raise TypeError(f"scene_at returned a {type(scene).__name__}, expected a robots.PegInHoleScene")
-        out = {"scene/cylinder": tf.translation_matrix(scene.cylinder.base_center)}
+        out = {f"{prefix}/cylinder": tf.translation_matrix(scene.cylinder.base_center)}
         for name, box in (("obstacle", scene.obstacle), ("pedestal", scene.pedestal)):
             drawn = getattr(self.scene, name)
             if (box is None) != (drawn is None):
                 raise ValueError(f"scene_at gives a scene {'with' if box is not None else 'without'} a {name}, "
                                  f"unlike the one drawn")
             if box is not None:
-                out[f"scene/{name}"] = tf.translation_matrix(box.center)
+                out[f"{prefix}/{name}"] = tf.translation_matrix(box.center)
         return out
 
     # ------------------------------------------------------------------ contact (a MuJoCo run)
@@ -576,8 +607,18 @@ class SceneViewer:
 
     # ------------------------------------------------------------------ output
     def static_html(self) -> str:
-        """The self-contained page (meshcat ``Visualizer.static_html``)."""
-        return self.vis.static_html()
+        """The self-contained page (meshcat ``Visualizer.static_html``), with the legend of :meth:`add_legend`."""
+        page = self.vis.static_html()
+        if not self._legend:
+            return page
+        rows = "".join(f'<div><span style="display:inline-block;width:14px;height:14px;margin-right:6px;'
+                       f'vertical-align:middle;background:#{color:06x};border:1px solid #555"></span>'
+                       f'{html.escape(label)}</div>' for label, color in self._legend)
+        legend = (f'<div id="legend" style="position:absolute;top:10px;left:10px;z-index:10;padding:6px 10px;'
+                  f'background:rgba(255,255,255,0.85);font:14px sans-serif;line-height:1.6;border-radius:4px">'
+                  f'{rows}</div>')
+        at = page.rfind("</body>")
+        return page[:at] + legend + page[at:] if at >= 0 else page + legend
 
     def save_html(self, path: str | os.PathLike) -> str:
         """Write the self-contained static page to ``path`` and return the path."""

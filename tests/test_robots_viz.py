@@ -247,3 +247,45 @@ def test_meshcat_import_is_quiet_and_the_page_has_a_floor(tmp_path):
     assert any(p.endswith("/floor") for p in bare) and not any(p.endswith("/floor") for p in scene)
     assert any(p.endswith("/table") for p in scene)
 
+
+
+def _set_transforms(commands):
+    return {c["path"]: np.array(c["matrix"], dtype=float).reshape(4, 4, order="F") for c in commands
+            if c["type"] == "set_transform"}
+
+
+def test_a_second_robot_beside_the_first_in_its_own_scene_with_a_legend(panda, tmp_path):
+    """With an offset the second robot and its copy of the scene stand beside the first (no coinciding surfaces),
+    its path is drawn beside it, the tool of its animation is where the log says plus the offset, and the legend
+    lists every entry with its colour."""
+    scene = robots.peg.task.new_situation_scene()
+    offset = np.array([0.0, 1.4, 0.0])
+    viewer = SceneViewer(panda, scene, meshes="collision", robot_color=MAGENTA, camera_position=(1.5, 0.7, 1.0),
+                         camera_target=(0.45, 0.7, 0.1))
+    viewer.add_robot("MOGP", color=CYAN, offset=offset)
+    start = robots.peg.task.START_POSITION
+    log = robots.simulate(panda, robots.CartesianPlan.minimum_jerk(start, start + [0.1, 0.0, 0.0], 0.3,
+                                                                   stiffness=400.0))
+    viewer.add_trajectory("MOGP", log.tool_position, robot="MOGP")
+    viewer.animate(log, fps=20)
+    viewer.animate(log, fps=20, robot="MOGP")
+    viewer.add_legend({"left: GMR-based GP": MAGENTA, "right: MOGP": CYAN})
+    html = open(viewer.save_html(tmp_path / "side.html"), encoding="utf-8").read()
+    commands = _decoded_commands(html)
+    objects = {c["path"] for c in commands if c["type"] == "set_object"}
+    assert any(p.endswith("side_MOGP/scene/cylinder") for p in objects)
+    assert any(p.endswith("side_MOGP/trajectories/MOGP") for p in objects)
+    transforms = _set_transforms(commands)
+    for root in ("/meshcat/robot_MOGP", "/meshcat/side_MOGP"):
+        np.testing.assert_allclose(transforms[root][:3, 3], offset)
+    # the page's root is moved so that the camera (which looks at the world origin) looks at camera_target
+    np.testing.assert_allclose(transforms["/meshcat"][:3, 3], [-0.45, -0.7, -0.1])
+    # both pegs play the same log; the second one's world position is its track plus the offset of its root
+    tracks = next(c for c in commands if c["type"] == "set_animation")["animations"]
+    _, first = _track(tracks, "/robot/peg", "position")
+    _, second = _track(tracks, "robot_MOGP/peg", "position")
+    np.testing.assert_allclose(second, first, atol=1e-9)
+    for label, color in (("left: GMR-based GP", "#ff00ff"), ("right: MOGP", "#00ffff")):
+        assert label in html and f"background:{color}" in html
+    with pytest.raises(TypeError, match="entries"):
+        viewer.add_legend({})
