@@ -28,7 +28,7 @@ from pathlib import Path
 
 import _peg
 import numpy as np
-from _cli import check_outputs, positive_int, save_figure, write_json
+from _cli import check_outputs, machine, positive_int, save_figure, write_json
 from _plots import METHOD_COLORS, plot_stiffness, shade_phases
 
 import robots
@@ -79,6 +79,7 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, push: task.PushSpec = ta
     if html:
         metrics["html"] = str(save_scene_html(first, robots.Panda(), out / "peg_in_hole.html"))
     metrics["wall_time_s"] = time.perf_counter() - t_start
+    metrics["machine"] = machine()  # the time is this machine's, at this load
     write_json(out / "metrics.json", metrics)
     return metrics
 

@@ -1,0 +1,131 @@
+"""The figures the docs quote for a run come from the file that run wrote: each table is read from its page and
+compared, cell by cell, with the run's JSON in docs/data/ (at the precision printed: a number agrees when it is
+the file's value rounded to its last printed digit), and so are the run times and counts quoted in the text."""
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+UNITS = {"%": 0.01, "cm": 0.01, "mm": 1e-3, "m/s": 1.0, "N/m": 1.0, "s": 1.0, "°": 1.0, "N": 1.0, "N s": 1.0, "": 1.0}
+NUMBER = r"[−-]?\d{1,3}(?: \d{3})+|[−-]?\d+(?:\.\d+)?"  # "1 680" (a thin thousands space) or "6.0"
+
+
+def data(name: str) -> dict:
+    return json.loads((REPO / "docs" / "data" / name).read_text(encoding="utf-8"))
+
+
+def page(name: str) -> str:
+    return (REPO / "docs" / name).read_text(encoding="utf-8")
+
+
+def table(text: str, first_header: str) -> dict[str, list[str]]:
+    """The rows of the Markdown table whose header starts with ``| first_header |``: method -> cells."""
+    lines = text.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith(f"| {first_header} |"))
+    rows = {}
+    for line in lines[start + 2:]:
+        if not line.startswith("|"):
+            break
+        cells = [c.strip().strip("*").strip() for c in line.strip("|").split("|")]
+        rows[cells[0]] = cells[1:]
+    return rows
+
+
+def numbers(cell: str) -> list[tuple[float, float]]:
+    """The numbers of a cell in SI units with their printing tolerance: half a unit of the last significant digit,
+    and 0.5 % for a value rounded twice (1534.98 printed as 1535, then as 1 540). "1400 / 2780 / 1590 N/m",
+    "6.0 cm", "65 %", "−3.4 cm (collides)", "1 680 / 7 580", "0.3°, 0.6 mm" (a unit after each number or one for
+    all)."""
+    cell = cell.split("(")[0]
+    units = "|".join(re.escape(u) for u in sorted(UNITS, key=len, reverse=True) if u)
+    found = re.findall(rf"({NUMBER})\s*({units})?(?![\w/])", cell)
+    last = next((u for _, u in reversed(found) if u), "")
+    out = []
+    for text, unit in found:
+        scale = UNITS[unit or last]
+        text = text.strip().replace(" ", "").replace("−", "-")
+        if "." in text:
+            step = 10.0 ** -len(text.split(".")[1])
+        else:
+            digits = text.lstrip("-")
+            step = 10.0 ** (len(digits) - len(digits.rstrip("0"))) if digits.strip("0") else 1.0
+        value = float(text) * scale
+        out.append((value, (0.5 * step * scale + 0.005 * abs(value)) * (1 + 1e-9)))
+    return out
+
+
+def agrees(cell: str, *values: float) -> bool:
+    got = numbers(cell)
+    return len(got) == len(values) and all(abs(v - n) <= tol for (n, tol), v in zip(got, values))
+
+
+def test_the_peg_in_hole_table_is_the_runs_file():
+    run = data("peg_in_hole.json")
+    rows = table(page("peg-in-hole.md"), "method")
+    assert set(rows) == set(run["summary"])
+    for method, cells in rows.items():
+        m = run["summary"][method]
+        k = {phase: m["stiffness_per_phase"][phase]["N_per_m"]["median"] for phase in ("free", "obstacle", "insertion")}
+        expected = [(m["success_rate"],), (m["task_success_rate"],), (m["obstacle_clearance"]["median"],),
+                    (m["via_point_error"]["end"]["median"],), (k["free"], k["obstacle"], k["insertion"]),
+                    (m["push_displacement"]["free"]["median"], m["push_displacement"]["via-point"]["median"])]
+        if m["rim_speed"] and m["rim_speed"]["n"]:
+            expected += [(m["rim_speed"]["median"],),
+                         (m["approach_angle_deg"]["median"], m["axis_distance_above_rim"]["median"])]
+        for cell, values in zip(cells, expected):
+            assert agrees(cell, *values), (method, cell, values)
+    quoted = re.search(r"the run took (\d+) s \(`wall_time_s`\)", " ".join(page("peg-in-hole.md").split()))
+    assert quoted and int(quoted.group(1)) == round(run["wall_time_s"]) and run["config"]["plant"]
+
+
+def test_the_contact_pages_physical_table_is_the_same_runs_file():
+    run = data("peg_in_hole.json")
+    text = page("contact.md")
+    rows = table(text, "method")  # the first table of the page whose header starts with "| method |"
+    assert set(rows) == set(run["physical"])
+    for method, cells in rows.items():
+        p, m = run["physical"][method], run["summary"][method]
+        expected = [(m["success_rate"],), (p["insertion_rate"],), (p["agreement_rate"],), (p["jam_rate"],),
+                    (p["collision_rate"],), (p["median_peak_force_N"], p["median_raw_peak_force_N"]),
+                    (p["median_impulse_Ns"],)]
+        if p["median_time_to_insert_s"] is not None:
+            expected.append((p["median_time_to_insert_s"],))
+        for cell, values in zip(cells, expected):
+            assert agrees(cell, *values), (method, cell, values)
+    box = re.search(r"GMR drives the peg into the box \((\d+) N, raw\)", text)
+    assert box and agrees(box.group(1), run["physical"]["GMR"]["median_box_force_N"])
+    took = re.search(r"\(0\.5 ms plant\) took (\d+) s", " ".join(text.split()))
+    assert took and int(took.group(1)) == round(run["wall_time_s"])
+
+
+ONLINE_ROWS = {"plan once at t = 0 (GMR-based GP)": "plan once", "re-planning, GMR-based GP": "GMR-based GP",
+               "re-planning, MOGP": "MOGP", "re-planning, GMR-based GP (task frames)": "GMR-based GP (task frames)"}
+
+
+def test_the_online_table_and_fault_counts_are_the_runs_file():
+    run = data("online.json")
+    text = page("online.md")
+    rows = table(text, "method")
+    assert set(rows) == set(ONLINE_ROWS)
+    for label, cells in rows.items():
+        m = run["methods"][ONLINE_ROWS[label]]
+        k = {phase: m["stiffness_N_per_m"][phase]["median"] for phase in ("free", "obstacle", "insertion")}
+        expected = [(m["task"],), (m["insertion"],), (m["collision"],), (m["clearance_m"]["median"],),
+                    (m["end_error_m"]["median"],), (k["free"], k["obstacle"], k["insertion"])]
+        for cell, values in zip(cells, expected):
+            assert agrees(cell.replace("+", ""), *values), (label, cell, values)
+    flat = " ".join(text.split())
+    assert f"all {run['faults']['dropout']['cycles']} cycles of the drop-outs" in flat
+    assert f"({run['faults']['unreachable']['outlier_cycles']} cycles rejected" in flat
+    took = re.search(r"the run took (\d+) s, its `wall_time_s`", flat)
+    assert took and int(took.group(1)) == round(run["wall_time_s"])
+
+
+@pytest.mark.parametrize("cell, values", [("1400 / 2780 / 1590 N/m", (1396.0, 2776.0, 1587.0)), ("65 %", (0.65,)),
+                                          ("−3.4 cm (collides)", (-0.034,)), ("1 680 / 7 580", (1681.6, 7576.8))])
+def test_a_printed_number_agrees_with_its_value_at_the_printed_precision(cell, values):
+    assert agrees(cell, *values)
+    assert not agrees(cell, *[1.1 * v for v in values])  # a value ten per cent away does not
