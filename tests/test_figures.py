@@ -206,8 +206,10 @@ def test_table1_times_one_test_point_of_each_model(comparison):
 
 def test_bench_reports_table1_on_both_data_sets_and_the_numpy_ratio(tmp_path):
     path = tmp_path / "bench.json"
-    stdout = _script("bench_gmrgp", "--json", path, "--repeat", "1", "--table1-repeat", "2")
+    collected = tmp_path / "collected.json"  # not the default bench.json of the working folder (the repository)
+    stdout = _script("bench_gmrgp", "--json", path, "--bench-json", collected, "--repeat", "1", "--table1-repeat", "2")
     result = json.loads(path.read_text())
+    assert "gmrgp" in json.loads(collected.read_text())
     assert set(result["table1_seconds_per_test_point"]) == {"letter B", "peg-in-hole"}
     for times in result["table1_seconds_per_test_point"].values():
         assert set(times) == {"GMR", "MOGP", "GMR-based GP"} and all(t["mean_s"] > 0 for t in times.values())
