@@ -1,5 +1,5 @@
 """The wiring of the peg-in-hole examples (imported from the scripts' own folder): which package functions, with
-which of the experiment's settings, make the learners and the planner that ``robots.experiment`` is given.
+which of the experiment's settings, make the learners and the planner that ``robots.peg.runs`` is given.
 
 Only references to installed packages (``gmrgp.pipeline``, ``control``) bound with :func:`functools.partial`: the
 pieces pickle by reference, so a Dask worker with the packages installed runs them without this folder.
@@ -27,7 +27,7 @@ MIN_VARIANCE = 1e-6  # m², 1 mm standard deviation
 
 def learners(mogp_mean: str = "constant", mogp_iterations: int = MOGP_ITERATIONS) -> dict:
     """GMM (C = 4) and GMR; GMR-based GP (MLE); MOGP with Q = C Matérn 5/2 kernels (MLE, capped at
-    ``MOGP_ITERATIONS``), within ``BOUNDS``: ``robots.experiment``'s learners, picklable."""
+    ``MOGP_ITERATIONS``), within ``BOUNDS``: ``robots.peg.runs``'s learners, picklable."""
     return {"prior": partial(pipeline.fit_gmr, n_components=N_COMPONENTS, gmm_options=GMM_OPTIONS),
             "gp": partial(pipeline.fit_gmrgp, n_components=N_COMPONENTS, gmm_options=GMM_OPTIONS,
                           fit_options=BOUNDS, **INITIAL),
@@ -37,7 +37,7 @@ def learners(mogp_mean: str = "constant", mogp_iterations: int = MOGP_ITERATIONS
 
 def frame_learners() -> dict:
     """The task-parameterized GMR-based GP (``gmrgp.pipeline.fit_task_gmrgp``, the GMR-based GP's settings):
-    ``robots.peg_frames``' frame learners, picklable."""
+    ``robots.peg.frames``' frame learners, picklable."""
     return {"frames": partial(pipeline.fit_task_gmrgp, n_components=N_COMPONENTS, gmm_options=GMM_OPTIONS,
                               fit_options=BOUNDS, **INITIAL)}
 
@@ -50,7 +50,7 @@ def plan_settings(scale: float = 1.0) -> control.PlanSettings:
 
 
 def planner(scale: float = 1.0) -> partial:
-    """``control.plan_from_posterior`` with :func:`plan_settings`: ``robots.experiment``'s planner, picklable."""
+    """``control.plan_from_posterior`` with :func:`plan_settings`: ``robots.peg.runs``'s planner, picklable."""
     return partial(control.plan_from_posterior, settings=plan_settings(scale))
 
 

@@ -2,7 +2,7 @@
 
     python examples/bench_pose.py [--json bench_pose.json] [--repeat 7]
 
-Both are fitted on the same 5 generated peg-in-hole demonstrations with orientation (robots.tilted_hole), C = 6,
+Both are fitted on the same 5 generated peg-in-hole demonstrations with orientation (robots.peg.tilted), C = 6,
 conditioned on the same 5 via-points (poses, resp. their positions), and predict mean and marginal covariance at
 N = 1000 times: gmrgp.PoseGMRGP (6 × 6 tangent covariances, the GMR's mean quaternion by Gauss-Newton on S³, each
 Σ̂_ℓ transported per time) and gmrgp.GMRGP on the positions (3 × 3). The goal is a ratio <= 3 of the median CPU

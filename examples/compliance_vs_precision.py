@@ -3,7 +3,7 @@
     python examples/compliance_vs_precision.py --out DIR [--scales 0.1 0.3 1 ... 100] [--via-noise 1e-8 1e-6 1e-4]
                                                [--methods "GMR-based GP" MOGP ...]
 
-The peg-in-hole task of ``robots.peg_in_hole`` with the models of ``examples/_peg.py`` (the new situation: cylinder
+The peg-in-hole task of ``robots.peg.task`` with the models of ``examples/_peg.py`` (the new situation: cylinder
 20 cm lower, a box in the way). The models are fitted once (seed 0) and reused; only the conditioning (via-point
 noise) and the controller (the ``scale`` in Q_t = scale · Σ_t⁻¹) change. For every method, scale and via-point
 noise the reproduction is simulated on the Panda and measured:
@@ -105,7 +105,7 @@ def run(out: Path, scales=DEFAULT_SCALES, via_noises=DEFAULT_VIA_NOISES, methods
     via_noises = sorted({float(v) for v in via_noises})
     unknown = [m for m in methods if m not in METHODS]
     if unknown:
-        raise ValueError(f"methods {unknown} are not in robots.experiment.METHODS {METHODS}")
+        raise ValueError(f"methods {unknown} are not in robots.peg.runs.METHODS {METHODS}")
     for name, values in (("scales", scales), ("via_noises", via_noises)):
         if not values or not all(np.isfinite(v) and v > 0 for v in values):
             raise ValueError(f"{name} is {values}, expected a non-empty list of positive numbers")

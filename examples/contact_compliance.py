@@ -3,7 +3,7 @@
     python examples/contact_compliance.py --out DIR [--seeds 20] [--workers 2] [--backend loky|dask]
                                           [--scheduler ADDRESS] [--quick]
 
-The peg-in-hole task of ``robots.peg_in_hole`` (new situation: the hole 20 cm lower, a box in the way) with the
+The peg-in-hole task of ``robots.peg.task`` (new situation: the hole 20 cm lower, a box in the way) with the
 learners and planners of ``examples/_peg.py``. Perception puts the hole ``e`` away from where it is, in a horizontal
 direction drawn per seed; every method plans to the perceived hole and its plan runs on the MuJoCo plant of the true
 scene (``robots.physics``: a bore of the given radial clearance with a 2 mm 45° chamfer, friction 0.3) and is judged

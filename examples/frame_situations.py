@@ -2,13 +2,13 @@
 
     python examples/frame_situations.py --out DIR [--seeds 20] [--workers 2] [--fractions paper] [--quick]
 
-Every run draws 6 demonstrations, the cylinder at three positions (``robots.peg_frames.DEMO_HOLES``, each twice: 9 cm
+Every run draws 6 demonstrations, the cylinder at three positions (``robots.peg.frames.DEMO_HOLES``, each twice: 9 cm
 to one side on its 0.20 m pedestal, 9 cm to the other 5 cm lower, 2 cm to the first side 17 cm lower; 16-19 cm
 apart), and gives them to every method:
 
 - "GMR-based GP (task frames)": the task-parameterized GMR-based GP (frames: the start pose and the hole's), at the
   situation's frames, conditioned on the start and the obstacle via-points of the rule on its own prior;
-- "GMR-based GP", "MOGP", "MOGP + above-hole", "GMR": ``robots.experiment``'s methods and the learners of
+- "GMR-based GP", "MOGP", "MOGP + above-hole", "GMR": ``robots.peg.runs``'s methods and the learners of
   ``examples/peg_in_hole.py`` (``_peg.py``), on the same demonstrations
   without their frames (their prior averages the holes) and today's via-points (start, obstacle, end; the
   supplementary above-hole one for "MOGP + above-hole"; none for GMR).

@@ -52,7 +52,7 @@ COLORS = {"plan once": "tab:gray", "GMR-based GP": METHOD_COLORS["GMR-based GP"]
 
 def make_planner() -> partial:
     """``control.RecedingPlanner`` with the experiment's plan settings (the same as the plan made before the motion,
-    ``_peg.plan_settings``): ``robots.replanning``'s planner factory."""
+    ``_peg.plan_settings``): ``robots.peg.online``'s planner factory."""
     return partial(control.RecedingPlanner, settings=_peg.plan_settings())
 
 

@@ -4,7 +4,7 @@
     python examples/situations.py --out DIR --backend dask --scheduler tcp://HOST:8786
 
 Two parts, every cell repeated over ``--seeds`` robustness runs (demonstrations, start, via-point jitter) with the
-four methods of ``robots.experiment.METHODS`` (no pushes):
+four methods of ``robots.peg.runs.METHODS`` (no pushes):
 
 - the map, crossed fully: the obstacle's position along the demonstrated route (a fraction of the way from the
   start to the demonstrated hole) x the hole's displacement (20 cm down, as in the paper, and moved sideways,
@@ -94,7 +94,7 @@ def cell_key(sit: dict) -> str:
 
 
 def situation_kwargs(sit: dict) -> dict:
-    """The :func:`robots.experiment.run_seed` keywords of a cell (the learners and the planner included)."""
+    """The :func:`robots.peg.runs.run_seed` keywords of a cell (the learners and the planner included)."""
     return {"learners": _peg.learners(sit["mogp_mean"]), "planner": _peg.planner(),
             # the coordinates the cell records (rounded to the micrometre): what is simulated is what the JSON says
             "scene": task.new_situation_scene(obstacle_xy=sit["obstacle_xy_m"], hole_offset=sit["hole_offset_m"]),
@@ -187,7 +187,7 @@ def _loky_results(jobs: list[tuple[dict, int]], workers: int):
 def _dask_results(jobs: list[tuple[dict, int]], client, timeout: float):
     """(index, run) of every job as it finishes on the Dask cluster of ``client`` (``distributed``'s public API).
 
-    The tasks reference installed packages only (``robots.experiment.run_seed_in_process`` with ``gmrgp`` learners
+    The tasks reference installed packages only (``robots.peg.runs.run_seed_in_process`` with ``gmrgp`` learners
     and a ``control`` planner), so the workers need the packages, not this folder. Raises :class:`ClusterError` when
     a task fails (e.g. a worker cannot import a package, the scheduler cannot deserialise a task) or when no task
     finishes within ``timeout`` seconds (no worker, workers lost); the other tasks are cancelled.

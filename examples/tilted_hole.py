@@ -2,7 +2,7 @@
 
     python examples/tilted_hole.py --out results/tilted_hole [--seeds 5]
 
-Per seed: 5 generated demonstrations with orientation (robots.tilted_hole.make_pose_demos) → three models,
+Per seed: 5 generated demonstrations with orientation (robots.peg.tilted.make_pose_demos) → three models,
 conditioned on the same via-poses (start; above the hole, at the rim and inside it, aligned with the tilted bore):
 
 - "full pose": gmrgp.PoseGMRGP (R³ × S³), its posterior seen in one chart (gmrgp.PoseChart) → control's LQR on the
@@ -11,7 +11,7 @@ conditioned on the same via-poses (start; above the hole, at the rim and inside 
 - "naive quaternion": gmrgp.pose_eval.NaiveQuaternionGP (the 4 numbers fitted, normalised after), same chain;
 - "position only": today's GMR-based GP on the positions, the peg held vertical (constant orientation gains).
 
-Each plan is simulated on the Panda and judged kinematically (robots.tilted_hole.evaluate_pose_plan): the angle
+Each plan is simulated on the Panda and judged kinematically (robots.peg.tilted.evaluate_pose_plan): the angle
 between peg and bore axes when the tip crosses the rim, the final depth and offset, the smallest clearance to the
 bore's wall (negative: the peg would go through it), inserted or not. Writes ``DIR/tilted_hole.json``,
 ``DIR/tilted_hole.png`` (peg-to-bore angle and rotational stiffness over time, seed 0) and ``DIR/tilted_hole.html``

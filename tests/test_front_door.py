@@ -4,6 +4,8 @@ every page, README's commands are the ones CI runs, and the package docstrings n
 import importlib
 import pkgutil
 import re
+import sys
+import warnings
 from pathlib import Path
 
 import pytest
@@ -114,3 +116,46 @@ def test_the_package_docstring_names_every_public_module(package):
     modules = [m.name for m in pkgutil.iter_modules(pkg.__path__) if not m.name.startswith("_")]
     unnamed = [m for m in modules if f"{package}.{m}" not in doc and not re.search(rf":mod:`\.{m}`", doc)]
     assert not unnamed, f"{package}'s docstring does not name {unnamed}"
+
+
+def dotted_names() -> dict[str, list[str]]:
+    """Every ``package.name[.name...]`` of gmrgp, control or robots that README and the docs pages name in
+    backticks, with the files that name it (DEVELOPERS.md names deprecated aliases on purpose)."""
+    found: dict[str, list[str]] = {}
+    files = [REPO / "README.md", *sorted((REPO / "docs").glob("*.md"))]
+    for path in files:
+        for code in re.findall(r"`([^`\n]+)`", path.read_text(encoding="utf-8")):
+            for name in re.findall(r"(?<![\w.])((?:gmrgp|control|robots)(?:\.[A-Za-z_]\w*)+)", code):
+                found.setdefault(name, []).append(path.name)
+    return found
+
+
+def resolve_name(name: str):
+    """The object a dotted name names: the longest importable module, then attributes."""
+    parts = name.split(".")
+    deprecated = {old for finder in sys.meta_path for old in getattr(finder, "aliases", {})}  # old module paths
+    if any(".".join(parts[:k]) in deprecated for k in range(1, len(parts) + 1)):
+        raise DeprecationWarning(f"{name} goes through a deprecated module path")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", DeprecationWarning)
+        for k in range(len(parts), 0, -1):
+            try:
+                obj = importlib.import_module(".".join(parts[:k]))
+            except ModuleNotFoundError:
+                continue
+            for attr in parts[k:]:
+                obj = getattr(obj, attr)
+            return obj
+    raise ModuleNotFoundError(name)
+
+
+def test_every_name_the_docs_give_exists_under_that_name():
+    """A name in backticks (``robots.peg.task.via_point_rule``, ``gmrgp.data.selection.DEFAULT_MAX_ITER``) is
+    importable as written, and not through a deprecated alias: the docs use today's names."""
+    bad = {}
+    for name, where in dotted_names().items():
+        try:
+            resolve_name(name)
+        except (ImportError, AttributeError, DeprecationWarning) as exc:
+            bad[name] = (sorted(set(where)), f"{type(exc).__name__}: {exc}")
+    assert not bad, bad
