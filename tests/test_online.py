@@ -12,6 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import robots
+import robots.peg.task
+from robots.peg import online as replanning
+from robots.peg import task
 from robots.perception import PerceptionStub, piecewise_motion
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -237,3 +241,25 @@ def test_out_onto_a_file_exits_2(tmp_path):
     (tmp_path / "file").write_text("x")
     done = _run("--out", str(tmp_path / "file"), timeout=120)
     assert done.returncode == 2 and "argument --out" in done.stderr and "Traceback" not in done.stderr
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return robots.Panda()
+
+
+def test_the_scenario_moves_the_box_and_the_hole_as_stated():
+    s = replanning.Scenario()
+    start, end = s.truth(0.0), s.truth(task.DURATION)
+    np.testing.assert_allclose(start["obstacle"], s.initial_scene.obstacle.center, atol=1e-15)
+    np.testing.assert_allclose(end["obstacle"][:2], task.route_point(s.box_fraction), atol=1e-12)
+    np.testing.assert_allclose(end["cylinder"] - start["cylinder"], s.hole_move[2], atol=1e-12)
+    mid = s.box_slide[0] + s.box_slide[1] / 2
+    assert 0 < np.linalg.norm(s.truth(mid)["obstacle"] - start["obstacle"]) < np.linalg.norm(
+        end["obstacle"] - start["obstacle"])
+    # the perception of the scenario: its noise is the scenario's, its reports reproducible per random_state
+    p, q = s.perception(4), s.perception(4)
+    a, b = p.report(7), q.report(7)
+    np.testing.assert_array_equal(a.positions["obstacle"], b.positions["obstacle"])
+    assert p.noise_std == s.noise_std and s.to_dict()["reach_m"] == robots.panda.REACH
+

@@ -4,13 +4,16 @@ plan, and the experiment's command line end to end (one seed)."""
 import json
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+import gmrgp
 import robots
 import robots.peg.task
+from gmrgp import pipeline
 from robots.peg import task
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -229,3 +232,50 @@ def test_a_moved_scene_moves_only_what_was_asked():
     np.testing.assert_allclose(lifted.pedestal.center - demo.pedestal.center, [0.0, -0.05, 0.0])  # with its support
     with pytest.raises(ValueError, match="obstacle_by"):
         task.moved_scene(demo, obstacle_by=[0.1, 0.0, 0.0])
+
+
+@pytest.fixture(scope="module")
+def demos():
+    return task.make_demos(3, random_state=2)
+
+
+def test_via_points_unpack_into_any_models_condition(demos):
+    prior = _demo_mean(demos)
+    via = task.via_point_rule(prior, robots.peg.task.START_POSITION, task.new_situation_scene(), via_variance=1e-6)
+    x, y, variance = via
+    assert x.shape == (len(via.labels), 1) and y.shape == (len(via.labels), 3)
+    np.testing.assert_array_equal(x[:, 0], via.times)
+    assert np.all(variance == 1e-6) and via.triple.via_variance is via.via_variance
+    base = via.without("above-hole")
+    assert "above-hole" not in base.labels and len(tuple(base)) == 3
+    gmr = pipeline.fit_gmr(demos, task.DEMO_DT, 3, gmm_options={"reg": 1e-8})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gp = gmrgp.GMRGP(gmr, lengthscales=0.5, noise_variance=1e-6)
+    a = gp.condition(*base).predict(base.times[:, None])
+    b = gp.condition(base.times[:, None], base.positions, base.via_variance).predict(base.times[:, None])
+    for u, v in zip(a, b):
+        np.testing.assert_allclose(u, v, rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("fraction, lateral, drop", [(None, 0.0, 0.2), (0.3, 0.1, 0.2), (0.8, -0.05, 0.0)])
+def test_situation_scene_places_the_box_on_the_route_and_moves_the_hole_across_it(fraction, lateral, drop):
+    scene = task.situation_scene(fraction, lateral, drop)
+    expected_box = task.OBSTACLE_XY if fraction is None else task.route_point(fraction)
+    np.testing.assert_allclose(scene.obstacle.center[:2], expected_box, atol=1e-15)
+    shift = scene.cylinder.base_center - task.demonstration_scene().cylinder.base_center
+    assert shift[2] == pytest.approx(-drop, abs=1e-15)
+    route = task.route_point(1.0) - task.route_point(0.0)
+    assert abs(shift[:2] @ route) < 1e-12 and np.linalg.norm(shift[:2]) == pytest.approx(abs(lateral), abs=1e-12)
+    assert (scene.pedestal is None) == (drop == task.PEDESTAL_HEIGHT)
+
+
+def test_alignment_metrics_of_a_path_through_a_known_point():
+    scene = task.new_situation_scene()
+    top = task.rim(scene)
+    t = np.linspace(0, task.DURATION, 301)
+    target = top + [0.03, -0.04, 0.12]
+    path = target + np.outer(t - task.ALIGN_TIME, [0.1, 0.2, -0.3])  # a line through target at ALIGN_TIME
+    height, distance = task.alignment_metrics(scene, t, path)
+    assert height == pytest.approx(0.12, abs=1e-12) and distance == pytest.approx(0.05, abs=1e-12)
+

@@ -1,5 +1,6 @@
 """Panda model, forward/inverse kinematics and the default workspace."""
 
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -148,3 +149,26 @@ def test_geometry_model_follows_the_reduced_model_with_the_fingers_on_the_peg(pe
     np.testing.assert_allclose((fingers[0] + fingers[1])[:2] / 2, tip[:2], atol=1e-6)
     with pytest.raises(ValueError, match="kind"):
         p.geometry_model("mesh")
+
+
+def test_reachable_is_the_sphere_of_the_panda_reach_above_its_base(panda):
+    rng = np.random.default_rng(0)
+    directions = rng.standard_normal((50, 3))
+    directions[:, 2] = np.abs(directions[:, 2])
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    inside = robots.panda.SHOULDER + directions * robots.panda.REACH * (1 - 1e-9)
+    outside = robots.panda.SHOULDER + directions * robots.panda.REACH * (1 + 1e-9)
+    assert panda.reachable(inside).all() and not panda.reachable(outside).any()
+    assert not panda.reachable([[0.3, 0.0, -0.01]]).any()
+    with pytest.raises(ValueError, match="points"):
+        panda.reachable([1.0, 2.0])
+
+
+def test_tool_state_is_the_tip_position_and_its_velocity(panda):
+    q, dq = panda.q_home + 0.1, np.linspace(-0.3, 0.3, 7)
+    state = panda.tool_state(q, dq)
+    h = 1e-6
+    velocity = (panda.tool_positions((q + h * dq)[None])[0] - panda.tool_positions((q - h * dq)[None])[0]) / (2 * h)
+    np.testing.assert_allclose(state[:3], panda.tool_positions(q[None])[0], atol=1e-15)
+    np.testing.assert_allclose(state[3:], velocity, atol=1e-8)
+

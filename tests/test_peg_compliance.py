@@ -1,4 +1,5 @@
-"""The physical task's pieces (robots.contact_task) and the two command lines that use them."""
+"""The physical judge (robots.peg.judge), the compliance experiment (robots.peg.compliance) and the two command
+lines that use them."""
 
 import json
 import subprocess
