@@ -137,8 +137,8 @@ def test_readmes_figures_about_the_library_snippet_are_the_fits(library_snippet)
     """README's paragraph after the snippet quotes the fitted lengthscales' range and the box's upper bound: they
     are read from README and compared with the fit."""
     _, ns = library_snippet
-    text = section_text("README.md", "The library in a few lines")
-    low, high = map(float, re.search(r"all five lengthscales end inside their box \(([0-9.]+)–([0-9.]+) s\)",
+    text = " ".join(section_text("README.md", "The library in a few lines").split())
+    low, high = map(float, re.search(r"all five lengthscales end inside their box \(([0-9.]+)–([0-9.]+) s[;)]",
                                      text).groups())
     lengthscales = np.array([k.lengthscale for k in ns["gp"].kernels_])
     assert (round(lengthscales.min(), 2), round(lengthscales.max(), 2)) == (low, high)
