@@ -7,7 +7,8 @@ import pytest
 
 import control
 
-SETTINGS = control.PlanSettings(R=0.1, min_variance=1e-6, max_precision=1e6, terminal_weight="hold")
+# jit=False: the C compiler is for the slow tests (the same plans, in CasADi's virtual machine)
+SETTINGS = control.PlanSettings(R=0.1, min_variance=1e-6, max_precision=1e6, terminal_weight="hold", jit=False)
 
 
 def _letter_posterior():
