@@ -6,7 +6,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .. import _checks, _scales
-from .._checks import NotFittedError, as_points, check_covariances, check_finite
+from .._checks import FittedCheck, as_points, check_covariances, check_finite
+from .._deprecation import warn_deprecated
 from .._engine import em
 from .._engine.em import (  # noqa: F401  (the mixture's building blocks: importable from here as before)
     cholesky_stack,
@@ -19,12 +20,12 @@ from .._engine.em import (  # noqa: F401  (the mixture's building blocks: import
 )
 from .._engine.linalg import IllConditionedError
 
-__all__ = ["GaussianMixture", "log_gaussian", "logsumexp"]
+__all__ = ["GaussianMixture"]
 
 #: the attributes a fit sets (besides :data:`gmrgp._engine.em.RECORDED`)
 _FITTED = ("reg_", "weights_", "means_", "covariances_", "_chols", "_log_weights")
 
-class GaussianMixture:
+class GaussianMixture(FittedCheck):
     """Gaussian mixture model with full covariances, fitted by EM.
 
     Parameters
@@ -227,16 +228,6 @@ class GaussianMixture:
 
     # ------------------------------------------------------------------ evaluation
     @property
-    def is_fitted(self) -> bool:
-        """True once :meth:`fit` or :meth:`from_params` has given the mixture its parameters."""
-        return hasattr(self, "means_")
-
-    def check_fitted(self) -> None:
-        """Raise :class:`NotFittedError` unless the mixture is fitted."""
-        if not self.is_fitted:
-            raise NotFittedError("this GaussianMixture is not fitted yet: call fit or use from_params")
-
-    @property
     def n_features(self) -> int:
         self.check_fitted()
         return self.means_.shape[1]
@@ -277,3 +268,10 @@ class GaussianMixture:
 
     def __repr__(self) -> str:
         return f"GaussianMixture(n_components={self.n_components}, init={self.init!r}, reg={self.reg!r})"
+
+
+def __getattr__(name: str):
+    if name == "m_step":  # the M-step moved to the EM core with the other mixtures' steps
+        warn_deprecated("gmrgp.models.gmm.m_step", "gmrgp._engine.em.gaussian_m_step (internal)")
+        return em.gaussian_m_step
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
