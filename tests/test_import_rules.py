@@ -206,8 +206,6 @@ def test_no_import_circles():
     assert not circles(), circles()
 
 
-@pytest.mark.xfail(strict=False, reason="imports in functions in gmrgp: _engine/dense.py (gmrgp._checks), io.py "
-                   "(_engine.dense), pose/__init__.py (_deprecation), pose/gp.py (_engine.via, twice)")
 def test_no_project_import_inside_a_function():
     """A project module imported inside a function hides a circle or a layer break from the reader; third-party
     optional packages (meshcat, mujoco, matplotlib) may be imported lazily."""
