@@ -124,6 +124,22 @@ def test_the_online_table_and_fault_counts_are_the_runs_file():
     assert took and int(took.group(1)) == round(run["wall_time_s"])
 
 
+POSE_ROWS = {"full-pose GMR-based GP (`PoseGMRGP`)": "pose_gmrgp",
+             'naive "Euclidean quaternion" GMR-based GP': "naive_quaternion_gmrgp",
+             "GMR prior (`PoseGMR`, no via-poses)": "gmr_prior",
+             "tangent-space ProMP (one chart at the Fréchet mean)": "tangent_promp"}
+
+
+def test_the_baxter_pose_table_is_the_runs_file():
+    run = data("pose.json")
+    rows = table(page("pose.md"), "method")  # the leave-one-out table, the page's first "| method |" table
+    assert set(rows) == set(POSE_ROWS) and run["n_demos"] == 8
+    for label, cells in rows.items():
+        m = run["methods"][POSE_ROWS[label]]
+        for cell, value in zip(cells, (m["position_rmse_mm"], m["angle_median_deg"], m["angle_mean_deg"])):
+            assert agrees(cell, value), (label, cell, value)  # the header gives the units: mm, °
+
+
 @pytest.mark.parametrize("cell, values", [("1400 / 2780 / 1590 N/m", (1396.0, 2776.0, 1587.0)), ("65 %", (0.65,)),
                                           ("−3.4 cm (collides)", (-0.034,)), ("1 680 / 7 580", (1681.6, 7576.8))])
 def test_a_printed_number_agrees_with_its_value_at_the_printed_precision(cell, values):
