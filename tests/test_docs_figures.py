@@ -35,10 +35,10 @@ def table(text: str, first_header: str) -> dict[str, list[str]]:
 
 
 def numbers(cell: str) -> list[tuple[float, float]]:
-    """The numbers of a cell in SI units with their printing tolerance: half a unit of the last significant digit,
-    and 0.5 % for a value rounded twice (1534.98 printed as 1535, then as 1 540). "1400 / 2780 / 1590 N/m",
-    "6.0 cm", "65 %", "−3.4 cm (collides)", "1 680 / 7 580", "0.3°, 0.6 mm" (a unit after each number or one for
-    all)."""
+    """The numbers of a cell in SI units with their printing tolerance, one unit of the last printed digit (a value
+    may be rounded twice: 1534.98 printed as 1535, then as 1 540); an integer's last printed digit is its last
+    non-zero one (stiffness is printed to 10 N/m: 648 as 650). "1400 / 2780 / 1590 N/m", "6.0 cm", "65 %",
+    "−3.4 cm (collides)", "1 680 / 7 580", "0.3°, 0.6 mm" (a unit after each number or one for all)."""
     cell = cell.split("(")[0]
     units = "|".join(re.escape(u) for u in sorted(UNITS, key=len, reverse=True) if u)
     found = re.findall(rf"({NUMBER})\s*({units})?(?![\w/])", cell)
@@ -47,13 +47,10 @@ def numbers(cell: str) -> list[tuple[float, float]]:
     for text, unit in found:
         scale = UNITS[unit or last]
         text = text.strip().replace(" ", "").replace("−", "-")
-        if "." in text:
-            step = 10.0 ** -len(text.split(".")[1])
-        else:
-            digits = text.lstrip("-")
-            step = 10.0 ** (len(digits) - len(digits.rstrip("0"))) if digits.strip("0") else 1.0
-        value = float(text) * scale
-        out.append((value, (0.5 * step * scale + 0.005 * abs(value)) * (1 + 1e-9)))
+        digits = text.lstrip("-")
+        step = (10.0 ** -len(text.split(".")[1]) if "." in text  # integers: the unit of their last non-zero digit
+                else 10.0 ** (len(digits) - len(digits.rstrip("0"))) if digits.strip("0") else 1.0)
+        out.append((float(text) * scale, step * scale * (1 + 1e-9)))
     return out
 
 
@@ -141,7 +138,8 @@ def test_the_baxter_pose_table_is_the_runs_file():
 
 
 @pytest.mark.parametrize("cell, values", [("1400 / 2780 / 1590 N/m", (1396.0, 2776.0, 1587.0)), ("65 %", (0.65,)),
-                                          ("−3.4 cm (collides)", (-0.034,)), ("1 680 / 7 580", (1681.6, 7576.8))])
+                                          ("−3.4 cm (collides)", (-0.034,)), ("1 680 / 7 580", (1681.6, 7576.8)),
+                                          ("95.7", (95.726,)), ("0.3°, 0.6 mm", (0.2806, 5.56e-4))])
 def test_a_printed_number_agrees_with_its_value_at_the_printed_precision(cell, values):
     assert agrees(cell, *values)
-    assert not agrees(cell, *[1.1 * v for v in values])  # a value ten per cent away does not
+    assert not agrees(cell, *[1.4 * v for v in values])  # a value beyond the printed precision does not
