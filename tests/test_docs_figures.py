@@ -6,6 +6,7 @@ import json
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -135,6 +136,27 @@ def test_the_baxter_pose_table_is_the_runs_file():
         m = run["methods"][POSE_ROWS[label]]
         for cell, value in zip(cells, (m["position_rmse_mm"], m["angle_median_deg"], m["angle_mean_deg"])):
             assert agrees(cell, value), (label, cell, value)  # the header gives the units: mm, °
+
+
+def test_the_baxter_task_frames_tables_are_the_runs_file():
+    run = data("task_frames.json")["summary"]
+    text = page("task_frames.md")
+    rows = table(text, "method")  # positions: the page's first "| method |" table
+    names = {label: label.split(" (= ")[0].replace(": `PoseGMR`", "").replace(": `TaskParameterizedPoseGMR`", "")
+             for label in rows}
+    assert set(names.values()) == set(run)
+    for label, cells in rows.items():
+        m = run[names[label]]
+        assert cells[0] == m["setting"]
+        rmse = numbers(cells[1].replace("(median", "/"))
+        for (n, tol), v in zip(rmse, (m["rmse_m_mean"], m["rmse_m_median"])):
+            assert abs(100 * v - n) <= tol, (label, cells[1])
+        assert agrees(cells[2], 100 * m["rmse_task_m_mean"]) and agrees(cells[3], *(100 * np.asarray(
+            m["closest_to_frame_origin_m_median"]))), label
+    angles = table(text[text.index("| method | given | orientation error"):], "method")
+    for label, cells in angles.items():
+        m = run[label]
+        assert agrees(cells[1], m["angle_median_deg_median"]) and agrees(cells[2], m["angle_mean_deg_mean"]), label
 
 
 @pytest.mark.parametrize("cell, values", [("1400 / 2780 / 1590 N/m", (1396.0, 2776.0, 1587.0)), ("65 %", (0.65,)),
