@@ -153,3 +153,15 @@ def section_text(path: str, heading: str) -> str:
     start = text.index(f"## {heading}")
     end = text.find("\n## ", start + 1)
     return text[start:end if end > 0 else None]
+
+
+def test_own_data_select_model_snippet_runs_and_chooses_the_lowest_error(capsys):
+    ns = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        exec(snippet("docs/own-data.md", "Choosing the model for via-points"), ns)
+    choice = ns["choice"]
+    assert "<- chosen" in capsys.readouterr().out
+    assert choice.best_index == int(np.argmin(choice.rmse.mean(axis=1)))
+    mean, _ = ns["post"].predict([[0.05], [2.0]])
+    np.testing.assert_allclose(mean, [ns["demos"][0][0], ns["demos"][0][-1]], atol=0.5)
