@@ -239,7 +239,9 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         """Via-poses as tangent residuals at the prior mean, their noise transported there."""
         gmr = self.gmr
         xv = as_points(float_array(x_via, "x_via"), "x_via", gmr.n_inputs, "input dimensions")
-        yv = check_pose_rows(y_via, "y_via", gmr.n_outputs, gmr.orientation, xv.shape[0])
+        yv = check_pose_rows(y_via, "y_via", gmr.n_outputs, gmr.orientation)
+        if yv.shape[0] != xv.shape[0]:
+            raise ValueError(f"y_via has {yv.shape[0]} rows but x_via has {xv.shape[0]} (one per via-pose)")
         _, mean, p, _ = gmr.terms(xv)
         resid = pose_log(yv, mean, gmr.n_euclidean_outputs) if gmr.orientation else yv - mean
         via = via_points(xv, resid, via_variance, gmr.n_inputs, self.n_outputs, self._default_via_variance())
@@ -273,8 +275,18 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         via_variance : array-like, shape (n_via, D, D)
             In the tangent space of the prior mean.
         """
+        r_via = as_points(float_array(r_via, "r_via"), "r_via", self.n_outputs, "tangent dimensions")
         via = via_points(x_via, r_via, via_variance, self.gmr.n_inputs, self.n_outputs, self._default_via_variance())
         return self._conditioned(*self._plan(via))
+
+    def _posterior_at_via(self) -> tuple[np.ndarray, np.ndarray]:
+        """Residual and posterior variances at the via-poses, in the tangent space of the prior mean (that of
+        ``y_via_`` and ``via_variance_``)."""
+        mean_r, cov_r, _ = self._residual_marginals(self.x_via_)
+        return self.y_via_ - mean_r, np.einsum("iiv->vi", cov_r)
+
+    def _condition_held(self, x_via: np.ndarray, y_via: np.ndarray, via_variance: np.ndarray) -> PoseGMRGP:
+        return self.condition_residuals(x_via, y_via, via_variance)
 
     @property
     def pose_via_(self) -> np.ndarray | None:
@@ -327,13 +339,13 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
     def _kernel_plan(self) -> tuple[np.ndarray | None, np.ndarray]:
         """1 / ℓ_ℓ (C, 1, 1) when every k_ℓ is the same stationary type (one vectorised call; else None) and
         k_ℓ(x, x) (C, 1), kept with the kernels they come from."""
-        plan = self.__dict__.get("_plan")
+        plan = self.__dict__.get("_kernel_plan_cache")  # not "_plan": that is ViaPointModel's method
         if plan is None or plan[0] is not self.kernels_:
             kernels = self.kernels_
             same = len({type(k) for k in kernels}) == 1 and isinstance(kernels[0], Stationary)
             inv_ls = np.array([1.0 / k.lengthscale for k in kernels])[:, None, None] if same else None
             k0 = np.array([k.from_distance(np.zeros((1, 1)))[0, 0] for k in kernels])[:, None]
-            plan = self.__dict__["_plan"] = (kernels, inv_ls, k0)
+            plan = self.__dict__["_kernel_plan_cache"] = (kernels, inv_ls, k0)
         return plan[1], plan[2]
 
     def _workspace(self, n: int) -> dict[str, np.ndarray]:
@@ -406,6 +418,7 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         cov : ndarray, shape (n_points, D, D)
             In the tangent space at the predicted mean pose (D = 6 for a pose: position m², rotation vector rad²).
         """
+        full_cov, include_noise = _checks.flag(full_cov, "full_cov"), _checks.flag(include_noise, "include_noise")
         x = as_points(float_array(x, "x"), "x", self.gmr.n_inputs, "input dimensions")
         if full_cov:
             mean_r, cov_r, prior = self._residual_joint(x)
@@ -486,6 +499,7 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
     def log_marginal_likelihood(self, x: ArrayLike, y: ArrayLike,
                                 eval_gradient: bool = False) -> float | tuple[float, np.ndarray]:
         """log p(residuals of the poses y | x) under the prior (see :meth:`gmrgp.GMRGP.log_marginal_likelihood`)."""
+        eval_gradient = _checks.flag(eval_gradient, "eval_gradient")
         x = as_points(float_array(x, "x"), "x", self.gmr.n_inputs, "input dimensions")
         value, grad = self._lml(self._likelihood_terms(x, self.residuals(x, y)), eval_gradient)
         return (value, grad) if eval_gradient else value
