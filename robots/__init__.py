@@ -10,6 +10,10 @@
 - The world: :class:`PegInHoleScene` and its geometric checks (:mod:`robots.scene`), perception
   (:mod:`robots.perception`), reach checks and rigid moves of a plan (:mod:`robots.workspace`), plan files for
   other controllers (:mod:`robots.export`), meshcat pages (:mod:`robots.viz`).
+- A Franka's own control stack: the FR3 and its published limits (:mod:`robots.fr3`), plans run through franky on
+  franky-sim or a robot (:mod:`robots.franka`), franky-sim served in its own process with the scene
+  (:mod:`robots.franka_sim`), would a real FR3 have stopped (:mod:`robots.limits`), exports for franky, panda-py and
+  ROS (:mod:`robots.franka_export`). franky and franky-sim are imported lazily.
 
 The paper's peg-in-hole task and its experiments live in :mod:`robots.peg`, on top of the platform, which never
 imports it. The package never imports ``gmrgp`` or ``control``: plans arrive as plain arrays

@@ -203,8 +203,8 @@ class _World:
                 data.xfrc_applied[:] = 0.0
                 self.push_until = -1.0
                 self.mujoco.mj_forward(self.sim.model, data)
-                for rs in self.robot_servers:  # idle, holding the new configuration (franky-sim 1.0.4's reset)
-                    rs._reset_state()
+                for rs in self.robot_servers:  # idle, holding the new configuration
+                    rs.hold_current()
                 return {"ok": True, "time": float(data.time)}
             if op == "tip":
                 return {"ok": True, "tip": self.tip().tolist(), "time": float(data.time)}
@@ -271,11 +271,30 @@ def _build(spec: SimWorld, hostname: str):
         labels[name] = b["label"]
     world = _World(sim, spec)
     sim.register_post_step_callback(world.post_step)
-    server = franky_sim.SimulationServer(sim, hostname_candidates=[hostname])
+    server = _simulation_server(franky_sim)(sim, hostname_candidates=[hostname])
     server.init()
     world.robot_servers = server.robot_servers
     world.attach(labels)
     return sim, server, world, robot
+
+
+def _simulation_server(franky_sim):
+    """franky-sim's ``SimulationServer`` whose robot servers can go idle holding the current configuration
+    (``hold_current``: franky-sim 1.0.4's own reset of a robot server's state, through its subclass hooks)."""
+
+    class RobotServer(franky_sim.FrankaRobotServer):
+        def hold_current(self) -> None:
+            self._reset_state()
+
+    class Server(franky_sim.SimulationServer):
+        def init(self) -> None:  # SimulationServer.init with the robot servers above
+            for robot in self.sim.robots:
+                rs = RobotServer(robot, self._remaining_hostname_candidates)
+                rs.init()
+                self.robot_servers.append(rs)
+            self.sim.start()
+
+    return Server
 
 
 def _side_channel(world: _World, listener: socket.socket) -> None:
