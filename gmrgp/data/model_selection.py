@@ -238,6 +238,51 @@ def _fold(k: int, demos: list[np.ndarray], dt: float, candidates: tuple, via_fra
     return rmse, logd, means
 
 
+def _checked_folds(demos, dt, via_fractions, via_variance) -> tuple[list, float, tuple, float | None]:
+    """The demonstrations (at least 3, of one shape), dt, the via-point fractions and variance of
+    :func:`select_model`, checked."""
+    dt = real(dt, "dt", low=0.0, low_open=True)
+    demos = demo_list(demos)
+    if len(demos) < 3:
+        raise ValueError(f"demos must hold at least 3 demonstrations (one is held out in turn), got {len(demos)}")
+    if len({d.shape for d in demos}) != 1:
+        raise ValueError("demos must have equal lengths and outputs; resample them first with resample_demos")
+    fractions = tuple(real(f, "via_fractions", low=0.0, high=1.0) for f in via_fractions)
+    if not fractions:
+        raise ValueError("via_fractions must hold at least one fraction")
+    if via_variance is not None:
+        via_variance = real(via_variance, "via_variance", low=0.0)
+    return demos, dt, fractions, via_variance
+
+
+def _candidate_list(candidates, n_components, kernels, noise) -> tuple[ModelCandidate, ...]:
+    """The candidates of :func:`select_model`: those given, checked, or every combination of the grid."""
+    if candidates is None:
+        for kern in kernels:
+            choice(kern, "kernels", KERNEL_FAMILIES)
+        cands = tuple(ModelCandidate(int(c), k, nz) for c in n_components for k in kernels for nz in noise)
+    else:
+        cands = tuple(candidates)
+        for c in cands:
+            if not isinstance(c, ModelCandidate):
+                raise TypeError(f"candidates must hold ModelCandidate, got {type(c).__name__}")
+    if not cands:
+        raise ValueError("no candidates to score")
+    return cands
+
+
+def _run_folds(args: tuple, n_demos: int, n_jobs: int) -> list:
+    """:func:`_fold` of every held-out demonstration: in ``n_jobs`` processes (joblib, when installed) or in turn."""
+    if n_jobs > 1:
+        try:
+            import joblib
+        except ImportError:
+            joblib = None
+        if joblib is not None:
+            return joblib.Parallel(n_jobs=n_jobs)(joblib.delayed(_fold)(k, *args) for k in range(n_demos))
+    return [_fold(k, *args) for k in range(n_demos)]
+
+
 def select_model(
     demos: Sequence[ArrayLike],
     dt: float = 0.01,
@@ -295,41 +340,12 @@ def select_model(
     grid (22 fits) about 9 s and the four kernel families (85 fits) about 35 s.
     """
     t_start = time.perf_counter()
-    dt = real(dt, "dt", low=0.0, low_open=True)
-    demos = demo_list(demos)
-    if len(demos) < 3:
-        raise ValueError(f"demos must hold at least 3 demonstrations (one is held out in turn), got {len(demos)}")
-    if len({d.shape for d in demos}) != 1:
-        raise ValueError("demos must have equal lengths and outputs; resample them first with resample_demos")
+    demos, dt, fractions, via_variance = _checked_folds(demos, dt, via_fractions, via_variance)
     criterion = choice(criterion, "criterion", ("rmse", "log_density"))
-    fractions = tuple(real(f, "via_fractions", low=0.0, high=1.0) for f in via_fractions)
-    if not fractions:
-        raise ValueError("via_fractions must hold at least one fraction")
-    if via_variance is not None:
-        via_variance = real(via_variance, "via_variance", low=0.0)
     n_jobs = integer(n_jobs, "n_jobs", minimum=1)
-    if candidates is None:
-        for kern in kernels:
-            choice(kern, "kernels", KERNEL_FAMILIES)
-        cands = tuple(ModelCandidate(int(c), k, nz) for c in n_components for k in kernels for nz in noise)
-    else:
-        cands = tuple(candidates)
-        for c in cands:
-            if not isinstance(c, ModelCandidate):
-                raise TypeError(f"candidates must hold ModelCandidate, got {type(c).__name__}")
-    if not cands:
-        raise ValueError("no candidates to score")
+    cands = _candidate_list(candidates, n_components, kernels, noise)
     args = (demos, dt, cands, fractions, via_variance, fitter, dict(gmm_options or {}), dict(fit_options or {}))
-    folds = None
-    if n_jobs > 1:
-        try:
-            import joblib
-        except ImportError:
-            joblib = None
-        if joblib is not None:
-            folds = joblib.Parallel(n_jobs=n_jobs)(joblib.delayed(_fold)(k, *args) for k in range(len(demos)))
-    if folds is None:
-        folds = [_fold(k, *args) for k in range(len(demos))]
+    folds = _run_folds(args, len(demos), n_jobs)
     rmse = np.column_stack([f[0] for f in folds])
     logd = np.column_stack([f[1] for f in folds])
     means = np.stack([f[2] for f in folds], axis=1)
