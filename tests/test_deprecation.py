@@ -120,3 +120,20 @@ def test_promp_width_is_basis_std():
     np.testing.assert_array_equal(old.predict(x[:5])[0], new.predict(x[:5])[0])
     held, _ = _deprecated(lambda: new.width_, "width_")
     assert held == new.basis_std_ == 0.1
+
+
+def test_the_em_and_via_point_internals_renamed_keep_their_old_names():
+    """models.gmm.m_step is the EM core's Euclidean M-step, ViaPoints.noise its via_variance, NOISE_RTOL
+    VIA_VARIANCE_RTOL: each old name warns and gives the very object of the new one."""
+    import gmrgp._engine.em as em
+    import gmrgp._engine.via as via
+    import gmrgp.models.gmm as gmm
+
+    with pytest.warns(DeprecationWarning, match="gaussian_m_step"):
+        assert gmm.m_step is em.gaussian_m_step
+    with pytest.warns(DeprecationWarning, match="VIA_VARIANCE_RTOL"):
+        assert via.NOISE_RTOL == via.VIA_VARIANCE_RTOL
+    points = gmrgp.GMRGP(_models()["GMRGP"].gmr, lengthscales=0.2, noise_variance=1e-3)._checked_via(XV, YV, 1e-4)
+    with pytest.warns(DeprecationWarning, match="via_variance"):
+        assert points.noise is points.via_variance
+    np.testing.assert_array_equal(points.via_variance, 1e-4 * np.tile(np.eye(2), (2, 1, 1)))

@@ -28,12 +28,12 @@ from numpy.typing import ArrayLike
 
 from .._checks import as_points, float_array, integer
 from .._checks import random_state as checked_random_state
-from .._deprecation import renamed_attribute, renamed_keywords
+from .._deprecation import renamed_attribute, renamed_keywords, warn_deprecated
 from .._derived import forwarded
 from .linalg import IllConditionedError
 
 __all__ = ["ViaPointModel", "ViaPoints", "ViaResiduals", "ViaPointMissWarning", "merge_via_points", "via_points",
-           "X_RTOL", "NOISE_RTOL", "MISS_FACTOR"]
+           "X_RTOL", "VIA_VARIANCE_RTOL", "MISS_FACTOR"]
 
 #: a via-point is missed when the posterior mean is further from it than this times its own standard deviation
 MISS_FACTOR = 3.0
@@ -41,7 +41,7 @@ MISS_FACTOR = 3.0
 #: two via-point inputs closer than this times max(1, largest |input|) are the same input
 X_RTOL = 1e-9
 #: a total noise eigenvalue at most this times the model's prior variance scale counts as zero
-NOISE_RTOL = 1e-9
+VIA_VARIANCE_RTOL = 1e-9
 #: values of duplicated via-points that differ by at most this times max(1, |y|) are equal
 Y_RTOL = 1e-9
 
@@ -121,13 +121,13 @@ class ViaResiduals:
                 f"({self.ratio.max():.3g} x its std), {self.missed.size} missed beyond {self.factor:g} x std)")
 
 
-def _via_variance_blocks(noise: ArrayLike | None, default: np.ndarray, n_via: int, n_out: int) -> np.ndarray:
+def _via_variance_blocks(via_variance: ArrayLike | None, default: np.ndarray, n_via: int, n_out: int) -> np.ndarray:
     """Per-via-point noise covariances, shape (n_via, n_out, n_out)."""
-    if noise is None:
+    if via_variance is None:
         out = np.zeros((n_via, n_out, n_out))
         np.einsum("vii->vi", out)[...] = default  # Σ_ε on every diagonal
         return out
-    arr = float_array(noise, "via_variance")
+    arr = float_array(via_variance, "via_variance")
     if not np.isfinite(arr).all():
         raise ValueError("via_variance contains non-finite value(s) (NaN or inf)")
     if arr.ndim == 0:
@@ -163,7 +163,7 @@ def _fuse(y1, n1, y2, n2, scale: float, names: tuple[str, str], x) -> tuple[np.n
     """Product of N(y1, n1) and N(y2, n2) in the gain form (singular noises allowed), or IllConditionedError."""
     total = 0.5 * (n1 + n2 + (n1 + n2).T)
     vals, vecs = np.linalg.eigh(total)
-    null = vecs[:, vals <= NOISE_RTOL * scale]  # directions with (near) zero total noise
+    null = vecs[:, vals <= VIA_VARIANCE_RTOL * scale]  # directions with (near) zero total noise
     diff = y2 - y1
     if null.size and np.abs(null.T @ diff).max() > Y_RTOL * max(1.0, np.abs(y1).max(), np.abs(y2).max()):
         raise IllConditionedError(
@@ -171,7 +171,7 @@ def _fuse(y1, n1, y2, n2, scale: float, names: tuple[str, str], x) -> tuple[np.n
             f"{y1.tolist()} and {y2.tolist()} with (near) zero total noise: give them a positive via_variance, "
             "or remove one of them"
         )
-    inv = np.where(vals > NOISE_RTOL * scale, 1.0 / np.where(vals > 0, vals, 1.0), 0.0)
+    inv = np.where(vals > VIA_VARIANCE_RTOL * scale, 1.0 / np.where(vals > 0, vals, 1.0), 0.0)
     gain = n1 @ (vecs * inv) @ vecs.T  # G = N₁ (N₁ + N₂)⁺
     noise = n1 - gain @ n1
     return y1 + gain @ diff, 0.5 * (noise + noise.T)
@@ -186,7 +186,7 @@ def merge_via_points(old: ViaPoints | None, new: ViaPoints, scale: float = 1.0) 
         The via-points a model already holds (numbered first in error messages).
     new : ViaPoints
     scale : float
-        The model's prior variance scale: a total noise below ``NOISE_RTOL * scale`` is zero.
+        The model's prior variance scale: a total noise below ``VIA_VARIANCE_RTOL * scale`` is zero.
 
     Returns
     -------
@@ -362,7 +362,7 @@ class ViaPointModel:
         residual = self.y_via_ - mean
         via_var = np.einsum("vii->vi", self.via_variance_)
         via_std = np.sqrt(np.maximum(via_var, 0.0))
-        floor = np.sqrt(NOISE_RTOL * self._via_scale())  # an exact point: hit to rounding
+        floor = np.sqrt(VIA_VARIANCE_RTOL * self._via_scale())  # an exact point: hit to rounding
         ratio = (np.abs(residual) / np.maximum(via_std, floor)).max(axis=1)
         out = ViaResiduals(self.x_via_.copy(), residual, via_std,
                            np.sqrt(np.maximum(np.einsum("vii->vi", cov), 0.0)), ratio, factor)
@@ -417,3 +417,10 @@ class ViaPointModel:
         root = vecs * np.sqrt(np.clip(vals, 0.0, None))  # cov = root rootᵀ
         z = rng.standard_normal((n, cov.shape[0]))
         return mean[None] + (z @ root.T).reshape(n, *mean.shape)
+
+
+def __getattr__(name: str):
+    if name == "NOISE_RTOL":  # renamed: one vocabulary (via_variance)
+        warn_deprecated("gmrgp._engine.via.NOISE_RTOL", "VIA_VARIANCE_RTOL")
+        return VIA_VARIANCE_RTOL
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
