@@ -280,5 +280,5 @@ def test_task_frames_example_writes_its_outputs_and_tp_gmr_reaches_the_moved_val
     assert fold["TP-GMR"]["closest_to_frame_origin_m"][0] < 0.02
     assert fold["GMR"]["closest_to_frame_origin_m"][0] > 0.02
     bad = subprocess.run([sys.executable, str(repo / "examples" / "task_frames.py"), "--data", str(tmp_path),
-                          "--out", str(tmp_path)], capture_output=True, text=True)
+                          "--out", str(tmp_path)], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and "error: argument --data" in bad.stderr.strip().splitlines()[-1]
