@@ -271,16 +271,30 @@ def _candidate_list(candidates, n_components, kernels, noise) -> tuple[ModelCand
     return cands
 
 
-def _run_folds(args: tuple, n_demos: int, n_jobs: int) -> list:
-    """:func:`_fold` of every held-out demonstration: in ``n_jobs`` processes (joblib, when installed) or in turn."""
+def _run_folds(args: tuple, n_demos: int, n_jobs: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_fold` of every held-out demonstration, in ``n_jobs`` processes (joblib, when installed) or in turn:
+    the RMSE and log density (n_candidates, n_demos) and the means (n_candidates, n_demos, n_points, D)."""
+    folds = None
     if n_jobs > 1:
         try:
             import joblib
         except ImportError:
             joblib = None
         if joblib is not None:
-            return joblib.Parallel(n_jobs=n_jobs)(joblib.delayed(_fold)(k, *args) for k in range(n_demos))
-    return [_fold(k, *args) for k in range(n_demos)]
+            folds = joblib.Parallel(n_jobs=n_jobs)(joblib.delayed(_fold)(k, *args) for k in range(n_demos))
+    if folds is None:
+        folds = [_fold(k, *args) for k in range(n_demos)]
+    return (np.column_stack([f[0] for f in folds]), np.column_stack([f[1] for f in folds]),
+            np.stack([f[2] for f in folds], axis=1))
+
+
+def _fit_chosen(candidate: ModelCandidate, demos: list, dt: float, fitter: Callable | None, gmm_options, fit_options):
+    """The chosen candidate fitted to all the demonstrations (its bounds already judged on the folds)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", BoundWarning)
+        if fitter is not None:
+            return fitter(demos, dt, candidate)
+        return fit_candidate(candidate, demos, dt, gmm_options=gmm_options, fit_options=fit_options)
 
 
 def select_model(
@@ -345,19 +359,11 @@ def select_model(
     n_jobs = integer(n_jobs, "n_jobs", minimum=1)
     cands = _candidate_list(candidates, n_components, kernels, noise)
     args = (demos, dt, cands, fractions, via_variance, fitter, dict(gmm_options or {}), dict(fit_options or {}))
-    folds = _run_folds(args, len(demos), n_jobs)
-    rmse = np.column_stack([f[0] for f in folds])
-    logd = np.column_stack([f[1] for f in folds])
-    means = np.stack([f[2] for f in folds], axis=1)
+    rmse, logd, means = _run_folds(args, len(demos), n_jobs)
     scores = _scores(rmse, logd, criterion)
     if not np.isfinite(scores).any():
         raise ValueError("every candidate failed on some fold: give fewer components or other kernels")
     best = int(np.argmin(scores))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", BoundWarning)
-        if fitter is not None:
-            model = fitter(demos, dt, cands[best])
-        else:
-            model = fit_candidate(cands[best], demos, dt, gmm_options=gmm_options, fit_options=fit_options)
+    model = _fit_chosen(cands[best], demos, dt, fitter, gmm_options, fit_options)
     return ModelSelection(cands, rmse, logd, means, criterion, best, cands[best], model, fractions, via_variance,
                           len(cands) * len(demos) + 1, time.perf_counter() - t_start)
