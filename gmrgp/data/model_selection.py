@@ -27,6 +27,7 @@ installed, ``n_jobs`` runs the folds in parallel processes (joblib is optional: 
 
 from __future__ import annotations
 
+import inspect
 import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
@@ -43,7 +44,7 @@ from ..models.gp import GMRGP
 from .demos import stack_demos, time_input
 
 __all__ = ["select_model", "ModelCandidate", "ModelSelection", "KERNEL_FAMILIES", "NOISE_MODELS",
-           "heldout_scores", "fit_candidate"]
+           "heldout_scores", "fit_candidate", "via_indices"]
 
 #: the kernel families of the GMR-based GP a candidate may have
 KERNEL_FAMILIES = ("matern12", "matern32", "matern52", "rbf")
@@ -153,9 +154,15 @@ def _scores(rmse: np.ndarray, log_density: np.ndarray, criterion: str) -> np.nda
 
 
 def heldout_scores(model, x: np.ndarray, y: np.ndarray) -> tuple[float, float, np.ndarray]:
-    """RMSE and mean log predictive density (noise included) of a model's marginals at x against y (n, D), and
-    the model's mean at x."""
-    mean, cov = model.predict(x, include_noise=True)
+    """RMSE and mean log predictive density of a model's marginals at x against y (n, D), and the model's mean at x.
+
+    The density includes the observation noise when ``predict`` takes ``include_noise`` (GMRGP, MOGP, ProMP), else
+    it is the posterior's own (KMP, GMRViaPoints).
+    """
+    if "include_noise" in inspect.signature(model.predict).parameters:
+        mean, cov = model.predict(x, include_noise=True)
+    else:  # a model without an observation noise
+        mean, cov = model.predict(x)
     err = y - mean
     rmse = float(np.sqrt(np.mean(np.sum(err * err, axis=1))))
     chol = np.linalg.cholesky(cov)  # (n, D, D)
@@ -204,18 +211,19 @@ def fit_candidate(candidate: ModelCandidate, demos: Sequence[ArrayLike], dt: flo
     return gp
 
 
-def _via_indices(n_points: int, fractions: Sequence[float]) -> np.ndarray:
-    return np.unique(np.round(np.asarray(fractions) * (n_points - 1)).astype(int))
+def via_indices(n_points: int, fractions: Sequence[float]) -> np.ndarray:
+    """The samples nearest to fraction × (n − 1), halves up (0.5 → sample n // 2)."""
+    return np.unique(np.floor(np.asarray(fractions) * (n_points - 1) + 0.5).astype(int))
 
 
 def _fold(k: int, demos: list[np.ndarray], dt: float, candidates: tuple, via_fractions: tuple,
-          via_variance: float | None, fitter: Callable | None, gmm_options: Mapping,
+          via_variance: float | None, fitter: Callable | None, scorer: Callable, gmm_options: Mapping,
           fit_options: Mapping) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The scores of every candidate on held-out demonstration k (mixtures shared across kernels and noises)."""
     train = [d for i, d in enumerate(demos) if i != k]
     test = demos[k]
     x_test = time_input(test.shape[0], dt)
-    via = _via_indices(test.shape[0], via_fractions)
+    via = via_indices(test.shape[0], via_fractions)
     rmse = np.full(len(candidates), np.inf)
     logd = np.full(len(candidates), -np.inf)
     means = np.full((len(candidates),) + test.shape, np.nan)
@@ -232,7 +240,7 @@ def _fold(k: int, demos: list[np.ndarray], dt: float, candidates: tuple, via_fra
                         mixtures[cand.n_components] = _gmr(train, dt, cand.n_components, gmm_options)
                     model = fit_candidate(cand, train, dt, fit_options=fit_options, gmr=mixtures[cand.n_components])
                 post = model.condition(x_test[via], test[via], via_variance=via_variance)
-                rmse[i], logd[i], means[i] = heldout_scores(post, x_test, test)
+                rmse[i], logd[i], means[i] = scorer(post, x_test, test)
         except (ValueError, np.linalg.LinAlgError):  # a degenerate fit (e.g. too many components): never chosen
             continue
     return rmse, logd, means
@@ -309,6 +317,7 @@ def select_model(
     via_fractions: Sequence[float] = VIA_FRACTIONS,
     via_variance: float | None = None,
     fitter: Callable | None = None,
+    scorer: Callable = heldout_scores,
     gmm_options: Mapping | None = None,
     fit_options: Mapping | None = None,
     n_jobs: int = 1,
@@ -337,6 +346,9 @@ def select_model(
     fitter : callable, optional
         ``fitter(train_demos, dt, candidate) -> model`` with ``condition`` and ``predict``: for other families
         (e.g. pose models with ``noise="isotropic"`` / ``"per-axis"``). None: the GMR-based GP (:func:`fit_candidate`).
+    scorer : callable
+        ``scorer(posterior, x, y) -> (error, log_density, mean)`` of a held-out demonstration y at its inputs x:
+        :func:`heldout_scores` by default (Euclidean RMSE; a pose model needs its own, e.g. with geodesic errors).
     gmm_options, fit_options : mapping, optional
         Keywords of :class:`gmrgp.GaussianMixture` and of :meth:`gmrgp.GMRGP.fit` (default fitter only).
     n_jobs : int
@@ -358,7 +370,10 @@ def select_model(
     criterion = choice(criterion, "criterion", ("rmse", "log_density"))
     n_jobs = integer(n_jobs, "n_jobs", minimum=1)
     cands = _candidate_list(candidates, n_components, kernels, noise)
-    args = (demos, dt, cands, fractions, via_variance, fitter, dict(gmm_options or {}), dict(fit_options or {}))
+    if not callable(scorer):
+        raise TypeError(f"scorer must be callable, got {type(scorer).__name__}")
+    args = (demos, dt, cands, fractions, via_variance, fitter, scorer, dict(gmm_options or {}),
+            dict(fit_options or {}))
     rmse, logd, means = _run_folds(args, len(demos), n_jobs)
     scores = _scores(rmse, logd, criterion)
     if not np.isfinite(scores).any():
