@@ -185,6 +185,27 @@ def _field(rec, name: str, src: str, fields) -> np.ndarray:
     return rec[name]
 
 
+def _output_block(frame, fsrc: str, i: list[int], o: list[int], need: int) -> tuple[np.ndarray, np.ndarray]:
+    """The outputs' block (A_oo, b_o) of one pbdlib frame ``fsrc`` (``file[s(m).p(j)``), checked: A square with at
+    least ``need`` rows, b of its size, the outputs not mixed with other rows, the inputs passed unchanged."""
+    a = _numeric_matrix(frame["A"], f"{fsrc}.A]")
+    b = _numeric_matrix(np.atleast_2d(frame["b"]), f"{fsrc}.b]").ravel()
+    if a.shape[0] != a.shape[1] or a.shape[0] < need:
+        raise DemoFileError(f"{fsrc}.A]: expected a square matrix of at least {need} rows (the rows "
+                            f"{sorted(i + o)} it acts on), got shape {a.shape}")
+    if b.size != a.shape[0]:
+        raise DemoFileError(f"{fsrc}.b]: expected {a.shape[0]} values (one per row of A), got {b.size}")
+    rest = np.setdiff1d(np.arange(a.shape[0]), o)
+    scale = max(1.0, float(np.abs(a).max()))
+    if rest.size and (np.abs(a[np.ix_(o, rest)]).max() > 1e-12 * scale
+                      or np.abs(a[np.ix_(rest, o)]).max() > 1e-12 * scale):
+        raise DemoFileError(f"{fsrc}.A]: mixes the output rows {o} with others")
+    if not (np.allclose(a[np.ix_(i, i)], np.eye(len(i)), rtol=0, atol=1e-12)
+            and np.allclose(b[i], 0.0, rtol=0, atol=1e-12)):
+        raise DemoFileError(f"{fsrc}]: transforms the input rows {i} (A must be the identity and b zero on them)")
+    return a[np.ix_(o, o)], b[o]
+
+
 def read_task_demos(path, *, input_rows: Sequence[int] = (0,), output_rows: Sequence[int] = (1, 2, 3),
                     struct: str = "s", data: str = "Data0") -> TaskDemonstrations:
     """Read task-parameterized demonstrations from a MATLAB file in pbdlib's layout (e.g. the Baxter valve set).
@@ -242,27 +263,9 @@ def read_task_demos(path, *, input_rows: Sequence[int] = (0,), output_rows: Sequ
             have = [] if p.dtype.names is None else list(p.dtype.names)
             raise DemoFileError(f"{src[:-1]}.p]: expected a non-empty struct array of frames with fields 'A' and 'b' "
                                 f"(got fields {have}, {p.size} entries)")
-        a_list, b_list = [], []
-        for j, frame in enumerate(p.ravel(order="F")):
-            fsrc = f"{src[:-1]}.p({j + 1})"
-            a = _numeric_matrix(frame["A"], f"{fsrc}.A]")
-            b = _numeric_matrix(np.atleast_2d(frame["b"]), f"{fsrc}.b]").ravel()
-            if a.shape[0] != a.shape[1] or a.shape[0] < need:
-                raise DemoFileError(f"{fsrc}.A]: expected a square matrix of at least {need} rows (the rows "
-                                    f"{sorted(i + o)} it acts on), got shape {a.shape}")
-            if b.size != a.shape[0]:
-                raise DemoFileError(f"{fsrc}.b]: expected {a.shape[0]} values (one per row of A), got {b.size}")
-            rest = np.setdiff1d(np.arange(a.shape[0]), o)
-            scale = max(1.0, float(np.abs(a).max()))
-            if rest.size and (np.abs(a[np.ix_(o, rest)]).max() > 1e-12 * scale
-                              or np.abs(a[np.ix_(rest, o)]).max() > 1e-12 * scale):
-                raise DemoFileError(f"{fsrc}.A]: mixes the output rows {o} with others")
-            if not (np.allclose(a[np.ix_(i, i)], np.eye(len(i)), rtol=0, atol=1e-12)
-                    and np.allclose(b[i], 0.0, rtol=0, atol=1e-12)):
-                raise DemoFileError(f"{fsrc}]: transforms the input rows {i} (A must be the identity and b zero on "
-                                    "them)")
-            a_list.append(a[np.ix_(o, o)])
-            b_list.append(b[o])
+        blocks = [_output_block(frame, f"{src[:-1]}.p({j + 1})", i, o, need)
+                  for j, frame in enumerate(p.ravel(order="F"))]
+        a_list, b_list = [a for a, _ in blocks], [b for _, b in blocks]
         try:
             fr = TaskFrames(np.array(a_list), np.array(b_list))
         except ValueError as exc:
