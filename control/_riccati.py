@@ -432,17 +432,8 @@ def _graph(key: RiccatiKey) -> tuple[list[ca.MX], list[ca.MX]]:
     A, B = ca.sparsity_cast(A_nz, sp_A), ca.sparsity_cast(B_nz, sp_B)
 
     # backward pass over the reversed, padded horizon: [pad × 0, Q_T + Q_f, Q_{T-1}, …, Q_1]
-    blocks = -(-T // _UNROLL)
-    pad = blocks * _UNROLL - T
-    rows, cols = np.tril_indices(n)
-    lower = np.sort(cols * n + rows)  # column-major positions of the lower triangle
+    blocks, pad, Q_lower, r_rev = _reversed_problem(key, Q, r, Q_f)
     reversed_blocks = np.arange(T - 1, -1, -1)
-    Q_lower = ca.vertcat(
-        ca.MX.zeros(pad * lower.size),
-        Q.nz[_block_index(reversed_blocks[:1], lower, n * n)] + Q_f[lower.tolist()],  # terminal weight
-        Q.nz[_block_index(reversed_blocks[1:], lower, n * n)],
-    )
-    r_rev = ca.vertcat(ca.MX.zeros(pad * n), r.nz[_block_index(reversed_blocks, np.arange(n), n)])
     if key.R_varying:
         # the padding steps reuse R_T (any positive definite R gives zero gains there); a constant identity block
         # here made the -march=native JIT build return NaN (gcc, T not a multiple of _UNROLL)
