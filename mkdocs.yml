@@ -39,6 +39,7 @@ plugins:
             show_signature_annotations: true
             separate_signature: true
             filters: ["!^_"]
+            inherited_members: true
 
 validation:
   omitted_files: warn
