@@ -121,9 +121,9 @@ def test_a_server_that_is_not_there_is_a_clear_error_in_bounded_time(robot):
 
 
 def test_a_server_killed_mid_motion_ends_the_run_with_the_log_so_far(robot):
-    plan = _free_plan(robot, duration=3.0)
+    plan = _free_plan(robot, duration=6.0)
     with FrankySimServer(SimWorld(), hostname=_host()) as server:
-        killer = threading.Timer(4.0, server.kill)  # after the approach (about 2 s) and a part of the plan
+        killer = threading.Timer(2.5, server.kill)  # after connecting, within the plan (it starts where the robot is)
         killer.start()
         start = time.monotonic()
         with pytest.raises(FrankaMotionError) as info:
