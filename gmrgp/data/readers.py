@@ -515,8 +515,26 @@ def _stamp(header) -> float:
     return float(header.stamp.sec) + 1e-9 * float(header.stamp.nanosec)
 
 
+def _bag_options(topic, child_frame, forward_kinematics, split_topic, joint_names) -> _BagOptions:
+    """:func:`read_demos`' bag arguments, checked."""
+    if forward_kinematics is not None and not callable(forward_kinematics):
+        raise TypeError(f"forward_kinematics must be a callable q -> outputs, got {type(forward_kinematics).__name__}")
+    for name, value in (("topic", topic), ("child_frame", child_frame), ("split_topic", split_topic)):
+        if value is not None and not isinstance(value, str):
+            raise TypeError(f"{name} must be a str, got {type(value).__name__}")
+    return _BagOptions(topic, child_frame, forward_kinematics, split_topic,
+                       None if joint_names is None else tuple(joint_names))
+
+
 def _read_bag(path: str, bag: _BagOptions) -> list[_Part]:
-    """The demonstrations of one ROS 2 bag (see :func:`read_demos`): one, or one per ``split_topic`` segment."""
+    """The demonstrations of one ROS 2 bag: one, or one per segment between the messages of ``split_topic``.
+
+    Read with the ``rosbags`` package (no ROS install), MCAP or SQLite storage. ``geometry_msgs/PoseStamped`` and
+    ``tf2_msgs/TFMessage`` (the transforms whose ``child_frame_id`` is ``child_frame``) give the outputs ``x, y, z,
+    qw, qx, qy, qz`` (w first); ``sensor_msgs/JointState`` gives ``forward_kinematics(q)`` of the joint positions
+    in the order of ``joint_names`` (or of the message), named ``fk0, fk1, ...``: gmrgp knows no robot. Times are
+    the header stamps, from each demonstration's first sample.
+    """
     try:
         from rosbags.highlevel import AnyReader
         from rosbags.typesys import Stores, get_typestore
@@ -688,8 +706,7 @@ def read_demos(path: str | os.PathLike | Sequence[str | os.PathLike], *, time: C
                demo_id: Column | None = None, delimiter: str | None = None, header: bool = True, key: str | None = None,
                field: str = "pos", variable: str | None = None, orientation: str = "columns",
                dt: float | str | None = None, topic: str | None = None, child_frame: str | None = None,
-               forward_kinematics=None, split_topic: str | None = None,
-               joint_names: Sequence[str] | None = None) -> Demonstrations:
+               forward_kinematics=None, split_topic: str | None = None, joint_names=None) -> Demonstrations:
     """Read demonstrations from CSV, NPZ or ``.mat`` files, or ROS 2 bags.
 
     Formats (chosen by the file extension):
@@ -709,15 +726,8 @@ def read_demos(path: str | os.PathLike | Sequence[str | os.PathLike], *, time: C
       columns); ``orientation="rows"`` for samples × channels. A cell may also be a struct, whose ``field`` is the
       matrix: the layout of the 2-D handwritten letters (``demos{i}.pos``, 2 × 200; channels ``pos0``,
       ``pos1``).
-
-    - **ROS 2 bags** (rosbag2 folders with their ``metadata.yaml``, MCAP or SQLite storage; read with the
-      ``rosbags`` package, no ROS install: ``pip install 'gmrgp[rosbag]'``): the messages of ``topic``, each bag one
-      demonstration, or one per segment between the messages of ``split_topic``. ``geometry_msgs/PoseStamped``
-      and ``tf2_msgs/TFMessage`` (``/tf``; the transforms whose ``child_frame_id`` is ``child_frame``) give the
-      outputs ``x, y, z, qw, qx, qy, qz`` (position and unit quaternion, w first); ``sensor_msgs/JointState``
-      gives ``forward_kinematics(q)`` (a callable of the joint positions, in the order of ``joint_names`` or of the
-      message, returning the outputs ``fk0, fk1, ...``: gmrgp knows no robot). Times are the header stamps, from
-      the first sample of each demonstration.
+    - **ROS 2 bags** (``gmrgp[rosbag]``): ``topic``'s PoseStamped, TF (``child_frame``) or JointState (through
+      ``forward_kinematics``, in ``joint_names`` order) as x, y, z, qw, qx, qy, qz or fk0...; per bag or ``split_topic``.
 
     Parameters
     ----------
@@ -748,8 +758,6 @@ def read_demos(path: str | os.PathLike | Sequence[str | os.PathLike], *, time: C
         Sample time in seconds (files without a time column; pass ``time=None`` if they have one), or the name of
         the ``.mat`` variable holding it: then the times of every demonstration are ``dt · (0, 1, ..., n − 1)``,
         named ``"t"``.
-    topic, child_frame, forward_kinematics, split_topic, joint_names
-        ROS 2 bags (see above).
 
     Returns
     -------
@@ -769,17 +777,9 @@ def read_demos(path: str | os.PathLike | Sequence[str | os.PathLike], *, time: C
                      demo_id=demo_id, dt=None if dt is None else dt if isinstance(dt, str) else float(dt))
     if time != "auto" and time is not None:
         _as_columns(time, "time")
-    if forward_kinematics is not None and not callable(forward_kinematics):
-        raise TypeError(f"forward_kinematics must be a callable q -> outputs, got {type(forward_kinematics).__name__}")
-    for name, value in (("topic", topic), ("child_frame", child_frame), ("split_topic", split_topic)):
-        if value is not None and not isinstance(value, str):
-            raise TypeError(f"{name} must be a str, got {type(value).__name__}")
-    bag = _BagOptions(topic, child_frame, forward_kinematics, split_topic,
-                      None if joint_names is None else tuple(joint_names))
-    parts = []
-    for f in _expand_paths(path):
-        parts += _read_file(f, sel, delimiter, header, key, field, variable, orientation, bag)
-    return _demonstrations(parts)
+    bag = _bag_options(topic, child_frame, forward_kinematics, split_topic, joint_names)
+    return _demonstrations([p for f in _expand_paths(path)
+                            for p in _read_file(f, sel, delimiter, header, key, field, variable, orientation, bag)])
 
 
 def _demonstrations(parts: list[_Part]) -> Demonstrations:
