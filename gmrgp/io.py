@@ -18,8 +18,8 @@ File layout (format version 1): a NumPy ``.npz`` archive holding
 - The pose models (kinds "PoseGMM", "PoseGMR", "PoseGMRGP", :mod:`gmrgp.pose`): the mixture in tangent
   coordinates as above, ``orientations`` (C, 4) (the components' base quaternions, (w, x, y, z)) when meta's
   ``orientation`` is true, meta ``n_inputs``; for the GMR ``max_iter`` and ``tol``; for the GP the kernel specs,
-  ``isotropic_noise``, ``noise_variance`` (D,) and the via-points as tangent residuals at the prior mean
-  (``y_via`` (V, D), ``noise_via`` (V, D, D)).
+  ``isotropic_noise``, ``block_diagonal`` (absent in older files: false), ``noise_variance`` (D,) and the
+  via-points as tangent residuals at the prior mean (``y_via`` (V, D), ``noise_via`` (V, D, D)).
 
 :func:`save` writes atomically (a temporary file in the same folder, fsync, ``os.replace``): a failed write leaves
 the previous file as it was. It also rebuilds the model from what it is about to write, so a model that saves
@@ -190,7 +190,8 @@ def _pose_state(model) -> tuple[dict, dict]:
     if gmr is not None:
         meta.update(max_iter=gmr.max_iter, tol=gmr.tol)
     if isinstance(model, PoseGMRGP):
-        meta.update(kernels=[k.spec() for k in model.kernels_], isotropic_noise=model.isotropic_noise)
+        meta.update(kernels=[k.spec() for k in model.kernels_], isotropic_noise=model.isotropic_noise,
+                    block_diagonal=model.block_diagonal)
         extra["noise_variance"] = model.noise_variance_
         if model.x_via_ is not None:
             extra.update(x_via=model.x_via_, y_via=model.y_via_, noise_via=model.via_variance_)
@@ -221,9 +222,12 @@ def _build_pose(meta: dict, data: dict, gmm: GaussianMixture, has_via: bool, whe
     iso = meta.get("isotropic_noise")
     if not isinstance(iso, bool):
         raise ModelFileError(f"{where}: 'isotropic_noise' must be a boolean, got {iso!r}")
+    block = meta.get("block_diagonal", False)  # files written before the option: the full Σ̂_ℓ
+    if not isinstance(block, bool):
+        raise ModelFileError(f"{where}: 'block_diagonal' must be a boolean, got {block!r}")
     noise = _float_array(data, "noise_variance", 1, where)
     model = PoseGMRGP(gmr, kernels=[_kernel_spec(s, where) for s in specs], isotropic_noise=iso,
-                      noise_variance=noise)
+                      noise_variance=noise, block_diagonal=block)
     if has_via:
         model = model.condition_residuals(*(_float_array(data, k, n, where) for k, n in zip(_VIA, (2, 2, 3))))
     return model

@@ -63,7 +63,7 @@ def arguments() -> dict[type, dict]:
                             min_iter=2),
         gmrgp.PoseGMR: dict(gmm=pose_gmm, max_iter=12, tol=1e-10),
         gmrgp.PoseGMRGP: dict(gmr=pose_gmr, lengthscales=0.3, noise_variance=[1e-4, 1e-3], kernels="rbf",
-                              isotropic_noise=np.True_),
+                              isotropic_noise=np.True_, block_diagonal=np.True_),
         gmrgp.PoseChart: dict(model=pose_gmr, base=[0.0, 1.0, 0.0, 0.0], n_euclidean=3),
         gmrgp.TaskParameterizedGMM: dict(n_components=3, n_inputs=1, init="kmeans", reg=1e-7, tol=1e-4, max_iter=50,
                                          min_iter=2, random_state=5),

@@ -59,6 +59,11 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
     isotropic_noise : bool
         One noise variance per block (default; keeps the model equivariant to a rotation of the world) or one per
         tangent dimension (as :class:`gmrgp.GMRGP`).
+    block_diagonal : bool
+        The kernel's Σ̂_ℓ without their position–rotation blocks (Σ̂_ℓ^pr = 0): a via-pose's orientation then no
+        longer moves the position (nor its position the orientation) through the components' cross-covariances. The
+        GMR's mean and covariance are unchanged; the model stays equivariant. Only with Euclidean outputs and a
+        quaternion.
 
     Attributes
     ----------
@@ -76,20 +81,24 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
 
     def __init__(self, gmr: PoseGMR, lengthscales: None | float | ArrayLike = None,
                  noise_variance: None | float | ArrayLike = None,
-                 kernels: None | str | Kernel | Sequence[Kernel] = None, isotropic_noise: bool = True):
+                 kernels: None | str | Kernel | Sequence[Kernel] = None, isotropic_noise: bool = True,
+                 block_diagonal: bool = False):
         if not isinstance(gmr, PoseGMR):
             raise TypeError(f"gmr must be a PoseGMR, got {type(gmr).__name__}")
         if not isinstance(isotropic_noise, (bool, np.bool_)):
             raise TypeError(f"isotropic_noise must be a bool, got {type(isotropic_noise).__name__}")
         self.gmr = gmr
         self.lengthscales, self.noise_variance, self.kernels = lengthscales, noise_variance, kernels
+        if not isinstance(block_diagonal, (bool, np.bool_)):
+            raise TypeError(f"block_diagonal must be a bool, got {type(block_diagonal).__name__}")
         self.isotropic_noise = bool(isotropic_noise)
+        self.block_diagonal = bool(block_diagonal)
         if noise_variance is not None:
             self._checked_noise(noise_variance)  # validated here, used on first need
         if kernels is not None or lengthscales is not None:
             kernel_list(kernels, gmr.n_components, "kernels", 1.0 if lengthscales is None else lengthscales)
 
-    _derived_names = frozenset({"_kernels", "_noise", "_factor", "_x_obs", "_local"})
+    _derived_names = frozenset({"_kernels", "_noise", "_factor", "_x_obs", "_local", "_covariances"})
 
     def _checked_noise(self, noise_variance) -> np.ndarray:
         """The noise variances (one per block or per dimension) of an explicit ``noise_variance``."""
@@ -118,9 +127,21 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
             else:
                 noise = self._checked_noise(self.noise_variance)
             state["_noise"] = self._expand(noise)
+        state.setdefault("_covariances", self._kernel_covariances())
         state.setdefault("_factor", Factor.empty())
         state.setdefault("_x_obs", None)
         state.setdefault("_local", threading.local())
+
+    def _kernel_covariances(self) -> np.ndarray:
+        """The Σ̂_ℓ of the kernel (C, D, D): the GMR's, without their position–rotation blocks if ``block_diagonal``."""
+        cov = self.gmr.gmr.conditional_covariances_
+        ne = self.gmr.n_euclidean_outputs
+        if not (self.block_diagonal and self.gmr.orientation and ne):
+            return cov
+        cov = cov.copy()
+        cov[:, :ne, ne:] = 0.0
+        cov[:, ne:, :ne] = 0.0
+        return cov
 
     @property
     def kernels_(self) -> list[Kernel]:
@@ -220,7 +241,7 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
 
     def _kernel(self, w: np.ndarray, a1: np.ndarray, a2: np.ndarray) -> np.ndarray:
         """Σ_ℓ A_ℓ(x1) (w_ℓ ⊗ Σ̂_ℓ) A_ℓ(x2)ᵀ for weights w (C, n1, n2)."""
-        cov = self.gmr.gmr.conditional_covariances_
+        cov = self._covariances
         n1, n2, d = w.shape[1], w.shape[2], self.n_outputs
         out = np.zeros((n1, d, n2, d))
         for c in range(self.n_components):  # short axis
@@ -232,7 +253,7 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         return self.noise_variance_
 
     def _via_scale(self) -> float:
-        return float(np.diagonal(self.gmr.gmr.conditional_covariances_, axis1=1, axis2=2).max())
+        return float(np.diagonal(self._covariances, axis1=1, axis2=2).max())
 
     # ------------------------------------------------------------------ via-poses
     def _checked_via(self, x_via, y_via, via_variance) -> ViaPoints:
@@ -309,7 +330,7 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         transport A_ℓ(x)ᵀ = diag(I, P_ℓ(x)ᵀ) of every component into the same product.
         """
         xv, hv, av = self._split(self._x_obs)
-        cov = self.gmr.gmr.conditional_covariances_
+        cov = self._covariances
         v, d = self.y_via_.shape
         c, ne = self.n_components, self.gmr.n_euclidean_outputs
         g = np.einsum("cv,cab,cvdb->cvad", hv, cov, av)  # (C, V, D, D)
@@ -360,7 +381,7 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         h, mean_pose, pt = gmr.prior_terms(x)  # transports (3, 3, C, N)
         ne, d, n = gmr.n_euclidean_outputs, self.n_outputs, x.shape[0]
         inv_ls, k0 = self._kernel_plan
-        cov = transported_sum(h * h * k0, gmr.gmr.conditional_covariances_, pt, ne)  # (D, D, N)
+        cov = transported_sum(h * h * k0, self._covariances, pt, ne)  # (D, D, N)
         if self.x_via_ is None:
             return np.zeros((n, d)), cov, mean_pose
         v = self.x_via_.shape[0]
@@ -473,7 +494,7 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
             return value, np.empty(0)
         n, d = rbar.shape
         wmat = w4.reshape(n, n, d, d)
-        cov = self.gmr.gmr.conditional_covariances_
+        cov = self._covariances
         grads = []
         for c, kern in enumerate(self.kernels_):  # ½ M Σ_ij tr(A_iᵀ W_ij A_j Σ̂ᵀ) h_i h_j dk_ij
             t = np.einsum("iba,ijbc,jcd,ad->ij", a[c], wmat, a[c], cov[c], optimize=True)
