@@ -43,7 +43,8 @@ def models(n_components: int = 6, n_demos: int = 5):
         warnings.simplefilter("ignore", RuntimeWarning)  # EM's iteration cap: the timing does not depend on it
         gmm = gmrgp.PoseGMM(n_components, reg=1e-5, max_iter=100).fit(np.hstack([x, y]), n_demos=n_demos)
         g3 = gmrgp.GaussianMixture(n_components, reg=1e-8, max_iter=100).fit(np.hstack([x, y[:, :3]]), n_demos=n_demos)
-    pose = gmrgp.PoseGMRGP(gmrgp.PoseGMR(gmm), lengthscales=0.5, noise_variance=[1e-6, 1e-6])
+    pose = gmrgp.PoseGMRGP(gmrgp.PoseGMR(gmm), lengthscales=0.5, noise_variance=[1e-6, 1e-6],
+                                 isotropic_noise=True, block_diagonal=False)
     position = gmrgp.GMRGP(gmrgp.GMR(g3, 1), lengthscales=0.5, noise_variance=1e-6)
     idx = [0, 25, 50, 75, 99]
     return (pose.condition(t[idx], demos[1][idx], 1e-6), position.condition(t[idx], demos[1][idx, :3], 1e-6))

@@ -56,7 +56,8 @@ def fit_pose(demos: list[np.ndarray], dt: float, n_components: int = 4) -> gmrgp
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", gmrgp.BoundWarning)
         gmm = gmrgp.PoseGMM(n_components, reg=POSE_REG, max_iter=500).fit(np.hstack([x, y]), n_demos=len(demos))
-        return gmrgp.PoseGMRGP(gmrgp.PoseGMR(gmm), lengthscales=0.5).fit(x, y, **BOUNDS)
+        return gmrgp.PoseGMRGP(gmrgp.PoseGMR(gmm), lengthscales=0.5, isotropic_noise=True,  # the settings of its table
+                               block_diagonal=False).fit(x, y, **BOUNDS)
 
 
 def fit_naive(demos: list[np.ndarray], dt: float, n_components: int = 4) -> NaiveQuaternionGP:

@@ -67,6 +67,7 @@ def fixed_model(demos, n_components=4, **gp):
         gmm.fit(np.vstack(demos), n_demos=len(demos))
     gp.setdefault("lengthscales", 0.3)
     gp.setdefault("noise_variance", [1e-4, 1e-3])
+    gp.setdefault("isotropic_noise", True)  # equivariance needs one noise per block (not the default)
     return PoseGMRGP(PoseGMR(gmm), **gp)
 
 
@@ -417,7 +418,7 @@ def test_bad_inputs_raise_named_errors():
     with pytest.raises(ValueError, match="quaternions"):
         M.check_unit_quaternions(np.zeros(3), "q")
     with pytest.raises(ValueError, match="isotropic_noise=True"):
-        PoseGMRGP(model.gmr, noise_variance=[1, 2, 3, 4, 5, 6])
+        PoseGMRGP(model.gmr, noise_variance=[1, 2, 3, 4, 5, 6], isotropic_noise=True)
     with pytest.raises(TypeError, match="orientation must be a bool"):
         PoseGMM(2, orientation="yes")
 

@@ -76,7 +76,8 @@ def test_lqr_on_the_tangent_error_uses_the_tangent_precision():
     t = robots.peg.task.demo_times()[:, None]
     x, y = np.tile(t, (5, 1)), np.vstack(demos)
     gmm = gmrgp.PoseGMM(4, reg=1e-5, max_iter=500).fit(np.hstack([x, y]), n_demos=5)
-    model = gmrgp.PoseGMRGP(gmrgp.PoseGMR(gmm), lengthscales=0.5, noise_variance=[1e-6, 1e-6])
+    model = gmrgp.PoseGMRGP(gmrgp.PoseGMR(gmm), lengthscales=0.5, noise_variance=[1e-6, 1e-6],
+                                 isotropic_noise=True, block_diagonal=False)
     via = th.pose_via_points(demos[0][0, :3], th.tilted_bore())
     post = model.condition(via.times[:, None], via.poses, via.via_variance)
     times = robots.peg.task.plan_times()

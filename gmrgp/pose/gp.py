@@ -57,13 +57,13 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
     kernels : None, str, Kernel or sequence of Kernel
         As :class:`gmrgp.GMRGP`.
     isotropic_noise : bool
-        One noise variance per block (default; keeps the model equivariant to a rotation of the world) or one per
-        tangent dimension (as :class:`gmrgp.GMRGP`).
+        One noise variance per block (keeps the model equivariant to a rotation of the world) or one per tangent
+        dimension (default, as :class:`gmrgp.GMRGP`; it won on the Baxter folds, docs/pose.md).
     block_diagonal : bool
-        The kernel's Σ̂_ℓ without their position–rotation blocks (Σ̂_ℓ^pr = 0): a via-pose's orientation then no
-        longer moves the position (nor its position the orientation) through the components' cross-covariances. The
-        GMR's mean and covariance are unchanged; the model stays equivariant. Only with Euclidean outputs and a
-        quaternion.
+        The kernel's Σ̂_ℓ without their position–rotation blocks (Σ̂_ℓ^pr = 0; default): a via-pose's orientation
+        then no longer moves the position (nor its position the orientation) through the components'
+        cross-covariances. The GMR's mean and covariance are unchanged; the model stays equivariant. Only with
+        Euclidean outputs and a quaternion. False: the coupled kernel of the full Σ̂_ℓ.
 
     Attributes
     ----------
@@ -81,8 +81,8 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
 
     def __init__(self, gmr: PoseGMR, lengthscales: None | float | ArrayLike = None,
                  noise_variance: None | float | ArrayLike = None,
-                 kernels: None | str | Kernel | Sequence[Kernel] = None, isotropic_noise: bool = True,
-                 block_diagonal: bool = False):
+                 kernels: None | str | Kernel | Sequence[Kernel] = None, isotropic_noise: bool = False,
+                 block_diagonal: bool = True):
         if not isinstance(gmr, PoseGMR):
             raise TypeError(f"gmr must be a PoseGMR, got {type(gmr).__name__}")
         if not isinstance(isotropic_noise, (bool, np.bool_)):
