@@ -2,10 +2,11 @@
 
 Generated demonstrations turn 280° about the vertical (through 180°, where the stored quaternions, w >= 0, jump
 sign: the double cover's seam), with a constant tilt of their own (15° standard deviation). The new situation is
-a held-out demonstration rotated in the world by 60°, 90° or 120° about three axes, so that its via-poses lie
-40–140° from every demonstration; both models see 15 via-poses of it (every 4th sample) and predict all 60 samples. The
-full-pose GMR-based GP interpolates the via-poses in the tangent spaces; the naive model adds and normalises
-4-vectors, whose chords leave the sphere when the correction is a large rotation.
+a held-out demonstration rotated in the world by 60°, 90° or 120° about three axes, so that its via-poses lie that
+far (± 25°) from every demonstration; both models (with their defaults) see 15 via-poses of it (every 4th sample)
+and predict all 60 samples; the median geodesic error over the 3 axes and all samples is compared per offset. The full-pose GMR-based GP
+interpolates the via-poses in the tangent spaces; the naive model adds and normalises 4-vectors, whose sums are
+other rotations when the correction is a large rotation and the prior turns between the via-poses.
 """
 
 from __future__ import annotations
@@ -21,9 +22,8 @@ from gmrgp.pose.baselines import NaiveQuaternionGP, pose_errors
 
 N_SAMPLES, N_DEMOS, N_COMPONENTS = 60, 5, 4
 VIA = np.arange(0, N_SAMPLES, 4)
-#: world rotations of the new situation and the smallest naive / full ratio of median errors the test requires
+#: world rotations of the new situation
 ANGLES_DEG = (60.0, 90.0, 120.0)
-MIN_RATIO = (1.3, 1.6, 2.0)
 AXES = ((1.0, 0.5, 0.0), (0.0, 0.0, 1.0), (0.0, 1.0, 0.0))
 IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
 
@@ -49,7 +49,7 @@ def wide_demos(n_demos: int, rng: np.random.Generator) -> list[np.ndarray]:
 
 
 @pytest.mark.slow
-def test_wide_rotations_the_naive_model_errs_twice_as_much_at_120_degrees():
+def test_wide_rotations_the_naive_model_errs_at_least_twice_as_much():
     rng = np.random.default_rng(0)
     t = np.linspace(0.0, 1.0, N_SAMPLES)[:, None]
     train = wide_demos(N_DEMOS, rng)
@@ -80,7 +80,8 @@ def test_wide_rotations_the_naive_model_errs_twice_as_much_at_120_degrees():
     median = {name: np.degrees(np.median(np.reshape(e, (len(AXES), len(ANGLES_DEG), -1)), axis=(0, 2)))
               for name, e in errors.items()}
     ratio = median["naive"] / median["full"]
-    # both reach their via-poses; between them the naive 4-vectors err more, the more so the larger the rotation
-    assert np.all(median["full"] < 4.0), median
-    assert np.all(ratio >= MIN_RATIO), ratio
-    assert np.all(np.diff(ratio) > 0), ratio
+    # both reach their via-poses; between them the naive 4-vectors err at least twice as much at every offset,
+    # the more so the larger the rotation
+    assert np.all(median["full"] < 3.0), median
+    assert np.all(ratio >= 2.0), ratio
+    assert np.all(np.diff(median["naive"]) > 0), median

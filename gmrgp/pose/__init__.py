@@ -20,7 +20,8 @@ The geometry is Calinon's ("Gaussians on Riemannian manifolds", RAM 2020), on to
 - :class:`PoseGMRGP`: a GP on the tangent residual r(x) = Log_ŷ(x)(y(x)) around the GMR's mean pose, with kernel
   k(x, x') = Σ_ℓ h_ℓ(x) h_ℓ(x') k_ℓ(x, x') A_ℓ(x) Σ̂_ℓ A_ℓ(x')ᵀ, A_ℓ(x) = diag(I, P_ℓ(x)): each Σ̂_ℓ lives in the
   tangent space of its component and is transported to the tangent spaces of both times, so the kernel is positive
-  semi-definite and consistent between times. Via-poses are residuals at their times; the posterior mean pose is
+  semi-definite and consistent between times. By default Σ̂_ℓ loses its position–rotation blocks in the kernel
+  (``block_diagonal=True``) and the noise is one variance per tangent dimension (``isotropic_noise=False``). Via-poses are residuals at their times; the posterior mean pose is
   Exp_ŷ(r̄) and its covariance is transported from T_ŷ to the tangent space at that mean.
 
 Double cover: every map is invariant to the sign of every quaternion of the data (q and −q give bit-identical
@@ -29,8 +30,9 @@ models); predicted quaternions are returned with continuous signs along the rows
 Equivariance: rotating the world by r (positions p ↦ R p, quaternions q ↦ r ⊗ q, via-poses likewise, via-point
 noise Σ ↦ diag(R, R) Σ diag(R, R)ᵀ) rotates every prediction (mean pose likewise, tangent covariance by
 diag(R, R)) exactly, up to rounding, when the regularisation and the noise are isotropic within the position and
-the rotation blocks: the defaults (``reg=None``: 1e-6 times the block's mean variance; ``isotropic_noise=True``:
-one noise variance per block) are. A per-axis noise (``isotropic_noise=False``) breaks it on purpose. The
+the rotation blocks: ``reg=None`` (the default: 1e-6 times the block's mean variance) and ``isotropic_noise=True``
+(one noise variance per block; not the default) are. The default per-axis noise breaks it on purpose; the
+block-diagonal kernel keeps it. The
 maximum-likelihood hyperparameters optimise an invariant objective, so they agree to the optimiser's tolerance.
 
 Without a quaternion block (``orientation=False``) every model is the Euclidean one: :class:`PoseGMM` is
