@@ -10,10 +10,11 @@ What a cycle costs: one ``condition`` of the prior on V via-points (or an increm
 plus O(T' D³) numpy work for the precision. With ``reuse`` (the default) a cycle whose remaining horizon is the end
 of the last one (via-points that moved only in value, a GP's covariance unchanged) reuses that cycle's work: the
 model's conditioning set and prediction terms (``gmrgp.GMRGP``), the precisions and the Riccati recursion's factors,
-so that the LQR runs only its affine pass and the rollout; the plans are those from scratch, to rounding. Nothing is built or compiled inside the loop: :meth:`prepare` compiles
-the Riccati function of every horizon length once, and later cycles pad the remaining horizon up to one of them
-(zero-cost steps after the end, exact). On the peg-in-hole sizes (T = 300 steps of 10 ms, D = 3, 5 via-points,
-GMR-based GP) the precision (T' eigen-decompositions) and the conditioning dominate, the LQR solve itself is a
+so that the LQR runs only its affine pass and the rollout; the plans are those from scratch, to rounding. Nothing
+is built or compiled inside the loop: :meth:`prepare` compiles the Riccati functions of every horizon length once,
+and later cycles pad the remaining horizon up to one of them (zero-cost steps after the end, exact). On the
+peg-in-hole sizes (T = 300 steps of 10 ms, D = 3, 5 via-points, GMR-based GP), from scratch, the precision (T'
+eigen-decompositions) and the conditioning dominate, the LQR solve itself is a
 small part, and a cycle takes well under a tenth of a 20 ms (50 Hz) re-planning period on an unloaded machine;
 ``examples/bench_control.py`` measures it as a ratio to the period and to one LQR solve of the same run. A cycle
 whose via-points did not change (or changed only in the past) skips the conditioning.
@@ -39,6 +40,7 @@ measured state instead.
 
 from __future__ import annotations
 
+import inspect
 import math
 import time
 from collections.abc import Callable
@@ -145,6 +147,26 @@ class _Rejected(Exception):
     """An update that cannot be used; its message goes into ``ReplanResult.reasons``."""
 
 
+def _check_model(model, name: str) -> None:
+    """TypeError naming ``name`` unless ``model`` is an object with ``condition`` and ``predict`` (a class itself,
+    e.g. ``gmrgp.GMRGP`` instead of a fitted one, is refused by name rather than failing on its first call)."""
+    if isinstance(model, type):
+        raise TypeError(f"{name} must be a fitted model (an instance), got the class {model.__module__}."
+                        f"{model.__qualname__} itself: construct and fit it first")
+    for method in ("condition", "predict"):
+        if not callable(getattr(model, method, None)):
+            raise TypeError(f"{name} is a {type(model).__name__} without a {method} method")
+        try:
+            params = inspect.signature(getattr(model, method)).parameters.values()
+        except (TypeError, ValueError):  # a builtin without a signature: nothing to check
+            continue
+        needed = [p.name for p in params if p.kind is p.KEYWORD_ONLY and p.default is p.empty]
+        if needed:
+            raise TypeError(f"{name}.{method} needs the keyword argument(s) {needed}, which the planner does not "
+                            f"pass: give {name} a model of x alone (a task-parameterized model at its frames, e.g. "
+                            "model.at_frames(frames))")
+
+
 class RecedingPlanner:
     """Re-plans the rest of a motion from the measured state whenever perception reports the via-points.
 
@@ -209,9 +231,7 @@ class RecedingPlanner:
                  reuse: bool = True):
         via_variance = renamed_keyword("noise_variance", "via_variance", noise_variance, via_variance,
                                        "RecedingPlanner")
-        for method in ("condition", "predict"):
-            if not callable(getattr(model, method, None)):
-                raise TypeError(f"model is a {type(model).__name__} without a {method} method")
+        _check_model(model, "model")
         if reachable is not None and not callable(reachable):
             raise TypeError(f"reachable is a {type(reachable).__name__}, expected a callable or None")
         given = {"R": R, "scale": scale, "min_variance": min_variance, "max_precision": max_precision,
@@ -333,13 +353,12 @@ class RecedingPlanner:
             return ReplanResult(self.plan_, status, time.perf_counter() - start, reasons, t, math.nan,
                                 tuple(ignored), False, timings)
 
+        if prior is not None:
+            _check_model(prior, "prior")
         steps = int(round((self.times[-1] - t) / self.dt))
         if steps < 1:
             return kept(PlanStatus.FINISHED, (f"t = {t:.6g} s is within dt / 2 of the end of the horizon",))
         if prior is not None:
-            for method in ("condition", "predict"):
-                if not callable(getattr(prior, method, None)):
-                    raise TypeError(f"prior is a {type(prior).__name__} without a {method} method")
             if x_via is None and y_via is None:
                 if self.x_via_ is None:
                     return kept(PlanStatus.REJECTED, ("a new prior without via-points, and none accepted yet; "
@@ -456,6 +475,8 @@ class RecedingPlanner:
             return xv, yv, [], []
         accepted = (self.x_via_, self.y_via_)
         same_count = accepted[0].shape[0] == xv.shape[0]
+        if same_count and not (past & ~((xv == accepted[0]).all(axis=1) & (yv == accepted[1]).all(axis=1))).any():
+            return xv, yv, [], []  # the past ones as accepted: nothing to keep or drop
         xv, yv = xv.copy(), yv.copy()
         keep = np.ones(xv.shape[0], dtype=bool)
         ignored, reasons = [], []

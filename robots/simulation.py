@@ -38,6 +38,7 @@ from .controller import OperationalSpaceController, TorqueController
 from .panda import LWA, Panda
 from .physics import MujocoPlant, plant_controller, resolve_plant
 from .plan import CartesianPlan, PlanSamples
+from .sanity import check_start, physical_checks, physical_warnings
 
 __all__ = ["Plant", "Push", "SimulationLog", "SimulationDivergedError", "SimulationWarning", "push_schedule",
            "simulate", "substeps", "DAMPED_WARN_S", "TRACKING_WARN_M"]
@@ -189,7 +190,7 @@ class SimulationLog:
                 "rms_tracking_error_m": float(np.sqrt(np.mean(err**2))), "final_error_m": float(err[-1]),
                 "n_damped": int(self.n_damped), "damped_s": float(self.n_damped * self.control_dt),
                 "n_saturated": int(self.n_saturated), "tracking_warn_m": TRACKING_WARN_M,
-                "damped_warn_s": DAMPED_WARN_S}
+                "damped_warn_s": DAMPED_WARN_S, **physical_checks(self)}
 
     def __repr__(self) -> str:
         s = self.summary()
@@ -288,7 +289,7 @@ def simulate(panda: Panda, plan: CartesianPlan, controller: TorqueController | N
         log = _run(panda, setup, callback, world, bool(reuse_acceleration))
     if warn:  # in contact the tracking error is the contact's: only the damping is checked
         tracking = world is None and isinstance(setup.controller, OperationalSpaceController)
-        for message in run_warnings(log, tracking):
+        for message in run_warnings(log, tracking) + physical_warnings(log):
             warnings.warn(message, SimulationWarning, stacklevel=2)
     return log
 
@@ -508,6 +509,7 @@ def _run(panda: Panda, s: _Setup, callback, world, reuse: bool) -> SimulationLog
         reuse = reuse and controller.model is panda.model and np.array_equal(controller.joint_damping, s.b)
     else:
         data, reuse = world.new_data(q, dq), False
+        check_start(world, data)  # robots.sanity: no run starts inside a body
         if callable(getattr(world, "contact_recorder", None)):
             recorder = world.contact_recorder(data, n_ctrl + 1)
 
