@@ -12,6 +12,9 @@ whole held-out trajectory is then predicted. Writes:
   (the indices), ``convention`` ("wxyz") and ``via_indices``, so the errors can be recomputed from the raw file;
 - ``pose_orientation.png``: the orientation over time as rotation-vector components in the tangent space of the
   GMR's mean (fold 0), demonstrations and tubes (±2 σ) of the prior and of the reproduction.
+
+``--ablation`` also fits the full-pose GMR-based GP with the other settings of its noise and kernel
+(``isotropic_noise``, ``block_diagonal``) on each fold's mixture and writes their errors under ``"ablation"``.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from __future__ import annotations
 import argparse
 import io
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -31,13 +35,30 @@ from gmrgp.pose.baselines import POSE_METHODS, fit_pose_methods, pose_errors, pr
 
 FILE = "BaxterValveDemos2.mat"
 VIA_STD = (1e-3, 0.01)  # m, rad
+#: the settings of the full-pose GMR-based GP compared by --ablation (the defaults are per-axis, block-diagonal)
+ABLATION = {"isotropic_coupled": dict(isotropic_noise=True, block_diagonal=False),
+            "per_axis_coupled": dict(isotropic_noise=False, block_diagonal=False),
+            "isotropic_block_diagonal": dict(isotropic_noise=True, block_diagonal=True)}
 
 
 def via_variance(n_via: int) -> np.ndarray:
     return np.tile(np.diag([VIA_STD[0] ** 2] * 3 + [VIA_STD[1] ** 2] * 3), (n_via, 1, 1))
 
 
-def run(data: Path, out: Path, n_components: int, gp_stride: int, folds: list[int] | None, progress: bool) -> dict:
+def pooled(errors: list, per_fold: list) -> dict:
+    both = gmrgp.pose_eval.PoseErrors(np.concatenate([e.position for e in errors]),
+                                      np.concatenate([e.angle for e in errors]))
+    return {"position_rmse_mm": both.position_rmse_mm, "angle_median_deg": both.angle_median_deg,
+            "angle_mean_deg": both.angle_mean_deg, "folds": per_fold}
+
+
+def fold_row(i: int, e) -> dict:
+    return {"held_out": i, "position_rmse_mm": e.position_rmse_mm, "angle_median_deg": e.angle_median_deg,
+            "angle_mean_deg": e.angle_mean_deg}
+
+
+def run(data: Path, out: Path, n_components: int, gp_stride: int, folds: list[int] | None, progress: bool,
+        ablation: bool = False) -> dict:
     demos = gmrgp.read_struct_demos(data / FILE)
     n_demos = demos.n_demos
     t = demos.times[0][:, None]
@@ -45,6 +66,8 @@ def run(data: Path, out: Path, n_components: int, gp_stride: int, folds: list[in
     via = [0, n // 2, n - 1]
     folds = list(range(n_demos)) if folds is None else folds
     predictions, per_fold, errors = {}, {m: [] for m in POSE_METHODS}, {m: [] for m in POSE_METHODS}
+    variants = ABLATION if ablation else {}
+    ab_fold, ab_errors = {v: [] for v in variants}, {v: [] for v in variants}
     figure_fold = None
     iterator = folds
     if progress:
@@ -62,19 +85,23 @@ def run(data: Path, out: Path, n_components: int, gp_stride: int, folds: list[in
             predictions[f"{m}/{i}"] = fold[m][0]
             e = pose_errors(fold[m][0], truth)
             errors[m].append(e)
-            per_fold[m].append({"held_out": i, "position_rmse_mm": e.position_rmse_mm,
-                                "angle_median_deg": e.angle_median_deg, "angle_mean_deg": e.angle_mean_deg})
+            per_fold[m].append(fold_row(i, e))
+        keep = np.concatenate([np.arange(m * n, (m + 1) * n, gp_stride) for m in range(len(train))])
+        for v, options in variants.items():
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # hyperparameters on a bound, as in fit_pose_methods
+                gp = gmrgp.PoseGMRGP(models["gmr_prior"], **options).fit(x[keep], y[keep])
+            e = pose_errors(gp.condition(t[via], truth[via], via_variance(len(via))).predict(t)[0], truth)
+            ab_errors[v].append(e)
+            ab_fold[v].append(fold_row(i, e))
         if figure_fold is None:
             figure_fold = (i, models, fold, train, truth)
-    table = {}
-    for m in POSE_METHODS:
-        pooled = gmrgp.pose_eval.PoseErrors(np.concatenate([e.position for e in errors[m]]),
-                                            np.concatenate([e.angle for e in errors[m]]))
-        table[m] = {"position_rmse_mm": pooled.position_rmse_mm, "angle_median_deg": pooled.angle_median_deg,
-                    "angle_mean_deg": pooled.angle_mean_deg, "folds": per_fold[m]}
+    table = {m: pooled(errors[m], per_fold[m]) for m in POSE_METHODS}
     result = {"data": FILE, "n_demos": n_demos, "n_points": n, "held_out": folds, "via_indices": via,
               "via_std": {"position_m": VIA_STD[0], "rotation_rad": VIA_STD[1]}, "n_components": n_components,
               "gp_stride": gp_stride, "convention": manifolds.CONVENTION, "methods": table}
+    if variants:
+        result["ablation"] = {v: {**ABLATION[v], **pooled(ab_errors[v], ab_fold[v])} for v in variants}
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "pose.json", result)
     buf = io.BytesIO()
@@ -134,6 +161,9 @@ def print_table(result: dict) -> None:
     print(f"{'method':28s} {'pos RMSE (mm)':>14s} {'angle median (°)':>17s} {'angle mean (°)':>15s}")
     for m, row in result["methods"].items():
         print(f"{m:28s} {row['position_rmse_mm']:14.1f} {row['angle_median_deg']:17.2f} {row['angle_mean_deg']:15.2f}")
+    for m, row in result.get("ablation", {}).items():
+        print(f"{'pose_gmrgp/' + m:28s} {row['position_rmse_mm']:14.1f} {row['angle_median_deg']:17.2f} "
+              f"{row['angle_mean_deg']:15.2f}")
 
 
 def main(argv=None) -> dict:
@@ -144,6 +174,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--gp-stride", type=positive_int, default=2,
                         help="the GPs' likelihood uses every this many samples (default: 2)")
     parser.add_argument("--folds", type=int, nargs="+", default=None, help="held-out indices (default: all)")
+    parser.add_argument("--ablation", action="store_true",
+                        help="also fit the full-pose model with the other noise / kernel settings")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     if not (args.data / FILE).is_file():
@@ -151,7 +183,8 @@ def main(argv=None) -> dict:
     if args.folds is not None and any(not 0 <= f < 8 for f in args.folds):
         parser.error("argument --folds: indices must lie in [0, 7] (the 8 Baxter demonstrations)")
     check_outputs(parser, folders={"--out": args.out})
-    result = run(args.data, args.out, args.components, args.gp_stride, args.folds, progress=not args.no_progress)
+    result = run(args.data, args.out, args.components, args.gp_stride, args.folds, progress=not args.no_progress,
+                 ablation=args.ablation)
     print_table(result)
     print(f"wrote {args.out / 'pose.json'}, {args.out / 'predictions.npz'} and " + ", ".join(result["figures"]))
     return result
