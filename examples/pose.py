@@ -162,7 +162,7 @@ def print_table(result: dict) -> None:
     for m, row in result["methods"].items():
         print(f"{m:28s} {row['position_rmse_mm']:14.1f} {row['angle_median_deg']:17.2f} {row['angle_mean_deg']:15.2f}")
     for m, row in result.get("ablation", {}).items():
-        print(f"{'pose_gmrgp/' + m:28s} {row['position_rmse_mm']:14.1f} {row['angle_median_deg']:17.2f} "
+        print(f"{'pose_gmrgp/' + m:36s} {row['position_rmse_mm']:14.1f} {row['angle_median_deg']:17.2f} "
               f"{row['angle_mean_deg']:15.2f}")
 
 

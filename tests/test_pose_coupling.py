@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import json
+import re
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -68,3 +72,29 @@ def test_block_diagonal_must_be_a_bool():
     model = fixed_model(path_demos())
     with pytest.raises(TypeError, match="block_diagonal"):
         PoseGMRGP(model.gmr, block_diagonal="yes")
+
+
+def _rows(text: str, heading: str) -> dict:
+    """Rows | `key` ... | position | median | mean | of the section under ``heading`` (to the next ## heading)."""
+    section = text.split(f"## {heading}\n", 1)[1].split("\n## ", 1)[0]
+    return {m.group(1): tuple(float(m.group(k)) for k in (2, 3, 4))
+            for m in re.finditer(r"^\| `(\w+)`[^|]*\| ([\d.]+) \| ([\d.]+) \| ([\d.]+) \|", section, re.M)}
+
+
+def test_docs_baxter_tables_are_the_json_a_run_wrote():
+    """docs/pose.md's Baxter tables are docs/data/pose_baxter.json (examples/pose.py --ablation), whose defaults meet
+    issue 29's targets: position within 1.02× the naive model's, orientation no worse."""
+    repo = Path(__file__).resolve().parent.parent
+    result = json.loads((repo / "docs" / "data" / "pose_baxter.json").read_text())
+    rows = _rows((repo / "docs" / "pose.md").read_text(encoding="utf-8"), "Real demonstrations: the Baxter valve "
+                 "(leave-one-out)")
+    recorded = {**result["methods"], **result["ablation"]}
+    assert set(rows) == set(recorded)
+    for key, values in rows.items():
+        want = recorded[key]
+        np.testing.assert_allclose(values, [want["position_rmse_mm"], want["angle_median_deg"],
+                                            want["angle_mean_deg"]], rtol=0, atol=0.051)
+    full, naive = result["methods"]["pose_gmrgp"], result["methods"]["naive_quaternion_gmrgp"]
+    assert full["position_rmse_mm"] <= 1.02 * naive["position_rmse_mm"]
+    assert full["angle_median_deg"] <= naive["angle_median_deg"]
+    assert len(full["folds"]) == 8
