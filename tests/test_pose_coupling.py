@@ -8,11 +8,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_pose import fixed_model, path_demos, rotate_world
 
 import gmrgp
 from gmrgp import PoseGMRGP
 from gmrgp import manifolds as M
-from test_pose import fixed_model, path_demos, rotate_world
 
 
 def _via(demos, turn):

@@ -4,9 +4,10 @@ Generated demonstrations turn 280° about the vertical (through 180°, where the
 sign: the double cover's seam), with a constant tilt of their own (15° standard deviation). The new situation is
 a held-out demonstration rotated in the world by 60°, 90° or 120° about three axes, so that its via-poses lie that
 far (± 25°) from every demonstration; both models (with their defaults) see 15 via-poses of it (every 4th sample)
-and predict all 60 samples; the median geodesic error over the 3 axes and all samples is compared per offset. The full-pose GMR-based GP
-interpolates the via-poses in the tangent spaces; the naive model adds and normalises 4-vectors, whose sums are
-other rotations when the correction is a large rotation and the prior turns between the via-poses.
+and predict all 60 samples; the median geodesic error over the 3 axes and all samples is compared per offset. The
+full-pose GMR-based GP interpolates the via-poses in the tangent spaces; the naive model adds and normalises
+4-vectors, whose sums are other rotations when the correction is a large rotation and the prior turns between the
+via-poses.
 """
 
 from __future__ import annotations
