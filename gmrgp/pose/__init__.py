@@ -21,8 +21,9 @@ The geometry is Calinon's ("Gaussians on Riemannian manifolds", RAM 2020), on to
   k(x, x') = Σ_ℓ h_ℓ(x) h_ℓ(x') k_ℓ(x, x') A_ℓ(x) Σ̂_ℓ A_ℓ(x')ᵀ, A_ℓ(x) = diag(I, P_ℓ(x)): each Σ̂_ℓ lives in the
   tangent space of its component and is transported to the tangent spaces of both times, so the kernel is positive
   semi-definite and consistent between times. By default Σ̂_ℓ loses its position–rotation blocks in the kernel
-  (``block_diagonal=True``) and the noise is one variance per tangent dimension (``isotropic_noise=False``). Via-poses are residuals at their times; the posterior mean pose is
-  Exp_ŷ(r̄) and its covariance is transported from T_ŷ to the tangent space at that mean.
+  (``block_diagonal=True``) and the noise is one variance per tangent dimension (``isotropic_noise=False``).
+  Via-poses are residuals at their times; the posterior mean pose is Exp_ŷ(r̄) and its covariance is transported
+  from T_ŷ to the tangent space at that mean.
 
 Double cover: every map is invariant to the sign of every quaternion of the data (q and −q give bit-identical
 models); predicted quaternions are returned with continuous signs along the rows, the first with w >= 0.
