@@ -239,7 +239,7 @@ def files(tmp_path_factory) -> SimpleNamespace:
 @functools.cache
 def _pose_gp():
     p = pose()
-    return gmrgp.PoseGMRGP(p.gmr, lengthscales=0.3, noise_variance=[1e-4, 1e-3])
+    return gmrgp.PoseGMRGP(p.gmr, lengthscales=0.3, noise_variance=[1e-4, 1e-3], isotropic_noise=True)
 
 
 @functools.cache

@@ -72,7 +72,8 @@ def _states(cls: type) -> list:
     if name == "PoseGMR":
         return [p.gmr]
     if name == "PoseGMRGP":
-        return _via_states(gmrgp.PoseGMRGP(p.gmr, lengthscales=0.3, noise_variance=[1e-4, 1e-3]), p)
+        return _via_states(gmrgp.PoseGMRGP(p.gmr, lengthscales=0.3, noise_variance=[1e-4, 1e-3],
+                                           isotropic_noise=True), p)
     if name == "PoseChart":
         return [gmrgp.PoseChart.around(p.gmr, p.xs)]
     if name == "TaskParameterizedGMM":
@@ -255,8 +256,8 @@ def test_every_public_member_works_in_every_state_of_use(cls):
 def test_a_pose_model_that_predicted_conditions_as_one_that_did_not():
     """The 0.1 crash (TypeError: 'tuple' object is not callable): the same posterior either way, to rounding."""
     p = pose()
-    fresh = gmrgp.PoseGMRGP(p.gmr, lengthscales=0.3, noise_variance=[1e-4, 1e-3])
-    used = gmrgp.PoseGMRGP(p.gmr, lengthscales=0.3, noise_variance=[1e-4, 1e-3])
+    fresh = gmrgp.PoseGMRGP(p.gmr, lengthscales=0.3, noise_variance=[1e-4, 1e-3], isotropic_noise=True)
+    used = gmrgp.PoseGMRGP(p.gmr, lengthscales=0.3, noise_variance=[1e-4, 1e-3], isotropic_noise=True)
     used.predict(p.xs)
     a, b = fresh.condition(p.x_via, p.y_via).predict(p.xs), used.condition(p.x_via, p.y_via).predict(p.xs)
     np.testing.assert_allclose(a[0], b[0], rtol=0, atol=1e-12)
@@ -270,7 +271,7 @@ def test_pose_via_residuals_are_the_misses_of_the_predicted_pose():
     """With a loose via-pose the position residual is exactly the via position minus the predicted position (an
     independent computation); with a tight one the predicted pose reaches the via-pose and the residual vanishes."""
     p = pose()
-    gp = gmrgp.PoseGMRGP(p.gmr, lengthscales=0.3, noise_variance=[1e-4, 1e-3])
+    gp = gmrgp.PoseGMRGP(p.gmr, lengthscales=0.3, noise_variance=[1e-4, 1e-3], isotropic_noise=True)
     loose = gp.condition(p.x_via, p.y_via, 1e-2)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", gmrgp.ViaPointMissWarning)
