@@ -81,14 +81,15 @@ def _rows(text: str, heading: str) -> dict:
             for m in re.finditer(r"^\| `(\w+)`[^|]*\| ([\d.]+) \| ([\d.]+) \| ([\d.]+) \|", section, re.M)}
 
 
-def test_docs_baxter_tables_are_the_json_a_run_wrote():
-    """docs/pose.md's Baxter tables are docs/data/pose_baxter.json (examples/pose.py --ablation), whose defaults meet
-    issue 29's targets: position within 1.02× the naive model's, orientation no worse."""
+def test_docs_baxter_ablation_table_is_the_json_a_run_wrote():
+    """docs/pose.md's table of the full-pose model's settings is docs/data/pose.json (examples/pose.py --ablation;
+    tests/test_docs_figures.py checks the methods' table), whose defaults meet issue 29's targets: position within
+    1.02× the naive model's, orientation no worse."""
     repo = Path(__file__).resolve().parent.parent
-    result = json.loads((repo / "docs" / "data" / "pose_baxter.json").read_text())
+    result = json.loads((repo / "docs" / "data" / "pose.json").read_text())
     rows = _rows((repo / "docs" / "pose.md").read_text(encoding="utf-8"), "Real demonstrations: the Baxter valve "
                  "(leave-one-out)")
-    recorded = {**result["methods"], **result["ablation"]}
+    recorded = result["ablation"]
     assert set(rows) == set(recorded)
     for key, values in rows.items():
         want = recorded[key]
