@@ -144,6 +144,15 @@ class OperationalSpaceController(TorqueController):
         bounds the task force in the singular direction; ``μ = 0`` (exact Λ) otherwise.
     singularity_check_every : int, default 10
         The test runs every this many control steps, and at every step while the damping is active.
+    force_limit : float, optional
+        N: bound the reference's lead into the surface along ``force_axis`` so that the impedance's static force
+        there, ``Λ_aa K_aa lead`` (the task inertia and the plan's stiffness along the axis), never exceeds it.
+        When the reference leads the tip along the axis by more than ``force_limit / (Λ_aa K_aa)``, it waits: its
+        position along the axis is held that far ahead of the tip and its velocity and feedforward along the axis
+        are dropped (a stalled peg is pressed with at most ``force_limit``, not with the stiffness times the
+        remaining depth). ``Λ_aa`` is refreshed with the singularity test. Position plans only. None: off.
+    force_axis : array-like, shape (3,), default (0, 0, -1)
+        The direction into the surface (world axes; normalised): downwards, the peg's insertion.
 
     Notes
     -----
@@ -165,8 +174,16 @@ class OperationalSpaceController(TorqueController):
         joint_damping: float | np.ndarray = 0.0,
         singularity_threshold: float = 1e-2,
         singularity_check_every: int = 10,
+        force_limit: float | None = None,
+        force_axis: np.ndarray = (0.0, 0.0, -1.0),
     ):
         super().__init__(panda)
+        self.force_limit = None if force_limit is None else positive(force_limit, "force_limit")
+        axis = as_array(force_axis, (3,), "force_axis", "direction into the surface")
+        if not np.linalg.norm(axis) > 0:
+            raise ValueError("force_axis must be a non-zero vector")
+        self.force_axis = axis / np.linalg.norm(axis)
+        self.n_lead_limited = 0  # control steps at which the reference waited (force_limit)
         self.orientation_stiffness = positive(orientation_stiffness, "orientation_stiffness", allow_zero=True)
         self.orientation_damping = (
             2.0 * float(np.sqrt(self.orientation_stiffness))
@@ -228,7 +245,13 @@ class OperationalSpaceController(TorqueController):
         self.damped = False
         self.samples = samples
         self._A_template = self._template()
-        self._law = _StepLaw(samples.t, self._step_maps, lambda a, b: _sliced(samples, a, b))
+        self.n_lead_limited = 0
+        extra = None
+        if self.force_limit is not None:
+            if samples.rotation is not None:
+                raise ValueError("force_limit applies to position plans only (this plan has an orientation)")
+            extra = self._lead_data
+        self._law = _StepLaw(samples.t, self._step_maps, lambda a, b: _sliced(samples, a, b), extra)
         self._step = self._make_step(self._law)
         return self._step
 
@@ -295,6 +318,15 @@ class OperationalSpaceController(TorqueController):
         A[:, :3, _X["velocity"].start:_X["velocity"].start + 3] = samples.damping[first]
         views = list(A)
         return list(c6), [views[s] for s in run.tolist()]
+
+    def _lead_data(self, samples: PlanSamples) -> list[tuple]:
+        """Per control instant, what the lead limit needs: ``(p*·a, v*·a, u*·a, K_p a, K_d a, aᵀ K_p a)``."""
+        a = self.force_axis
+        kpa = np.einsum("nij,j->ni", samples.stiffness, a)
+        kda = np.einsum("nij,j->ni", samples.damping, a)
+        kaa = kpa @ a
+        return list(zip((samples.position @ a).tolist(), (samples.velocity @ a).tolist(),
+                        (samples.acceleration @ a).tolist(), kpa, kda, kaa.tolist()))
 
     def _pose_step_maps(self, samples: PlanSamples, first: np.ndarray, run: np.ndarray, A: np.ndarray):
         """:meth:`_step_maps` of a pose plan: the plan's K_p, K_d (6 × 6) replace the constant orientation gains.
@@ -385,6 +417,9 @@ class OperationalSpaceController(TorqueController):
         # allocates them.
         model, data, fid = self.model, self.data, self.tool_frame_id
         C6, A, ready, materialise = law.c, law.A, law.ready, law.materialise  # lists mutated in place, never rebound
+        E, limit, axis = law.E, self.force_limit, self.force_axis
+        axis6 = np.r_[axis, 0.0, 0.0, 0.0]
+        inertia_aa = [0.0]  # Λ_aa along the force axis, refreshed with the singularity test
         x = np.zeros(_X["size"])
         x[_X["one"]] = 1.0
         x_pose = x[_X["pose"]].reshape(4, 4)  # views into x, written in place every step
@@ -394,6 +429,7 @@ class OperationalSpaceController(TorqueController):
         x_q, x_dq, x_nle = x[_X["q"]], x[_X["dq"]], x[_X["nle"]]
         eps = self.singularity_threshold
         eps_eye = eps * np.eye(6)
+        eye6 = np.eye(6)
         every = self.singularity_check_every
         all_terms, place, jacobian = pin.computeAllTerms, pin.updateFramePlacement, pin.getFrameJacobian
         drift_of, constrained = pin.getFrameClassicalAcceleration, pin.forwardDynamics
@@ -424,11 +460,20 @@ class OperationalSpaceController(TorqueController):
                     mu[0] = 0.0
                 ctrl.damped = mu[0] > 0.0
                 ctrl.n_damped += ctrl.damped
+                if limit is not None:
+                    inertia_aa[0] = float(axis6.dot(np.linalg.solve(Linv + mu[0] * eye6, axis6)))
             x_rotation[...] = rotation
             x_translation[...] = translation
             x_velocity[...] = J.dot(dq)  # [v; ω] = J q̇ (the method: np.dot(out=) dispatches slower)
             x_drift[...] = drift_of(model, data, fid, LWA).vector  # J̇q̇ (classical acceleration at q̈ = 0)
             x_c[...] = C6[k]
+            if limit is not None:  # the reference waits: its lead into the surface bounded (force_limit)
+                pa, va, ua, kpa, kda, kaa = E[k]
+                if kaa > 0.0:
+                    excess = (pa - axis.dot(translation)) - limit / (inertia_aa[0] * kaa)
+                    if excess > 0.0:
+                        x_c[:3] -= excess * kpa + max(va, 0.0) * kda + max(ua, 0.0) * axis
+                        ctrl.n_lead_limited += 1
             x_q[...] = q
             x_dq[...] = dq
             x_nle[...] = nle
@@ -486,10 +531,11 @@ class _StepLaw:
 
     first_chunk = 64
 
-    def __init__(self, t: np.ndarray, maps, source):
-        self.t, self.n, self.maps, self.source = t, len(t), maps, source
+    def __init__(self, t: np.ndarray, maps, source, extra=None):
+        self.t, self.n, self.maps, self.source, self.extra = t, len(t), maps, source, extra
         self.c: list = [None] * self.n
         self.A: list = [None] * self.n
+        self.E: list = [None] * self.n  # per-step data of the lead limit (extra(samples)), when there is one
         self.ready = [0]  # a list: the step closure holds it
         self.chunk = self.first_chunk
         self.old: tuple[list, list] = ([], [])  # the old law over the last switch's blend
@@ -500,7 +546,10 @@ class _StepLaw:
         if stop <= a:
             return
         b = min(self.n, max(stop, a + self.chunk))
-        self.c[a:b], self.A[a:b] = self.maps(self.source(a, b))
+        samples = self.source(a, b)
+        self.c[a:b], self.A[a:b] = self.maps(samples)
+        if self.extra is not None:
+            self.E[a:b] = self.extra(samples)
         self.ready[0] = b
         self.chunk *= 2
 

@@ -14,19 +14,26 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .._checks import positive
-from ..contact import force_metrics, judge
+from ..contact import force_metrics, judge, sensor_force
 from ..panda import Panda
-from ..physics import Bore, ContactModel, MujocoPlant, PlantExtras
+from ..physics import Bore, ContactModel, MujocoPlant, PlantExtras, plant_controller
 from ..plan import CartesianPlan
 from ..scene import PegInHoleScene
 from ..simulation import SimulationLog, simulate
 from .task import INSERT_DEPTH
 
-__all__ = ["SETTLE", "PhysicalEvaluation", "evaluate_physical", "summarise_physical", "cell_entry", "plant_config",
-           "finite_median"]
+__all__ = ["SETTLE", "FORCE_THRESHOLD_N", "PRESS_FORCE_N", "PhysicalEvaluation", "evaluate_physical",
+           "summarise_physical", "cell_entry", "plant_config", "finite_median", "over_limit", "rim_speed",
+           "physical_verdict"]
 
 #: Seconds simulated after the plan's end, s.
 SETTLE = 0.3
+#: The contact force a Franka's collision reflex stops at, N: the Cartesian force threshold libfranka's examples
+#: set (``setCollisionBehavior``), read through the 30 Hz sensor filter (``over_limit``).
+FORCE_THRESHOLD_N = 20.0
+#: The controller's bound on the static press along the insertion axis, N (``OperationalSpaceController``'s
+#: ``force_limit``): half the threshold, the rest is the margin for the impact at the rim and for friction.
+PRESS_FORCE_N = 10.0
 
 
 @dataclass(eq=False)
@@ -51,6 +58,9 @@ class PhysicalEvaluation:
     time_to_insert_s: float | None
     reasons: list = field(default_factory=list)
     raw_peak_force_N: float | None = None
+    over_limit: bool | None = None  # the sensor-filtered force on the peg ever above FORCE_THRESHOLD_N (any time)
+    rim_speed: float | None = None  # m/s, the tip's speed where it first goes below the rim (None: never)
+    search: dict | None = None  # a search's outcome (robots.peg.search), None without one
     log: SimulationLog | None = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
@@ -64,13 +74,14 @@ class PhysicalEvaluation:
 
 
 _FIELDS = ("inserted", "jammed", "collided", "depth", "radial_offset", "peak_force_N", "rms_force_N", "impulse_Ns",
-           "max_wall_force_N", "box_force_N", "time_to_insert_s", "reasons", "raw_peak_force_N")
+           "max_wall_force_N", "box_force_N", "time_to_insert_s", "reasons", "raw_peak_force_N", "over_limit",
+           "rim_speed", "search")
 
 
 def evaluate_physical(panda: Panda, scene: PegInHoleScene, plan: CartesianPlan, bore: Bore = Bore(), *,
                       contact: ContactModel = ContactModel(), extras: PlantExtras = PlantExtras(),
                       plant: MujocoPlant | None = None, settle: float = SETTLE, depth: float = INSERT_DEPTH,
-                      keep_log: bool = False) -> PhysicalEvaluation:
+                      keep_log: bool = False, force_limit: float | None = None) -> PhysicalEvaluation:
     """Run ``plan`` on the MuJoCo plant of ``scene`` and judge it physically.
 
     Parameters
@@ -89,6 +100,9 @@ def evaluate_physical(panda: Panda, scene: PegInHoleScene, plan: CartesianPlan, 
         The planned depth below the rim, m.
     keep_log : bool, default False
         Keep the simulation log (with its contacts) in ``log``.
+    force_limit : float, optional
+        N: the controller bounds its press along the insertion axis to this (``OperationalSpaceController``'s
+        ``force_limit``, e.g. :data:`PRESS_FORCE_N`); None: the plan's impedance alone.
     """
     if not isinstance(plan, CartesianPlan):
         raise TypeError(f"plan must be a robots.CartesianPlan (use CartesianPlan.from_lqr), got {type(plan).__name__}")
@@ -97,14 +111,41 @@ def evaluate_physical(panda: Panda, scene: PegInHoleScene, plan: CartesianPlan, 
     elif not isinstance(plant, MujocoPlant):
         raise TypeError(f"plant must be a robots.physics.MujocoPlant, got {type(plant).__name__}")
     settle = positive(settle, "settle", allow_zero=True)
-    log = simulate(panda, plan, plant=plant, duration=plan.duration + settle)
+    controller = None if force_limit is None else plant_controller(panda, plant, force_limit=force_limit)
+    log = simulate(panda, plan, controller, plant=plant, duration=plan.duration + settle)
+    return physical_verdict(plant, log, depth, keep_log)
+
+
+def physical_verdict(plant: MujocoPlant, log: SimulationLog, depth: float = INSERT_DEPTH, keep_log: bool = False,
+                     threshold: float = FORCE_THRESHOLD_N) -> PhysicalEvaluation:
+    """The :class:`PhysicalEvaluation` of a run's log on ``plant`` (the verdict against the plant's true bore)."""
     c = plant.scene.cylinder
     verdict = judge(log.t, log.tool_position, log.contacts, c.base_center[:2], c.rim_height, plant.bore_radius, depth)
     f = force_metrics(log.t, log.tool_position, log.contacts, c.rim_height, depth)
     return PhysicalEvaluation(verdict.inserted, verdict.jammed, verdict.collided, verdict.depth, verdict.radial_offset,
                               f.peak_force_N, f.rms_force_N, f.impulse_Ns, f.max_wall_force_N, f.box_force_N,
                               f.time_to_insert_s, list(verdict.reasons), log=log if keep_log else None,
-                              raw_peak_force_N=f.raw_peak_force_N)
+                              raw_peak_force_N=f.raw_peak_force_N, over_limit=over_limit(log, threshold),
+                              rim_speed=rim_speed(log.t, log.tool_position, c.rim_height))
+
+
+def over_limit(log: SimulationLog, threshold: float = FORCE_THRESHOLD_N) -> bool:
+    """Whether the contact force on the peg, read through the 30 Hz sensor filter
+    (:func:`robots.contact.sensor_force`), ever exceeds ``threshold`` N during the run (the collision reflex of a
+    Franka set to that threshold would have stopped the arm)."""
+    threshold = positive(threshold, "threshold")
+    if log.contacts is None:
+        raise ValueError("log has no contacts: over_limit needs a run on the MuJoCo plant")
+    return bool(np.linalg.norm(sensor_force(log.t, log.contacts.force("peg")), axis=1).max() > threshold)
+
+
+def rim_speed(t: np.ndarray, tip: np.ndarray, rim_height: float) -> float | None:
+    """The tip's speed (central differences) at its first sample below ``rim_height``, m/s; None when never below."""
+    t, tip = np.asarray(t, float), np.asarray(tip, float)
+    below = np.flatnonzero(tip[:, 2] < rim_height)
+    if not below.size:
+        return None
+    return float(np.linalg.norm(np.gradient(tip, t, axis=0)[below[0]]))
 
 
 def finite_median(values) -> float | None:
@@ -131,9 +172,17 @@ def summarise_physical(evaluations: Sequence[PhysicalEvaluation], kinematic_succ
     out = {"insertion_rate": float(np.mean([r.inserted for r in rs])),
            "jam_rate": float(np.mean([r.jammed for r in rs])),
            "collision_rate": float(np.mean([r.collided for r in rs]))}
+    flagged = [r.over_limit for r in rs if r.over_limit is not None]
+    out["over_limit_rate"] = float(np.mean(flagged)) if flagged else None
+    out["n_over_limit"] = int(np.sum(flagged)) if flagged else None
     for name in ("peak_force_N", "raw_peak_force_N", "rms_force_N", "impulse_Ns", "max_wall_force_N", "box_force_N",
-                 "time_to_insert_s"):
+                 "time_to_insert_s", "rim_speed"):
         out[f"median_{name}"] = finite_median([getattr(r, name) for r in rs])
+    peaks = [r.peak_force_N for r in rs if r.peak_force_N is not None]
+    out["max_peak_force_N"] = float(np.max(peaks)) if peaks else None
+    for name in ("time_to_insert_s", "rim_speed"):
+        values = [getattr(r, name) for r in rs if getattr(r, name) is not None]
+        out[f"max_{name}"] = float(np.max(values)) if values else None
     if kinematic_success is not None:
         k = [bool(v) for v in kinematic_success]
         if len(k) != len(rs):
@@ -148,7 +197,10 @@ def cell_entry(evaluations: Sequence[PhysicalEvaluation]) -> dict:
     s = summarise_physical(evaluations)
     return {"insertion": s["insertion_rate"], "jam": s["jam_rate"], "peak_force_N": s["median_peak_force_N"],
             "impulse_Ns": s["median_impulse_Ns"], "collision": s["collision_rate"],
-            "max_wall_force_N": s["median_max_wall_force_N"], "raw_peak_force_N": s["median_raw_peak_force_N"]}
+            "max_wall_force_N": s["median_max_wall_force_N"], "raw_peak_force_N": s["median_raw_peak_force_N"],
+            "over_limit": s["over_limit_rate"], "max_peak_force_N": s["max_peak_force_N"],
+            "rim_speed": s["median_rim_speed"], "max_rim_speed": s["max_rim_speed"],
+            "time_to_insert_s": s["median_time_to_insert_s"], "max_time_to_insert_s": s["max_time_to_insert_s"]}
 
 
 def plant_config(bore: Bore = Bore(), contact: ContactModel = ContactModel(), extras: PlantExtras = PlantExtras(),

@@ -39,6 +39,8 @@ START_POSITION = np.array([0.35, -0.35, 0.40])
 CYLINDER_XY = np.array(DEFAULT_CYLINDER_XY)
 
 __all__ = [
+    "DemoTiming", "TEACHER_TIMING", "LEGACY_TIMING", "TIMINGS", "DEFAULT_TIMING", "timing_of", "AXIS_SPACING",
+    "AXIAL_VIA_VARIANCE", "hole_via_points", "hole_via_variance",
     "START_POSITION", "CYLINDER_XY", "DURATION", "DEMO_DT", "PLAN_DT", "ALIGN_TIME", "PRE_INSERT", "INSERT_DEPTH", "CLEARANCE", "FOOTPRINT_MARGIN",
     "VIA_NOISE", "OBSTACLE_XY", "OBSTACLE_SIZE", "HOLE_OFFSET", "PEDESTAL_HEIGHT",
     "demonstration_scene", "new_situation_scene", "situation_scene", "moved_scene", "route_point", "rim",
@@ -47,10 +49,10 @@ __all__ = [
     "Evaluation", "evaluate", "measure", "summarise", "APPROACH_HEIGHT", "approach_metrics", "alignment_metrics",
 ]
 
-DURATION = 3.0  # s, every demonstration and every reproduction
-DEMO_DT = 0.03  # s, demonstration sampling (100 samples)
-PLAN_DT = 0.01  # s, control plan sampling (300 steps)
-ALIGN_TIME = 2.0  # s, when the demonstrator is aligned above the hole and starts inserting
+DURATION = 3.0  # s, every demonstration and reproduction of the legacy timing (LEGACY_TIMING.duration)
+DEMO_DT = 0.03  # s, demonstration sampling of the legacy timing (100 samples)
+PLAN_DT = 0.01  # s, control plan sampling (300 steps in the legacy timing)
+ALIGN_TIME = 2.0  # s, when the demonstrator is aligned above the hole (both timings)
 PRE_INSERT = 0.05  # m, tip height above the rim when aligned
 INSERT_DEPTH = 0.05  # m, tip depth below the rim at the end
 CLEARANCE = 0.06  # m, via-points over the obstacle: this far above its top
@@ -187,6 +189,144 @@ def rim(scene: PegInHoleScene) -> np.ndarray:
     return scene.insertion_target(0.0)
 
 
+# ---------------------------------------------------------------------------------------------------- timing
+def _minimum_jerk_integral(s: np.ndarray) -> np.ndarray:
+    """∫₀ˢ of the minimum-jerk profile: s⁴ (5/2 − 3 s + s²); 1/2 at s = 1."""
+    s = np.clip(s, 0.0, 1.0)
+    return s**4 * (2.5 - 3.0 * s + s**2)
+
+
+@dataclass(frozen=True)
+class DemoTiming:
+    """When the demonstrator does what: the approach, the slow-down above the hole and the insertion (s, m, m/s).
+
+    Two timings are defined (:data:`TIMINGS`):
+
+    - ``"teacher"`` (:data:`TEACHER_TIMING`, the peg task's default): the approach to ``PRE_INSERT`` above the
+      rim in ``approach`` s; a slow-down to ``contact_height`` above the rim in ``slow_down`` s (minimum jerk, to
+      rest); then the insertion at a constant ``insertion_speed`` (reached and left over ``ramp`` s with a
+      minimum-jerk velocity profile) through the rim to ``INSERT_DEPTH`` below it; the peg held there until
+      ``duration``. The rim is crossed at ``insertion_speed`` (the cruise covers it).
+    - ``"legacy"`` (:data:`LEGACY_TIMING`, the timing of the earlier tables): the approach in 2 s, then one
+      minimum-jerk descent from ``PRE_INSERT`` above to ``INSERT_DEPTH`` below the rim in 1 s (0.19 m/s at the
+      rim); 3 s in all.
+
+    ``insertion_speed=None`` is the legacy descent. Demonstrations have ``n_samples`` samples, every
+    ``duration / n_samples`` s.
+    """
+
+    name: str = "teacher"
+    approach: float = ALIGN_TIME
+    slow_down: float = 0.8
+    contact_height: float = 0.01
+    insertion_speed: float | None = 0.02
+    ramp: float = 0.2
+    duration: float = 8.5
+    n_samples: int = 100
+
+    def __post_init__(self):
+        for name in ("approach", "slow_down", "contact_height", "ramp", "duration"):
+            object.__setattr__(self, name, positive(getattr(self, name), f"DemoTiming.{name}", allow_zero=True))
+        if self.insertion_speed is not None:
+            object.__setattr__(self, "insertion_speed", positive(self.insertion_speed, "DemoTiming.insertion_speed"))
+            if self.contact_height < 0.5 * self.insertion_speed * self.ramp:
+                raise ValueError("DemoTiming.contact_height is shorter than the speed ramp: the rim would be crossed "
+                                 "before the insertion speed is reached")
+        if self.insertion_end > self.duration + 1e-9:
+            raise ValueError(f"DemoTiming: the insertion ends at {self.insertion_end:.3f} s, after the duration "
+                             f"{self.duration} s")
+
+    @classmethod
+    def legacy(cls) -> DemoTiming:
+        """The earlier tables' timing: 2 s approach, 1 s minimum-jerk insertion, 3 s."""
+        return cls("legacy", ALIGN_TIME, 0.0, PRE_INSERT, None, 0.0, DURATION, 100)
+
+    @property
+    def dt(self) -> float:
+        """Demonstration sampling step, s."""
+        return self.duration / self.n_samples
+
+    @property
+    def insertion_start(self) -> float:
+        """When the slow insertion starts (the tip ``contact_height`` above the rim, at rest), s."""
+        return self.approach + self.slow_down
+
+    @property
+    def _travel(self) -> float:
+        return self.contact_height + INSERT_DEPTH
+
+    @property
+    def insertion_end(self) -> float:
+        """When the tip reaches ``INSERT_DEPTH`` below the rim, s."""
+        if self.insertion_speed is None:
+            return self.duration
+        return self.insertion_start + self._travel / self.insertion_speed + self.ramp
+
+    @property
+    def rim_time(self) -> float:
+        """When the demonstrated tip crosses the rim, s."""
+        if self.insertion_speed is None:
+            return self.approach + 0.5 * (self.duration - self.approach)  # PRE_INSERT = INSERT_DEPTH: half-way
+        v = self.insertion_speed
+        return self.insertion_start + self.ramp + (self.contact_height - 0.5 * v * self.ramp) / v
+
+    @property
+    def rim_speed(self) -> float:
+        """The demonstrated tip's speed at the rim, m/s."""
+        if self.insertion_speed is None:
+            return 1.875 * (PRE_INSERT + INSERT_DEPTH) / (self.duration - self.approach)  # minimum jerk's peak
+        return self.insertion_speed
+
+    def descent(self, t: ArrayLike) -> np.ndarray:
+        """Fraction of the descent from ``PRE_INSERT`` above to ``INSERT_DEPTH`` below the rim done at ``t``, in
+        [0, 1] (0 before the approach's end)."""
+        t = np.asarray(t, float)
+        if self.insertion_speed is None:
+            return _minimum_jerk((t - self.approach) / (self.duration - self.approach))
+        first = (PRE_INSERT - self.contact_height) * _minimum_jerk((t - self.approach) / max(self.slow_down, 1e-12))
+        v, ramp = self.insertion_speed, self.ramp
+        tau = np.clip(t - self.insertion_start, 0.0, None)
+        cruise_end = self._travel / v - ramp  # end of the cruise, s after insertion_start + ... (ramp-up included)
+        up = v * ramp * _minimum_jerk_integral(tau / ramp) if ramp > 0 else v * tau
+        cruise = 0.5 * v * ramp + v * (tau - ramp)
+        u = (tau - ramp - cruise_end) / ramp if ramp > 0 else np.zeros_like(tau)
+        down = 0.5 * v * ramp + v * cruise_end + v * ramp * (np.clip(u, 0, 1) - _minimum_jerk_integral(u))
+        d = np.where(tau <= ramp, up, np.where(tau <= ramp + cruise_end, cruise, down))
+        return (first + np.minimum(d, self._travel)) / (PRE_INSERT + INSERT_DEPTH)
+
+    def height(self, t: ArrayLike) -> np.ndarray:
+        """The demonstrated tip's height above the rim at ``t`` >= ``approach``, m."""
+        return PRE_INSERT - (PRE_INSERT + INSERT_DEPTH) * self.descent(t)
+
+    def to_dict(self) -> dict:
+        """JSON-ready fields and the derived times and speeds."""
+        return {"name": self.name, "approach_s": self.approach, "slow_down_s": self.slow_down,
+                "contact_height_m": self.contact_height, "insertion_speed_m_per_s": self.insertion_speed,
+                "ramp_s": self.ramp, "duration_s": self.duration, "n_samples": self.n_samples,
+                "insertion_start_s": self.insertion_start, "rim_time_s": self.rim_time,
+                "insertion_end_s": self.insertion_end, "rim_speed_m_per_s": self.rim_speed}
+
+
+#: The peg task's default timing: approach 2 s, slow-down 0.8 s to 1 cm above the rim, insertion at 2 cm/s
+#: (through the rim), at the end depth by 6.0 s, held to 8.5 s.
+TEACHER_TIMING = DemoTiming()
+#: The timing of the earlier tables (3 s, 0.19 m/s at the rim).
+LEGACY_TIMING = DemoTiming.legacy()
+#: The timings by name.
+TIMINGS = {"teacher": TEACHER_TIMING, "legacy": LEGACY_TIMING}
+#: The default timing of the peg task.
+DEFAULT_TIMING = "teacher"
+
+
+def timing_of(timing: str | DemoTiming) -> DemoTiming:
+    """The :class:`DemoTiming` named ``timing`` (a key of :data:`TIMINGS`), or ``timing`` itself."""
+    if isinstance(timing, DemoTiming):
+        return timing
+    if timing not in TIMINGS:
+        raise ValueError(f"timing is {timing!r}, expected one of {sorted(TIMINGS)} or a DemoTiming")
+    return TIMINGS[timing]
+
+
 # ---------------------------------------------------------------------------------------------------- demos
 def _minimum_jerk(s: np.ndarray) -> np.ndarray:
     s = np.clip(s, 0.0, 1.0)
@@ -208,35 +348,48 @@ class DemoVariability:
     start: float = 0.01  # start position
     timing: float = 0.08  # time warp of the free motion
     alignment: float = 0.0015  # position above the hole and at the end: small, the task is precise here
+    insertion_speed: float = 0.1  # the teacher's insertion speed, relative (clipped to ±2.5 σ); not in "legacy"
+    slow_down: float = 0.1  # the teacher's slow-down duration, relative (clipped to ±2.5 σ); not in "legacy"
 
     def __post_init__(self):
-        for name in ("lateral", "height", "start", "timing", "alignment"):
+        for name in ("lateral", "height", "start", "timing", "alignment", "insertion_speed", "slow_down"):
             object.__setattr__(self, name, positive(getattr(self, name), f"DemoVariability.{name}", allow_zero=True))
+        if max(self.insertion_speed, self.slow_down) >= 0.3:
+            raise ValueError("DemoVariability.insertion_speed and slow_down must be below 0.3 (relative)")
 
     def scaled(self, factor: float) -> DemoVariability:
         """Every standard deviation times ``factor`` (e.g. 0.5 or 2)."""
         f = positive(factor, "factor", allow_zero=True)
-        return DemoVariability(self.lateral * f, self.height * f, self.start * f, self.timing * f, self.alignment * f)
+        return DemoVariability(self.lateral * f, self.height * f, self.start * f, self.timing * f, self.alignment * f,
+                               min(self.insertion_speed * f, 0.29), min(self.slow_down * f, 0.29))
 
 
-def demo_times() -> np.ndarray:
-    """Sample times of every demonstration, shape (100,): DEMO_DT · (1, …, 100)."""
-    return DEMO_DT * np.arange(1, int(round(DURATION / DEMO_DT)) + 1)
+def demo_times(timing: str | DemoTiming = DEFAULT_TIMING) -> np.ndarray:
+    """Sample times of every demonstration, shape (n_samples,): dt · (1, …, n_samples) (legacy: DEMO_DT · (1, …,
+    100))."""
+    timing = timing_of(timing)
+    if timing.insertion_speed is None and timing.duration == DURATION:
+        return DEMO_DT * np.arange(1, int(round(DURATION / DEMO_DT)) + 1)  # the legacy samples, bit for bit
+    return timing.dt * np.arange(1, timing.n_samples + 1)
 
 
-def plan_times() -> np.ndarray:
-    """Times of a reproduction's plan, shape (301,): 0, PLAN_DT, …, DURATION."""
-    return PLAN_DT * np.arange(int(round(DURATION / PLAN_DT)) + 1)
+def plan_times(timing: str | DemoTiming = DEFAULT_TIMING) -> np.ndarray:
+    """Times of a reproduction's plan: 0, PLAN_DT, …, the timing's duration (301 in the legacy timing, 851 in the
+    teacher's)."""
+    return PLAN_DT * np.arange(int(round(timing_of(timing).duration / PLAN_DT)) + 1)
 
 
 def make_demos(n_demos: int = 3, random_state: int | np.random.Generator | None = 0,
                variability: DemoVariability = DemoVariability(),
-               scene: PegInHoleScene | None = None, *, rng: object = UNSET) -> list[np.ndarray]:
-    """Time-aligned demonstrations of the peg-tip position, each (100, 3) at ``DEMO_DT`` (times :func:`demo_times`).
+               scene: PegInHoleScene | None = None, *, rng: object = UNSET,
+               timing: str | DemoTiming = DEFAULT_TIMING) -> list[np.ndarray]:
+    """Time-aligned demonstrations of the peg-tip position, each (n_samples, 3) (times :func:`demo_times`).
 
     Free motion from the start to ``PRE_INSERT`` above the rim (0 ≤ t ≤ ``ALIGN_TIME``: a minimum-jerk transport
-    with a random sideways and upward arc and a random time warp), then a vertical minimum-jerk insertion to
-    ``INSERT_DEPTH`` below the rim. Variability is large in the free motion and millimetric near the hole.
+    with a random sideways and upward arc and a random time warp), then the vertical insertion to ``INSERT_DEPTH``
+    below the rim with the ``timing``'s profile (:class:`DemoTiming`: by default the teacher's slow-down above the
+    hole and 2 cm/s through the rim; ``"legacy"``: one minimum-jerk descent in 1 s, the earlier tables'
+    demonstrations, bit for bit). Variability is large in the free motion and millimetric near the hole.
     ``scene`` defaults to :func:`demonstration_scene`. ``random_state``: a seed or a generator (formerly
     ``rng``, which still works with a DeprecationWarning).
     """
@@ -245,14 +398,20 @@ def make_demos(n_demos: int = 3, random_state: int | np.random.Generator | None 
         raise ValueError(f"n_demos must be a positive integer, got {n_demos!r}")
     if not isinstance(variability, DemoVariability):
         raise TypeError(f"variability must be a robots.peg_in_hole.DemoVariability, got {type(variability).__name__}")
+    timing = timing_of(timing)
     rng = np.random.default_rng(random_state)
     top = rim(demonstration_scene() if scene is None else scene)
-    t = demo_times()
-    free = t <= ALIGN_TIME
-    s_free = t / ALIGN_TIME
-    descent = _minimum_jerk((t - ALIGN_TIME) / (DURATION - ALIGN_TIME))
+    t = demo_times(timing)
+    free = t <= timing.approach
+    s_free = t / timing.approach
+    descent = timing.descent(t)
     demos = []
     for _ in range(n_demos):
+        if timing.insertion_speed is not None:  # the teacher's own pace (the legacy demonstrations draw nothing)
+            pace = np.clip(rng.standard_normal(2), -2.5, 2.5) * [variability.insertion_speed, variability.slow_down]
+            own = replace(timing, insertion_speed=timing.insertion_speed * (1.0 + pace[0]),
+                          slow_down=timing.slow_down * (1.0 + pace[1]))
+            descent = own.descent(t)
         start = START_POSITION + variability.start * rng.standard_normal(3)
         above = top + np.r_[variability.alignment * rng.standard_normal(2), PRE_INSERT]
         end = np.r_[above[:2] + 0.3 * variability.alignment * rng.standard_normal(2), top[2] - INSERT_DEPTH]
@@ -339,7 +498,8 @@ class ViaPoints:
 
 def via_point_rule(prior_mean: Callable[[np.ndarray], np.ndarray], start: np.ndarray, scene: PegInHoleScene,
                    via_variance: float = VIA_NOISE, jitter: np.ndarray | None = None, *, start_time: float = 0.0,
-                   obstacle_out_time: float | None = None, noise: float = UNSET) -> ViaPoints:
+                   obstacle_out_time: float | None = None, noise: float = UNSET,
+                   timing: str | DemoTiming = DEFAULT_TIMING, hole_variance: ArrayLike | None = None) -> ViaPoints:
     """The via-point rule, computed from the scene and the prior, the same for every method.
 
     1. ``start`` (t = ``start_time``, 0 before the motion): the robot's peg-tip position.
@@ -349,7 +509,19 @@ def via_point_rule(prior_mean: Callable[[np.ndarray], np.ndarray], start: np.nda
        at or before ``start_time`` are dropped (re-planning mid-motion).
     3. ``above-hole`` (t = ``ALIGN_TIME``): ``PRE_INSERT`` above the rim, on the hole's axis. Only the
        "MOGP + above-hole" reproduction uses it (the paper's remark); the others use ``without("above-hole")``.
-    4. ``end`` (t = ``DURATION``): ``INSERT_DEPTH`` below the rim, on the hole's axis.
+    4. ``end`` (t = the timing's ``insertion_end``; ``DURATION`` in the legacy timing): ``INSERT_DEPTH`` below
+       the rim, on the hole's axis.
+    5. With the teacher's timing (:class:`DemoTiming` with an ``insertion_speed``), the insertion axis: ``rim``
+       (``insertion_start``, ``contact_height`` above the rim), ``axis`` points every ``AXIS_SPACING`` s from the
+       approach's end to the timing's duration at the demonstrated height above the rim
+       (:meth:`DemoTiming.height`), and ``hold`` (the timing's ``duration``, at the end). They carry the demonstrated insertion, slow through the rim, to the
+       perceived hole: without them the GMR-based GP would bend the demonstrated descent down to the new hole
+       within a kernel lengthscale of the end (the legacy 0.6 m/s at the rim).
+
+    The via-points derived from the hole (``above-hole``, ``rim``, ``axis``, ``end``, ``hold``) take
+    ``hole_variance`` as their variance when it is given (in the teacher's timing by default
+    ``hole_via_variance(via_variance I)``: ``AXIAL_VIA_VARIANCE`` along the axis): what perception does not know about the hole's
+    position (:func:`hole_via_variance`), a (3, 3) covariance per point.
 
     Parameters
     ----------
@@ -366,14 +538,25 @@ def via_point_rule(prior_mean: Callable[[np.ndarray], np.ndarray], start: np.nda
         Time of the ``start`` via-point, s (the current time when re-planning).
     obstacle_out_time : float, optional
         Moves the ``obstacle-out`` via-point to this time (the prior's position then, lifted over the obstacle).
+    timing : str or DemoTiming, default DEFAULT_TIMING
+        The demonstrations' timing (:func:`timing_of`): when the hole's via-points are.
+    hole_variance : array-like, shape (3, 3), optional
+        The covariance of the hole's via-points, m² (:func:`hole_via_variance` of what perception reports);
+        ``None``: ``via_variance`` for every via-point (then ``via_variance`` is (V,)).
+
+    Returns
+    -------
+    ViaPoints
+        With ``via_variance`` (V,) without ``hole_variance``, (V, 3, 3) with it.
     """
     start = as_array(start, (3,), "start", "peg-tip position, m")
     via_variance = positive(renamed("noise", "via_variance", noise, via_variance, "via_point_rule", VIA_NOISE),
                             "via_variance", allow_zero=True)
     start_time = positive(start_time, "start_time", allow_zero=True)
-    if start_time >= ALIGN_TIME:
-        raise ValueError(f"start_time={start_time} s is not before the alignment time {ALIGN_TIME} s")
-    t = np.linspace(0.0, DURATION, 601)
+    timing = timing_of(timing)
+    if start_time >= timing.approach:
+        raise ValueError(f"start_time={start_time} s is not before the alignment time {timing.approach} s")
+    t = np.linspace(0.0, timing.duration, 601)
     mean = prior_mean(t[:, None])
     times, points, labels = [start_time], [start], ["start"]
     box = scene.obstacle
@@ -391,17 +574,85 @@ def via_point_rule(prior_mean: Callable[[np.ndarray], np.ndarray], start: np.nda
                     points.append(np.r_[mean[i, :2], height] + (0.0 if jitter is None else jitter[k]))
                     labels.append(label)
     top = rim(scene)
-    times += [ALIGN_TIME, DURATION]
-    points += [top + [0.0, 0.0, PRE_INSERT], top - [0.0, 0.0, INSERT_DEPTH]]
-    labels += ["above-hole", "end"]
-    return ViaPoints(np.array(times), np.array(points), labels, np.full(len(times), via_variance))
+    n_task = len(times)
+    for label, when, height in hole_via_points(timing):
+        times.append(when)
+        points.append(top + [0.0, 0.0, height])
+        labels.append(label)
+    variance = np.full(len(times), via_variance)
+    if hole_variance is None and timing.insertion_speed is not None:  # the teacher's: firm along the axis
+        hole_variance = hole_via_variance(via_variance * np.eye(3))
+    if hole_variance is not None:
+        cov = as_array(hole_variance, (3, 3), "hole_variance", "covariance of the hole's via-points, m²")
+        variance = np.broadcast_to(via_variance * np.eye(3), (len(times), 3, 3)).copy()
+        variance[n_task:] = cov
+    return ViaPoints(np.array(times), np.array(points), labels, variance)
+
+
+#: Seconds between the ``axis`` via-points of the teacher's insertion (:func:`via_point_rule`).
+AXIS_SPACING = 0.25
+
+
+def hole_via_points(timing: str | DemoTiming = DEFAULT_TIMING) -> list[tuple[str, float, float]]:
+    """The via-points of the hole as (label, time s, height above the rim m), in time order (see
+    :func:`via_point_rule`)."""
+    timing = timing_of(timing)
+    if timing.insertion_speed is None:
+        return [("above-hole", timing.approach, PRE_INSERT), ("end", timing.duration, -INSERT_DEPTH)]
+    named = [("above-hole", timing.approach, PRE_INSERT), ("rim", timing.insertion_start, timing.contact_height),
+             ("end", timing.insertion_end, -INSERT_DEPTH)]
+    if timing.duration > timing.insertion_end + AXIS_SPACING / 2:
+        named.append(("hold", timing.duration, -INSERT_DEPTH))
+    n = int(np.floor((timing.duration - timing.approach) / AXIS_SPACING + 1e-9))
+    axis = [timing.approach + k * AXIS_SPACING for k in range(1, n + 1)]
+    axis = [("axis", w, float(timing.height(w))) for w in axis
+            if min(abs(w - when) for _, when, _ in named) > AXIS_SPACING / 4]
+    return sorted(named + axis, key=lambda v: v[1])
+
+
+#: Variance of the hole's via-points along the insertion axis in the teacher's timing, m² (10 µm standard
+#: deviation): below the prior's there (the demonstrations hold the same depth to 0.1 mm), so the via-points move
+#: the held insertion to the new hole.
+AXIAL_VIA_VARIANCE = 1e-10
+
+
+def hole_via_variance(covariance: ArrayLike, axial_variance: float = AXIAL_VIA_VARIANCE,
+                      axis: ArrayLike = (0.0, 0.0, 1.0)) -> np.ndarray:
+    """The via-point covariance of the hole from what perception reports: its lateral part and a firm axis.
+
+    ``P C P + axial_variance a aᵀ`` with ``P = I − a aᵀ`` the projection onto the plane across the insertion
+    axis ``a``: sideways the via-points are as uncertain as perception says the hole is (the posterior, hence the
+    plan, is compliant there); along the axis they keep ``axial_variance`` (default ``VIA_NOISE``: firm, so the
+    plan pushes the peg in; the rim or the floor take up a depth error, and the controller's lead limit bounds
+    what it costs in force). The lateral–axial cross-covariance is dropped.
+
+    Parameters
+    ----------
+    covariance : array-like, shape (3, 3)
+        Perception's covariance of the hole's position, m² (:attr:`robots.perception.PerceptionReport.covariance`).
+    axial_variance : float, default AXIAL_VIA_VARIANCE
+        m².
+    axis : array-like, shape (3,)
+        The insertion axis (normalised here).
+    """
+    c = as_array(covariance, (3, 3), "covariance", "perception covariance, m²")
+    if not np.allclose(c, c.T, atol=1e-15) or np.linalg.eigvalsh(0.5 * (c + c.T))[0] < -1e-15:
+        raise ValueError("covariance must be symmetric positive semi-definite")
+    a = as_array(axis, (3,), "axis", "insertion axis")
+    norm = np.linalg.norm(a)
+    if norm == 0:
+        raise ValueError("axis must be a non-zero vector")
+    a = a / norm
+    p = np.eye(3) - np.outer(a, a)
+    return p @ c @ p + positive(axial_variance, "axial_variance", allow_zero=True) * np.outer(a, a)
 
 
 def phases(via: ViaPoints) -> dict[str, tuple[float, float]]:
     """Time intervals of the task's phases (free, obstacle, approach, insertion), from the via-points."""
     t_in, t_out = via.time_of("obstacle-in"), via.time_of("obstacle-out")
     return {"free": (0.1, t_in - 0.15), "obstacle": (t_in - 0.1, t_out + 0.1),
-            "approach": (t_out + 0.15, ALIGN_TIME), "insertion": (ALIGN_TIME, DURATION)}
+            "approach": (t_out + 0.15, via.time_of("above-hole")), "insertion": (via.time_of("above-hole"),
+                                                                                float(via.times.max()))}
 
 
 # ---------------------------------------------------------------------------------------------------- seeds
@@ -433,6 +684,7 @@ class SeedSpec:
     seed: int = 0
     start_jitter: float = 0.02  # m, uniform in ±start_jitter on each axis
     via_jitter: float = 0.01  # m, uniform in ±via_jitter on each axis, obstacle via-points
+    timing: str = DEFAULT_TIMING  # the demonstrations' timing, a key of TIMINGS ("legacy": the earlier tables)
 
 
 @dataclass(frozen=True, eq=False)
@@ -447,7 +699,7 @@ class SeedDraw:
 def draw_seed(spec: SeedSpec, variability: DemoVariability = DemoVariability(), n_demos: int = 3) -> SeedDraw:
     """Demonstrations, new start and via-point jitter of one robustness run (one generator, seeded by ``spec``)."""
     rng = np.random.default_rng(spec.seed)
-    demos = make_demos(n_demos, rng, variability)
+    demos = make_demos(n_demos, rng, variability, timing=spec.timing)
     start = START_POSITION + rng.uniform(-spec.start_jitter, spec.start_jitter, 3)
     jitter = rng.uniform(-spec.via_jitter, spec.via_jitter, (2, 3))
     return SeedDraw(demos, start, jitter)
