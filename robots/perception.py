@@ -31,13 +31,15 @@ __all__ = ["PerceptionReport", "PerceptionStub", "PiecewiseMotion", "piecewise_m
 
 @dataclass(frozen=True)
 class PerceptionReport:
-    """One report: when it was taken and delivered (s), and the perceived positions by object name (m)."""
+    """One report: when it was taken and delivered (s), the perceived positions by object name (m) and their
+    covariances (m², (3, 3) each: what the vision system states about its own error; ``None``: none stated)."""
 
     index: int
     taken: float
     delivered: float
     positions: dict[str, np.ndarray]
     outlier: bool = False
+    covariance: dict[str, np.ndarray] | None = None
 
 
 @dataclass
@@ -66,6 +68,9 @@ class PerceptionStub:
     ----------
     n_polled_, n_delivered_ : int
         Polls made and new reports returned.
+
+    Every report states its covariance, ``noise_std² I`` per object (:attr:`covariance`): the stub's noise is
+    what it says it is (an outlier is not announced).
     """
 
     truth: Callable[[float], Mapping[str, ArrayLike]]
@@ -105,6 +110,11 @@ class PerceptionStub:
         self.random_state = count(self.random_state, "random_state", minimum=0)
 
     @property
+    def covariance(self) -> np.ndarray:
+        """The covariance every report states for each position, ``noise_std² I`` (3, 3), m²."""
+        return self.noise_std ** 2 * np.eye(3)
+
+    @property
     def period(self) -> float:
         """Seconds between two reports taken."""
         return 1.0 / self.rate
@@ -121,7 +131,8 @@ class PerceptionStub:
                 if which == name and t_from <= taken < t_to:
                     p, outlier = p + offset, True
             positions[name] = p
-        return PerceptionReport(k, taken, taken + self.latency, positions, outlier)
+        return PerceptionReport(k, taken, taken + self.latency, positions, outlier,
+                                {name: self.covariance for name in positions})
 
     def delivered(self, k: int) -> bool:
         """Whether report ``k`` arrives (its delivery time is outside every drop-out)."""

@@ -40,7 +40,7 @@ CYLINDER_XY = np.array(DEFAULT_CYLINDER_XY)
 
 __all__ = [
     "DemoTiming", "TEACHER_TIMING", "LEGACY_TIMING", "TIMINGS", "DEFAULT_TIMING", "timing_of", "AXIS_SPACING",
-    "AXIAL_VIA_VARIANCE", "hole_via_points", "hole_via_variance",
+    "AXIAL_VIA_VARIANCE", "HOLE_LABELS", "HoleUncertainPosterior", "hole_via_points", "hole_via_variance",
     "START_POSITION", "CYLINDER_XY", "DURATION", "DEMO_DT", "PLAN_DT", "ALIGN_TIME", "PRE_INSERT", "INSERT_DEPTH", "CLEARANCE", "FOOTPRINT_MARGIN",
     "VIA_NOISE", "OBSTACLE_XY", "OBSTACLE_SIZE", "HOLE_OFFSET", "PEDESTAL_HEIGHT",
     "demonstration_scene", "new_situation_scene", "situation_scene", "moved_scene", "route_point", "rim",
@@ -653,6 +653,76 @@ def phases(via: ViaPoints) -> dict[str, tuple[float, float]]:
     return {"free": (0.1, t_in - 0.15), "obstacle": (t_in - 0.1, t_out + 0.1),
             "approach": (t_out + 0.15, via.time_of("above-hole")), "insertion": (via.time_of("above-hole"),
                                                                                 float(via.times.max()))}
+
+
+HOLE_LABELS = ("above-hole", "rim", "axis", "end", "hold")
+
+
+class HoleUncertainPosterior:
+    """A posterior whose hole via-points are where perception sees the hole, with perception's uncertainty of that
+    position carried into its covariance.
+
+    The posterior mean is linear in the via-points' positions, so moving every hole via-point (those labelled
+    :data:`HOLE_LABELS`) by ε moves the mean by ``W(x) ε`` with ``W(x) = ∂ mean(x) / ∂ hole`` (n, D, D'), exactly
+    what conditioning with the hole ``ε`` away gives (computed here so: one conditioning per lateral axis, the hole
+    moved by ``step``). If the hole is at the perceived position plus ε, ε ~ N(0, C) (perception's covariance,
+    lateral axes), the plan's distribution is the posterior's with the covariance ``Σ(x) + W(x) C W(x)ᵀ``: compliant
+    sideways where the hole is uncertain, and as before far from it (W vanishes there). The mean is the posterior's.
+
+    Conditioning a model can only shrink its covariance; a via-point's variance therefore cannot make the plan
+    softer than the prior (docs/contact.md): this is the hole's uncertainty propagated instead.
+
+    Parameters
+    ----------
+    model : object with ``condition`` (and its posteriors with ``predict``)
+    via : ViaPoints
+        The via-points, the hole's at the perceived hole.
+    covariance : array-like, shape (3, 3)
+        Perception's covariance of the hole's position, m²; its lateral block (x, y) is used (the depth is taken
+        up by contact, :func:`hole_via_variance`).
+    step : float, default 1e-3
+        m, the hole's shift for W (the result does not depend on it but for rounding).
+    """
+
+    def __init__(self, model: object, via: ViaPoints, covariance: ArrayLike, step: float = 1e-3):
+        cov = as_array(covariance, (3, 3), "covariance", "perception covariance, m²")
+        self.covariance = cov[:2, :2].copy()
+        self.step = positive(step, "step")
+        hole = np.array([lab in HOLE_LABELS for lab in via.labels])
+        if not hole.any():
+            raise ValueError(f"via has no hole via-point (labels {via.labels})")
+        self.via = via
+        self.posterior = model.condition(*via)
+        shifted = []
+        for axis in range(2):
+            y = via.positions.copy()
+            y[hole, axis] += self.step
+            shifted.append(model.condition(via.times[:, None], y, via.via_variance))
+        self.shifted = shifted
+
+    @classmethod
+    def _from_parts(cls, posterior, shifted, covariance, step, via):
+        out = cls.__new__(cls)
+        out.posterior, out.shifted, out.covariance, out.step, out.via = posterior, shifted, covariance, step, via
+        return out
+
+    def predict(self, x: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Mean (n, D) and covariance (n, D, D) with the hole's uncertainty: ``Σ + W C Wᵀ``."""
+        mean, cov = self.posterior.predict(x)
+        w = np.stack([(s.predict(x)[0] - mean) / self.step for s in self.shifted], axis=2)  # (n, D, 2)
+        return mean, cov + np.einsum("nij,jk,nlk->nil", w, self.covariance, w)
+
+    def sensitivity(self, x: ArrayLike) -> np.ndarray:
+        """``W(x)`` (n, D, 2): how the mean moves per metre of the hole's lateral shift."""
+        mean = self.posterior.predict(x)[0]
+        return np.stack([(s.predict(x)[0] - mean) / self.step for s in self.shifted], axis=2)
+
+    def condition(self, x_via: ArrayLike, y_via: ArrayLike, via_variance: ArrayLike | None = None
+                  ) -> HoleUncertainPosterior:
+        """The same conditioned on more (not the hole's) via-points: every part conditioned on them."""
+        return self._from_parts(self.posterior.condition(x_via, y_via, via_variance),
+                                [s.condition(x_via, y_via, via_variance) for s in self.shifted], self.covariance,
+                                self.step, self.via)
 
 
 # ---------------------------------------------------------------------------------------------------- seeds

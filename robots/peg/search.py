@@ -1,0 +1,236 @@
+"""A search beyond the chamfer: the re-planner moves the hole's via-points along a pattern when the peg stalls on
+the surface.
+
+Where the peg lands outside the chamfer's capture range (the perceived hole more than the chamfer's width plus the
+clearance from the true one), the plan presses it on the rim and nothing in the plan can find the hole. A person
+who teaches the task feels for it. Here the robot does so within the learned model: "stalled on the surface" is an
+observation (from the measured tip alone: slower than ``stall_speed`` over ``stall_window`` while the reference
+leads it into the surface by more than ``lead`` and the tip is above ``rim - entered``), and the answer to it is a
+re-plan. The hole's via-points (:data:`robots.peg.task.HOLE_LABELS`) move to the next point of a
+:class:`SearchPattern` around the perceived hole (rings of points, ``lift`` above the rim), re-timed so that the
+demonstrated insertion (:func:`robots.peg.task.hole_via_points`) starts again from there; the re-planner
+(``update(t, state, x_via, y_via, prior=...)``, e.g. a ``control.RecedingPlanner``) conditions the prior on them
+with the other via-points (start, obstacle) and re-plans from the measured state. The motion is always the
+posterior's plan: no trajectory bypasses it.
+
+The search is bounded: at most the pattern's points, and only while the re-timed insertion still ends within the
+plan's horizon; then it stops and reports why (``SearchOutcome.status``: ``"exhausted"`` or ``"out of time"``), and
+the run ends at the horizon like any other. robots imports no planner: ``make_planner(model, times, *,
+via_variance)`` is given (a ``functools.partial`` of ``control.RecedingPlanner``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .._checks import count, positive
+from ..panda import Panda
+from ..physics import MujocoPlant, plant_controller
+from ..plan import CartesianPlan
+from ..simulation import simulate
+from . import task
+from .judge import PRESS_FORCE_N, SETTLE, PhysicalEvaluation, physical_verdict
+
+__all__ = ["SearchPattern", "SearchOutcome", "search_via_points", "search_run"]
+
+
+@dataclass(frozen=True)
+class SearchPattern:
+    """Where and how the search feels for the hole (m, s, m/s).
+
+    ``radii`` and ``points``: rings of search points around the perceived hole (``points[i]`` on ring ``radii[i]``,
+    every other ring turned by half a step), tried in that order; ``lift``: the height above the rim of a search
+    point, reached ``move_time`` s after the stall; the stall test (see the module) every ``period_steps`` control
+    steps, not before ``settle`` s after a move.
+    """
+
+    radii: tuple[float, ...] = (0.0025, 0.005)
+    points: tuple[int, ...] = (6, 10)
+    lift: float = 0.002
+    move_time: float = 0.15
+    stall_speed: float = 0.002
+    stall_window: float = 0.1
+    lead: float = 0.001
+    entered: float = 0.003
+    settle: float = 0.2
+    period_steps: int = 10
+
+    def __post_init__(self):
+        if len(self.radii) != len(self.points) or not self.radii:
+            raise ValueError("SearchPattern.radii and points must have the same (non-zero) length")
+        for r in self.radii:
+            positive(r, "SearchPattern.radii[]")
+        for n in self.points:
+            count(n, "SearchPattern.points[]")
+        for name in ("lift", "move_time", "stall_speed", "stall_window", "lead", "entered", "settle"):
+            positive(getattr(self, name), f"SearchPattern.{name}", allow_zero=name in ("lead", "settle"))
+        count(self.period_steps, "SearchPattern.period_steps")
+
+    def offsets(self) -> np.ndarray:
+        """The search points' horizontal offsets from the perceived hole, (K, 2), in the order they are tried."""
+        out = []
+        for i, (r, n) in enumerate(zip(self.radii, self.points)):
+            angles = 2.0 * np.pi * (np.arange(n) + 0.5 * (i % 2)) / n
+            out.append(r * np.c_[np.cos(angles), np.sin(angles)])
+        return np.vstack(out)
+
+    @property
+    def reach(self) -> float:
+        """The largest radius searched, m."""
+        return float(max(self.radii))
+
+
+@dataclass
+class SearchOutcome:
+    """What the search did: ``status`` ``"not needed"`` (never stalled), ``"found"`` (the tip entered the bore),
+    ``"exhausted"`` (every point tried), ``"out of time"`` (the insertion would no longer end within the horizon);
+    ``stalls``: the times of the stalls (s); ``points_tried``; ``found_at`` (s, the tip ``entered`` below the rim)."""
+
+    status: str = "not needed"
+    points_tried: int = 0
+    stalls: list[float] = field(default_factory=list)
+    found_at: float | None = None
+    replan_failures: list[str] = field(default_factory=list)
+    reach_m: float = 0.0
+
+    @property
+    def failed(self) -> bool:
+        """The search gave up (exhausted or out of time) without the peg entering the bore."""
+        return self.status in ("exhausted", "out of time")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def search_via_points(via: task.ViaPoints, offset: np.ndarray, t_from: float | None, timing: task.DemoTiming,
+                      end_time: float, pattern: SearchPattern = SearchPattern()) -> task.ViaPoints | None:
+    """The hole's via-points moved by ``offset`` (2,) m, re-timed from a stall at ``t_from`` (None: as in ``via``).
+
+    Re-timed: a point ``pattern.lift`` above the rim at ``t_from + move_time``, then the demonstrated insertion's
+    via-points from that height on, shifted in time to follow it, and one at the end depth at ``end_time``. None
+    when the re-timed insertion would not reach the end depth by ``end_time``.
+    """
+    hole = np.array([lab in task.HOLE_LABELS and lab != "above-hole" for lab in via.labels])
+    positions, times = via.positions[hole].copy(), via.times[hole].copy()
+    variance = via.via_variance[hole]
+    top = via.positions[list(via.labels).index("end")] + [0.0, 0.0, task.INSERT_DEPTH]  # the rim's centre
+    if t_from is None:
+        positions[:, :2] += offset
+        return task.ViaPoints(times, positions, [via.labels[i] for i in np.flatnonzero(hole)], variance)
+    grid = np.linspace(timing.insertion_start, timing.insertion_end, 4001)
+    t_lift = float(grid[np.argmin(np.abs(timing.height(grid) - pattern.lift))])
+    shift = t_from + pattern.move_time - t_lift
+    profile = [(lab, when + shift, h) for lab, when, h in task.hole_via_points(timing)
+               if when > t_lift + 1e-9 and lab != "hold"]
+    if timing.insertion_end + shift > end_time + 1e-9:
+        return None
+    profile = [("lift", t_from + pattern.move_time, pattern.lift)] + [p for p in profile if p[1] < end_time - 1e-9]
+    if end_time - profile[-1][1] > task.AXIS_SPACING / 2:
+        profile.append(("hold", end_time, -task.INSERT_DEPTH))
+    labels = [lab for lab, _, _ in profile]
+    new_positions = np.array([np.r_[top[:2] + offset, top[2] + h] for _, _, h in profile])
+    return task.ViaPoints(np.array([w for _, w, _ in profile]), new_positions, labels,
+                          np.broadcast_to(variance[0], (len(profile),) + variance.shape[1:]).copy())
+
+
+def search_run(panda: Panda, plant: MujocoPlant, model: object, via: task.ViaPoints, start: np.ndarray,
+               make_planner: Callable, covariance: np.ndarray, *, timing: str | task.DemoTiming = task.DEFAULT_TIMING,
+               pattern: SearchPattern = SearchPattern(), force_limit: float = PRESS_FORCE_N, settle: float = SETTLE,
+               blend_steps: int = 5, keep_log: bool = False) -> PhysicalEvaluation:
+    """Run the teacher-timed plan with perception's hole uncertainty on ``plant`` and search when it stalls.
+
+    Parameters
+    ----------
+    panda, plant
+        The robot and the true scene's plant.
+    model : object with ``condition``
+        The prior (the fitted GMR-based GP).
+    via : ViaPoints
+        The situation's via-points (:func:`robots.peg.task.via_point_rule`, the hole's at the perceived hole), without
+        ``above-hole``.
+    start : array-like, shape (3,)
+    make_planner : callable
+        ``make_planner(model, times, *, via_variance)`` -> a prepared-on-demand re-planner with ``update``.
+    covariance : array-like, shape (3, 3)
+        Perception's covariance of the hole (:class:`robots.peg.task.HoleUncertainPosterior`).
+    timing, pattern, force_limit, settle, blend_steps, keep_log
+        The demonstrations' timing, the search, the controller's press limit (N), the seconds after the plan,
+        the blend of a new plan (control steps), keep the log.
+
+    Returns
+    -------
+    PhysicalEvaluation
+        With ``search`` (:meth:`SearchOutcome.to_dict`).
+    """
+    timing = task.timing_of(timing)
+    times = task.plan_times(timing)
+    hole = np.array([lab in task.HOLE_LABELS for lab in via.labels])
+    others = task.ViaPoints(via.times[~hole], via.positions[~hole], [via.labels[i] for i in np.flatnonzero(~hole)],
+                            via.via_variance[~hole] if via.via_variance.ndim == 1 else
+                            np.einsum("vii->v", via.via_variance[~hole]) / 3.0)
+    x_others, y_others = others.times[:, None], others.positions
+    rim_z = float(via.positions[list(via.labels).index("end"), 2] + task.INSERT_DEPTH)
+
+    def prior_at(hole_via: task.ViaPoints) -> task.HoleUncertainPosterior:
+        return task.HoleUncertainPosterior(model, hole_via, covariance)
+
+    first = search_via_points(via, np.zeros(2), None, timing, float(times[-1]), pattern)
+    planner = make_planner(prior_at(first), times, via_variance=float(np.max(others.via_variance)))
+    result = planner.update(0.0, np.r_[start, 0.0, 0.0, 0.0], x_others, y_others)
+    if not result.replanned:
+        raise RuntimeError(f"the initial plan failed: {result.reasons}")
+    controller = plant_controller(panda, plant, force_limit=force_limit)
+    offsets = pattern.offsets()
+    outcome = SearchOutcome(reach_m=pattern.reach)
+    state = {"plan": CartesianPlan.from_lqr(result.plan), "next_check": timing.rim_time, "history": [],
+             "done": False}
+    window = max(int(round(pattern.stall_window / (pattern.period_steps * 1e-3))), 1)
+
+    def callback(k: int, t: float, q: np.ndarray, dq: np.ndarray) -> None:
+        if k == 0 or k % pattern.period_steps or state["done"]:
+            return
+        tip = panda.tool_state(q, dq)
+        history = state["history"]
+        history.append(tip[:3].copy())
+        if len(history) > window + 1:
+            del history[0]
+        if tip[2] < rim_z - pattern.entered:
+            if outcome.stalls:
+                outcome.status, outcome.found_at = "found", t
+            state["done"] = True
+            return
+        if t < state["next_check"] or len(history) <= window:
+            return
+        speed = np.linalg.norm(history[-1] - history[0]) / (window * pattern.period_steps * 1e-3)
+        reference = state["plan"].sample(np.array([t])).position[0]
+        if not (speed < pattern.stall_speed and reference[2] < tip[2] - pattern.lead):
+            return
+        outcome.stalls.append(t)
+        if outcome.points_tried >= len(offsets):
+            outcome.status, state["done"] = "exhausted", True
+            return
+        moved = search_via_points(via, offsets[outcome.points_tried], t, timing, float(times[-1]), pattern)
+        if moved is None:
+            outcome.status, state["done"] = "out of time", True
+            return
+        outcome.points_tried += 1
+        outcome.status = "searching"
+        update = planner.update(t, tip, x_others, y_others, prior=prior_at(moved))
+        if not update.replanned:
+            outcome.replan_failures.append("; ".join(update.reasons))
+            return
+        state["plan"] = CartesianPlan.from_lqr(update.plan)
+        controller.set_plan(state["plan"], k, blend_steps)
+        state["next_check"] = t + pattern.move_time + pattern.settle
+        history.clear()
+
+    log = simulate(panda, CartesianPlan.from_lqr(result.plan), controller, plant=plant,
+                   duration=float(times[-1]) + positive(settle, "settle", allow_zero=True), callback=callback)
+    if outcome.status == "searching":  # still searching at the horizon's end
+        outcome.status = "out of time"
+    evaluation = physical_verdict(plant, log, keep_log=keep_log)
+    evaluation.search = outcome.to_dict()
+    return evaluation
