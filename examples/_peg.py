@@ -54,6 +54,12 @@ def planner(scale: float = 1.0) -> partial:
     return partial(control.plan_from_posterior, settings=plan_settings(scale))
 
 
+def receding_planner(scale: float = 1.0) -> partial:
+    """``control.RecedingPlanner`` with :func:`plan_settings`: the re-planner of the search (``robots.peg.search``),
+    picklable."""
+    return partial(control.RecedingPlanner, settings=plan_settings(scale))
+
+
 def describe() -> dict:
     """What the runs report of the fitted MOGP (its hyperparameters, which ended on a bound)."""
     return {"mogp": pipeline.fit_summary}

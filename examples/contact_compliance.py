@@ -13,12 +13,18 @@ physically (``robots.contact``). The grid crosses
 - the radial clearance: 0.2, 0.5, 1 mm;
 - the precision scale (Q_t = scale · Σ_t⁻¹): 0.1, 1, 10;
 - the methods: GMR-based GP, MOGP, and the GMR-based GP's reference tracked with a constant stiffness, at the
-  GMR-based GP's and at the MOGP's median stiffness (of the plan at that scale);
+  GMR-based GP's and at the MOGP's median stiffness (of the plan at that scale), on the earlier tables'
+  ("legacy") demonstrations; and at precision scale 1 the teacher-timed controls (``robots.peg.compliance.
+  TEACHER_METHODS``): the GMR-based GP on the teacher's demonstrations with the press bounded to 5 N, its hole
+  via-points firm, conditioned with perception's covariance as their via_variance, or firm with that covariance
+  carried into the posterior ("hole uncertainty"), and the last with the search beyond the chamfer
+  (``robots.peg.search``);
 
 over ``--seeds`` seeds (demonstrations, start, via-point jitter, error direction). Writes
 
 - ``DIR/contact.json``: ``{"cells": [{"hole_error_mm", "clearance_mm", "precision_scale", "n_seeds", "methods":
-  {name: {"insertion", "jam", "peak_force_N", "impulse_Ns", ...}}}], ...}`` (rates and medians over the seeds);
+  {name: {"insertion", "jam", "peak_force_N", "impulse_Ns", "over_limit", "rim_speed", "time_to_insert_s",
+  ...}}}], ...}`` (rates and medians over the seeds);
 - ``DIR/contact_runs/seed_NNN.json``: every run's numbers, one file per seed (the run resumes from them);
 - ``DIR/contact_success.png`` and ``DIR/contact_force.png``: insertion (and jam) rate and median peak force (the
   sensor-filtered ``peak_force_N``) against the error, per method, one panel per clearance and scale.
@@ -34,6 +40,8 @@ import json
 import os
 import sys
 import time
+from dataclasses import asdict
+from functools import partial
 from pathlib import Path
 
 import _peg
@@ -42,31 +50,40 @@ from _plots import METHOD_COLORS
 
 from robots.contact import SENSOR_CUTOFF_HZ
 from robots.peg import compliance as contact_task
-from robots.peg import judge
+from robots.peg import judge, task
+from robots.peg.search import SearchPattern
 
 ERRORS_MM = (0.0, 0.5, 1.0, 2.0, 4.0)
 CLEARANCES_MM = (0.2, 0.5, 1.0)
 SCALES = (0.1, 1.0, 10.0)
+TEACHER_CLEARANCES_MM = (0.2, 0.5)  # the teacher-timed controls: the clearances of the targets (scale 1)
 LEARNED = ("GMR-based GP", "MOGP")
-METHODS = LEARNED + tuple(contact_task.CONSTANT_METHODS)
+TEACHER = tuple(contact_task.TEACHER_METHODS)
+METHODS = LEARNED + tuple(contact_task.CONSTANT_METHODS) + TEACHER
 COLORS = {**{m: METHOD_COLORS[m] for m in LEARNED}, "constant K (GMR-based GP median)": "tab:olive",
-          "constant K (MOGP median)": "tab:red"}
-STYLES = {"constant K (GMR-based GP median)": "--", "constant K (MOGP median)": "--"}
+          "constant K (MOGP median)": "tab:red", "teacher GMR-based GP": "tab:cyan",
+          "teacher + perception via_variance": "tab:purple", "teacher + hole uncertainty": "tab:blue",
+          "teacher + hole uncertainty + search": "black"}
+STYLES = {"constant K (GMR-based GP median)": "--", "constant K (MOGP median)": "--", "teacher GMR-based GP": "-.",
+          "teacher + perception via_variance": "-.", "teacher + hole uncertainty": "-.",
+          "teacher + hole uncertainty + search": "-"}
 
 
 def grid(quick: bool = False) -> dict:
     """The grid's axes (errors and clearances in mm)."""
     if quick:
-        return {"errors_mm": [0.0, 2.0], "clearances_mm": [0.5], "scales": [1.0]}
-    return {"errors_mm": list(ERRORS_MM), "clearances_mm": list(CLEARANCES_MM), "scales": list(SCALES)}
+        return {"errors_mm": [0.0, 2.0], "clearances_mm": [0.5], "scales": [1.0], "teacher_clearances_mm": [0.5]}
+    return {"errors_mm": list(ERRORS_MM), "clearances_mm": list(CLEARANCES_MM), "scales": list(SCALES),
+            "teacher_clearances_mm": list(TEACHER_CLEARANCES_MM)}
 
 
 def jobs(axes: dict, seeds) -> list:
     """``(function, args)`` per seed: ``robots.contact_task.compliance_seed`` with the experiment's learners and
     planners (``_peg``'s partials of installed packages), picklable by reference (a worker needs no examples)."""
-    planners = {float(s): _peg.planner(s) for s in axes["scales"]}
-    return [(contact_task.compliance_seed, (seed, _peg.learners(), planners, axes["errors_mm"], axes["clearances_mm"],
-                                            LEARNED)) for seed in seeds]
+    planners = {float(s): _peg.planner(s) for s in {*axes["scales"], 1.0}}
+    return [(partial(contact_task.compliance_seed, timing="legacy", teacher_methods=TEACHER,
+                     make_planner=_peg.receding_planner(), teacher_clearances_mm=axes["teacher_clearances_mm"]),
+             (seed, _peg.learners(), planners, axes["errors_mm"], axes["clearances_mm"], LEARNED)) for seed in seeds]
 
 
 def _seed_path(out: Path, seed: int) -> Path:
@@ -108,6 +125,9 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, backend: str = "loky", q
     records = [rec for s in sorted(results) for rec in results[s]["records"]]
     data = {"cells": contact_task.compliance_cells(records), "methods": list(METHODS), "axes": axes,
             "n_seeds": n_seeds, "plant": judge.plant_config(),
+            "timing": {"legacy": task.LEGACY_TIMING.to_dict(), "teacher": task.TEACHER_TIMING.to_dict()},
+            "teacher_controller": judge.TEACHER_CONTROLLER, "force_threshold_N": judge.FORCE_THRESHOLD_N,
+            "perception_std_m": contact_task.PERCEPTION_STD, "search": asdict(SearchPattern()),
             "run": {"backend": backend, "workers": workers, "seeds_run": len(todo),
                     "wall_time_s": time.perf_counter() - t0,
                     "worker_cpu_s": sum(results[s]["cpu_s"] for s in todo),
@@ -121,7 +141,14 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, backend: str = "loky", q
                       "raw_peak_force_N": "median over seeds of the same peak unfiltered (per 1 ms control period)",
                       "impulse_Ns": "median over seeds of the integral of that (raw) force's magnitude",
                       "precision_scale": "Q_t = scale * Sigma_t^-1 (stiffness ~ sqrt(scale))",
-                      "constant K": "the GMR-based GP's reference, K_p = (median of the named plan's K_p) I"}}
+                      "constant K": "the GMR-based GP's reference, K_p = (median of the named plan's K_p) I",
+                      "over_limit": "rate of runs whose sensor-filtered force on the peg ever exceeds "
+                                    "force_threshold_N (a Franka's collision reflex would have stopped them)",
+                      "max_peak_force_N": "largest sensor-filtered peak over the seeds",
+                      "rim_speed": "median over seeds of the tip's speed at its first sample below the rim, m/s",
+                      "time_to_insert_s": "median over the inserted seeds of the time from the start to 90 % of "
+                                          "the depth, s",
+                      "teacher": "the teacher-timed controls: precision scale 1 only, legacy timing for the others"}}
     write_json(out / "contact.json", data)
     return data
 
@@ -148,6 +175,8 @@ def make_figures(data: dict, out: Path) -> list[str]:
                 errs = [e for e in axes_["errors_mm"] if (c, s, e) in cells]
                 for m in data["methods"]:
                     ms = [cells[(c, s, e)]["methods"].get(m) for e in errs]
+                    if any(x is None for x in ms):  # the teacher-timed controls: scale 1 only
+                        continue
                     if kind == "success":
                         ax.plot(errs, [x["insertion"] for x in ms], marker="o", color=COLORS[m],
                                 ls=STYLES.get(m, "-"), label=f"{m}: inserted")
@@ -177,13 +206,29 @@ def make_figures(data: dict, out: Path) -> list[str]:
 
 
 def print_table(data: dict) -> None:
-    """Insertion / jam rate and median peak force per cell and method on stdout."""
+    """Insertion / jam rate and median peak force per cell and method on stdout; then the teacher-timed controls
+    with the force verdict, the rim speed and the time to insert."""
+    today = [m for m in data["methods"] if m not in TEACHER]
     short = {m: m.replace("constant K ", "K=").replace(" median", "") for m in data["methods"]}
-    print(f"{'e mm':>5} {'c mm':>5} {'scale':>5} | " + " | ".join(f"{short[m]:^26}" for m in data["methods"]))
+    print(f"{'e mm':>5} {'c mm':>5} {'scale':>5} | " + " | ".join(f"{short[m]:^26}" for m in today))
     for c in data["cells"]:
         cols = [f"{x['insertion']:4.0%} jam {x['jam']:4.0%} {x['peak_force_N'] or 0:7.0f} N"
-                for x in (c["methods"][m] for m in data["methods"])]
+                for x in (c["methods"][m] for m in today)]
         print(f"{c['hole_error_mm']:5.1f} {c['clearance_mm']:5.1f} {c['precision_scale']:5g} | " + " | ".join(cols))
+    print("\nteacher-timed controls (scale 1): insertion, jam, over the force limit, sensor peak median / max, "
+          "rim speed median, time to insert median / max")
+    for m in TEACHER:
+        print(m)
+        for c in data["cells"]:
+            x = c["methods"].get(m)
+            if x is None:
+                continue
+            speed = "-" if x.get("rim_speed") is None else f"{100 * x['rim_speed']:.1f} cm/s"
+            t = "-" if x.get("time_to_insert_s") is None else (f"{x['time_to_insert_s']:.1f} / "
+                                                              f"{x['max_time_to_insert_s']:.1f} s")
+            print(f"  e {c['hole_error_mm']:3.1f} mm, c {c['clearance_mm']:3.1f} mm: {x['insertion']:4.0%} jam "
+                  f"{x['jam']:4.0%} over {x['over_limit']:4.0%}  {x['peak_force_N'] or 0:5.1f} / "
+                  f"{x['max_peak_force_N'] or 0:5.1f} N  {speed}  {t}")
 
 
 def main(argv=None) -> dict:

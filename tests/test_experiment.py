@@ -30,7 +30,7 @@ def panda():
 
 @pytest.fixture(scope="module")
 def demos():
-    return task.make_demos(3, random_state=2)
+    return task.make_demos(3, random_state=2, timing="legacy")
 
 
 def _learners(max_iter=15):
@@ -74,7 +74,7 @@ def test_fit_summary_reports_the_fits_own_bound_hits(demos):
 # ------------------------------------------------------------------ the via-point triple
 def test_via_points_unpack_into_any_models_condition(demos):
     prior = _demo_mean(demos)
-    via = task.via_point_rule(prior, robots.peg.task.START_POSITION, task.new_situation_scene(), via_variance=1e-6)
+    via = task.via_point_rule(prior, robots.peg.task.START_POSITION, task.new_situation_scene(), via_variance=1e-6, timing="legacy")
     x, y, variance = via
     assert x.shape == (len(via.labels), 1) and y.shape == (len(via.labels), 3)
     np.testing.assert_array_equal(x[:, 0], via.times)
@@ -92,7 +92,7 @@ def test_via_points_unpack_into_any_models_condition(demos):
 
 
 def _demo_mean(demos):
-    mean, t = np.mean(demos, axis=0), task.demo_times()
+    mean, t = np.mean(demos, axis=0), task.demo_times("legacy")
     return lambda x: np.stack([np.interp(x[:, 0], t, mean[:, i]) for i in range(3)], axis=1)
 
 
@@ -199,7 +199,7 @@ def test_run_seed_is_the_composition_of_its_pieces(panda):
         warnings.simplefilter("ignore")
         gmr, gp = learners["prior"](draw.demos, task.DEMO_DT), learners["gp"](draw.demos, task.DEMO_DT)
         mogp = learners["mogp"](draw.demos, task.DEMO_DT)
-    via = task.via_point_rule(gmr.predict_mean, draw.start, scene, jitter=draw.via_jitter)
+    via = task.via_point_rule(gmr.predict_mean, draw.start, scene, jitter=draw.via_jitter, timing="legacy")
     np.testing.assert_allclose(run.via.positions, via.positions, atol=1e-12)
     base = via.without("above-hole")
     by_hand = {"GMR-based GP": gp.condition(base.times[:, None], base.positions, base.via_variance),
@@ -229,7 +229,7 @@ def test_run_seed_names_its_bad_arguments():
     with pytest.raises(ValueError, match="methods"):
         experiment.run_seed(task.SeedSpec(), _learners(), planner, methods=["KMP"])
     with pytest.raises(TypeError, match="'prior'"):
-        experiment.fit_learners(task.make_demos(2), {"gp": _learners()["gp"]})
+        experiment.fit_learners(task.make_demos(2, timing="legacy"), {"gp": _learners()["gp"]})
     with pytest.raises(ValueError, match="Method.via"):
         experiment.Method("gp", via="some")
 

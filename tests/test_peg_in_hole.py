@@ -23,7 +23,7 @@ def panda():
 
 def _demo_mean(demos):
     """An independent prior mean: the demonstrations' average, linearly interpolated in time (x (n, 1) -> (n, 3))."""
-    t, mean = task.demo_times(), np.mean(demos, axis=0)
+    t, mean = task.demo_times("legacy"), np.mean(demos, axis=0)
     return lambda x: np.stack([np.interp(np.ravel(x), t, mean[:, i]) for i in range(3)], axis=1)
 
 
@@ -37,8 +37,8 @@ def _two_segment_plan(start, scene, stiffness=900.0):
 
 
 def test_demonstrations_are_feasible_and_vary_where_the_task_is_free(panda):
-    demos = task.make_demos(3, random_state=4)
-    t = task.demo_times()
+    demos = task.make_demos(3, random_state=4, timing="legacy")
+    t = task.demo_times("legacy")
     spread = np.linalg.norm(np.std(np.stack(demos), axis=0), axis=1)
     free, insertion = (t > 0.5) & (t < 1.5), t >= task.ALIGN_TIME
     assert spread[free].max() > 5 * spread[insertion].max()
@@ -73,7 +73,7 @@ def test_the_default_situation_is_the_papers():
     np.testing.assert_allclose(scene.obstacle.size, task.OBSTACLE_SIZE)
     assert scene.obstacle.lower[2] == pytest.approx(0.0) and scene.pedestal is None  # the box stands on the table
     # tall enough to block the demonstrated route: every demonstration runs into it
-    assert all(scene.collides_with_obstacle(d) for d in task.make_demos(3, random_state=0))
+    assert all(scene.collides_with_obstacle(d) for d in task.make_demos(3, random_state=0, timing="legacy"))
 
 
 def test_situations_are_built_from_their_parameters():
@@ -94,9 +94,9 @@ def test_situations_are_built_from_their_parameters():
 
 def test_via_point_rule_follows_the_scene():
     scene = task.new_situation_scene()
-    prior = _demo_mean(task.make_demos(3, random_state=1))
+    prior = _demo_mean(task.make_demos(3, random_state=1, timing="legacy"))
     start = np.array([0.36, -0.34, 0.39])
-    via = task.via_point_rule(prior, start, scene)
+    via = task.via_point_rule(prior, start, scene, timing="legacy")
     assert via.labels == ["start", "obstacle-in", "obstacle-out", "above-hole", "end"]
     np.testing.assert_array_equal(via.positions[0], start)
     assert np.all(np.diff(via.times) > 0) and via.times[-1] == task.DURATION
@@ -117,20 +117,20 @@ def test_via_point_rule_follows_the_scene():
 
 def test_via_point_rule_mid_motion_and_retimed():
     scene = task.new_situation_scene()
-    prior = _demo_mean(task.make_demos(3, random_state=1))
-    full = task.via_point_rule(prior, robots.peg.task.START_POSITION, scene)
+    prior = _demo_mean(task.make_demos(3, random_state=1, timing="legacy"))
+    full = task.via_point_rule(prior, robots.peg.task.START_POSITION, scene, timing="legacy")
     t_in, t_out = full.time_of("obstacle-in"), full.time_of("obstacle-out")
     here = prior(np.array([[0.5 * (t_in + t_out)]]))[0]
-    later = task.via_point_rule(prior, here, scene, start_time=0.5 * (t_in + t_out))
+    later = task.via_point_rule(prior, here, scene, start_time=0.5 * (t_in + t_out), timing="legacy")
     assert later.labels == ["start", "obstacle-out", "above-hole", "end"]  # the passed point is dropped
     assert later.times[0] == pytest.approx(0.5 * (t_in + t_out)) and later.time_of("obstacle-out") == t_out
-    retimed = task.via_point_rule(prior, robots.peg.task.START_POSITION, scene, obstacle_out_time=t_out + 0.2)
+    retimed = task.via_point_rule(prior, robots.peg.task.START_POSITION, scene, obstacle_out_time=t_out + 0.2, timing="legacy")
     assert retimed.time_of("obstacle-out") == pytest.approx(t_out + 0.2)
     np.testing.assert_allclose(retimed.positions[2, :2], prior(np.array([[t_out + 0.2]]))[0, :2])
     with pytest.raises(ValueError, match="start_time"):
-        task.via_point_rule(prior, robots.peg.task.START_POSITION, scene, start_time=task.ALIGN_TIME)
+        task.via_point_rule(prior, robots.peg.task.START_POSITION, scene, start_time=task.ALIGN_TIME, timing="legacy")
     with pytest.raises(ValueError, match="no via-point labelled"):
-        task.via_point_rule(prior, robots.peg.task.START_POSITION, task.new_situation_scene(obstacle_xy=None)).time_of(
+        task.via_point_rule(prior, robots.peg.task.START_POSITION, task.new_situation_scene(obstacle_xy=None), timing="legacy").time_of(
             "obstacle-in")
 
 
@@ -147,8 +147,8 @@ def test_evaluate_measures_a_plan_with_the_scenes_checks(panda):
     """A straight plan inserts (no obstacle); with the box in the way it still inserts but the task fails."""
     free = task.new_situation_scene(obstacle_xy=None)
     plan = _two_segment_plan(robots.peg.task.START_POSITION, free)
-    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0)), robots.peg.task.START_POSITION,
-                              task.new_situation_scene())
+    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0, timing="legacy")), robots.peg.task.START_POSITION,
+                              task.new_situation_scene(), timing="legacy")
     clear = task.evaluate(panda, free, plan, via, push=None)
     assert clear.success and clear.task_success and clear.entered_from_top and not clear.wall_contact
     assert clear.via_point_error["end"] < 1e-3 and clear.push_displacement is None
@@ -165,8 +165,8 @@ def test_evaluate_measures_a_plan_with_the_scenes_checks(panda):
 
 def test_stiffer_plans_are_pushed_less(panda):
     scene = task.new_situation_scene(obstacle_xy=None)
-    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0)), robots.peg.task.START_POSITION,
-                              task.new_situation_scene())
+    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0, timing="legacy")), robots.peg.task.START_POSITION,
+                              task.new_situation_scene(), timing="legacy")
     at = {"free": 0.8}
     soft, stiff = (task.evaluate(panda, scene, _two_segment_plan(robots.peg.task.START_POSITION, scene, k), via,
                                  task.PushSpec(), at) for k in (400.0, 1600.0))
@@ -204,8 +204,8 @@ def test_end_to_end_one_seed(tmp_path):
 def test_measure_of_a_log_agrees_with_evaluate(panda):
     """``measure`` on the log alone (the gains it applied) gives evaluate's numbers; the gain from either source."""
     scene = task.new_situation_scene(obstacle_xy=None)
-    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0)), robots.peg.task.START_POSITION,
-                              task.new_situation_scene())
+    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0, timing="legacy")), robots.peg.task.START_POSITION,
+                              task.new_situation_scene(), timing="legacy")
     full = task.evaluate(panda, scene, _two_segment_plan(robots.peg.task.START_POSITION, scene), via, push=None)
     alone = task.measure(scene, full.log, via)
     a, b = full.to_dict(), alone.to_dict()

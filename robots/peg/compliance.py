@@ -5,6 +5,7 @@ constant-stiffness controls; its per-seed runs and per-cell summaries. The verdi
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -15,11 +16,25 @@ from ..plan import CartesianPlan
 from ..scene import PegInHoleScene
 from . import runs as experiment
 from .judge import PhysicalEvaluation, cell_entry, evaluate_physical, finite_median
-from .task import SeedSpec, draw_seed, moved_scene, new_situation_scene, via_point_rule
+from .search import SearchPattern, search_run
+from .task import (
+    HoleUncertainPosterior,
+    SeedSpec,
+    draw_seed,
+    hole_via_variance,
+    moved_scene,
+    new_situation_scene,
+    timing_of,
+    via_point_rule,
+)
 
 __all__ = ["constant_stiffness_plan", "median_stiffness", "perceived_scene", "error_direction", "physical_plants",
            "CONSTANT_METHODS", "REFERENCE_METHOD", "compliance_runs", "compliance_cells", "compliance_seed",
-           "DIRECTION_STREAM"]
+           "DIRECTION_STREAM", "PERCEPTION_STD", "TEACHER_METHODS", "TeacherControl", "teacher_runs"]
+
+#: The standard deviation perception states for the hole's position, per axis, m (the perception stub's default
+#: ``noise_std``): the covariance the teacher-timed controls are given, the same whatever the error drawn.
+PERCEPTION_STD = 0.003
 
 
 # ---------------------------------------------------------------------------------------------------- experiment
@@ -129,13 +144,105 @@ def compliance_cells(records: Sequence[dict]) -> list[dict]:
     return cells
 
 
+@dataclass(frozen=True)
+class TeacherControl:
+    """A teacher-timed control of the compliance experiment: the GMR-based GP on the teacher's demonstrations
+    (:data:`robots.peg.task.TEACHER_TIMING`), its press bounded (:data:`robots.peg.judge.TEACHER_CONTROLLER`), and
+    what it does with perception's covariance of the hole ``C`` (``PERCEPTION_STD² I``):
+
+    - ``hole``: ``"firm"`` (the hole's via-points firm: ``AXIAL_VIA_VARIANCE`` along the axis, ``VIA_NOISE``
+      sideways), ``"via_variance"`` (conditioned with ``C`` as their variance, lateral and axial apart:
+      :func:`robots.peg.task.hole_via_variance`) or ``"uncertain"`` (firm, and ``C`` carried into the posterior's
+      covariance: :class:`robots.peg.task.HoleUncertainPosterior`);
+    - ``search``: re-plan from contact along a :class:`robots.peg.search.SearchPattern` when stalled on the
+      surface (``"uncertain"`` only).
+    """
+
+    hole: str = "firm"
+    search: bool = False
+
+    def __post_init__(self):
+        if self.hole not in ("firm", "via_variance", "uncertain"):
+            raise ValueError(f"TeacherControl.hole is {self.hole!r}, expected 'firm', 'via_variance' or 'uncertain'")
+        if self.search and self.hole != "uncertain":
+            raise ValueError("TeacherControl.search needs hole='uncertain'")
+
+
+#: The teacher-timed controls beside today's (:data:`CONSTANT_METHODS` and the learned methods).
+TEACHER_METHODS: dict[str, TeacherControl] = {
+    "teacher GMR-based GP": TeacherControl("firm"),
+    "teacher + perception via_variance": TeacherControl("via_variance"),
+    "teacher + hole uncertainty": TeacherControl("uncertain"),
+    "teacher + hole uncertainty + search": TeacherControl("uncertain", search=True)}
+
+
+def teacher_runs(panda: Panda, scene: PegInHoleScene, model: object, prior_mean: Callable, draw,
+                 errors: Sequence[float],
+                 clearances: Sequence[float], direction: np.ndarray, planner: Callable,
+                 make_planner: Callable | None = None, methods: Sequence[str] = tuple(TEACHER_METHODS),
+                 perception_std: float = PERCEPTION_STD, bore: Bore = Bore(), pattern: SearchPattern = SearchPattern(),
+                 **plant_options) -> list[dict]:
+    """The teacher-timed controls of one seed: plan to the perceived hole, insert into the true one.
+
+    ``model`` is the GMR-based GP fitted on the seed's teacher-timed demonstrations (``draw``, from
+    :func:`robots.peg.task.draw_seed` of a teacher-timed :class:`SeedSpec`), ``prior_mean`` its prior's mean (the
+    via-point rule's), ``planner`` ``(posterior, times, x0) -> plan`` (precision scale 1), ``make_planner`` the
+    re-planner factory of the search (:func:`robots.peg.search.search_run`). Records as :func:`compliance_runs`'s
+    (``precision_scale`` 1), with ``over_limit``, ``rim_speed`` and, for the search, ``search``.
+    """
+    unknown = [m for m in methods if m not in TEACHER_METHODS]
+    if unknown:
+        raise ValueError(f"methods {unknown} are not in TEACHER_METHODS {list(TEACHER_METHODS)}")
+    timing = timing_of(draw.timing)
+    plants = physical_plants(panda, scene, clearances, bore, **plant_options)
+    cov = positive(perception_std, "perception_std", allow_zero=True) ** 2 * np.eye(3)
+    records = []
+    for e in errors:
+        perceived = perceived_scene(scene, e, direction)
+        firm = via_point_rule(prior_mean, draw.start, perceived, jitter=draw.via_jitter, timing=timing)
+        firm = firm.without("above-hole")
+        plans, searches = {}, {}
+        for name in methods:
+            control = TEACHER_METHODS[name]
+            if control.search:
+                if make_planner is None:
+                    raise ValueError(f"{name!r} needs make_planner (the re-planner of the search)")
+                searches[name] = firm
+                continue
+            if control.hole == "firm":
+                posterior = model.condition(*firm)
+            elif control.hole == "via_variance":
+                loose = via_point_rule(prior_mean, draw.start, perceived, jitter=draw.via_jitter, timing=timing,
+                                       hole_variance=hole_via_variance(cov)).without("above-hole")
+                posterior = model.condition(*loose)
+            else:
+                posterior = HoleUncertainPosterior(model, firm, cov)
+            plans[name] = experiment.plan_reproduction(planner, posterior, draw.start, timing)
+        for c, plant in plants.items():
+            for name in methods:
+                if name in searches:
+                    ev = search_run(panda, plant, model, searches[name], draw.start, make_planner, cov, timing=timing,
+                                    pattern=pattern)
+                    stiffness = float("nan")
+                else:
+                    ev = evaluate_physical(panda, scene, plans[name], plant=plant,
+                                           **experiment.physical_controller(timing))
+                    stiffness = median_stiffness(plans[name])
+                records.append({"hole_error_mm": round(1000 * float(e), 6), "clearance_mm": round(1000 * c, 6),
+                                "precision_scale": 1.0, "method": name, "stiffness_per_s2": stiffness,
+                                **ev.to_dict()})
+    return records
+
+
 #: The error direction's generator of a seed: ``SeedSequence([seed, DIRECTION_STREAM])``, apart from the seed's draws.
 DIRECTION_STREAM = 19
 
 
 def compliance_seed(seed: int, learners: Mapping[str, Callable], planners: Mapping[float, Callable],
                     errors_mm: Sequence[float], clearances_mm: Sequence[float],
-                    methods: Sequence[str] = (REFERENCE_METHOD, "MOGP")) -> dict:
+                    methods: Sequence[str] = (REFERENCE_METHOD, "MOGP"), *, timing: str = "legacy",
+                    teacher_methods: Sequence[str] = (), make_planner: Callable | None = None,
+                    teacher_clearances_mm: Sequence[float] | None = None) -> dict:
     """One seed of the compliance experiment, the unit of work of a process or a cluster worker.
 
     The seed's demonstrations, start and via-point jitter (:func:`robots.peg_in_hole.draw_seed`), the models of
@@ -143,6 +250,11 @@ def compliance_seed(seed: int, learners: Mapping[str, Callable], planners: Mappi
     plans of ``methods`` to the perceived hole (``planners[scale]``: the planner of
     :func:`robots.experiment.plan_reproduction`), run by :func:`compliance_runs` on the true scene (the paper's new
     situation) for every clearance. Learners and planners are picklable pieces of installed packages.
+
+    Today's controls run on the ``timing``'s demonstrations (``"legacy"``: the earlier tables'); the
+    ``teacher_methods`` (:data:`TEACHER_METHODS`) on the same seed's teacher-timed demonstrations, at precision
+    scale 1 (``planners[1.0]``), the search with ``make_planner`` (:func:`teacher_runs`), at
+    ``teacher_clearances_mm`` (default: ``clearances_mm``).
 
     Returns
     -------
@@ -158,18 +270,31 @@ def compliance_seed(seed: int, learners: Mapping[str, Callable], planners: Mappi
         from contextlib import nullcontext as threadpool_limits
     with threadpool_limits(1):
         panda = Panda()
-        draw = draw_seed(SeedSpec(seed))
-        models, _ = experiment.fit_learners(draw.demos, learners)
-        chosen = {m: experiment.METHODS[m] for m in methods}
-        prior = experiment.prior_mean(models[experiment.PRIOR])
-
-        def plans_for(perceived: PegInHoleScene, scale: float) -> dict:
-            via = via_point_rule(prior, draw.start, perceived, jitter=draw.via_jitter)
-            posts = experiment.posteriors(models, via, chosen)
-            return {m: experiment.plan_reproduction(planners[scale], posts[m], draw.start) for m in chosen}
-
         direction = error_direction(np.random.SeedSequence([seed, DIRECTION_STREAM]))
-        records = compliance_runs(panda, new_situation_scene(), plans_for, [e / 1000 for e in errors_mm],
-                                  [c / 1000 for c in clearances_mm], list(planners), direction)
+        errors, clearances = [e / 1000 for e in errors_mm], [c / 1000 for c in clearances_mm]
+        records = []
+        if methods:
+            draw = draw_seed(SeedSpec(seed, timing=timing))
+            models, _ = experiment.fit_learners(draw.demos, learners, timing)
+            chosen = {m: experiment.METHODS[m] for m in methods}
+            prior = experiment.prior_mean(models[experiment.PRIOR])
+
+            def plans_for(perceived: PegInHoleScene, scale: float) -> dict:
+                via = via_point_rule(prior, draw.start, perceived, jitter=draw.via_jitter, timing=timing)
+                posts = experiment.posteriors(models, via, chosen)
+                return {m: experiment.plan_reproduction(planners[scale], posts[m], draw.start, timing)
+                        for m in chosen}
+
+            records += compliance_runs(panda, new_situation_scene(), plans_for, errors, clearances, list(planners),
+                                       direction)
+        if teacher_methods:
+            draw = draw_seed(SeedSpec(seed, timing="teacher"))
+            gp_learners = {k: learners[k] for k in (experiment.PRIOR, "gp")}
+            models, _ = experiment.fit_learners(draw.demos, gp_learners, "teacher")
+            teacher_clearances = clearances if teacher_clearances_mm is None else [
+                c / 1000 for c in teacher_clearances_mm]
+            records += teacher_runs(panda, new_situation_scene(), models["gp"],
+                                    experiment.prior_mean(models[experiment.PRIOR]), draw, errors, teacher_clearances,
+                                    direction, planners[1.0], make_planner, teacher_methods)
     return {"seed": int(seed), "direction": direction.tolist(), "records": records,
             "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}

@@ -22,7 +22,8 @@ from ..scene import PegInHoleScene
 from ..simulation import SimulationLog, simulate
 from .task import INSERT_DEPTH
 
-__all__ = ["SETTLE", "FORCE_THRESHOLD_N", "PRESS_FORCE_N", "PhysicalEvaluation", "evaluate_physical",
+__all__ = ["SETTLE", "FORCE_THRESHOLD_N", "PRESS_FORCE_N", "TEACHER_CONTROLLER", "PhysicalEvaluation",
+           "evaluate_physical",
            "summarise_physical", "cell_entry", "plant_config", "finite_median", "over_limit", "rim_speed",
            "physical_verdict"]
 
@@ -31,9 +32,14 @@ SETTLE = 0.3
 #: The contact force a Franka's collision reflex stops at, N: the Cartesian force threshold libfranka's examples
 #: set (``setCollisionBehavior``), read through the 30 Hz sensor filter (``over_limit``).
 FORCE_THRESHOLD_N = 20.0
+#: The teacher-timed controls' controller (``robots.physics.plant_controller`` keywords): the press bounded to
+#: :data:`PRESS_FORCE_N` along the insertion axis and the peg held upright four times stiffer than the default
+#: (orientation gain 1600 1/s²): with the compliance sideways at the tip, a tilted peg wedges in a 0.2 mm bore.
+TEACHER_CONTROLLER = {"force_limit": 5.0, "orientation_stiffness": 1600.0}
 #: The controller's bound on the static press along the insertion axis, N (``OperationalSpaceController``'s
-#: ``force_limit``): half the threshold, the rest is the margin for the impact at the rim and for friction.
-PRESS_FORCE_N = 10.0
+#: ``force_limit``): a quarter of the threshold. A sudden stop of the arm's axial mass m at speed v reads about
+#: m v / τ more through the 30 Hz filter (τ = 5.3 ms; 5.8 kg at 1 cm/s: 11 N), and friction adds to it.
+PRESS_FORCE_N = 5.0
 
 
 @dataclass(eq=False)
@@ -81,7 +87,8 @@ _FIELDS = ("inserted", "jammed", "collided", "depth", "radial_offset", "peak_for
 def evaluate_physical(panda: Panda, scene: PegInHoleScene, plan: CartesianPlan, bore: Bore = Bore(), *,
                       contact: ContactModel = ContactModel(), extras: PlantExtras = PlantExtras(),
                       plant: MujocoPlant | None = None, settle: float = SETTLE, depth: float = INSERT_DEPTH,
-                      keep_log: bool = False, force_limit: float | None = None) -> PhysicalEvaluation:
+                      keep_log: bool = False, force_limit: float | None = None,
+                      controller_options: Mapping | None = None) -> PhysicalEvaluation:
     """Run ``plan`` on the MuJoCo plant of ``scene`` and judge it physically.
 
     Parameters
@@ -103,6 +110,9 @@ def evaluate_physical(panda: Panda, scene: PegInHoleScene, plan: CartesianPlan, 
     force_limit : float, optional
         N: the controller bounds its press along the insertion axis to this (``OperationalSpaceController``'s
         ``force_limit``, e.g. :data:`PRESS_FORCE_N`); None: the plan's impedance alone.
+    controller_options : mapping, optional
+        More keywords of the plant's controller (``robots.physics.plant_controller``), e.g.
+        ``orientation_stiffness``.
     """
     if not isinstance(plan, CartesianPlan):
         raise TypeError(f"plan must be a robots.CartesianPlan (use CartesianPlan.from_lqr), got {type(plan).__name__}")
@@ -111,7 +121,10 @@ def evaluate_physical(panda: Panda, scene: PegInHoleScene, plan: CartesianPlan, 
     elif not isinstance(plant, MujocoPlant):
         raise TypeError(f"plant must be a robots.physics.MujocoPlant, got {type(plant).__name__}")
     settle = positive(settle, "settle", allow_zero=True)
-    controller = None if force_limit is None else plant_controller(panda, plant, force_limit=force_limit)
+    options = dict(controller_options or {})
+    if force_limit is not None:
+        options["force_limit"] = force_limit
+    controller = plant_controller(panda, plant, **options) if options else None
     log = simulate(panda, plan, controller, plant=plant, duration=plan.duration + settle)
     return physical_verdict(plant, log, depth, keep_log)
 

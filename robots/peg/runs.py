@@ -32,10 +32,10 @@ from ..physics import MujocoPlant
 from ..plan import CartesianPlan
 from ..scene import PegInHoleScene
 from . import task
-from .judge import evaluate_physical
+from .judge import TEACHER_CONTROLLER, evaluate_physical
 
 __all__ = ["PRIOR", "Method", "METHODS", "SeedRun", "fit_learners", "posteriors", "plan_reproduction", "run_seed",
-           "run_seed_in_process"]
+           "run_seed_in_process", "physical_controller"]
 
 #: The learner whose model is the prior of the via-point rule (and of the unconditioned reproduction "GMR").
 PRIOR = "prior"
@@ -100,9 +100,10 @@ class SeedRun:
         return replace(self, evaluations=evaluations, draw=None, models=None, posteriors=None, physical=physical)
 
 
-def fit_learners(demos: Sequence[np.ndarray], learners: Mapping[str, Callable]) -> tuple[dict[str, object],
-                                                                                         tuple[str, ...]]:
-    """Every learner on the demonstrations (sampled every ``DEMO_DT``); returns (models, warnings raised).
+def fit_learners(demos: Sequence[np.ndarray], learners: Mapping[str, Callable],
+                 timing: str | task.DemoTiming = task.DEFAULT_TIMING) -> tuple[dict[str, object], tuple[str, ...]]:
+    """Every learner on the demonstrations (sampled every ``timing``'s step: ``DEMO_DT`` in the legacy timing);
+    returns (models, warnings raised).
 
     Raises
     ------
@@ -116,7 +117,8 @@ def fit_learners(demos: Sequence[np.ndarray], learners: Mapping[str, Callable]) 
         raise TypeError(f"learners has no {PRIOR!r} entry (the via-point rule's prior); keys: {sorted(learners)}")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        models = {name: fit(demos, task.DEMO_DT) for name, fit in learners.items()}
+        dt = task.DEMO_DT if task.timing_of(timing) is task.LEGACY_TIMING else task.timing_of(timing).dt
+        models = {name: fit(demos, dt) for name, fit in learners.items()}
     return models, tuple(dict.fromkeys(f"{w.category.__name__}: {w.message}" for w in caught))
 
 
@@ -134,9 +136,10 @@ def posteriors(models: Mapping[str, object], via: task.ViaPoints,
             for name, m in methods.items()}
 
 
-def plan_reproduction(planner: Callable, posterior: object, start: np.ndarray) -> CartesianPlan:
-    """The reproduction's Cartesian plan: ``planner(posterior, plan_times(), x0)`` from rest at ``start``."""
-    return CartesianPlan.from_lqr(planner(posterior, task.plan_times(), np.r_[start, 0.0, 0.0, 0.0]))
+def plan_reproduction(planner: Callable, posterior: object, start: np.ndarray,
+                      timing: str | task.DemoTiming = task.DEFAULT_TIMING) -> CartesianPlan:
+    """The reproduction's Cartesian plan: ``planner(posterior, plan_times(timing), x0)`` from rest at ``start``."""
+    return CartesianPlan.from_lqr(planner(posterior, task.plan_times(timing), np.r_[start, 0.0, 0.0, 0.0]))
 
 
 def run_seed(spec: task.SeedSpec, learners: Mapping[str, Callable], planner: Callable, *, panda: Panda | None = None,
@@ -179,24 +182,34 @@ def run_seed(spec: task.SeedSpec, learners: Mapping[str, Callable], planner: Cal
         methods = {m: METHODS[m] for m in methods}
     panda = Panda() if panda is None else panda
     draw = task.draw_seed(spec, variability)
-    models, caught = fit_learners(draw.demos, learners)
+    models, caught = fit_learners(draw.demos, learners, spec.timing)
     prior = models[PRIOR]
     scene = task.new_situation_scene() if scene is None else scene
     via = task.via_point_rule(prior_mean(prior), draw.start, scene, jitter=draw.via_jitter,
-                              obstacle_out_time=obstacle_out_time)
+                              obstacle_out_time=obstacle_out_time, timing=spec.timing)
     posts = posteriors(models, via, methods)
     push_at = task.push_times(lambda x: prior.predict(x)[1], via) if push is not None else None
-    evaluations = {name: task.evaluate(panda, scene, plan_reproduction(planner, posts[name], draw.start), via, push,
-                                       push_at) for name in methods}
+    evaluations = {name: task.evaluate(panda, scene, plan_reproduction(planner, posts[name], draw.start, spec.timing),
+                                       via, push, push_at) for name in methods}
     summaries = {name: describe_model(models[name]) for name, describe_model in (describe or {}).items()}
     physical = None
     if plant == "mujoco":  # issue 19: the physical judge
         world = MujocoPlant(panda, scene)
-        physical = {name: evaluate_physical(panda, scene, e.plan, plant=world, keep_log=keep)
-                    for name, e in evaluations.items()}
+        physical = {name: evaluate_physical(panda, scene, e.plan, plant=world, keep_log=keep,
+                                            **physical_controller(spec.timing)) for name, e in evaluations.items()}
     run = SeedRun(spec.seed, draw.start, via, push_at, evaluations, caught, summaries,
                   time.perf_counter() - wall, time.process_time() - cpu, draw, models, posts, physical)
     return run if keep else run.light()
+
+
+def physical_controller(timing: str | task.DemoTiming) -> dict:
+    """The keywords of :func:`robots.peg.judge.evaluate_physical` for a timing: the teacher's controls press with at
+    most :data:`~robots.peg.judge.PRESS_FORCE_N` (:data:`~robots.peg.judge.TEACHER_CONTROLLER`); the legacy ones
+    are the earlier tables' (no bound)."""
+    if task.timing_of(timing).insertion_speed is None:
+        return {}
+    options = dict(TEACHER_CONTROLLER)
+    return {"force_limit": options.pop("force_limit"), "controller_options": options}
 
 
 def run_seed_in_process(spec: task.SeedSpec, learners: Mapping[str, Callable], planner: Callable,

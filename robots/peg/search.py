@@ -32,7 +32,7 @@ from ..physics import MujocoPlant, plant_controller
 from ..plan import CartesianPlan
 from ..simulation import simulate
 from . import task
-from .judge import PRESS_FORCE_N, SETTLE, PhysicalEvaluation, physical_verdict
+from .judge import SETTLE, TEACHER_CONTROLLER, PhysicalEvaluation, physical_verdict
 
 __all__ = ["SearchPattern", "SearchOutcome", "search_via_points", "search_run"]
 
@@ -50,7 +50,7 @@ class SearchPattern:
     radii: tuple[float, ...] = (0.0025, 0.005)
     points: tuple[int, ...] = (6, 10)
     lift: float = 0.002
-    move_time: float = 0.15
+    move_time: float = 0.25
     stall_speed: float = 0.002
     stall_window: float = 0.1
     lead: float = 0.001
@@ -138,8 +138,8 @@ def search_via_points(via: task.ViaPoints, offset: np.ndarray, t_from: float | N
 
 def search_run(panda: Panda, plant: MujocoPlant, model: object, via: task.ViaPoints, start: np.ndarray,
                make_planner: Callable, covariance: np.ndarray, *, timing: str | task.DemoTiming = task.DEFAULT_TIMING,
-               pattern: SearchPattern = SearchPattern(), force_limit: float = PRESS_FORCE_N, settle: float = SETTLE,
-               blend_steps: int = 5, keep_log: bool = False) -> PhysicalEvaluation:
+               pattern: SearchPattern = SearchPattern(), controller_options: dict | None = None,
+               settle: float = SETTLE, blend_steps: int = 5, keep_log: bool = False) -> PhysicalEvaluation:
     """Run the teacher-timed plan with perception's hole uncertainty on ``plant`` and search when it stalls.
 
     Parameters
@@ -156,9 +156,11 @@ def search_run(panda: Panda, plant: MujocoPlant, model: object, via: task.ViaPoi
         ``make_planner(model, times, *, via_variance)`` -> a prepared-on-demand re-planner with ``update``.
     covariance : array-like, shape (3, 3)
         Perception's covariance of the hole (:class:`robots.peg.task.HoleUncertainPosterior`).
-    timing, pattern, force_limit, settle, blend_steps, keep_log
-        The demonstrations' timing, the search, the controller's press limit (N), the seconds after the plan,
-        the blend of a new plan (control steps), keep the log.
+    timing, pattern, settle, blend_steps, keep_log
+        The demonstrations' timing, the search, the seconds after the plan, the blend of a new plan (control
+        steps), keep the log.
+    controller_options : dict, optional
+        The plant controller's keywords (default :data:`robots.peg.judge.TEACHER_CONTROLLER`: the press bounded).
 
     Returns
     -------
@@ -182,7 +184,8 @@ def search_run(panda: Panda, plant: MujocoPlant, model: object, via: task.ViaPoi
     result = planner.update(0.0, np.r_[start, 0.0, 0.0, 0.0], x_others, y_others)
     if not result.replanned:
         raise RuntimeError(f"the initial plan failed: {result.reasons}")
-    controller = plant_controller(panda, plant, force_limit=force_limit)
+    controller = plant_controller(panda, plant, **(TEACHER_CONTROLLER if controller_options is None
+                                                   else controller_options))
     offsets = pattern.offsets()
     outcome = SearchOutcome(reach_m=pattern.reach)
     state = {"plan": CartesianPlan.from_lqr(result.plan), "next_check": timing.rim_time, "history": [],

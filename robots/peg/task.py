@@ -41,7 +41,8 @@ CYLINDER_XY = np.array(DEFAULT_CYLINDER_XY)
 __all__ = [
     "DemoTiming", "TEACHER_TIMING", "LEGACY_TIMING", "TIMINGS", "DEFAULT_TIMING", "timing_of", "AXIS_SPACING",
     "AXIAL_VIA_VARIANCE", "HOLE_LABELS", "HoleUncertainPosterior", "hole_via_points", "hole_via_variance",
-    "START_POSITION", "CYLINDER_XY", "DURATION", "DEMO_DT", "PLAN_DT", "ALIGN_TIME", "PRE_INSERT", "INSERT_DEPTH", "CLEARANCE", "FOOTPRINT_MARGIN",
+    "START_POSITION", "CYLINDER_XY", "DURATION", "DEMO_DT", "PLAN_DT", "ALIGN_TIME", "PRE_INSERT", "INSERT_DEPTH",
+    "CLEARANCE", "FOOTPRINT_MARGIN",
     "VIA_NOISE", "OBSTACLE_XY", "OBSTACLE_SIZE", "HOLE_OFFSET", "PEDESTAL_HEIGHT",
     "demonstration_scene", "new_situation_scene", "situation_scene", "moved_scene", "route_point", "rim",
     "DemoVariability", "demo_times", "plan_times", "make_demos", "check_feasible",
@@ -202,11 +203,12 @@ class DemoTiming:
 
     Two timings are defined (:data:`TIMINGS`):
 
-    - ``"teacher"`` (:data:`TEACHER_TIMING`, the peg task's default): the approach to ``PRE_INSERT`` above the
-      rim in ``approach`` s; a slow-down to ``contact_height`` above the rim in ``slow_down`` s (minimum jerk, to
-      rest); then the insertion at a constant ``insertion_speed`` (reached and left over ``ramp`` s with a
-      minimum-jerk velocity profile) through the rim to ``INSERT_DEPTH`` below it; the peg held there until
-      ``duration``. The rim is crossed at ``insertion_speed`` (the cruise covers it).
+    - ``"teacher"`` (:data:`TEACHER_TIMING`, the peg task's default), as a person teaches it: the approach to
+      ``PRE_INSERT`` above the rim in ``approach`` s; a slow-down to ``contact_height`` above the rim in
+      ``slow_down`` s (minimum jerk, to rest); the insertion at ``insertion_speed`` through the rim down to
+      ``rim_depth`` below it (the chamfer and the bore's mouth), then at ``bore_speed`` to ``INSERT_DEPTH`` below
+      the rim; each change of speed a minimum-jerk velocity profile of ``ramp`` s; the peg held there until
+      ``duration``. The rim is crossed at ``insertion_speed``.
     - ``"legacy"`` (:data:`LEGACY_TIMING`, the timing of the earlier tables): the approach in 2 s, then one
       minimum-jerk descent from ``PRE_INSERT`` above to ``INSERT_DEPTH`` below the rim in 1 s (0.19 m/s at the
       rim); 3 s in all.
@@ -218,20 +220,27 @@ class DemoTiming:
     name: str = "teacher"
     approach: float = ALIGN_TIME
     slow_down: float = 0.8
-    contact_height: float = 0.01
-    insertion_speed: float | None = 0.02
+    contact_height: float = 0.005
+    insertion_speed: float | None = 0.01
+    rim_depth: float = 0.003
+    bore_speed: float = 0.02
     ramp: float = 0.2
-    duration: float = 8.5
+    duration: float = 9.5
     n_samples: int = 100
 
     def __post_init__(self):
-        for name in ("approach", "slow_down", "contact_height", "ramp", "duration"):
+        for name in ("approach", "slow_down", "contact_height", "rim_depth", "bore_speed", "ramp", "duration"):
             object.__setattr__(self, name, positive(getattr(self, name), f"DemoTiming.{name}", allow_zero=True))
         if self.insertion_speed is not None:
             object.__setattr__(self, "insertion_speed", positive(self.insertion_speed, "DemoTiming.insertion_speed"))
-            if self.contact_height < 0.5 * self.insertion_speed * self.ramp:
+            positive(self.bore_speed, "DemoTiming.bore_speed")
+            positive(self.ramp, "DemoTiming.ramp")
+            v, w, r = self.insertion_speed, self.bore_speed, self.ramp
+            if self.contact_height < 0.5 * v * r:
                 raise ValueError("DemoTiming.contact_height is shorter than the speed ramp: the rim would be crossed "
                                  "before the insertion speed is reached")
+            if self._travel - self._rim_travel < 0.5 * r * (v + w) + 0.5 * w * r:
+                raise ValueError("DemoTiming: the bore is too short for the ramps to bore_speed and back")
         if self.insertion_end > self.duration + 1e-9:
             raise ValueError(f"DemoTiming: the insertion ends at {self.insertion_end:.3f} s, after the duration "
                              f"{self.duration} s")
@@ -239,7 +248,7 @@ class DemoTiming:
     @classmethod
     def legacy(cls) -> DemoTiming:
         """The earlier tables' timing: 2 s approach, 1 s minimum-jerk insertion, 3 s."""
-        return cls("legacy", ALIGN_TIME, 0.0, PRE_INSERT, None, 0.0, DURATION, 100)
+        return cls("legacy", ALIGN_TIME, 0.0, PRE_INSERT, None, 0.0, 0.0, 0.0, DURATION, 100)
 
     @property
     def dt(self) -> float:
@@ -256,11 +265,23 @@ class DemoTiming:
         return self.contact_height + INSERT_DEPTH
 
     @property
+    def _rim_travel(self) -> float:
+        return self.contact_height + self.rim_depth
+
+    def _phases(self) -> tuple[np.ndarray, np.ndarray]:
+        """Durations and distances of the insertion's five phases (ramp up, rim, change, bore, ramp down)."""
+        v, w, r = self.insertion_speed, self.bore_speed, self.ramp
+        d_rim = self._rim_travel - 0.5 * v * r
+        d_bore = self._travel - self._rim_travel - 0.5 * r * (v + w) - 0.5 * w * r
+        return (np.array([r, d_rim / v, r, d_bore / w, r]),
+                np.array([0.5 * v * r, d_rim, 0.5 * r * (v + w), d_bore, 0.5 * w * r]))
+
+    @property
     def insertion_end(self) -> float:
         """When the tip reaches ``INSERT_DEPTH`` below the rim, s."""
         if self.insertion_speed is None:
             return self.duration
-        return self.insertion_start + self._travel / self.insertion_speed + self.ramp
+        return self.insertion_start + float(self._phases()[0].sum())
 
     @property
     def rim_time(self) -> float:
@@ -277,6 +298,13 @@ class DemoTiming:
             return 1.875 * (PRE_INSERT + INSERT_DEPTH) / (self.duration - self.approach)  # minimum jerk's peak
         return self.insertion_speed
 
+    @property
+    def peak_speed(self) -> float:
+        """The demonstrated tip's largest speed after the approach (in the bore), m/s."""
+        if self.insertion_speed is None:
+            return self.rim_speed
+        return max(self.bore_speed, self.insertion_speed, 1.875 * (PRE_INSERT - self.contact_height) / self.slow_down)
+
     def descent(self, t: ArrayLike) -> np.ndarray:
         """Fraction of the descent from ``PRE_INSERT`` above to ``INSERT_DEPTH`` below the rim done at ``t``, in
         [0, 1] (0 before the approach's end)."""
@@ -284,31 +312,42 @@ class DemoTiming:
         if self.insertion_speed is None:
             return _minimum_jerk((t - self.approach) / (self.duration - self.approach))
         first = (PRE_INSERT - self.contact_height) * _minimum_jerk((t - self.approach) / max(self.slow_down, 1e-12))
-        v, ramp = self.insertion_speed, self.ramp
-        tau = np.clip(t - self.insertion_start, 0.0, None)
-        cruise_end = self._travel / v - ramp  # end of the cruise, s after insertion_start + ... (ramp-up included)
-        up = v * ramp * _minimum_jerk_integral(tau / ramp) if ramp > 0 else v * tau
-        cruise = 0.5 * v * ramp + v * (tau - ramp)
-        u = (tau - ramp - cruise_end) / ramp if ramp > 0 else np.zeros_like(tau)
-        down = 0.5 * v * ramp + v * cruise_end + v * ramp * (np.clip(u, 0, 1) - _minimum_jerk_integral(u))
-        d = np.where(tau <= ramp, up, np.where(tau <= ramp + cruise_end, cruise, down))
+        v, w, r = self.insertion_speed, self.bore_speed, self.ramp
+        durations, distances = self._phases()
+        starts, done = np.r_[0.0, np.cumsum(durations)], np.r_[0.0, np.cumsum(distances)]
+        tau = np.clip(t - self.insertion_start, 0.0, starts[-1])
+        phase = np.clip(np.searchsorted(starts, tau, side="right") - 1, 0, 4)
+        u = np.clip((tau - starts[phase]) / durations[phase], 0.0, 1.0)
+        within = np.select([phase == 0, phase == 1, phase == 2, phase == 3],
+                           [v * r * _minimum_jerk_integral(u), v * (tau - starts[1]),
+                            v * r * u + (w - v) * r * _minimum_jerk_integral(u), w * (tau - starts[3])],
+                           w * r * (u - _minimum_jerk_integral(u)))
+        d = np.where(t > self.insertion_start, done[phase] + within, 0.0)
         return (first + np.minimum(d, self._travel)) / (PRE_INSERT + INSERT_DEPTH)
 
     def height(self, t: ArrayLike) -> np.ndarray:
         """The demonstrated tip's height above the rim at ``t`` >= ``approach``, m."""
         return PRE_INSERT - (PRE_INSERT + INSERT_DEPTH) * self.descent(t)
 
+    def scaled_speed(self, factor: float) -> DemoTiming:
+        """The same timing with both insertion speeds times ``factor`` (a demonstrator's own pace)."""
+        if self.insertion_speed is None:
+            return self
+        return replace(self, insertion_speed=self.insertion_speed * factor, bore_speed=self.bore_speed * factor)
+
     def to_dict(self) -> dict:
         """JSON-ready fields and the derived times and speeds."""
         return {"name": self.name, "approach_s": self.approach, "slow_down_s": self.slow_down,
                 "contact_height_m": self.contact_height, "insertion_speed_m_per_s": self.insertion_speed,
+                "rim_depth_m": self.rim_depth, "bore_speed_m_per_s": self.bore_speed,
                 "ramp_s": self.ramp, "duration_s": self.duration, "n_samples": self.n_samples,
                 "insertion_start_s": self.insertion_start, "rim_time_s": self.rim_time,
-                "insertion_end_s": self.insertion_end, "rim_speed_m_per_s": self.rim_speed}
+                "insertion_end_s": self.insertion_end, "rim_speed_m_per_s": self.rim_speed,
+                "peak_insertion_speed_m_per_s": self.peak_speed}
 
 
-#: The peg task's default timing: approach 2 s, slow-down 0.8 s to 1 cm above the rim, insertion at 2 cm/s
-#: (through the rim), at the end depth by 6.0 s, held to 8.5 s.
+#: The peg task's default timing: approach 2 s, slow-down 0.8 s to 5 mm above the rim, 1 cm/s through the rim
+#: to 3 mm below it, 2 cm/s in the bore, at the end depth by 6.6 s, held to 9.5 s.
 TEACHER_TIMING = DemoTiming()
 #: The timing of the earlier tables (3 s, 0.19 m/s at the rim).
 LEGACY_TIMING = DemoTiming.legacy()
@@ -348,8 +387,8 @@ class DemoVariability:
     start: float = 0.01  # start position
     timing: float = 0.08  # time warp of the free motion
     alignment: float = 0.0015  # position above the hole and at the end: small, the task is precise here
-    insertion_speed: float = 0.1  # the teacher's insertion speed, relative (clipped to ±2.5 σ); not in "legacy"
-    slow_down: float = 0.1  # the teacher's slow-down duration, relative (clipped to ±2.5 σ); not in "legacy"
+    insertion_speed: float = 0.05  # the teacher's insertion speed, relative (clipped to ±2.5 σ); not in "legacy"
+    slow_down: float = 0.05  # the teacher's slow-down duration, relative (clipped to ±2.5 σ); not in "legacy"
 
     def __post_init__(self):
         for name in ("lateral", "height", "start", "timing", "alignment", "insertion_speed", "slow_down"):
@@ -409,8 +448,7 @@ def make_demos(n_demos: int = 3, random_state: int | np.random.Generator | None 
     for _ in range(n_demos):
         if timing.insertion_speed is not None:  # the teacher's own pace (the legacy demonstrations draw nothing)
             pace = np.clip(rng.standard_normal(2), -2.5, 2.5) * [variability.insertion_speed, variability.slow_down]
-            own = replace(timing, insertion_speed=timing.insertion_speed * (1.0 + pace[0]),
-                          slow_down=timing.slow_down * (1.0 + pace[1]))
+            own = replace(timing.scaled_speed(1.0 + pace[0]), slow_down=timing.slow_down * (1.0 + pace[1]))
             descent = own.descent(t)
         start = START_POSITION + variability.start * rng.standard_normal(3)
         above = top + np.r_[variability.alignment * rng.standard_normal(2), PRE_INSERT]
@@ -514,13 +552,15 @@ def via_point_rule(prior_mean: Callable[[np.ndarray], np.ndarray], start: np.nda
     5. With the teacher's timing (:class:`DemoTiming` with an ``insertion_speed``), the insertion axis: ``rim``
        (``insertion_start``, ``contact_height`` above the rim), ``axis`` points every ``AXIS_SPACING`` s from the
        approach's end to the timing's duration at the demonstrated height above the rim
-       (:meth:`DemoTiming.height`), and ``hold`` (the timing's ``duration``, at the end). They carry the demonstrated insertion, slow through the rim, to the
+       (:meth:`DemoTiming.height`), and ``hold`` (the timing's ``duration``, at the end). They carry the
+       demonstrated insertion, slow through the rim, to the
        perceived hole: without them the GMR-based GP would bend the demonstrated descent down to the new hole
        within a kernel lengthscale of the end (the legacy 0.6 m/s at the rim).
 
     The via-points derived from the hole (``above-hole``, ``rim``, ``axis``, ``end``, ``hold``) take
     ``hole_variance`` as their variance when it is given (in the teacher's timing by default
-    ``hole_via_variance(via_variance I)``: ``AXIAL_VIA_VARIANCE`` along the axis): what perception does not know about the hole's
+    ``hole_via_variance(via_variance I)``: ``AXIAL_VIA_VARIANCE`` along the axis): what perception does not know
+    about the hole's
     position (:func:`hole_via_variance`), a (3, 3) covariance per point.
 
     Parameters
@@ -764,6 +804,7 @@ class SeedDraw:
     demos: list[np.ndarray]
     start: np.ndarray
     via_jitter: np.ndarray
+    timing: str = DEFAULT_TIMING  # the demonstrations' timing (a key of TIMINGS)
 
 
 def draw_seed(spec: SeedSpec, variability: DemoVariability = DemoVariability(), n_demos: int = 3) -> SeedDraw:
@@ -772,7 +813,7 @@ def draw_seed(spec: SeedSpec, variability: DemoVariability = DemoVariability(), 
     demos = make_demos(n_demos, rng, variability, timing=spec.timing)
     start = START_POSITION + rng.uniform(-spec.start_jitter, spec.start_jitter, 3)
     jitter = rng.uniform(-spec.via_jitter, spec.via_jitter, (2, 3))
-    return SeedDraw(demos, start, jitter)
+    return SeedDraw(demos, start, jitter, timing_of(spec.timing).name)
 
 
 # ---------------------------------------------------------------------------------------------------- evaluation
