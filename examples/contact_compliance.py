@@ -57,6 +57,11 @@ ERRORS_MM = (0.0, 0.5, 1.0, 2.0, 4.0)
 CLEARANCES_MM = (0.2, 0.5, 1.0)
 SCALES = (0.1, 1.0, 10.0)
 TEACHER_CLEARANCES_MM = (0.2, 0.5)  # the teacher-timed controls: the clearances of the targets (scale 1)
+#: The errors of each teacher-timed control (mm): the proposed control and the timing alone over the targets' errors,
+#: the two variants where they differ from it (the machine is shared: the grid is what a 2-core box runs in ~30 min)
+TEACHER_ERRORS_MM = {"teacher GMR-based GP": (0.0, 1.0, 2.0, 4.0), "teacher + perception via_variance": (2.0, 4.0),
+                     "teacher + hole uncertainty": (2.0, 4.0),
+                     "teacher + hole uncertainty + search": (0.0, 1.0, 2.0, 4.0)}
 LEARNED = ("GMR-based GP", "MOGP")
 TEACHER = tuple(contact_task.TEACHER_METHODS)
 METHODS = LEARNED + tuple(contact_task.CONSTANT_METHODS) + TEACHER
@@ -72,18 +77,22 @@ STYLES = {"constant K (GMR-based GP median)": "--", "constant K (MOGP median)": 
 def grid(quick: bool = False) -> dict:
     """The grid's axes (errors and clearances in mm)."""
     if quick:
-        return {"errors_mm": [0.0, 2.0], "clearances_mm": [0.5], "scales": [1.0], "teacher_clearances_mm": [0.5]}
+        return {"errors_mm": [0.0, 2.0], "clearances_mm": [0.5], "scales": [1.0], "teacher_clearances_mm": [0.5],
+                "teacher_errors_mm": {m: [0.0, 2.0] for m in TEACHER}}
     return {"errors_mm": list(ERRORS_MM), "clearances_mm": list(CLEARANCES_MM), "scales": list(SCALES),
-            "teacher_clearances_mm": list(TEACHER_CLEARANCES_MM)}
+            "teacher_clearances_mm": list(TEACHER_CLEARANCES_MM),
+            "teacher_errors_mm": {m: list(e) for m, e in TEACHER_ERRORS_MM.items()}}
 
 
-def jobs(axes: dict, seeds) -> list:
+def jobs(axes: dict, seeds, legacy_from: dict | None = None) -> list:
     """``(function, args)`` per seed: ``robots.contact_task.compliance_seed`` with the experiment's learners and
     planners (``_peg``'s partials of installed packages), picklable by reference (a worker needs no examples)."""
     planners = {float(s): _peg.planner(s) for s in {*axes["scales"], 1.0}}
     return [(partial(contact_task.compliance_seed, timing="legacy", teacher_methods=TEACHER,
-                     make_planner=_peg.receding_planner(), teacher_clearances_mm=axes["teacher_clearances_mm"]),
-             (seed, _peg.learners(), planners, axes["errors_mm"], axes["clearances_mm"], LEARNED)) for seed in seeds]
+                     make_planner=_peg.receding_planner(), teacher_clearances_mm=axes["teacher_clearances_mm"],
+                     teacher_errors_mm=axes["teacher_errors_mm"]),
+             (seed, _peg.learners(), planners, axes["errors_mm"], axes["clearances_mm"],
+              () if legacy_from else LEARNED)) for seed in seeds]
 
 
 def _seed_path(out: Path, seed: int) -> Path:
@@ -103,12 +112,16 @@ def _done(out: Path, seed: int, axes: dict) -> dict | None:
 
 
 def run(out: Path, n_seeds: int = 20, workers: int = 2, backend: str = "loky", quick: bool = False,
-        progress: bool = True) -> dict:
-    """Run the seeds not yet in ``out/contact_runs`` (each written when it finishes), then write contact.json."""
+        progress: bool = True, legacy_from: dict | None = None) -> dict:
+    """Run the seeds not yet in ``out/contact_runs`` (each written when it finishes), then write contact.json.
+
+    ``legacy_from``: an earlier contact.json of the same grid whose cells give today's controls (legacy timing: the
+    same code, the same seeds) instead of rerunning them; only the teacher-timed controls run.
+    """
     from joblib import Parallel, delayed, parallel_config
     from tqdm import tqdm
 
-    axes = grid(quick)
+    axes = {**grid(quick), "legacy_rerun": legacy_from is None}
     (out / "contact_runs").mkdir(parents=True, exist_ok=True)
     results = {s: r for s in range(n_seeds) if (r := _done(out, s, axes)) is not None}
     todo = [s for s in range(n_seeds) if s not in results]
@@ -116,14 +129,24 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, backend: str = "loky", q
     if todo:
         bar = tqdm(total=len(todo), desc="seeds", unit="seed", disable=not progress, file=sys.stderr)
         with parallel_config(backend=backend, n_jobs=workers if backend == "loky" else -1):
-            for r in Parallel(return_as="generator_unordered")(delayed(f)(*a) for f, a in jobs(axes, todo)):
+            for r in Parallel(return_as="generator_unordered")(delayed(f)(*a)
+                                                               for f, a in jobs(axes, todo, legacy_from)):
                 r["axes"] = axes
                 write_json(_seed_path(out, r["seed"]), r)
                 results[r["seed"]] = r
                 bar.update()
         bar.close()
     records = [rec for s in sorted(results) for rec in results[s]["records"]]
-    data = {"cells": contact_task.compliance_cells(records), "methods": list(METHODS), "axes": axes,
+    cells = contact_task.compliance_cells(records)
+    if legacy_from is not None:  # today's controls from the earlier run, the teacher-timed ones beside them
+        key = ("hole_error_mm", "clearance_mm", "precision_scale")
+        merged = {tuple(c[k] for k in key): c for c in legacy_from["cells"]}
+        for c in cells:
+            old = merged.setdefault(tuple(c[k] for k in key), {**c, "methods": {}})
+            old["methods"] = {**old["methods"], **c["methods"]}
+            old["n_seeds_teacher"] = c["n_seeds"]
+        cells = [merged[k] for k in sorted(merged)]
+    data = {"cells": cells, "methods": list(METHODS), "axes": axes,
             "n_seeds": n_seeds, "plant": judge.plant_config(),
             "timing": {"legacy": task.LEGACY_TIMING.to_dict(), "teacher": task.TEACHER_TIMING.to_dict()},
             "teacher_controller": judge.TEACHER_CONTROLLER, "force_threshold_N": judge.FORCE_THRESHOLD_N,
@@ -242,14 +265,25 @@ def main(argv=None) -> dict:
                         help="with --backend dask: the scheduler's address (default: a local cluster of --workers)")
     parser.add_argument("--quick", action="store_true", help="2 seeds, errors 0 and 2 mm, clearance 0.5 mm, scale 1")
     parser.add_argument("--no-figures", action="store_true", help="skip the figures")
+    parser.add_argument("--legacy-from", type=Path, default=None,
+                        help="an earlier contact.json whose cells give today's (legacy-timed) controls: only the "
+                             "teacher-timed controls run")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     if args.scheduler is not None and args.backend != "dask":
         parser.error("argument --scheduler: only with --backend dask")
     check_outputs(parser, folders={"--out": args.out})
+    legacy = None
+    if args.legacy_from is not None:
+        try:
+            legacy = json.loads(args.legacy_from.read_text(encoding="utf-8"))
+            legacy["cells"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            parser.error(f"argument --legacy-from: cannot read the cells of {args.legacy_from}: {exc}")
     n_seeds = args.seeds or (2 if args.quick else 20)
     with dask_client(parser, args.backend, args.scheduler, args.workers, 10.0):  # joblib's Dask backend uses it
-        data = run(args.out, n_seeds, args.workers, args.backend, args.quick, progress=not args.no_progress)
+        data = run(args.out, n_seeds, args.workers, args.backend, args.quick, progress=not args.no_progress,
+                   legacy_from=legacy)
     if not args.no_figures:
         data["figures"] = make_figures(data, args.out)
         write_json(args.out / "contact.json", data)

@@ -242,7 +242,8 @@ def compliance_seed(seed: int, learners: Mapping[str, Callable], planners: Mappi
                     errors_mm: Sequence[float], clearances_mm: Sequence[float],
                     methods: Sequence[str] = (REFERENCE_METHOD, "MOGP"), *, timing: str = "legacy",
                     teacher_methods: Sequence[str] = (), make_planner: Callable | None = None,
-                    teacher_clearances_mm: Sequence[float] | None = None) -> dict:
+                    teacher_clearances_mm: Sequence[float] | None = None,
+                    teacher_errors_mm: Mapping[str, Sequence[float]] | None = None) -> dict:
     """One seed of the compliance experiment, the unit of work of a process or a cluster worker.
 
     The seed's demonstrations, start and via-point jitter (:func:`robots.peg_in_hole.draw_seed`), the models of
@@ -254,7 +255,8 @@ def compliance_seed(seed: int, learners: Mapping[str, Callable], planners: Mappi
     Today's controls run on the ``timing``'s demonstrations (``"legacy"``: the earlier tables'); the
     ``teacher_methods`` (:data:`TEACHER_METHODS`) on the same seed's teacher-timed demonstrations, at precision
     scale 1 (``planners[1.0]``), the search with ``make_planner`` (:func:`teacher_runs`), at
-    ``teacher_clearances_mm`` (default: ``clearances_mm``).
+    ``teacher_clearances_mm`` (default: ``clearances_mm``) and ``teacher_errors_mm[method]`` (default:
+    ``errors_mm``).
 
     Returns
     -------
@@ -293,8 +295,14 @@ def compliance_seed(seed: int, learners: Mapping[str, Callable], planners: Mappi
             models, _ = experiment.fit_learners(draw.demos, gp_learners, "teacher")
             teacher_clearances = clearances if teacher_clearances_mm is None else [
                 c / 1000 for c in teacher_clearances_mm]
-            records += teacher_runs(panda, new_situation_scene(), models["gp"],
-                                    experiment.prior_mean(models[experiment.PRIOR]), draw, errors, teacher_clearances,
-                                    direction, planners[1.0], make_planner, teacher_methods)
+            groups: dict = {}  # the methods by their errors (one plan per error and method)
+            for name in teacher_methods:
+                own = (teacher_errors_mm or {}).get(name, errors_mm)
+                groups.setdefault(tuple(float(e) for e in own), []).append(name)
+            for own, names in groups.items():
+                records += teacher_runs(panda, new_situation_scene(), models["gp"],
+                                        experiment.prior_mean(models[experiment.PRIOR]), draw,
+                                        [e / 1000 for e in own], teacher_clearances, direction, planners[1.0],
+                                        make_planner, names)
     return {"seed": int(seed), "direction": direction.tolist(), "records": records,
             "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}
