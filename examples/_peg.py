@@ -73,6 +73,7 @@ def config(push: task.PushSpec, spec: task.SeedSpec) -> dict:
     return {"controller": plan_settings().to_dict(), "learners": {"n_components": N_COMPONENTS, "bounds": BOUNDS,
                                                                    "gmm": GMM_OPTIONS, "initial": INITIAL,
                                                                    "mogp_iterations": MOGP_ITERATIONS},
-            "push": asdict(push), "robustness": asdict(spec), "duration_s": task.DURATION,
-            "plan_dt_s": task.PLAN_DT, "demo_dt_s": task.DEMO_DT, "via_variance_m2": task.VIA_NOISE,
+            "push": asdict(push), "robustness": asdict(spec), "duration_s": task.timing_of(spec.timing).duration,
+            "timing": task.timing_of(spec.timing).to_dict(),
+            "plan_dt_s": task.PLAN_DT, "demo_dt_s": task.timing_of(spec.timing).dt, "via_variance_m2": task.VIA_NOISE,
             "obstacle": {"center": box.center.tolist(), "size": box.size.tolist()}}

@@ -25,5 +25,6 @@ def plot_stiffness(ax, logs: dict, colors: dict[str, str], **line) -> None:
     for name, log in logs.items():
         ax.semilogy(log.t, np.trace(log.stiffness_physical, axis1=1, axis2=2) / 3, color=colors[name], label=name,
                     **line)
-    ax.set(xlabel="t [s]", ylabel="stiffness Λ K_p, mean eigenvalue [N/m]", xlim=(0, task.DURATION))
+    end = max((float(log.t[-1]) for log in logs.values()), default=task.DURATION)
+    ax.set(xlabel="t [s]", ylabel="stiffness Λ K_p, mean eigenvalue [N/m]", xlim=(0, end))
     ax.legend(fontsize=8, loc="lower right")

@@ -228,6 +228,62 @@ def make_figures(data: dict, out: Path) -> list[str]:
     return paths
 
 
+def stiffness_figure(out: Path, seed: int = 0, error_mm: float = 2.0) -> dict:
+    """The plan's stiffness along the teacher-timed reproduction (seed ``seed``, perceived hole ``error_mm`` off):
+    the hole's via-points firm (before), conditioned with perception's covariance as their via_variance, and firm
+    with perception's uncertainty carried into the posterior (after); sideways (x, y) and along the axis (z).
+    Writes ``contact_stiffness.png``; returns the numbers at the rim."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from robots import CartesianPlan
+    from robots.peg import runs
+
+    draw = task.draw_seed(task.SeedSpec(seed))
+    models, _ = runs.fit_learners(draw.demos, {k: v for k, v in _peg.learners().items() if k != "mogp"})
+    prior = runs.prior_mean(models[runs.PRIOR])
+    scene = task.new_situation_scene()
+    direction = contact_task.error_direction(np.random.SeedSequence([seed, contact_task.DIRECTION_STREAM]))
+    perceived = contact_task.perceived_scene(scene, error_mm / 1000, direction)
+    cov = contact_task.PERCEPTION_STD ** 2 * np.eye(3)
+    firm = task.via_point_rule(prior, draw.start, perceived, jitter=draw.via_jitter).without("above-hole")
+    loose = task.via_point_rule(prior, draw.start, perceived, jitter=draw.via_jitter,
+                                hole_variance=task.hole_via_variance(cov)).without("above-hole")
+    posteriors = {"hole via-points firm (before)": models["gp"].condition(*firm),
+                  "perception covariance as via_variance": models["gp"].condition(*loose),
+                  "perception covariance carried into the posterior (after)":
+                      task.HoleUncertainPosterior(models["gp"], firm, cov)}
+    styles = {"hole via-points firm (before)": ("0.4", "-"),
+              "perception covariance as via_variance": ("tab:purple", "--"),
+              "perception covariance carried into the posterior (after)": ("tab:blue", "-")}
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), sharex=True)
+    rim_time = task.TEACHER_TIMING.rim_time
+    numbers = {}
+    for name, post in posteriors.items():
+        plan = CartesianPlan.from_lqr(_peg.planner()(post, task.plan_times(), np.r_[draw.start, 0.0, 0.0, 0.0]))
+        kp = np.diagonal(plan.stiffness, axis1=1, axis2=2)
+        t = plan.times[:-1]
+        colour, ls = styles[name]
+        axes[0].plot(t, 0.5 * (kp[:, 0] + kp[:, 1]), color=colour, ls=ls, label=name)
+        axes[1].plot(t, kp[:, 2], color=colour, ls=ls, label=name)
+        i = int(np.argmin(np.abs(t - rim_time)))
+        numbers[name] = {"lateral_per_s2": float(0.5 * (kp[i, 0] + kp[i, 1])), "axial_per_s2": float(kp[i, 2])}
+    for ax, what in zip(axes, ("sideways (mean of x, y)", "along the insertion axis (z)")):
+        ax.axvline(rim_time, color="k", lw=0.6, ls=":")
+        ax.axvspan(task.TEACHER_TIMING.insertion_start, task.TEACHER_TIMING.insertion_end, color="0.92")
+        ax.set(xlabel="t [s]", ylabel="plan stiffness K_p [1/s²]", title=what, xlim=(1.5, task.TEACHER_TIMING.duration))
+    axes[0].legend(fontsize=7, loc="center right")
+    fig.suptitle(f"Teacher-timed GMR-based GP, seed {seed}, hole perceived {error_mm:g} mm off, perception σ = "
+                 f"{1000 * contact_task.PERCEPTION_STD:g} mm (grey band: insertion; dotted: rim)", fontsize=9)
+    fig.tight_layout()
+    save_figure(fig, out / "contact_stiffness.png", dpi=100)
+    plt.close(fig)
+    return numbers
+
+
 def print_table(data: dict) -> None:
     """Insertion / jam rate and median peak force per cell and method on stdout; then the teacher-timed controls
     with the force verdict, the rim speed and the time to insert."""
@@ -286,6 +342,8 @@ def main(argv=None) -> dict:
                    legacy_from=legacy)
     if not args.no_figures:
         data["figures"] = make_figures(data, args.out)
+        data["stiffness_at_rim_per_s2"] = stiffness_figure(args.out)
+        data["figures"].append(str(args.out / "contact_stiffness.png"))
         write_json(args.out / "contact.json", data)
     print_table(data)
     print(f"{data['run']['seeds_run']} seeds run in {data['run']['wall_time_s']:.1f} s; "

@@ -1,6 +1,6 @@
 """The peg-in-hole experiment on a simulated Franka Panda (the paper's Section 4), end to end.
 
-    python examples/peg_in_hole.py --out results [--seeds 20] [--workers 2]
+    python examples/peg_in_hole.py --out results [--seeds 20] [--workers 2] [--timing teacher|legacy]
 
 Demonstrations -> GMR-based GP / MOGP / GMR -> precision -> CasADi LQR -> Cartesian impedance on the Panda, in a
 new situation (the cylinder 20 cm lower, a box in the way). Repeats over random seeds (demonstrations, start
@@ -73,6 +73,8 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, push: task.PushSpec = ta
         metrics["physical"] = {name: judge.summarise_physical(
             [r.physical[name] for r in runs], [r.evaluations[name].success for r in runs]) for name in METHODS}
         metrics["config"]["plant"] = judge.plant_config()
+        metrics["config"]["physical_controller"] = experiment.physical_controller(spec.timing)
+        metrics["config"]["force_threshold_N"] = judge.FORCE_THRESHOLD_N
     if figures:
         metrics["figures"] = make_figures(first, out)
     if html:
@@ -127,7 +129,7 @@ def _paths_3d(plt, first: SeedRun, path: Path) -> Path:
 
 def _outputs_vs_time(plt, first: SeedRun, path: Path) -> Path:
     demos, via, methods = first.draw.demos, first.via, first.evaluations
-    t, td = task.plan_times(), task.demo_times()
+    t, td = task.plan_times(first.draw.timing), task.demo_times(first.draw.timing)
     fig, axes = plt.subplots(3, len(methods), figsize=(4 * len(methods), 7.5), sharex=True, sharey="row")
     for j, (name, e) in enumerate(methods.items()):
         mean, cov = first.posteriors[name].predict(t[:, None])
@@ -194,7 +196,7 @@ def save_scene_html(first: SeedRun, panda: robots.Panda, path: Path) -> Path:
     viewer = SceneViewer(panda, task.new_situation_scene(), meshes="collision", robot_color=rgb["GMR-based GP"])
     viewer.add_robot("MOGP", color=rgb["MOGP"])
     viewer.add_demos(first.draw.demos)
-    t = task.plan_times()
+    t = task.plan_times(first.draw.timing)
     for name, e in first.evaluations.items():
         viewer.add_trajectory(name, e.log.tool_position, color=rgb[name])
     mean, cov = first.posteriors["GMR-based GP"].predict(t[:, None])
@@ -231,16 +233,21 @@ def print_table(metrics: dict) -> None:
     print(f"\n{metrics['n_seeds']} seeds in {metrics['wall_time_s']:.1f} s (medians over seeds)")
     _print_rows(rows)
     if "physical" in metrics:  # issue 19: the physical columns, the kinematic verdict beside them
-        rows = [("method", "kinematic", "physical", "agree", "jam", "box contact", "peak N", "RMS N", "impulse N s",
-                 "wall N", "box N", "t insert s")]
+        rows = [("method", "kinematic", "physical", "agree", "jam", "box contact", "over limit", "peak N", "max peak N",
+                 "RMS N", "impulse N s", "wall N", "box N", "rim cm/s", "t insert s")]
         for name, p in metrics["physical"].items():
-            med = [p[f"median_{k}"] for k in ("peak_force_N", "rms_force_N", "impulse_Ns", "max_wall_force_N",
-                                              "box_force_N", "time_to_insert_s")]
+            med = [p[k] for k in ("median_peak_force_N", "max_peak_force_N", "median_rms_force_N",
+                                  "median_impulse_Ns", "median_max_wall_force_N", "median_box_force_N")]
+            speed = p["median_rim_speed"]
             rows.append((name, f"{metrics['summary'][name]['success_rate']:.0%}", f"{p['insertion_rate']:.0%}",
                          f"{p['agreement_rate']:.0%}", f"{p['jam_rate']:.0%}", f"{p['collision_rate']:.0%}",
-                         *("-" if v is None else f"{v:.1f}" if i != 2 else f"{v:.3f}" for i, v in enumerate(med))))
+                         f"{p['n_over_limit']}",
+                         *("-" if v is None else f"{v:.1f}" if i != 3 else f"{v:.3f}" for i, v in enumerate(med)),
+                         "-" if speed is None else f"{100 * speed:.1f}",
+                         "-" if p["median_time_to_insert_s"] is None else f"{p['median_time_to_insert_s']:.1f}"))
         print("\nphysical judge (MuJoCo; bore clearance {clearance_mm} mm, chamfer {chamfer_mm} mm, friction "
-              "{friction}):".format(**metrics["config"]["plant"]))
+              "{friction}; over limit: runs whose 30 Hz sensor force exceeds {threshold} N):".format(
+                  threshold=judge.FORCE_THRESHOLD_N, **metrics["config"]["plant"]))
         _print_rows(rows)
 
 
@@ -256,12 +263,16 @@ def main(argv=None) -> dict:
     parser.add_argument("--seeds", type=positive_int, default=20, help="number of robustness runs (default 20)")
     parser.add_argument("--workers", type=positive_int, default=2, help="processes (default 2)")
     parser.add_argument("--no-html", action="store_true", help="skip the meshcat page")
+    parser.add_argument("--timing", choices=sorted(task.TIMINGS), default=task.DEFAULT_TIMING,
+                        help="the demonstrations' timing: teacher (default: slow through the rim, the press bounded "
+                             "to 5 N on the physical plant) or legacy (the earlier tables)")
     parser.add_argument("--plant", choices=("mujoco", "pinocchio"), default="mujoco",
                         help="mujoco (default): also judge every run physically, with contact; pinocchio: kinematic "
                              "judge only")
     args = parser.parse_args(argv)
     check_outputs(parser, folders={"--out": args.out})
-    metrics = run(args.out, args.seeds, args.workers, html=not args.no_html, plant=args.plant)
+    metrics = run(args.out, args.seeds, args.workers, spec=task.SeedSpec(timing=args.timing), html=not args.no_html,
+                  plant=args.plant)
     print_table(metrics)
     print(f"wrote {args.out / 'metrics.json'} and the figures in {args.out}")
     return metrics

@@ -217,7 +217,8 @@ def test_search_pattern_and_retimed_via_points(fitted):
     moved = search.search_via_points(via, np.array([0.003, 0.0]), 3.6, task.TEACHER_TIMING, 9.5, pattern)
     assert moved.times[0] == pytest.approx(3.6 + pattern.move_time) and np.all(np.diff(moved.times) > 0)
     end = via.positions[via.labels.index("end")]
-    np.testing.assert_allclose(moved.positions[:, :2] - end[:2], np.tile([0.003, 0.0], (len(moved.times), 1)), atol=1e-15)
+    np.testing.assert_allclose(moved.positions[:, :2] - end[:2], np.tile([0.003, 0.0], (len(moved.times), 1)),
+                               atol=1e-15)
     assert moved.positions[0, 2] == pytest.approx(end[2] + task.INSERT_DEPTH + pattern.lift)
     assert moved.positions[-1, 2] == pytest.approx(end[2]) and moved.times[-1] == 9.5
     assert search.search_via_points(via, np.zeros(2), 8.0, task.TEACHER_TIMING, 9.5, pattern) is None  # too late
