@@ -56,12 +56,12 @@ from robots.peg.search import SearchPattern
 ERRORS_MM = (0.0, 0.5, 1.0, 2.0, 4.0)
 CLEARANCES_MM = (0.2, 0.5, 1.0)
 SCALES = (0.1, 1.0, 10.0)
-TEACHER_CLEARANCES_MM = (0.2, 0.5)  # the teacher-timed controls: the clearances of the targets (scale 1)
-#: The errors of each teacher-timed control (mm): the proposed control and the timing alone over the targets' errors,
-#: the two variants where they differ from it (the machine is shared: the grid is what a 2-core box runs in ~30 min)
-TEACHER_ERRORS_MM = {"teacher GMR-based GP": (0.0, 1.0, 2.0, 4.0), "teacher + perception via_variance": (2.0, 4.0),
-                     "teacher + hole uncertainty": (2.0, 4.0),
-                     "teacher + hole uncertainty + search": (0.0, 1.0, 2.0, 4.0)}
+#: The (error, clearance) cells of each teacher-timed control (mm, precision scale 1): the proposed control over
+#: the targets' cells, the others where they differ from it (the machine is shared: what it runs in ~40 min)
+TEACHER_CELLS_MM = {"teacher + hole uncertainty + search": [(e, c) for c in (0.2, 0.5) for e in (0.0, 1.0, 2.0, 4.0)],
+                    "teacher GMR-based GP": [(2.0, 0.5), (4.0, 0.5)],
+                    "teacher + perception via_variance": [(2.0, 0.5)],
+                    "teacher + hole uncertainty": [(4.0, 0.5)]}
 LEARNED = ("GMR-based GP", "MOGP")
 TEACHER = tuple(contact_task.TEACHER_METHODS)
 METHODS = LEARNED + tuple(contact_task.CONSTANT_METHODS) + TEACHER
@@ -77,11 +77,10 @@ STYLES = {"constant K (GMR-based GP median)": "--", "constant K (MOGP median)": 
 def grid(quick: bool = False) -> dict:
     """The grid's axes (errors and clearances in mm)."""
     if quick:
-        return {"errors_mm": [0.0, 2.0], "clearances_mm": [0.5], "scales": [1.0], "teacher_clearances_mm": [0.5],
-                "teacher_errors_mm": {m: [0.0, 2.0] for m in TEACHER}}
+        return {"errors_mm": [0.0, 2.0], "clearances_mm": [0.5], "scales": [1.0],
+                "teacher_cells_mm": {m: [[0.0, 0.5], [2.0, 0.5]] for m in TEACHER}}
     return {"errors_mm": list(ERRORS_MM), "clearances_mm": list(CLEARANCES_MM), "scales": list(SCALES),
-            "teacher_clearances_mm": list(TEACHER_CLEARANCES_MM),
-            "teacher_errors_mm": {m: list(e) for m, e in TEACHER_ERRORS_MM.items()}}
+            "teacher_cells_mm": {m: [list(p) for p in cells] for m, cells in TEACHER_CELLS_MM.items()}}
 
 
 def jobs(axes: dict, seeds, legacy_from: dict | None = None) -> list:
@@ -89,8 +88,7 @@ def jobs(axes: dict, seeds, legacy_from: dict | None = None) -> list:
     planners (``_peg``'s partials of installed packages), picklable by reference (a worker needs no examples)."""
     planners = {float(s): _peg.planner(s) for s in {*axes["scales"], 1.0}}
     return [(partial(contact_task.compliance_seed, timing="legacy", teacher_methods=TEACHER,
-                     make_planner=_peg.receding_planner(), teacher_clearances_mm=axes["teacher_clearances_mm"],
-                     teacher_errors_mm=axes["teacher_errors_mm"]),
+                     make_planner=_peg.receding_planner(), teacher_cells_mm=axes["teacher_cells_mm"]),
              (seed, _peg.learners(), planners, axes["errors_mm"], axes["clearances_mm"],
               () if legacy_from else LEARNED)) for seed in seeds]
 
@@ -197,17 +195,20 @@ def make_figures(data: dict, out: Path) -> list[str]:
                 ax = axs[i, j]
                 errs = [e for e in axes_["errors_mm"] if (c, s, e) in cells]
                 for m in data["methods"]:
-                    ms = [cells[(c, s, e)]["methods"].get(m) for e in errs]
-                    if any(x is None for x in ms):  # the teacher-timed controls: scale 1 only
+                    here = [(e, cells[(c, s, e)]["methods"][m]) for e in errs if m in cells[(c, s, e)]["methods"]]
+                    if not here:  # the teacher-timed controls: scale 1 and their clearances only
                         continue
+                    es, ms = [e for e, _ in here], [x for _, x in here]
                     if kind == "success":
-                        ax.plot(errs, [x["insertion"] for x in ms], marker="o", color=COLORS[m],
+                        ax.plot(es, [x["insertion"] for x in ms], marker="o", color=COLORS[m],
                                 ls=STYLES.get(m, "-"), label=f"{m}: inserted")
-                        ax.plot(errs, [x["jam"] for x in ms], marker="x", color=COLORS[m], ls=":", lw=0.8,
+                        ax.plot(es, [x["jam"] for x in ms], marker="x", color=COLORS[m], ls=":", lw=0.8,
                                 label=f"{m}: jammed")
                     else:
-                        ax.semilogy(errs, [max(x["peak_force_N"] or 0.0, 0.1) for x in ms], marker="o",
+                        ax.semilogy(es, [max(x["peak_force_N"] or 0.0, 0.1) for x in ms], marker="o",
                                     color=COLORS[m], ls=STYLES.get(m, "-"), label=m)
+                if kind == "force":
+                    ax.axhline(judge.FORCE_THRESHOLD_N, color="red", lw=0.6, ls=":")
                 ax.set_title(f"clearance {c:g} mm, scale {s:g}", fontsize=9)
                 ax.axvline(c + 2.0, color="0.6", lw=0.6, ls=":")  # clearance + chamfer width
                 if i == len(cl) - 1:
@@ -216,7 +217,11 @@ def make_figures(data: dict, out: Path) -> list[str]:
                     ax.set_ylabel("rate over seeds" if kind == "success" else "median peak force [N], 30 Hz (0 → 0.1)")
         if kind == "success":
             axs[0, 0].set_ylim(-0.05, 1.05)
-        handles, labels = axs[0, 0].get_legend_handles_labels()
+        legend = {}
+        for ax in axs.flat:  # every method once (the teacher-timed ones are in the scale-1 panels only)
+            for handle, label in zip(*ax.get_legend_handles_labels()):
+                legend.setdefault(label, handle)
+        handles, labels = list(legend.values()), list(legend)
         fig.legend(handles, labels, loc="lower center", ncol=4 if kind == "success" else 2, fontsize=7, frameon=False)
         what = "insertion (o, solid/dashed) and jam (x, dotted) rates" if kind == "success" else (
             f"median peak force (as a {SENSOR_CUTOFF_HZ:g} Hz force sensor reads it)")

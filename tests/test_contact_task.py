@@ -108,11 +108,14 @@ def test_contact_compliance_quick_writes_the_layout_and_resumes(tmp_path):
     for c in data["cells"]:
         assert c["n_seeds"] == 1
         assert set(c["methods"]) == {"GMR-based GP", "MOGP", "constant K (GMR-based GP median)",
-                                     "constant K (MOGP median)"}
+                                     "constant K (MOGP median)", *contact_task.TEACHER_METHODS}
         for m in c["methods"].values():
-            assert {"insertion", "jam", "peak_force_N", "impulse_Ns"} <= set(m)
+            assert {"insertion", "jam", "peak_force_N", "impulse_Ns", "over_limit", "rim_speed",
+                    "time_to_insert_s"} <= set(m)
     assert data["cells"][0]["methods"]["GMR-based GP"]["insertion"] == 1.0  # no error: in
-    for name in ("contact_success.png", "contact_force.png"):
+    teacher = data["cells"][0]["methods"]["teacher + hole uncertainty + search"]
+    assert teacher["insertion"] == 1.0 and teacher["over_limit"] == 0.0 and teacher["rim_speed"] <= 0.05
+    for name in ("contact_success.png", "contact_force.png", "contact_stiffness.png"):
         assert (tmp_path / name).stat().st_size > 10_000
     again = subprocess.run(cmd + ["--no-figures"], capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stderr[-3000:]

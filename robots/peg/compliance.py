@@ -243,7 +243,8 @@ def compliance_seed(seed: int, learners: Mapping[str, Callable], planners: Mappi
                     methods: Sequence[str] = (REFERENCE_METHOD, "MOGP"), *, timing: str = "legacy",
                     teacher_methods: Sequence[str] = (), make_planner: Callable | None = None,
                     teacher_clearances_mm: Sequence[float] | None = None,
-                    teacher_errors_mm: Mapping[str, Sequence[float]] | None = None) -> dict:
+                    teacher_errors_mm: Mapping[str, Sequence[float]] | None = None,
+                    teacher_cells_mm: Mapping[str, Sequence[tuple[float, float]]] | None = None) -> dict:
     """One seed of the compliance experiment, the unit of work of a process or a cluster worker.
 
     The seed's demonstrations, start and via-point jitter (:func:`robots.peg_in_hole.draw_seed`), the models of
@@ -256,7 +257,7 @@ def compliance_seed(seed: int, learners: Mapping[str, Callable], planners: Mappi
     ``teacher_methods`` (:data:`TEACHER_METHODS`) on the same seed's teacher-timed demonstrations, at precision
     scale 1 (``planners[1.0]``), the search with ``make_planner`` (:func:`teacher_runs`), at
     ``teacher_clearances_mm`` (default: ``clearances_mm``) and ``teacher_errors_mm[method]`` (default:
-    ``errors_mm``).
+    ``errors_mm``), or at the (error, clearance) pairs ``teacher_cells_mm[method]`` when given.
 
     Returns
     -------
@@ -295,14 +296,18 @@ def compliance_seed(seed: int, learners: Mapping[str, Callable], planners: Mappi
             models, _ = experiment.fit_learners(draw.demos, gp_learners, "teacher")
             teacher_clearances = clearances if teacher_clearances_mm is None else [
                 c / 1000 for c in teacher_clearances_mm]
-            groups: dict = {}  # the methods by their errors (one plan per error and method)
+            groups: dict = {}  # the methods by their (error, clearance) pairs
             for name in teacher_methods:
-                own = (teacher_errors_mm or {}).get(name, errors_mm)
-                groups.setdefault(tuple(float(e) for e in own), []).append(name)
-            for own, names in groups.items():
+                if teacher_cells_mm is not None and name in teacher_cells_mm:
+                    pairs = [(float(e), float(c) / 1000) for e, c in teacher_cells_mm[name]]
+                else:
+                    own = (teacher_errors_mm or {}).get(name, errors_mm)
+                    pairs = [(float(e), c) for e in own for c in teacher_clearances]
+                for e, c in pairs:
+                    groups.setdefault((e, c), []).append(name)
+            for (e, c), names in sorted(groups.items()):
                 records += teacher_runs(panda, new_situation_scene(), models["gp"],
-                                        experiment.prior_mean(models[experiment.PRIOR]), draw,
-                                        [e / 1000 for e in own], teacher_clearances, direction, planners[1.0],
-                                        make_planner, names)
+                                        experiment.prior_mean(models[experiment.PRIOR]), draw, [e / 1000], [c],
+                                        direction, planners[1.0], make_planner, names)
     return {"seed": int(seed), "direction": direction.tolist(), "records": records,
             "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}
