@@ -75,5 +75,6 @@ def config(push: task.PushSpec, spec: task.SeedSpec) -> dict:
                                                                    "mogp_iterations": MOGP_ITERATIONS},
             "push": asdict(push), "robustness": asdict(spec), "duration_s": task.timing_of(spec.timing).duration,
             "timing": task.timing_of(spec.timing).to_dict(),
-            "plan_dt_s": task.PLAN_DT, "demo_dt_s": task.timing_of(spec.timing).dt, "via_variance_m2": task.VIA_NOISE,
+            "plan_dt_s": task.PLAN_DT, "demo_dt_s": task.timing_of(spec.timing).dt,
+            "via_variance_m2": task.VIA_VARIANCE,
             "obstacle": {"center": box.center.tolist(), "size": box.size.tolist()}}

@@ -74,7 +74,8 @@ def test_fit_summary_reports_the_fits_own_bound_hits(demos):
 # ------------------------------------------------------------------ the via-point triple
 def test_via_points_unpack_into_any_models_condition(demos):
     prior = _demo_mean(demos)
-    via = task.via_point_rule(prior, robots.peg.task.START_POSITION, task.new_situation_scene(), via_variance=1e-6, timing="legacy")
+    via = task.via_point_rule(prior, robots.peg.task.START_POSITION, task.new_situation_scene(), via_variance=1e-6,
+        timing="legacy")
     x, y, variance = via
     assert x.shape == (len(via.labels), 1) and y.shape == (len(via.labels), 3)
     np.testing.assert_array_equal(x[:, 0], via.times)

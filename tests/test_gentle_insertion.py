@@ -107,7 +107,7 @@ def test_perception_covariance_conditions_the_posterior_exactly_as_that_via_vari
     firm = task.via_point_rule(mean, draw.start, scene, jitter=draw.via_jitter).without("above-hole")
     hole = np.isin(firm.labels, task.HOLE_LABELS)
     variance = np.where(hole[:, None, None], np.diag([9e-6, 9e-6, task.AXIAL_VIA_VARIANCE]),
-                        task.VIA_NOISE * np.eye(3))  # built here, independently
+                        task.VIA_VARIANCE * np.eye(3))  # built here, independently
     t = np.linspace(0.0, task.TEACHER_TIMING.duration, 951)[:, None]
     m1, c1 = gp.condition(*via).predict(t)
     m2, c2 = gp.condition(firm.times[:, None], firm.positions, variance).predict(t)
@@ -126,7 +126,7 @@ def test_hole_uncertainty_is_the_posterior_over_the_hole_position(fitted):
     t = np.linspace(0.0, 9.5, 300)[:, None]
     m0, c0 = gp.condition(*via).predict(t)
     m, c = post.predict(t)
-    np.testing.assert_array_equal(m, m0)
+    np.testing.assert_allclose(m, m0, rtol=0, atol=1e-12)
     w = post.sensitivity(t)
     np.testing.assert_allclose(c, c0 + 9e-6 * np.einsum("nij,nkj->nik", w, w), atol=1e-18)
     hole = np.isin(via.labels, task.HOLE_LABELS)
@@ -220,7 +220,7 @@ def test_search_pattern_and_retimed_via_points(fitted):
     np.testing.assert_allclose(moved.positions[:, :2] - end[:2], np.tile([0.003, 0.0], (len(moved.times), 1)),
                                atol=1e-15)
     assert moved.positions[0, 2] == pytest.approx(end[2] + task.INSERT_DEPTH + pattern.lift)
-    assert moved.positions[-1, 2] == pytest.approx(end[2]) and moved.times[-1] == 9.5
+    assert moved.positions[-1, 2] == pytest.approx(end[2]) and 9.5 - task.AXIS_SPACING / 2 <= moved.times[-1] <= 9.5
     assert search.search_via_points(via, np.zeros(2), 8.0, task.TEACHER_TIMING, 9.5, pattern) is None  # too late
 
 

@@ -68,7 +68,8 @@ def test_variability_scales_the_spread_of_the_demonstrations():
 def test_the_default_situation_is_the_papers():
     scene = task.new_situation_scene()
     assert robots.peg.task.new_situation_scene is task.new_situation_scene  # one obstacle definition
-    np.testing.assert_allclose(scene.cylinder.base_center, [*robots.peg.task.CYLINDER_XY, 0.0])  # 20 cm down, on the table
+    # 20 cm down, on the table
+    np.testing.assert_allclose(scene.cylinder.base_center, [*robots.peg.task.CYLINDER_XY, 0.0])
     np.testing.assert_allclose(scene.obstacle.center, [*task.OBSTACLE_XY, 0.21])
     np.testing.assert_allclose(scene.obstacle.size, task.OBSTACLE_SIZE)
     assert scene.obstacle.lower[2] == pytest.approx(0.0) and scene.pedestal is None  # the box stands on the table
@@ -81,10 +82,11 @@ def test_situations_are_built_from_their_parameters():
     np.testing.assert_allclose(on_route, (robots.peg.task.START_POSITION[:2] + robots.peg.task.CYLINDER_XY) / 2)
     side = task.route_point(0.5, lateral=0.1)
     assert np.linalg.norm(side - on_route) == pytest.approx(0.1)
-    assert np.dot(side - on_route, robots.peg.task.CYLINDER_XY - robots.peg.task.START_POSITION[:2]) == pytest.approx(0.0, abs=1e-12)
+    route = robots.peg.task.CYLINDER_XY - robots.peg.task.START_POSITION[:2]
+    assert np.dot(side - on_route, route) == pytest.approx(0.0, abs=1e-12)
     lateral = task.new_situation_scene(obstacle_xy=on_route, hole_offset=[0.0, 0.1, 0.0])
-    np.testing.assert_allclose(lateral.cylinder.base_center, [robots.peg.task.CYLINDER_XY[0], robots.peg.task.CYLINDER_XY[1] + 0.1,
-                                                             task.PEDESTAL_HEIGHT])
+    np.testing.assert_allclose(lateral.cylinder.base_center,
+                               [task.CYLINDER_XY[0], task.CYLINDER_XY[1] + 0.1, task.PEDESTAL_HEIGHT])
     assert lateral.pedestal is not None and lateral.pedestal.upper[2] == pytest.approx(task.PEDESTAL_HEIGHT)
     np.testing.assert_allclose(lateral.obstacle.center[:2], on_route)
     assert task.new_situation_scene(obstacle_xy=None).obstacle is None
@@ -124,13 +126,15 @@ def test_via_point_rule_mid_motion_and_retimed():
     later = task.via_point_rule(prior, here, scene, start_time=0.5 * (t_in + t_out), timing="legacy")
     assert later.labels == ["start", "obstacle-out", "above-hole", "end"]  # the passed point is dropped
     assert later.times[0] == pytest.approx(0.5 * (t_in + t_out)) and later.time_of("obstacle-out") == t_out
-    retimed = task.via_point_rule(prior, robots.peg.task.START_POSITION, scene, obstacle_out_time=t_out + 0.2, timing="legacy")
+    retimed = task.via_point_rule(prior, robots.peg.task.START_POSITION, scene, obstacle_out_time=t_out + 0.2,
+        timing="legacy")
     assert retimed.time_of("obstacle-out") == pytest.approx(t_out + 0.2)
     np.testing.assert_allclose(retimed.positions[2, :2], prior(np.array([[t_out + 0.2]]))[0, :2])
     with pytest.raises(ValueError, match="start_time"):
         task.via_point_rule(prior, robots.peg.task.START_POSITION, scene, start_time=task.ALIGN_TIME, timing="legacy")
     with pytest.raises(ValueError, match="no via-point labelled"):
-        task.via_point_rule(prior, robots.peg.task.START_POSITION, task.new_situation_scene(obstacle_xy=None), timing="legacy").time_of(
+        task.via_point_rule(prior, robots.peg.task.START_POSITION, task.new_situation_scene(obstacle_xy=None),
+            timing="legacy").time_of(
             "obstacle-in")
 
 
@@ -147,7 +151,8 @@ def test_evaluate_measures_a_plan_with_the_scenes_checks(panda):
     """A straight plan inserts (no obstacle); with the box in the way it still inserts but the task fails."""
     free = task.new_situation_scene(obstacle_xy=None)
     plan = _two_segment_plan(robots.peg.task.START_POSITION, free)
-    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0, timing="legacy")), robots.peg.task.START_POSITION,
+    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0,
+        timing="legacy")), robots.peg.task.START_POSITION,
                               task.new_situation_scene(), timing="legacy")
     clear = task.evaluate(panda, free, plan, via, push=None)
     assert clear.success and clear.task_success and clear.entered_from_top and not clear.wall_contact
@@ -165,7 +170,8 @@ def test_evaluate_measures_a_plan_with_the_scenes_checks(panda):
 
 def test_stiffer_plans_are_pushed_less(panda):
     scene = task.new_situation_scene(obstacle_xy=None)
-    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0, timing="legacy")), robots.peg.task.START_POSITION,
+    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0,
+        timing="legacy")), robots.peg.task.START_POSITION,
                               task.new_situation_scene(), timing="legacy")
     at = {"free": 0.8}
     soft, stiff = (task.evaluate(panda, scene, _two_segment_plan(robots.peg.task.START_POSITION, scene, k), via,
@@ -204,7 +210,8 @@ def test_end_to_end_one_seed(tmp_path):
 def test_measure_of_a_log_agrees_with_evaluate(panda):
     """``measure`` on the log alone (the gains it applied) gives evaluate's numbers; the gain from either source."""
     scene = task.new_situation_scene(obstacle_xy=None)
-    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0, timing="legacy")), robots.peg.task.START_POSITION,
+    via = task.via_point_rule(_demo_mean(task.make_demos(3, random_state=0,
+        timing="legacy")), robots.peg.task.START_POSITION,
                               task.new_situation_scene(), timing="legacy")
     full = task.evaluate(panda, scene, _two_segment_plan(robots.peg.task.START_POSITION, scene), via, push=None)
     alone = task.measure(scene, full.log, via)

@@ -4,8 +4,9 @@ constant-stiffness controls; its per-seed runs and per-cell summaries. The verdi
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -15,8 +16,10 @@ from ..physics import Bore, MujocoPlant
 from ..plan import CartesianPlan
 from ..scene import PegInHoleScene
 from . import runs as experiment
-from .judge import PhysicalEvaluation, cell_entry, evaluate_physical, finite_median
+from .judge import PhysicalEvaluation, cell_entry, evaluate_physical
+from .runs import METHODS, PRIOR, SeedRun, fit_learners, in_process, plan_reproduction, posteriors, prior_mean
 from .search import SearchPattern, search_run
+from .stats import finite_median
 from .task import (
     HoleUncertainPosterior,
     SeedSpec,
@@ -69,8 +72,6 @@ def perceived_scene(scene: PegInHoleScene, error: float, direction: np.ndarray) 
 def physical_plants(panda: Panda, scene: PegInHoleScene, clearances: Sequence[float],
                     bore: Bore = Bore(), **options) -> Mapping[float, MujocoPlant]:
     """One plant per clearance (m) of the true ``scene`` (``options``: ``contact``, ``extras``)."""
-    from dataclasses import replace
-
     return {float(c): MujocoPlant(panda, scene, replace(bore, clearance=float(c)), **options) for c in clearances}
 
 
@@ -244,13 +245,13 @@ def compliance_seed(seed: int, learners: Mapping[str, Callable], planners: Mappi
                     teacher_methods: Sequence[str] = (), make_planner: Callable | None = None,
                     teacher_clearances_mm: Sequence[float] | None = None,
                     teacher_errors_mm: Mapping[str, Sequence[float]] | None = None,
-                    teacher_cells_mm: Mapping[str, Sequence[tuple[float, float]]] | None = None) -> dict:
-    """One seed of the compliance experiment, the unit of work of a process or a cluster worker.
+                    teacher_cells_mm: Mapping[str, Sequence[tuple[float, float]]] | None = None) -> SeedRun:
+    """One seed of the compliance experiment, the unit of work of a process or a cluster worker (one BLAS thread).
 
-    The seed's demonstrations, start and via-point jitter (:func:`robots.peg_in_hole.draw_seed`), the models of
-    ``learners`` (:func:`robots.experiment.fit_learners`), and for every perception error and precision scale the
+    The seed's demonstrations, start and via-point jitter (:func:`robots.peg.task.draw_seed`), the models of
+    ``learners`` (:func:`robots.peg.runs.fit_learners`), and for every perception error and precision scale the
     plans of ``methods`` to the perceived hole (``planners[scale]``: the planner of
-    :func:`robots.experiment.plan_reproduction`), run by :func:`compliance_runs` on the true scene (the paper's new
+    :func:`robots.peg.runs.plan_reproduction`), run by :func:`compliance_runs` on the true scene (the paper's new
     situation) for every clearance. Learners and planners are picklable pieces of installed packages.
 
     Today's controls run on the ``timing``'s demonstrations (``"legacy"``: the earlier tables'); the
@@ -261,53 +262,53 @@ def compliance_seed(seed: int, learners: Mapping[str, Callable], planners: Mappi
 
     Returns
     -------
-    dict
-        ``seed``, ``direction`` (the error's unit vector), ``records`` (:func:`compliance_runs`), ``wall_s``, ``cpu_s``.
+    SeedRun
+        Its ``details``: ``direction`` (the error's unit vector) and ``records`` (:func:`compliance_runs`); no
+        kinematic evaluations (``via`` is None: the via-points follow each perceived hole).
     """
-    import time
+    return in_process(_compliance_seed, seed, learners, planners, errors_mm, clearances_mm, methods, timing,
+                      teacher_methods, make_planner, teacher_clearances_mm, teacher_errors_mm, teacher_cells_mm)
 
-    t0, c0 = time.perf_counter(), time.process_time()
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:  # pragma: no cover - optional
-        from contextlib import nullcontext as threadpool_limits
-    with threadpool_limits(1):
-        panda = Panda()
-        direction = error_direction(np.random.SeedSequence([seed, DIRECTION_STREAM]))
-        errors, clearances = [e / 1000 for e in errors_mm], [c / 1000 for c in clearances_mm]
-        records = []
-        if methods:
-            draw = draw_seed(SeedSpec(seed, timing=timing))
-            models, _ = experiment.fit_learners(draw.demos, learners, timing)
-            chosen = {m: experiment.METHODS[m] for m in methods}
-            prior = experiment.prior_mean(models[experiment.PRIOR])
 
-            def plans_for(perceived: PegInHoleScene, scale: float) -> dict:
-                via = via_point_rule(prior, draw.start, perceived, jitter=draw.via_jitter, timing=timing)
-                posts = experiment.posteriors(models, via, chosen)
-                return {m: experiment.plan_reproduction(planners[scale], posts[m], draw.start, timing)
-                        for m in chosen}
+def _compliance_seed(seed, learners, planners, errors_mm, clearances_mm, methods, timing="legacy",
+                     teacher_methods=(), make_planner=None, teacher_clearances_mm=None, teacher_errors_mm=None,
+                     teacher_cells_mm=None) -> SeedRun:
+    wall, cpu = time.perf_counter(), time.process_time()
+    panda = Panda()
+    direction = error_direction(np.random.SeedSequence([seed, DIRECTION_STREAM]))
+    errors, clearances = [e / 1000 for e in errors_mm], [c / 1000 for c in clearances_mm]
+    records, caught, start = [], (), None
+    if methods:
+        draw = draw_seed(SeedSpec(seed, timing=timing))
+        models, caught = fit_learners(draw.demos, learners, timing)
+        chosen = {m: METHODS[m] for m in methods}
+        prior = prior_mean(models[PRIOR])
+        start = draw.start
 
-            records += compliance_runs(panda, new_situation_scene(), plans_for, errors, clearances, list(planners),
-                                       direction)
-        if teacher_methods:
-            draw = draw_seed(SeedSpec(seed, timing="teacher"))
-            gp_learners = {k: learners[k] for k in (experiment.PRIOR, "gp")}
-            models, _ = experiment.fit_learners(draw.demos, gp_learners, "teacher")
-            teacher_clearances = clearances if teacher_clearances_mm is None else [
-                c / 1000 for c in teacher_clearances_mm]
-            groups: dict = {}  # the methods by their (error, clearance) pairs
-            for name in teacher_methods:
-                if teacher_cells_mm is not None and name in teacher_cells_mm:
-                    pairs = [(float(e), float(c) / 1000) for e, c in teacher_cells_mm[name]]
-                else:
-                    own = (teacher_errors_mm or {}).get(name, errors_mm)
-                    pairs = [(float(e), c) for e in own for c in teacher_clearances]
-                for e, c in pairs:
-                    groups.setdefault((e, c), []).append(name)
-            for (e, c), names in sorted(groups.items()):
-                records += teacher_runs(panda, new_situation_scene(), models["gp"],
-                                        experiment.prior_mean(models[experiment.PRIOR]), draw, [e / 1000], [c],
-                                        direction, planners[1.0], make_planner, names)
-    return {"seed": int(seed), "direction": direction.tolist(), "records": records,
-            "wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}
+        def plans_for(perceived: PegInHoleScene, scale: float) -> dict:
+            via = via_point_rule(prior, draw.start, perceived, jitter=draw.via_jitter, timing=timing)
+            posts = posteriors(models, via, chosen)
+            return {m: plan_reproduction(planners[scale], posts[m], draw.start, timing) for m in chosen}
+
+        records += compliance_runs(panda, new_situation_scene(), plans_for, errors, clearances, list(planners),
+                                   direction)
+    if teacher_methods:
+        draw = draw_seed(SeedSpec(seed, timing="teacher"))
+        models, more = fit_learners(draw.demos, {k: learners[k] for k in (PRIOR, "gp")}, "teacher")
+        caught, start = caught + more, draw.start if start is None else start
+        teacher_clearances = clearances if teacher_clearances_mm is None else [
+            c / 1000 for c in teacher_clearances_mm]
+        groups: dict = {}  # the methods by their (error, clearance) pairs
+        for name in teacher_methods:
+            if teacher_cells_mm is not None and name in teacher_cells_mm:
+                pairs = [(float(e), float(c) / 1000) for e, c in teacher_cells_mm[name]]
+            else:
+                own = (teacher_errors_mm or {}).get(name, errors_mm)
+                pairs = [(float(e), c) for e in own for c in teacher_clearances]
+            for e, c in pairs:
+                groups.setdefault((e, c), []).append(name)
+        for (e, c), names in sorted(groups.items()):
+            records += teacher_runs(panda, new_situation_scene(), models["gp"], prior_mean(models[PRIOR]), draw,
+                                    [e / 1000], [c], direction, planners[1.0], make_planner, names)
+    return SeedRun(int(seed), start, None, None, {}, caught, wall_s=time.perf_counter() - wall,
+                   cpu_s=time.process_time() - cpu, details={"direction": direction.tolist(), "records": records})

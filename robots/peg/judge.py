@@ -20,6 +20,7 @@ from ..physics import Bore, ContactModel, MujocoPlant, PlantExtras, plant_contro
 from ..plan import CartesianPlan
 from ..scene import PegInHoleScene
 from ..simulation import SimulationLog, simulate
+from .stats import finite_median
 from .task import INSERT_DEPTH
 
 __all__ = ["SETTLE", "FORCE_THRESHOLD_N", "PRESS_FORCE_N", "TEACHER_CONTROLLER", "PhysicalEvaluation",
@@ -159,13 +160,6 @@ def rim_speed(t: np.ndarray, tip: np.ndarray, rim_height: float) -> float | None
     if not below.size:
         return None
     return float(np.linalg.norm(np.gradient(tip, t, axis=0)[below[0]]))
-
-
-def finite_median(values) -> float | None:
-    """The median of the finite values among ``values`` (``None`` counts as missing), or None when there is none."""
-    v = np.asarray([np.nan if x is None else x for x in values], float)
-    v = v[np.isfinite(v)]
-    return float(np.median(v)) if v.size else None
 
 
 def summarise_physical(evaluations: Sequence[PhysicalEvaluation], kinematic_success: Sequence[bool] | None = None
