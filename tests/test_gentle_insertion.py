@@ -231,7 +231,7 @@ def test_search_finds_a_hole_4mm_off_and_fails_clearly_without_one(fitted):
     scene = task.new_situation_scene()
     plant = robots.physics.MujocoPlant(panda, scene, robots.physics.Bore(clearance=0.0005))
     make = control.RecedingPlanner
-    direction = compliance.error_direction(1)
+    direction = np.array([-1.0, 0.0, 0.0])  # the true hole 4 mm along +x from the perceived one: near the first point
     outcomes = {}
     for error in (0.004, 0.012):
         perceived = compliance.perceived_scene(scene, error, direction)
