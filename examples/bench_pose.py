@@ -37,7 +37,7 @@ def timings(fn, repeat: int) -> dict:
 
 def models(n_components: int = 6, n_demos: int = 5):
     demos = th.make_pose_demos(n_demos, 0)
-    t = task.demo_times()[:, None]
+    t = task.demo_times("legacy")[:, None]
     x, y = np.tile(t, (n_demos, 1)), np.vstack(demos)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # EM's iteration cap: the timing does not depend on it

@@ -73,13 +73,13 @@ def test_lqr_on_the_tangent_error_uses_the_tangent_precision():
     """PoseChart → plan_from_posterior: Q_t is the clipped inverse of the 6 × 6 tangent covariance (transported to
     the chart's base), the stiffness is (T, 6, 6), and the plan's rotation at a via-pose is the via-pose's."""
     demos = th.make_pose_demos(5, 0)
-    t = robots.peg.task.demo_times()[:, None]
+    t = robots.peg.task.demo_times("legacy")[:, None]  # the tilted hole keeps the legacy timing
     x, y = np.tile(t, (5, 1)), np.vstack(demos)
     gmm = gmrgp.PoseGMM(4, reg=1e-5, max_iter=500).fit(np.hstack([x, y]), n_demos=5)
     model = gmrgp.PoseGMRGP(gmrgp.PoseGMR(gmm), lengthscales=0.5, noise_variance=[1e-6, 1e-6])
     via = th.pose_via_points(demos[0][0, :3], th.tilted_bore())
     post = model.condition(via.times[:, None], via.poses, via.via_variance)
-    times = robots.peg.task.plan_times()
+    times = robots.peg.task.plan_times("legacy")
     chart = gmrgp.PoseChart.around(post, times[:, None])
     mean, cov = chart.predict(times[:, None])
     plan = control.plan_from_posterior(chart, times, np.r_[mean[0], np.zeros(6)], R=0.1, min_variance=1e-6,
