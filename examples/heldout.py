@@ -82,7 +82,7 @@ def run_set(demos: list[np.ndarray], args, with_mogp: bool) -> tuple[dict, dict,
     demos = gmrgp.resample_demos(demos, n)
     dt = 1.0 / (n - 1)
     t = gmrgp.time_input(n, dt)
-    via = np.unique(np.round(np.asarray(args.via_fractions) * (n - 1)).astype(int))
+    via = gmrgp.data.model_selection.via_indices(n, args.via_fractions)
     via_variance = float((args.via_std * np.vstack(demos).std()) ** 2)
     candidates = [gmrgp.ModelCandidate(c, k) for c in args.components for k in args.kernels]
     fixed = gmrgp.ModelCandidate(6, "matern52")
@@ -129,7 +129,7 @@ def summarise(per_set: dict) -> dict:
     table = {m: {"median": float(np.median(e)), "mean": float(np.mean(e)), "n_folds": len(e)}
              for m, e in pooled.items()}
     ref = table.get(REFERENCE)
-    for m, row in table.items():
+    for row in table.values():
         if ref is not None and row["n_folds"] == ref["n_folds"]:
             row["median_ratio"] = row["median"] / ref["median"]
             row["mean_ratio"] = row["mean"] / ref["mean"]

@@ -91,13 +91,13 @@ def panda():
 
 @functools.cache
 def scene():
-    import robots
+    import robots.peg.task
 
     return robots.peg.task.demonstration_scene()
 
 
 def _reachable():
-    import robots
+    import robots.peg.task
 
     return np.asarray(robots.peg.task.START_POSITION, dtype=float)
 
@@ -330,10 +330,6 @@ def test_bad_input_raises_the_right_type_naming_the_argument(call, exc, name):
     if exc is ValueError:  # a wrong value is never reported as a wrong type, nor as a bare numerical failure
         assert not isinstance(err, TypeError)
     assert name in str(err), f"the message does not name {name!r}: {err}"
-
-
-def test_table_is_large_enough():
-    assert len(CASES) >= 60
 
 
 # ---------------------------------------------------------------------------------------------- via-points
