@@ -417,9 +417,8 @@ class OperationalSpaceController(TorqueController):
         # allocates them.
         model, data, fid = self.model, self.data, self.tool_frame_id
         C6, A, ready, materialise = law.c, law.A, law.ready, law.materialise  # lists mutated in place, never rebound
-        E, limit, axis = law.E, self.force_limit, self.force_axis
+        E, limit, axis, inertia_aa = law.E, self.force_limit, self.force_axis, [0.0]
         axis6 = np.r_[axis, 0.0, 0.0, 0.0]
-        inertia_aa = [0.0]  # Λ_aa along the force axis, refreshed with the singularity test
         x = np.zeros(_X["size"])
         x[_X["one"]] = 1.0
         x_pose = x[_X["pose"]].reshape(4, 4)  # views into x, written in place every step
@@ -428,8 +427,7 @@ class OperationalSpaceController(TorqueController):
         x_velocity, x_drift, x_c = x[_X["velocity"]], x[_X["drift"]], x[_X["c"]]
         x_q, x_dq, x_nle = x[_X["q"]], x[_X["dq"]], x[_X["nle"]]
         eps = self.singularity_threshold
-        eps_eye = eps * np.eye(6)
-        eye6 = np.eye(6)
+        eps_eye, eye6 = eps * np.eye(6), np.eye(6)
         every = self.singularity_check_every
         all_terms, place, jacobian = pin.computeAllTerms, pin.updateFramePlacement, pin.getFrameJacobian
         drift_of, constrained = pin.getFrameClassicalAcceleration, pin.forwardDynamics
@@ -468,12 +466,11 @@ class OperationalSpaceController(TorqueController):
             x_drift[...] = drift_of(model, data, fid, LWA).vector  # J̇q̇ (classical acceleration at q̈ = 0)
             x_c[...] = C6[k]
             if limit is not None:  # the reference waits: its lead into the surface bounded (force_limit)
-                pa, va, ua, kpa, kda, kaa = E[k]
-                if kaa > 0.0:
-                    excess = (pa - axis.dot(translation)) - limit / (inertia_aa[0] * kaa)
-                    if excess > 0.0:
-                        x_c[:3] -= excess * kpa + max(va, 0.0) * kda + max(ua, 0.0) * axis
-                        ctrl.n_lead_limited += 1
+                pa, va, ua, kpa, kda, kaa = E[k]  # Λ_aa (inertia_aa) refreshed with the singularity test
+                excess = (pa - axis.dot(translation)) - limit / (inertia_aa[0] * kaa) if kaa > 0.0 else 0.0
+                if excess > 0.0:
+                    x_c[:3] -= excess * kpa + max(va, 0.0) * kda + max(ua, 0.0) * axis
+                    ctrl.n_lead_limited += 1
             x_q[...] = q
             x_dq[...] = dq
             x_nle[...] = nle

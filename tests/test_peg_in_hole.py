@@ -243,12 +243,13 @@ def test_a_moved_scene_moves_only_what_was_asked():
 
 @pytest.fixture(scope="module")
 def demos():
-    return task.make_demos(3, random_state=2)
+    return task.make_demos(3, random_state=2, timing="legacy")
 
 
 def test_via_points_unpack_into_any_models_condition(demos):
     prior = _demo_mean(demos)
-    via = task.via_point_rule(prior, robots.peg.task.START_POSITION, task.new_situation_scene(), via_variance=1e-6)
+    via = task.via_point_rule(prior, robots.peg.task.START_POSITION, task.new_situation_scene(), via_variance=1e-6,
+                              timing="legacy")
     x, y, variance = via
     assert x.shape == (len(via.labels), 1) and y.shape == (len(via.labels), 3)
     np.testing.assert_array_equal(x[:, 0], via.times)

@@ -8,5 +8,6 @@
   :mod:`robots.peg.stats`: the one statistics helper of the summaries.
 - One module per experiment on top of the runs (each returns a ``SeedRun``): :mod:`robots.peg.frames` (task
   frames), :mod:`robots.peg.online` (re-planning while the scene moves), :mod:`robots.peg.compliance` (perception
-  error × clearance × precision on the contact plant); :mod:`robots.peg.tilted` (the tilted bore, full pose).
+  error × clearance × precision on the contact plant); :mod:`robots.peg.tilted` (the tilted bore, full pose);
+  :mod:`robots.peg.search` (the search beyond the chamfer: re-planning from contact).
 """

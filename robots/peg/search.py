@@ -179,61 +179,76 @@ def search_run(panda: Panda, plant: MujocoPlant, model: object, via: task.ViaPoi
     def prior_at(hole_via: task.ViaPoints) -> task.HoleUncertainPosterior:
         return task.HoleUncertainPosterior(model, hole_via, covariance)
 
-    first = search_via_points(via, np.zeros(2), None, timing, float(times[-1]), pattern)
+    first = search_via_points(via, np.zeros(2), None, timing, float(times[-1]), pattern)  # the perceived hole
     planner = make_planner(prior_at(first), times, via_variance=float(np.max(others.via_variance)))
     result = planner.update(0.0, np.r_[start, 0.0, 0.0, 0.0], x_others, y_others)
     if not result.replanned:
         raise RuntimeError(f"the initial plan failed: {result.reasons}")
     controller = plant_controller(panda, plant, **(TEACHER_CONTROLLER if controller_options is None
                                                    else controller_options))
-    offsets = pattern.offsets()
     outcome = SearchOutcome(reach_m=pattern.reach)
-    state = {"plan": CartesianPlan.from_lqr(result.plan), "next_check": timing.rim_time, "history": [],
-             "done": False}
-    window = max(int(round(pattern.stall_window / (pattern.period_steps * 1e-3))), 1)
-
-    def callback(k: int, t: float, q: np.ndarray, dq: np.ndarray) -> None:
-        if k == 0 or k % pattern.period_steps or state["done"]:
-            return
-        tip = panda.tool_state(q, dq)
-        history = state["history"]
-        history.append(tip[:3].copy())
-        if len(history) > window + 1:
-            del history[0]
-        if tip[2] < rim_z - pattern.entered:
-            if outcome.stalls:
-                outcome.status, outcome.found_at = "found", t
-            state["done"] = True
-            return
-        if t < state["next_check"] or len(history) <= window:
-            return
-        speed = np.linalg.norm(history[-1] - history[0]) / (window * pattern.period_steps * 1e-3)
-        reference = state["plan"].sample(np.array([t])).position[0]
-        if not (speed < pattern.stall_speed and reference[2] < tip[2] - pattern.lead):
-            return
-        outcome.stalls.append(t)
-        if outcome.points_tried >= len(offsets):
-            outcome.status, state["done"] = "exhausted", True
-            return
-        moved = search_via_points(via, offsets[outcome.points_tried], t, timing, float(times[-1]), pattern)
-        if moved is None:
-            outcome.status, state["done"] = "out of time", True
-            return
-        outcome.points_tried += 1
-        outcome.status = "searching"
-        update = planner.update(t, tip, x_others, y_others, prior=prior_at(moved))
-        if not update.replanned:
-            outcome.replan_failures.append("; ".join(update.reasons))
-            return
-        state["plan"] = CartesianPlan.from_lqr(update.plan)
-        controller.set_plan(state["plan"], k, blend_steps)
-        state["next_check"] = t + pattern.move_time + pattern.settle
-        history.clear()
-
+    loop = _SearchLoop(panda, controller, planner, CartesianPlan.from_lqr(result.plan), via, timing, pattern,
+                       float(times[-1]), outcome, prior_at, x_others, y_others, rim_z, blend_steps)
     log = simulate(panda, CartesianPlan.from_lqr(result.plan), controller, plant=plant,
-                   duration=float(times[-1]) + positive(settle, "settle", allow_zero=True), callback=callback)
+                   duration=float(times[-1]) + positive(settle, "settle", allow_zero=True), callback=loop)
     if outcome.status == "searching":  # still searching at the horizon's end
         outcome.status = "out of time"
     evaluation = physical_verdict(plant, log, keep_log=keep_log)
     evaluation.search = outcome.to_dict()
     return evaluation
+
+
+class _SearchLoop:
+    """The simulation's callback of :func:`search_run`: the stall test every ``pattern.period_steps`` steps and, on
+    a stall, the next search point's re-plan (see the module)."""
+
+    def __init__(self, panda, controller, planner, plan, via, timing, pattern, end_time, outcome, prior_at,
+                 x_others, y_others, rim_z, blend_steps):
+        self.panda, self.controller, self.planner, self.plan, self.via = panda, controller, planner, plan, via
+        self.timing, self.pattern, self.end_time, self.outcome, self.prior_at = timing, pattern, end_time, outcome, \
+            prior_at
+        self.x_others, self.y_others, self.rim_z, self.blend_steps = x_others, y_others, rim_z, blend_steps
+        self.offsets, self.next_check, self.history, self.done = pattern.offsets(), timing.rim_time, [], False
+        self.window = max(int(round(pattern.stall_window / (pattern.period_steps * 1e-3))), 1)
+
+    def __call__(self, k: int, t: float, q: np.ndarray, dq: np.ndarray) -> None:
+        pattern, outcome, history = self.pattern, self.outcome, self.history
+        if k == 0 or k % pattern.period_steps or self.done:
+            return
+        tip = self.panda.tool_state(q, dq)
+        history.append(tip[:3].copy())
+        if len(history) > self.window + 1:
+            del history[0]
+        if tip[2] < self.rim_z - pattern.entered:  # in the bore
+            if outcome.stalls:
+                outcome.status, outcome.found_at = "found", t
+            self.done = True
+            return
+        if t < self.next_check or len(history) <= self.window:
+            return
+        speed = np.linalg.norm(history[-1] - history[0]) / (self.window * pattern.period_steps * 1e-3)
+        reference = self.plan.sample(np.array([t])).position[0]
+        if speed < pattern.stall_speed and reference[2] < tip[2] - pattern.lead:  # stalled on the surface
+            self._next_point(k, t, tip)
+
+    def _next_point(self, k: int, t: float, tip: np.ndarray) -> None:
+        outcome = self.outcome
+        outcome.stalls.append(t)
+        if outcome.points_tried >= len(self.offsets):
+            outcome.status, self.done = "exhausted", True
+            return
+        moved = search_via_points(self.via, self.offsets[outcome.points_tried], t, self.timing, self.end_time,
+                                  self.pattern)
+        if moved is None:
+            outcome.status, self.done = "out of time", True
+            return
+        outcome.points_tried += 1
+        outcome.status = "searching"
+        update = self.planner.update(t, tip, self.x_others, self.y_others, prior=self.prior_at(moved))
+        if not update.replanned:
+            outcome.replan_failures.append("; ".join(update.reasons))
+            return
+        self.plan = CartesianPlan.from_lqr(update.plan)
+        self.controller.set_plan(self.plan, k, self.blend_steps)
+        self.next_check = t + self.pattern.move_time + self.pattern.settle
+        self.history.clear()

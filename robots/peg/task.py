@@ -550,19 +550,11 @@ def via_point_rule(prior_mean: Callable[[np.ndarray], np.ndarray], start: np.nda
        "MOGP + above-hole" reproduction uses it (the paper's remark); the others use ``without("above-hole")``.
     4. ``end`` (t = the timing's ``insertion_end``; ``DURATION`` in the legacy timing): ``INSERT_DEPTH`` below
        the rim, on the hole's axis.
-    5. With the teacher's timing (:class:`DemoTiming` with an ``insertion_speed``), the insertion axis: ``rim``
-       (``insertion_start``, ``contact_height`` above the rim), ``axis`` points every ``AXIS_SPACING`` s from the
-       approach's end to the timing's duration at the demonstrated height above the rim
-       (:meth:`DemoTiming.height`), and ``hold`` (the timing's ``duration``, at the end). They carry the
-       demonstrated insertion, slow through the rim, to the
-       perceived hole: without them the GMR-based GP would bend the demonstrated descent down to the new hole
-       within a kernel lengthscale of the end (the legacy 0.6 m/s at the rim).
+    5. The teacher's timing adds the insertion axis (:func:`hole_via_points`): they carry the demonstrated slow
+       insertion to the perceived hole (with ``end`` alone the descent bends within a kernel lengthscale).
 
-    The via-points derived from the hole (``above-hole``, ``rim``, ``axis``, ``end``, ``hold``) take
-    ``hole_variance`` as their variance when it is given (in the teacher's timing by default
-    ``hole_via_variance(via_variance I)``: ``AXIAL_VIA_VARIANCE`` along the axis): what perception does not know
-    about the hole's
-    position (:func:`hole_via_variance`), a (3, 3) covariance per point.
+    The hole's via-points take ``hole_variance`` (3, 3) when given (teacher's default: ``AXIAL_VIA_VARIANCE`` along
+    the axis, :func:`hole_via_variance`).
 
     Parameters
     ----------
@@ -582,13 +574,7 @@ def via_point_rule(prior_mean: Callable[[np.ndarray], np.ndarray], start: np.nda
     timing : str or DemoTiming, default DEFAULT_TIMING
         The demonstrations' timing (:func:`timing_of`): when the hole's via-points are.
     hole_variance : array-like, shape (3, 3), optional
-        The covariance of the hole's via-points, m² (:func:`hole_via_variance` of what perception reports);
-        ``None``: ``via_variance`` for every via-point (then ``via_variance`` is (V,)).
-
-    Returns
-    -------
-    ViaPoints
-        With ``via_variance`` (V,) without ``hole_variance``, (V, 3, 3) with it.
+        m²; the returned ``via_variance`` is then (V, 3, 3), else (V,).
     """
     start = as_array(start, (3,), "start", "peg-tip position, m")
     via_variance = positive(renamed("noise", "via_variance", noise, via_variance, "via_point_rule", VIA_VARIANCE),
@@ -614,20 +600,27 @@ def via_point_rule(prior_mean: Callable[[np.ndarray], np.ndarray], start: np.nda
                     times.append(t[i])
                     points.append(np.r_[mean[i, :2], height] + (0.0 if jitter is None else jitter[k]))
                     labels.append(label)
-    top = rim(scene)
-    n_task = len(times)
+    top, n_task = rim(scene), len(times)
     for label, when, height in hole_via_points(timing):
         times.append(when)
         points.append(top + [0.0, 0.0, height])
         labels.append(label)
-    variance = np.full(len(times), via_variance)
-    if hole_variance is None and timing.insertion_speed is not None:  # the teacher's: firm along the axis
+    return ViaPoints(np.array(times), np.array(points), labels,
+                     _via_variances(len(times), n_task, via_variance, hole_variance, timing))
+
+
+def _via_variances(n: int, n_task: int, via_variance: float, hole_variance: ArrayLike | None,
+                   timing: DemoTiming) -> np.ndarray:
+    """(n,) ``via_variance``; or (n, 3, 3) with the hole's via-points (from ``n_task`` on) at ``hole_variance``
+    (the teacher's timing by default: firm along the axis)."""
+    if hole_variance is None and timing.insertion_speed is not None:
         hole_variance = hole_via_variance(via_variance * np.eye(3))
-    if hole_variance is not None:
-        cov = as_array(hole_variance, (3, 3), "hole_variance", "covariance of the hole's via-points, m²")
-        variance = np.broadcast_to(via_variance * np.eye(3), (len(times), 3, 3)).copy()
-        variance[n_task:] = cov
-    return ViaPoints(np.array(times), np.array(points), labels, variance)
+    if hole_variance is None:
+        return np.full(n, via_variance)
+    cov = as_array(hole_variance, (3, 3), "hole_variance", "covariance of the hole's via-points, m²")
+    variance = np.broadcast_to(via_variance * np.eye(3), (n, 3, 3)).copy()
+    variance[n_task:] = cov
+    return variance
 
 
 #: Seconds between the ``axis`` via-points of the teacher's insertion (:func:`via_point_rule`).
