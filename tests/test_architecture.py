@@ -1,4 +1,5 @@
-"""The layers, read from the code (AST): which package and folder may import which (DEVELOPERS.md, "Layers").
+"""The house, read from the code (AST): which package and folder may import which (DEVELOPERS.md, "Layers"), and
+the shape of the library's modules.
 
 - ``gmrgp`` imports neither ``control`` nor ``robots``; ``control`` imports neither ``robots`` nor ``gmrgp``; ``robots``
   imports neither ``gmrgp`` nor ``control``, and the robot platform (``robots/*.py``) never imports the task
@@ -7,6 +8,7 @@
 - No import of a project module inside a function (lazy imports are for optional third-party packages).
 - No private reaches: no module uses another module's underscore name (``from m import _x``, ``m._x``, or a
   ``._x`` attribute that the module itself does not define).
+- No library function is longer than 80 lines.
 """
 
 import ast
@@ -214,3 +216,22 @@ def test_no_project_import_inside_a_function():
 
 def test_no_private_reaches_across_modules():
     assert not private_reaches(), private_reaches()
+
+
+MAX_LINES = 80  # a library function longer than this is split
+
+
+def test_no_library_function_is_longer_than_80_lines():
+    long = [f"{FILES[name].relative_to(REPO)}:{node.lineno} {node.name} ({node.end_lineno - node.lineno + 1} lines)"
+            for name, tree in TREES.items() if top(name) in PACKAGES for node in ast.walk(tree)
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
+            and node.end_lineno - node.lineno + 1 > MAX_LINES]
+    assert not long, long
+
+
+def test_the_walk_reads_every_module():
+    """The rules above hold over a walk that sees the modules and their imports (else they would pass vacuously)."""
+    assert {"gmrgp._engine.em", "gmrgp.models.gmm", "robots.simulation", "robots.peg.runs", "control.lqr"} <= set(FILES)
+    targets = {imp.target for imp in ALL_IMPORTS if imp.source == "gmrgp.models.gmm"}
+    assert "gmrgp._engine.em" in targets
+    assert any(imp.source == "robots.peg.runs" and imp.target.startswith("robots.") for imp in ALL_IMPORTS)
