@@ -19,7 +19,7 @@ SETTINGS = control.PlanSettings(R=0.1, scale=1.0, min_variance=1e-6, max_precisi
 @pytest.fixture(scope="module")
 def fitted():
     """Seed 0 of the teacher-timed task: demonstrations, the GMR prior's mean, the GMR-based GP."""
-    draw = task.draw_seed(task.SeedSpec(0))
+    draw = task.draw_seed(task.SeedSpec(0, timing="teacher"))
     dt = task.TEACHER_TIMING.dt
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -48,10 +48,10 @@ def test_teacher_timing_profile_matches_its_stated_speeds():
 def test_every_generated_seed_inserts_within_the_stated_speeds():
     """Rim speed <= 5 cm/s and the demonstrated speeds within the teacher's stated bounds (±2.5 σ of the pace)."""
     tm, var = task.TEACHER_TIMING, task.DemoVariability()
-    t = task.demo_times()
+    t = task.demo_times("teacher")
     top = task.rim(task.demonstration_scene())[2]
     for seed in range(20):
-        for demo in task.draw_seed(task.SeedSpec(seed)).demos:
+        for demo in task.draw_seed(task.SeedSpec(seed, timing="teacher")).demos:
             v = np.linalg.norm(np.gradient(demo, t, axis=0), axis=1)
             k = np.flatnonzero(demo[:, 2] < top)[0]
             assert v[k] <= 0.05
@@ -102,9 +102,9 @@ def test_perception_covariance_conditions_the_posterior_exactly_as_that_via_vari
     stub = PerceptionStub(lambda t: {"cylinder": np.zeros(3)}, noise_std=0.003, latency=0.0)
     cov = stub.poll(0.0).covariance["cylinder"]
     scene = task.new_situation_scene()
-    via = task.via_point_rule(mean, draw.start, scene, jitter=draw.via_jitter,
+    via = task.via_point_rule(mean, draw.start, scene, jitter=draw.via_jitter, timing="teacher",
                               hole_variance=task.hole_via_variance(cov)).without("above-hole")
-    firm = task.via_point_rule(mean, draw.start, scene, jitter=draw.via_jitter).without("above-hole")
+    firm = task.via_point_rule(mean, draw.start, scene, jitter=draw.via_jitter, timing="teacher").without("above-hole")
     hole = np.isin(firm.labels, task.HOLE_LABELS)
     variance = np.where(hole[:, None, None], np.diag([9e-6, 9e-6, task.AXIAL_VIA_VARIANCE]),
                         task.VIA_VARIANCE * np.eye(3))  # built here, independently
@@ -119,7 +119,7 @@ def test_perception_covariance_conditions_the_posterior_exactly_as_that_via_vari
 def test_hole_uncertainty_is_the_posterior_over_the_hole_position(fitted):
     """Σ + W C Wᵀ: W is exactly how the mean moves with the hole (linear), checked at random shifts."""
     draw, mean, gp = fitted
-    via = task.via_point_rule(mean, draw.start, task.new_situation_scene(), jitter=draw.via_jitter)
+    via = task.via_point_rule(mean, draw.start, task.new_situation_scene(), jitter=draw.via_jitter, timing="teacher")
     via = via.without("above-hole")
     cov = 9e-6 * np.eye(3)
     post = task.HoleUncertainPosterior(gp, via, cov)
@@ -143,16 +143,16 @@ def test_hole_uncertainty_is_the_posterior_over_the_hole_position(fitted):
 def test_lateral_stiffness_at_the_rim_falls_with_the_perception_variance(fitted):
     draw, mean, gp = fitted
     scene = task.new_situation_scene()
-    times = task.plan_times()
+    times = task.plan_times("teacher")
     k = int(np.argmin(np.abs(times - task.TEACHER_TIMING.rim_time)))
-    firm = task.via_point_rule(mean, draw.start, scene, jitter=draw.via_jitter).without("above-hole")
+    firm = task.via_point_rule(mean, draw.start, scene, jitter=draw.via_jitter, timing="teacher").without("above-hole")
     x0 = np.r_[draw.start, 0.0, 0.0, 0.0]
     uncertain, loose = [], []
     for std in (0.0, 0.001, 0.002, 0.003, 0.005):
         cov = std**2 * np.eye(3)
         plan = control.plan_from_posterior(task.HoleUncertainPosterior(gp, firm, cov), times, x0, settings=SETTINGS)
         uncertain.append(robots.CartesianPlan.from_lqr(plan).stiffness[k, 0, 0])
-        via = task.via_point_rule(mean, draw.start, scene, jitter=draw.via_jitter,
+        via = task.via_point_rule(mean, draw.start, scene, jitter=draw.via_jitter, timing="teacher",
                                   hole_variance=task.hole_via_variance(cov)).without("above-hole")
         plan = control.plan_from_posterior(gp.condition(*via), times, x0,
                                            settings=control.PlanSettings(R=0.1, min_variance=1e-12,
@@ -195,10 +195,11 @@ def test_force_limit_holds_at_1mm_and_a_crossing_run_is_flagged(fitted):
     direction = compliance.error_direction(3)
     for error, options, over in ((0.001, robots.peg.runs.physical_controller("teacher"), False), (0.004, {}, True)):
         perceived = compliance.perceived_scene(scene, error, direction)
-        via = task.via_point_rule(mean, draw.start, perceived, jitter=draw.via_jitter).without("above-hole")
+        via = task.via_point_rule(mean, draw.start, perceived, jitter=draw.via_jitter,
+                                  timing="teacher").without("above-hole")
         post = task.HoleUncertainPosterior(gp, via, compliance.PERCEPTION_STD**2 * np.eye(3))
         plan = robots.CartesianPlan.from_lqr(control.plan_from_posterior(
-            post, task.plan_times(), np.r_[draw.start, 0.0, 0.0, 0.0], settings=SETTINGS))
+            post, task.plan_times("teacher"), np.r_[draw.start, 0.0, 0.0, 0.0], settings=SETTINGS))
         ev = judge.evaluate_physical(panda, scene, plan, plant=plant, keep_log=True, **options)
         sensed = np.linalg.norm(robots.contact.sensor_force(ev.log.t, ev.log.contacts.force("peg")), axis=1)
         assert ev.over_limit is over and ev.over_limit == bool(sensed.max() > judge.FORCE_THRESHOLD_N)
@@ -213,7 +214,7 @@ def test_search_pattern_and_retimed_via_points(fitted):
     offsets = pattern.offsets()
     assert len(offsets) == sum(pattern.points)
     np.testing.assert_allclose(np.sort(np.unique(np.round(np.linalg.norm(offsets, axis=1), 12))), pattern.radii)
-    via = task.via_point_rule(mean, draw.start, task.new_situation_scene(), jitter=draw.via_jitter)
+    via = task.via_point_rule(mean, draw.start, task.new_situation_scene(), jitter=draw.via_jitter, timing="teacher")
     moved = search.search_via_points(via, np.array([0.003, 0.0]), 3.6, task.TEACHER_TIMING, 9.5, pattern)
     assert moved.times[0] == pytest.approx(3.6 + pattern.move_time) and np.all(np.diff(moved.times) > 0)
     end = via.positions[via.labels.index("end")]
@@ -235,7 +236,8 @@ def test_search_finds_a_hole_4mm_off_and_fails_clearly_without_one(fitted):
     outcomes = {}
     for error in (0.004, 0.012):
         perceived = compliance.perceived_scene(scene, error, direction)
-        via = task.via_point_rule(mean, draw.start, perceived, jitter=draw.via_jitter).without("above-hole")
+        via = task.via_point_rule(mean, draw.start, perceived, jitter=draw.via_jitter,
+                                  timing="teacher").without("above-hole")
         outcomes[error] = search.search_run(
             panda, plant, gp, via, draw.start, lambda m, t, **kw: make(m, t, settings=SETTINGS, **kw),
             compliance.PERCEPTION_STD**2 * np.eye(3))

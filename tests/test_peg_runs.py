@@ -78,7 +78,7 @@ def _check_common(results: dict[str, runs.SeedRun]) -> None:
     for name, run in results.items():
         assert type(run) is runs.SeedRun, name
         draw = frames.draw_frame_seed if name == "task frames" else task.draw_seed
-        timing = "teacher" if name == "robustness" else "legacy"  # frames, online and today's compliance: legacy
+        timing = task.DEFAULT_TIMING if name == "robustness" else "legacy"  # frames, online, compliance: legacy
         np.testing.assert_array_equal(run.start, draw(task.SeedSpec(seed=2, timing=timing)).start)  # its own draw
         assert run.seed == 2 and np.isfinite(run.wall_s) and run.cpu_s >= 0.0, name
         assert run.draw is None and run.models is None and all(e.log is None for e in run.evaluations.values()), name

@@ -137,7 +137,7 @@ def search_via_points(via: task.ViaPoints, offset: np.ndarray, t_from: float | N
 
 
 def search_run(panda: Panda, plant: MujocoPlant, model: object, via: task.ViaPoints, start: np.ndarray,
-               make_planner: Callable, covariance: np.ndarray, *, timing: str | task.DemoTiming = task.DEFAULT_TIMING,
+               make_planner: Callable, covariance: np.ndarray, *, timing: str | task.DemoTiming = "teacher",
                pattern: SearchPattern = SearchPattern(), controller_options: dict | None = None,
                settle: float = SETTLE, blend_steps: int = 5, keep_log: bool = False) -> PhysicalEvaluation:
     """Run the teacher-timed plan with perception's hole uncertainty on ``plant`` and search when it stalls.

@@ -204,13 +204,13 @@ class DemoTiming:
 
     Two timings are defined (:data:`TIMINGS`):
 
-    - ``"teacher"`` (:data:`TEACHER_TIMING`, the peg task's default), as a person teaches it: the approach to
+    - ``"teacher"`` (:data:`TEACHER_TIMING`, the gentle-insertion controls'), as a person teaches it: the approach to
       ``PRE_INSERT`` above the rim in ``approach`` s; a slow-down to ``contact_height`` above the rim in
       ``slow_down`` s (minimum jerk, to rest); the insertion at ``insertion_speed`` through the rim down to
       ``rim_depth`` below it (the chamfer and the bore's mouth), then at ``bore_speed`` to ``INSERT_DEPTH`` below
       the rim; each change of speed a minimum-jerk velocity profile of ``ramp`` s; the peg held there until
       ``duration``. The rim is crossed at ``insertion_speed``.
-    - ``"legacy"`` (:data:`LEGACY_TIMING`, the timing of the earlier tables): the approach in 2 s, then one
+    - ``"legacy"`` (:data:`LEGACY_TIMING`, the default: the timing of the earlier tables): the approach in 2 s, then one
       minimum-jerk descent from ``PRE_INSERT`` above to ``INSERT_DEPTH`` below the rim in 1 s (0.19 m/s at the
       rim); 3 s in all.
 
@@ -347,15 +347,16 @@ class DemoTiming:
                 "peak_insertion_speed_m_per_s": self.peak_speed}
 
 
-#: The peg task's default timing: approach 2 s, slow-down 0.8 s to 5 mm above the rim, 1 cm/s through the rim
+#: The teacher's timing (the gentle-insertion controls): approach 2 s, slow-down 0.8 s to 5 mm above the rim, 1 cm/s through the rim
 #: to 3 mm below it, 2 cm/s in the bore, at the end depth by 6.6 s, held to 9.5 s.
 TEACHER_TIMING = DemoTiming()
 #: The timing of the earlier tables (3 s, 0.19 m/s at the rim).
 LEGACY_TIMING = DemoTiming.legacy()
 #: The timings by name.
 TIMINGS = {"teacher": TEACHER_TIMING, "legacy": LEGACY_TIMING}
-#: The default timing of the peg task.
-DEFAULT_TIMING = "teacher"
+#: The default timing of the peg task: the legacy one, while the teacher's insertions end too shallow in a quarter
+#: to a third of the seeds on the contact plant (docs/peg-in-hole.md).
+DEFAULT_TIMING = "legacy"
 
 
 def timing_of(timing: str | DemoTiming) -> DemoTiming:
@@ -427,9 +428,9 @@ def make_demos(n_demos: int = 3, random_state: int | np.random.Generator | None 
 
     Free motion from the start to ``PRE_INSERT`` above the rim (0 ≤ t ≤ ``ALIGN_TIME``: a minimum-jerk transport
     with a random sideways and upward arc and a random time warp), then the vertical insertion to ``INSERT_DEPTH``
-    below the rim with the ``timing``'s profile (:class:`DemoTiming`: by default the teacher's slow-down above the
-    hole and 2 cm/s through the rim; ``"legacy"``: one minimum-jerk descent in 1 s, the earlier tables'
-    demonstrations, bit for bit). Variability is large in the free motion and millimetric near the hole.
+    below the rim with the ``timing``'s profile (:class:`DemoTiming`: ``"teacher"``, the teacher's slow-down above
+    the hole and 1 cm/s through the rim; ``"legacy"``, the default: one minimum-jerk descent in 1 s, the earlier
+    tables' demonstrations, bit for bit). Variability is large in the free motion and millimetric near the hole.
     ``scene`` defaults to :func:`demonstration_scene`. ``random_state``: a seed or a generator (formerly
     ``rng``, which still works with a DeprecationWarning).
     """
