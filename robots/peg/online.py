@@ -32,6 +32,10 @@ from .frames import draw_frame_seed
 from .runs import PRIOR, MethodRun, SeedRun, fit_learners, fit_models, frame_prior, in_process, prior_mean
 from .stats import finite_stats
 
+#: The online experiment's demonstrations keep the earlier tables' timing (the scene moves at 0.6–1.4 s of a 3 s
+#: motion).
+TIMING = "legacy"
+
 __all__ = ["METHODS", "REPLANNED", "FRAME_REPLANNED", "Scenario", "Cycle", "OnlineRun", "replanning_run",
            "run_online_seed",
            "run_online_seed_in_process", "method_summary", "latency_summary", "faults_summary", "events"]
@@ -221,12 +225,12 @@ def run_online_seed(seed: int, learners: Mapping[str, Callable], make_planner: C
     wall, cpu = time.perf_counter(), time.process_time()
     panda = Panda() if panda is None else panda
     count = riccati_counter or (lambda: 0)
-    draw = task.draw_seed(task.SeedSpec(seed=seed))
-    models, caught = fit_learners(draw.demos, learners)
+    draw = task.draw_seed(task.SeedSpec(seed=seed, timing=TIMING))
+    models, caught = fit_learners(draw.demos, learners, TIMING)
     mean_of = prior_mean(models[PRIOR])
 
     def via_for(scene: PegInHoleScene) -> task.ViaPoints:
-        return task.via_point_rule(mean_of, draw.start, scene, jitter=draw.via_jitter)
+        return task.via_point_rule(mean_of, draw.start, scene, jitter=draw.via_jitter, timing=TIMING)
 
     initial = via_for(scenario.initial_scene).without("above-hole")
     truth = via_for(scenario.final_scene)  # the via-points of the final scene: what the errors are measured at
@@ -240,7 +244,7 @@ def run_online_seed(seed: int, learners: Mapping[str, Callable], make_planner: C
             runs[name] = _frame_replanned(panda, model, make_planner, truth, draw.start, draw.via_jitter, scenario,
                                           seed, count)
     runs = {name: runs[name] for name in METHODS if name in runs}
-    route = mean_of(task.plan_times()[:, None])
+    route = mean_of(task.plan_times(TIMING)[:, None])
     clearance = {"initial": float(scenario.initial_scene.obstacle_clearance(route).min()),
                  "final": float(scenario.final_scene.obstacle_clearance(route).min())}
     details = {"cycles": {name: r.cycles for name, r in runs.items() if r.cycles},
@@ -261,7 +265,7 @@ def _replanned(panda, models, make_planner, via_for, initial, truth, start, scen
 
     runs = {}
     for name, learner in REPLANNED.items():
-        planner = make_planner(models[learner], task.plan_times(), via_variance=task.VIA_VARIANCE,
+        planner = make_planner(models[learner], task.plan_times(TIMING), via_variance=task.VIA_VARIANCE,
                                reachable=panda.reachable).prepare()
         built = count()
         log, cycles, first_plan = replanning_run(panda, planner, via_of, scenario.perception(seed), start,
@@ -275,19 +279,19 @@ def _replanned(panda, models, make_planner, via_for, initial, truth, start, scen
 
 def _frame_models(seed: int, frame_learners: Mapping[str, Callable]) -> tuple[dict, tuple[str, ...]]:
     """The frame learners fitted on the seed's multi-position demonstrations (:func:`draw_frame_seed`)."""
-    demos = draw_frame_seed(task.SeedSpec(seed=seed))
-    return fit_models(demos.demos, frame_learners, demos.frames)
+    demos = draw_frame_seed(task.SeedSpec(seed=seed, timing=TIMING))
+    return fit_models(demos.demos, frame_learners, demos.frames, dt=task.DEMO_DT)
 
 
 def _frame_replanned(panda, model, make_planner, truth, start, jitter, scenario, seed, count) -> MethodRun:
     """A task-parameterized re-planning method: the prior moves with the perceived hole's frame."""
 
     def frame_via_of(report) -> tuple[np.ndarray, np.ndarray, object]:
-        prior, via = frame_prior(model, start, scenario.scene_from(report.positions), jitter)
+        prior, via = frame_prior(model, start, scenario.scene_from(report.positions), jitter, TIMING)
         return via.times[:, None], via.positions, prior
 
-    prior, via = frame_prior(model, start, scenario.initial_scene, jitter)
-    planner = make_planner(prior, task.plan_times(), via_variance=task.VIA_VARIANCE,
+    prior, via = frame_prior(model, start, scenario.initial_scene, jitter, TIMING)
+    planner = make_planner(prior, task.plan_times(TIMING), via_variance=task.VIA_VARIANCE,
                            reachable=panda.reachable).prepare()
     built = count()
     log, cycles, _ = replanning_run(panda, planner, frame_via_of, scenario.perception(seed), start,
