@@ -54,6 +54,12 @@ def planner(scale: float = 1.0) -> partial:
     return partial(control.plan_from_posterior, settings=plan_settings(scale))
 
 
+def receding_planner(scale: float = 1.0) -> partial:
+    """``control.RecedingPlanner`` with :func:`plan_settings`: the re-planner of the search (``robots.peg.search``),
+    picklable."""
+    return partial(control.RecedingPlanner, settings=plan_settings(scale))
+
+
 def describe() -> dict:
     """What the runs report of the fitted MOGP (its hyperparameters, which ended on a bound)."""
     return {"mogp": pipeline.fit_summary}
@@ -67,6 +73,8 @@ def config(push: task.PushSpec, spec: task.SeedSpec) -> dict:
     return {"controller": plan_settings().to_dict(), "learners": {"n_components": N_COMPONENTS, "bounds": BOUNDS,
                                                                    "gmm": GMM_OPTIONS, "initial": INITIAL,
                                                                    "mogp_iterations": MOGP_ITERATIONS},
-            "push": asdict(push), "robustness": asdict(spec), "duration_s": task.DURATION,
-            "plan_dt_s": task.PLAN_DT, "demo_dt_s": task.DEMO_DT, "via_variance_m2": task.VIA_VARIANCE,
+            "push": asdict(push), "robustness": asdict(spec), "duration_s": task.timing_of(spec.timing).duration,
+            "timing": task.timing_of(spec.timing).to_dict(),
+            "plan_dt_s": task.PLAN_DT, "demo_dt_s": task.timing_of(spec.timing).dt,
+            "via_variance_m2": task.VIA_VARIANCE,
             "obstacle": {"center": box.center.tolist(), "size": box.size.tolist()}}

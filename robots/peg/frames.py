@@ -24,7 +24,7 @@ This module never imports a model library or a planner: they arrive as objects (
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -82,7 +82,7 @@ def draw_frame_seed(spec: task.SeedSpec, variability: task.DemoVariability = tas
     demos, frames, scenes = [], [], []
     for k in range(n_demos):
         scene = frame_demo_scene(*holes[k % len(holes)])
-        demo = task.make_demos(1, rng, variability, scene=scene)[0]
+        demo = task.make_demos(1, rng, variability, scene=scene, timing=spec.timing)[0]
         demos.append(demo)
         frames.append(task_frames(demo[0], scene))  # the recording's first pose
         scenes.append(scene)
@@ -123,6 +123,7 @@ def run_frame_seed(spec: task.SeedSpec, learners: Mapping[str, Callable], frame_
         ``"mujoco"`` also judges every reproduction physically, as :func:`robots.peg.runs.run_seed` does:
         ``SeedRun.physical``.
     """
+    spec = replace(spec, timing="legacy")  # the frame experiments' tables: the earlier demonstrations' timing
     return run_seed(spec, learners, planner, panda=panda, push=None, methods=methods, scene=scene, keep=keep,
                     plant=plant, draw=draw_frame_seed(spec, variability, holes, n_demos),
                     frame_learners=frame_learners, frame_methods=frame_methods)

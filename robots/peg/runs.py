@@ -42,11 +42,11 @@ from ..plan import CartesianPlan
 from ..scene import PegInHoleScene
 from ..simulation import SimulationLog
 from . import task
-from .judge import evaluate_physical
+from .judge import TEACHER_CONTROLLER, evaluate_physical
 
 __all__ = ["PRIOR", "Method", "METHODS", "SeedRun", "MethodRun", "fit_models", "fit_learners", "prior_mean",
            "posteriors", "task_frames", "frame_prior", "frame_posteriors", "plan_reproduction", "judge_physically",
-           "run_seed", "in_process", "run_seed_in_process"]
+           "run_seed", "in_process", "run_seed_in_process", "physical_controller", "demo_dt"]
 
 #: The learner whose model is the prior of the via-point rule (and of the unconditioned reproduction "GMR").
 PRIOR = "prior"
@@ -157,9 +157,15 @@ class MethodRun:
         return MethodRun(None, replace(self.evaluation, plan=None, log=None), self.cycles, self.built_in_loop)
 
 
-def fit_models(demos: Sequence[np.ndarray], learners: Mapping[str, Callable], *args) -> tuple[dict[str, object],
-                                                                                             tuple[str, ...]]:
-    """Every learner ``fit(demos, DEMO_DT, *args)``; returns (models, the warnings raised, recorded as text).
+def demo_dt(timing: str | task.DemoTiming = task.DEFAULT_TIMING) -> float:
+    """The demonstrations' sampling step of a timing, s (``DEMO_DT`` in the legacy timing)."""
+    timing = task.timing_of(timing)
+    return task.DEMO_DT if timing is task.LEGACY_TIMING else timing.dt
+
+
+def fit_models(demos: Sequence[np.ndarray], learners: Mapping[str, Callable], *args, dt: float = task.DEMO_DT
+               ) -> tuple[dict[str, object], tuple[str, ...]]:
+    """Every learner ``fit(demos, dt, *args)``; returns (models, the warnings raised, recorded as text).
 
     The one policy for warnings raised while fitting: recorded (each text once), never shown.
     """
@@ -168,13 +174,14 @@ def fit_models(demos: Sequence[np.ndarray], learners: Mapping[str, Callable], *a
                         f"got {type(learners).__name__}")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        models = {name: fit(demos, task.DEMO_DT, *args) for name, fit in learners.items()}
+        models = {name: fit(demos, dt, *args) for name, fit in learners.items()}
     return models, tuple(dict.fromkeys(f"{w.category.__name__}: {w.message}" for w in caught))
 
 
-def fit_learners(demos: Sequence[np.ndarray], learners: Mapping[str, Callable]) -> tuple[dict[str, object],
-                                                                                         tuple[str, ...]]:
-    """Every learner on the demonstrations (sampled every ``DEMO_DT``); returns (models, warnings raised).
+def fit_learners(demos: Sequence[np.ndarray], learners: Mapping[str, Callable],
+                 timing: str | task.DemoTiming = task.DEFAULT_TIMING) -> tuple[dict[str, object], tuple[str, ...]]:
+    """Every learner on the demonstrations (sampled every ``timing``'s step: ``DEMO_DT`` in the legacy timing);
+    returns (models, warnings raised).
 
     Raises
     ------
@@ -183,7 +190,7 @@ def fit_learners(demos: Sequence[np.ndarray], learners: Mapping[str, Callable]) 
     """
     if isinstance(learners, Mapping) and PRIOR not in learners:
         raise TypeError(f"learners has no {PRIOR!r} entry (the via-point rule's prior); keys: {sorted(learners)}")
-    return fit_models(demos, learners)
+    return fit_models(demos, learners, dt=demo_dt(timing))
 
 
 def prior_mean(prior: object) -> Callable[[np.ndarray], np.ndarray]:
@@ -209,41 +216,46 @@ def task_frames(start: np.ndarray, scene: PegInHoleScene) -> tuple[np.ndarray, n
     return np.stack([np.eye(3), np.eye(3)]), np.stack([start, task.rim(scene)])
 
 
-def frame_prior(model, start: np.ndarray, scene: PegInHoleScene, jitter: np.ndarray | None = None
-                ) -> tuple[object, task.ViaPoints]:
+def frame_prior(model, start: np.ndarray, scene: PegInHoleScene, jitter: np.ndarray | None = None,
+                timing: str | task.DemoTiming = task.DEFAULT_TIMING) -> tuple[object, task.ViaPoints]:
     """A task-parameterized model's prior at the situation's frames and its via-points: the rule on its own prior
     mean without "above-hole" and "end" (the hole is the hole frame's), i.e. the start and the obstacle's.
 
     ``model.at_frames((A, b))`` gives the prior; the fitted model is unchanged.
     """
     prior = model.at_frames(task_frames(start, scene))
-    via = task.via_point_rule(prior_mean(prior), start, scene, jitter=jitter).without("above-hole").without("end")
+    via = task.via_point_rule(prior_mean(prior), start, scene, jitter=jitter, timing=timing)
+    for label in task.HOLE_LABELS:  # legacy: above-hole and end; teacher: the insertion axis too
+        via = via.without(label)
     return prior, via
 
 
 def frame_posteriors(models: Mapping[str, object], frame_methods: Mapping[str, str], start: np.ndarray,
-                     scene: PegInHoleScene, jitter: np.ndarray | None = None
+                     scene: PegInHoleScene, jitter: np.ndarray | None = None,
+                     timing: str | task.DemoTiming = task.DEFAULT_TIMING
                      ) -> tuple[dict[str, object], dict[str, task.ViaPoints]]:
     """The task-parameterized methods (name -> frame learner): each prior at the situation's frames conditioned on
     its own via-points (:func:`frame_prior`); returns (posteriors, via-points) by method."""
     posts, vias = {}, {}
     for name, learner in frame_methods.items():
-        prior, vias[name] = frame_prior(models[learner], start, scene, jitter)
+        prior, vias[name] = frame_prior(models[learner], start, scene, jitter, timing)
         posts[name] = prior.condition(*vias[name])
     return posts, vias
 
 
-def plan_reproduction(planner: Callable, posterior: object, start: np.ndarray) -> CartesianPlan:
-    """The reproduction's Cartesian plan: ``planner(posterior, plan_times(), x0)`` from rest at ``start``."""
-    return CartesianPlan.from_lqr(planner(posterior, task.plan_times(), np.r_[start, 0.0, 0.0, 0.0]))
+def plan_reproduction(planner: Callable, posterior: object, start: np.ndarray,
+                      timing: str | task.DemoTiming = task.DEFAULT_TIMING) -> CartesianPlan:
+    """The reproduction's Cartesian plan: ``planner(posterior, plan_times(timing), x0)`` from rest at ``start``."""
+    return CartesianPlan.from_lqr(planner(posterior, task.plan_times(timing), np.r_[start, 0.0, 0.0, 0.0]))
 
 
-def judge_physically(panda: Panda, scene: PegInHoleScene, plans: Mapping[str, CartesianPlan], keep: bool = False
-                     ) -> dict[str, object]:
+def judge_physically(panda: Panda, scene: PegInHoleScene, plans: Mapping[str, CartesianPlan], keep: bool = False,
+                     **options) -> dict[str, object]:
     """Every plan run on the MuJoCo plant of ``scene`` (one compiled plant) and judged physically
-    (:func:`robots.peg.judge.evaluate_physical`)."""
+    (:func:`robots.peg.judge.evaluate_physical`, with ``options``: ``force_limit``, ``controller_options``)."""
     world = MujocoPlant(panda, scene)
-    return {name: evaluate_physical(panda, scene, plan, plant=world, keep_log=keep) for name, plan in plans.items()}
+    return {name: evaluate_physical(panda, scene, plan, plant=world, keep_log=keep, **options)
+            for name, plan in plans.items()}
 
 
 def _checked_methods(methods: Mapping[str, Method] | Sequence[str]) -> dict[str, Method]:
@@ -306,28 +318,40 @@ def run_seed(spec: task.SeedSpec, learners: Mapping[str, Callable], planner: Cal
     methods = _checked_methods(methods)
     panda = Panda() if panda is None else panda
     draw = task.draw_seed(spec, variability) if draw is None else draw
-    models, caught = fit_learners(draw.demos, learners)
+    models, caught = fit_learners(draw.demos, learners, spec.timing)
     if frame_learners:
-        frame_models, more = fit_models(draw.demos, frame_learners, draw.frames)
+        frame_models, more = fit_models(draw.demos, frame_learners, draw.frames, dt=demo_dt(spec.timing))
         models.update(frame_models)
         caught += more
     prior = models[PRIOR]
     scene = task.new_situation_scene() if scene is None else scene
     via = task.via_point_rule(prior_mean(prior), draw.start, scene, jitter=draw.via_jitter,
-                              obstacle_out_time=obstacle_out_time)
+                              obstacle_out_time=obstacle_out_time, timing=spec.timing)
     posts = posteriors(models, via, methods)
-    frame_posts, frame_via = frame_posteriors(models, frame_methods or {}, draw.start, scene, draw.via_jitter)
+    frame_posts, frame_via = frame_posteriors(models, frame_methods or {}, draw.start, scene, draw.via_jitter,
+                                              spec.timing)
     posts.update(frame_posts)
     push_at = task.push_times(lambda x: prior.predict(x)[1], via) if push is not None else None
-    evaluations = {name: task.evaluate(panda, scene, plan_reproduction(planner, post, draw.start), via, push,
-                                       push_at) for name, post in posts.items()}
+    evaluations = {name: task.evaluate(panda, scene, plan_reproduction(planner, post, draw.start, spec.timing), via,
+                                       push, push_at) for name, post in posts.items()}
     summaries = {name: describe_model(models[name]) for name, describe_model in (describe or {}).items()}
     physical = None
     if plant == "mujoco":  # issue 19: the physical judge
-        physical = judge_physically(panda, scene, {name: e.plan for name, e in evaluations.items()}, keep)
+        physical = judge_physically(panda, scene, {name: e.plan for name, e in evaluations.items()}, keep,
+                                    **physical_controller(spec.timing))
     run = SeedRun(spec.seed, draw.start, via, push_at, evaluations, caught, summaries, time.perf_counter() - wall,
                   time.process_time() - cpu, draw, models, posts, physical, frame_via)
     return run if keep else run.light()
+
+
+def physical_controller(timing: str | task.DemoTiming) -> dict:
+    """The keywords of :func:`robots.peg.judge.evaluate_physical` for a timing: the teacher's controls press with at
+    most :data:`~robots.peg.judge.PRESS_FORCE_N` (:data:`~robots.peg.judge.TEACHER_CONTROLLER`); the legacy ones
+    are the earlier tables' (no bound)."""
+    if task.timing_of(timing).insertion_speed is None:
+        return {}
+    options = dict(TEACHER_CONTROLLER)
+    return {"force_limit": options.pop("force_limit"), "controller_options": options}
 
 
 def in_process(function: Callable, *args, **kwargs) -> object:

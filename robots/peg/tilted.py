@@ -119,8 +119,8 @@ def make_pose_demos(n_demos: int = 3, random_state: int | np.random.Generator | 
     vertical, tilted during the free motion by a random smooth rotation (standard deviation ``tilt_std`` per
     axis at mid-motion, zero at the start and at the alignment) plus ``aligned_std`` of constant wobble."""
     rng = np.random.default_rng(random_state)
-    positions = make_demos(n_demos, rng)
-    t = demo_times()
+    positions = make_demos(n_demos, rng, timing="legacy")
+    t = demo_times("legacy")
     s = np.clip(t / ALIGN_TIME, 0.0, 1.0)
     bump = 64.0 * s**3 * (1.0 - s) ** 3
     out = []
@@ -287,7 +287,7 @@ def run_tilted_seed(seed: int, learners: Mapping[str, Callable], planners: Mappi
             posts[name] = models[m.learner].condition(tv, via.poses[:, :3], via.via_variance[:, 0, 0])
         else:
             posts[name] = models[m.learner].condition(tv, via.poses, via.via_variance)
-        plan = planners[name](posts[name], plan_times(), draw.start)
+        plan = planners[name](posts[name], plan_times("legacy"), draw.start)
         evaluations[name] = evaluate_pose_plan(panda, bore, plan, keep_log=True)
     run = SeedRun(int(seed), draw.start, via, None, evaluations, caught, wall_s=time.perf_counter() - wall,
                   cpu_s=time.process_time() - cpu, draw=draw, models=models, posteriors=posts)
