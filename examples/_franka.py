@@ -62,7 +62,8 @@ def table_markdown(metrics: dict) -> str:
     cfg = metrics["config"]["franka"]
     lines = [f"{metrics['n_seeds']} seeds, {cfg['mode']} mode on {cfg['robot']}: {cfg['n_runs']} runs in "
              f"{cfg['wall_time_s']:.0f} s, {cfg['n_communication_errors']} communication errors.", "",
-             "| method | kinematic | MuJoCo plant | franky-sim | agree (kin.) | agree (MuJoCo) | jam | box | would stop "
+             "| method | kinematic | MuJoCo plant | franky-sim | agree (kin.) | agree (MuJoCo) | jam | box "
+             "| would stop "
              "| first reason | peak N | tracking mm |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, f in metrics["franka"].items():
         mujoco = metrics.get("physical", {}).get(name, {}).get("insertion_rate")

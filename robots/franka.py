@@ -287,6 +287,22 @@ class CycleFeed:
         self.stop_at = n + 10
         self.error: BaseException | None = None
 
+    def arrive(self, state, rel) -> int:
+        """Log a cycle's robot state; its index k on the motion's clock (ms)."""
+        k = int(round(rel.to_sec() / CONTROL_DT))
+        self.states.append(state)
+        self.k = k
+        self.last_wall = time.monotonic()
+        return k
+
+    def leave(self, k: int, t0: float, fed: bool) -> None:
+        """Close cycle ``k`` begun at ``t0`` (perf_counter): when it was ``fed``, the end of the plan, its work."""
+        if fed:
+            self.last_feed_wall = self.last_wall
+        if k >= self.n:
+            self.done.set()
+        self.work.append(time.perf_counter() - t0)
+
 
 def warm_up(controller: OperationalSpaceController, step, n: int, q: np.ndarray) -> None:
     """Build the controller's per-step data of all ``n + 1`` cycles before the loop starts: the controller builds it
@@ -320,22 +336,16 @@ class ImpedanceCycle:
 
     def __call__(self, state, step, rel, absolute, signal) -> None:
         t0 = time.perf_counter()
-        feed = self.feed
-        k = int(round(rel.to_sec() / CONTROL_DT))
-        feed.states.append(state)
-        feed.k = k
-        feed.last_wall = time.monotonic()
+        k = self.feed.arrive(state, rel)
         j = min(k + 1, self.n)
-        if j < feed.stop_at:
+        fed = j < self.feed.stop_at
+        if fed:
             self.motion.set_reference(self.refs[j])
             s = self.segment[j]
             if s != self.last:
                 self.motion.set_gains(self.gains[s])
                 self.last = int(s)
-            feed.last_feed_wall = feed.last_wall
-        if k >= self.n:
-            feed.done.set()
-        feed.work.append(time.perf_counter() - t0)
+        self.feed.leave(k, t0, fed)
 
 
 class TorqueCycle:
@@ -359,21 +369,15 @@ class TorqueCycle:
 
     def __call__(self, state, step, rel, absolute, signal) -> None:
         t0 = time.perf_counter()
-        feed = self.feed
-        k = int(round(rel.to_sec() / CONTROL_DT))
-        feed.states.append(state)
-        feed.k = k
-        feed.last_wall = time.monotonic()
+        k = self.feed.arrive(state, rel)
         j = min(k + 1, self.n)
-        if j < feed.stop_at:
+        fed = j < self.feed.stop_at
+        if fed:
             q, dq = np.array(state.q), np.array(state.dq)
             tau, _ = self.step(j, q, dq)
             g = pin.computeGeneralizedGravity(self.model, self.data, q)
             self.motion.set_torque(np.clip(tau, -self.limits, self.limits) - g)
-            feed.last_feed_wall = feed.last_wall
-        if k >= self.n:
-            feed.done.set()
-        feed.work.append(time.perf_counter() - t0)
+        self.feed.leave(k, t0, fed)
 
 
 def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: str = "impedance",

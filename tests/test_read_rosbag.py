@@ -18,8 +18,8 @@ T = TS.types
 
 def _header(t, frame="base"):
     sec = int(np.floor(t))
-    return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=sec, nanosec=int(round((t - sec) * 1e9))),
-                                    frame_id=frame)
+    stamp = T["builtin_interfaces/msg/Time"](sec=sec, nanosec=int(round((t - sec) * 1e9)))
+    return T["std_msgs/msg/Header"](stamp=stamp, frame_id=frame)
 
 
 def _pose(p, q):
@@ -68,9 +68,9 @@ def test_tf_reads_the_named_child_frame_only(tmp_path):
         p, q = _path(t - TIMES[0])
         tool = T["geometry_msgs/msg/TransformStamped"](
             header=_header(t), child_frame_id="tool",
-            transform=T["geometry_msgs/msg/Transform"](translation=T["geometry_msgs/msg/Vector3"](x=p[0], y=p[1], z=p[2]),
-                                                       rotation=T["geometry_msgs/msg/Quaternion"](w=q[0], x=q[1], y=q[2],
-                                                                                                  z=q[3])))
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=T["geometry_msgs/msg/Vector3"](x=p[0], y=p[1], z=p[2]),
+                rotation=T["geometry_msgs/msg/Quaternion"](w=q[0], x=q[1], y=q[2], z=q[3])))
         other = T["geometry_msgs/msg/TransformStamped"](
             header=_header(t), child_frame_id="camera",
             transform=T["geometry_msgs/msg/Transform"](translation=T["geometry_msgs/msg/Vector3"](x=9.0, y=9.0, z=9.0),

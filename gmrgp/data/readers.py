@@ -727,7 +727,8 @@ def read_demos(path: str | os.PathLike | Sequence[str | os.PathLike], *, time: C
       matrix: the layout of the 2-D handwritten letters (``demos{i}.pos``, 2 × 200; channels ``pos0``,
       ``pos1``).
     - **ROS 2 bags** (``gmrgp[rosbag]``): ``topic``'s PoseStamped, TF (``child_frame``) or JointState (through
-      ``forward_kinematics``, in ``joint_names`` order) as x, y, z, qw, qx, qy, qz or fk0...; per bag or ``split_topic``.
+      ``forward_kinematics``, in ``joint_names`` order) as x, y, z, qw, qx, qy, qz or fk0...; per bag or
+      ``split_topic``.
 
     Parameters
     ----------

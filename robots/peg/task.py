@@ -347,7 +347,8 @@ class DemoTiming:
                 "peak_insertion_speed_m_per_s": self.peak_speed}
 
 
-#: The teacher's timing (the gentle-insertion controls): approach 2 s, slow-down 0.8 s to 5 mm above the rim, 1 cm/s through the rim
+#: The teacher's timing (the gentle-insertion controls): approach 2 s, slow-down 0.8 s to 5 mm above the rim,
+#: 1 cm/s through the rim
 #: to 3 mm below it, 2 cm/s in the bore, at the end depth by 6.6 s, held to 9.5 s.
 TEACHER_TIMING = DemoTiming()
 #: The timing of the earlier tables (3 s, 0.19 m/s at the rim).
