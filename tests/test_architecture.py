@@ -235,3 +235,16 @@ def test_the_walk_reads_every_module():
     targets = {imp.target for imp in ALL_IMPORTS if imp.source == "gmrgp.models.gmm"}
     assert "gmrgp._engine.em" in targets
     assert any(imp.source == "robots.peg.runs" and imp.target.startswith("robots.") for imp in ALL_IMPORTS)
+
+
+def test_the_install_carries_every_subpackage():
+    """pyproject's package list finds every folder of the three packages: a non-editable install (CI's, a user's
+    ``pip install .``) would otherwise lack a wing, and only the example subprocesses would notice."""
+    import tomllib
+    from setuptools import find_packages
+
+    config = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))["tool"]["setuptools"]
+    found = set(find_packages(str(REPO), **config["packages"]["find"]))
+    on_disk = {".".join(p.parent.relative_to(REPO).parts)
+               for root in PACKAGES for p in (REPO / root).rglob("__init__.py")}
+    assert on_disk and on_disk <= found, sorted(on_disk - found)
