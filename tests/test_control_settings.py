@@ -27,6 +27,7 @@ def _letter_posterior():
     return Posterior(), t
 
 
+@pytest.mark.slow  # 2-3 s: kept out of the fast loop (under a minute)
 def test_plan_settings_give_the_plan_of_the_same_keywords_and_of_the_receding_planner():
     post, t = _letter_posterior()
     x0 = np.r_[post.predict(t[:1, None])[0][0], 0.0, 0.0]

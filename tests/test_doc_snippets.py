@@ -82,6 +82,7 @@ def _write_demos(folder, n_demos=4):
                    comments="")
 
 
+@pytest.mark.slow  # 2-3 s: kept out of the fast loop (under a minute)
 def test_readme_snippet_from_csv_files_to_a_plan_with_stiffness(tmp_path, monkeypatch, capsys):
     _write_demos(tmp_path / "my_demos")
     monkeypatch.chdir(tmp_path)
@@ -112,6 +113,7 @@ def library_snippet():
     return code, ns
 
 
+@pytest.mark.slow  # 2-3 s: kept out of the fast loop (under a minute)
 def test_readme_first_snippet_runs_with_warnings_as_errors(library_snippet):
     """The first thing a new user runs is README's first block, and it warns about nothing."""
     code, ns = library_snippet

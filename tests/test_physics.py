@@ -128,6 +128,7 @@ def test_frictionless_peg_released_above_an_aligned_bore_reaches_the_bottom():
     assert support[2] == pytest.approx(peg.mass * G, rel=0.02)
 
 
+@pytest.mark.slow  # 2-3 s: kept out of the fast loop (under a minute)
 def test_zero_clearance_misaligned_peg_jams_and_the_judge_says_so():
     """1 mm off the axis, zero clearance: the peg lands in the chamfer, slides down it and stalls at the bore's
     edge, supported by the chamfer; the judge reports a jam. The same peg with 0.5 mm clearance goes in."""

@@ -237,6 +237,7 @@ def test_preconditioner_is_the_inverse_hessian_diagonal_in_theta():
                                rtol=1e-12)  # in θ when the level ran in θ / units
 
 
+@pytest.mark.slow  # 2-3 s: kept out of the fast loop (under a minute)
 def test_coarse_to_fine_reaches_a_stationary_point_of_the_full_likelihood():
     """The warm starts change where the last fit starts, not what it maximises: at its result the full likelihood's
     gradient is so small that a Newton step (Hessian by differences of the exact gradient) would gain less than the

@@ -58,6 +58,7 @@ def test_one_identity_frame_is_the_pose_gmr():
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
 
 
+@pytest.mark.slow  # 2-3 s: kept out of the fast loop (under a minute)
 def test_rotating_everything_together_rotates_the_prediction():
     rng = np.random.default_rng(1)
     x, y, frames = demos(rng)
