@@ -26,7 +26,9 @@ PAPER_INITIAL = {"GMR-based GP": {"lengthscales": 1.0, "noise_variance": 1e-4},
                  "MOGP": {"lengthscales": 1.0, "noise_variance": 1e-2}, "GMM reg": 1e-8}
 # 5 demonstrations give a rank-4 weight covariance: reg (added to its diagonal) lets ProMP reach 3 via-points of
 # noise 1e-4 (with the default 1e-6 it misses them by up to 3 units and bends the whole letter instead)
-PROMP_SETTINGS = {"n_basis": 20, "reg": 1e-2}
+# the paper's ProMP: the weights' sample covariance plus reg (shrinkage=0; the shrunk default is compared on
+# docs/heldout.md)
+PROMP_SETTINGS = {"n_basis": 20, "reg": 1e-2, "shrinkage": 0.0}
 # hand-tuned (KMP has no likelihood): small λ so that the mean follows the GMR, λ_c so that the median ratio of the
 # KMP to the GMR variance is about 1 on the B
 KMP_SETTINGS = {"lambda_mean": 1e-2, "lambda_cov": 22.0, "kernel": "matern52", "lengthscale": 0.3}

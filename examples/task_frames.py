@@ -70,7 +70,7 @@ def fit_fold(demos: gmrgp.TaskDemonstrations, train: list[int], n_components: in
         gmm = gmrgp.GaussianMixture(n_components, max_iter=300).fit(np.hstack([x, y]), n_demos=len(train))
         gmr = gmrgp.GMR(gmm, 1)
         gp = gmrgp.GMRGP(gmr).fit(x, y)
-    promp = gmrgp.ProMP(20).fit(x, y)
+    promp = gmrgp.ProMP(20, shrinkage=0.0).fit(x, y)  # the sample covariance, as in this page's table
     t_pass = pass_time(demos.x[train[0]][:, 0], [demos.y[k] for k in train], [demos.frames[k].b[0] for k in train])
     return {"tp": tp, "tp_gp": tp_gp, "gmr": gmr, "gp": gp, "promp": promp, "t_pass": t_pass}
 
