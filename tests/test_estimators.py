@@ -108,3 +108,29 @@ def test_a_bad_argument_is_refused_where_the_estimator_is_made(cls, bad, exc, na
     """These estimators check their arguments in ``__init__`` (cheaply, naming the argument), as every other does."""
     with pytest.raises(exc, match=name):
         cls(**bad)
+
+
+def test_the_values_derived_on_first_use_equal_the_eager_ones(arguments):
+    """What ``__init__`` leaves to first use is computed then, from the stored arguments."""
+    x, _ = gmrgp.stack_demos(gmrgp.make_letter_b(3, 40, random_state=0))
+    by_class = {cls: cls(**arguments[cls]) for cls in (gmrgp.GMR, gmrgp.GMRGP, gmrgp.KMP, gmrgp.MOGP)}
+    gmr = by_class[gmrgp.GMR]
+    mean, cov = gmr.predict(x[:5])
+    assert gmr.in_dims == 1 and gmr.in_dims_.tolist() == [0] and gmr.out_dims_.tolist() == [1, 2]
+    with pytest.warns(DeprecationWarning, match="out_dims_"):
+        assert gmr.out_dims is gmr.out_dims_
+    gp = by_class[gmrgp.GMRGP]
+    np.testing.assert_allclose(gp.lengthscales_, [0.2, 0.3], rtol=0)
+    assert all(isinstance(k, gmrgp.Matern32) for k in gp.kernels_)
+    kmp = by_class[gmrgp.KMP]
+    assert kmp.kernel == "rbf" and isinstance(kmp.kernel_, gmrgp.RBF) and kmp.kernel_.lengthscale == 0.2
+    ref_mean, ref_cov = kmp.gmr.predict(kmp.x_ref)
+    np.testing.assert_allclose(kmp.mean_db_, ref_mean, rtol=0)
+    mogp = by_class[gmrgp.MOGP]
+    np.testing.assert_array_equal(mogp.W_, np.ones((2, 2, 1)))
+    assert mogp.predict(x[:3])[0].shape == (3, 2)
+    # a value set before first use is kept (e.g. kernels set by hand), the rest derived around it
+    fresh = gmrgp.GMRGP(gp.gmr)
+    fresh.kernels_ = [gmrgp.RBF(0.7), gmrgp.RBF(0.9)]
+    np.testing.assert_allclose(fresh.lengthscales_, [0.7, 0.9], rtol=0)
+    assert fresh.noise_variance_.shape == (2,) and fresh.predict(x[:2])[0].shape == (2, 2)
