@@ -312,7 +312,27 @@ def warm_up(controller: OperationalSpaceController, step, n: int, q: np.ndarray)
     controller.n_damped, controller.damped = 0, False
 
 
-class ImpedanceCycle:
+class ControlCycle:
+    """franky's motion callback, once for both modes: log the cycle's state, command cycle ``k + 1`` (a subclass's
+    :meth:`command`) until the feed is told to stop, time the work. Subclasses set ``n`` and ``feed``."""
+
+    n: int
+    feed: CycleFeed
+
+    def __call__(self, state, step, rel, absolute, signal) -> None:
+        t0 = time.perf_counter()
+        k = self.feed.arrive(state, rel)
+        j = min(k + 1, self.n)
+        fed = j < self.feed.stop_at
+        if fed:
+            self.command(j, state)
+        self.feed.leave(k, t0, fed)
+
+    def command(self, j: int, state) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+class ImpedanceCycle(ControlCycle):
     """The impedance mode's work in each control cycle (franky's motion callback): log the state, set the next
     cycle's reference and, when its plan interval changes, its gains; everything else is precomputed.
 
@@ -334,21 +354,15 @@ class ImpedanceCycle:
         self.motion, self.refs, self.gains, self.segment, self.n, self.feed = motion, refs, gains, segment, n, feed
         self.last = int(segment[0])
 
-    def __call__(self, state, step, rel, absolute, signal) -> None:
-        t0 = time.perf_counter()
-        k = self.feed.arrive(state, rel)
-        j = min(k + 1, self.n)
-        fed = j < self.feed.stop_at
-        if fed:
-            self.motion.set_reference(self.refs[j])
-            s = self.segment[j]
-            if s != self.last:
-                self.motion.set_gains(self.gains[s])
-                self.last = int(s)
-        self.feed.leave(k, t0, fed)
+    def command(self, j: int, state) -> None:
+        self.motion.set_reference(self.refs[j])
+        s = self.segment[j]
+        if s != self.last:
+            self.motion.set_gains(self.gains[s])
+            self.last = int(s)
 
 
-class TorqueCycle:
+class TorqueCycle(ControlCycle):
     """The torque mode's work in each control cycle: the operational-space controller's step at the next cycle's
     plan sample, minus the model's gravity (the robot adds its own), clipped, published with ``set_torque``.
 
@@ -367,17 +381,11 @@ class TorqueCycle:
         self.model, self.data = robot.model, robot.model.createData()
         self.limits = robot.torque_limits
 
-    def __call__(self, state, step, rel, absolute, signal) -> None:
-        t0 = time.perf_counter()
-        k = self.feed.arrive(state, rel)
-        j = min(k + 1, self.n)
-        fed = j < self.feed.stop_at
-        if fed:
-            q, dq = np.array(state.q), np.array(state.dq)
-            tau, _ = self.step(j, q, dq)
-            g = pin.computeGeneralizedGravity(self.model, self.data, q)
-            self.motion.set_torque(np.clip(tau, -self.limits, self.limits) - g)
-        self.feed.leave(k, t0, fed)
+    def command(self, j: int, state) -> None:
+        q, dq = np.array(state.q), np.array(state.dq)
+        tau, _ = self.step(j, q, dq)
+        g = pin.computeGeneralizedGravity(self.model, self.data, q)
+        self.motion.set_torque(np.clip(tau, -self.limits, self.limits) - g)
 
 
 def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: str = "impedance",
