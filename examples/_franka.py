@@ -5,54 +5,75 @@ limits checked. Imported from the scripts' own folder.
 
 from __future__ import annotations
 
+import os
 import sys
 import time
 
 from robots.fr3 import FR3, check_plan
-from robots.franka_sim import FrankySimServer, simulated_friction
+from robots.franka_sim import simulated_friction
 from robots.limits import DEFAULT_COLLISION
 from robots.peg import franka as franka_peg
 
-#: The loopback address franky-sim serves on.
-HOSTNAME = "127.0.0.1"
+#: Runs per franky-sim server (a batch): small enough for the progress bar, large enough that the server's start
+#: (about 2 s) stays a small part of it.
+BATCH = 10
+
+
+def hostnames(n: int) -> list[str]:
+    """``n`` loopback addresses for this process's servers (libfranka's port is fixed: one address per server; the
+    process id keeps two runs of the example on one machine apart)."""
+    base = os.getpid() % 250
+    return [f"127.1.{base}.{j + 1}" for j in range(n)]
 
 
 def run_on_franka(plans: dict, scene, *, mode: str = "impedance", robot_ip: str | None = None,
-                  progress: bool = True) -> dict:
+                  progress: bool = True, jobs: int = 2, pacing: str = "lockstep") -> dict:
     """Every plan of ``plans`` ({seed: {method: CartesianPlan}}) on the robot stack.
 
+    On franky-sim the runs go in batches of :data:`BATCH` to ``jobs`` processes, each batch on its own server
+    (``pacing``: ``"lockstep"`` steps the simulator once per answered state, so the result does not depend on the
+    machine's load and the runs go as fast as the processes allow; ``"realtime"`` is franky-sim's wall clock).
     Returns ``{"evaluations": {method: [FrankaEvaluation per seed]}, "wall_time_s", "n_runs", "n_errors",
-    "config"}``. With ``robot_ip`` the plans run on that robot (no contact log: its own wrench estimate is checked).
+    "config"}``. With ``robot_ip`` the plans run on that robot, one after the other (no contact log: its own wrench
+    estimate is checked).
     """
+    from joblib import Parallel, delayed
     from tqdm import tqdm
 
     robot = FR3()
-    evaluations: dict = {}
     start = time.perf_counter()
-    n = sum(len(v) for v in plans.values())
-    bar = tqdm(total=n, desc=f"franky ({mode})", unit="run", disable=not progress, file=sys.stderr)
+    keys = [(seed, name) for seed in sorted(plans) for name in plans[seed]]
+    bar = tqdm(total=len(keys), desc=f"franky ({mode})", unit="run", disable=not progress, file=sys.stderr)
     friction = simulated_friction() if robot_ip is None else None
+    results = {}
     if robot_ip is not None:  # a real robot: one plan after the other, each after a joint motion to its start
-        for seed in sorted(plans):
-            for name, plan in plans[seed].items():
-                e = franka_peg.evaluate_on_franka(None, plan, scene, robot, host=robot_ip, mode=mode)
-                evaluations.setdefault(name, []).append(e)
-                bar.update()
+        for seed, name in keys:
+            results[seed, name] = franka_peg.evaluate_on_franka(None, plans[seed][name], scene, robot, host=robot_ip,
+                                                                mode=mode)
+            bar.update()
     else:
         first = plans[min(plans)]
         q_start = check_plan(robot, next(iter(first.values())), every=1000).q[0]
-        with FrankySimServer(franka_peg.franky_world(scene, robot, q0=q_start), hostname=HOSTNAME) as server:
-            for seed in sorted(plans):
-                for name, plan in plans[seed].items():
-                    e = franka_peg.evaluate_on_franka(server, plan, scene, robot, mode=mode, friction=friction)
-                    evaluations.setdefault(name, []).append(e)
-                    bar.update()
+        world = franka_peg.franky_world(scene, robot, q0=q_start)
+        batches = [keys[i:i + BATCH] for i in range(0, len(keys), BATCH)]
+        hosts = hostnames(len(batches))  # one address per batch: a batch's server never meets another's
+        work = Parallel(n_jobs=min(jobs, len(batches)), return_as="generator_unordered")(
+            delayed(franka_peg.evaluate_batch)(world, [(k, plans[k[0]][k[1]]) for k in batch], scene, hostname=host,
+                                               mode=mode, pacing=pacing, friction=friction)
+            for batch, host in zip(batches, hosts))
+        for done in work:
+            results.update(dict(done))
+            bar.update(len(done))
     bar.close()
+    evaluations: dict = {}
+    for seed, name in keys:
+        evaluations.setdefault(name, []).append(results[seed, name])
     n_errors = sum(e.error is not None for v in evaluations.values() for e in v)
-    return {"evaluations": evaluations, "wall_time_s": time.perf_counter() - start, "n_runs": n,
+    robot_name = f"franky-sim (FR3, MuJoCo, 1 kHz, {pacing})" if robot_ip is None else "FR3"
+    return {"evaluations": evaluations, "wall_time_s": time.perf_counter() - start, "n_runs": len(keys),
             "n_errors": n_errors,
-            "config": {"robot": "franky-sim (FR3, MuJoCo, 1 kHz wall clock)" if robot_ip is None else "FR3",
-                       "mode": mode, "host": HOSTNAME if robot_ip is None else robot_ip,
+            "config": {"robot": robot_name, "mode": mode, "host": "loopback" if robot_ip is None else robot_ip,
+                       "pacing": pacing if robot_ip is None else None, "jobs": jobs if robot_ip is None else 1,
                        "collision": DEFAULT_COLLISION.to_dict(), "friction_compensation": friction is not None}}
 
 

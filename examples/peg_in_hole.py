@@ -18,10 +18,12 @@ gains ``physical`` (per method, with the agreement rate of the kinematic and phy
 physical columns. ``--plant pinocchio``: the kinematic judge alone.
 
 With ``--robot franky-sim`` every method's plan also runs through franky (libfranka's protocol) on a simulated FR3:
-franky-sim started as a separate process on loopback (127.0.0.1), like a robot on the network, with the same scene
-and bore in its MuJoCo world (``robots.franka_sim``), in franky's Cartesian impedance controller
-(``--robot-mode impedance``, default) or the project's operational-space controller through franky's torque
-interface (``--robot-mode torque``). The runs are real time (about 3.5 s each, plus the seeds' fits): metrics.json
+franky-sim started as separate processes on loopback addresses (``--robot-jobs``, 2 by default, each serving a
+batch of runs), like a robot on the network, with the same scene and bore in its MuJoCo world
+(``robots.franka_sim``), in franky's Cartesian impedance controller (``--robot-mode impedance``, default) or the
+project's operational-space controller through franky's torque interface (``--robot-mode torque``). franky-sim
+steps once per state the client answered (``--pacing lockstep``, default: the physics does not depend on the
+machine's load, and a run takes what its CPU work takes) or on the wall clock (``--pacing realtime``): metrics.json
 gains ``franka`` (per method: insertion, jam, box contact, forces, agreement with the kinematic and MuJoCo
 verdicts, and ``would_stop``: how often, when and why a real FR3 would have stopped; ``robots.limits``) and the
 table its columns.
@@ -59,7 +61,7 @@ SIDE_BY_SIDE_M = 1.4  # the second robot of the page stands this far along y (th
 def run(out: Path, n_seeds: int = 20, workers: int = 2, push: task.PushSpec = task.PushSpec(),
         spec: task.SeedSpec = task.SeedSpec(), figures: bool = True, html: bool = True, progress: bool = True,
         plant: str = "mujoco", robot: str | None = None, robot_mode: str = "impedance",
-        robot_ip: str | None = None) -> dict:
+        robot_ip: str | None = None, robot_jobs: int = 2, pacing: str = "lockstep") -> dict:
     """Run the experiment and write its outputs to ``out``; returns the metrics written to metrics.json.
 
     Every seed runs on ``workers`` joblib processes (``workers == 1``: here, one after the other); seed 0 comes back
@@ -105,7 +107,7 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, push: task.PushSpec = ta
         from robots.peg import franka as franka_peg
 
         stack = _franka.run_on_franka(plans, task.new_situation_scene(), mode=robot_mode, robot_ip=robot_ip,
-                                      progress=progress)
+                                      progress=progress, jobs=robot_jobs, pacing=pacing)
         kinematic = {name: [r.evaluations[name].success for r in runs] for name in METHODS}
         mujoco = ({name: [r.physical[name].inserted for r in runs] for name in METHODS} if plant == "mujoco"
                   else {name: None for name in METHODS})
@@ -271,7 +273,7 @@ def save_scene_html(first: SeedRun, panda: robots.Panda, path: Path) -> Path:
 def print_table(metrics: dict) -> None:
     """The results per method (medians over the seeds) on stdout."""
     rows = [("method", "insertion", "task", "from top", "clearance cm", "end err mm", "K free N/m", "K obst N/m",
-             "K ins N/m", "push free cm", "push via cm", "rim speed m/s", "saturated")]
+             "K ins N/m", "push free cm", "push via cm", "rim speed m/s", "saturated", "would stop", "first reason")]
     for name, e in metrics["summary"].items():
         k, push = e["stiffness_per_phase"], e.get("push_displacement", {})
         rows.append((name, f"{e['success_rate']:.0%}", f"{e['task_success_rate']:.0%}",
@@ -281,12 +283,12 @@ def print_table(metrics: dict) -> None:
                      *(f"{k[ph]['N_per_m']['median']:.0f}" for ph in ("free", "obstacle", "insertion")),
                      *(f"{100 * push[p]['median']:.1f}" if p in push else "-" for p in ("free", "via-point")),
                      f"{e['rim_speed']['median']:.2f}" if e["rim_speed"] else "-",
-                     f"{e['torque_saturation']['median']:.0f}"))
+                     f"{e['torque_saturation']['median']:.0f}", *_stop_cells(e)))
     print(f"\n{metrics['n_seeds']} seeds in {metrics['wall_time_s']:.1f} s (medians over seeds)")
     _print_rows(rows)
     if "physical" in metrics:  # issue 19: the physical columns, the kinematic verdict beside them
         rows = [("method", "kinematic", "physical", "agree", "jam", "box contact", "over limit", "peak N", "max peak N",
-                 "RMS N", "impulse N s", "wall N", "box N", "rim cm/s", "t insert s")]
+                 "RMS N", "impulse N s", "wall N", "box N", "rim cm/s", "t insert s", "would stop", "first reason")]
         for name, p in metrics["physical"].items():
             med = [p[k] for k in ("median_peak_force_N", "max_peak_force_N", "median_rms_force_N",
                                   "median_impulse_Ns", "median_max_wall_force_N", "median_box_force_N")]
@@ -296,7 +298,8 @@ def print_table(metrics: dict) -> None:
                          f"{p['n_over_limit']}",
                          *("-" if v is None else f"{v:.1f}" if i != 3 else f"{v:.3f}" for i, v in enumerate(med)),
                          "-" if speed is None else f"{100 * speed:.1f}",
-                         "-" if p["median_time_to_insert_s"] is None else f"{p['median_time_to_insert_s']:.1f}"))
+                         "-" if p["median_time_to_insert_s"] is None else f"{p['median_time_to_insert_s']:.1f}",
+                         *_stop_cells(p)))
         print("\nphysical judge (MuJoCo; bore clearance {clearance_mm} mm, chamfer {chamfer_mm} mm, friction "
               "{friction}; over limit: runs whose 30 Hz sensor force exceeds {threshold} N):".format(
                   threshold=judge.FORCE_THRESHOLD_N, **metrics["config"]["plant"]))
@@ -306,18 +309,25 @@ def print_table(metrics: dict) -> None:
         rows = [("method", "kinematic", "MuJoCo", "franky-sim", "agree kin", "agree MuJoCo", "jam", "box",
                  "would stop", "first reason", "peak N", "track mm")]
         for name, f in metrics["franka"].items():
-            reasons = f["would_stop_reasons"]
             mujoco = metrics.get("physical", {}).get(name, {}).get("insertion_rate")
             rows.append((name, f"{metrics['summary'][name]['success_rate']:.0%}",
                          "-" if mujoco is None else f"{mujoco:.0%}", f"{f['insertion_rate']:.0%}",
                          f"{f['agreement_kinematic']:.0%}",
                          f"{f['agreement_mujoco']:.0%}" if "agreement_mujoco" in f else "-",
-                         f"{f['jam_rate']:.0%}", f"{f['collision_rate']:.0%}", f"{f['would_stop_rate']:.0%}",
-                         max(reasons, key=reasons.get) if reasons else "-", f"{f['median_peak_force_N']:.1f}",
+                         f"{f['jam_rate']:.0%}", f"{f['collision_rate']:.0%}", *_stop_cells(f),
+                         f"{f['median_peak_force_N']:.1f}",
                          f"{1000 * f['median_max_tracking_error_m']:.1f}"))
         print(f"\nthrough franky on {cfg['robot']} ({cfg['mode']} mode; {cfg['n_runs']} runs in "
               f"{cfg['wall_time_s']:.0f} s, {cfg['n_communication_errors']} communication errors):")
         _print_rows(rows)
+
+
+def _stop_cells(entry: dict) -> tuple[str, str]:
+    """The would-stop columns of a summary (``robots.limits.stop_rates``): the rate and the most frequent reason."""
+    if "would_stop_rate" not in entry:  # a metrics.json written before the column
+        return "-", "-"
+    reasons = entry["would_stop_reasons"]
+    return f"{entry['would_stop_rate']:.0%}", max(reasons, key=reasons.get) if reasons else "-"
 
 
 def _print_rows(rows) -> None:
@@ -344,13 +354,19 @@ def main(argv=None) -> dict:
                         help="run the plans on the real FR3 at ADDRESS (read docs/franka.md's safety notes first)")
     parser.add_argument("--robot-mode", choices=("impedance", "torque"), default="impedance",
                         help="franky's impedance controller (default) or the project's through the torque interface")
+    parser.add_argument("--robot-jobs", type=positive_int, default=2,
+                        help="franky-sim servers run in parallel, each on its own loopback address (default 2)")
+    parser.add_argument("--pacing", choices=("lockstep", "realtime"), default="lockstep",
+                        help="franky-sim's loop: lockstep (default: a step per answered state, as fast as the machine "
+                             "allows, whatever its load) or realtime (franky-sim's wall clock)")
     args = parser.parse_args(argv)
     if args.robot is not None and args.robot_ip is not None:
         parser.error("give --robot franky-sim or --robot-ip ADDRESS, not both")
     check_outputs(parser, folders={"--out": args.out})
     robot = "fr3" if args.robot_ip is not None else args.robot
     metrics = run(args.out, args.seeds, args.workers, spec=task.SeedSpec(timing=args.timing), html=not args.no_html,
-                  plant=args.plant, robot=robot, robot_mode=args.robot_mode, robot_ip=args.robot_ip)
+                  plant=args.plant, robot=robot, robot_mode=args.robot_mode, robot_ip=args.robot_ip,
+                  robot_jobs=args.robot_jobs, pacing=args.pacing)
     print_table(metrics)
     print(f"wrote {args.out / 'metrics.json'} and the figures in {args.out}")
     return metrics

@@ -5,9 +5,14 @@ Two modes, both driven from franky's motion callback, which libfranka's control 
 with the robot state and the motion's own clock (so the plan is indexed by exact cycle, never by wall time):
 
 - ``"impedance"``: franky's ``CartesianImpedanceTrackingMotion``. Each cycle sets the reference of the next one
-  (pose and the plan's velocity as twist feed-forward), and at each plan interval the gains. The plan's
-  feed-forward acceleration ``u*`` becomes the force ``Λ u*`` through the reference: the position is moved by
-  ``K⁻¹ Λ u*`` (franky's law has no force feed-forward; ``K (p* + K⁻¹ Λ u* − p) = K (p* − p) + Λ u*``).
+  (pose, the plan's velocity as twist feed-forward, and its feed-forward acceleration ``[u*; α*]`` as
+  ``target_acceleration``, which franky turns into the inertial wrench ``Λ₆(q) [u*; α*]`` with the robot's own
+  model at the measured configuration: the 6-D task inertia, whose translational block is what a held orientation
+  meets), and at each plan interval the gains. franky's law is then
+  ``τ = Jᵀ(K (x* − x) + D (ẋ* − ẋ) + Λ₆(q) ẍ*) + C(q, q̇) q̇ + τ_f(q̇)`` (gravity is the robot's). Without inertia
+  decoupling the free-space lag of a compliant arm is the unmodelled remainder over the stiffness; on franky-sim it
+  is the joints' dry friction (``τ_f``, franky's friction compensation, with a sharp sign:
+  :data:`FRICTION_VELOCITY_EPSILON`).
   franky takes a symmetric 6 × 6 stiffness in N/m and N m/rad; the plan's is an acceleration stiffness ``K_p``
   (1/s²), which the robot turns into ``Λ(q) K_p`` N/m under operational-space control: that product is not
   symmetric. :func:`project_gains` takes ``Λ(q)`` along the plan's inverse kinematics, projects ``Λ K_p`` onto
@@ -54,12 +59,17 @@ __all__ = ["run_plan", "connect", "FrankaRun", "ImpedanceCycle", "TorqueCycle", 
            "FrankaRunError",
            "FrankaConnectionError", "FrankaMotionError",
            "ReferenceStreamError", "project_gains", "GainProjection", "gain_lag", "misplaced_force",
-           "ROTATIONAL_STIFFNESS", "CONTROL_DT"]
+           "ROTATIONAL_STIFFNESS", "CONTROL_DT", "FRICTION_VELOCITY_EPSILON"]
 
 #: The Franka control period, s.
 CONTROL_DT = 1e-3
 #: Rotational stiffness of a position plan's orientation task in impedance mode, N m/rad.
 ROTATIONAL_STIFFNESS = 60.0
+#: rad/s: the joint speed over which franky's Coulomb compensation ``c tanh(q̇ / ε)`` reaches its full value. franky's
+#: default (0.03) leaves most of the dry friction uncompensated while a joint starts or turns slowly (at 0.01 rad/s,
+#: 68 %), which a compliant arm meets as a lag of about ``c / (Jᵀ K J)``: 4.7 mm on the 3 s plan of the tests. A
+#: sharp sign compensates a moving joint fully; at rest (q̇ = 0) it adds nothing, so it cannot drive a held arm.
+FRICTION_VELOCITY_EPSILON = 1e-3
 
 
 class FrankaRunError(RuntimeError):
@@ -394,7 +404,8 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
              push: Push | list | None = None, hold: float = 0.2, connect_timeout: float = 10.0,
              stall_timeout: float = 0.5, reference_timeout: float = 0.05, stop_stream_at: float | None = None,
              approach_speed: float = 0.2, friction: tuple | None = None,
-             retract: float = 0.0) -> FrankaRun:
+             retract: float = 0.0, friction_velocity_epsilon: float = FRICTION_VELOCITY_EPSILON,
+             check_every: int | None = None) -> FrankaRun:
     """Run ``plan`` on the Franka at ``host`` through franky (see the module notes).
 
     Parameters
@@ -430,6 +441,11 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
     friction : tuple of two array-likes (7,), optional
         ``(coulomb N m, viscous N m s/rad)`` of franky's friction compensation (an identified robot's joint
         friction; :func:`robots.franka_sim.simulated_friction` for franky-sim's); None: none.
+    friction_velocity_epsilon : float, default FRICTION_VELOCITY_EPSILON
+        rad/s: the smooth sign's scale of franky's Coulomb compensation.
+    check_every : int, optional
+        :func:`robots.fr3.check_plan`'s ``every``: 1 in impedance mode (the projection takes Λ at every plan
+        sample), default 10 in torque mode (the check alone: its inverse kinematics is most of a run's set-up).
 
     Returns
     -------
@@ -445,11 +461,11 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
     if mode not in ("impedance", "torque"):
         raise ValueError(f"mode must be 'impedance' or 'torque', got {mode!r}")
     s = _setup_run(plan, robot, mode, push, server, hold, gains_time_constant, projection, rotational_stiffness,
-                   stop_stream_at)
+                   stop_stream_at, check_every)
     r = connect(host, connect_timeout)
     _prepare(r, s.robot, s.check, collision, approach_speed, retract)
     make = _impedance_motion if mode == "impedance" else _torque_motion
-    motion = make(s, _friction(friction), reference_timeout)
+    motion = make(s, _friction(friction, friction_velocity_epsilon), reference_timeout)
     error, wall = _supervise(r, motion, s, server, stall_timeout, reference_timeout)
     return _finish(s, server, wall, error, collision)
 
@@ -472,7 +488,7 @@ class _RunSetup:
 
 
 def _setup_run(plan, robot, mode, push, server, hold, gains_time_constant, projection, rotational_stiffness,
-               stop_stream_at) -> _RunSetup:
+               stop_stream_at, check_every=None) -> _RunSetup:
     """Validate, check the plan against the robot, and precompute every cycle's reference (and the gains)."""
     if not isinstance(plan, CartesianPlan):
         raise TypeError(f"plan must be a robots.CartesianPlan, got {type(plan).__name__}")
@@ -482,7 +498,8 @@ def _setup_run(plan, robot, mode, push, server, hold, gains_time_constant, proje
     pushes = () if push is None else tuple(push) if isinstance(push, (list, tuple)) else (push,)
     if pushes and server is None:
         raise ValueError("push needs server= (the simulator applies it)")
-    check = check_plan(robot, plan, every=1)
+    every = 1 if mode == "impedance" else 10 if check_every is None else int(check_every)
+    check = check_plan(robot, plan, every=every)
     check.raise_for_reasons()
     n = int(round(plan.duration / CONTROL_DT)) + int(round(hold / CONTROL_DT)) + 1
     samples = plan.sample(plan.times[0] + CONTROL_DT * np.arange(n + 1))
@@ -529,14 +546,16 @@ def _prepare(r, robot: FR3, check: PlanCheck, collision: CollisionThresholds, ap
         raise FrankaMotionError(f"the robot refused the preparation: {exc}") from exc
 
 
-def _friction(friction):
-    """franky's friction compensation from ``(coulomb, viscous)``, or None."""
+def _friction(friction, epsilon: float = FRICTION_VELOCITY_EPSILON):
+    """franky's friction compensation from ``(coulomb, viscous)`` with the sign's scale ``epsilon`` (rad/s), or
+    None."""
     import franky
 
     if friction is None:
         return None
     coulomb, viscous = (np.asarray(v, float) for v in friction)
-    return franky.FrictionCompensationParams(coulomb.tolist(), viscous.tolist(), (2.0 * coulomb + 0.5).tolist())
+    return franky.FrictionCompensationParams(coulomb.tolist(), viscous.tolist(), (2.0 * coulomb + 0.5).tolist(),
+                                             float(epsilon))
 
 
 def _guarded(motion, callback, feed: CycleFeed):
@@ -557,16 +576,16 @@ def _impedance_motion(s: _RunSetup, comp, reference_timeout: float):
     """franky's tracking motion with every cycle's reference and every interval's gains built."""
     import franky
 
-    plan, robot, samples, proj, n, check = s.plan, s.robot, s.samples, s.projection, s.n, s.check
+    plan, robot, samples, proj, n = s.plan, s.robot, s.samples, s.projection, s.n
     rotation = samples.rotation if plan.has_orientation else np.broadcast_to(robot.vertical_rotation, (n + 1, 3, 3))
     omega = samples.angular_velocity if plan.has_orientation else np.zeros((n + 1, 3))
-    # the feed-forward force Λ u* rides on the reference: K (p* + K⁻¹ Λ u* − p) = K (p* − p) + Λ u*
+    alpha = samples.angular_acceleration if plan.has_orientation else np.zeros((n + 1, 3))
     seg = samples.segment
-    lam_u = np.einsum("nij,nj->ni", robot.translational_inertias(check.q[np.minimum(seg, plan.n_steps - 1)]),
-                      samples.acceleration)
-    offset = np.linalg.solve(proj.stiffness[seg, :3, :3] + 1e-9 * np.eye(3), lam_u[..., None])[..., 0]
-    refs = [franky.CartesianReference(franky.Affine(samples.position[k] + offset[k], _quat_xyzw(rotation[k])),
-                                      franky.Twist(samples.velocity[k], omega[k])) for k in range(n + 1)]
+    # the feed-forward acceleration as franky's target_acceleration: the wrench Λ₆(q) [u*; α*] at the measured q
+    refs = [franky.CartesianReference(franky.Affine(samples.position[k], _quat_xyzw(rotation[k])),
+                                      franky.Twist(samples.velocity[k], omega[k]),
+                                      franky.TwistAcceleration(samples.acceleration[k], alpha[k]))
+            for k in range(n + 1)]
     gains = []
     for i in range(plan.n_steps):
         g = franky.CartesianImpedanceGains()

@@ -38,13 +38,18 @@ import numpy as np
 
 from .contact import ContactRecorder
 from .fr3 import fr3_urdf_path
-from .physics import Bore, bore_boxes
+from .physics import Bore, ContactModel, bore_boxes
 from .scene import PegInHoleScene
 
-__all__ = ["simulated_friction", "FrankySimServer", "FrankySimError", "world_boxes", "SimWorld", "READY_TIMEOUT_S"]
+__all__ = ["simulated_friction", "FrankySimServer", "FrankySimError", "world_boxes", "SimWorld", "READY_TIMEOUT_S",
+           "PACINGS", "LOCKSTEP_TIMEOUT_S"]
 
 #: Seconds the client waits for a server process to listen before it gives up.
 READY_TIMEOUT_S = 60.0
+#: The server loop's pacings: franky-sim's wall clock, or a step per answered state while a client is in motion.
+PACINGS = ("realtime", "lockstep")
+#: Seconds a lockstep server waits for a moving client's answer before it steps on with the last command.
+LOCKSTEP_TIMEOUT_S = 0.2
 _READY = "ROBOTS_FRANKY_SIM_READY"
 
 
@@ -111,6 +116,14 @@ class SimWorld:
         :func:`world_boxes`.
     friction : float, default 0.3
         Sliding friction of the peg and the scene (the contact plant's).
+    timestep : float, default ContactModel().timestep (0.5 ms)
+        MuJoCo's step, s: each 1 ms cycle of the protocol is ``1 ms / timestep`` steps under the cycle's torque. At
+        franky-sim's own 1 ms a fast peg enters the bore's boxes 2 mm before its first contact step and the solver
+        launches the arm (:class:`robots.physics.ContactModel`).
+    solref, solimp : tuple
+        The peg's and the scene's contact parameters (:class:`robots.physics.ContactModel`'s).
+    iterations : int
+        Solver iterations per step.
     """
 
     peg_length: float = 0.12
@@ -119,10 +132,34 @@ class SimWorld:
     q0: tuple = (0.0, -0.3467, 0.0, -2.2, 0.0, 1.8533, 0.7854)
     boxes: tuple = ()
     friction: float = 0.3
+    timestep: float = ContactModel().timestep
+    solref: tuple = ContactModel().solref
+    solimp: tuple = ContactModel().solimp
+    iterations: int = ContactModel().iterations
+
+    def __post_init__(self):
+        substeps = 1e-3 / self.timestep
+        if not (self.timestep > 0 and abs(substeps - round(substeps)) < 1e-9):
+            raise ValueError(f"timestep must divide the 1 ms control period, got {self.timestep!r}")
+
+    @property
+    def substeps(self) -> int:
+        """MuJoCo steps per 1 ms control cycle."""
+        return int(round(1e-3 / self.timestep))
+
+    @classmethod
+    def from_dict(cls, raw: dict) -> SimWorld:
+        """The world of :meth:`to_dict`'s record."""
+        keys = ("peg_length", "peg_radius", "peg_mass", "friction", "timestep", "iterations")
+        out = {k: raw[k] for k in keys if k in raw}
+        out.update({k: tuple(raw[k]) for k in ("q0", "boxes", "solref", "solimp") if k in raw})
+        return cls(**out)
 
     def to_dict(self) -> dict:
         return {"peg_length": self.peg_length, "peg_radius": self.peg_radius, "peg_mass": self.peg_mass,
-                "q0": list(map(float, self.q0)), "boxes": list(self.boxes), "friction": self.friction}
+                "q0": list(map(float, self.q0)), "boxes": list(self.boxes), "friction": self.friction,
+                "timestep": self.timestep, "solref": list(self.solref), "solimp": list(self.solimp),
+                "iterations": self.iterations}
 
 
 # ---------------------------------------------------------------------------------------------------- server side
@@ -246,16 +283,25 @@ def _build(spec: SimWorld, hostname: str):
     import xml.etree.ElementTree as ET
 
     import franky_sim
+    import mujoco
     from franky_sim.mujoco_simulator import MujocoSimulator
 
-    sim = MujocoSimulator()
+    class Substepped(MujocoSimulator):
+        """franky-sim's simulator, each 1 ms step in ``spec.substeps`` MuJoCo steps under the cycle's torque."""
+
+        def _step(self) -> None:
+            for _ in range(spec.substeps):
+                mujoco.mj_step(self.model, self.data)
+
+    sim = Substepped()
     sim.__enter__()
     robot = sim.add_robot(initial_q=tuple(spec.q0), initial_hand_width=max(2.0 * spec.peg_radius, 1e-3))
     hand = next(b for b in sim.worldbody.iter("body") if b.get("name") == "robot0_hand")
     L, r, tcp = spec.peg_length, spec.peg_radius, 0.1034
     fr = f"{spec.friction} 0.005 0.0001"
+    solver = {"solref": " ".join(map(str, spec.solref)), "solimp": " ".join(map(str, spec.solimp))}
     peg = {"name": "peg", "type": "cylinder", "size": f"{r} {0.5 * L}", "pos": f"0 0 {tcp + 0.5 * L}",
-           "contype": "2", "conaffinity": "2", "friction": fr, "rgba": "0.85 0.65 0.13 1", "group": "1"}
+           "contype": "2", "conaffinity": "2", "friction": fr, "rgba": "0.85 0.65 0.13 1", "group": "1", **solver}
     if spec.peg_mass > 0:
         peg["mass"] = f"{spec.peg_mass}"
     else:
@@ -267,12 +313,14 @@ def _build(spec: SimWorld, hostname: str):
         name = f"scene_{i}"
         ET.SubElement(sim.worldbody, "geom", name=name, type="box", pos=" ".join(map(str, b["pos"])),
                       size=" ".join(map(str, b["half"])), quat=" ".join(map(str, b["quat"])), contype="3",
-                      conaffinity="3", friction=fr, rgba="0.2 0.45 0.75 1")
+                      conaffinity="3", friction=fr, rgba="0.2 0.45 0.75 1", **solver)
         labels[name] = b["label"]
     world = _World(sim, spec)
     sim.register_post_step_callback(world.post_step)
     server = _simulation_server(franky_sim)(sim, hostname_candidates=[hostname])
     server.init()
+    sim.model.opt.timestep = spec.timestep  # after start: franky-sim sets its 1 ms there
+    sim.model.opt.iterations = spec.iterations
     world.robot_servers = server.robot_servers
     world.attach(labels)
     return sim, server, world, robot
@@ -280,11 +328,42 @@ def _build(spec: SimWorld, hostname: str):
 
 def _simulation_server(franky_sim):
     """franky-sim's ``SimulationServer`` whose robot servers can go idle holding the current configuration
-    (``hold_current``: franky-sim 1.0.4's own reset of a robot server's state, through its subclass hooks)."""
+    (``hold_current``: franky-sim 1.0.4's own reset of a robot server's state, through its subclass hooks), and
+    whose loop runs in one of the :data:`PACINGS` (:meth:`run`)."""
+    import select
 
     class RobotServer(franky_sim.FrankaRobotServer):
+        answered = False
+        kept = False
+
         def hold_current(self) -> None:
             self._reset_state()
+
+        def _handle_udp_command(self, command_data: bytes):
+            self.answered = True
+            super()._handle_udp_command(command_data)
+
+        def _pre_process_commands(self):
+            if self.kept:  # a command read while waiting for it (wait_answer) is this step's new command
+                self.kept = False
+                return
+            super()._pre_process_commands()
+
+        def wait_answer(self, deadline: float) -> bool:
+            """Wait until the client answered the state just sent (a UDP command), or ``deadline``
+            (``time.monotonic``)."""
+            sock = getattr(self, "_FrankaServer__udp_socket", None)  # franky-sim 1.0.4's socket, else polling
+            while not self.answered:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                if sock is not None:
+                    select.select([sock], [], [], left)
+                else:
+                    time.sleep(min(left, 5e-5))
+                self._process_udp_commands()
+            self.kept = True
+            return True
 
     class Server(franky_sim.SimulationServer):
         def init(self) -> None:  # SimulationServer.init with the robot servers above
@@ -293,6 +372,39 @@ def _simulation_server(franky_sim):
                 rs.init()
                 self.robot_servers.append(rs)
             self.sim.start()
+
+        def run(self, pacing: str) -> None:
+            """The 1 kHz loop: process commands, step, send the state. ``"realtime"``: franky-sim's own pacing
+            (each step at most one per ms of wall clock); ``"lockstep"``: while a client is in motion, each step
+            waits for the client's answer to the last state (at most :data:`LOCKSTEP_TIMEOUT_S`), so every cycle
+            the client computes acts on the next step, as on a robot whose control loop is never late, and the
+            simulation runs as fast as both processes allow; idle, it keeps the wall clock."""
+            if pacing == "realtime":
+                self.run_forever()
+                return
+            self.running = True
+            due = time.monotonic()
+            while self.running:
+                for rs in self.robot_servers:
+                    rs.answered = False
+                    rs.process_commands()
+                self.sim.step()
+                for rs in self.robot_servers:
+                    rs.answered = False
+                    rs.send_state()
+                moving = [rs for rs in self.robot_servers if rs.current_motion_id > 0]
+                if moving:
+                    deadline = time.monotonic() + LOCKSTEP_TIMEOUT_S
+                    for rs in moving:
+                        rs.wait_answer(deadline)
+                    due = time.monotonic()
+                    continue
+                due += 1e-3
+                now = time.monotonic()
+                if due > now:
+                    time.sleep(due - now)
+                else:
+                    due = now
 
     return Server
 
@@ -320,13 +432,14 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m robots.franka_sim", description=__doc__.split("\n")[0])
     parser.add_argument("--world", required=True, help="JSON file of a SimWorld")
     parser.add_argument("--hostname", default="127.0.0.1", help="loopback address to serve on (127.x.y.z)")
+    parser.add_argument("--pacing", choices=PACINGS, default="realtime",
+                        help="realtime: franky-sim's wall clock (default); lockstep: a step per answered state")
     args = parser.parse_args(argv)
     if not args.hostname.startswith("127."):
         parser.error(f"--hostname must be a loopback address (127.x.y.z), got {args.hostname!r}")
     with open(args.world) as fh:
         raw = json.load(fh)
-    spec = SimWorld(raw["peg_length"], raw["peg_radius"], raw["peg_mass"], tuple(raw["q0"]), tuple(raw["boxes"]),
-                    raw.get("friction", 0.3))
+    spec = SimWorld.from_dict(raw)
     sim, server, world, robot = _build(spec, args.hostname)
     listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -335,7 +448,7 @@ def main(argv: list[str] | None = None) -> int:
     threading.Thread(target=_side_channel, args=(world, listener), daemon=True).start()
     print(f"{_READY} {robot.hostname} {listener.getsockname()[1]}", flush=True)
     try:
-        server.run_forever()
+        server.run(args.pacing)
     except KeyboardInterrupt:
         pass
     finally:
@@ -356,12 +469,20 @@ class FrankySimServer:
         Loopback address to serve on (libfranka's port 1337 is fixed, so two servers need two addresses).
     ready_timeout : float, default READY_TIMEOUT_S
         Seconds to wait for the server to listen.
+    pacing : {"realtime", "lockstep"}, default "realtime"
+        ``"realtime"``: franky-sim's own loop, paced to the wall clock (a late client misses cycles, as on a robot
+        whose workstation is pre-empted); ``"lockstep"``: while a client is in motion the server steps once per
+        answered state (:data:`LOCKSTEP_TIMEOUT_S` at most), so the physics does not depend on the machine's load
+        and runs as fast as the two processes allow.
     """
 
     def __init__(self, world: SimWorld | None = None, hostname: str = "127.0.0.1",
-                 ready_timeout: float = READY_TIMEOUT_S):
+                 ready_timeout: float = READY_TIMEOUT_S, pacing: str = "realtime"):
         if not isinstance(hostname, str) or not hostname.startswith("127."):
             raise ValueError(f"hostname must be a loopback address (127.x.y.z), got {hostname!r}")
+        if pacing not in PACINGS:
+            raise ValueError(f"pacing must be one of {PACINGS}, got {pacing!r}")
+        self.pacing = pacing
         self.world = SimWorld() if world is None else world
         if not isinstance(self.world, SimWorld):
             raise TypeError(f"world must be a robots.franka_sim.SimWorld, got {type(self.world).__name__}")
@@ -383,7 +504,8 @@ class FrankySimServer:
             json.dump(self.world.to_dict(), fh)
         self._stderr = tempfile.TemporaryFile(mode="w+")
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "robots.franka_sim", "--world", self._world_path, "--hostname", self.hostname],
+            [sys.executable, "-m", "robots.franka_sim", "--world", self._world_path, "--hostname", self.hostname,
+             "--pacing", self.pacing],
             stdout=subprocess.PIPE, stderr=self._stderr, text=True)
         lines: list = []
         reader = threading.Thread(target=lambda: lines.extend(iter(self.process.stdout.readline, "")), daemon=True)

@@ -27,7 +27,8 @@ from ._checks import as_array
 from .contact import sensor_force
 from .fr3 import PANDA_LIMITS, FrankaLimits
 
-__all__ = ["CollisionThresholds", "StopEvent", "would_stop", "contact_wrench", "DEFAULT_COLLISION"]
+__all__ = ["CollisionThresholds", "StopEvent", "would_stop", "contact_wrench", "DEFAULT_COLLISION", "stop_summary",
+           "stop_rates"]
 
 
 @dataclass(frozen=True)
@@ -150,18 +151,27 @@ def would_stop(log, robot, limits: FrankaLimits | None = None, collision: Collis
         rate = np.zeros((n, 7))
         rate[1:] = np.abs(np.diff(tau_c, axis=0)) / np.diff(t)[:, None]
         first(rate > limits.dtau_max, "torque_rate", lambda k: _over_text(rate[k], limits.dtau_max, "N m/s"))
-    J = np.array([robot.tool_jacobian(qk) for qk in q])  # (N, 6, 7)
+    if external_wrench is None:
+        force = contact_wrench(log.contacts, t)
+    else:
+        wrench = np.asarray(external_wrench, float)
+        force = as_array(wrench[:, :3] if wrench.ndim == 2 else wrench, (n, 3), "external_wrench")
+    # the tool's twist J(q) q̇ only where a limit can be crossed (or a force acts): |ω| <= Σ|q̇_j| and
+    # |v| <= Σ|q̇_j| r_j, with r_j the tool's distance from joint j's axis: below the flange's reach from the shoulder,
+    # the Hand (0.2 m with margin), the peg and the shoulder's height (joint 1's axis passes through the base)
+    spin = np.abs(dq).sum(axis=1)
+    lever = robot.reach + 0.2 + robot.peg_length + float(np.linalg.norm(robot.shoulder))
+    rows = np.flatnonzero((spin > limits.rotation_speed) | (spin * lever > limits.translation_speed)
+                          | np.any(force != 0.0, axis=1))
+    J = np.zeros((n, 6, 7))
+    for k in rows:
+        J[k] = robot.tool_jacobian(q[k])
     twist = np.einsum("nij,nj->ni", J, dq)
     v, w = np.linalg.norm(twist[:, :3], axis=1), np.linalg.norm(twist[:, 3:], axis=1)
     first(v > limits.translation_speed, "cartesian_speed",
           lambda k: f"the end effector moves at {v[k]:.2f} m/s (limit {limits.translation_speed:g} m/s)")
     first(w > limits.rotation_speed, "rotation_speed",
           lambda k: f"the end effector turns at {w[k]:.2f} rad/s (limit {limits.rotation_speed:g} rad/s)")
-    if external_wrench is None:
-        force = contact_wrench(log.contacts, t)
-    else:
-        wrench = np.asarray(external_wrench, float)
-        force = as_array(wrench[:, :3] if wrench.ndim == 2 else wrench, (n, 3), "external_wrench")
     over_f = np.abs(force) > collision.force_upper[:3]
     first(over_f, "collision_force", lambda k: _over_text(np.abs(force[k]), collision.force_upper[:3], "N",
                                                           axes="xyz"))
@@ -171,6 +181,26 @@ def would_stop(log, robot, limits: FrankaLimits | None = None, collision: Collis
     if not events:
         return None
     return min(events, key=lambda e: e.time)
+
+
+def stop_summary(event: StopEvent | None) -> dict | None:
+    """``event`` as plain numbers (``{"time_s", "reason", "detail"}``), or None: a run record's ``would_stop``."""
+    return None if event is None else event.to_dict()
+
+
+def stop_rates(stops) -> dict:
+    """Over runs' ``would_stop`` records (each None or a :func:`stop_summary`): ``would_stop_rate``,
+    ``would_stop_reasons`` (count per reason) and ``median_would_stop_time_s`` (None when no run would stop)."""
+    stops = list(stops)
+    if not stops:
+        raise ValueError("stops is empty, expected one would_stop record per run")
+    reasons: dict = {}
+    for s in stops:
+        if s is not None:
+            reasons[s["reason"]] = reasons.get(s["reason"], 0) + 1
+    times = [float(s["time_s"]) for s in stops if s is not None]
+    return {"would_stop_rate": float(np.mean([s is not None for s in stops])), "would_stop_reasons": reasons,
+            "median_would_stop_time_s": float(np.median(times)) if times else None}
 
 
 def _over_text(value, limit, unit, axes=None) -> str:

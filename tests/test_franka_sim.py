@@ -1,7 +1,10 @@
 """Plans on a Franka's control stack: franky against franky-sim served in its own process on loopback.
 
-Every test starts a server process (about 2 s) and runs in real time; all are slow. Each address is a fresh
-127.0.0.x so that parallel runs never share libfranka's fixed port.
+Every test starts a server process (about 2 s); all are slow. Each address is a fresh 127.0.0.x so that parallel
+runs never share libfranka's fixed port. The tests of a physical property (tracking, stiffness, contact) run the
+server in lockstep (a step per answered state): on the shared machine a real-time server meets a pre-empted client
+whose torques arrive cycles late, which is a property of the machine, not of the controller. The faults run in real
+time, as a robot would.
 """
 
 from __future__ import annotations
@@ -45,10 +48,11 @@ def _free_plan(robot, stiffness=2500.0, duration=3.0):
     return CartesianPlan.minimum_jerk(start, start + [0.1, 0.08, -0.05], duration, stiffness=stiffness)
 
 
-@pytest.mark.parametrize("mode, bound", [("torque", 2e-3), ("impedance", 6e-3)])
-def test_free_space_plan_is_tracked(robot, mode, bound):
+@pytest.mark.parametrize("mode", ["torque", "impedance"])
+def test_free_space_plan_is_tracked(robot, mode):
     plan = _free_plan(robot)
-    with FrankySimServer(SimWorld(), hostname=_host()) as server:
+    bound = 2e-3
+    with FrankySimServer(SimWorld(), hostname=_host(), pacing="lockstep") as server:
         run = run_plan(server.host, plan, robot, mode=mode, server=server, friction=simulated_friction())
     s = run.summary()
     assert s["max_tracking_error_m"] <= bound, s
@@ -64,7 +68,7 @@ def test_torque_mode_agrees_with_the_mujoco_plant(robot):
     from robots.physics import MujocoPlant, PlantExtras
 
     plan = _free_plan(robot)
-    with FrankySimServer(SimWorld(), hostname=_host()) as server:
+    with FrankySimServer(SimWorld(), hostname=_host(), pacing="lockstep") as server:
         run = run_plan(server.host, plan, robot, mode="torque", server=server, friction=simulated_friction())
     panda = robots_panda()
     ours = simulate(panda, plan, plant=MujocoPlant(panda, extras=PlantExtras.off()), warn=False)
@@ -92,7 +96,7 @@ def test_a_push_displaces_the_tip_in_inverse_proportion_to_the_stiffness(robot, 
     plan = _stiffness_steps(robot, 900.0, 3600.0)
     force = np.array([0.0, 0.0, 15.0])
     pushes = [Push(force, 0.6, 1.2), Push(force, 2.6, 1.2)]
-    with FrankySimServer(SimWorld(), hostname=_host()) as server:
+    with FrankySimServer(SimWorld(), hostname=_host(), pacing="lockstep") as server:
         run = run_plan(server.host, plan, robot, mode=mode, server=server, push=pushes, friction=simulated_friction())
     log = run.log
     assert np.max(np.abs(log.external_force[:, 2])) == pytest.approx(15.0)
@@ -182,7 +186,7 @@ def test_contacts_are_read_from_the_simulator_and_balance_the_controller(robot):
     target = np.where(times[:, None] < 0.5, above, above - [0.0, 0.0, 0.03])  # 1 cm below the top
     plan = CartesianPlan(times, target, np.zeros((T + 1, 3)), np.zeros((T, 3)), 400.0, 40.0)
     q0 = robot.inverse_kinematics(above, robot.vertical_rotation, robot.q_home)
-    with FrankySimServer(franky_world(scene, robot, q0=q0), hostname=_host()) as server:
+    with FrankySimServer(franky_world(scene, robot, q0=q0), hostname=_host(), pacing="lockstep") as server:
         run = run_plan(server.host, plan, robot, mode="torque", server=server, friction=simulated_friction())
     log = run.log
     late = log.t > 1.5

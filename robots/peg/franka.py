@@ -14,61 +14,54 @@ is reported, not raised: ``error`` holds it, the verdict is then that of the log
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..contact import ContactLog, force_metrics, judge
+from ..contact import ContactLog
 from ..fr3 import FR3, check_plan
 from ..franka import FrankaRunError, run_plan
-from ..franka_sim import SimWorld, world_boxes
-from ..limits import DEFAULT_COLLISION, CollisionThresholds, would_stop
-from ..physics import Bore
+from ..franka_sim import FrankySimServer, SimWorld, world_boxes
+from ..limits import DEFAULT_COLLISION, CollisionThresholds, stop_summary, would_stop
+from ..physics import Bore, ContactModel
 from ..plan import CartesianPlan
 from ..scene import PegInHoleScene
-from .judge import SETTLE
+from .judge import SETTLE, PhysicalEvaluation, summarise_physical, verdict_of_log
 from .task import INSERT_DEPTH
 
-__all__ = ["FrankaEvaluation", "franky_world", "evaluate_on_franka", "summarise_franka"]
+__all__ = ["FrankaEvaluation", "franky_world", "evaluate_on_franka", "summarise_franka", "evaluate_batch"]
 
 
-def franky_world(scene: PegInHoleScene, robot: FR3, bore: Bore = Bore(), friction: float = 0.3,
-                 q0=None) -> SimWorld:
+def franky_world(scene: PegInHoleScene, robot: FR3, bore: Bore = Bore(), friction: float | None = None,
+                 q0=None, contact: ContactModel = ContactModel()) -> SimWorld:
     """franky-sim's world of ``scene``: the robot's peg, the initial configuration ``q0`` (default
     ``robot.q_home``; in the new situation the Hand there touches the box: start at a plan's first configuration),
-    the scene's boxes and the bore."""
+    the scene's boxes and the bore, with the contact plant's contact model (``contact``: its time step, solver
+    parameters and friction, unless ``friction`` is given)."""
     q0 = robot.q_home if q0 is None else robot.check_configuration(q0, "q0")
+    friction = contact.friction if friction is None else float(friction)
     return SimWorld(robot.peg_length, robot.peg_radius, robot.peg_mass, tuple(float(v) for v in q0),
-                    tuple(world_boxes(scene, bore, robot.peg_radius)), friction)
+                    tuple(world_boxes(scene, bore, robot.peg_radius)), friction, contact.timestep, contact.solref,
+                    contact.solimp, contact.iterations)
 
 
 @dataclass(eq=False)
-class FrankaEvaluation:
-    """One reproduction through franky: the physical verdict, the forces, and what a real FR3 would have done.
-
-    ``would_stop`` is None or ``{"time_s", "reason", "detail"}``; ``error`` the run's communication error (or
-    None); ``max_tracking_error_m`` and the per-cycle timing come from the run.
+class FrankaEvaluation(PhysicalEvaluation):
+    """One reproduction through franky: the physical verdict and forces of :class:`robots.peg.judge.
+    PhysicalEvaluation` (``would_stop`` with the torques the robot was commanded and the collision thresholds the
+    runner set), and what the run adds: ``error``, the run's communication error (or None), ``max_tracking_error_m``
+    and ``cycle_p99_us`` (the callback's work per cycle, µs).
     """
 
-    inserted: bool
-    jammed: bool
-    collided: bool
-    depth: float
-    radial_offset: float
-    peak_force_N: float
-    max_wall_force_N: float
-    box_force_N: float
-    time_to_insert_s: float | None
-    would_stop: dict | None
-    error: str | None
-    max_tracking_error_m: float
-    cycle_p99_us: float | None
-    reasons: list = field(default_factory=list)
-    log: object = field(default=None, repr=False)
+    error: str | None = None
+    max_tracking_error_m: float | None = None
+    cycle_p99_us: float | None = None
 
     def to_dict(self) -> dict:
         """The numbers as a JSON-ready dict (numpy values as Python ones; without the log)."""
-        return {k: _plain(v) for k, v in self.__dict__.items() if k != "log"}
+        out = super().to_dict()
+        out.update(error=self.error, max_tracking_error_m=self.max_tracking_error_m, cycle_p99_us=self.cycle_p99_us)
+        return _plain(out)
 
 
 def _plain(value):
@@ -128,43 +121,39 @@ def evaluate_on_franka(server, plan: CartesianPlan, scene: PegInHoleScene, robot
             raise
         log, error, p99 = exc.log, f"{type(exc).__name__}: {exc}", None
         stop = would_stop(log, robot, collision=collision)
-    c = scene.cylinder
-    radius = robot.peg_radius + bore.clearance
     contacts = log.contacts
     if contacts is None:  # a real robot: no contact log
         contacts = ContactLog(log.t, {}, {}, np.zeros(len(log.t)), np.zeros(len(log.t), dtype=int))
-    verdict = judge(log.t, log.tool_position, contacts, c.base_center[:2], c.rim_height, radius, depth)
-    f = force_metrics(log.t, log.tool_position, contacts, c.rim_height, depth)
-    return FrankaEvaluation(verdict.inserted, verdict.jammed, verdict.collided, verdict.depth, verdict.radial_offset,
-                            f.peak_force_N, f.max_wall_force_N, f.box_force_N, f.time_to_insert_s,
-                            None if stop is None else stop.to_dict(), error,
-                            float(np.max(log.tracking_error)), p99, list(verdict.reasons),
-                            log=log if keep_log else None)
+    return verdict_of_log(replace(log, contacts=contacts), scene, robot.peg_radius + bore.clearance, depth,
+                          keep_log, robot=robot, cls=FrankaEvaluation, would_stop=stop_summary(stop), error=error,
+                          max_tracking_error_m=float(np.max(log.tracking_error)), cycle_p99_us=p99)
 
 
 def summarise_franka(evaluations, kinematic_success=None, mujoco_inserted=None) -> dict:
-    """Rates and medians of one method's franky runs over seeds, and the agreement with the other judges."""
+    """Rates and medians of one method's franky runs over seeds (:func:`robots.peg.judge.summarise_physical`'s),
+    the communication errors and tracking, and the agreement with the other judges."""
     rs = list(evaluations)
     if not rs:
         raise ValueError("evaluations is empty, expected at least one FrankaEvaluation")
-    out = {"insertion_rate": float(np.mean([r.inserted for r in rs])),
-           "jam_rate": float(np.mean([r.jammed for r in rs])),
-           "collision_rate": float(np.mean([r.collided for r in rs])),
-           "would_stop_rate": float(np.mean([r.would_stop is not None for r in rs])),
-           "error_rate": float(np.mean([r.error is not None for r in rs]))}
-    reasons: dict = {}
-    for r in rs:
-        if r.would_stop is not None:
-            reasons[r.would_stop["reason"]] = reasons.get(r.would_stop["reason"], 0) + 1
-    out["would_stop_reasons"] = reasons
-    times = [float(r.would_stop["time_s"]) for r in rs if r.would_stop is not None]
-    out["median_would_stop_time_s"] = float(np.median(times)) if times else None
-    for name in ("peak_force_N", "max_wall_force_N", "box_force_N", "max_tracking_error_m"):
-        out[f"median_{name}"] = float(np.median([getattr(r, name) for r in rs]))
+    out = summarise_physical(rs)
+    out["error_rate"] = float(np.mean([r.error is not None for r in rs]))
+    out["median_max_tracking_error_m"] = float(np.median([r.max_tracking_error_m for r in rs]))
     for key, other in (("agreement_kinematic", kinematic_success), ("agreement_mujoco", mujoco_inserted)):
         if other is not None:
             other = [bool(v) for v in other]
             if len(other) != len(rs):
                 raise ValueError(f"{key}: {len(other)} verdicts for {len(rs)} evaluations")
             out[key] = float(np.mean([a == r.inserted for a, r in zip(other, rs)]))
+    return out
+
+
+def evaluate_batch(world: SimWorld, runs, scene: PegInHoleScene, *, hostname: str, mode: str = "impedance",
+                   pacing: str = "lockstep", **options) -> list:
+    """Every ``(key, plan)`` of ``runs`` on one franky-sim server of ``world`` at ``hostname`` (started and closed
+    here), one after the other: ``[(key, FrankaEvaluation)]``. Picklable, so batches run in parallel processes, each
+    with its own server on its own loopback address. ``options`` go to :func:`evaluate_on_franka`."""
+    out = []
+    with FrankySimServer(world, hostname=hostname, pacing=pacing) as server:
+        for key, plan in runs:
+            out.append((key, evaluate_on_franka(server, plan, scene, mode=mode, **options)))
     return out

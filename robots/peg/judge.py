@@ -15,6 +15,7 @@ import numpy as np
 
 from .._checks import positive
 from ..contact import force_metrics, judge, sensor_force
+from ..limits import DEFAULT_COLLISION, CollisionThresholds, stop_rates, stop_summary, would_stop
 from ..panda import Panda
 from ..physics import Bore, ContactModel, MujocoPlant, PlantExtras, plant_controller
 from ..plan import CartesianPlan
@@ -26,7 +27,7 @@ from .task import INSERT_DEPTH
 __all__ = ["SETTLE", "FORCE_THRESHOLD_N", "PRESS_FORCE_N", "TEACHER_CONTROLLER", "PhysicalEvaluation",
            "evaluate_physical",
            "summarise_physical", "cell_entry", "plant_config", "finite_median", "over_limit", "rim_speed",
-           "physical_verdict"]
+           "physical_verdict", "verdict_of_log"]
 
 #: Seconds simulated after the plan's end, s.
 SETTLE = 0.3
@@ -49,7 +50,9 @@ class PhysicalEvaluation:
 
     Forces in N, impulse in N s, times in s, lengths in m; ``time_to_insert_s`` is ``None`` when never inserted.
     ``peak_force_N`` is read through the sensor's bandwidth, ``raw_peak_force_N`` is the logged peak
-    (:class:`robots.contact.ForceMetrics`).
+    (:class:`robots.contact.ForceMetrics`). ``would_stop`` is None or ``{"time_s", "reason", "detail"}``: when and
+    why a real Franka would have halted (:func:`robots.limits.would_stop`: the arm's published limits and the
+    collision thresholds of :data:`robots.limits.DEFAULT_COLLISION` against the logged contacts).
     """
 
     inserted: bool
@@ -68,6 +71,7 @@ class PhysicalEvaluation:
     over_limit: bool | None = None  # the sensor-filtered force on the peg ever above FORCE_THRESHOLD_N (any time)
     rim_speed: float | None = None  # m/s, the tip's speed where it first goes below the rim (None: never)
     search: dict | None = None  # a search's outcome (robots.peg.search), None without one
+    would_stop: dict | None = None
     log: SimulationLog | None = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
@@ -82,7 +86,7 @@ class PhysicalEvaluation:
 
 _FIELDS = ("inserted", "jammed", "collided", "depth", "radial_offset", "peak_force_N", "rms_force_N", "impulse_Ns",
            "max_wall_force_N", "box_force_N", "time_to_insert_s", "reasons", "raw_peak_force_N", "over_limit",
-           "rim_speed", "search")
+           "rim_speed", "search", "would_stop")
 
 
 def evaluate_physical(panda: Panda, scene: PegInHoleScene, plan: CartesianPlan, bore: Bore = Bore(), *,
@@ -133,14 +137,28 @@ def evaluate_physical(panda: Panda, scene: PegInHoleScene, plan: CartesianPlan, 
 def physical_verdict(plant: MujocoPlant, log: SimulationLog, depth: float = INSERT_DEPTH, keep_log: bool = False,
                      threshold: float = FORCE_THRESHOLD_N) -> PhysicalEvaluation:
     """The :class:`PhysicalEvaluation` of a run's log on ``plant`` (the verdict against the plant's true bore)."""
-    c = plant.scene.cylinder
-    verdict = judge(log.t, log.tool_position, log.contacts, c.base_center[:2], c.rim_height, plant.bore_radius, depth)
+    return verdict_of_log(log, plant.scene, plant.bore_radius, depth, keep_log, threshold)
+
+
+def verdict_of_log(log: SimulationLog, scene: PegInHoleScene, bore_radius: float, depth: float = INSERT_DEPTH,
+                   keep_log: bool = False, threshold: float = FORCE_THRESHOLD_N, *, robot: Panda | None = None,
+                   collision: CollisionThresholds = DEFAULT_COLLISION, cls: type = PhysicalEvaluation,
+                   **extra) -> PhysicalEvaluation:
+    """The physical verdict of any run with contacts (the MuJoCo plant's, franky-sim's): the insertion against the
+    bore of radius ``bore_radius`` at ``scene``'s cylinder, the forces, and ``would_stop`` (``robot``'s limits,
+    default ``log.panda``'s, unless ``extra`` gives it). ``cls``: :class:`PhysicalEvaluation` or a subclass, with
+    its ``extra`` fields."""
+    c = scene.cylinder
+    verdict = judge(log.t, log.tool_position, log.contacts, c.base_center[:2], c.rim_height, bore_radius, depth)
     f = force_metrics(log.t, log.tool_position, log.contacts, c.rim_height, depth)
-    return PhysicalEvaluation(verdict.inserted, verdict.jammed, verdict.collided, verdict.depth, verdict.radial_offset,
-                              f.peak_force_N, f.rms_force_N, f.impulse_Ns, f.max_wall_force_N, f.box_force_N,
-                              f.time_to_insert_s, list(verdict.reasons), log=log if keep_log else None,
-                              raw_peak_force_N=f.raw_peak_force_N, over_limit=over_limit(log, threshold),
-                              rim_speed=rim_speed(log.t, log.tool_position, c.rim_height))
+    if "would_stop" not in extra:
+        extra["would_stop"] = stop_summary(would_stop(log, log.panda if robot is None else robot,
+                                                      collision=collision))
+    return cls(verdict.inserted, verdict.jammed, verdict.collided, verdict.depth, verdict.radial_offset,
+               f.peak_force_N, f.rms_force_N, f.impulse_Ns, f.max_wall_force_N, f.box_force_N,
+               f.time_to_insert_s, list(verdict.reasons), log=log if keep_log else None,
+               raw_peak_force_N=f.raw_peak_force_N, over_limit=over_limit(log, threshold),
+               rim_speed=rim_speed(log.t, log.tool_position, c.rim_height), **extra)
 
 
 def over_limit(log: SimulationLog, threshold: float = FORCE_THRESHOLD_N) -> bool:
@@ -187,6 +205,7 @@ def summarise_physical(evaluations: Sequence[PhysicalEvaluation], kinematic_succ
         out[f"median_{name}"] = finite_median([getattr(r, name) for r in rs])
     peaks = [r.peak_force_N for r in rs if r.peak_force_N is not None]
     out["max_peak_force_N"] = float(np.max(peaks)) if peaks else None
+    out.update(stop_rates([r.would_stop for r in rs]))
     for name in ("time_to_insert_s", "rim_speed"):
         values = [getattr(r, name) for r in rs if getattr(r, name) is not None]
         out[f"max_{name}"] = float(np.max(values)) if values else None

@@ -28,6 +28,7 @@ from numpy.typing import ArrayLike
 
 from .._checks import as_array, positive
 from .._deprecation import UNSET, moved_name, renamed
+from ..limits import stop_rates, stop_summary, would_stop
 from ..panda import Panda
 from ..plan import CartesianPlan
 from ..scene import DEFAULT_CYLINDER_XY, Box, HollowCylinder, PegInHoleScene
@@ -844,6 +845,7 @@ class Evaluation:
     axis_distance_above_rim: float | None = None  # m, see approach_metrics
     height_above_rim_at_alignment: float | None = None  # m, see alignment_metrics
     axis_distance_at_alignment: float | None = None  # m, see alignment_metrics
+    would_stop: dict | None = None  # when and why a real Franka would have halted (robots.limits.would_stop)
     plan: CartesianPlan | None = field(default=None, repr=False)
     log: SimulationLog | None = field(default=None, repr=False)
 
@@ -858,7 +860,8 @@ class Evaluation:
 _METRIC_FIELDS = ("success", "task_success", "insertion_reasons", "entered_from_top", "wall_contact",
                   "obstacle_collision", "obstacle_clearance", "min_clearance", "via_point_error", "stiffness",
                   "torque_saturation", "peak_speed", "rim_speed", "tracking_rms", "approach_angle_deg",
-                  "axis_distance_above_rim", "height_above_rim_at_alignment", "axis_distance_at_alignment")
+                  "axis_distance_above_rim", "height_above_rim_at_alignment", "axis_distance_at_alignment",
+                  "would_stop")
 
 
 def _mean_eig(k: np.ndarray) -> np.ndarray:
@@ -917,8 +920,8 @@ def measure(scene: PegInHoleScene, log: SimulationLog, via: ViaPoints, plan: Car
         peak_speed=float(speed.max()), rim_speed=float(speed[below[0]]) if below.size else None,
         tracking_rms=float(np.sqrt(np.mean(np.sum((tip - log.reference) ** 2, axis=1)))),
         approach_angle_deg=angle, axis_distance_above_rim=axis_distance,
-        height_above_rim_at_alignment=height_at_align, axis_distance_at_alignment=distance_at_align, plan=plan,
-        log=log)
+        height_above_rim_at_alignment=height_at_align, axis_distance_at_alignment=distance_at_align,
+        would_stop=None if log.panda is None else stop_summary(would_stop(log, log.panda)), plan=plan, log=log)
 
 
 def _last_descent(z: np.ndarray, level: float, until: int | None = None) -> int | None:
@@ -1049,6 +1052,7 @@ def summarise(evaluations: Sequence[Evaluation]) -> dict:
         "height_above_rim_at_alignment": finite_stats([r.height_above_rim_at_alignment for r in rs]),
         "axis_distance_at_alignment": finite_stats([r.axis_distance_at_alignment for r in rs]),
     }
+    entry.update(stop_rates([r.would_stop for r in rs]))
     if rs[0].push_displacement is not None:
         entry["push_displacement"] = {k: finite_stats([r.push_displacement[k] for r in rs])
                                       for k in rs[0].push_displacement}
