@@ -8,9 +8,11 @@ Targets: impedance median <= 50 µs, p99 <= 200 µs. Wall and CPU time (``time.t
 machine the wall p99 is the scheduler's (a pre-empted call), the CPU p99 the callback's own.
 
 Live rows (``--live N``, needs franky-sim): a 3 s free-space plan run N times per mode through franky on franky-sim
-served in its own process on loopback: the callback's time measured inside libfranka's loop, the late cycles (gaps
-of more than 1.5 ms in the motion's clock), the tracking error, and the runs that ended in a communication error.
-The shared machine pre-empts the loop: the load average is printed.
+served in its own process on loopback, first in lockstep (a step per answered state: the physics of the controller,
+whatever the machine's load), then in real time (franky-sim's wall clock, as a robot: a pre-empted client's torques
+arrive late): the callback's time measured inside libfranka's loop, the late cycles (gaps of more than 1.5 ms in the
+motion's clock), the tracking error, and the runs that ended in a communication error. The shared machine pre-empts
+the loop: the load average is printed, and each live row keeps it before and after its runs.
 
 Usage: python examples/bench_franka.py [--live 3] [--json bench_franka.json]
 """
@@ -27,7 +29,18 @@ from _cli import check_outputs, machine, positive_int, write_json
 
 import robots
 from robots.fr3 import FR3, check_plan
-from robots.franka import CONTROL_DT, CycleFeed, ImpedanceCycle, TorqueCycle, project_gains, warm_up
+from robots.franka import (
+    CONTROL_DT,
+    FRICTION_VELOCITY_EPSILON,
+    Breakaway,
+    CycleFeed,
+    ImpedanceCycle,
+    TorqueCycle,
+    breakaway,
+    project_gains,
+    warm_up,
+)
+from robots.franka_sim import simulated_friction
 
 
 class _State:
@@ -66,6 +79,15 @@ def _warm_step(robot, q0, samples, n):
     return step
 
 
+def _breakaway(robot, plan, check, proj, samples, refs, n):
+    """The break-away compensation run_plan adds with franky-sim's friction (as run_plan builds it)."""
+    coulomb, _ = simulated_friction()
+    dq_plan, maps = breakaway(robot, plan, check.q, proj.stiffness, coulomb, FRICTION_VELOCITY_EPSILON, n)
+    return Breakaway(coulomb, FRICTION_VELOCITY_EPSILON, dq_plan, maps, samples.position,
+                     [r.target.quaternion for r in refs], [r.target_twist for r in refs],
+                     [r.target_acceleration for r in refs])
+
+
 def offline(robot) -> list[dict]:
     import franky
 
@@ -79,7 +101,9 @@ def offline(robot) -> list[dict]:
     clocks = [_Clock(k * CONTROL_DT) for k in range(n + 1)]
     proj = project_gains(robot, plan, check.q)
     refs = [franky.CartesianReference(franky.Affine(samples.position[k], [1.0, 0.0, 0.0, 0.0]),
-                                      franky.Twist(samples.velocity[k], np.zeros(3))) for k in range(n + 1)]
+                                      franky.Twist(samples.velocity[k], np.zeros(3)),
+                                      franky.TwistAcceleration(samples.acceleration[k], np.zeros(3)))
+            for k in range(n + 1)]  # as run_plan builds them: pose, twist and acceleration feed-forward
     gains = []
     for s in range(plan.n_steps):
         g = franky.CartesianImpedanceGains()
@@ -93,6 +117,9 @@ def offline(robot) -> list[dict]:
     for name, make in (("empty Python callback (reference)", lambda feed: empty),
                        ("impedance: ImpedanceCycle", lambda feed: ImpedanceCycle(
                            franky.CartesianImpedanceTrackingMotion(), refs, gains, samples.segment, n, feed)),
+                       ("impedance: ImpedanceCycle + Breakaway", lambda feed: ImpedanceCycle(
+                           franky.CartesianImpedanceTrackingMotion(), refs, gains, samples.segment, n, feed,
+                           _breakaway(robot, plan, check, proj, samples, refs, n))),
                        ("torque: TorqueCycle (OSC step)", lambda feed: TorqueCycle(
                            franky.SimpleTorqueMotion(), _warm_step(robot, check.q[0], samples, n), robot, n, feed))):
         feed = CycleFeed(n)
@@ -114,14 +141,17 @@ def offline(robot) -> list[dict]:
 
 def live(robot, n_runs: int) -> list[dict]:
     from robots.franka import FrankaRunError, run_plan
-    from robots.franka_sim import FrankySimServer, SimWorld, simulated_friction
+    from robots.franka_sim import FrankySimServer, SimWorld
 
     plan = _plan(robot)
     rows = []
-    for mode in ("impedance", "torque"):
+    for mode, pacing in (("impedance", "lockstep"), ("torque", "lockstep"), ("impedance", "realtime"),
+                         ("torque", "realtime")):
         medians, p99s, late, errors, tracking = [], [], [], [], []
+        load = os.getloadavg()
         for i in range(n_runs):
-            with FrankySimServer(SimWorld(), hostname=f"127.0.{(os.getpid() % 200) + 20}.{i + 50}") as server:
+            host = f"127.0.{(os.getpid() % 200) + 20}.{len(rows) * n_runs + i + 50}"
+            with FrankySimServer(SimWorld(), hostname=host, pacing=pacing) as server:
                 try:
                     run = run_plan(server.host, plan, robot, mode=mode, server=server, friction=simulated_friction())
                 except FrankaRunError as exc:
@@ -131,7 +161,8 @@ def live(robot, n_runs: int) -> list[dict]:
             p99s.append(run.timing["p99_us"])
             late.append(run.timing["late_cycles"])
             tracking.append(run.log.summary()["max_tracking_error_m"])
-        rows.append({"case": f"live {mode} (franky-sim)", "runs": n_runs, "errors": len(errors),
+        rows.append({"case": f"live {mode} (franky-sim, {pacing})", "runs": n_runs, "errors": len(errors),
+                     "mode": mode, "pacing": pacing, "load_average": [load[0], os.getloadavg()[0]],
                      "error_messages": errors,
                      "median_us": float(np.median(medians)) if medians else None,
                      "p99_us": float(np.median(p99s)) if p99s else None,

@@ -94,29 +94,29 @@ class FrankaLimits:
                 self.__dict__.items()}
 
 
-#: The FR3's published limits (Franka's interface specifications of the Franka Research 3).
-FR3_LIMITS = FrankaLimits(
-    q_min=[-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159],
-    q_max=[2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159],
-    dq_max=[2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26],
-    tau_max=[87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0],
-    dtau_max=[1000.0] * 7,
-    translation_speed=3.0,
-    rotation_speed=2.5,
-    name="FR3",
-)
+#: Joint positions (rad), joint speeds (rad/s) and the Cartesian speed (m/s) of each arm's published limits
+#: (Franka's interface specifications of the FR3 and of the Panda); the rest the two share.
+_PUBLISHED = {
+    "FR3": ([-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159],
+            [2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159],
+            [2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26], 3.0),
+    "Panda": ([-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973],
+              [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973],
+              [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61], 1.7),
+}
 
+
+def _published(name: str) -> FrankaLimits:
+    """An arm's published limits: its own joint ranges and speeds, and the torques (87 N m on joints 1-4, 12 N m on
+    5-7), the torque rate (1000 N m/s) and the rotation speed (2.5 rad/s) both arms share."""
+    q_min, q_max, dq_max, speed = _PUBLISHED[name]
+    return FrankaLimits(q_min, q_max, dq_max, [87.0] * 4 + [12.0] * 3, [1000.0] * 7, speed, 2.5, name)
+
+
+#: The FR3's published limits (Franka's interface specifications of the Franka Research 3).
+FR3_LIMITS = _published("FR3")
 #: The Panda's published limits (Franka Emika's interface specifications of the Panda).
-PANDA_LIMITS = FrankaLimits(
-    q_min=[-2.8973, -1.7628, -2.8973, -3.0718, -2.8973, -0.0175, -2.8973],
-    q_max=[2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973],
-    dq_max=[2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61],
-    tau_max=[87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0],
-    dtau_max=[1000.0] * 7,
-    translation_speed=1.7,
-    rotation_speed=2.5,
-    name="Panda",
-)
+PANDA_LIMITS = _published("Panda")
 
 
 def fr3_urdf_path() -> str:

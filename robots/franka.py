@@ -11,8 +11,12 @@ with the robot state and the motion's own clock (so the plan is indexed by exact
   meets), and at each plan interval the gains. franky's law is then
   ``τ = Jᵀ(K (x* − x) + D (ẋ* − ẋ) + Λ₆(q) ẍ*) + C(q, q̇) q̇ + τ_f(q̇)`` (gravity is the robot's). Without inertia
   decoupling the free-space lag of a compliant arm is the unmodelled remainder over the stiffness; on franky-sim it
-  is the joints' dry friction (``τ_f``, franky's friction compensation, with a sharp sign:
-  :data:`FRICTION_VELOCITY_EPSILON`).
+  is the joints' dry friction. franky compensates it on the measured speed, ``τ_f = c tanh(q̇ / ε)``
+  (:data:`FRICTION_VELOCITY_EPSILON`), which is nothing at rest: a joint the plan starts sticks until the spring
+  has built ``c`` (the break-away lag). With ``friction`` given, each cycle adds what the plan's joint speeds
+  ``q̇*`` (along its inverse kinematics) call for and the measured ones do not yet deliver,
+  ``τ_b = s c clip(s (tanh(q̇* / ε) − tanh(q̇ / ε)), 0, 1)`` with ``s = sign(q̇*)``, as a force through the reference:
+  ``p* + K_t⁻¹ (J_vᵀ)⁺ τ_b`` (:class:`Breakaway`).
   franky takes a symmetric 6 × 6 stiffness in N/m and N m/rad; the plan's is an acceleration stiffness ``K_p``
   (1/s²), which the robot turns into ``Λ(q) K_p`` N/m under operational-space control: that product is not
   symmetric. :func:`project_gains` takes ``Λ(q)`` along the plan's inverse kinematics, projects ``Λ K_p`` onto
@@ -55,7 +59,8 @@ from .limits import DEFAULT_COLLISION, CollisionThresholds, StopEvent, would_sto
 from .plan import CartesianPlan
 from .simulation import Push, SimulationLog
 
-__all__ = ["run_plan", "connect", "FrankaRun", "ImpedanceCycle", "TorqueCycle", "CycleFeed", "warm_up",
+__all__ = ["run_plan", "connect", "FrankaRun", "ImpedanceCycle", "TorqueCycle", "CycleFeed", "warm_up", "Breakaway",
+           "breakaway",
            "FrankaRunError",
            "FrankaConnectionError", "FrankaMotionError",
            "ReferenceStreamError", "project_gains", "GainProjection", "gain_lag", "misplaced_force",
@@ -67,9 +72,9 @@ CONTROL_DT = 1e-3
 ROTATIONAL_STIFFNESS = 60.0
 #: rad/s: the joint speed over which franky's Coulomb compensation ``c tanh(q̇ / ε)`` reaches its full value. franky's
 #: default (0.03) leaves most of the dry friction uncompensated while a joint starts or turns slowly (at 0.01 rad/s,
-#: 68 %), which a compliant arm meets as a lag of about ``c / (Jᵀ K J)``: 4.7 mm on the 3 s plan of the tests. A
+#: 32 %), which a compliant arm meets as a lag of about ``c / (Jᵀ K J)``: 4.7 mm on the 3 s plan of the tests. A
 #: sharp sign compensates a moving joint fully; at rest (q̇ = 0) it adds nothing, so it cannot drive a held arm.
-FRICTION_VELOCITY_EPSILON = 1e-3
+FRICTION_VELOCITY_EPSILON = 3e-3
 
 
 class FrankaRunError(RuntimeError):
@@ -358,18 +363,73 @@ class ImpedanceCycle(ControlCycle):
     n : int
         The last cycle.
     feed : CycleFeed
+    breakaway : Breakaway, optional
+        The break-away compensation (the reference of each cycle is then built with its offset).
     """
 
-    def __init__(self, motion, refs, gains, segment, n: int, feed: CycleFeed):
+    def __init__(self, motion, refs, gains, segment, n: int, feed: CycleFeed, breakaway: Breakaway | None = None):
         self.motion, self.refs, self.gains, self.segment, self.n, self.feed = motion, refs, gains, segment, n, feed
         self.last = int(segment[0])
+        self.breakaway = breakaway
 
     def command(self, j: int, state) -> None:
-        self.motion.set_reference(self.refs[j])
+        b = self.breakaway
+        if b is None:
+            self.motion.set_reference(self.refs[j])
+        else:
+            self.motion.set_reference(b.reference(j, state.dq))
         s = self.segment[j]
         if s != self.last:
             self.motion.set_gains(self.gains[s])
             self.last = int(s)
+
+
+class Breakaway:
+    """The break-away compensation of the impedance mode (see the module notes), precomputed per cycle: the sign and
+    ``tanh(q̇* / ε)`` of the plan's joint speeds, the map ``K_t⁻¹ (J_vᵀ)⁺`` (3 × 7) of a joint torque to the reference's
+    offset, and the pieces of each cycle's reference (:meth:`reference` builds it from the measured ``q̇``)."""
+
+    def __init__(self, coulomb, epsilon: float, dq_plan, to_offset, position, quaternions, twists, accelerations):
+        import franky
+
+        self.reference_type, self.affine = franky.CartesianReference, franky.Affine
+        self.epsilon = float(epsilon)
+        self.sign = np.sign(dq_plan)
+        self.push = self.sign * np.asarray(coulomb, float)
+        self.planned = self.sign * np.tanh(dq_plan / self.epsilon)
+        self.to_offset, self.position = to_offset, position
+        self.quaternions, self.twists, self.accelerations = quaternions, twists, accelerations
+
+    def torque(self, j: int, dq) -> np.ndarray:
+        """``τ_b`` of cycle ``j`` at the measured joint speeds ``dq`` (7,), N m."""
+        missing = self.planned[j] - self.sign[j] * np.tanh(np.asarray(dq) / self.epsilon)
+        return self.push[j] * np.clip(missing, 0.0, 1.0)
+
+    def reference(self, j: int, dq):
+        """franky's reference of cycle ``j``: the plan's pose moved by ``K_t⁻¹ (J_vᵀ)⁺ τ_b``, its twist and
+        acceleration."""
+        offset = self.to_offset[j] @ self.torque(j, dq)
+        return self.reference_type(self.affine(self.position[j] + offset, self.quaternions[j]), self.twists[j],
+                                   self.accelerations[j])
+
+
+def breakaway(robot: FR3, plan: CartesianPlan, q_path: np.ndarray, stiffness: np.ndarray, coulomb,
+              epsilon: float, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The plan's joint speeds ``q̇*`` and the maps ``K_t⁻¹ (J_vᵀ)⁺`` at each of the ``n + 1`` cycles, from its
+    inverse kinematics ``q_path`` at the plan's samples (linear between them) and franky's translational stiffness
+    ``stiffness`` (T, 6, 6) per plan interval: what :class:`Breakaway` takes."""
+    t = np.minimum(plan.times[0] + CONTROL_DT * np.arange(n + 1), plan.times[-1])
+    dq_path = np.gradient(q_path, plan.times, axis=0)
+    dq = np.array([np.interp(t, plan.times, dq_path[:, j]) for j in range(7)]).T
+    q = np.array([np.interp(t, plan.times, q_path[:, j]) for j in range(7)]).T
+    seg = np.minimum(plan.sample(t).segment, plan.n_steps - 1)
+    maps = np.empty((n + 1, 3, 7))
+    for k in range(n + 1):
+        Jv = robot.tool_jacobian(q[k])[:3]
+        maps[k] = np.linalg.solve(stiffness[seg[k], :3, :3], np.linalg.pinv(Jv.T))
+    moving = np.abs(t - plan.times[-1]) > 0  # after the plan the arm holds: no break-away to compensate
+    dq[~moving] = 0.0
+    return dq, maps
 
 
 class TorqueCycle(ControlCycle):
@@ -594,7 +654,13 @@ def _impedance_motion(s: _RunSetup, comp, reference_timeout: float):
     motion = franky.CartesianImpedanceTrackingMotion(gains_time_constant=s.tc, friction=comp)
     motion.set_gains(gains[seg[0]])
     motion.set_reference(refs[0])
-    return _guarded(motion, ImpedanceCycle(motion, refs, gains, seg, n, s.feed), s.feed)
+    b = None
+    if comp is not None:  # the break-away compensation on top of franky's
+        coulomb, eps = np.asarray(comp.coulomb, float).ravel(), float(comp.velocity_epsilon)
+        dq_plan, maps = breakaway(robot, plan, s.check.q, proj.stiffness, coulomb, eps, n)
+        b = Breakaway(coulomb, eps, dq_plan, maps, samples.position, [r.target.quaternion for r in refs],
+                      [r.target_twist for r in refs], [r.target_acceleration for r in refs])
+    return _guarded(motion, ImpedanceCycle(motion, refs, gains, seg, n, s.feed, b), s.feed)
 
 
 def _torque_motion(s: _RunSetup, comp, reference_timeout: float):

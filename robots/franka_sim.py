@@ -381,32 +381,37 @@ def _simulation_server(franky_sim):
             simulation runs as fast as both processes allow; idle, it keeps the wall clock."""
             if pacing == "realtime":
                 self.run_forever()
-                return
-            self.running = True
-            due = time.monotonic()
-            while self.running:
-                for rs in self.robot_servers:
-                    rs.answered = False
-                    rs.process_commands()
-                self.sim.step()
-                for rs in self.robot_servers:
-                    rs.answered = False
-                    rs.send_state()
-                moving = [rs for rs in self.robot_servers if rs.current_motion_id > 0]
-                if moving:
-                    deadline = time.monotonic() + LOCKSTEP_TIMEOUT_S
-                    for rs in moving:
-                        rs.wait_answer(deadline)
-                    due = time.monotonic()
-                    continue
-                due += 1e-3
-                now = time.monotonic()
-                if due > now:
-                    time.sleep(due - now)
-                else:
-                    due = now
+            else:
+                _run_lockstep(self)
 
     return Server
+
+
+def _run_lockstep(server) -> None:
+    """The lockstep loop of a :func:`_simulation_server` (see its ``run``)."""
+    server.running = True
+    due = time.monotonic()
+    while server.running:
+        for rs in server.robot_servers:
+            rs.answered = False
+            rs.process_commands()
+        server.sim.step()
+        for rs in server.robot_servers:
+            rs.answered = False
+            rs.send_state()
+        moving = [rs for rs in server.robot_servers if rs.current_motion_id > 0]
+        if moving:  # a step per answered state
+            deadline = time.monotonic() + LOCKSTEP_TIMEOUT_S
+            for rs in moving:
+                rs.wait_answer(deadline)
+            due = time.monotonic()
+            continue
+        due += 1e-3  # idle: the wall clock
+        now = time.monotonic()
+        if due > now:
+            time.sleep(due - now)
+        else:
+            due = now
 
 
 def _side_channel(world: _World, listener: socket.socket) -> None:
