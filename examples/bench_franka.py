@@ -139,21 +139,32 @@ def offline(robot) -> list[dict]:
     return rows
 
 
+#: The live rows: (mode, pacing, run_plan options, label, runs: None for N). First the impedance mode's friction
+#: ablation (lockstep is deterministic: one run each): franky's own compensation, its sign sharpened, and the
+#: break-away compensation (the default).
+LIVE = (("impedance", "lockstep", {"friction_velocity_epsilon": 0.03, "breakaway": False},
+         "franky's friction compensation (eps 0.03 rad/s)", 1),
+        ("impedance", "lockstep", {"breakaway": False}, "eps 3 mrad/s, no break-away", 1),
+        ("impedance", "lockstep", {}, "", None), ("torque", "lockstep", {}, "", None),
+        ("impedance", "realtime", {}, "", None), ("torque", "realtime", {}, "", None))
+
+
 def live(robot, n_runs: int) -> list[dict]:
     from robots.franka import FrankaRunError, run_plan
     from robots.franka_sim import FrankySimServer, SimWorld
 
     plan = _plan(robot)
     rows = []
-    for mode, pacing in (("impedance", "lockstep"), ("torque", "lockstep"), ("impedance", "realtime"),
-                         ("torque", "realtime")):
+    for mode, pacing, options, label, runs in LIVE:
+        runs = n_runs if runs is None else runs
         medians, p99s, late, errors, tracking = [], [], [], [], []
         load = os.getloadavg()
-        for i in range(n_runs):
+        for i in range(runs):
             host = f"127.0.{(os.getpid() % 200) + 20}.{len(rows) * n_runs + i + 50}"
             with FrankySimServer(SimWorld(), hostname=host, pacing=pacing) as server:
                 try:
-                    run = run_plan(server.host, plan, robot, mode=mode, server=server, friction=simulated_friction())
+                    run = run_plan(server.host, plan, robot, mode=mode, server=server, friction=simulated_friction(),
+                                   **options)
                 except FrankaRunError as exc:
                     errors.append(f"{type(exc).__name__}: {exc}")
                     continue
@@ -161,8 +172,9 @@ def live(robot, n_runs: int) -> list[dict]:
             p99s.append(run.timing["p99_us"])
             late.append(run.timing["late_cycles"])
             tracking.append(run.log.summary()["max_tracking_error_m"])
-        rows.append({"case": f"live {mode} (franky-sim, {pacing})", "runs": n_runs, "errors": len(errors),
-                     "mode": mode, "pacing": pacing, "load_average": [load[0], os.getloadavg()[0]],
+        case = f"live {mode} (franky-sim, {pacing}{', ' + label if label else ''})"
+        rows.append({"case": case, "runs": runs, "errors": len(errors), "mode": mode, "pacing": pacing,
+                     "options": options, "load_average": [load[0], os.getloadavg()[0]],
                      "error_messages": errors,
                      "median_us": float(np.median(medians)) if medians else None,
                      "p99_us": float(np.median(p99s)) if p99s else None,
@@ -184,7 +196,7 @@ def main(argv=None) -> dict:
     if args.live:
         rows += live(robot, args.live)
     print(f"load average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f} on {os.cpu_count()} cores")
-    print(f"{'case':40s} {'median µs':>10s} {'p99 µs':>10s} {'CPU p99':>8s} {'ratio':>7s}  notes")
+    print(f"{'case':72s} {'median µs':>10s} {'p99 µs':>10s} {'CPU p99':>8s} {'ratio':>7s}  notes")
     for r in rows:
         ratio = f"{r['ratio_to_empty_callback']:.1f}x" if "ratio_to_empty_callback" in r else "-"
         notes = (f"{r['errors']}/{r['runs']} communication errors, late cycles {r['late_cycles_median']}, "
@@ -193,7 +205,7 @@ def main(argv=None) -> dict:
         med = "-" if r.get("median_us") is None else f"{r['median_us']:.1f}"
         p99 = "-" if r.get("p99_us") is None else f"{r['p99_us']:.1f}"
         cpu = f"{r['cpu_p99_us']:.1f}" if "cpu_p99_us" in r else "-"
-        print(f"{r['case']:40s} {med:>10s} {p99:>10s} {cpu:>8s} {ratio:>7s}  {notes}")
+        print(f"{r['case']:72s} {med:>10s} {p99:>10s} {cpu:>8s} {ratio:>7s}  {notes}")
     out = {"rows": rows, "machine": machine(), "load_average": list(load),
            "targets": {"impedance_median_us": 50.0, "impedance_p99_us": 200.0}}
     write_json(args.json, out)

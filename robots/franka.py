@@ -465,7 +465,7 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
              stall_timeout: float = 0.5, reference_timeout: float = 0.05, stop_stream_at: float | None = None,
              approach_speed: float = 0.2, friction: tuple | None = None,
              retract: float = 0.0, friction_velocity_epsilon: float = FRICTION_VELOCITY_EPSILON,
-             check_every: int | None = None) -> FrankaRun:
+             check_every: int | None = None, breakaway: bool = True) -> FrankaRun:
     """Run ``plan`` on the Franka at ``host`` through franky (see the module notes).
 
     Parameters
@@ -506,6 +506,8 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
     check_every : int, optional
         :func:`robots.fr3.check_plan`'s ``every``: 1 in impedance mode (the projection takes Λ at every plan
         sample), default 10 in torque mode (the check alone: its inverse kinematics is most of a run's set-up).
+    breakaway : bool, default True
+        With ``friction``, the impedance mode's break-away compensation (:class:`Breakaway`).
 
     Returns
     -------
@@ -522,6 +524,7 @@ def run_plan(host: str, plan: CartesianPlan, robot: FR3 | None = None, *, mode: 
         raise ValueError(f"mode must be 'impedance' or 'torque', got {mode!r}")
     s = _setup_run(plan, robot, mode, push, server, hold, gains_time_constant, projection, rotational_stiffness,
                    stop_stream_at, check_every)
+    s.breakaway = bool(breakaway)
     r = connect(host, connect_timeout)
     _prepare(r, s.robot, s.check, collision, approach_speed, retract)
     make = _impedance_motion if mode == "impedance" else _torque_motion
@@ -545,6 +548,7 @@ class _RunSetup:
     projection: GainProjection | None
     loss: dict
     feed: CycleFeed
+    breakaway: bool = True
 
 
 def _setup_run(plan, robot, mode, push, server, hold, gains_time_constant, projection, rotational_stiffness,
@@ -655,7 +659,7 @@ def _impedance_motion(s: _RunSetup, comp, reference_timeout: float):
     motion.set_gains(gains[seg[0]])
     motion.set_reference(refs[0])
     b = None
-    if comp is not None:  # the break-away compensation on top of franky's
+    if comp is not None and s.breakaway:  # the break-away compensation on top of franky's
         coulomb, eps = np.asarray(comp.coulomb, float).ravel(), float(comp.velocity_epsilon)
         dq_plan, maps = breakaway(robot, plan, s.check.q, proj.stiffness, coulomb, eps, n)
         b = Breakaway(coulomb, eps, dq_plan, maps, samples.position, [r.target.quaternion for r in refs],

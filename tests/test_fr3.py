@@ -10,7 +10,7 @@ pytest.importorskip("franky_sim")
 from robots import CartesianPlan, Panda  # noqa: E402
 from robots.fr3 import FR3, FR3_LIMITS, FR3_Q_HOME, PlanLimitError, check_plan  # noqa: E402
 from robots.franka import gain_lag, project_gains  # noqa: E402
-from robots.limits import CollisionThresholds, would_stop  # noqa: E402
+from robots.limits import CollisionThresholds, stop_rates, would_stop  # noqa: E402
 from robots.simulation import SimulationLog  # noqa: E402
 
 
@@ -194,3 +194,51 @@ def test_controller_schedule_fields(fr3, tmp_path):
     write_schedule(bad, tmp_path / "bad.npz")
     with pytest.raises(PlanFileError, match="bad.npz"):
         read_schedule(tmp_path / "bad.npz")
+
+
+def test_would_stop_finds_the_speed_limits_the_full_jacobian_finds(fr3):
+    """The Jacobians only where a limit can be crossed: the same first event as the twist at every row."""
+    rng = np.random.default_rng(3)
+    n = 400
+    q = np.clip(fr3.q_home + 0.3 * rng.standard_normal((n, 7)), FR3_LIMITS.q_min + 0.01, FR3_LIMITS.q_max - 0.01)
+    dq = np.zeros((n, 7))
+    dq[150:] = rng.uniform(-1.2, 1.2, (n - 150, 7))  # slow at first, then fast enough for the Cartesian limits
+    log = _log(fr3, q, dq, np.zeros((n, 7)))
+    twist = np.array([fr3.tool_jacobian(qk) @ dk for qk, dk in zip(q, dq)])
+    over = (np.linalg.norm(twist[:, :3], axis=1) > FR3_LIMITS.translation_speed) | (
+        np.linalg.norm(twist[:, 3:], axis=1) > FR3_LIMITS.rotation_speed) | np.any(np.abs(dq) > FR3_LIMITS.dq_max, 1)
+    event = would_stop(log, fr3)
+    assert event.reason in ("joint_velocity", "cartesian_speed", "rotation_speed")
+    assert over.any() and event.time == pytest.approx(log.t[np.flatnonzero(over)[0]])
+
+
+def test_stop_rates_count_the_runs_and_their_reasons():
+    stops = [None, {"time_s": 1.0, "reason": "collision_force", "detail": ""},
+             {"time_s": 3.0, "reason": "collision_force", "detail": ""}, {"time_s": 2.0, "reason": "torque_rate",
+                                                                         "detail": ""}]
+    out = stop_rates(stops)
+    assert out["would_stop_rate"] == pytest.approx(0.75)
+    assert out["would_stop_reasons"] == {"collision_force": 2, "torque_rate": 1}
+    assert out["median_would_stop_time_s"] == pytest.approx(2.0)
+    assert stop_rates([None])["median_would_stop_time_s"] is None
+
+
+def test_breakaway_adds_only_the_friction_the_measured_speed_does_not_compensate(fr3):
+    """τ_b: the full Coulomb torque on a joint that rests while the plan moves it, nothing on one moving at least as
+    fast as planned, never against the planned direction, and the offset is K_t⁻¹ (J_vᵀ)⁺ τ_b."""
+    from robots.franka import Breakaway
+
+    c, eps = np.full(7, 1.1), 3e-3
+    planned = np.array([[0.2, -0.2, 0.0, 0.05, -0.05, 0.2, 0.0]])
+    maps = np.random.default_rng(0).standard_normal((1, 3, 7))
+    import franky
+
+    b = Breakaway(c, eps, planned, maps, np.zeros((1, 3)), [[0.0, 0.0, 0.0, 1.0]],
+                  [franky.Twist([0.0] * 3, [0.0] * 3)], [franky.TwistAcceleration([0.0] * 3, [0.0] * 3)])
+    at_rest = b.torque(0, np.zeros(7))
+    assert at_rest == pytest.approx(c * np.tanh(planned[0] / eps))
+    assert b.torque(0, 1.5 * planned[0]) == pytest.approx(np.zeros(7))
+    backwards = b.torque(0, -planned[0])
+    assert np.all(backwards * planned[0] >= 0) and np.all(np.abs(backwards) <= c + 1e-12)
+    ref = b.reference(0, np.zeros(7))  # the reference moved by the force that realises τ_b
+    assert np.asarray(ref.target.translation) == pytest.approx(maps[0] @ at_rest)
