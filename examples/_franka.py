@@ -79,22 +79,26 @@ def run_on_franka(plans: dict, scene, *, mode: str = "impedance", robot_ip: str 
 
 def table_markdown(metrics: dict) -> str:
     """The robot stack's table of a metrics.json (per method: the three judges' insertion rates and their
-    agreement, jam, box contact, would-stop rate and first reason, median peak force and tracking error)."""
+    agreement, jam, box contact, how often a real arm would have stopped on the MuJoCo plant (a Panda) and on
+    franky-sim (an FR3) and the first reason, median peak force and tracking error)."""
     cfg = metrics["config"]["franka"]
     lines = [f"{metrics['n_seeds']} seeds, {cfg['mode']} mode on {cfg['robot']}: {cfg['n_runs']} runs in "
-             f"{cfg['wall_time_s']:.0f} s, {cfg['n_communication_errors']} communication errors.", "",
+             f"{cfg['wall_time_s']:.0f} s ({cfg.get('jobs', 1)} servers), {cfg['n_communication_errors']} "
+             "communication errors.", "",
              "| method | kinematic | MuJoCo plant | franky-sim | agree (kin.) | agree (MuJoCo) | jam | box "
-             "| would stop "
-             "| first reason | peak N | tracking mm |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| would stop (plant) | would stop (franky-sim) | first reason | peak N | tracking mm |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, f in metrics["franka"].items():
-        mujoco = metrics.get("physical", {}).get(name, {}).get("insertion_rate")
+        physical = metrics.get("physical", {}).get(name, {})
+        mujoco, plant_stop = physical.get("insertion_rate"), physical.get("would_stop_rate")
         reasons = f["would_stop_reasons"]
         lines.append(" | ".join([
             f"| {name}", f"{metrics['summary'][name]['success_rate']:.0%}",
             "-" if mujoco is None else f"{mujoco:.0%}", f"{f['insertion_rate']:.0%}",
             f"{f['agreement_kinematic']:.0%}",
             f"{f['agreement_mujoco']:.0%}" if "agreement_mujoco" in f else "-", f"{f['jam_rate']:.0%}",
-            f"{f['collision_rate']:.0%}", f"{f['would_stop_rate']:.0%}",
+            f"{f['collision_rate']:.0%}", "-" if plant_stop is None else f"{plant_stop:.0%}",
+            f"{f['would_stop_rate']:.0%}",
             max(reasons, key=reasons.get) if reasons else "-", f"{f['median_peak_force_N']:.0f}",
             f"{1000 * f['median_max_tracking_error_m']:.1f} |"]))
     return "\n".join(lines) + "\n"

@@ -49,7 +49,7 @@ READY_TIMEOUT_S = 60.0
 #: The server loop's pacings: franky-sim's wall clock, or a step per answered state while a client is in motion.
 PACINGS = ("realtime", "lockstep")
 #: Seconds a lockstep server waits for a moving client's answer before it steps on with the last command.
-LOCKSTEP_TIMEOUT_S = 0.2
+LOCKSTEP_TIMEOUT_S = 0.5
 _READY = "ROBOTS_FRANKY_SIM_READY"
 
 

@@ -56,6 +56,7 @@ def test_free_space_plan_is_tracked(robot, mode):
         run = run_plan(server.host, plan, robot, mode=mode, server=server, friction=simulated_friction())
     s = run.summary()
     assert s["max_tracking_error_m"] <= bound, s
+    assert run.timing["late_cycles"] == 0  # lockstep: every state is answered before the next step, whatever the load
     assert run.would_stop is None
     assert run.log.t[-1] >= plan.times[-1]
     # the log's tool position is the robot's own end effector (the peg tip after set_ee): it agrees with the model
