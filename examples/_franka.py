@@ -69,9 +69,10 @@ def run_on_franka(plans: dict, scene, *, mode: str = "impedance", robot_ip: str 
     for seed, name in keys:
         evaluations.setdefault(name, []).append(results[seed, name])
     n_errors = sum(e.error is not None for v in evaluations.values() for e in v)
+    retries = sum(e.connection_attempts - 1 for v in evaluations.values() for e in v)
     robot_name = f"franky-sim (FR3, MuJoCo, 1 kHz, {pacing})" if robot_ip is None else "FR3"
     return {"evaluations": evaluations, "wall_time_s": time.perf_counter() - start, "n_runs": len(keys),
-            "n_errors": n_errors,
+            "n_errors": n_errors, "n_connection_retries": retries,
             "config": {"robot": robot_name, "mode": mode, "host": "loopback" if robot_ip is None else robot_ip,
                        "pacing": pacing if robot_ip is None else None, "jobs": jobs if robot_ip is None else 1,
                        "collision": DEFAULT_COLLISION.to_dict(), "friction_compensation": friction is not None}}

@@ -115,7 +115,8 @@ def run(out: Path, n_seeds: int = 20, workers: int = 2, push: task.PushSpec = ta
                                                                mujoco[name]) for name in METHODS}
         metrics["franka_runs"] = {name: [e.to_dict() for e in v] for name, v in stack["evaluations"].items()}
         metrics["config"]["franka"] = {**stack["config"], "wall_time_s": stack["wall_time_s"],
-                                       "n_runs": stack["n_runs"], "n_communication_errors": stack["n_errors"]}
+                                       "n_runs": stack["n_runs"], "n_communication_errors": stack["n_errors"],
+                                       "n_connection_retries": stack["n_connection_retries"]}
         metrics = _franka.plain(metrics)
         with atomic_write(out / "franka_table.md", "w", encoding="utf-8") as fh:
             fh.write(_franka.table_markdown(metrics))

@@ -14,19 +14,20 @@ is reported, not raised: ``error`` holds it, the verdict is then that of the log
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from ..contact import ContactLog
 from ..fr3 import FR3, check_plan
-from ..franka import FrankaRunError, run_plan
+from ..franka import FrankaConnectionError, FrankaRunError, run_plan
 from ..franka_sim import FrankySimServer, SimWorld, world_boxes
 from ..limits import DEFAULT_COLLISION, CollisionThresholds, stop_summary, would_stop
 from ..physics import Bore, ContactModel
 from ..plan import CartesianPlan
 from ..scene import PegInHoleScene
-from .judge import SETTLE, PhysicalEvaluation, summarise_physical, verdict_of_log
+from .judge import SETTLE, PhysicalEvaluation, finite_median, summarise_physical, verdict_of_log
 from .task import INSERT_DEPTH
 
 __all__ = ["FrankaEvaluation", "franky_world", "evaluate_on_franka", "summarise_franka", "evaluate_batch"]
@@ -56,11 +57,13 @@ class FrankaEvaluation(PhysicalEvaluation):
     error: str | None = None
     max_tracking_error_m: float | None = None
     cycle_p99_us: float | None = None
+    connection_attempts: int = 1
 
     def to_dict(self) -> dict:
         """The numbers as a JSON-ready dict (numpy values as Python ones; without the log)."""
         out = super().to_dict()
-        out.update(error=self.error, max_tracking_error_m=self.max_tracking_error_m, cycle_p99_us=self.cycle_p99_us)
+        out.update(error=self.error, max_tracking_error_m=self.max_tracking_error_m, cycle_p99_us=self.cycle_p99_us,
+                   connection_attempts=self.connection_attempts)
         return _plain(out)
 
 
@@ -137,7 +140,8 @@ def summarise_franka(evaluations, kinematic_success=None, mujoco_inserted=None) 
         raise ValueError("evaluations is empty, expected at least one FrankaEvaluation")
     out = summarise_physical(rs)
     out["error_rate"] = float(np.mean([r.error is not None for r in rs]))
-    out["median_max_tracking_error_m"] = float(np.median([r.max_tracking_error_m for r in rs]))
+    out["median_max_tracking_error_m"] = finite_median([r.max_tracking_error_m for r in rs])
+    out["connection_retries"] = int(sum(r.connection_attempts - 1 for r in rs))
     for key, other in (("agreement_kinematic", kinematic_success), ("agreement_mujoco", mujoco_inserted)):
         if other is not None:
             other = [bool(v) for v in other]
@@ -148,12 +152,37 @@ def summarise_franka(evaluations, kinematic_success=None, mujoco_inserted=None) 
 
 
 def evaluate_batch(world: SimWorld, runs, scene: PegInHoleScene, *, hostname: str, mode: str = "impedance",
-                   pacing: str = "lockstep", **options) -> list:
+                   pacing: str = "lockstep", attempts: int = 3, **options) -> list:
     """Every ``(key, plan)`` of ``runs`` on one franky-sim server of ``world`` at ``hostname`` (started and closed
     here), one after the other: ``[(key, FrankaEvaluation)]``. Picklable, so batches run in parallel processes, each
-    with its own server on its own loopback address. ``options`` go to :func:`evaluate_on_franka`."""
+    with its own server on its own loopback address. ``options`` go to :func:`evaluate_on_franka`.
+
+    A run whose connection fails before it moved (:class:`robots.franka.FrankaConnectionError`, e.g. libfranka's
+    "TCP connection got interrupted" on the loaded machine) is tried again, ``attempts`` times in all; the tries are
+    counted in ``FrankaEvaluation.connection_attempts``. A run that never connects is recorded as not inserted, with
+    its ``error``: one lost connection never loses the batch.
+    """
     out = []
     with FrankySimServer(world, hostname=hostname, pacing=pacing) as server:
         for key, plan in runs:
-            out.append((key, evaluate_on_franka(server, plan, scene, mode=mode, **options)))
+            attempt = 0
+            while True:
+                attempt += 1
+                try:
+                    e = evaluate_on_franka(server, plan, scene, mode=mode, **options)
+                    break
+                except FrankaConnectionError as exc:
+                    e = _not_run(exc)
+                    if attempt >= attempts:
+                        break
+                    time.sleep(1.0)
+            e.connection_attempts = attempt
+            out.append((key, e))
     return out
+
+
+def _not_run(exc: Exception) -> FrankaEvaluation:
+    """The record of a run that never connected: no verdict but "not inserted", its error kept."""
+    nan = float("nan")
+    return FrankaEvaluation(False, False, False, nan, nan, nan, nan, nan, nan, nan, None,
+                            [f"not run: {exc}"], error=f"{type(exc).__name__}: {exc}", max_tracking_error_m=nan)
