@@ -253,7 +253,7 @@ class PlanCheck:
     reasons : tuple of str
         Empty when ``ok``.
     q : numpy.ndarray, shape (n, 7)
-        Inverse kinematics at the checked samples (NaN rows where it failed).
+        Inverse kinematics at the checked samples (NaN rows at the samples beyond the reach, which are not tried).
     times : numpy.ndarray, shape (n,)
     joint_margin : float
         Smallest distance of any joint to its limit along ``q``, rad.
@@ -325,7 +325,10 @@ def check_plan(robot: Panda, plan: CartesianPlan, *, limits: FrankaLimits | None
     seed = robot.q_home if q0 is None else robot.check_configuration(q0, "q0")
     lo, hi = np.maximum(robot.lower_limits, limits.q_min), np.minimum(robot.upper_limits, limits.q_max)
     failed = []
+    beyond = set(unreachable.tolist())
     for i, k in enumerate(idx):
+        if i in beyond:  # reported above; no inverse kinematics can reach it (its row stays NaN)
+            continue
         rotation = robot.vertical_rotation if plan.rotation is None else plan.rotation[k]
         try:
             q[i] = robot.inverse_kinematics(points[i], rotation, seed, tol=1e-5, rotation_tol=1e-4, restarts=2)
@@ -337,9 +340,9 @@ def check_plan(robot: Panda, plan: CartesianPlan, *, limits: FrankaLimits | None
         reasons.append(f"{len(failed)} samples without an inverse kinematics within the joint limits, the first at "
                        f"t = {times[failed[0]]:.3f} s")
     distance = np.minimum(q - lo, hi - q)
-    worst = float(np.min(distance))
+    worst = float(np.nanmin(distance)) if np.isfinite(distance).any() else float("nan")
     if worst < margin:
-        i, j = np.unravel_index(np.argmin(distance), distance.shape)
+        i, j = np.unravel_index(np.nanargmin(distance), distance.shape)
         reasons.append(f"joint {j + 1} comes within {worst:.3f} rad of its limit (needs {margin:g}) at "
                        f"t = {times[i]:.3f} s")
     speed = float(np.max(np.linalg.norm(plan.velocity, axis=1)))

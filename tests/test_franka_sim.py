@@ -31,6 +31,10 @@ from robots.franka_sim import FrankySimServer, SimWorld, simulated_friction  # n
 
 pytestmark = pytest.mark.slow
 _COUNTER = [0]
+#: A wall-clock bound that tells "ended" from "hung" on the shared 2-core machine: at a load average of 15 the set-up
+#: of a run (inverse kinematics, connection, the controller's data) took 15-20 s; the runner's own timeouts are 0.5 s
+#: (no cycle), 50 ms (no reference) and 10 s (no connection).
+HANG_S = 60.0
 
 
 def _host() -> str:
@@ -137,7 +141,7 @@ def test_a_server_killed_mid_motion_ends_the_run_with_the_log_so_far(robot):
         with pytest.raises(FrankaMotionError) as info:
             run_plan(server.host, plan, robot, server=server)
         killer.cancel()
-    assert time.monotonic() - start < 15.0
+    assert time.monotonic() - start < HANG_S
     log = info.value.log
     assert log is not None and 0.0 < log.t[-1] < plan.times[-1]
 
@@ -149,7 +153,7 @@ def test_a_stopped_reference_stream_is_caught_by_a_watchdog(robot, mode):
         start = time.monotonic()
         with pytest.raises(ReferenceStreamError) as info:
             run_plan(server.host, plan, robot, mode=mode, server=server, stop_stream_at=1.0)
-    assert time.monotonic() - start < 15.0
+    assert time.monotonic() - start < HANG_S
     log = info.value.log
     assert log is not None and 0.95 <= log.t[-1] <= 1.3
 
@@ -160,7 +164,7 @@ def test_a_plan_outside_the_reach_fails_before_connecting(robot):
     t0 = time.monotonic()
     with pytest.raises(PlanLimitError, match="reach"):
         run_plan(_host(), plan, robot)
-    assert time.monotonic() - t0 < 30.0
+    assert time.monotonic() - t0 < HANG_S
 
 
 def test_franky_sim_is_driven_from_an_exported_file_alone(robot, tmp_path):
