@@ -75,6 +75,9 @@ ROTATIONAL_STIFFNESS = 60.0
 #: 32 %), which a compliant arm meets as a lag of about ``c / (Jᵀ K J)``: 4.7 mm on the 3 s plan of the tests. A
 #: sharp sign compensates a moving joint fully; at rest (q̇ = 0) it adds nothing, so it cannot drive a held arm.
 FRICTION_VELOCITY_EPSILON = 3e-3
+#: Wall-clock seconds the approach to a plan's start may take (a lockstep simulator on a loaded machine runs slower
+#: than real time: the approach of a few seconds took more than 30 s there).
+APPROACH_TIMEOUT_S = 120.0
 
 
 class FrankaRunError(RuntimeError):
@@ -595,13 +598,14 @@ def _prepare(r, robot: FR3, check: PlanCheck, collision: CollisionThresholds, ap
                 pose = np.array(r.state.O_T_EE.matrix)
                 pose[2, 3] += retract
                 r.move(franky.CartesianMotion(franky.Affine(pose), franky.ReferenceType.Absolute), asynchronous=True)
-                if not r.join_motion(timeout=30.0):
+                if not r.join_motion(timeout=APPROACH_TIMEOUT_S):
                     r.stop()
-                    raise FrankaMotionError("the retraction did not finish within 30 s")
+                    raise FrankaMotionError(f"the retraction did not finish within {APPROACH_TIMEOUT_S:g} s")
             r.move(franky.JointMotion(check.q[0].tolist()), asynchronous=True)
-            if not r.join_motion(timeout=30.0):
+            if not r.join_motion(timeout=APPROACH_TIMEOUT_S):
                 r.stop()
-                raise FrankaMotionError("the approach to the plan's first configuration did not finish within 30 s")
+                raise FrankaMotionError("the approach to the plan's first configuration did not finish within "
+                                        f"{APPROACH_TIMEOUT_S:g} s")
     except franky.Exception as exc:  # protocol errors while preparing
         raise FrankaMotionError(f"the robot refused the preparation: {exc}") from exc
     except RuntimeError as exc:

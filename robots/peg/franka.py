@@ -21,7 +21,7 @@ import numpy as np
 
 from ..contact import ContactLog
 from ..fr3 import FR3, check_plan
-from ..franka import FrankaConnectionError, FrankaRunError, run_plan
+from ..franka import FrankaRunError, run_plan
 from ..franka_sim import FrankySimServer, SimWorld, world_boxes
 from ..limits import DEFAULT_COLLISION, CollisionThresholds, stop_summary, would_stop
 from ..physics import Bore, ContactModel
@@ -157,10 +157,10 @@ def evaluate_batch(world: SimWorld, runs, scene: PegInHoleScene, *, hostname: st
     here), one after the other: ``[(key, FrankaEvaluation)]``. Picklable, so batches run in parallel processes, each
     with its own server on its own loopback address. ``options`` go to :func:`evaluate_on_franka`.
 
-    A run whose connection fails before it moved (:class:`robots.franka.FrankaConnectionError`, e.g. libfranka's
-    "TCP connection got interrupted" on the loaded machine) is tried again, ``attempts`` times in all; the tries are
-    counted in ``FrankaEvaluation.connection_attempts``. A run that never connects is recorded as not inserted, with
-    its ``error``: one lost connection never loses the batch.
+    A run that ends before it moved (a :class:`robots.franka.FrankaRunError` without a log: a failed connection,
+    e.g. libfranka's "TCP connection got interrupted" on the loaded machine, or a refused preparation) is tried
+    again, ``attempts`` times in all; the tries are counted in ``FrankaEvaluation.connection_attempts``. A run that
+    never gets going is recorded as not inserted, with its ``error``: one lost run never loses the batch.
     """
     out = []
     with FrankySimServer(world, hostname=hostname, pacing=pacing) as server:
@@ -171,7 +171,7 @@ def evaluate_batch(world: SimWorld, runs, scene: PegInHoleScene, *, hostname: st
                 try:
                     e = evaluate_on_franka(server, plan, scene, mode=mode, **options)
                     break
-                except FrankaConnectionError as exc:
+                except FrankaRunError as exc:  # ended before it moved (no log): connection or preparation
                     e = _not_run(exc)
                     if attempt >= attempts:
                         break
