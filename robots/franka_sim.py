@@ -195,6 +195,7 @@ class _World:
         self.push_until = -1.0
         self.push_from = np.inf
         self.robot_servers: list = []
+        self.pending_reset = None
 
     def attach(self, labels_by_name: dict) -> None:
         model = self.sim.model
@@ -208,9 +209,26 @@ class _World:
     def tip(self) -> np.ndarray:
         return np.array(self.sim.data.site_xpos[self.tip_site])
 
+    def _reset(self, data, q) -> None:
+        """The arm at rest at ``q``, the Hand closed on the peg, the robot servers idle holding it (the loop's thread,
+        between steps: the robot servers are never changed under the loop)."""
+        data.qpos[self.qpos_addr] = q
+        data.qvel[:] = 0.0
+        data.xfrc_applied[:] = 0.0
+        self.push_until = -1.0
+        self.mujoco.mj_forward(self.sim.model, data)
+        for rs in self.robot_servers:
+            rs.hold_current()
+
     def post_step(self, sim) -> None:
         data = sim.data
         with self.lock:
+            if self.pending_reset is not None:
+                q, done = self.pending_reset
+                self.pending_reset = None
+                self._reset(data, q)
+                done.set()
+                return
             t = float(data.time)
             pushing = self.push_from <= t < self.push_until
             if pushing:
@@ -233,16 +251,14 @@ class _World:
         with self.lock:
             if op == "ping":
                 return {"ok": True, "time": float(data.time)}
-            if op == "reset":  # between motions: the arm at rest at q, the Hand closed on the peg
-                q = np.asarray(request["q"], float)
-                data.qpos[self.qpos_addr] = q
-                data.qvel[:] = 0.0
-                data.xfrc_applied[:] = 0.0
-                self.push_until = -1.0
-                self.mujoco.mj_forward(self.sim.model, data)
-                for rs in self.robot_servers:  # idle, holding the new configuration
-                    rs.hold_current()
-                return {"ok": True, "time": float(data.time)}
+            if op == "reset":  # between motions: the arm at rest at q, applied by the loop's thread between steps
+                done = threading.Event()
+                self.pending_reset = (np.asarray(request["q"], float), done)
+        if op == "reset":
+            if not done.wait(10.0):
+                return {"ok": False, "error": "the simulation loop did not apply the reset within 10 s"}
+            return {"ok": True, "time": float(data.time)}
+        with self.lock:
             if op == "tip":
                 return {"ok": True, "tip": self.tip().tolist(), "time": float(data.time)}
             if op == "record":

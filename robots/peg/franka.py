@@ -22,7 +22,7 @@ import numpy as np
 from ..contact import ContactLog
 from ..fr3 import FR3, check_plan
 from ..franka import FrankaRunError, run_plan
-from ..franka_sim import FrankySimServer, SimWorld, world_boxes
+from ..franka_sim import FrankySimError, FrankySimServer, SimWorld, world_boxes
 from ..limits import DEFAULT_COLLISION, CollisionThresholds, stop_summary, would_stop
 from ..physics import Bore, ContactModel
 from ..plan import CartesianPlan
@@ -163,7 +163,8 @@ def evaluate_batch(world: SimWorld, runs, scene: PegInHoleScene, *, hostname: st
     never gets going is recorded as not inserted, with its ``error``: one lost run never loses the batch.
     """
     out = []
-    with FrankySimServer(world, hostname=hostname, pacing=pacing) as server:
+    server = FrankySimServer(world, hostname=hostname, pacing=pacing).start()
+    try:
         for key, plan in runs:
             attempt = 0
             while True:
@@ -171,13 +172,18 @@ def evaluate_batch(world: SimWorld, runs, scene: PegInHoleScene, *, hostname: st
                 try:
                     e = evaluate_on_franka(server, plan, scene, mode=mode, **options)
                     break
-                except FrankaRunError as exc:  # ended before it moved (no log): connection or preparation
+                except (FrankaRunError, FrankySimError) as exc:  # ended before it moved (no log), or the server
                     e = _not_run(exc)
                     if attempt >= attempts:
                         break
+                    if not server.alive():  # a server that died is started again
+                        server.close()
+                        server = FrankySimServer(world, hostname=hostname, pacing=pacing).start()
                     time.sleep(1.0)
             e.connection_attempts = attempt
             out.append((key, e))
+    finally:
+        server.close()
     return out
 
 
