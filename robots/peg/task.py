@@ -41,7 +41,7 @@ CYLINDER_XY = np.array(DEFAULT_CYLINDER_XY)
 
 __all__ = [
     "DemoTiming", "TEACHER_TIMING", "LEGACY_TIMING", "TIMINGS", "DEFAULT_TIMING", "timing_of", "AXIS_SPACING",
-    "AXIAL_VIA_VARIANCE", "HOLE_LABELS", "HoleUncertainPosterior", "hole_via_points", "hole_via_variance",
+    "AXIAL_VIA_VARIANCE", "HOLE_VIA_VARIANCE", "HOLE_LABELS", "HoleUncertainPosterior", "hole_via_points", "hole_via_variance",
     "START_POSITION", "CYLINDER_XY", "DURATION", "DEMO_DT", "PLAN_DT", "ALIGN_TIME", "PRE_INSERT", "INSERT_DEPTH",
     "CLEARANCE", "FOOTPRINT_MARGIN",
     "VIA_VARIANCE", "OBSTACLE_XY", "OBSTACLE_SIZE", "HOLE_OFFSET", "PEDESTAL_HEIGHT",
@@ -209,10 +209,12 @@ class DemoTiming:
       ``slow_down`` s (minimum jerk, to rest); the insertion at ``insertion_speed`` through the rim down to
       ``rim_depth`` below it (the chamfer and the bore's mouth), then at ``bore_speed`` to ``INSERT_DEPTH`` below
       the rim; each change of speed a minimum-jerk velocity profile of ``ramp`` s; the peg held there until
-      ``duration``. The rim is crossed at ``insertion_speed``.
-    - ``"legacy"`` (:data:`LEGACY_TIMING`, the default: the timing of the earlier tables): the approach in 2 s, then one
+      ``duration``. The rim is crossed at ``insertion_speed``. A reproduction's plan ends ``plan_hold`` s after the
+      insertion (:attr:`plan_duration`); the demonstrations' longer hold is the horizon of a search
+      (:mod:`robots.peg.search`), which plans to ``duration``.
+    - ``"legacy"`` (:data:`LEGACY_TIMING`: the timing of the earlier tables): the approach in 2 s, then one
       minimum-jerk descent from ``PRE_INSERT`` above to ``INSERT_DEPTH`` below the rim in 1 s (0.19 m/s at the
-      rim); 3 s in all.
+      rim); 3 s in all, plans too.
 
     ``insertion_speed=None`` is the legacy descent. Demonstrations have ``n_samples`` samples, every
     ``duration / n_samples`` s.
@@ -220,17 +222,19 @@ class DemoTiming:
 
     name: str = "teacher"
     approach: float = ALIGN_TIME
-    slow_down: float = 0.8
+    slow_down: float = 0.6
     contact_height: float = 0.005
     insertion_speed: float | None = 0.01
     rim_depth: float = 0.003
-    bore_speed: float = 0.02
+    bore_speed: float = 0.03
     ramp: float = 0.2
     duration: float = 9.5
     n_samples: int = 100
+    plan_hold: float = 0.5
 
     def __post_init__(self):
-        for name in ("approach", "slow_down", "contact_height", "rim_depth", "bore_speed", "ramp", "duration"):
+        for name in ("approach", "slow_down", "contact_height", "rim_depth", "bore_speed", "ramp", "duration",
+                     "plan_hold"):
             object.__setattr__(self, name, positive(getattr(self, name), f"DemoTiming.{name}", allow_zero=True))
         if self.insertion_speed is not None:
             object.__setattr__(self, "insertion_speed", positive(self.insertion_speed, "DemoTiming.insertion_speed"))
@@ -250,6 +254,14 @@ class DemoTiming:
     def legacy(cls) -> DemoTiming:
         """The earlier tables' timing: 2 s approach, 1 s minimum-jerk insertion, 3 s."""
         return cls("legacy", ALIGN_TIME, 0.0, PRE_INSERT, None, 0.0, 0.0, 0.0, DURATION, 100)
+
+    @property
+    def plan_duration(self) -> float:
+        """A reproduction's horizon, s: ``plan_hold`` after the insertion's end (at most ``duration``); the legacy
+        timing's ``duration``."""
+        if self.insertion_speed is None:
+            return self.duration
+        return min(self.duration, self.insertion_end + self.plan_hold)
 
     @property
     def dt(self) -> float:
@@ -343,21 +355,21 @@ class DemoTiming:
                 "rim_depth_m": self.rim_depth, "bore_speed_m_per_s": self.bore_speed,
                 "ramp_s": self.ramp, "duration_s": self.duration, "n_samples": self.n_samples,
                 "insertion_start_s": self.insertion_start, "rim_time_s": self.rim_time,
-                "insertion_end_s": self.insertion_end, "rim_speed_m_per_s": self.rim_speed,
+                "insertion_end_s": self.insertion_end, "plan_duration_s": self.plan_duration,
+                "rim_speed_m_per_s": self.rim_speed,
                 "peak_insertion_speed_m_per_s": self.peak_speed}
 
 
-#: The teacher's timing (the gentle-insertion controls): approach 2 s, slow-down 0.8 s to 5 mm above the rim,
-#: 1 cm/s through the rim
-#: to 3 mm below it, 2 cm/s in the bore, at the end depth by 6.6 s, held to 9.5 s.
+#: The teacher's timing, the peg task's default: approach 2 s, slow-down 0.6 s to 5 mm above the rim, 1 cm/s through
+#: the rim to 3 mm below it, 3 cm/s in the bore, at the end depth by 5.2 s; plans end 0.5 s later, the
+#: demonstrations hold to 9.5 s (a search's horizon).
 TEACHER_TIMING = DemoTiming()
 #: The timing of the earlier tables (3 s, 0.19 m/s at the rim).
 LEGACY_TIMING = DemoTiming.legacy()
 #: The timings by name.
 TIMINGS = {"teacher": TEACHER_TIMING, "legacy": LEGACY_TIMING}
-#: The default timing of the peg task: the legacy one, while the teacher's insertions end too shallow in a quarter
-#: to a third of the seeds on the contact plant (docs/peg-in-hole.md).
-DEFAULT_TIMING = "legacy"
+#: The default timing of the peg task (``"legacy"`` reproduces the earlier tables).
+DEFAULT_TIMING = "teacher"
 
 
 def timing_of(timing: str | DemoTiming) -> DemoTiming:
@@ -415,10 +427,11 @@ def demo_times(timing: str | DemoTiming = DEFAULT_TIMING) -> np.ndarray:
     return timing.dt * np.arange(1, timing.n_samples + 1)
 
 
-def plan_times(timing: str | DemoTiming = DEFAULT_TIMING) -> np.ndarray:
-    """Times of a reproduction's plan: 0, PLAN_DT, …, the timing's duration (301 in the legacy timing, 851 in the
-    teacher's)."""
-    return PLAN_DT * np.arange(int(round(timing_of(timing).duration / PLAN_DT)) + 1)
+def plan_times(timing: str | DemoTiming = DEFAULT_TIMING, duration: float | None = None) -> np.ndarray:
+    """Times of a reproduction's plan: 0, PLAN_DT, …, ``duration`` (default: the timing's
+    :attr:`~DemoTiming.plan_duration`; 301 times in the legacy timing)."""
+    end = timing_of(timing).plan_duration if duration is None else positive(duration, "duration")
+    return PLAN_DT * np.arange(int(round(end / PLAN_DT)) + 1)
 
 
 def make_demos(n_demos: int = 3, random_state: int | np.random.Generator | None = 0,
@@ -555,8 +568,8 @@ def via_point_rule(prior_mean: Callable[[np.ndarray], np.ndarray], start: np.nda
     5. The teacher's timing adds the insertion axis (:func:`hole_via_points`): they carry the demonstrated slow
        insertion to the perceived hole (with ``end`` alone the descent bends within a kernel lengthscale).
 
-    The hole's via-points take ``hole_variance`` (3, 3) when given (teacher's default: ``AXIAL_VIA_VARIANCE`` along
-    the axis, :func:`hole_via_variance`).
+    The hole's via-points take ``hole_variance`` (3, 3) when given (e.g. :func:`hole_via_variance`); in the
+    teacher's timing they default to ``HOLE_VIA_VARIANCE`` on every axis (firm: the posterior passes the axis).
 
     Parameters
     ----------
@@ -614,9 +627,9 @@ def via_point_rule(prior_mean: Callable[[np.ndarray], np.ndarray], start: np.nda
 def _via_variances(n: int, n_task: int, via_variance: float, hole_variance: ArrayLike | None,
                    timing: DemoTiming) -> np.ndarray:
     """(n,) ``via_variance``; or (n, 3, 3) with the hole's via-points (from ``n_task`` on) at ``hole_variance``
-    (the teacher's timing by default: firm along the axis)."""
+    (the teacher's timing by default: ``HOLE_VIA_VARIANCE``, firm)."""
     if hole_variance is None and timing.insertion_speed is not None:
-        hole_variance = hole_via_variance(via_variance * np.eye(3))
+        hole_variance = HOLE_VIA_VARIANCE * np.eye(3)
     if hole_variance is None:
         return np.full(n, via_variance)
     cov = as_array(hole_variance, (3, 3), "hole_variance", "covariance of the hole's via-points, m²")
@@ -625,8 +638,12 @@ def _via_variances(n: int, n_task: int, via_variance: float, hole_variance: Arra
     return variance
 
 
-#: Seconds between the ``axis`` via-points of the teacher's insertion (:func:`via_point_rule`).
-AXIS_SPACING = 0.25
+#: Seconds between the ``axis`` via-points of the teacher's insertion (:func:`via_point_rule`). Between two
+#: via-points the posterior mean falls back towards the prior's, which is 0.2 m away (the demonstrated hole), the more
+#: so where the mixture's weights h_ℓ pass from one component to the next; at 0.25 s it left the demonstrated
+#: profile by 4-6 mm along the axis and by 52 mm in one of six seeds, at 0.1 s by up to 3.6 mm, at 0.05 s (an eighth
+#: of the shortest fitted lengthscale, about 0.4 s) by at most 0.45 mm.
+AXIS_SPACING = 0.05
 
 
 def hole_via_points(timing: str | DemoTiming = DEFAULT_TIMING) -> list[tuple[str, float, float]]:
@@ -646,10 +663,16 @@ def hole_via_points(timing: str | DemoTiming = DEFAULT_TIMING) -> list[tuple[str
     return sorted(named + axis, key=lambda v: v[1])
 
 
-#: Variance of the hole's via-points along the insertion axis in the teacher's timing, m² (10 µm standard
-#: deviation): below the prior's there (the demonstrations hold the same depth to 0.1 mm), so the via-points move
-#: the held insertion to the new hole.
-AXIAL_VIA_VARIANCE = 1e-10
+#: Variance of the hole's via-points in the teacher's timing, every axis, m² (1 µm standard deviation). A via-point
+#: of variance s_v² at distance |y − m| from a prior of variance s_p² is missed by about |y − m| s_v² / s_p²
+#: (the miss rule of gmrgp's ``ViaResiduals``): the new hole is 0.2 m from the demonstrated one and the prior's variance in the
+#: bore is 1e-6 m² or less, so ``VIA_VARIANCE`` (1e-8) misses the axis by 2-4 mm (sideways too: the outputs are
+#: correlated) and puts the reference on the bore's wall; 1e-12 keeps the miss below 0.05 mm, a quarter of the
+#: tightest clearance (0.2 mm). The plan's stiffness does not change: the planner clips variances at 1 mm².
+HOLE_VIA_VARIANCE = 1e-12
+#: Variance of the hole's via-points along the insertion axis when their lateral variance is perception's
+#: (:func:`hole_via_variance`), m²: ``HOLE_VIA_VARIANCE``.
+AXIAL_VIA_VARIANCE = HOLE_VIA_VARIANCE
 
 
 def hole_via_variance(covariance: ArrayLike, axial_variance: float = AXIAL_VIA_VARIANCE,
@@ -658,7 +681,7 @@ def hole_via_variance(covariance: ArrayLike, axial_variance: float = AXIAL_VIA_V
 
     ``P C P + axial_variance a aᵀ`` with ``P = I − a aᵀ`` the projection onto the plane across the insertion
     axis ``a``: sideways the via-points are as uncertain as perception says the hole is (the posterior, hence the
-    plan, is compliant there); along the axis they keep ``axial_variance`` (default ``VIA_VARIANCE``: firm, so the
+    plan, is compliant there); along the axis they keep ``axial_variance`` (default ``AXIAL_VIA_VARIANCE``: firm, so the
     plan pushes the peg in; the rim or the floor take up a depth error, and the controller's lead limit bounds
     what it costs in force). The lateral–axial cross-covariance is dropped.
 
@@ -691,7 +714,7 @@ def phases(via: ViaPoints) -> dict[str, tuple[float, float]]:
                                                                                 float(via.times.max()))}
 
 
-HOLE_LABELS = ("above-hole", "rim", "axis", "end", "hold")
+HOLE_LABELS = ("above-hole", "rim", "axis", "end", "hold", "lift")
 
 
 class HoleUncertainPosterior:
