@@ -57,11 +57,11 @@ ERRORS_MM = (0.0, 0.5, 1.0, 2.0, 4.0)
 CLEARANCES_MM = (0.2, 0.5, 1.0)
 SCALES = (0.1, 1.0, 10.0)
 #: The (error, clearance) cells of each teacher-timed control (mm, precision scale 1): the proposed control over
-#: the targets' cells, the others where they differ from it (the machine is shared: what it runs in ~40 min)
+#: the targets' cells, the others where they differ from it (the machine is shared)
 TEACHER_CELLS_MM = {"teacher + hole uncertainty + search": [(e, c) for c in (0.2, 0.5) for e in (0.0, 1.0, 2.0, 4.0)],
-                    "teacher GMR-based GP": [(2.0, 0.5), (4.0, 0.5)],
+                    "teacher GMR-based GP": [(2.0, 0.2), (2.0, 0.5), (4.0, 0.5)],
                     "teacher + perception via_variance": [(2.0, 0.5)],
-                    "teacher + hole uncertainty": [(4.0, 0.5)]}
+                    "teacher + hole uncertainty": [(2.0, 0.2), (2.0, 0.5), (4.0, 0.5)]}
 LEARNED = ("GMR-based GP", "MOGP")
 TEACHER = tuple(contact_task.TEACHER_METHODS)
 METHODS = LEARNED + tuple(contact_task.CONSTANT_METHODS) + TEACHER
@@ -279,7 +279,7 @@ def stiffness_figure(out: Path, seed: int = 0, error_mm: float = 2.0) -> dict:
     for ax, what in zip(axes, ("sideways (mean of x, y)", "along the insertion axis (z)")):
         ax.axvline(rim_time, color="k", lw=0.6, ls=":")
         ax.axvspan(task.TEACHER_TIMING.insertion_start, task.TEACHER_TIMING.insertion_end, color="0.92")
-        ax.set(xlabel="t [s]", ylabel="plan stiffness K_p [1/s²]", title=what, xlim=(1.5, task.TEACHER_TIMING.duration))
+        ax.set(xlabel="t [s]", ylabel="plan stiffness K_p [1/s²]", title=what, xlim=(1.5, task.TEACHER_TIMING.plan_duration))
     axes[0].legend(fontsize=7, loc="center right")
     fig.suptitle(f"Teacher-timed GMR-based GP, seed {seed}, hole perceived {error_mm:g} mm off, perception σ = "
                  f"{1000 * contact_task.PERCEPTION_STD:g} mm (grey band: insertion; dotted: rim)", fontsize=9)

@@ -1,6 +1,6 @@
 """The peg-in-hole experiment on a simulated Franka Panda (the paper's Section 4), end to end.
 
-    python examples/peg_in_hole.py --out results [--seeds 20] [--workers 2] [--timing legacy|teacher]
+    python examples/peg_in_hole.py --out results [--seeds 20] [--workers 2] [--timing teacher|legacy]
 
 Demonstrations -> GMR-based GP / MOGP / GMR -> precision -> CasADi LQR -> Cartesian impedance on the Panda, in a
 new situation (the cylinder 20 cm lower, a box in the way). Repeats over random seeds (demonstrations, start
@@ -333,8 +333,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--workers", type=positive_int, default=2, help="processes (default 2)")
     parser.add_argument("--no-html", action="store_true", help="skip the meshcat page")
     parser.add_argument("--timing", choices=sorted(task.TIMINGS), default=task.DEFAULT_TIMING,
-                        help="the demonstrations' timing: legacy (default: the paper's 3 s task) or teacher (slow "
-                             "through the rim, the press bounded to 5 N on the physical plant)")
+                        help="the demonstrations' timing: teacher (default: 1 cm/s through the rim, the press "
+                             "bounded to 5 N on the physical plant) or legacy (the earlier tables' 3 s task)")
     parser.add_argument("--plant", choices=("mujoco", "pinocchio"), default="mujoco",
                         help="mujoco (default): also judge every run physically, with contact; pinocchio: kinematic "
                              "judge only")

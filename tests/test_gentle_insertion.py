@@ -81,6 +81,46 @@ def test_legacy_timing_keeps_the_earlier_demonstrations():
         rng.standard_normal()
 
 
+def test_teacher_plans_end_after_the_insertion_and_the_search_plans_to_the_demonstrations_end():
+    tm = task.TEACHER_TIMING
+    assert task.DEFAULT_TIMING == "teacher" and task.SeedSpec().timing == "teacher"
+    t = task.plan_times()
+    assert t[-1] == pytest.approx(tm.insertion_end + tm.plan_hold, abs=task.PLAN_DT)
+    assert tm.height(t[-1]) == pytest.approx(-task.INSERT_DEPTH, abs=1e-12)  # the plan ends in the hold
+    assert task.plan_times(tm, tm.duration)[-1] == pytest.approx(tm.duration)
+    np.testing.assert_array_equal(task.plan_times("legacy"), task.PLAN_DT * np.arange(301))
+
+
+def _demonstrated_insertion(scene, t):
+    """The teacher's demonstrated profile carried to ``scene``'s hole: on its axis, at the timing's height."""
+    top = task.rim(scene)
+    return np.c_[np.tile(top[:2], (len(t), 1)), top[2] + task.TEACHER_TIMING.height(t)]
+
+
+def test_posterior_keeps_the_demonstrated_insertion_on_the_new_hole(fitted):
+    """Within the plan's horizon the hole's via-points are passed within 0.05 mm (a quarter of the tightest
+    clearance) and between them the mean stays within 0.5 mm of the demonstrated insertion carried to the hole, 0.2 m
+    from the demonstrated one; with the earlier 0.1 mm via-points every 0.25 s it left the axis by millimetres (the
+    shallow insertions)."""
+    draw, mean, gp = fitted
+    scene = task.new_situation_scene()
+    via = task.via_point_rule(mean, draw.start, scene, jitter=draw.via_jitter, timing="teacher").without("above-hole")
+    post = gp.condition(*via)
+    tm = task.TEACHER_TIMING
+    hole = via.is_hole() & (via.times <= tm.plan_duration)
+    miss = np.abs(post.predict(via.times[hole, None])[0] - via.positions[hole])
+    assert miss.max() < 5e-5
+    t = np.arange(tm.insertion_start, tm.plan_duration, 0.005)
+    deviation = np.abs(post.predict(t[:, None])[0] - _demonstrated_insertion(scene, t))
+    assert deviation.max() < 5e-4
+    coarse = via.subset(~hole | np.isclose((via.times - tm.approach) / 0.25, np.round((via.times - tm.approach) / 0.25))
+                        | (np.array(via.labels) != "axis"))
+    loose = gp.condition(coarse.times[:, None], coarse.positions,
+                         np.where(coarse.is_hole()[:, None, None], task.VIA_VARIANCE * np.eye(3),
+                                  coarse.via_variance))
+    assert np.abs(loose.predict(t[:, None])[0] - _demonstrated_insertion(scene, t)).max() > 2e-3
+
+
 # ------------------------------------------------------------------ perception's covariance in the posterior
 def test_perception_reports_its_covariance():
     stub = PerceptionStub(lambda t: {"cylinder": np.zeros(3)}, noise_std=0.002, latency=0.0)
@@ -223,6 +263,21 @@ def test_search_pattern_and_retimed_via_points(fitted):
     assert moved.positions[0, 2] == pytest.approx(end[2] + task.INSERT_DEPTH + pattern.lift)
     assert moved.positions[-1, 2] == pytest.approx(end[2]) and 9.5 - task.AXIS_SPACING / 2 <= moved.times[-1] <= 9.5
     assert search.search_via_points(via, np.zeros(2), 8.0, task.TEACHER_TIMING, 9.5, pattern) is None  # too late
+
+
+def test_search_pattern_from_the_chamfer_covers_its_reach_within_the_capture_range():
+    """Every hole between the capture range ρ = chamfer + clearance and the reach (plus ρ / 5) is closer than ρ to a
+    search point, checked on a dense polar grid; the default pattern is the nominal bore's."""
+    bore = robots.physics.Bore()
+    assert search.SearchPattern() == search.SearchPattern.for_chamfer(bore.chamfer, bore.clearance)
+    for clearance in (0.0002, 0.0005, 0.001):
+        pattern = search.SearchPattern.for_chamfer(bore.chamfer, clearance, reach=0.006)
+        rho = bore.chamfer + clearance
+        r, a = np.meshgrid(np.linspace(rho, pattern.reach + 0.2 * rho, 60), np.linspace(0, 2 * np.pi, 721))
+        holes = np.c_[(r * np.cos(a)).ravel(), (r * np.sin(a)).ravel()]
+        nearest = np.linalg.norm(holes[:, None] - pattern.offsets()[None], axis=2).min(axis=1)
+        assert nearest.max() < 0.8 * rho
+        assert len(pattern.offsets()) == sum(pattern.points) and np.diff(pattern.radii).min() == pytest.approx(rho)
 
 
 @pytest.mark.slow

@@ -44,11 +44,12 @@ class SearchPattern:
     ``radii`` and ``points``: rings of search points around the perceived hole (``points[i]`` on ring ``radii[i]``,
     every other ring turned by half a step), tried in that order; ``lift``: the height above the rim of a search
     point, reached ``move_time`` s after the stall; the stall test (see the module) every ``period_steps`` control
-    steps, not before ``settle`` s after a move.
+    steps, not before ``settle`` s after a move. The default rings are :meth:`for_chamfer`'s for the plant's nominal
+    bore (2 mm chamfer, 0.5 mm clearance): 6 points at 2.5 mm, 13 at 5 mm.
     """
 
     radii: tuple[float, ...] = (0.0025, 0.005)
-    points: tuple[int, ...] = (6, 10)
+    points: tuple[int, ...] = (6, 13)
     lift: float = 0.002
     move_time: float = 0.25
     stall_speed: float = 0.002
@@ -68,6 +69,23 @@ class SearchPattern:
         for name in ("lift", "move_time", "stall_speed", "stall_window", "lead", "entered", "settle"):
             positive(getattr(self, name), f"SearchPattern.{name}", allow_zero=name in ("lead", "settle"))
         count(self.period_steps, "SearchPattern.period_steps")
+
+    @classmethod
+    def for_chamfer(cls, chamfer: float, clearance: float, reach: float = 0.005, **options) -> SearchPattern:
+        """The rings from the bore's geometry: the capture range ``ρ = chamfer + clearance`` (m), within which the
+        chamfer guides the peg in.
+
+        A stall on the surface says the hole is more than ρ from where the tip is, so the first ring is at ρ, the
+        next ones every ρ up to ``reach``; on a ring of radius r the points are a chord ρ apart,
+        ``ceil(π / asin(ρ / 2r))`` of them. A hole on a ring is then at most ρ/2 from a point, one between two rings
+        at most about 0.7 ρ (2.5 to 6 mm off with the nominal bore: within 1.76 mm of a point, ρ = 2.5 mm): inside
+        the capture range, with a margin for the lateral stiffness that holds the peg back on the chamfer.
+        ``options``: the other fields.
+        """
+        rho = positive(chamfer, "chamfer") + positive(clearance, "clearance", allow_zero=True)
+        radii = tuple(rho * k for k in range(1, max(int(np.floor(positive(reach, "reach") / rho + 1e-9)), 1) + 1))
+        points = tuple(int(np.ceil(np.pi / np.arcsin(min(rho / (2.0 * r), 1.0)) - 1e-9)) for r in radii)
+        return cls(radii=radii, points=points, **options)
 
     def offsets(self) -> np.ndarray:
         """The search points' horizontal offsets from the perceived hole, (K, 2), in the order they are tried."""
@@ -117,13 +135,12 @@ def search_via_points(via: task.ViaPoints, offset: np.ndarray, t_from: float | N
     shifted in time to follow it, and one at the end depth at ``end_time``. None when the re-timed insertion would
     not reach the end depth by ``end_time``.
     """
-    hole = np.array([lab in task.HOLE_LABELS and lab != "above-hole" for lab in via.labels])
-    positions, times = via.positions[hole].copy(), via.times[hole].copy()
-    variance = via.via_variance[hole]
+    hole = via.subset(via.is_hole() & (np.array(via.labels) != "above-hole"))
+    positions, times, variance = hole.positions.copy(), hole.times.copy(), hole.via_variance
     top = via.positions[list(via.labels).index("end")] + [0.0, 0.0, task.INSERT_DEPTH]  # the rim's centre
     if t_from is None:
         positions[:, :2] += offset
-        return task.ViaPoints(times, positions, [via.labels[i] for i in np.flatnonzero(hole)], variance)
+        return task.ViaPoints(times, positions, hole.labels, variance)
     grid = np.linspace(timing.insertion_start, timing.insertion_end, 4001)
     t_lift = float(grid[np.argmin(np.abs(timing.height(grid) - pattern.lift))])
     shift = t_from + pattern.move_time - t_lift
@@ -177,10 +194,9 @@ def search_run(panda: Panda, plant: MujocoPlant, model: object, via: task.ViaPoi
     """
     timing = task.timing_of(timing)
     times = task.plan_times(timing, timing.duration)  # the search plans to the demonstrations' end
-    hole = np.array([lab in task.HOLE_LABELS for lab in via.labels])
-    others = task.ViaPoints(via.times[~hole], via.positions[~hole], [via.labels[i] for i in np.flatnonzero(~hole)],
-                            via.via_variance[~hole] if via.via_variance.ndim == 1 else
-                            np.einsum("vii->v", via.via_variance[~hole]) / 3.0)
+    others = via.subset(~via.is_hole())  # start and obstacle: one variance each (the trace's mean, m²)
+    other_variance = others.via_variance if others.via_variance.ndim == 1 else \
+        np.einsum("vii->v", others.via_variance) / 3.0
     x_others, y_others = others.times[:, None], others.positions
     rim_z = float(via.positions[list(via.labels).index("end"), 2] + task.INSERT_DEPTH)
 
@@ -188,7 +204,7 @@ def search_run(panda: Panda, plant: MujocoPlant, model: object, via: task.ViaPoi
         return task.HoleUncertainPosterior(model, hole_via, covariance)
 
     first = search_via_points(via, np.zeros(2), None, timing, float(times[-1]), pattern)  # the perceived hole
-    planner = make_planner(prior_at(first), times, via_variance=float(np.max(others.via_variance)))
+    planner = make_planner(prior_at(first), times, via_variance=float(np.max(other_variance)))
     result = planner.update(0.0, np.r_[start, 0.0, 0.0, 0.0], x_others, y_others)
     if not result.replanned:
         raise RuntimeError(f"the initial plan failed: {result.reasons}")

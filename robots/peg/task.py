@@ -535,9 +535,17 @@ class ViaPoints:
 
     def without(self, label: str) -> ViaPoints:
         """The via-points without those labelled ``label``."""
-        keep = [i for i, lab in enumerate(self.labels) if lab != label]
+        return self.subset([lab != label for lab in self.labels])
+
+    def subset(self, keep: ArrayLike) -> ViaPoints:
+        """The via-points where ``keep`` (V,) is true, in order (every field, the variances as they are)."""
+        keep = np.flatnonzero(np.asarray(keep, bool))
         return ViaPoints(self.times[keep], self.positions[keep], [self.labels[i] for i in keep],
                          self.via_variance[keep])
+
+    def is_hole(self) -> np.ndarray:
+        """(V,) bool: the via-points of the hole (labels in :data:`HOLE_LABELS`)."""
+        return np.array([lab in HOLE_LABELS for lab in self.labels], dtype=bool)
 
     def time_of(self, label: str) -> float:
         """Time of the via-point labelled ``label`` (``ValueError`` when absent)."""
@@ -747,7 +755,7 @@ class HoleUncertainPosterior:
         cov = as_array(covariance, (3, 3), "covariance", "perception covariance, m²")
         self.covariance = cov[:2, :2].copy()
         self.step = positive(step, "step")
-        hole = np.array([lab in HOLE_LABELS for lab in via.labels])
+        hole = via.is_hole()
         if not hole.any():
             raise ValueError(f"via has no hole via-point (labels {via.labels})")
         self.via = via
