@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-UNITS = {"%": 0.01, "cm": 0.01, "mm": 1e-3, "m/s": 1.0, "N/m": 1.0, "s": 1.0, "°": 1.0, "N": 1.0, "N s": 1.0, "": 1.0}
+UNITS = {"%": 0.01, "cm/s": 0.01, "cm": 0.01, "mm": 1e-3, "m/s": 1.0, "N/m": 1.0, "s": 1.0, "°": 1.0, "N": 1.0, "N s": 1.0, "": 1.0}
 NUMBER = r"[−-]?\d{1,3}(?: \d{3})+|[−-]?\d+(?:\.\d+)?"  # "1 680" (a thin thousands space) or "6.0"
 
 
@@ -60,9 +60,15 @@ def agrees(cell: str, *values: float) -> bool:
     return len(got) == len(values) and all(abs(v - n) <= tol for (n, tol), v in zip(got, values))
 
 
-def test_the_peg_in_hole_table_is_the_runs_file():
-    run = data("peg_in_hole.json")
-    rows = table(page("peg-in-hole.md"), "method")
+#: The main example's runs and the header of their tables: the default (teacher) timing and the legacy one.
+PEG_RUNS = [("peg_in_hole.json", "method", "the run took"), ("peg_in_hole_legacy.json", "method (legacy)",
+                                                                "the legacy run took")]
+
+
+@pytest.mark.parametrize("name, header, took", PEG_RUNS)
+def test_the_peg_in_hole_table_is_the_runs_file(name, header, took):
+    run = data(name)
+    rows = table(page("peg-in-hole.md"), header)
     assert set(rows) == set(run["summary"])
     for method, cells in rows.items():
         m = run["summary"][method]
@@ -75,14 +81,17 @@ def test_the_peg_in_hole_table_is_the_runs_file():
                          (m["approach_angle_deg"]["median"], m["axis_distance_above_rim"]["median"])]
         for cell, values in zip(cells, expected):
             assert agrees(cell, *values), (method, cell, values)
-    quoted = re.search(r"the run took (\d+) s \(`wall_time_s`\)", " ".join(page("peg-in-hole.md").split()))
+    quoted = re.search(rf"{took} (\d+) s \(`wall_time_s`\)", " ".join(page("peg-in-hole.md").split()))
     assert quoted and int(quoted.group(1)) == round(run["wall_time_s"]) and run["config"]["plant"]
 
 
-def test_the_contact_pages_physical_table_is_the_same_runs_file():
-    run = data("peg_in_hole.json")
+@pytest.mark.parametrize("name, header, took", [("peg_in_hole.json", "method", "(0.5 ms plant) took"),
+                                                ("peg_in_hole_legacy.json", "method (legacy)",
+                                                 "(legacy timing, 0.5 ms plant) took")])
+def test_the_contact_pages_physical_table_is_the_same_runs_file(name, header, took):
+    run = data(name)
     text = page("contact.md")
-    rows = table(text, "method")  # the first table of the page whose header starts with "| method |"
+    rows = table(text, header)  # the first table of the page whose header starts with "| header |"
     assert set(rows) == set(run["physical"])
     for method, cells in rows.items():
         p, m = run["physical"][method], run["summary"][method]
@@ -93,10 +102,10 @@ def test_the_contact_pages_physical_table_is_the_same_runs_file():
             expected.append((p["median_time_to_insert_s"],))
         for cell, values in zip(cells, expected):
             assert agrees(cell, *values), (method, cell, values)
-    box = re.search(r"GMR drives the peg into the box \((\d+) N, raw\)", text)
-    assert box and agrees(box.group(1), run["physical"]["GMR"]["median_box_force_N"])
-    took = re.search(r"\(0\.5 ms plant\) took (\d+) s", " ".join(text.split()))
-    assert took and int(took.group(1)) == round(run["wall_time_s"])
+    boxes = re.findall(r"GMR drives the peg into the box \((\d+) N, raw\)", " ".join(text.split()))
+    assert any(agrees(b, run["physical"]["GMR"]["median_box_force_N"]) for b in boxes), boxes
+    quoted = re.search(re.escape(took) + r" (\d+) s", " ".join(text.split()))
+    assert quoted and int(quoted.group(1)) == round(run["wall_time_s"])
 
 
 ONLINE_ROWS = {"plan once at t = 0 (GMR-based GP)": "plan once", "re-planning, GMR-based GP": "GMR-based GP",
