@@ -124,16 +124,12 @@ class SearchOutcome:
 
 
 def search_via_points(via: task.ViaPoints, offset: np.ndarray, t_from: float | None, timing: task.DemoTiming,
-                      end_time: float, pattern: SearchPattern = SearchPattern(), tip: np.ndarray | None = None
-                      ) -> task.ViaPoints | None:
+                      end_time: float, pattern: SearchPattern = SearchPattern()) -> task.ViaPoints | None:
     """The hole's via-points moved by ``offset`` (2,) m, re-timed from a stall at ``t_from`` (None: as in ``via``).
 
-    Re-timed: the measured tip ``tip`` (3,) at ``t_from`` when given (``"stall"``: where the surface stopped the
-    peg, an observation; without it the posterior between the obstacle and the lift is the prior's, at the
-    demonstrated hole, and the re-plan swings down onto the surface at several cm/s), a point ``pattern.lift``
-    above the rim at ``t_from + move_time``, then the demonstrated insertion's via-points from that height on,
-    shifted in time to follow it, and one at the end depth at ``end_time``. None when the re-timed insertion would
-    not reach the end depth by ``end_time``.
+    Re-timed: a point ``pattern.lift`` above the rim at ``t_from + move_time`` (label ``"lift"``), then the
+    demonstrated insertion's via-points from that height on, shifted in time to follow it, and one at the end depth
+    at ``end_time``. None when the re-timed insertion would not reach the end depth by ``end_time``.
     """
     hole = via.subset(via.is_hole() & (np.array(via.labels) != "above-hole"))
     positions, times, variance = hole.positions.copy(), hole.times.copy(), hole.via_variance
@@ -152,13 +148,9 @@ def search_via_points(via: task.ViaPoints, offset: np.ndarray, t_from: float | N
     if end_time - profile[-1][1] > task.AXIS_SPACING / 2:
         profile.append(("hold", end_time, -task.INSERT_DEPTH))
     labels = [lab for lab, _, _ in profile]
-    new_positions = [np.r_[top[:2] + offset, top[2] + h] for _, _, h in profile]
-    times = [w for _, w, _ in profile]
-    if tip is not None:
-        labels, new_positions, times = ["stall"] + labels, [np.asarray(tip, float)[:3]] + new_positions, \
-            [t_from] + times
-    return task.ViaPoints(np.array(times), np.array(new_positions), labels,
-                          np.broadcast_to(variance[0], (len(labels),) + variance.shape[1:]).copy())
+    new_positions = np.array([np.r_[top[:2] + offset, top[2] + h] for _, _, h in profile])
+    return task.ViaPoints(np.array([w for _, w, _ in profile]), new_positions, labels,
+                          np.broadcast_to(variance[0], (len(profile),) + variance.shape[1:]).copy())
 
 
 def search_run(panda: Panda, plant: MujocoPlant, model: object, via: task.ViaPoints, start: np.ndarray,
