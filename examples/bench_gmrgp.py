@@ -178,10 +178,11 @@ def peg_models() -> dict[str, object]:
     from robots.peg import runs as experiment
     from robots.peg import task
 
-    draw = task.draw_seed(task.SeedSpec(0))
-    models, _ = experiment.fit_learners(draw.demos, _peg.learners())  # the fit's warnings are recorded, not shown
+    # the legacy timing: the paper's few via-points (the teacher's timing conditions on the insertion's axis too)
+    draw = task.draw_seed(task.SeedSpec(0, timing="legacy"))
+    models, _ = experiment.fit_learners(draw.demos, _peg.learners(), "legacy")  # warnings recorded, not shown
     via = task.via_point_rule(models[experiment.PRIOR].predict_mean, draw.start, task.new_situation_scene(),
-                              jitter=draw.via_jitter)
+                              jitter=draw.via_jitter, timing="legacy")
     posts = experiment.posteriors(models, via)
     return {"GMR": posts["GMR"], "MOGP": posts["MOGP"], "GMR-based GP": posts["GMR-based GP"]}
 

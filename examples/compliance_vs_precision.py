@@ -44,6 +44,9 @@ from robots.peg import runs as experiment
 from robots.peg import task
 
 METHODS = tuple(experiment.METHODS)
+#: The demonstrations' timing of this sweep: the legacy one (its page's numbers; the via-point noise it sweeps is the
+#: end via-point's, which the teacher's timing replaces by the insertion's axis).
+TIMING = "legacy"
 
 # half-decades; below ~0.1 the 10 N push moves the softest plans by 20-70 cm and saturates the joint torques, so
 # the displacement stops measuring the compliance (flagged by ``push_saturated_steps``, crosses in tradeoff.png)
@@ -78,8 +81,8 @@ def measure(panda: robots.Panda, scene: robots.PegInHoleScene, posterior, via: t
     Returns the metrics and the simulation log of the unpushed run.
     """
     try:
-        e = task.evaluate(panda, scene, experiment.plan_reproduction(_peg.planner(scale), posterior, start), via,
-                            push, push_times)
+        plan = experiment.plan_reproduction(_peg.planner(scale), posterior, start, TIMING)
+        e = task.evaluate(panda, scene, plan, via, push, push_times)
         r, log = e.to_dict(), e.log
     except robots.SimulationDivergedError as exc:
         nan = dict.fromkeys(push_times, np.nan)
@@ -114,12 +117,12 @@ def run(out: Path, scales=DEFAULT_SCALES, via_noises=DEFAULT_VIA_NOISES, methods
     threadpool_limits(1)
     panda = robots.Panda()
     scene = task.new_situation_scene()
-    draw = task.draw_seed(task.SeedSpec(seed))
+    draw = task.draw_seed(task.SeedSpec(seed, timing=TIMING))
     start = draw.start
-    models, _ = experiment.fit_learners(draw.demos, _peg.learners())  # once: only the conditioning and the
+    models, _ = experiment.fit_learners(draw.demos, _peg.learners(), TIMING)  # once: only the conditioning and the
     prior = models[experiment.PRIOR]  # controller change below
-    vias = {v: task.via_point_rule(prior.predict_mean, start, scene, via_variance=v, jitter=draw.via_jitter)
-            for v in via_noises}
+    vias = {v: task.via_point_rule(prior.predict_mean, start, scene, via_variance=v, jitter=draw.via_jitter,
+                                   timing=TIMING) for v in via_noises}
     via = vias[via_noises[0]]  # the positions and times do not depend on the noise
     push_times = task.push_times(lambda x: prior.predict(x)[1], via)
     k_noise, k_scales = stiffness_noise(via_noises), stiffness_scales(scales)

@@ -279,7 +279,8 @@ def stiffness_figure(out: Path, seed: int = 0, error_mm: float = 2.0) -> dict:
     for ax, what in zip(axes, ("sideways (mean of x, y)", "along the insertion axis (z)")):
         ax.axvline(rim_time, color="k", lw=0.6, ls=":")
         ax.axvspan(task.TEACHER_TIMING.insertion_start, task.TEACHER_TIMING.insertion_end, color="0.92")
-        ax.set(xlabel="t [s]", ylabel="plan stiffness K_p [1/s²]", title=what, xlim=(1.5, task.TEACHER_TIMING.plan_duration))
+        ax.set(xlabel="t [s]", ylabel="plan stiffness K_p [1/s²]", title=what,
+               xlim=(1.5, task.TEACHER_TIMING.plan_duration))
     axes[0].legend(fontsize=7, loc="center right")
     fig.suptitle(f"Teacher-timed GMR-based GP, seed {seed}, hole perceived {error_mm:g} mm off, perception σ = "
                  f"{1000 * contact_task.PERCEPTION_STD:g} mm (grey band: insertion; dotted: rim)", fontsize=9)

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-UNITS = {"%": 0.01, "cm/s": 0.01, "cm": 0.01, "mm": 1e-3, "m/s": 1.0, "N/m": 1.0, "s": 1.0, "°": 1.0, "N": 1.0, "N s": 1.0, "": 1.0}
+UNITS = {"%": 0.01, "cm/s": 0.01, "cm": 0.01, "mm": 1e-3, "m/s": 1.0, "N/m": 1.0, "s": 1.0, "°": 1.0, "N": 1.0,
+         "N s": 1.0, "": 1.0}
 NUMBER = r"[−-]?\d{1,3}(?: \d{3})+|[−-]?\d+(?:\.\d+)?"  # "1 680" (a thin thousands space) or "6.0"
 
 
