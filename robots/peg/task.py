@@ -676,8 +676,8 @@ def hole_via_points(timing: str | DemoTiming = DEFAULT_TIMING) -> list[tuple[str
 #: of variance s_v² at distance |y − m| from a prior of variance s_p² is missed by about |y − m| s_v² / s_p²
 #: (the miss rule of gmrgp's ``ViaResiduals``): the new hole is 0.2 m from the demonstrated one and the prior's
 #: variance in the bore is 1e-6 m² or less, so ``VIA_VARIANCE`` (1e-8) misses the axis by 2-4 mm (sideways too: the
-#: outputs are correlated) and puts the reference on the bore's wall; 1e-12 keeps the miss below 0.05 mm, a quarter of the
-#: tightest clearance (0.2 mm). The plan's stiffness does not change: the planner clips variances at 1 mm².
+#: outputs are correlated) and puts the reference on the bore's wall; 1e-12 keeps the miss below 0.05 mm, a quarter
+#: of the tightest clearance (0.2 mm). The plan's stiffness does not change: the planner clips variances at 1 mm².
 HOLE_VIA_VARIANCE = 1e-12
 #: Variance of the hole's via-points along the insertion axis when their lateral variance is perception's
 #: (:func:`hole_via_variance`), m²: ``HOLE_VIA_VARIANCE``.
