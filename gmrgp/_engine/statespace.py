@@ -52,10 +52,11 @@ import numpy as np
 from scipy.linalg import blas, lapack
 
 from ..kernels import Kernel, Matern12, Matern32, Matern52
+from . import compiled
 from .linalg import IllConditionedError
 
 __all__ = ["StateSpaceData", "coarse_steps", "engine_choice", "state_dim", "state_space_form", "statespace_data",
-           "preconditioner", "statespace_lml", "subsample", "supports", "transition"]
+           "pertime_lml", "preconditioner", "statespace_lml", "subsample", "supports", "transition"]
 
 _LOG_2PI = np.log(2.0 * np.pi)
 #: order of the dense factorisation (the inputs of one repeat: the distinct times when the demonstrations share their
@@ -327,6 +328,8 @@ def statespace_lml(kernels: list[Kernel], cov: np.ndarray, noise: np.ndarray, da
         Σ_ε.
     data : StateSpaceData
     """
+    if compiled.enabled():  # the per-time filter, compiled (gmrgp._engine.compiled): the same number
+        return pertime_lml(kernels, cov, noise, data, need_grad)
     d = cov.shape[1]
     layout = _Layout(kernels, d)
     roots = _square_roots(cov)
@@ -368,6 +371,58 @@ def statespace_lml(kernels: list[Kernel], cov: np.ndarray, noise: np.ndarray, da
         return float(value), np.empty(0)
     ls_grad, noise_grad = _backward(kernels, layout, roots, cov, data, tapes)
     noise_grad = noise_grad + 0.5 * data.ss / noise - 0.5 * data.n_extra
+    return float(value), np.concatenate([ls_grad, noise_grad])
+
+
+def _pertime_pieces(kernels, cov, data: StateSpaceData):
+    """The inputs of :mod:`gmrgp._engine.compiled`'s filter: φ (T, p, p, C D) of every step per chain, ∂φ / ∂ log ℓ
+    (T, p, p, C) and P∞ (S, S) of the state z = (A ⊗ I_p) x in the derivative-order-major layout (that module's
+    notes; p the largest order, a lower one padded with zeros)."""
+    forms = [state_space_form(k) for k in kernels]
+    n_c, d = cov.shape[0], cov.shape[1]
+    p = max(f.order for f in forms)
+    n_t = data.t.size
+    steps = np.diff(data.t, prepend=data.t[0])
+    phi = _scratch(data, "pt_phi", (n_t, p, p, n_c * d))
+    dphi = _scratch(data, "pt_dphi", (n_t, p, p, n_c))
+    pinf = np.zeros((p, n_c, d, p, n_c, d))
+    for c, (k, form) in enumerate(zip(kernels, forms)):
+        q = form.order
+        s = (form.rate / k.lengthscale) * steps
+        tr = transition(form, s)  # (T, q, q)
+        phi[:, :q, :q, c * d: (c + 1) * d] = tr[..., None]
+        dphi[:, :q, :q, c] = transition_dlog(form, s, tr)
+        pinf[:q, c, :, :q, c, :] = form.p_inf[:, None, :, None] * cov[c][None, :, None, :]
+    s_dim = p * n_c * d
+    return phi, dphi, pinf.reshape(s_dim, s_dim)
+
+
+def pertime_lml(kernels: list[Kernel], cov: np.ndarray, noise: np.ndarray, data: StateSpaceData,
+                need_grad: bool = True, use_numba: bool = True) -> tuple[float, np.ndarray]:
+    """:func:`statespace_lml` by the per-time filter of :mod:`gmrgp._engine.compiled` and its adjoint: the same
+    number (to rounding) in about 2.6 times fewer operations, with no per-call cost when numba compiles it
+    (``use_numba``; without numba, or with ``use_numba=False``, it runs as plain Python: for tests on small problems)."""
+    forward, backward = compiled.kernels(use_numba)
+    phi, dphi, pinf = _pertime_pieces(kernels, cov, data)
+    n_t, d = data.rbar.shape
+    s_dim = pinf.shape[0]
+    rows = n_t if need_grad else 1
+    tapes = (_scratch(data, "pt_u", (rows, s_dim * (s_dim + 1) // 2)), _scratch(data, "pt_b", (rows, d, s_dim)),
+             _scratch(data, "pt_kt", (rows, d, s_dim)), _scratch(data, "pt_l", (rows, d, d)),
+             _scratch(data, "pt_a", (rows, d)), _scratch(data, "pt_m", (rows, s_dim)))
+    hc = np.ascontiguousarray(data.h.T)
+    noise_t = noise[None, :] / data.counts[:, None]
+    quad, logdet = forward(phi, hc, pinf, np.ascontiguousarray(data.rbar), noise_t, *tapes, need_grad)
+    if not np.isfinite(quad):
+        raise _not_pd()
+    value = (-0.5 * quad - logdet - 0.5 * n_t * d * _LOG_2PI - 0.5 * (data.ss / noise).sum()
+             - 0.5 * data.n_extra * (np.log(noise).sum() + d * _LOG_2PI) - 0.5 * d * data.log_counts)
+    if not need_grad:
+        return float(value), np.empty(0)
+    ls_grad = np.zeros(cov.shape[0])
+    noise_bar = _scratch(data, "pt_noise_bar", (n_t, d))
+    backward(phi, dphi, hc, *tapes, ls_grad, noise_bar)
+    noise_grad = (noise_bar * noise_t).sum(0) + 0.5 * data.ss / noise - 0.5 * data.n_extra
     return float(value), np.concatenate([ls_grad, noise_grad])
 
 
