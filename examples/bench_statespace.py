@@ -12,6 +12,9 @@ mixture for both engines. For each engine and T it measures, with BLAS on one th
   how many iterations the optimiser needed;
 - the peak memory of the MLE (tracemalloc, numpy's arrays included) over a fit of 3 iterations: the working set of
   every iteration (the optimiser adds a few vectors);
+- the state-space engine runs its per-time filter compiled by numba when numba is installed (the ``fast`` extra):
+  the reference measured in the same run is the blocked numpy filter (``GMRGP_NUMBA=0``), one evaluation at every
+  T and the whole MLE at T = 20,000 (``--no-reference-mle`` skips the MLE), with the ratios;
 - the growth per decade of T: the ratio of times at T and 10 T (the target is <= 15x; linear is 10x);
 - ``fit``'s default on the state-space engine from 1,500 distinct times is coarse to fine (warm starts on every
   100th, 10th, ... sample, then the fit on all of them, which decides the optimum); at T >= 2,000 the fit without
@@ -29,7 +32,9 @@ log-log plot of time against T for docs/cost.md.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
+import os
 import time
 import tracemalloc
 import warnings
@@ -42,7 +47,28 @@ from threadpoolctl import threadpool_limits
 import gmrgp
 
 TARGET_GROWTH = 15.0  # per decade of T
-TARGET_TIME_S, TARGET_BYTES = 10.0, 1e9  # at T = 20,000
+TARGET_TIME_S, TARGET_BYTES = 5.0, 1e9  # at T = 20,000
+SWITCH = "GMRGP_NUMBA"  # "0": the state-space engine's blocked numpy filter instead of the compiled one
+
+
+def filter_kind() -> str:
+    """Which filter the state-space engine runs here: 'compiled' (numba installed, not switched off) or 'numpy'."""
+    off = os.environ.get(SWITCH, "").strip().lower() in ("0", "false", "no", "off")
+    return "numpy" if off or importlib.util.find_spec("numba") is None else "compiled"
+
+
+class numpy_filter:
+    """The blocked numpy filter for the duration of a ``with`` block (the reference of the same run)."""
+
+    def __enter__(self):
+        self.saved = os.environ.get(SWITCH)
+        os.environ[SWITCH] = "0"
+
+    def __exit__(self, *exc):
+        if self.saved is None:
+            os.environ.pop(SWITCH, None)
+        else:
+            os.environ[SWITCH] = self.saved
 
 
 def sizes(text: str) -> list[int]:
@@ -68,17 +94,38 @@ def problem(n_times: int, random_state: int = 1):
     return x, y, gmrgp.GMR(gmm, 1)
 
 
-def measure(engine: str, n_times: int, repeat: int) -> dict:
+def evaluation_times(gp, x, y, engine: str, repeat: int) -> tuple[float, float]:
+    """Median wall and CPU time of one likelihood-and-gradient evaluation (after one untimed call)."""
+    gp.log_marginal_likelihood(x, y, eval_gradient=True, engine=engine)
+    evals, evals_cpu = [], []
+    for _ in range(repeat):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        gp.log_marginal_likelihood(x, y, eval_gradient=True, engine=engine)
+        evals.append(time.perf_counter() - t0)
+        evals_cpu.append(time.thread_time() - c0)
+    return float(np.median(evals)), float(np.median(evals_cpu))
+
+
+def reference(gmr, x, y, repeat: int, mle: bool) -> dict:
+    """The blocked numpy filter on the same problem: one evaluation and, with ``mle``, the fit."""
+    with numpy_filter(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        wall, cpu = evaluation_times(gmrgp.GMRGP(gmr, kernels="matern52"), x, y, "statespace", repeat)
+        out = {"evaluation_s": wall, "evaluation_cpu_s": cpu}
+        if mle:
+            t0, c0 = time.perf_counter(), time.thread_time()
+            fitted = gmrgp.GMRGP(gmr, kernels="matern52").fit(x, y, engine="statespace")
+            out.update(mle_s=time.perf_counter() - t0, mle_cpu_s=time.thread_time() - c0,
+                       evaluations=int(fitted.fit_result_.nfev), log_likelihood=float(-fitted.fit_result_.fun))
+    return out
+
+
+def measure(engine: str, n_times: int, repeat: int, reference_mle: bool = True) -> dict:
     x, y, gmr = problem(n_times)
     start = gmrgp.GMRGP(gmr, kernels="matern52")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        evals, evals_cpu = [], []
-        for _ in range(repeat):
-            t0, c0 = time.perf_counter(), time.thread_time()
-            start.log_marginal_likelihood(x, y, eval_gradient=True, engine=engine)
-            evals.append(time.perf_counter() - t0)
-            evals_cpu.append(time.thread_time() - c0)
+        evals, evals_cpu = evaluation_times(start, x, y, engine, repeat)
         t0, c0 = time.perf_counter(), time.thread_time()
         fitted = gmrgp.GMRGP(gmr, kernels="matern52").fit(x, y, engine=engine)
         mle, mle_cpu = time.perf_counter() - t0, time.thread_time() - c0
@@ -95,11 +142,15 @@ def measure(engine: str, n_times: int, repeat: int) -> dict:
             model = gmrgp.GMRGP(gmr, kernels="matern52").fit(x, y, engine=engine, coarse_to_fine=False)
             direct = {"mle_s": time.perf_counter() - t0, "mle_cpu_s": time.thread_time() - c0,
                       "evaluations": int(model.fit_result_.nfev), "log_likelihood": float(-model.fit_result_.fun)}
+    numpy_ref = None
+    if engine == "statespace" and filter_kind() == "compiled":
+        numpy_ref = reference(gmr, x, y, repeat, reference_mle and n_times >= 20000)
     return {"direct": direct, "coarse_nfev": list(getattr(res, "coarse_nfev", [])), "engine": engine,
+            "filter": filter_kind() if engine == "statespace" else None, "numpy_filter": numpy_ref,
             "samples_per_demo": n_times, "mle_s": mle, "mle_cpu_s": mle_cpu,
             "evaluations": int(res.nfev),
-            "iterations": int(res.nit), "evaluation_s": float(np.median(evals)),
-            "evaluation_cpu_s": float(np.median(evals_cpu)), "peak_bytes": int(peak),
+            "iterations": int(res.nit), "evaluation_s": evals,
+            "evaluation_cpu_s": evals_cpu, "peak_bytes": int(peak),
             "log_likelihood": float(-res.fun), "lengthscales": fitted.lengthscales_.tolist(),
             "noise_variance": fitted.noise_variance_.tolist()}
 
@@ -180,6 +231,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--sizes", type=sizes, default=[200, 2000, 20000], help="T for the state-space engine")
     parser.add_argument("--dense-sizes", type=sizes, default=[200, 400, 800], help="T for the dense engine")
     parser.add_argument("--repeat", type=positive_int, default=5, help="samples of one evaluation's time")
+    parser.add_argument("--no-reference-mle", action="store_true",
+                        help="skip the MLE with the numpy filter at T = 20,000 (the reference of the compiled one)")
     parser.add_argument("--json", type=Path, default=Path("bench_statespace.json"), help="the results")
     parser.add_argument("--bench-json", type=Path, default=Path("bench.json"), help="the collected benchmark rows")
     parser.add_argument("--figure", type=Path, default=None, help="the log-log plot (PNG)")
@@ -206,7 +259,7 @@ def main(argv=None) -> dict:
     with threadpool_limits(1):
         for engine, grid in (("dense", args.dense_sizes), ("statespace", args.sizes)):
             for n in grid:
-                runs.append(measure(engine, n, args.repeat))
+                runs.append(measure(engine, n, args.repeat, not args.no_reference_mle))
                 r = runs[-1]
                 print(f"  {engine:10s} T={n:6d}: MLE {r['mle_s']:8.2f} s ({r['evaluations']} evaluations), one "
                       f"evaluation {r['evaluation_s'] * 1e3:9.1f} ms, peak {r['peak_bytes'] / 1e6:8.1f} MB", flush=True)
@@ -229,6 +282,17 @@ def main(argv=None) -> dict:
               f"evaluation {a['evaluation_s'] / b['evaluation_s']:.1f}x; log-likelihoods differ by "
               f"{abs(a['log_likelihood'] - b['log_likelihood']) / abs(a['log_likelihood']):.1e} relative")
     for r in runs:
+        ref = r.get("numpy_filter")
+        if ref:
+            print(f"T={r['samples_per_demo']}: one evaluation, numpy filter / compiled, same run: "
+                  f"{ref['evaluation_cpu_s'] / r['evaluation_cpu_s']:.2f}x in CPU time "
+                  f"({ref['evaluation_cpu_s'] * 1e3:.1f} against {r['evaluation_cpu_s'] * 1e3:.1f} ms)")
+            if "mle_cpu_s" in ref:
+                print(f"T={r['samples_per_demo']}: MLE, numpy filter / compiled, same run: "
+                      f"{ref['mle_cpu_s'] / r['mle_cpu_s']:.2f}x in CPU time ({ref['mle_cpu_s']:.2f} against "
+                      f"{r['mle_cpu_s']:.2f} s; {ref['evaluations']} and {r['evaluations']} evaluations; "
+                      f"log-likelihoods {ref['log_likelihood']:.6f} and {r['log_likelihood']:.6f})")
+    for r in runs:
         c = r["direct"]
         if c:
             print(f"without warm starts, T={r['samples_per_demo']}: {c['mle_s']:.2f} s wall, {c['mle_cpu_s']:.2f} s "
@@ -241,7 +305,8 @@ def main(argv=None) -> dict:
               f"{b['predict_cpu_s'] / a['predict_cpu_s']:.1f}x "
               f"({b['predict_cpu_s'] * 1e6 / b['n_times']:.2f} µs per time)")
     print(f"CPU: {info['processor']}, {info['cpus']} cores, avx2={info['cpu_flags']['avx2']}, "
-          f"avx512f={info['cpu_flags']['avx512f']}; BLAS on one thread; load average {info['load_average']}")
+          f"avx512f={info['cpu_flags']['avx512f']}; BLAS on one thread; load average {info['load_average']}; "
+          f"state-space filter: {filter_kind()}")
 
     rows = []
     for g in grow:
@@ -249,15 +314,26 @@ def main(argv=None) -> dict:
                      "target": f"<= {TARGET_GROWTH:g}", "met": g["ratio"] <= TARGET_GROWTH})
     for r in runs:
         if r["engine"] == "statespace" and r["samples_per_demo"] == 20000:
-            rows.append({"name": "state-space MLE T=20000 (s, wall)", "value": r["mle_s"], "target": "<= 10",
-                         "met": r["mle_s"] <= TARGET_TIME_S})
-            rows.append({"name": "state-space MLE T=20000 (s, CPU)", "value": r["mle_cpu_s"], "target": "<= 10",
-                         "met": r["mle_cpu_s"] <= TARGET_TIME_S})
+            rows.append({"name": "state-space MLE T=20000 (s, wall)", "value": r["mle_s"],
+                         "target": f"<= {TARGET_TIME_S:g}", "met": r["mle_s"] <= TARGET_TIME_S})
+            rows.append({"name": "state-space MLE T=20000 (s, CPU)", "value": r["mle_cpu_s"],
+                         "target": f"<= {TARGET_TIME_S:g}", "met": r["mle_cpu_s"] <= TARGET_TIME_S})
+            ref = r.get("numpy_filter") or {}
+            if "mle_cpu_s" in ref:
+                rows.append({"name": "state-space MLE T=20000: numpy filter / compiled filter, same run (CPU)",
+                             "value": ref["mle_cpu_s"] / r["mle_cpu_s"], "reference": ref["mle_cpu_s"],
+                             "target": None, "met": None})
             if r["direct"]:
                 rows.append({"name": "state-space MLE T=20000 without warm starts (s, CPU)",
                              "value": r["direct"]["mle_cpu_s"], "target": None, "met": None})
             rows.append({"name": "state-space MLE T=20000 peak memory (bytes)", "value": r["peak_bytes"],
                          "target": "<= 1e9", "met": r["peak_bytes"] <= TARGET_BYTES})
+    for r in runs:
+        ref = r.get("numpy_filter")
+        if ref:
+            rows.append({"name": f"state-space evaluation T={r['samples_per_demo']}: numpy filter / compiled filter, "
+                                 "same run (CPU)", "value": ref["evaluation_cpu_s"] / r["evaluation_cpu_s"],
+                         "reference": ref["evaluation_cpu_s"], "target": None, "met": None})
     for a, b in both:
         rows.append({"name": f"dense / state-space MLE, T={a['samples_per_demo']}", "value": a["mle_s"] / b["mle_s"],
                      "reference": a["mle_s"], "target": None, "met": None})
