@@ -8,6 +8,7 @@ cannot be written) go through :func:`check_outputs`, which calls ``parser.error`
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
 import os
@@ -110,14 +111,41 @@ def cpu_flags() -> dict[str, bool]:
     return {"avx2": "avx2" in flags, "avx512f": "avx512f" in flags}
 
 
+#: the environment variable that switches gmrgp's compiled state-space filter off ("0"): its blocked numpy filter
+FILTER_SWITCH = "GMRGP_NUMBA"
+
+
+def filter_kind() -> str:
+    """Which filter gmrgp's state-space engine runs here: 'compiled' (numba installed, the `fast` extra, and
+    ``GMRGP_NUMBA`` not "0") or 'numpy' (the blocked filter)."""
+    off = os.environ.get(FILTER_SWITCH, "").strip().lower() in ("0", "false", "no", "off")
+    return "numpy" if off or importlib.util.find_spec("numba") is None else "compiled"
+
+
+@contextmanager
+def numpy_filter():
+    """The blocked numpy filter of the state-space engine for the duration of a ``with`` block (a benchmark's
+    reference in the same run)."""
+    saved = os.environ.get(FILTER_SWITCH)
+    os.environ[FILTER_SWITCH] = "0"
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop(FILTER_SWITCH, None)
+        else:
+            os.environ[FILTER_SWITCH] = saved
+
+
 def machine() -> dict:
-    """Python, numpy and processor of the run, with :func:`cpu_flags` and the load average (a shared machine's other
-    work slows long timings; ratios measured in the same run are what to compare)."""
+    """Python, numpy and processor of the run, with :func:`cpu_flags`, the load average (a shared machine's other
+    work slows long timings; ratios measured in the same run are what to compare) and the state-space filter."""
     import numpy as np
 
     return {"python": platform.python_version(), "numpy": np.__version__, "processor": platform.machine(),
             "cpu_flags": cpu_flags(), "cpus": os.cpu_count(),
-            "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None}
+            "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None,
+            "statespace_filter": filter_kind()}
 
 
 def update_bench(path: Path, section: str, rows: list[dict]) -> Path:

@@ -25,7 +25,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from _cli import check_outputs, cpu_flags, positive_int, update_bench, write_json
+from _cli import check_outputs, cpu_flags, filter_kind, positive_int, update_bench, write_json
 from _common import PAPER_BOUNDS, timeit
 from _letters import via_points
 from _timing import format_table1, one_point_times
@@ -58,15 +58,16 @@ def letter_b_pipeline(x, y, t_via, y_via):
     given the 3 via-points."""
     t0, c0 = time.perf_counter(), time.thread_time()
     gmm = gmrgp.GaussianMixture(6, max_iter=500, reg=1e-8).fit(np.hstack([x, y]), n_demos=5)  # EM to convergence
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.thread_time()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", gmrgp.BoundWarning)  # the paper's noise box binds on the letters
         gp = gmrgp.GMRGP(gmrgp.GMR(gmm, 1), lengthscales=1.0, noise_variance=1e-4).fit(x, y, **PAPER_BOUNDS)
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.thread_time()
     post = gp.condition(t_via, y_via)
     post.predict(np.linspace(0.01, 2.5, 250)[:, None])
     t3, c3 = time.perf_counter(), time.thread_time()
     return {"em_s": t1 - t0, "mle_s": t2 - t1, "posterior_s": t3 - t2, "total_s": t3 - t0, "total_cpu_s": c3 - c0,
+            "em_cpu_s": c1 - c0, "mle_cpu_s": c2 - c1, "posterior_cpu_s": c3 - c2,
             "em_iterations": gmm.n_iter_, "em_converged": bool(gmm.converged_),
             "mle_evaluations": int(gp.fit_result_.nfev), "engine": gp.fit_result_.engine}
 
@@ -316,7 +317,9 @@ def main(argv=None) -> dict:
           f"the paper's code took {PAPER_CODE_S:g} s (stored figure, GPy 1.13, its MLE 111.4 s): {paper_ratio:.0f}x "
           f"(target >= {TARGET_PAPER_RATIO:g}x); the plain numpy/scipy version of the same algorithm, same run: "
           f"{1.0 / ratio['total_s']:.2f}x; in CPU time: {pipeline['total_cpu_s'] * 1e3:.1f} ms, "
-          f"{paper_ratio_cpu:.0f}x the paper's code, {1.0 / ratio['total_cpu_s']:.2f}x the plain version")
+          f"{paper_ratio_cpu:.0f}x the paper's code, {1.0 / ratio['total_cpu_s']:.2f}x the plain version "
+          f"(EM {pipeline['em_cpu_s'] * 1e3:.1f}, MLE {pipeline['mle_cpu_s'] * 1e3:.1f}, posterior "
+          f"{pipeline['posterior_cpu_s'] * 1e3:.1f} ms CPU; state-space filter: {filter_kind()})")
     update_bench(args.bench_json, "gmrgp", goal_rows)
     print(f"Table 1: one test point, mean ± sd of {args.table1_repeat} samples of 200 calls, one BLAS thread")
     print(format_table1({"letter B (5 x 200, 3 via)": table1["letter B"],
@@ -325,6 +328,7 @@ def main(argv=None) -> dict:
         "machine": {"python": platform.python_version(), "numpy": np.__version__, "processor": platform.machine(),
                     "cpu_flags": flags},
         "pipeline": pipeline,
+        "statespace_filter": filter_kind(),
         "numpy_reference": reference,
         "pipeline_over_reference": ratio,
         "posterior_1000": batch,

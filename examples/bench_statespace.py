@@ -32,43 +32,20 @@ log-log plot of time against T for docs/cost.md.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
-import os
 import time
 import tracemalloc
 import warnings
 from pathlib import Path
 
 import numpy as np
-from _cli import check_outputs, machine, positive_int, save_figure, update_bench, write_json
+from _cli import check_outputs, filter_kind, machine, numpy_filter, positive_int, save_figure, update_bench, write_json
 from threadpoolctl import threadpool_limits
 
 import gmrgp
 
 TARGET_GROWTH = 15.0  # per decade of T
 TARGET_TIME_S, TARGET_BYTES = 5.0, 1e9  # at T = 20,000
-SWITCH = "GMRGP_NUMBA"  # "0": the state-space engine's blocked numpy filter instead of the compiled one
-
-
-def filter_kind() -> str:
-    """Which filter the state-space engine runs here: 'compiled' (numba installed, not switched off) or 'numpy'."""
-    off = os.environ.get(SWITCH, "").strip().lower() in ("0", "false", "no", "off")
-    return "numpy" if off or importlib.util.find_spec("numba") is None else "compiled"
-
-
-class numpy_filter:
-    """The blocked numpy filter for the duration of a ``with`` block (the reference of the same run)."""
-
-    def __enter__(self):
-        self.saved = os.environ.get(SWITCH)
-        os.environ[SWITCH] = "0"
-
-    def __exit__(self, *exc):
-        if self.saved is None:
-            os.environ.pop(SWITCH, None)
-        else:
-            os.environ[SWITCH] = self.saved
 
 
 def sizes(text: str) -> list[int]:

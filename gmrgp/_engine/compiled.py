@@ -145,8 +145,8 @@ def unpack(out, src):
 
 
 def gain(b, kt, lf, alpha, w, v, um, pinf, mm, hc_i, rbar_i, noise_i):
-    """B = H (P∞ + U⁻), S_f = B Hᵀ + noise = L_f L_fᵀ (in ``lf``), Kᵀ = S_f⁻¹ B, w = L_f⁻¹ v and α = S_f⁻¹ v, v = r̄ − H m⁻;
-    returns (wᵀ w, log det L_f), or NaN when S_f is not positive definite."""
+    """B = H (P∞ + U⁻), S_f = B Hᵀ + noise = L_f L_fᵀ (in ``lf``), Kᵀ = S_f⁻¹ B, w = L_f⁻¹ v and α = S_f⁻¹ v with
+    v = r̄ − H m⁻; returns (wᵀ w, log det L_f), or NaN when S_f is not positive definite."""
     n_d, s_dim = b.shape
     n_c = hc_i.shape[0]
     for d in range(n_d):

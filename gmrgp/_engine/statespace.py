@@ -401,7 +401,8 @@ def pertime_lml(kernels: list[Kernel], cov: np.ndarray, noise: np.ndarray, data:
                 need_grad: bool = True, use_numba: bool = True) -> tuple[float, np.ndarray]:
     """:func:`statespace_lml` by the per-time filter of :mod:`gmrgp._engine.compiled` and its adjoint: the same
     number (to rounding) in about 2.6 times fewer operations, with no per-call cost when numba compiles it
-    (``use_numba``; without numba, or with ``use_numba=False``, it runs as plain Python: for tests on small problems)."""
+    (``use_numba``; without numba, or with ``use_numba=False``, it runs as plain Python: for tests on small
+    problems)."""
     forward, backward = compiled.kernels(use_numba)
     phi, dphi, pinf = _pertime_pieces(kernels, cov, data)
     n_t, d = data.rbar.shape
