@@ -34,6 +34,14 @@ selected inverse; the Fisher-identity (EM) gradient through a smoother needs Q(�
 2 S rows, loops T / B times (not T) in Python, needs no inverse of a process-noise covariance, and stores
 O(T S) numbers. It is the same model as the dense engine, so the two agree to rounding (tests/test_statespace.py).
 
+Compiled: a per-time filter
+---------------------------
+With numba installed (the optional ``fast`` extra) :func:`statespace_lml` runs :func:`pertime_lml` instead: the
+filter step per distinct time of :mod:`gmrgp._engine.compiled`, which uses the structure the blocked filter cannot
+(block-diagonal transition, rank-D observation with C non-zeros per row), about 2.6 times fewer operations, as
+compiled loops with no per-call cost. The same number to rounding (1e-10 in the tests); ``GMRGP_NUMBA=0`` in the
+environment, read at every call, runs the blocked filter instead.
+
 Demonstrations sharing their times, on different grids, with several observations at one time or none at
 another: the observations at each distinct time t_i (m_i of them, noise Σ_ε each) are reduced exactly to their mean
 with noise Σ_ε / m_i and a residual term, as the dense engine's repeated-input likelihood does.
@@ -327,6 +335,9 @@ def statespace_lml(kernels: list[Kernel], cov: np.ndarray, noise: np.ndarray, da
     noise : ndarray, shape (n_outputs,)
         Σ_ε.
     data : StateSpaceData
+
+    With numba installed (and ``GMRGP_NUMBA`` not "0") the per-time filter of :func:`pertime_lml` computes the same
+    number; the blocked numpy filter below runs otherwise.
     """
     if compiled.enabled():  # the per-time filter, compiled (gmrgp._engine.compiled): the same number
         return pertime_lml(kernels, cov, noise, data, need_grad)
