@@ -25,7 +25,7 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from _cli import check_outputs, cpu_flags, filter_kind, positive_int, update_bench, write_json
+from _cli import check_outputs, cpu_flags, filter_kind, numpy_filter, positive_int, update_bench, write_json
 from _common import PAPER_BOUNDS, timeit
 from _letters import via_points
 from _timing import format_table1, one_point_times
@@ -246,6 +246,9 @@ def main(argv=None) -> dict:
         runs = [letter_b_pipeline(*letter[:4]) for _ in range(args.repeat)]
         pipeline = {k: float(np.median([r[k] for r in runs])) for k in runs[0] if k != "engine"}
         pipeline["engine"] = runs[0]["engine"]
+        with numpy_filter():  # the same pipeline on the state-space engine's blocked numpy filter, same run
+            plain = [letter_b_pipeline(*letter[:4]) for _ in range(args.repeat)]
+        pipeline_numpy_filter = {k: float(np.median([r[k] for r in plain])) for k in plain[0] if k != "engine"}
         refs = [numpy_reference(letter[0], letter[1], int(pipeline["em_iterations"]), int(pipeline["mle_evaluations"]))
                 for _ in range(max(1, args.repeat // 2))]
         reference = {k: float(np.median([r[k] for r in refs])) for k in refs[0]}
@@ -320,6 +323,11 @@ def main(argv=None) -> dict:
           f"{paper_ratio_cpu:.0f}x the paper's code, {1.0 / ratio['total_cpu_s']:.2f}x the plain version "
           f"(EM {pipeline['em_cpu_s'] * 1e3:.1f}, MLE {pipeline['mle_cpu_s'] * 1e3:.1f}, posterior "
           f"{pipeline['posterior_cpu_s'] * 1e3:.1f} ms CPU; state-space filter: {filter_kind()})")
+    print(f"the same pipeline on the numpy filter, same run: {pipeline_numpy_filter['total_cpu_s'] * 1e3:.1f} ms CPU "
+          f"(MLE {pipeline_numpy_filter['mle_cpu_s'] * 1e3:.1f} ms), "
+          f"{PAPER_CODE_S / pipeline_numpy_filter['total_cpu_s']:.0f}x the paper's code; compiled / numpy filter "
+          f"{pipeline['total_cpu_s'] / pipeline_numpy_filter['total_cpu_s']:.2f} (MLE "
+          f"{pipeline['mle_cpu_s'] / pipeline_numpy_filter['mle_cpu_s']:.2f})")
     update_bench(args.bench_json, "gmrgp", goal_rows)
     print(f"Table 1: one test point, mean ± sd of {args.table1_repeat} samples of 200 calls, one BLAS thread")
     print(format_table1({"letter B (5 x 200, 3 via)": table1["letter B"],
@@ -329,6 +337,7 @@ def main(argv=None) -> dict:
                     "cpu_flags": flags},
         "pipeline": pipeline,
         "statespace_filter": filter_kind(),
+        "pipeline_numpy_filter": pipeline_numpy_filter,
         "numpy_reference": reference,
         "pipeline_over_reference": ratio,
         "posterior_1000": batch,
