@@ -159,6 +159,38 @@ def test_the_baxter_task_frames_tables_are_the_runs_file():
         assert agrees(cells[1], m["angle_median_deg_median"]) and agrees(cells[2], m["angle_mean_deg_mean"]), label
 
 
+def test_the_cost_pages_measured_table_is_the_runs_file():
+    """docs/cost.md's "Measured" table against bench_statespace.py's JSON: each engine's MLE (CPU and wall), its
+    evaluations, one evaluation (and the numpy filter's, same run) and the peak memory; the fits without warm starts
+    and the numpy filter's fit."""
+    run = data("statespace.json")["runs"]
+    text = page("cost.md")
+    by_label = {}
+    for line in text[text.index("| engine | T | MLE, CPU |"):].splitlines()[2:]:
+        if not line.startswith("|"):
+            break
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        by_label[(cells[0], int(cells[1].replace(",", "")))] = cells[2:]
+    assert len(by_label) == len(run) + sum(bool(r.get("direct")) for r in run) + sum(
+        "mle_cpu_s" in (r.get("numpy_filter") or {}) for r in run)  # no row without its run
+    for r in run:
+        label = r["engine"] + (" (compiled)" if r.get("filter") == "compiled" else "")
+        cells = by_label[(label, r["samples_per_demo"])]
+        assert agrees(cells[0], r["mle_cpu_s"]) and agrees(cells[1], r["mle_s"]), (label, cells)
+        assert cells[2].split()[0] == str(r["evaluations"]), (label, cells[2])
+        assert agrees(cells[3], 1e3 * r["evaluation_cpu_s"]), (label, cells[3])  # ms
+        assert agrees(cells[5], r["peak_bytes"] / 1e6), (label, cells[5])  # MB
+        if r.get("numpy_filter"):
+            assert agrees(cells[4], 1e3 * r["numpy_filter"]["evaluation_cpu_s"]), (label, cells[4])
+            if "mle_cpu_s" in r["numpy_filter"]:
+                ref = by_label[("statespace, numpy filter", r["samples_per_demo"])]
+                assert agrees(ref[0], r["numpy_filter"]["mle_cpu_s"]) and agrees(ref[1], r["numpy_filter"]["mle_s"])
+        if r.get("direct"):
+            direct = by_label[("… without warm starts", r["samples_per_demo"])]
+            assert agrees(direct[0], r["direct"]["mle_cpu_s"]) and agrees(direct[1], r["direct"]["mle_s"])
+            assert direct[2] == str(r["direct"]["evaluations"])
+
+
 @pytest.mark.parametrize("cell, values", [("1400 / 2780 / 1590 N/m", (1396.0, 2776.0, 1587.0)), ("65 %", (0.65,)),
                                           ("−3.4 cm (collides)", (-0.034,)), ("1 680 / 7 580", (1681.6, 7576.8)),
                                           ("95.7", (95.726,)), ("0.3°, 0.6 mm", (0.2806, 5.56e-4))])

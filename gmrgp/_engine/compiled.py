@@ -47,22 +47,25 @@ ENV_VAR = "GMRGP_NUMBA"
 
 
 def phi_rows(out, src, ph, transposed, out_t):
-    """out[(q, ch), :] = Σ_k c[q, k, ch] src[(k, ch), :] with c = ph (Φ src) or c[q, k] = ph[k, q] (Φᵀ src): rows of the
-    same chain, contiguous (unrolled for p = 3, the Matérn 5/2 order). With ``out_t`` the result goes to out's
+    """out[(q, ch), :] = Σ_k c[q, k] src[(k, ch), :] with c = ph[:, :, ℓ] (Φ src) or its transpose (Φᵀ src), ℓ the
+    component of chain ch: rows of the same chain, contiguous (unrolled for p = 3, the Matérn 5/2 order). With ``out_t`` the result goes to out's
     transpose (written by columns: cheaper than a product and a transpose)."""
-    p, n_ch = ph.shape[0], ph.shape[2]
+    p = ph.shape[0]
+    n_ch = src.shape[0] // p
+    n_d = n_ch // ph.shape[2]
     s_dim = src.shape[1]
     if p == 3 and out_t:
         for ch in range(n_ch):
+            e = ch // n_d
             u0, u1, u2 = src[ch], src[n_ch + ch], src[2 * n_ch + ch]
             if transposed:
-                f00, f01, f02 = ph[0, 0, ch], ph[1, 0, ch], ph[2, 0, ch]
-                f10, f11, f12 = ph[0, 1, ch], ph[1, 1, ch], ph[2, 1, ch]
-                f20, f21, f22 = ph[0, 2, ch], ph[1, 2, ch], ph[2, 2, ch]
+                f00, f01, f02 = ph[0, 0, e], ph[1, 0, e], ph[2, 0, e]
+                f10, f11, f12 = ph[0, 1, e], ph[1, 1, e], ph[2, 1, e]
+                f20, f21, f22 = ph[0, 2, e], ph[1, 2, e], ph[2, 2, e]
             else:
-                f00, f01, f02 = ph[0, 0, ch], ph[0, 1, ch], ph[0, 2, ch]
-                f10, f11, f12 = ph[1, 0, ch], ph[1, 1, ch], ph[1, 2, ch]
-                f20, f21, f22 = ph[2, 0, ch], ph[2, 1, ch], ph[2, 2, ch]
+                f00, f01, f02 = ph[0, 0, e], ph[0, 1, e], ph[0, 2, e]
+                f10, f11, f12 = ph[1, 0, e], ph[1, 1, e], ph[1, 2, e]
+                f20, f21, f22 = ph[2, 0, e], ph[2, 1, e], ph[2, 2, e]
             for col in range(s_dim):
                 a, b, c = u0[col], u1[col], u2[col]
                 o = out[col]
@@ -72,16 +75,17 @@ def phi_rows(out, src, ph, transposed, out_t):
         return
     if p == 3:
         for ch in range(n_ch):
+            e = ch // n_d
             u0, u1, u2 = src[ch], src[n_ch + ch], src[2 * n_ch + ch]
             o0, o1, o2 = out[ch], out[n_ch + ch], out[2 * n_ch + ch]
             if transposed:
-                f00, f01, f02 = ph[0, 0, ch], ph[1, 0, ch], ph[2, 0, ch]
-                f10, f11, f12 = ph[0, 1, ch], ph[1, 1, ch], ph[2, 1, ch]
-                f20, f21, f22 = ph[0, 2, ch], ph[1, 2, ch], ph[2, 2, ch]
+                f00, f01, f02 = ph[0, 0, e], ph[1, 0, e], ph[2, 0, e]
+                f10, f11, f12 = ph[0, 1, e], ph[1, 1, e], ph[2, 1, e]
+                f20, f21, f22 = ph[0, 2, e], ph[1, 2, e], ph[2, 2, e]
             else:
-                f00, f01, f02 = ph[0, 0, ch], ph[0, 1, ch], ph[0, 2, ch]
-                f10, f11, f12 = ph[1, 0, ch], ph[1, 1, ch], ph[1, 2, ch]
-                f20, f21, f22 = ph[2, 0, ch], ph[2, 1, ch], ph[2, 2, ch]
+                f00, f01, f02 = ph[0, 0, e], ph[0, 1, e], ph[0, 2, e]
+                f10, f11, f12 = ph[1, 0, e], ph[1, 1, e], ph[1, 2, e]
+                f20, f21, f22 = ph[2, 0, e], ph[2, 1, e], ph[2, 2, e]
             for col in range(s_dim):
                 a, b, c = u0[col], u1[col], u2[col]
                 o0[col] = f00 * a + f01 * b + f02 * c
@@ -90,13 +94,14 @@ def phi_rows(out, src, ph, transposed, out_t):
         return
     for q in range(p):
         for ch in range(n_ch):
+            e = ch // n_d
             r = q * n_ch + ch
             if out_t:
                 out[:, r] = 0.0
             else:
                 out[r, :] = 0.0
             for k in range(p):
-                f = ph[k, q, ch] if transposed else ph[q, k, ch]
+                f = ph[k, q, e] if transposed else ph[q, k, e]
                 if f != 0.0:
                     u = src[k * n_ch + ch]
                     if out_t:
@@ -110,12 +115,15 @@ def phi_rows(out, src, ph, transposed, out_t):
 
 def phi_vec(out, src, ph, transposed):
     """The same for one vector (S,)."""
-    p, n_ch = ph.shape[0], ph.shape[2]
+    p = ph.shape[0]
+    n_ch = src.shape[0] // p
+    n_d = n_ch // ph.shape[2]
     for q in range(p):
         for ch in range(n_ch):
+            e = ch // n_d
             acc = 0.0
             for k in range(p):
-                f = ph[k, q, ch] if transposed else ph[q, k, ch]
+                f = ph[k, q, e] if transposed else ph[q, k, e]
                 acc += f * src[k * n_ch + ch]
             out[q * n_ch + ch] = acc
 
@@ -237,7 +245,7 @@ def update(um, m, mm, b, kt, alpha):
 def filter_forward(phi, hc, pinf, rbar, noise, u_tape, b_tape, kt_tape, l_tape, a_tape, m_tape, store):
     """The filter over all distinct times (module notes): returns (Σ_i vᵀ S_f⁻¹ v, Σ_i log det L_f).
 
-    phi (T, p, p, n_ch): φ of the step into time i per chain (row 0 unused); hc (T, C): h_ℓ(t_i); pinf (S, S);
+    phi (T, p, p, C): φ_ℓ of the step into time i (row 0 unused); hc (T, C): h_ℓ(t_i); pinf (S, S);
     rbar (T, D): the mean residual at each time; noise (T, D): Σ_ε / m_i. With ``store`` the tapes of the adjoint
     are written at every i: U before the step, its lower triangle (T, S (S + 1) / 2), B and Kᵀ (T, D, S),
     L_f (T, D, D), α (T, D) and the mean before the step (T, S); without it only their first row is used, as

@@ -386,25 +386,31 @@ def statespace_lml(kernels: list[Kernel], cov: np.ndarray, noise: np.ndarray, da
 
 
 def _pertime_pieces(kernels, cov, data: StateSpaceData):
-    """The inputs of :mod:`gmrgp._engine.compiled`'s filter: φ (T, p, p, C D) of every step per chain, ∂φ / ∂ log ℓ
+    """The inputs of :mod:`gmrgp._engine.compiled`'s filter: φ_ℓ (T, p, p, C) of every step, ∂φ_ℓ / ∂ log ℓ_ℓ
     (T, p, p, C) and P∞ (S, S) of the state z = (A ⊗ I_p) x in the derivative-order-major layout (that module's
-    notes; p the largest order, a lower one padded with zeros)."""
+    notes; p the largest order, a lower one padded with zeros). φ is computed once per distinct step (a shared grid
+    has one or a few) and spread to the times."""
     forms = [state_space_form(k) for k in kernels]
     n_c, d = cov.shape[0], cov.shape[1]
     p = max(f.order for f in forms)
-    n_t = data.t.size
-    steps = np.diff(data.t, prepend=data.t[0])
-    phi = _scratch(data, "pt_phi", (n_t, p, p, n_c * d))
-    dphi = _scratch(data, "pt_dphi", (n_t, p, p, n_c))
+    steps, where = np.unique(np.diff(data.t, prepend=data.t[0]), return_inverse=True)
+    phi_u = np.zeros((steps.size, p, p, n_c))
+    dphi_u = np.zeros((steps.size, p, p, n_c))
     pinf = np.zeros((p, n_c, d, p, n_c, d))
-    for c, (k, form) in enumerate(zip(kernels, forms)):
+    groups: dict = {}
+    for c, f in enumerate(forms):  # the components of one Matérn order at once
+        groups.setdefault(id(f), (f, []))[1].append(c)
+    for form, cs in groups.values():
         q = form.order
-        s = (form.rate / k.lengthscale) * steps
-        tr = transition(form, s)  # (T, q, q)
-        phi[:, :q, :q, c * d: (c + 1) * d] = tr[..., None]
-        dphi[:, :q, :q, c] = transition_dlog(form, s, tr)
-        pinf[:q, c, :, :q, c, :] = form.p_inf[:, None, :, None] * cov[c][None, :, None, :]
+        s = np.array([form.rate / kernels[c].lengthscale for c in cs])[:, None] * steps  # (n, n_steps)
+        tr = transition(form, s)  # (n, n_steps, q, q)
+        phi_u[:, :q, :q, cs] = np.moveaxis(tr, 0, -1)
+        dphi_u[:, :q, :q, cs] = np.moveaxis(transition_dlog(form, s, tr), 0, -1)
+        for c in cs:
+            pinf[:q, c, :, :q, c, :] = form.p_inf[:, None, :, None] * cov[c][None, :, None, :]
     s_dim = p * n_c * d
+    phi = np.take(phi_u, where, axis=0, out=_scratch(data, "pt_phi", (data.t.size, p, p, n_c)))
+    dphi = np.take(dphi_u, where, axis=0, out=_scratch(data, "pt_dphi", (data.t.size, p, p, n_c)))
     return phi, dphi, pinf.reshape(s_dim, s_dim)
 
 
