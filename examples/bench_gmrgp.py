@@ -19,13 +19,12 @@ Prints a table and writes the numbers as JSON. BLAS is pinned to one thread (sma
 from __future__ import annotations
 
 import argparse
-import platform
 import time
 import warnings
 from pathlib import Path
 
 import numpy as np
-from _cli import check_outputs, cpu_flags, filter_kind, numpy_filter, positive_int, update_bench, write_json
+from _cli import check_outputs, cpu_flags, filter_kind, machine, numpy_filter, positive_int, update_bench, write_json
 from _common import PAPER_BOUNDS, timeit
 from _letters import via_points
 from _timing import format_table1, one_point_times
@@ -333,8 +332,7 @@ def main(argv=None) -> dict:
     print(format_table1({"letter B (5 x 200, 3 via)": table1["letter B"],
                          "peg-in-hole (3 x 100, 4 via)": table1["peg-in-hole"]}))
     result = {
-        "machine": {"python": platform.python_version(), "numpy": np.__version__, "processor": platform.machine(),
-                    "cpu_flags": flags},
+        "machine": machine(),
         "pipeline": pipeline,
         "statespace_filter": filter_kind(),
         "pipeline_numpy_filter": pipeline_numpy_filter,

@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import math
 import os
+import threading
 
 import numpy as np
 
@@ -48,8 +49,8 @@ ENV_VAR = "GMRGP_NUMBA"
 
 def phi_rows(out, src, ph, transposed, out_t):
     """out[(q, ch), :] = Σ_k c[q, k] src[(k, ch), :] with c = ph[:, :, ℓ] (Φ src) or its transpose (Φᵀ src), ℓ the
-    component of chain ch: rows of the same chain, contiguous (unrolled for p = 3, the Matérn 5/2 order). With ``out_t`` the result goes to out's
-    transpose (written by columns: cheaper than a product and a transpose)."""
+    component of chain ch: rows of the same chain, contiguous (unrolled for p = 3, the Matérn 5/2 order). With
+    ``out_t`` the result goes to out's transpose (written by columns: cheaper than a product and a transpose)."""
     p = ph.shape[0]
     n_ch = src.shape[0] // p
     n_d = n_ch // ph.shape[2]
@@ -423,6 +424,7 @@ def filter_backward(phi, dphi, hc, u_tape, b_tape, kt_tape, l_tape, a_tape, m_ta
 _HELPERS = ("phi_rows", "phi_vec", "pack", "unpack", "gain", "update", "innovation_adjoint", "observation_adjoint",
             "transition_adjoint")
 _STATE: dict = {}
+_LOCK = threading.Lock()
 
 
 def enabled() -> bool:
@@ -435,7 +437,9 @@ def enabled() -> bool:
 def _jitted():
     """The two functions compiled by numba (cached on disk, so a process pays the compile once per machine), or
     None without numba."""
-    if "jit" not in _STATE:
+    with _LOCK:
+        if "jit" in _STATE:
+            return _STATE["jit"]
         try:
             import numba
         except ImportError:
@@ -447,7 +451,7 @@ def _jitted():
             for name in _HELPERS:  # the kernels call them by their global names: compiled, they call compiled ones
                 space[name] = numba.njit(**opts)(space[name])
             _STATE["jit"] = (numba.njit(**opts)(filter_forward), numba.njit(**opts)(filter_backward))
-    return _STATE["jit"]
+        return _STATE["jit"]
 
 
 def kernels(compiled: bool = True):
