@@ -191,6 +191,25 @@ def test_the_cost_pages_measured_table_is_the_runs_file():
             assert direct[2] == str(r["direct"]["evaluations"])
 
 
+def test_the_pipeline_rows_are_the_runs_files():
+    """The real-B pipeline's hot-path row (docs/cost.md) and the letter-B row (docs/benchmarks.md) against the
+    bench_gmrgp.py runs they quote: the ratio to the paper's 111 s and the CPU times."""
+    real = data("bench_gmrgp_real_b.json")["pipeline"]
+    row = next(line for line in page("cost.md").splitlines() if line.startswith("| real-B pipeline (EM C = 6"))
+    measured = row.split("|")[3]
+    ratio, rest = measured.split("× in CPU time (", 1)
+    assert agrees(ratio, 111.0 / real["total_cpu_s"]), measured
+    assert agrees(rest.split(" ms")[0], 1e3 * real["total_cpu_s"]), measured
+    assert agrees(rest.split("EM ")[1].split(" ms")[0], 1e3 * real["em_cpu_s"]), measured
+    assert agrees(rest.split("MLE ")[1].split(" ms")[0], 1e3 * real["mle_cpu_s"]), measured
+    synthetic = data("bench_gmrgp.json")["pipeline"]
+    row = next(line for line in page("benchmarks.md").splitlines() if line.startswith("| letter-B pipeline: EM"))
+    cell = row.split("|")[2]
+    assert agrees(cell.split(" ms CPU")[0], 1e3 * synthetic["total_cpu_s"]), cell
+    assert f"{synthetic['em_iterations']:.0f} iterations" in row
+    assert f"({synthetic['mle_evaluations']:.0f} evaluations" in row
+
+
 @pytest.mark.parametrize("cell, values", [("1400 / 2780 / 1590 N/m", (1396.0, 2776.0, 1587.0)), ("65 %", (0.65,)),
                                           ("−3.4 cm (collides)", (-0.034,)), ("1 680 / 7 580", (1681.6, 7576.8)),
                                           ("95.7", (95.726,)), ("0.3°, 0.6 mm", (0.2806, 5.56e-4))])
