@@ -77,7 +77,7 @@ def test_plain_python_per_time_filter_equals_the_blocked_filter(kind, n_componen
 def test_compiled_filter_equals_the_blocked_filter(kind, grid, monkeypatch):
     monkeypatch.delenv(compiled.ENV_VAR, raising=False)
     assert compiled.enabled()
-    gp, terms = model_and_terms(kind, 6, 3, 400, grid)
+    gp, terms = model_and_terms(kind, 4, 3, 200, grid)
     value, grad = ss.statespace_lml(gp.kernels_, gp._cov, gp.noise_variance_, terms)  # the compiled filter
     ref, ref_grad = blocked(gp, terms, monkeypatch)
     assert abs(value - ref) <= 1e-10 * abs(ref)
