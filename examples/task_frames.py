@@ -44,13 +44,21 @@ VIA_VARIANCE = 1e-6  # m², every via-point (1 mm standard deviation)
 TASK = 150  # samples (t <= 15 s): the demonstrations have passed both frames; after it they retract anywhere
 METHODS = ("GMR", "TP-GMR", "GMR-based GP + origin", "ProMP + origin",
            "TP GMR-based GP + start", "GMR-based GP + start + origin", "ProMP + start + origin",
-           "GMR (pose)", "TP-GMR (pose)")
+           "GMR (pose)", "TP-GMR (pose)", "TP-GMR (pose, joint EM)", "TP GMR-based GP (pose) + start",
+           "GMR-based GP (pose) + start + origin")
 POSE_ROWS = (1, 2, 3, 4, 5, 6, 7)  # position and quaternion (w, x, y, z) rows of the file
 SETTING = {"GMR": "no via-point, no frame", "TP-GMR": "frames",
            "GMR-based GP + origin": "frames", "ProMP + origin": "frames",
            "TP GMR-based GP + start": "frames + start", "GMR-based GP + start + origin": "frames + start",
            "ProMP + start + origin": "frames + start", "GMR (pose)": "no via-point, no frame",
-           "TP-GMR (pose)": "frames (rotating poses)"}
+           "TP-GMR (pose)": "frames (rotating poses)", "TP-GMR (pose, joint EM)": "frames (rotating poses)",
+           "TP GMR-based GP (pose) + start": "frames + start pose",
+           "GMR-based GP (pose) + start + origin": "frames + start pose"}
+VIA_ROTATION_VARIANCE = 1e-4  # rad², a via-pose's orientation (0.01 rad standard deviation, as examples/pose.py)
+FREE_ROTATION_VARIANCE = 1e2  # rad²: the origin via-point of the plain pose GP fixes its position only
+GP_STRIDE = 2  # the pose GPs' hyperparameters on every other sample (examples/pose.py)
+#: time windows of the per-window errors (sample ranges): the approach, the two frames, the retraction
+WINDOWS = {"0-5 s": (0, 50), "5-10 s": (50, 100), "10-15 s": (100, 150), "15-20 s": (150, 200)}
 
 
 def pass_time(t: np.ndarray, demos: list[np.ndarray], origins: list[np.ndarray]) -> float:
@@ -77,12 +85,41 @@ def fit_fold(demos: gmrgp.TaskDemonstrations, train: list[int], n_components: in
 
 def fit_pose_fold(x_list: list[np.ndarray], poses: list[np.ndarray], frames: list, train: list[int],
                   n_components: int) -> dict:
-    """The pose models of one fold: TP-GMR on poses (a PoseGMM per frame) and the frame-free PoseGMR."""
+    """The pose models of one fold: TP-GMR on poses (a PoseGMM per frame), the joint task-parameterized pose GMM
+    and its GMR-based GP, the frame-free PoseGMR and its GMR-based GP."""
     x = np.vstack([x_list[k] for k in train])
     y = np.vstack([poses[k] for k in train])
-    tp = gmrgp.TaskParameterizedPoseGMR(n_components, max_iter=300).fit(x, y, [frames[k] for k in train])
+    fr = [frames[k] for k in train]
+    n = x_list[train[0]].shape[0]
+    keep = np.concatenate([np.arange(m * n, (m + 1) * n, GP_STRIDE) for m in range(len(train))])
+    tp = gmrgp.TaskParameterizedPoseGMR(n_components, max_iter=300).fit(x, y, fr)
     gmr = gmrgp.PoseGMR(gmrgp.PoseGMM(n_components, max_iter=300).fit(np.hstack([x, y]), n_demos=len(train)))
-    return {"tp_pose": tp, "gmr_pose": gmr}
+    joint = gmrgp.TaskParameterizedPoseGMM(n_components, max_iter=300).fit(x, y, fr)
+    with warnings.catch_warnings():  # bounds hit by components that do not matter are recorded in fit_result_
+        warnings.simplefilter("ignore", gmrgp.BoundWarning)
+        joint_gp = gmrgp.TaskParameterizedPoseGMRGP(joint).fit(x[keep], y[keep], fr)
+        gp = gmrgp.PoseGMRGP(gmr).fit(x[keep], y[keep])
+    return {"tp_pose": tp, "gmr_pose": gmr, "tp_pose_joint": joint, "tp_pose_gp": joint_gp, "gp_pose": gp,
+            "tp_pose_em_iterations": int(joint.n_iter_)}
+
+
+def predict_pose_fold(models: dict, t: np.ndarray, frames, start: np.ndarray, origin_t: float,
+                      origin: np.ndarray) -> dict[str, np.ndarray]:
+    """The pose methods' predicted poses (200, 7) of a held-out demonstration (its pose frames, its start pose)."""
+    via = np.diag([VIA_VARIANCE] * 3 + [VIA_ROTATION_VARIANCE] * 3)
+    free = np.diag([VIA_VARIANCE] * 3 + [FREE_ROTATION_VARIANCE] * 3)
+    plain = models["gp_pose"]
+    prior_at_origin = plain.predict(np.array([[origin_t]]))[0][0]
+    both = np.vstack([start, np.concatenate([origin, prior_at_origin[3:]])])
+    return {
+        "GMR (pose)": models["gmr_pose"].predict(t)[0],
+        "TP-GMR (pose)": models["tp_pose"].predict(t, frames)[0],
+        "TP-GMR (pose, joint EM)": models["tp_pose_joint"].gmr_at(frames).predict(t)[0],
+        "TP GMR-based GP (pose) + start": models["tp_pose_gp"].condition(t[:1], start[None], via[None],
+                                                                         frames=frames).predict(t)[0],
+        "GMR-based GP (pose) + start + origin": plain.condition(np.vstack([t[:1], [[origin_t]]]), both,
+                                                                np.stack([via, free])).predict(t)[0],
+    }
 
 
 def predict_fold(models: dict, t: np.ndarray, frames: gmrgp.TaskFrames, start: np.ndarray) -> dict[str, np.ndarray]:
@@ -106,9 +143,11 @@ def fold_metrics(pred: np.ndarray, truth: np.ndarray, frames: gmrgp.TaskFrames, 
     err = np.linalg.norm(pred[:, :3] - truth, axis=1)
     out = {"rmse_m": float(np.sqrt(np.mean(err**2))), "rmse_task_m": float(np.sqrt(np.mean(err[:TASK] ** 2))),
            "closest_to_frame_origin_m": [float(np.linalg.norm(pred[:, :3] - b, axis=1).min()) for b in frames.b]}
+    out["rmse_window_m"] = {w: float(np.sqrt(np.mean(err[a:b] ** 2))) for w, (a, b) in WINDOWS.items()}
     if pred.shape[1] == 7:
         e = gmrgp.pose_eval.pose_errors(pred, pose)
-        out.update(angle_median_deg=e.angle_median_deg, angle_mean_deg=e.angle_mean_deg)
+        out.update(angle_median_deg=e.angle_median_deg, angle_mean_deg=e.angle_mean_deg,
+                   angle_window_mean_deg={w: float(np.degrees(e.angle[a:b].mean())) for w, (a, b) in WINDOWS.items()})
     return out
 
 
@@ -125,8 +164,8 @@ def run(demos: gmrgp.TaskDemonstrations, poses: gmrgp.TaskDemonstrations, folds:
         models = fit_fold(demos, train, n_components)
         fold = predict_fold(models, t, demos.frames[i], demos.y[i][0])
         pose_models = fit_pose_fold(poses.x, poses.y, pose_frames, train, n_components)
-        fold["GMR (pose)"] = pose_models["gmr_pose"].predict(t)[0]
-        fold["TP-GMR (pose)"] = pose_models["tp_pose"].predict(t, pose_frames[i])[0]
+        fold.update(predict_pose_fold(pose_models, t, pose_frames[i], poses.y[i][0], models["t_pass"],
+                                      demos.frames[i].b[0]))
         preds.update({f"{name}/{i}": p for name, p in fold.items()})
         out.append({"held_out": i, "pass_time_s": models["t_pass"], "fit_s": time.perf_counter() - t0,
                     "methods": {name: fold_metrics(p, demos.y[i], demos.frames[i], poses.y[i])
@@ -134,7 +173,10 @@ def run(demos: gmrgp.TaskDemonstrations, poses: gmrgp.TaskDemonstrations, folds:
         fits.append({"held_out": i, "tp_lengthscales_s": models["tp_gp"].lengthscales_.tolist(),
                      "tp_noise_variance_m2": models["tp_gp"].noise_variance_.tolist(),
                      "gp_lengthscales_s": models["gp"].lengthscales_.tolist(),
-                     "tp_em_iterations": int(models["tp"].n_iter_)})
+                     "tp_em_iterations": int(models["tp"].n_iter_),
+                     "tp_pose_em_iterations": pose_models["tp_pose_em_iterations"],
+                     "tp_pose_gp_lengthscales_s": pose_models["tp_pose_gp"].lengthscales_.tolist(),
+                     "tp_pose_gp_noise_variance": pose_models["tp_pose_gp"].noise_variance_.tolist()})
     return out, preds, fits
 
 
@@ -151,7 +193,36 @@ def summary(folds: list[dict]) -> dict:
             res[name]["angle_median_deg_median"] = float(np.median([f["methods"][name]["angle_median_deg"]
                                                                      for f in folds]))
             res[name]["angle_mean_deg_mean"] = float(np.mean([f["methods"][name]["angle_mean_deg"] for f in folds]))
+        res[name]["rmse_window_m_mean"] = {w: float(np.mean([f["methods"][name]["rmse_window_m"][w] for f in folds]))
+                                           for w in WINDOWS}
+        if "angle_window_mean_deg" in folds[0]["methods"][name]:
+            res[name]["angle_window_mean_deg_mean"] = {
+                w: float(np.mean([f["methods"][name]["angle_window_mean_deg"][w] for f in folds])) for w in WINDOWS}
     return res
+
+
+#: the targets' comparisons: (model, reference, quantity)
+TARGETS = {"position": ("TP GMR-based GP (pose) + start", "GMR-based GP + start + origin"),
+           "orientation": ("TP GMR-based GP (pose) + start", "GMR-based GP (pose) + start + origin")}
+
+
+def target_ratios(res: dict) -> dict:
+    """The task-parameterized pose GMR-based GP's errors over its references' (frames + start): the position RMSE
+    over the plain GMR-based GP's, the orientation error over the plain pose GMR-based GP's; over the whole motion
+    (mean and median over the folds) and per time window (means over the folds)."""
+    (model, ref_p), (_, ref_o) = TARGETS["position"], TARGETS["orientation"]
+    m, p, o = res[model], res[ref_p], res[ref_o]
+    return {
+        "model": model, "position_reference": ref_p, "orientation_reference": ref_o,
+        "position_rmse_mean": m["rmse_m_mean"] / p["rmse_m_mean"],
+        "position_rmse_median": m["rmse_m_median"] / p["rmse_m_median"],
+        "position_rmse_task": m["rmse_task_m_mean"] / p["rmse_task_m_mean"],
+        "position_rmse_window": {w: m["rmse_window_m_mean"][w] / p["rmse_window_m_mean"][w] for w in WINDOWS},
+        "orientation_mean": m["angle_mean_deg_mean"] / o["angle_mean_deg_mean"],
+        "orientation_median": m["angle_median_deg_median"] / o["angle_median_deg_median"],
+        "orientation_window": {w: m["angle_window_mean_deg_mean"][w] / o["angle_window_mean_deg_mean"][w]
+                               for w in WINDOWS},
+    }
 
 
 # ---------------------------------------------------------------------------------------------------- figure
@@ -239,7 +310,8 @@ def main(argv=None) -> dict:
         results, preds, fits = run(demos, poses, folds, args.components, progress=not args.no_progress)
     data = {"data": FILE, "n_demos": len(demos), "n_components": args.components, "via_variance_m2": VIA_VARIANCE,
             "outputs": "position (m); pose methods: position and quaternion (w, x, y, z)", "folds": results,
-            "fits": fits, "summary": summary(results)}
+            "fits": fits, "summary": summary(results), "windows": {w: list(r) for w, r in WINDOWS.items()}}
+    data["target_ratios"] = target_ratios(data["summary"])
     with gmrgp.io.atomic_write(args.out / "predictions.npz") as f:
         np.savez(f, held_out=np.stack(demos.y), held_out_poses=np.stack(poses.y), convention="wxyz",
                  t=demos.x[0][:, 0], **preds)

@@ -52,7 +52,9 @@ from .frames import (
     TaskFrames,
     TaskParameterizedGMM,
     TaskParameterizedGMRGP,
+    TaskParameterizedPoseGMM,
     TaskParameterizedPoseGMR,
+    TaskParameterizedPoseGMRGP,
     Transformed,
     pose_frames_from_affine,
 )
@@ -74,7 +76,7 @@ __all__ = [
     "manifolds", "pose_eval", "PoseChart", "PoseGMM", "PoseGMR", "PoseGMRGP",
     # task frames
     "TaskFrames", "TaskParameterizedGMM", "TaskParameterizedGMRGP", "PoseTaskFrames", "TaskParameterizedPoseGMR",
-    "pose_frames_from_affine", "Transformed",
+    "TaskParameterizedPoseGMM", "TaskParameterizedPoseGMRGP", "pose_frames_from_affine", "Transformed",
     # your demonstrations
     "read_demos", "Demonstrations", "DemoFileError", "read_struct_demos", "read_task_demos", "TaskDemonstrations",
     "align_demos", "Alignment", "dtw", "select_n_components", "ComponentSelection",

@@ -21,7 +21,7 @@ from .manifolds import (
     log_map,
 )
 
-__all__ = ["PoseGMM", "pose_log", "pose_exp"]
+__all__ = ["PoseGMM", "pose_log", "pose_exp"]  # also pose_log_densities, pose_m_step, pose_start: the pose mixtures' EM
 
 
 def pose_log(z: np.ndarray, base: np.ndarray, n_euclidean: int) -> np.ndarray:
@@ -56,30 +56,87 @@ def check_pose_rows(y, name: str, n_cols: int | None, orientation: bool, n_rows:
 _FITTED = ("reg_", "mixture_", "orientations_")
 
 
+def pose_log_densities(xe: np.ndarray, q: np.ndarray, means_e: np.ndarray, bases: np.ndarray, chols: np.ndarray,
+                       reg: np.ndarray) -> np.ndarray:
+    """log N(Log_μℓ(z_i) | 0, Σ_ℓ) + log f_ℓ of every sample and component, shape (n, C): the tangent Gaussians at
+    the components' means (Calinon 2020, eq. 10) with the penalty of :func:`gmrgp._engine.em.log_penalty`.
+
+    xe (n, d) Euclidean columns, q (n, 4) quaternions; means_e (C, d), bases (C, 4), chols (C, d + 3, d + 3) the
+    Cholesky factors of the tangent covariances; reg (d + 3,). The E-step of :class:`PoseGMM` and of every mixture
+    built of pose Gaussians (the task-parameterized one, :mod:`gmrgp.frames.tp_pose_gmm`).
+    """
+    zero = np.zeros((1, chols.shape[1]))
+    out = np.empty((xe.shape[0], bases.shape[0]))
+    for k in range(bases.shape[0]):  # loop over components, vectorised over samples
+        u = np.hstack([xe - means_e[k], log_map(q, bases[k])])  # Log_μℓ(z), Calinon 2020 eq. 10
+        out[:, k] = log_gaussian(u, zero, chols[k:k + 1])[:, 0]
+    out += log_penalty(chols, reg)
+    return out
+
+
 def _pose_estep(xe, q, weights, means_e, bases, covs, reg, jitter):
     """Log-responsibilities (n, C) and the mean penalised log-likelihood of the tangent Gaussians."""
-    chols = cholesky_stack(covs, jitter)
-    zero = np.zeros((1, covs.shape[1]))
-    joint = np.empty((xe.shape[0], weights.size))
-    logw = em.log_weights(weights)
-    for k in range(weights.size):  # loop over components, vectorised over samples
-        u = np.hstack([xe - means_e[k], log_map(q, bases[k])])  # Log_μℓ(z), Calinon 2020 eq. 10
-        joint[:, k] = log_gaussian(u, zero, chols[k:k + 1])[:, 0] + logw[k]
-    joint += log_penalty(chols, reg)
+    joint = pose_log_densities(xe, q, means_e, bases, cholesky_stack(covs, jitter), reg)
+    joint += em.log_weights(weights)
     return em.normalise(joint)
 
 
-def _pose_mstep(xe, q, log_resp, reg, means_e, bases, covs):
-    """The weights, the Euclidean means, the base quaternions (weighted Fréchet means) and the tangent scatter at
-    them + R, a component that holds no sample unchanged."""
-    resp, nk, alive = em.responsibility_sums(log_resp)
+def pose_m_step(xe: np.ndarray, q: np.ndarray, resp: np.ndarray, nk: np.ndarray, alive: np.ndarray, reg: np.ndarray,
+                means_e: np.ndarray, bases: np.ndarray,
+                covs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The manifold M-step of pose Gaussians given the responsibilities (n, C), their sums N_c and the components
+    that hold samples (:func:`gmrgp._engine.em.responsibility_sums`): the Euclidean means, the base quaternions
+    (weighted Fréchet means, Calinon 2020 eq. 7, from the previous bases) and the tangent scatter at them + R; a
+    component that holds no sample unchanged. Returns new (means_e, bases, covs)."""
     means_e, bases, covs = means_e.copy(), bases.copy(), covs.copy()
     for k in np.flatnonzero(alive):
         means_e[k] = resp[:, k] @ xe / nk[k]
         bases[k] = frechet_mean(q, resp[:, k], start=bases[k])  # weighted Fréchet mean, Calinon 2020 eq. 7
         u = np.hstack([xe - means_e[k], log_map(q, bases[k])])
         covs[k] = (resp[:, k, None] * u).T @ u / nk[k] + np.diag(reg)
-    return em.mixture_weights(nk, xe.shape[0]), means_e, bases, em.symmetrised(covs)
+    return means_e, bases, em.symmetrised(covs)
+
+
+def _pose_mstep(xe, q, log_resp, reg, means_e, bases, covs):
+    """The weights, the Euclidean means, the base quaternions (weighted Fréchet means) and the tangent scatter at
+    them + R, a component that holds no sample unchanged."""
+    resp, nk, alive = em.responsibility_sums(log_resp)
+    return (em.mixture_weights(nk, xe.shape[0]),) + pose_m_step(xe, q, resp, nk, alive, reg, means_e, bases, covs)
+
+
+def pose_regularisation(tangent: np.ndarray, reg: float | None, n_inputs: int) -> np.ndarray:
+    """The tangent regularisation of :class:`PoseGMM` (``reg`` of its docstring) from the data's tangent vectors
+    (n, d + 3) at their mean pose: ``reg`` · 1, or, for None, 1e-6 times each input's variance and the mean variance
+    of the Euclidean outputs and of the rotation vectors on their blocks."""
+    d = tangent.shape[1]
+    if reg is not None:
+        return np.full(d, reg)
+    var = np.var(tangent, axis=0)
+    ni, ne = n_inputs, d - 3
+    out = _scales.GMM_REG * var
+    out[ni:ne] = _scales.GMM_REG * var[ni:ne].mean() if ne > ni else out[ni:ne]
+    out[ne:] = _scales.GMM_REG * var[ne:].mean()
+    return out
+
+
+def pose_start(xe: np.ndarray, q: np.ndarray, labels: np.ndarray, n_components: int,
+               reg: np.ndarray | None, n_inputs: int, reg_setting: float | None = None):
+    """The start of pose EM from hard labels (:func:`gmrgp._engine.em.moments_from_labels`): each cluster's mean
+    pose and its samples' tangent scatter there. ``reg``: the regularisation, or None for
+    :func:`pose_regularisation` of the data (``reg_setting``, ``n_inputs``). Returns (weights, means_e, bases, covs),
+    reg."""
+    centre = frechet_mean(q)
+    tangent_all = np.hstack([xe - xe.mean(0), log_map(q, centre)])
+    if reg is None:
+        reg = pose_regularisation(tangent_all, reg_setting, n_inputs)
+
+    def cluster(mask):  # a cluster's mean pose and its samples' tangent vectors there
+        mean_e, base = xe[mask].mean(0), frechet_mean(q[mask])
+        return (mean_e, base), np.hstack([xe[mask] - mean_e, log_map(q[mask], base)])
+
+    weights, locations, covs = em.moments_from_labels(labels, n_components, reg, cluster, (xe.mean(0), centre),
+                                                      np.cov(tangent_all.T))
+    return (weights, np.stack([m for m, _ in locations]), np.stack([b for _, b in locations]), covs), reg
 
 
 class PoseGMM(FittedCheck):
@@ -160,17 +217,6 @@ class PoseGMM(FittedCheck):
         return self.n_euclidean + (4 if self.orientation else 0)
 
     # ------------------------------------------------------------------ fitting
-    def _regularisation(self, x: np.ndarray, tangent: np.ndarray) -> np.ndarray:
-        d = tangent.shape[1]
-        if self.reg is not None:
-            return np.full(d, self.reg)
-        var = np.var(tangent, axis=0)
-        ni, ne = self.n_inputs, d - 3
-        out = _scales.GMM_REG * var
-        out[ni:ne] = _scales.GMM_REG * var[ni:ne].mean() if ne > ni else out[ni:ne]
-        out[ne:] = _scales.GMM_REG * var[ne:].mean()
-        return out
-
     def fit(self, X: ArrayLike, n_demos: int | None = None) -> PoseGMM:
         """Fit by EM on the manifold (k-bins start) and return the fitted model.
 
@@ -213,17 +259,7 @@ class PoseGMM(FittedCheck):
             raise ValueError(f"X has {n} samples, which does not split into n_demos={n_demos} demonstrations of equal "
                              f"length of at least n_components={c} samples")
         xe, q = z[:, :ne], z[:, ne:]
-        centre = frechet_mean(q)
-        tangent_all = np.hstack([xe - xe.mean(0), log_map(q, centre)])
-        reg = self._regularisation(xe, tangent_all)
-
-        def cluster(mask):  # a cluster's mean pose and its samples' tangent vectors there
-            mean_e, base = xe[mask].mean(0), frechet_mean(q[mask])
-            return (mean_e, base), np.hstack([xe[mask] - mean_e, log_map(q[mask], base)])
-
-        weights, locations, covs = em.moments_from_labels(kbins_labels(n, n_demos, c), c, reg, cluster,
-                                                          (xe.mean(0), centre), np.cov(tangent_all.T))
-        start = weights, np.stack([m for m, _ in locations]), np.stack([b for _, b in locations]), covs
+        start, reg = pose_start(xe, q, kbins_labels(n, n_demos, c), c, None, self.n_inputs, self.reg)
         jitter = self.reg or 0.0
         run = em.run(lambda p: _pose_estep(xe, q, *p, reg, jitter), lambda r, p: _pose_mstep(xe, q, r, reg, *p[1:]),
                      start, tol=self.tol, max_iter=self.max_iter, min_iter=self.min_iter)
