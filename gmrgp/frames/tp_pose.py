@@ -156,7 +156,7 @@ def pose_frames_from_affine(frames: TaskFrames, n_euclidean: int = 3, atol: floa
 
 
 def gaussian_product_on_poses(means: np.ndarray, covs: np.ndarray, n_euclidean: int, max_iter: int = 30,
-                              tol: float = 1e-12, n_shared: int = 0) -> tuple[np.ndarray, np.ndarray]:
+                              tol: float = 1e-12) -> tuple[np.ndarray, np.ndarray]:
     """The product of P Gaussians on R^d × S³ per point (Calinon 2020, eq. 11–12), by Gauss-Newton.
 
     Parameters
@@ -168,11 +168,6 @@ def gaussian_product_on_poses(means: np.ndarray, covs: np.ndarray, n_euclidean: 
     n_euclidean : int
     max_iter, tol
         Iterations and the step (norm of the tangent update) at which they stop.
-    n_shared : int
-        The first ``n_shared`` (Euclidean) coordinates have the same marginal in every Gaussian (the inputs of a
-        task-parameterized component) and count once: the product is N(x) Π_j N_j(rest | x), i.e. the frames'
-        product divided by that marginal P − 1 times (in information form Σ_j Λ_j − (P − 1) Λ_x, exact for
-        Gaussians; the marginal of the result on those coordinates is the shared one). 0: the plain product.
 
     Returns
     -------
@@ -184,10 +179,6 @@ def gaussian_product_on_poses(means: np.ndarray, covs: np.ndarray, n_euclidean: 
     if means.shape[0] == 1:
         return means[0].copy(), covs[0].copy()
     mu = means[0].copy()
-    s = n_shared
-    if s:  # the shared marginal's precision Λ_x, embedded: subtracted P − 1 times
-        shared = np.zeros(covs.shape[1:])
-        shared[:, :s, :s] = np.linalg.inv(covs[0][:, :s, :s])
     for _ in range(max_iter):
         lam_sum, info = 0.0, 0.0
         for m, c in zip(means, covs):  # frames: the short axis
@@ -197,11 +188,6 @@ def gaussian_product_on_poses(means: np.ndarray, covs: np.ndarray, n_euclidean: 
             u = np.concatenate([m[:, :d] - mu[:, :d], log_map(m[:, d:], mu[:, d:])], axis=1)
             lam_sum = lam_sum + lam
             info = info + np.einsum("nij,nj->ni", lam, u)
-        if s:
-            u = np.zeros(info.shape)
-            u[:, :s] = means[0][:, :s] - mu[:, :s]
-            lam_sum = lam_sum - (means.shape[0] - 1) * shared
-            info = info - (means.shape[0] - 1) * np.einsum("nij,nj->ni", shared, u)
         step = np.linalg.solve(lam_sum, info[..., None])[..., 0]
         mu = pose_exp(step, mu, d)
         if np.abs(step).max() < tol:

@@ -20,9 +20,9 @@ frame this is :class:`~gmrgp.PoseGMM`, operation for operation (tested).
 
 Reproduction at new frames (:meth:`TaskParameterizedPoseGMM.mixture_at`): frame j's component c moves to the world
 as (μ_c^x, R_j μ_cj^X + b_j, q_j ⊗ μ_cj^q) with tangent covariance A_j Σ_cj A_jᵀ, A_j = diag(I, R_j, R(q_j)); the P
-Gaussians are multiplied on R^{n_in + d} × S³ per component (Gauss-Newton in the tangent space at the product's mean,
-each precision transported there), their input marginal counted once
-(:func:`gmrgp.frames.tp_pose.gaussian_product_on_poses` with ``n_shared``). The result is a :class:`~gmrgp.PoseGMM`
+Gaussians are multiplied on R^{n_in + d} × S³ per component, their input marginal counted once
+(:func:`product_with_inputs`: the product of the frames' conditionals given the inputs, by Gauss-Newton in the
+tangent space at the product's mean with each precision transported there, then the shared input marginal). The result is a :class:`~gmrgp.PoseGMM`
 in world coordinates, whose :class:`~gmrgp.PoseGMR` is TP-GMR on poses and on which the GMR-based GP is built
 (:mod:`gmrgp.frames.tp_pose_gp`).
 """
@@ -41,8 +41,8 @@ from .._engine.em import cholesky_stack, kbins_labels, log_gaussian, log_penalty
 from .._engine.linalg import IllConditionedError
 from ..models.gmm import GaussianMixture
 from ..pose.gmm import PoseGMM, check_pose_rows, pose_log_densities, pose_m_step, pose_start
-from ..pose.gmr import PoseGMR
-from ..pose.manifolds import canonical, matrix_from_quaternion, quaternion_product
+from ..pose.gmr import PoseGMR, rotate_tangent_block
+from ..pose.manifolds import canonical, matrix_from_quaternion, quaternion_product, transport_matrix
 from .tp import check_demo_count
 from .tp_pose import PoseTaskFrames, gaussian_product_on_poses
 
@@ -135,12 +135,60 @@ def decoupled(covs: np.ndarray, n_in: int, ne: int) -> np.ndarray:
     return out
 
 
+def product_with_inputs(means: np.ndarray, covs: np.ndarray, n_in: int,
+                        n_euclidean: int) -> tuple[np.ndarray, np.ndarray]:
+    """The product over P Gaussians on R^{n_in} × R^d × S³ that share their input marginal N(x | μ^x, Σ^xx), the
+    input counted once: N(x | μ^x, Σ^xx) Π_j N_j(y | x), per point.
+
+    Each Gaussian's conditional given x is linear in x in the tangent space at its mean: at x = μ^x its mean is the
+    Gaussian's own (y part), its covariance Σ̂_j = Σ_j^yy − G_j Σ_j^xy with G_j = Σ_j^yx (Σ^xx)⁻¹. Their product at
+    μ^x is the product on R^d × S³ (:func:`gmrgp.frames.tp_pose.gaussian_product_on_poses`: Gauss-Newton in the
+    tangent space at its mean ŷ): Σ̂ = (Σ_j Λ_j)⁻¹ with Λ_j = (A_j Σ̂_j A_jᵀ)⁻¹, A_j = diag(I, P_j) (P_j the transport
+    to ŷ), and its gain G = Σ̂ Σ_j Λ_j A_j G_j (Calinon 2016, eq. 11 on the conditionals, as
+    :class:`~gmrgp.TaskParameterizedGMM`'s product). The joint returned is (μ^x, ŷ) with covariance
+    [[Σ^xx, Σ^xx Gᵀ], [G Σ^xx, Σ̂ + G Σ^xx Gᵀ]] in the tangent space at it.
+
+    Parameters
+    ----------
+    means : ndarray, shape (P, N, n_in + d + 4)
+    covs : ndarray, shape (P, N, n_in + d + 3, n_in + d + 3)
+        Tangent covariances; the input blocks equal across the P Gaussians.
+    n_in, n_euclidean : int
+        Inputs and Euclidean outputs (d).
+
+    Returns
+    -------
+    mean : ndarray, shape (N, n_in + d + 4)
+    cov : ndarray, shape (N, n_in + d + 3, n_in + d + 3)
+    """
+    i, o, d = slice(0, n_in), slice(n_in, None), n_euclidean
+    sxx = covs[0][:, i, i]
+    gains = np.swapaxes(np.linalg.solve(sxx[None], np.swapaxes(covs[:, :, o, i], -1, -2)), -1, -2)  # (P, N, D, n_in)
+    cond = em.symmetrised(covs[:, :, o, o] - gains @ np.swapaxes(covs[:, :, o, i], -1, -2))
+    y_mean, y_cov = gaussian_product_on_poses(means[:, :, n_in:], cond, d)
+    if means.shape[0] == 1:
+        gain = gains[0]
+    else:
+        info_gain = 0.0
+        for m, c, g in zip(means, cond, gains):  # frames: the short axis
+            p = transport_matrix(m[:, n_in + d:], y_mean[:, d:])
+            a = np.broadcast_to(np.eye(d + 3), p.shape[:1] + (d + 3, d + 3)).copy()
+            a[:, d:, d:] = p
+            info_gain = info_gain + np.linalg.solve(rotate_tangent_block(c, p, d), a @ g)  # Λ_j A_j G_j
+        gain = y_cov @ info_gain
+    cross = gain @ sxx  # Σ^yx, (N, D, n_in)
+    cov = np.empty(covs.shape[1:])
+    cov[:, i, i], cov[:, o, i], cov[:, i, o] = sxx, cross, np.swapaxes(cross, -1, -2)
+    cov[:, o, o] = em.symmetrised(y_cov + cross @ np.swapaxes(gain, -1, -2))
+    return np.concatenate([means[0][:, i], y_mean], axis=1), cov
+
+
 def product_at(weights: np.ndarray, means_e: np.ndarray, bases: np.ndarray, covs: np.ndarray, frames: PoseTaskFrames,
                n_in: int, block_diagonal: bool = False) -> PoseGMM:
     """The world mixture at ``frames`` (module docstring): every component's frames moved to the world and
-    multiplied on R^{n_in + d} × S³, the input marginal counted once. ``block_diagonal``: each frame's Gaussian
-    with the position–rotation block of its covariance given the inputs set to zero before the product
-    (:func:`decoupled`)."""
+    multiplied on R^{n_in + d} × S³, the input marginal counted once (:func:`product_with_inputs`).
+    ``block_diagonal``: each frame's Gaussian with the position–rotation block of its covariance given the inputs set
+    to zero before the product (:func:`decoupled`)."""
     d = frames.n_euclidean
     ne = n_in + d
     if block_diagonal:
@@ -152,9 +200,8 @@ def product_at(weights: np.ndarray, means_e: np.ndarray, bases: np.ndarray, covs
         world_means.append(np.hstack([means_e[j][:, :n_in], means_e[j][:, n_in:] @ frames.R[j].T + frames.b[j],
                                       quaternion_product(frames.q[j], bases[j])]))
         world_covs.append(a @ covs[j] @ a.T)
-    mean, cov = gaussian_product_on_poses(np.stack(world_means), np.stack(world_covs), ne, n_shared=n_in)
-    mixture = GaussianMixture.from_params(weights, np.hstack([mean[:, :ne], np.zeros((weights.size, 3))]),
-                                          em.symmetrised(cov))
+    mean, cov = product_with_inputs(np.stack(world_means), np.stack(world_covs), n_in, d)
+    mixture = GaussianMixture.from_params(weights, np.hstack([mean[:, :ne], np.zeros((weights.size, 3))]), cov)
     return PoseGMM.from_params(mixture, canonical(mean[:, ne:]), n_inputs=n_in)
 
 
