@@ -158,6 +158,7 @@ def test_the_block_diagonal_product_drops_only_the_conditional_coupling():
         assert np.linalg.eigvalsh(o).min() > 0
 
 
+@pytest.mark.slow  # about 5 s: two fits of the GP
 def test_one_identity_frame_is_the_pose_gmr_based_gp():
     x, y, _ = demos(np.random.default_rng(5))
     tp = TaskParameterizedPoseGMM(3).fit(x, y, [IDENTITY] * N_DEMOS)
@@ -175,35 +176,52 @@ def test_one_identity_frame_is_the_pose_gmr_based_gp():
         np.testing.assert_allclose(a, b, rtol=1e-7, atol=1e-10)
 
 
-def test_moving_demonstrations_and_frames_together_moves_the_prediction():
-    rng = np.random.default_rng(6)
+def moved_world(seed):
+    """Demonstrations and their frames, the same moved by a rigid motion (R, p, r), and a new situation."""
+    rng = np.random.default_rng(seed)
     x, y, frames = demos(rng)
     r = random_quaternion(rng)
     rot, shift = matrix_from_quaternion(r), np.array([0.4, -0.2, 0.7])
     y_moved = np.hstack([y[:, :3] @ rot.T + shift, quaternion_product(r, y[:, 3:])])
     moved = [f.moved(rot, shift, r) for f in frames]
-    new = PoseTaskFrames(frames[0].R, frames[0].b + 0.1, frames[1].q)  # a new situation
+    new = PoseTaskFrames(frames[0].R, frames[0].b + 0.1, frames[1].q)
+    return x, (y, frames), (y_moved, moved), (rot, shift, r), new
+
+
+def assert_moved(m, c, m0, c0, rot, shift, r, tol):
+    a = np.zeros((6, 6))
+    a[:3, :3], a[3:, 3:] = rot, rot
+    np.testing.assert_allclose(m[:, :3], m0[:, :3] @ rot.T + shift, atol=tol)
+    assert geodesic_angle(m[:, 3:], quaternion_product(r, m0[:, 3:])).max() < tol
+    np.testing.assert_allclose(c, a @ c0 @ a.T, atol=tol * np.abs(c0).max())
+
+
+def test_moving_demonstrations_and_frames_together_moves_the_mixtures_prediction():
+    x, (y, frames), (y_moved, moved), (rot, shift, r), new = moved_world(6)
+    xt = np.linspace(0, 1, 13)[:, None]
+    tp = TaskParameterizedPoseGMM(3).fit(x, y, frames)
+    m0, c0 = tp.gmr_at(new).predict(xt)
+    for model in (tp, TaskParameterizedPoseGMM(3).fit(x, y_moved, moved)):  # the same model, or refitted moved
+        assert_moved(*model.gmr_at(new.moved(rot, shift, r)).predict(xt), m0, c0, rot, shift, r, 1e-8)
+
+
+@pytest.mark.slow  # about 10 s: two fits of the GP
+def test_moving_demonstrations_and_frames_together_moves_the_gps_posterior():
+    x, (y, frames), (y_moved, moved), (rot, shift, r), new = moved_world(6)
     xt = np.linspace(0, 1, 13)[:, None]
     via_x, via_y = xt[3:4], y[4:5]
     via_moved = np.hstack([via_y[:, :3] @ rot.T + shift, quaternion_product(r, via_y[:, 3:])])
-    a = np.zeros((6, 6))
-    a[:3, :3], a[3:, 3:] = rot, rot
-    results = []
+    via_var = np.diag([1e-4] * 3 + [1e-3] * 3)[None]  # isotropic per block (the fitted per-axis noise is not)
+    gps = []
     for yy, ff in ((y, frames), (y_moved, moved)):
-        tp = TaskParameterizedPoseGMM(3).fit(x, yy, ff)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            results.append(TaskParameterizedPoseGMRGP(tp).fit(x, yy, ff, max_iter=5))
-    via_var = np.diag([1e-4] * 3 + [1e-3] * 3)[None]  # isotropic per block (the fitted per-axis noise is not)
-    (m0, c0), (g0, _) = (results[0].condition(via_x, via_y, via_var, frames=new).predict(xt),
-                         results[0].tpgmm.gmr_at(new).predict(xt))
-    for m, c in (results[0].condition(via_x, via_moved, via_var, frames=new.moved(rot, shift, r)).predict(xt),
-                 results[1].condition(via_x, via_moved, via_var, frames=new.moved(rot, shift, r)).predict(xt)):
-        np.testing.assert_allclose(m[:, :3], m0[:, :3] @ rot.T + shift, atol=1e-7)
-        assert geodesic_angle(m[:, 3:], quaternion_product(r, m0[:, 3:])).max() < 1e-7
-        np.testing.assert_allclose(c, a @ c0 @ a.T, atol=1e-7 * np.abs(c0).max())
-    g1 = results[1].tpgmm.gmr_at(new.moved(rot, shift, r)).predict(xt)[0]
-    np.testing.assert_allclose(g1[:, :3], g0[:, :3] @ rot.T + shift, atol=1e-8)
+            gps.append(TaskParameterizedPoseGMRGP(TaskParameterizedPoseGMM(3).fit(x, yy, ff)).fit(x, yy, ff,
+                                                                                                  max_iter=5))
+    m0, c0 = gps[0].condition(via_x, via_y, via_var, frames=new).predict(xt)
+    for gp in gps:
+        assert_moved(*gp.condition(via_x, via_moved, via_var, frames=new.moved(rot, shift, r)).predict(xt), m0, c0,
+                     rot, shift, r, 1e-7)
 
 
 def test_a_frame_that_moves_carries_its_phase():
