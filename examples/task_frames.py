@@ -38,13 +38,15 @@ from _cli import check_outputs, positive_int, save_figure, write_json
 from threadpoolctl import threadpool_limits
 
 import gmrgp
+from gmrgp.frames.tp_pose_gmm import product_at
 
 FILE = "BaxterValveDemos2.mat"
 VIA_VARIANCE = 1e-6  # m², every via-point (1 mm standard deviation)
 TASK = 150  # samples (t <= 15 s): the demonstrations have passed both frames; after it they retract anywhere
 METHODS = ("GMR", "TP-GMR", "GMR-based GP + origin", "ProMP + origin",
            "TP GMR-based GP + start", "GMR-based GP + start + origin", "ProMP + start + origin",
-           "GMR (pose)", "TP-GMR (pose)", "TP-GMR (pose, joint EM)", "TP GMR-based GP (pose) + start",
+           "GMR (pose)", "TP-GMR (pose)", "TP-GMR (pose, joint EM)", "TP-GMR (pose, joint EM, coupled product)",
+           "TP GMR-based GP (pose) + start",
            "GMR-based GP (pose) + start + origin")
 POSE_ROWS = (1, 2, 3, 4, 5, 6, 7)  # position and quaternion (w, x, y, z) rows of the file
 SETTING = {"GMR": "no via-point, no frame", "TP-GMR": "frames",
@@ -52,11 +54,12 @@ SETTING = {"GMR": "no via-point, no frame", "TP-GMR": "frames",
            "TP GMR-based GP + start": "frames + start", "GMR-based GP + start + origin": "frames + start",
            "ProMP + start + origin": "frames + start", "GMR (pose)": "no via-point, no frame",
            "TP-GMR (pose)": "frames (rotating poses)", "TP-GMR (pose, joint EM)": "frames (rotating poses)",
+           "TP-GMR (pose, joint EM, coupled product)": "frames (rotating poses)",
            "TP GMR-based GP (pose) + start": "frames + start pose",
            "GMR-based GP (pose) + start + origin": "frames + start pose"}
 VIA_ROTATION_VARIANCE = 1e-4  # rad², a via-pose's orientation (0.01 rad standard deviation, as examples/pose.py)
 FREE_ROTATION_VARIANCE = 1e2  # rad²: the origin via-point of the plain pose GP fixes its position only
-GP_STRIDE = 2  # the pose GPs' hyperparameters on every other sample (examples/pose.py)
+GP_STRIDE = 4  # the pose GPs' hyperparameters on every 4th sample (50 times; examples/pose.py takes every 2nd)
 #: time windows of the per-window errors (sample ranges): the approach, the two frames, the retraction
 WINDOWS = {"0-5 s": (0, 50), "5-10 s": (50, 100), "10-15 s": (100, 150), "15-20 s": (150, 200)}
 
@@ -103,6 +106,13 @@ def fit_pose_fold(x_list: list[np.ndarray], poses: list[np.ndarray], frames: lis
             "tp_pose_em_iterations": int(joint.n_iter_)}
 
 
+def coupled_product(joint: gmrgp.TaskParameterizedPoseGMM, frames) -> gmrgp.PoseGMM:
+    """The joint pose TP-GMM's mixture at ``frames`` with the frames' full Gaussians in the product
+    (``block_diagonal=False``): the ablation of its default."""
+    return product_at(joint.weights_, joint.means_, joint.orientations_, joint.covariances_, frames, joint.n_inputs,
+                      block_diagonal=False)
+
+
 def predict_pose_fold(models: dict, t: np.ndarray, frames, start: np.ndarray, origin_t: float,
                       origin: np.ndarray) -> dict[str, np.ndarray]:
     """The pose methods' predicted poses (200, 7) of a held-out demonstration (its pose frames, its start pose)."""
@@ -115,6 +125,8 @@ def predict_pose_fold(models: dict, t: np.ndarray, frames, start: np.ndarray, or
         "GMR (pose)": models["gmr_pose"].predict(t)[0],
         "TP-GMR (pose)": models["tp_pose"].predict(t, frames)[0],
         "TP-GMR (pose, joint EM)": models["tp_pose_joint"].gmr_at(frames).predict(t)[0],
+        "TP-GMR (pose, joint EM, coupled product)": gmrgp.PoseGMR(coupled_product(models["tp_pose_joint"], frames)
+                                                                 ).predict(t)[0],
         "TP GMR-based GP (pose) + start": models["tp_pose_gp"].condition(t[:1], start[None], via[None],
                                                                          frames=frames).predict(t)[0],
         "GMR-based GP (pose) + start + origin": plain.condition(np.vstack([t[:1], [[origin_t]]]), both,

@@ -3,6 +3,7 @@ compared, cell by cell, with the run's JSON in docs/data/ (at the precision prin
 the file's value rounded to its last printed digit), and so are the run times and counts quoted in the text."""
 
 import json
+import os
 import re
 from pathlib import Path
 
@@ -142,8 +143,7 @@ def test_the_baxter_task_frames_tables_are_the_runs_file():
     run = data("task_frames.json")["summary"]
     text = page("task_frames.md")
     rows = table(text, "method")  # positions: the page's first "| method |" table
-    names = {label: label.split(" (= ")[0].replace(": `PoseGMR`", "").replace(": `TaskParameterizedPoseGMR`", "")
-             for label in rows}
+    names = {label: re.sub(r": `\w+`$", "", label.split(" (= ")[0]) for label in rows}  # without the class name
     assert set(names.values()) == set(run)
     for label, cells in rows.items():
         m = run[names[label]]
@@ -159,9 +159,58 @@ def test_the_baxter_task_frames_tables_are_the_runs_file():
         assert agrees(cells[1], m["angle_median_deg_median"]) and agrees(cells[2], m["angle_mean_deg_mean"]), label
 
 
+def test_the_baxter_pose_frames_ratios_are_the_runs_file():
+    """The targets' ratios of the task-parameterized pose GMR-based GP, over the whole motion and per window."""
+    file = data("task_frames.json")
+    ratios, windows = file["target_ratios"], list(file["windows"])
+    text = page("task_frames.md")
+    rows = table(text[text.index("| ratio | whole motion"):], "ratio")
+    expected = {"position / GMR-based GP + start + origin": (
+                    ratios["position_rmse_mean"], ratios["position_rmse_median"],
+                    *[ratios["position_rmse_window"][w] for w in windows]),
+                "orientation / GMR-based GP (pose) + start + origin": (
+                    ratios["orientation_mean"], ratios["orientation_median"],
+                    *[ratios["orientation_window"][w] for w in windows])}
+    assert set(rows) == set(expected)
+    for label, cells in rows.items():
+        values = [numbers(c)[0][0] for c in cells]
+        assert len(values) == len(expected[label])
+        for cell, v in zip(cells, expected[label]):
+            assert agrees(cell.replace("×", ""), v), (label, cell, v)
+
+
 @pytest.mark.parametrize("cell, values", [("1400 / 2780 / 1590 N/m", (1396.0, 2776.0, 1587.0)), ("65 %", (0.65,)),
                                           ("−3.4 cm (collides)", (-0.034,)), ("1 680 / 7 580", (1681.6, 7576.8)),
                                           ("95.7", (95.726,)), ("0.3°, 0.6 mm", (0.2806, 5.56e-4))])
 def test_a_printed_number_agrees_with_its_value_at_the_printed_precision(cell, values):
     assert agrees(cell, *values)
     assert not agrees(cell, *[1.4 * v for v in values])  # a value beyond the printed precision does not
+
+
+VALVE = Path(os.environ.get("GMRGP_BAXTER_VALVE", REPO.parent / "shared" / "data" / "baxter_valve")) / \
+    "BaxterValveDemos2.mat"
+
+
+@pytest.mark.skipif(not VALVE.exists(), reason="the Baxter valve data (../shared/data/baxter_valve) is absent")
+def test_the_baxter_spread_per_window_is_the_datas():
+    """The demonstrations' spread per 5 s window seen from the world and from each frame (RMS distance to the mean
+    position over the 8 demonstrations; mean geodesic angle to the Fréchet mean orientation), as the page prints."""
+    import gmrgp
+    from gmrgp.pose.manifolds import frechet_mean, geodesic_angle
+
+    demos = gmrgp.read_task_demos(VALVE, output_rows=(1, 2, 3, 4, 5, 6, 7))
+    frames = [gmrgp.pose_frames_from_affine(f) for f in demos.frames]
+    world = np.stack(demos.y)
+    local = np.stack([f.to_local(y) for f, y in zip(frames, demos.y)]).transpose(1, 0, 2, 3)  # (2, 8, 200, 7)
+    views = {"world": world, "frame 1 (valve)": local[0], "frame 2 (fixed)": local[1]}
+    windows = list(data("task_frames.json")["windows"].values())
+    text = page("task_frames.md")
+    rows = table(text[text.index("| seen from | 0–5 s"):], "seen from")
+    assert set(rows) == set(views)
+    for name, cells in rows.items():
+        v = views[name]
+        dist = np.linalg.norm(v[..., :3] - v[..., :3].mean(0), axis=2)
+        angle = np.stack([geodesic_angle(v[:, k, 3:], frechet_mean(v[:, k, 3:])[None]) for k in range(v.shape[1])], 1)
+        for cell, (a, b) in zip(cells, windows):
+            assert agrees(cell.replace("/", " "), float(np.sqrt(np.mean(dist[:, a:b] ** 2))),
+                          float(np.degrees(angle[:, a:b].mean()))), (name, cell)
