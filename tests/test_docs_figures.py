@@ -214,3 +214,20 @@ def test_the_baxter_spread_per_window_is_the_datas():
         for cell, (a, b) in zip(cells, windows):
             assert agrees(cell.replace("/", " "), float(np.sqrt(np.mean(dist[:, a:b] ** 2))),
                           float(np.degrees(angle[:, a:b].mean()))), (name, cell)
+
+
+@pytest.mark.skipif(not VALVE.exists(), reason="the Baxter valve data (../shared/data/baxter_valve) is absent")
+def test_the_baxter_bound_of_the_whole_motion_is_the_datas():
+    """Exact up to 15 s and the other 7 demonstrations' mean after: the whole-motion RMSE (mean over the folds) and
+    its ratio to the plain GMR-based GP's, as the page prints."""
+    import gmrgp
+
+    y = np.stack(gmrgp.read_task_demos(VALVE).y)  # (8, 200, 3)
+    err = np.stack([np.linalg.norm(y[i] - np.delete(y, i, 0).mean(0), axis=1) for i in range(len(y))])
+    err[:, :150] = 0.0
+    bound = float(np.mean(np.sqrt(np.mean(err ** 2, axis=1))))
+    reference = data("task_frames.json")["summary"]["GMR-based GP + start + origin"]["rmse_m_mean"]
+    text = page("task_frames.md")
+    cells = table(text[text.index("| bound (leave one out)"):], "bound (leave one out)")[
+        "exact until 15 s, then the other 7 demonstrations' mean"]
+    assert agrees(cells[0], 100 * bound) and agrees(cells[1].replace("×", ""), bound / reference)

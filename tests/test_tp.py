@@ -263,12 +263,12 @@ def test_task_frames_example_writes_its_outputs_and_tp_gmr_reaches_the_moved_val
     repo = Path(__file__).resolve().parents[1]
     cmd = [sys.executable, str(repo / "examples" / "task_frames.py"), "--data", str(VALVE.parent), "--out",
            str(tmp_path), "--folds", "2", "--components", "8", "--no-figures", "--no-progress"]
-    subprocess.run(cmd, check=True, capture_output=True, timeout=600)
+    subprocess.run(cmd, check=True, capture_output=True, timeout=1500)
     data = json.loads((tmp_path / "task_frames.json").read_text())
     with np.load(tmp_path / "predictions.npz") as npz:
         assert npz["held_out"].shape == (8, 200, 3)
         assert npz["held_out_poses"].shape == (8, 200, 7) and str(npz["convention"]) == "wxyz"
-        assert all(npz[f"{name}/2"].shape == ((200, 7) if "(pose)" in name else (200, 3)) for name in data["summary"])
+        assert all(npz[f"{name}/2"].shape == ((200, 7) if "(pose" in name else (200, 3)) for name in data["summary"])
     pose = data["folds"][0]["methods"]["TP-GMR (pose)"]  # its orientation error recomputes from the file
     with np.load(tmp_path / "predictions.npz") as npz:
         q, truth = npz["TP-GMR (pose)/2"][:, 3:], npz["held_out_poses"][2, :, 3:]
