@@ -13,7 +13,16 @@ held out: the models learn from the other 7 and predict its 200 positions
   plain GMR-based GP and ProMP on the start and the moving frame's origin;
 - full poses (position and orientation, from its frames alone): "TP-GMR (pose)", ``gmrgp.TaskParameterizedPoseGMR``
   (a ``PoseGMM`` per frame, the frames rotating positions and quaternions, the product of their GMR outputs on
-  R³ × S³), beside "GMR (pose)", the ``PoseGMR`` of the same data without frames.
+  R³ × S³), beside "GMR (pose)", the ``PoseGMR`` of the same data without frames;
+- full poses with the joint EM: "TP-GMR (pose, joint EM)", the GMR of ``gmrgp.TaskParameterizedPoseGMM`` (one EM
+  over both frames on R³ × S³, the product per component at the held-out frames), its "coupled product" ablation
+  (``block_diagonal=False``), "TP GMR-based GP (pose) + start", ``gmrgp.TaskParameterizedPoseGMRGP`` conditioned on
+  the start pose, and "GMR-based GP (pose) + start + origin", the frame-free ``PoseGMRGP`` conditioned on the start
+  pose and the moving frame's origin (its position only).
+
+``target_ratios`` in the JSON: the task-parameterized pose GMR-based GP's position error over "GMR-based GP + start +
+origin"'s and its orientation error over "GMR-based GP (pose) + start + origin"'s, over the whole motion and per
+5 s window (``WINDOWS``; every method's ``rmse_window_m`` and, for poses, ``angle_window_mean_deg``).
 
 Every via-point has the variance ``VIA_VARIANCE`` (1 mm standard deviation). Writes ``DIR/task_frames.json`` (per
 fold and method: position RMSE over the 200 samples and over the first ``TASK`` (until both frames are passed;

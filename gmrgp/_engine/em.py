@@ -1,8 +1,8 @@
 """EM for Gaussian mixtures (private): the one skeleton under every mixture of gmrgp.
 
 :class:`gmrgp.GaussianMixture`, the task-parameterized mixture (:mod:`gmrgp.frames.tp`), the pose mixture
-(:mod:`gmrgp.pose.gmm`) and the task-parameterized pose mixture (:mod:`gmrgp.frames.tp_pose_gmm`) are fitted by the same loop, stopped by the same test and finished by the same rule; each
-supplies its own sufficient statistics:
+(:mod:`gmrgp.pose.gmm`) and the task-parameterized pose mixture (:mod:`gmrgp.frames.tp_pose_gmm`) are fitted by
+the same loop, stopped by the same test and finished by the same rule; each supplies its own sufficient statistics:
 
 - the start, from hard labels (:func:`kbins_labels` / :func:`kmeans_labels`): :func:`moments_from_labels` takes each
   cluster's location and deviations from the model (:func:`params_from_labels` for Euclidean data);

@@ -22,9 +22,9 @@ Reproduction at new frames (:meth:`TaskParameterizedPoseGMM.mixture_at`): frame 
 as (μ_c^x, R_j μ_cj^X + b_j, q_j ⊗ μ_cj^q) with tangent covariance A_j Σ_cj A_jᵀ, A_j = diag(I, R_j, R(q_j)); the P
 Gaussians are multiplied on R^{n_in + d} × S³ per component, their input marginal counted once
 (:func:`product_with_inputs`: the product of the frames' conditionals given the inputs, by Gauss-Newton in the
-tangent space at the product's mean with each precision transported there, then the shared input marginal). The result is a :class:`~gmrgp.PoseGMM`
-in world coordinates, whose :class:`~gmrgp.PoseGMR` is TP-GMR on poses and on which the GMR-based GP is built
-(:mod:`gmrgp.frames.tp_pose_gp`).
+tangent space at the product's mean with each precision transported there, then the shared input marginal). The
+result is a :class:`~gmrgp.PoseGMM` in world coordinates, whose :class:`~gmrgp.PoseGMR` is TP-GMR on poses and on
+which the GMR-based GP is built (:mod:`gmrgp.frames.tp_pose_gp`).
 """
 
 from __future__ import annotations
@@ -220,11 +220,12 @@ class TaskParameterizedPoseGMM(FittedCheck):
     tol, max_iter, min_iter
         As :class:`~gmrgp.PoseGMM` (k-bins start).
     block_diagonal : bool
-        At reproduction (:meth:`mixture_at`), multiply each frame's Gaussians without the position–rotation
-        block of their covariance given the inputs (:func:`decoupled`; default; the fit is unchanged): a frame's orientation then does not move the product's position
-        through that coupling, which, when the frames disagree on the orientation, drags the position (docs/task_frames.md:
-        on the Baxter valve folds the coupled product loses position accuracy).
-        False: the product of the full Gaussians (with one frame: that frame's mixture moved to the world).
+        At reproduction (:meth:`mixture_at`), multiply each frame's Gaussians without the position–rotation block
+        of their covariance given the inputs (:func:`decoupled`; default; the fit is unchanged): a frame's
+        orientation then does not move the product's position through that coupling, which drags the position when
+        the frames disagree on the orientation (docs/task_frames.md: on the Baxter valve folds the coupled product
+        is worse in position and orientation). False: the product of the full Gaussians (with one frame: that
+        frame's mixture moved to the world).
 
     Attributes
     ----------
