@@ -47,6 +47,9 @@ def arguments() -> dict[type, dict]:
     pose_gmr = gmrgp.PoseGMR(pose_gmm)
     frames = [gmrgp.TaskFrames(np.eye(2)[None], np.zeros((1, 2)))] * 3
     tpgmm = gmrgp.TaskParameterizedGMM(2).fit(x, y, frames)
+    pose_frames = [gmrgp.PoseTaskFrames(np.eye(3)[None], np.zeros((1, 3)), [[1.0, 0.0, 0.0, 0.0]])] * 3
+    tp_pose = gmrgp.TaskParameterizedPoseGMM(2).fit(
+        t[:, None], np.column_stack([poses[:, 1:], q / np.linalg.norm(q, axis=1)[:, None]]), pose_frames)
     pose_eval = gmrgp.pose_eval
     return {
         gmrgp.GaussianMixture: dict(n_components=3, init="kmeans", reg=1e-7, tol=1e-4, max_iter=50, min_iter=2,
@@ -70,6 +73,10 @@ def arguments() -> dict[type, dict]:
         gmrgp.TaskParameterizedGMRGP: dict(tpgmm=tpgmm, lengthscales=[0.1] * 2, noise_variance=1e-3,
                                            kernels="matern32"),
         gmrgp.TaskParameterizedPoseGMR: dict(n_components=4, n_inputs=1, reg=1e-6, tol=1e-4, max_iter=30, min_iter=3),
+        gmrgp.TaskParameterizedPoseGMM: dict(n_components=3, n_inputs=1, reg=1e-6, tol=1e-4, max_iter=30, min_iter=3,
+                                             block_diagonal=np.False_),
+        gmrgp.TaskParameterizedPoseGMRGP: dict(tpgmm=tp_pose, lengthscales=0.3, noise_variance=[1e-4, 1e-3],
+                                               kernels="rbf", isotropic_noise=np.True_, block_diagonal=np.False_),
         gmrgp.Transformed: dict(model=gmr, rotation=[[0.0, -1.0], [1.0, 0.0]], translation=[0.5, 0.0]),
         pose_eval.NaiveQuaternionGP: dict(n_components=3, reg=1e-5),
         pose_eval.TangentProMP: dict(n_basis=9),
