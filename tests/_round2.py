@@ -100,11 +100,15 @@ def frames() -> SimpleNamespace:
         qs = np.stack([M.exp_map(rng.normal(size=3) * 0.3, np.array([1.0, 0, 0, 0])) for _ in range(2)])
         pf.append(gmrgp.PoseTaskFrames(M.matrix_from_quaternion(qs), rng.normal(0, 0.3, (2, 3)), qs))
     tppose = gmrgp.TaskParameterizedPoseGMR(2, max_iter=20).fit(rows[:, :1], rows[:, 1:], pf)
+    tppose_gmm = gmrgp.TaskParameterizedPoseGMM(2, max_iter=20).fit(rows[:, :1], rows[:, 1:], pf)
+    tppose_gp = gmrgp.TaskParameterizedPoseGMRGP(tppose_gmm).fit(rows[:, :1], rows[:, 1:], pf, max_iter=3)
     xs = np.linspace(0.05, 0.95, 5)[:, None]
     gmr0 = tpgp.at_frames(fr[0])
     x_via = np.array([[0.4]])
     return SimpleNamespace(x=x, y=y, frames=fr, tpgmm=tpgmm, tpgp=tpgp, xs=xs, x_via=x_via,
-                           y_via=gmr0.predict(x_via)[0] + 0.01, pose_rows=rows, pose_frames=pf, tppose=tppose)
+                           y_via=gmr0.predict(x_via)[0] + 0.01, pose_rows=rows, pose_frames=pf, tppose=tppose,
+                           tppose_gmm=tppose_gmm, tppose_gp=tppose_gp,
+                           pose_y_via=tppose_gp.at_frames(pf[0]).predict(x_via)[0])
 
 
 def rotation_z(angle: float) -> np.ndarray:

@@ -82,6 +82,10 @@ def _states(cls: type) -> list:
         return [f.tpgp]
     if name == "TaskParameterizedPoseGMR":
         return [f.tppose]
+    if name == "TaskParameterizedPoseGMM":
+        return [f.tppose_gmm]
+    if name == "TaskParameterizedPoseGMRGP":
+        return [f.tppose_gp]
     if name == "Transformed":
         gp = gmrgp.GMRGP(e.gmr, lengthscales=0.1, noise_variance=1e-3)
         wrapped = gmrgp.Transformed(gp, rotation_z(0.3)[:2, :2], [0.1, -0.2])
@@ -190,12 +194,27 @@ _CLASS_CALLS = {
     ("TaskParameterizedGMRGP", "sample"): lambda m, c: m.sample(c.xs, 2, random_state=0, frames=_f().frames[0]),
     ("TaskParameterizedPoseGMR", "frame_predictions"): lambda m, c: m.frame_predictions(c.xs, _f().pose_frames[0]),
     ("TaskParameterizedPoseGMR", "predict"): lambda m, c: _cov_ok(m.predict(c.xs, _f().pose_frames[0]), len(c.xs)),
+    ("TaskParameterizedPoseGMM", "frame_mixture"): lambda m, c: m.frame_mixture(1),
+    ("TaskParameterizedPoseGMM", "gmr_at"): lambda m, c: _cov_ok(m.gmr_at(_f().pose_frames[0]).predict(c.xs),
+                                                               len(c.xs)),
+    ("TaskParameterizedPoseGMM", "mixture_at"): lambda m, c: m.mixture_at(_f().pose_frames[0]),
+    ("TaskParameterizedPoseGMM", "objective"): lambda m, c: np.isfinite(m.objective(
+        _f().pose_rows[:, :1], _f().pose_rows[:, 1:], _f().pose_frames)) or _fail(),
+    ("TaskParameterizedPoseGMRGP", "at_frames"): lambda m, c: m.at_frames(_f().pose_frames[0]),
+    ("TaskParameterizedPoseGMRGP", "condition"): lambda m, c: _cov_ok(m.condition(
+        c.x_via, c.pose_y_via, frames=_f().pose_frames[0]).predict(c.xs), len(c.xs)),
+    ("TaskParameterizedPoseGMRGP", "frame_gp"): lambda m, c: m.frame_gp(0),
+    ("TaskParameterizedPoseGMRGP", "log_marginal_likelihood"): lambda m, c: np.isfinite(m.log_marginal_likelihood(
+        _f().pose_rows[:, :1], _f().pose_rows[:, 1:], _f().pose_frames)) or _fail(),
+    ("TaskParameterizedPoseGMRGP", "noise_at"): lambda m, c: m.noise_at(_f().pose_frames[0]),
+    ("TaskParameterizedPoseGMRGP", "predict"): lambda m, c: _cov_ok(m.predict(c.xs, _f().pose_frames[0]),
+                                                                   len(c.xs)),
 }
 
 _DATA = {"GaussianMixture": euclidean, "GMR": euclidean, "GMRGP": euclidean, "MOGP": euclidean, "KMP": euclidean,
          "GMRViaPoints": euclidean, "ProMP": euclidean, "Transformed": euclidean, "PoseGMM": pose, "PoseGMR": pose,
          "PoseGMRGP": pose, "PoseChart": pose, "TaskParameterizedGMM": frames, "TaskParameterizedGMRGP": frames,
-         "TaskParameterizedPoseGMR": frames}
+         "TaskParameterizedPoseGMR": frames, "TaskParameterizedPoseGMM": frames, "TaskParameterizedPoseGMRGP": frames}
 
 
 def _call(cls: type, name: str):
