@@ -21,9 +21,12 @@ manifold as in Calinon, *Gaussians on Riemannian manifolds*, RAM 2020:
 
   with P_j = diag(I, transport from μ_j to μ), until the step is below ``tol``; Σ is the covariance at μ.
 
-What this is not: the joint TP-GMM EM (one set of responsibilities over every frame, :class:`~gmrgp.tp
-.TaskParameterizedGMM`) on S³, and the GMR-based GP on top of it; the per-frame EM has no such coupling, which is
-exact for the product of the frames' GMR outputs but not the product of component Gaussians before the regression.
+What this is not: the joint TP-GMM EM (one set of responsibilities over every frame, as
+:class:`~gmrgp.TaskParameterizedGMM`) on S³ and the GMR-based GP on top of it, which are
+:class:`~gmrgp.TaskParameterizedPoseGMM` (:mod:`gmrgp.frames.tp_pose_gmm`) and
+:class:`~gmrgp.TaskParameterizedPoseGMRGP` (:mod:`gmrgp.frames.tp_pose_gp`); the per-frame EM here has no such
+coupling, which is exact for the product of the frames' GMR outputs but not the product of component Gaussians
+before the regression.
 
 Exact properties (tested): with one identity frame the prediction is :class:`~gmrgp.PoseGMR`'s (the same data, the
 same EM); moving the world by a rotation and a translation (demonstrations and frames together) leaves every frame's
