@@ -340,6 +340,13 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         correction. Their Euclidean columns are summed with the weights w_vℓ(x) = h_ℓ(x) k_ℓ(x, x_v) (one product,
         ``_gain_e``); their rotation columns b with the weights w_vℓ(x) P_ℓ(x)[a, b] (``_gain_r``), which carry the
         transport A_ℓ(x)ᵀ = diag(I, P_ℓ(x)ᵀ) of every component into the same product.
+
+        When the kernel's Σ̂_ℓ and every via-pose noise are block-diagonal (position, rotation; the default
+        ``block_diagonal=True`` with a scalar or block-diagonal ``via_variance``), K_vv + Σ is block-diagonal up to
+        the order of its rows, so are L and L⁻¹ (exactly: their cross entries are sums of products with a zero
+        factor), and B's Euclidean columns are zero on the rotation rows and its rotation columns on the position
+        rows. Each column block then keeps only its own rows (``_rows_e``, ``_rows_r``): half the products, the
+        same numbers, and no position–rotation terms in Bᵀ B.
         """
         xv, hv, av = self._split(self._x_obs)
         cov = self._covariances
@@ -350,11 +357,21 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         linv = self._factor.inv.reshape(v * d, v, d)  # L⁻¹ columns by via-point
         gamma = np.concatenate([np.einsum("kve,cvae->cvka", linv, g),  # L⁻¹[:, v] G_ℓvᵀ, (C, V, V D, D)
                                 np.einsum("cvad,vd->cva", g, alpha)[:, :, None]], axis=2)  # + G_ℓv α_v
-        rows = v * d + 1
-        self._gain_e = np.ascontiguousarray(gamma[..., :ne].transpose(3, 2, 0, 1).reshape(ne * rows, c * v))
+        rows = np.arange(v * d + 1)
+        self._rows_e = self._rows_r = rows
+        self._block_r = d  # rows per via-point block of the rotation columns
+        if self.gmr.orientation and ne:
+            position = np.r_[np.arange(v * d) % d < ne, False]  # the rows of position dimensions (mean row last)
+            full, pos = linv.reshape(v * d, v * d), position[:-1]
+            if not (np.any(cov[:, :ne, ne:]) or np.any(full[np.ix_(pos, ~pos)]) or np.any(full[np.ix_(~pos, pos)])):
+                self._rows_e, self._rows_r = rows[position | (rows == v * d)], rows[~position]
+                self._block_r = 3
+        ge = gamma[:, :, self._rows_e, :ne]  # (C, V, rows_e, ne)
+        self._gain_e = np.ascontiguousarray(ge.transpose(3, 2, 0, 1).reshape(ne * self._rows_e.size, c * v))
         self._gain_r = (None if not self.gmr.orientation else  # columns (v, ℓ, b): L⁻¹ is lower triangular, so
                         # the rows of via-point block g use only the first (g + 1) C 3 columns
-                        np.ascontiguousarray(gamma[..., ne:].transpose(2, 1, 0, 3).reshape(rows, v * c * 3)))
+                        np.ascontiguousarray(gamma[:, :, self._rows_r, ne:].transpose(2, 1, 0, 3)
+                                             .reshape(self._rows_r.size, v * c * 3)))
 
     @property
     def _kernel_plan(self) -> tuple[np.ndarray | None, np.ndarray]:
@@ -376,9 +393,9 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         if n not in cache:
             if len(cache) > 2:
                 cache.clear()
-            v, c, d = self.x_via_.shape[0], self.n_components, self.n_outputs
-            rows = v * d + 1
-            cache[n] = {"b": np.empty((d, rows, n)), "u": np.empty((v, c, 3, 3, n)), "rot": np.empty((rows, 3 * n))}
+            v, c, ne = self.x_via_.shape[0], self.n_components, self.gmr.n_euclidean_outputs
+            re, rr = self._rows_e.size, self._rows_r.size
+            cache[n] = {"be": np.empty((ne, re, n)), "u": np.empty((v, c, 3, 3, n)), "rot": np.empty((rr, 3 * n))}
         return cache[n]
 
     def _residual_marginals(self, x: np.ndarray):
@@ -397,26 +414,30 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         if self.x_via_ is None:
             return np.zeros((n, d)), cov, mean_pose
         v = self.x_via_.shape[0]
-        rows = v * d + 1
         r = distance(self.x_via_, x)
         w = self.kernels_[0].profile(r * inv_ls) if inv_ls is not None else self._scalar_kernels(r)
         w *= h[:, None, :]  # h_ℓ(x) k_ℓ(x_v, x), (C, V, N)
         ws = self._workspace(n)
-        b = ws["b"]  # [B rows (g, k) | mean], by column of Bᵀ
-        np.matmul(self._gain_e, w.reshape(-1, n), out=b[:ne].reshape(ne * rows, n))
+        be = ws["be"]  # the Euclidean columns of [B | mean] on their rows, (ne, rows_e, N)
+        np.matmul(self._gain_e, w.reshape(-1, n), out=be.reshape(-1, n))
+        parts = [be]
         if pt is not None:  # weights w_vℓ P_ℓ[a, b] in rows (v, ℓ, b), columns (a, n)
             u = np.multiply(w.transpose(1, 0, 2)[:, :, None, None, :], pt.transpose(2, 1, 0, 3)[None], out=ws["u"])
             u = u.reshape(-1, 3 * n)  # (V C 3, 3 N)
-            rot, gain, width = ws["rot"], self._gain_r, 3 * self.n_components
+            rot, gain, width, rb = ws["rot"], self._gain_r, 3 * self.n_components, self._block_r
             for g in range(v - 1):  # block g of B: via-points v <= g
-                np.matmul(gain[g * d:(g + 1) * d, :(g + 1) * width], u[:(g + 1) * width], out=rot[g * d:(g + 1) * d])
-            np.matmul(gain[(v - 1) * d:], u, out=rot[(v - 1) * d:])  # the last block and the mean row
-            b[ne:] = rot.reshape(rows, 3, n).transpose(1, 0, 2)
+                np.matmul(gain[g * rb:(g + 1) * rb, :(g + 1) * width], u[:(g + 1) * width],
+                          out=rot[g * rb:(g + 1) * rb])
+            np.matmul(gain[(v - 1) * rb:], u, out=rot[(v - 1) * rb:])  # the last block and the mean row
+            parts.append(rot.reshape(-1, 3, n).transpose(1, 0, 2))  # (3, rows_r, N)
+        if len(parts) == 2 and self._block_r == 3:  # block-diagonal: each column block on its own rows
+            mean = np.vstack([parts[0][:, -1], parts[1][:, -1]]).T
+            for blk, sl in zip(parts, (slice(0, ne), slice(ne, d))):
+                cov[sl, sl] -= np.einsum("ikn,jkn->ijn", blk[:, :-1], blk[:, :-1])  # Bᵀ B of the block
+            return mean, cov, mean_pose
+        b = np.concatenate(parts, axis=0)  # (D, rows, N)
         mean = np.ascontiguousarray(b[:, -1].T)
-        for i in range(d):  # Bᵀ B, lower triangle, mirrored
-            for j in range(i + 1):
-                cov[i, j] -= np.einsum("kn,kn->n", b[i, :-1], b[j, :-1])
-                cov[j, i] = cov[i, j]
+        cov -= np.einsum("ikn,jkn->ijn", b[:, :-1], b[:, :-1])  # Bᵀ B
         return mean, cov, mean_pose
 
     def predict(self, x: ArrayLike, full_cov: bool = False,
