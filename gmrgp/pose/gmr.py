@@ -50,25 +50,35 @@ def rotate_tangent_entries(cov: np.ndarray, p: np.ndarray, start: int) -> np.nda
     return cov
 
 
-def transported_sum(weights: np.ndarray, cov: np.ndarray, p: np.ndarray | None, start: int) -> np.ndarray:
+def transported_sum(weights: np.ndarray, cov: np.ndarray, p: np.ndarray | None, start: int,
+                    scratch: dict | None = None) -> np.ndarray:
     """Σ_ℓ w_ℓ A_ℓ C_ℓ A_ℓᵀ with A_ℓ = diag(I, P_ℓ): shape (D, D, N), entry-first with the points last.
 
     weights (C, N); covariances C_ℓ (C, D, D); rotations P (3, 3, C, N) acting on dims ``start`` … D − 1 (None: the
     identity). The blocks are Σ_ℓ w_ℓ C_EE (one product), Σ_ℓ C_ER (w_ℓ P_ℓ)ᵀ (one product with the weights
-    w_ℓ P_ℓ[a, b] in rows (b, ℓ)) and Σ_ℓ (w_ℓ P_ℓ) (C_RR P_ℓᵀ), entry by entry over the long axis (numpy's
-    batched 3 × 3 products cost far more than their arithmetic).
+    w_ℓ P_ℓ[a, b] in rows (b, ℓ); skipped when every C_ER is zero) and Σ_ℓ (w_ℓ P_ℓ) (C_RR P_ℓᵀ), entry by entry over
+    the long axis (numpy's batched 3 × 3 products cost far more than their arithmetic). ``scratch``: a dict whose
+    arrays of the right shapes are reused from call to call (fresh arrays of this size page-fault on every
+    allocation); the result is one of them.
     """
     s = np.ascontiguousarray(cov.transpose(1, 2, 0))  # (D, D, C)
     d = s.shape[0]
-    out = np.tensordot(s, weights, axes=1)  # Σ_ℓ w_ℓ C_ℓ, (D, D, N): every block when P = I
+    c, n = weights.shape
+    ws = {} if scratch is None else scratch
+    if ws.get("out") is None or ws["out"].shape != (d, d, n):
+        ws.update(out=np.empty((d, d, n)), wp=np.empty((3, c, 3, n)), right=np.empty((c, 3, 3, n)))
+    out = np.matmul(s.reshape(d * d, c), weights, out=ws["out"].reshape(d * d, n)).reshape(d, d, n)  # Σ_ℓ w_ℓ C_ℓ
     if p is None:
         return out
-    c, n = weights.shape
     e, r = slice(0, start), slice(start, d)
-    wp = np.multiply(p.transpose(1, 2, 0, 3), weights[None, :, None, :], out=np.empty((3, c, 3, n)))  # (w P)[a, b]
-    out[e, r] = (s[e, r].reshape(start, 3 * c) @ wp.reshape(3 * c, 3 * n)).reshape(start, 3, n)  # at [b, ℓ, a, n]
-    out[r, e] = out[e, r].transpose(1, 0, 2)  # (C_ER Pᵀ)_ia = Σ_b C_ib P_ab: one product over rows (b, ℓ)
-    right = np.matmul(cov[:, None, r, r], p.transpose(2, 0, 1, 3))  # (C_RR P_ℓᵀ)[b, a'] at [ℓ, a', b, n]
+    wp = np.multiply(p.transpose(1, 2, 0, 3), weights[None, :, None, :], out=ws["wp"])  # (w P)[a, b] at [b, ℓ, a, n]
+    if start and np.any(s[e, r]):
+        out[e, r] = (s[e, r].reshape(start, 3 * c) @ wp.reshape(3 * c, 3 * n)).reshape(start, 3, n)
+        out[r, e] = out[e, r].transpose(1, 0, 2)  # (C_ER Pᵀ)_ia = Σ_b C_ib P_ab: one product over rows (b, ℓ)
+    else:
+        out[e, r] = 0.0
+        out[r, e] = 0.0
+    right = np.matmul(cov[:, None, r, r], p.transpose(2, 0, 1, 3), out=ws["right"])  # C_RR P_ℓᵀ at [ℓ, a', b, n]
     for a in range(3):  # Σ_ℓ Σ_b (w P)_ab (C_RR Pᵀ)_ba', symmetric
         for b in range(a + 1):
             out[start + a, start + b] = out[start + b, start + a] = np.einsum("bcn,cbn->n", wp[:, :, a], right[:, b])
@@ -124,11 +134,10 @@ def mean_quaternion(h: np.ndarray, bases: np.ndarray, offset: np.ndarray, max_it
         z[:c] = 2.0 * hs * ratio + h * dot / (1.0 + cos)
         np.multiply(g, hs, out=zg)
         u = combine @ z
-        step = _vec_times_conjugate(u, mean_q)  # E(ŷ)ᵀ U = vec(U ⊗ ŷ*), (3, N)
-        step = _newton_step(step, u, mean_q, h, r, g, s, cos, ratio, sin2, dot)
-        mean_q = exp_columns(step, mean_q)
-        if np.abs(step).max() < tol:
+        step = _vec_times_conjugate(u, mean_q)  # F = Σ_ℓ h_ℓ ξ_ℓ = E(ŷ)ᵀ U = vec(U ⊗ ŷ*), (3, N)
+        if np.abs(step).max() < tol:  # converged: the plain step F would move ŷ by less than tol
             break
+        mean_q = exp_columns(_newton_step(step, u, mean_q, h, r, g, s, cos, ratio, sin2, dot), mean_q)
     return np.ascontiguousarray(mean_q.T)
 
 

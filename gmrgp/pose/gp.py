@@ -32,8 +32,6 @@ from .gmm import check_pose_rows, pose_exp, pose_log
 from .gmr import PoseGMR, exp_columns, rotate_tangent_block, rotate_tangent_entries, transported_sum
 from .manifolds import (
     continuous,
-    quaternion_conjugate,
-    quaternion_product,
     transport_matrix,
     transport_matrix_entries,
 )
@@ -359,17 +357,16 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
                                 np.einsum("cvad,vd->cva", g, alpha)[:, :, None]], axis=2)  # + G_ℓv α_v
         rows = np.arange(v * d + 1)
         self._rows_e = self._rows_r = rows
-        self._block_r = d  # rows per via-point block of the rotation columns
+        self._split_blocks = False
         if self.gmr.orientation and ne:
             position = np.r_[np.arange(v * d) % d < ne, False]  # the rows of position dimensions (mean row last)
             full, pos = linv.reshape(v * d, v * d), position[:-1]
             if not (np.any(cov[:, :ne, ne:]) or np.any(full[np.ix_(pos, ~pos)]) or np.any(full[np.ix_(~pos, pos)])):
                 self._rows_e, self._rows_r = rows[position | (rows == v * d)], rows[~position]
-                self._block_r = 3
+                self._split_blocks = True
         ge = gamma[:, :, self._rows_e, :ne]  # (C, V, rows_e, ne)
         self._gain_e = np.ascontiguousarray(ge.transpose(3, 2, 0, 1).reshape(ne * self._rows_e.size, c * v))
-        self._gain_r = (None if not self.gmr.orientation else  # columns (v, ℓ, b): L⁻¹ is lower triangular, so
-                        # the rows of via-point block g use only the first (g + 1) C 3 columns
+        self._gain_r = (None if not self.gmr.orientation else  # columns (v, ℓ, b)
                         np.ascontiguousarray(gamma[:, :, self._rows_r, ne:].transpose(2, 1, 0, 3)
                                              .reshape(self._rows_r.size, v * c * 3)))
 
@@ -389,13 +386,23 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
     def _workspace(self, n: int) -> dict[str, np.ndarray]:
         """Scratch arrays of the marginal posterior at n points, per thread, reused across calls (fresh arrays of a
         few hundred kB page-fault on every allocation, which costs more than their arithmetic)."""
-        cache = self._local.__dict__
+        cache = self._local.__dict__.setdefault("via", {})
         if n not in cache:
             if len(cache) > 2:
                 cache.clear()
             v, c, ne = self.x_via_.shape[0], self.n_components, self.gmr.n_euclidean_outputs
             re, rr = self._rows_e.size, self._rows_r.size
-            cache[n] = {"be": np.empty((ne, re, n)), "u": np.empty((v, c, 3, 3, n)), "rot": np.empty((rr, 3 * n))}
+            cache[n] = {"be": np.empty((ne, re, n)), "u": np.empty((v, c, 3, 3, n)), "rot": np.empty((rr, 3 * n)),
+                        "w": np.empty((c, v, n)), "work": np.empty((c, v, n))}
+        return cache[n]
+
+    def _prior_scratch(self, n: int) -> dict:
+        """The per-thread scratch arrays of the transported prior covariance at n points (reused, see below)."""
+        cache = self._local.__dict__.setdefault("prior", {})
+        if n not in cache:
+            if len(cache) > 2:
+                cache.clear()
+            cache[n] = {}
         return cache[n]
 
     def _residual_marginals(self, x: np.ndarray):
@@ -410,27 +417,26 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         h, mean_pose, pt = gmr.prior_terms(x)  # transports (3, 3, C, N)
         ne, d, n = gmr.n_euclidean_outputs, self.n_outputs, x.shape[0]
         inv_ls, k0 = self._kernel_plan
-        cov = transported_sum(h * h * k0, self._covariances, pt, ne)  # (D, D, N)
+        cov = transported_sum(h * h * k0, self._covariances, pt, ne, self._prior_scratch(n))  # (D, D, N)
         if self.x_via_ is None:
             return np.zeros((n, d)), cov, mean_pose
-        v = self.x_via_.shape[0]
         r = distance(self.x_via_, x)
-        w = self.kernels_[0].profile(r * inv_ls) if inv_ls is not None else self._scalar_kernels(r)
-        w *= h[:, None, :]  # h_ℓ(x) k_ℓ(x_v, x), (C, V, N)
         ws = self._workspace(n)
+        if inv_ls is not None:  # one stationary kernel type: in place on the workspace
+            sigma = np.multiply(r[None], self.kernels_[0].neg_scale * inv_ls, out=ws["w"])  # σ = scale r / ℓ_ℓ
+            w = self.kernels_[0].profile_inplace(sigma, ws["work"])
+        else:
+            w = self._scalar_kernels(r)
+        w *= h[:, None, :]  # h_ℓ(x) k_ℓ(x_v, x), (C, V, N)
         be = ws["be"]  # the Euclidean columns of [B | mean] on their rows, (ne, rows_e, N)
         np.matmul(self._gain_e, w.reshape(-1, n), out=be.reshape(-1, n))
         parts = [be]
         if pt is not None:  # weights w_vℓ P_ℓ[a, b] in rows (v, ℓ, b), columns (a, n)
             u = np.multiply(w.transpose(1, 0, 2)[:, :, None, None, :], pt.transpose(2, 1, 0, 3)[None], out=ws["u"])
             u = u.reshape(-1, 3 * n)  # (V C 3, 3 N)
-            rot, gain, width, rb = ws["rot"], self._gain_r, 3 * self.n_components, self._block_r
-            for g in range(v - 1):  # block g of B: via-points v <= g
-                np.matmul(gain[g * rb:(g + 1) * rb, :(g + 1) * width], u[:(g + 1) * width],
-                          out=rot[g * rb:(g + 1) * rb])
-            np.matmul(gain[(v - 1) * rb:], u, out=rot[(v - 1) * rb:])  # the last block and the mean row
-            parts.append(rot.reshape(-1, 3, n).transpose(1, 0, 2))  # (3, rows_r, N)
-        if len(parts) == 2 and self._block_r == 3:  # block-diagonal: each column block on its own rows
+            rot = np.matmul(self._gain_r, u, out=ws["rot"])  # one product: u is read once (blocks by via-point
+            parts.append(rot.reshape(-1, 3, n).transpose(1, 0, 2))  # would skip L⁻¹'s zeros but read it V times)
+        if len(parts) == 2 and self._split_blocks:  # block-diagonal: each column block on its own rows
             mean = np.vstack([parts[0][:, -1], parts[1][:, -1]]).T
             for blk, sl in zip(parts, (slice(0, ne), slice(ne, d))):
                 cov[sl, sl] -= np.einsum("ikn,jkn->ijn", blk[:, :-1], blk[:, :-1])  # Bᵀ B of the block
@@ -475,10 +481,9 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         if full_cov:
             return mean, cov_r
         if self.gmr.orientation:  # from the prior mean's tangent space to the posterior mean's
-            rel = quaternion_product(prior[:, -4:], quaternion_conjugate(mean[:, -4:])).T
-            rel *= np.where(rel[0] < 0, -1.0, 1.0)  # canonical
-            cov_r = rotate_tangent_entries(cov_r, transport_matrix_entries(rel), self.gmr.n_euclidean_outputs)
-        return mean, np.ascontiguousarray(cov_r.transpose(2, 0, 1))
+            cov_r = rotate_tangent_entries(cov_r, transport_matrix_entries(_back_relative(mean_r, self.gmr)),
+                                           self.gmr.n_euclidean_outputs)
+        return mean, cov_r.transpose(2, 0, 1).copy()  # a new array (cov_r may be the workspace's)
 
     def _residual_joint(self, x: np.ndarray):
         pts, _ = self._points(x)
@@ -592,6 +597,17 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
     def __repr__(self) -> str:
         via = "prior" if self.x_via_ is None else f"{self.x_via_.shape[0]} via-poses"
         return f"PoseGMRGP(n_components={self.n_components}, orientation={self.gmr.orientation}, {via})"
+
+
+def _back_relative(mean_r: np.ndarray, gmr: PoseGMR) -> np.ndarray:
+    """canonical(ŷ ⊗ m*) (4, N) for the posterior mean m = Exp(r) ⊗ ŷ of residuals r (N, D): Exp(r)* =
+    (cos(|r|/2), −sin(|r|/2) r/|r|), without the quaternion products (the signs of ŷ and m drop out)."""
+    rv = mean_r[:, gmr.n_euclidean_outputs:].T
+    theta = np.sqrt(np.sum(rv * rv, axis=0))
+    half = np.divide(np.sin(0.5 * theta), theta, out=np.full_like(theta, 0.5), where=theta > 0)
+    w = np.cos(0.5 * theta)
+    sign = np.where(w < 0, -1.0, 1.0)
+    return np.vstack([w * sign, rv * (-half * sign)])
 
 
 # ---------------------------------------------------------------------------------------------- one chart for planning
