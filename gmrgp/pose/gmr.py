@@ -191,16 +191,22 @@ def _vec_times_conjugate(u: np.ndarray, q: np.ndarray) -> np.ndarray:
                      uz * qw - uw * qz - (ux * qy - uy * qx)])
 
 
-def exp_columns(step: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """:func:`gmrgp.manifolds.exp_map` for entry-first rotation vectors (3, N) and quaternions (4, N):
-    cos(|u|/2) q + sin(|u|/2)/|u| (0, u) ⊗ q, with (0, u) ⊗ q = (−u · q_v, q_w u + u × q_v)."""
+def exp_coefficients(step: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cos(|u|/2) and sin(|u|/2)/|u| (N,) of entry-first rotation vectors u (3, N): Exp(u) = (cos, sin/|u| · u)."""
     theta = np.sqrt(np.sum(step * step, axis=0))
-    half = np.divide(np.sin(0.5 * theta), theta, out=np.full_like(theta, 0.5), where=theta > 0)
+    return np.cos(0.5 * theta), np.divide(np.sin(0.5 * theta), theta, out=np.full_like(theta, 0.5), where=theta > 0)
+
+
+def exp_columns(step: np.ndarray, q: np.ndarray, coefficients: tuple | None = None) -> np.ndarray:
+    """:func:`gmrgp.manifolds.exp_map` for entry-first rotation vectors (3, N) and quaternions (4, N):
+    cos(|u|/2) q + sin(|u|/2)/|u| (0, u) ⊗ q, with (0, u) ⊗ q = (−u · q_v, q_w u + u × q_v).
+    ``coefficients``: :func:`exp_coefficients` of ``step`` when the caller has them."""
+    cos, half = exp_coefficients(step) if coefficients is None else coefficients
     ux, uy, uz = step
     qw, qx, qy, qz = q
     tangent = np.stack([-(ux * qx + uy * qy + uz * qz), qw * ux + uy * qz - uz * qy, qw * uy + uz * qx - ux * qz,
                         qw * uz + ux * qy - uy * qx])
-    return np.cos(0.5 * theta) * q + half * tangent
+    return cos * q + half * tangent
 
 
 class PoseGMR:
@@ -269,12 +275,13 @@ class PoseGMR:
         return h, np.hstack([mean_e, continuous(mean_q)]), transport_matrix_relative(rel), dev
 
     def prior_terms(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """h (C, N), the mean pose (N, n_outputs) and the transports entry-first, P_ℓ[a, b] at [a, b, ℓ, n]
-        (3, 3, C, N) (None without orientation): :meth:`terms` as the GMR-based GP needs them."""
+        """h (C, N), the mean pose (N, n_outputs; the quaternions' signs as iterated: the GMR-based GP makes them
+        continuous after its retraction) and the transports entry-first, P_ℓ[a, b] at [a, b, ℓ, n] (3, 3, C, N)
+        (None without orientation): :meth:`terms` as the GMR-based GP needs them."""
         h, comp, mean_e, mean_q, rel = self._solve(x)
         if mean_q is None:
             return h, mean_e, None
-        return h, np.hstack([mean_e, continuous(mean_q)]), transport_matrix_entries(rel)
+        return h, np.hstack([mean_e, mean_q]), transport_matrix_entries(rel)
 
     def _solve(self, x: np.ndarray):
         """h (C, N), the component means (C, N, D) in their tangent spaces, the Euclidean mean (N, n_euclidean), the

@@ -29,7 +29,14 @@ from .._engine.linalg import distance
 from .._engine.via import ViaPointModel, ViaPoints, via_points
 from ..kernels import Kernel, Stationary
 from .gmm import check_pose_rows, pose_exp, pose_log
-from .gmr import PoseGMR, exp_columns, rotate_tangent_block, rotate_tangent_entries, transported_sum
+from .gmr import (
+    PoseGMR,
+    exp_coefficients,
+    exp_columns,
+    rotate_tangent_block,
+    rotate_tangent_entries,
+    transported_sum,
+)
 from .manifolds import (
     continuous,
     transport_matrix,
@@ -439,11 +446,11 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         if len(parts) == 2 and self._split_blocks:  # block-diagonal: each column block on its own rows
             mean = np.vstack([parts[0][:, -1], parts[1][:, -1]]).T
             for blk, sl in zip(parts, (slice(0, ne), slice(ne, d))):
-                cov[sl, sl] -= np.einsum("ikn,jkn->ijn", blk[:, :-1], blk[:, :-1])  # Bᵀ B of the block
+                _subtract_gram(cov[sl, sl], blk[:, :-1])  # Bᵀ B of the block
             return mean, cov, mean_pose
         b = np.concatenate(parts, axis=0)  # (D, rows, N)
         mean = np.ascontiguousarray(b[:, -1].T)
-        cov -= np.einsum("ikn,jkn->ijn", b[:, :-1], b[:, :-1])  # Bᵀ B
+        _subtract_gram(cov, b[:, :-1])  # Bᵀ B
         return mean, cov, mean_pose
 
     def predict(self, x: ArrayLike, full_cov: bool = False,
@@ -477,12 +484,12 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
                 cov_r[np.diag_indices(cov_r.shape[0])] += np.tile(self.noise_variance_, x.shape[0])
             else:
                 cov_r += np.diag(self.noise_variance_)[:, :, None]
-        mean = self._retract(mean_r, prior)
         if full_cov:
-            return mean, cov_r
-        if self.gmr.orientation:  # from the prior mean's tangent space to the posterior mean's
-            cov_r = rotate_tangent_entries(cov_r, transport_matrix_entries(_back_relative(mean_r, self.gmr)),
-                                           self.gmr.n_euclidean_outputs)
+            return self._retract(mean_r, prior), cov_r
+        if not self.gmr.orientation:
+            return prior + mean_r, cov_r.transpose(2, 0, 1).copy()
+        mean, back = _retract_back(mean_r, prior, self.gmr.n_euclidean_outputs)
+        cov_r = rotate_tangent_entries(cov_r, back, self.gmr.n_euclidean_outputs)  # to the posterior mean's space
         return mean, cov_r.transpose(2, 0, 1).copy()  # a new array (cov_r may be the workspace's)
 
     def _residual_joint(self, x: np.ndarray):
@@ -599,15 +606,25 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         return f"PoseGMRGP(n_components={self.n_components}, orientation={self.gmr.orientation}, {via})"
 
 
-def _back_relative(mean_r: np.ndarray, gmr: PoseGMR) -> np.ndarray:
-    """canonical(ŷ ⊗ m*) (4, N) for the posterior mean m = Exp(r) ⊗ ŷ of residuals r (N, D): Exp(r)* =
-    (cos(|r|/2), −sin(|r|/2) r/|r|), without the quaternion products (the signs of ŷ and m drop out)."""
-    rv = mean_r[:, gmr.n_euclidean_outputs:].T
-    theta = np.sqrt(np.sum(rv * rv, axis=0))
-    half = np.divide(np.sin(0.5 * theta), theta, out=np.full_like(theta, 0.5), where=theta > 0)
-    w = np.cos(0.5 * theta)
-    sign = np.where(w < 0, -1.0, 1.0)
-    return np.vstack([w * sign, rv * (-half * sign)])
+def _subtract_gram(cov: np.ndarray, b: np.ndarray) -> None:
+    """cov −= Bᵀ B per point, in place: cov (m, m, N), the columns of B entry-first b (m, K, N); lower triangle, then
+    mirrored (m (m + 1) / 2 one-axis contractions cost less than numpy's batched forms)."""
+    for i in range(b.shape[0]):
+        for j in range(i + 1):
+            cov[i, j] -= np.einsum("kn,kn->n", b[i], b[j])
+            cov[j, i] = cov[i, j]
+
+
+def _retract_back(mean_r: np.ndarray, prior: np.ndarray, ne: int) -> tuple[np.ndarray, np.ndarray]:
+    """The posterior mean pose [ŷ_E + r_E, Exp(r_R) ⊗ ŷ_q] (N, n_outputs, continuous signs) of residuals r (N, D) at
+    the prior mean ŷ, and the transport (3, 3, N) from ŷ's tangent space to the mean's, from canonical(ŷ ⊗ m*) =
+    ±Exp(r_R)* = ±(cos(|r|/2), −sin(|r|/2) r/|r|): no quaternion products (the signs of ŷ and m drop out)."""
+    rv = np.ascontiguousarray(mean_r[:, ne:].T)
+    cw, half = coefficients = exp_coefficients(rv)
+    q = exp_columns(rv, np.ascontiguousarray(prior[:, ne:].T), coefficients).T
+    sign = np.where(cw < 0, -1.0, 1.0)
+    back = transport_matrix_entries(np.vstack([cw * sign, rv * (-half * sign)]))
+    return np.hstack([prior[:, :ne] + mean_r[:, :ne], continuous(q)]), back
 
 
 # ---------------------------------------------------------------------------------------------- one chart for planning
