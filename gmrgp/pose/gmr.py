@@ -145,40 +145,43 @@ def _newton_step(grad: np.ndarray, u: np.ndarray, q: np.ndarray, h: np.ndarray, 
                  s: np.ndarray, cos: np.ndarray, ratio: np.ndarray, sin2: np.ndarray, dot: np.ndarray) -> np.ndarray:
     """−J⁻¹ F: Newton's step on F(ŷ) = Σ_ℓ h_ℓ ξ_ℓ = E(ŷ)ᵀ U(ŷ) (``grad`` (3, N)), J = dF/dε for ŷ ← Exp(ε) ⊗ ŷ.
 
-    With dŷ = E(ŷ) ε / 2, J = −(ŷ · U) I / 2 − [F]× / 2 + Σ_ℓ h_ℓ a_ℓ b_ℓᵀ, a_ℓ = vec(μ_ℓ ⊗ ŷ*) and
-    b_ℓ = (α_ℓ a_ℓ − (c_ℓ g_ℓ − a_ℓ × g_ℓ) / (1 + |c_ℓ|)) / 2, c_ℓ = μ_ℓ · ŷ,
-    α_ℓ = −2 (1 − θ_ℓ cot θ_ℓ) / sin² θ_ℓ + s_ℓ (E_ℓᵀ ŷ) · g_ℓ / (1 + |c_ℓ|)²: the derivative of U's coefficients
+    With dŷ = E(ŷ) ε / 2, 2 J = −(ŷ · U) I − [F]× + Σ_ℓ h_ℓ a_ℓ t_ℓᵀ, a_ℓ = vec(μ_ℓ ⊗ ŷ*),
+    t_ℓ = α_ℓ a_ℓ − (c_ℓ g_ℓ − a_ℓ × g_ℓ) / (1 + |c_ℓ|), c_ℓ = μ_ℓ · ŷ,
+    α_ℓ = −2 (1 − θ_ℓ cot θ_ℓ) / sin² θ_ℓ + s_ℓ (E_ℓᵀ ŷ) · g_ℓ / (1 + |c_ℓ|)²: the derivatives of U's coefficients
     of μ_ℓ. With g = 0 and one component, −J is the Hessian nnᵀ + θ cot θ (I − nnᵀ) of d²/2 on S³. The step changes
     how fast the iteration converges (quadratically, against linearly for the plain step ε = F), never its fixed
     point F = 0. Where J is poorly conditioned, the plain step is kept."""
     c, a = r[0], r[1:]  # μ_ℓ · ŷ (signed), a_ℓ (3, C, N)
     curv = np.divide(1.0 - cos * ratio, sin2, out=np.full_like(cos, 1.0 / 3.0), where=sin2 > 1e-6)
     den = 1.0 / (1.0 + cos)
-    alpha = -2.0 * curv - s * dot * den * den  # dot = −(E_ℓᵀ ŷ) · g_ℓ
-    cross = np.stack([a[1] * g[2] - a[2] * g[1], a[2] * g[0] - a[0] * g[2], a[0] * g[1] - a[1] * g[0]])  # a × g
-    bv = 0.5 * (alpha * a - (c * g - cross) * den)  # (3, C, N)
-    ha = h * a
-    j = np.einsum("icn,jcn->ijn", ha, bv)  # Σ_ℓ h_ℓ a_ℓ b_ℓᵀ, (3, 3, N)
-    diag = -0.5 * np.sum(u * q, axis=0)
-    f0, f1, f2 = 0.5 * grad
-    j[0, 0] += diag
-    j[1, 1] += diag
-    j[2, 2] += diag
-    j[0, 1] += f2  # −[F]× / 2
-    j[0, 2] -= f1
-    j[1, 0] -= f2
-    j[1, 2] += f0
-    j[2, 0] += f1
-    j[2, 1] -= f0
+    hden = h * den
+    beta = h * (-2.0 * curv - s * dot * den * den)  # h_ℓ α_ℓ (dot = −(E_ℓᵀ ŷ) · g_ℓ)
+    t = c * g  # h_ℓ t_ℓ, (3, C, N)
+    t[0] -= a[1] * g[2] - a[2] * g[1]  # − a × g
+    t[1] -= a[2] * g[0] - a[0] * g[2]
+    t[2] -= a[0] * g[1] - a[1] * g[0]
+    t *= -hden
+    t += beta * a
+    j = np.einsum("icn,jcn->ijn", a, t)  # Σ_ℓ h_ℓ a_ℓ t_ℓᵀ, (3, 3, N)
+    diag = -np.sum(u * q, axis=0)
+    f0, f1, f2 = grad
     (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = j
+    m00 += diag
+    m11 += diag
+    m22 += diag
+    m01 += f2  # − [F]×
+    m02 -= f1
+    m10 -= f2
+    m12 += f0
+    m20 += f1
+    m21 -= f0
     c00, c01, c02 = m11 * m22 - m12 * m21, m02 * m21 - m01 * m22, m01 * m12 - m02 * m11  # adjugate rows
     c10, c11, c12 = m12 * m20 - m10 * m22, m00 * m22 - m02 * m20, m02 * m10 - m00 * m12
     c20, c21, c22 = m10 * m21 - m11 * m20, m01 * m20 - m00 * m21, m00 * m11 - m01 * m10
-    det = m00 * c00 + m01 * c10 + m02 * c20
-    g0, g1, g2 = grad
-    out = np.stack([c00 * g0 + c01 * g1 + c02 * g2, c10 * g0 + c11 * g1 + c12 * g2, c20 * g0 + c21 * g1 + c22 * g2])
-    good = np.abs(det) > 1e-3 * np.abs(diag) ** 3  # |det J| against its scale (ŷ · U)³ / 8
-    np.divide(out, -det, out=out, where=good)
+    det = m00 * c00 + m01 * c10 + m02 * c20  # det(2 J)
+    out = np.stack([c00 * f0 + c01 * f1 + c02 * f2, c10 * f0 + c11 * f1 + c12 * f2, c20 * f0 + c21 * f1 + c22 * f2])
+    good = np.abs(det) > 1e-3 * np.abs(diag) ** 3  # |det 2J| against its scale |ŷ · U|³
+    np.divide(out, det * -0.5, out=out, where=good)  # −J⁻¹ F = −2 (2J)⁻¹ F
     return np.where(good, out, grad)
 
 
