@@ -488,8 +488,12 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
             return self._retract(mean_r, prior), cov_r
         if not self.gmr.orientation:
             return prior + mean_r, cov_r.transpose(2, 0, 1).copy()
-        mean, back = _retract_back(mean_r, prior, self.gmr.n_euclidean_outputs)
-        cov_r = rotate_tangent_entries(cov_r, back, self.gmr.n_euclidean_outputs)  # to the posterior mean's space
+        ne = self.gmr.n_euclidean_outputs
+        mean, back = _retract_back(mean_r, prior, ne)
+        if ne and not np.any(cov_r[:ne, ne:]):  # block-diagonal: only the rotation block moves
+            rotate_tangent_entries(cov_r[ne:, ne:], back, 0)
+        else:
+            cov_r = rotate_tangent_entries(cov_r, back, ne)  # to the posterior mean's tangent space
         return mean, cov_r.transpose(2, 0, 1).copy()  # a new array (cov_r may be the workspace's)
 
     def _residual_joint(self, x: np.ndarray):
