@@ -16,7 +16,7 @@ The geometry is Calinon's ("Gaussians on Riemannian manifolds", RAM 2020), on to
 - :class:`PoseGMR`: the Euclidean GMR of that mixture gives h_ℓ(x), the components' conditional means in their own
   tangent spaces and Σ̂_ℓ; the mean pose ŷ(x) solves Σ_ℓ h_ℓ ξ_ℓ = 0 in T_ŷ, with
   ξ_ℓ = Log_ŷ(μ_ℓ) + P_ℓ g_ℓ(x) (P_ℓ the parallel transport from μ_ℓ to ŷ, g_ℓ the component's conditional offset),
-  by Gauss-Newton iterations; the covariance is Σ_ℓ h_ℓ (P_ℓ Σ̂_ℓ P_ℓᵀ + ξ_ℓ ξ_ℓᵀ) in T_ŷ.
+  by Newton iterations; the covariance is Σ_ℓ h_ℓ (P_ℓ Σ̂_ℓ P_ℓᵀ + ξ_ℓ ξ_ℓᵀ) in T_ŷ.
 - :class:`PoseGMRGP`: a GP on the tangent residual r(x) = Log_ŷ(x)(y(x)) around the GMR's mean pose, with kernel
   k(x, x') = Σ_ℓ h_ℓ(x) h_ℓ(x') k_ℓ(x, x') A_ℓ(x) Σ̂_ℓ A_ℓ(x')ᵀ, A_ℓ(x) = diag(I, P_ℓ(x)): each Σ̂_ℓ lives in the
   tangent space of its component and is transported to the tangent spaces of both times, so the kernel is positive

@@ -1,4 +1,4 @@
-"""The pose GMR on R^d × S³: the mean pose by Gauss-Newton on S³, the covariance transported to it.
+"""The pose GMR on R^d × S³: the mean pose by Newton's method on S³, the covariance transported to it.
 
 See :mod:`gmrgp.pose` for the geometry and the conventions.
 """
@@ -99,17 +99,21 @@ def mean_quaternion(h: np.ndarray, bases: np.ndarray, offset: np.ndarray, max_it
                     tol: float = 1e-13, plan: tuple | None = None) -> np.ndarray:
     """The GMR's mean quaternion ŷ (N, 4): the solution of Σ_ℓ h_ℓ ξ_ℓ = 0, ξ_ℓ = Log_ŷ(μ_ℓ) + P_ℓ g_ℓ, in T_ŷ.
 
-    h (C, N) weights, bases μ_ℓ (C, 4), offsets g_ℓ (C, N, 3) (rotation vectors at μ_ℓ). Gauss-Newton from the
-    chordal mean: ŷ ← Exp(Σ_ℓ h_ℓ ξ_ℓ) ⊗ ŷ until the step is below ``tol`` rad at every point (at most ``max_iter``
-    steps). Each step works on S³'s embedding in R⁴, where every term is a product with the fixed μ_ℓ and
+    h (C, N) weights, bases μ_ℓ (C, 4), offsets g_ℓ (C, N, 3) (rotation vectors at μ_ℓ). Newton's method from the
+    chordal mean: F = Σ_ℓ h_ℓ ξ_ℓ is evaluated at most ``max_iter`` times; when it is below ``tol`` rad at every
+    point the iteration stops (the plain step ŷ ← Exp(F) ⊗ ŷ would move ŷ by less), otherwise ŷ ← Exp(−J⁻¹ F) ⊗ ŷ
+    (:func:`_newton_step`: quadratic convergence to the same fixed point, where the plain step converges linearly,
+    about 50× per step on the Baxter data). ``max_iter=1`` is one Newton step from the start, unchecked: the
+    one-step mean of docs/pose.md ("Cost"), within 2e-6 rad of the converged one on the Baxter data.
+    Each evaluation works on S³'s embedding in R⁴, where every term is a product with the fixed μ_ℓ and
     E_ℓ = E(μ_ℓ) (:func:`gmrgp.manifolds.tangent_basis`): μ_ℓ ⊗ ŷ* = (μ_ℓ · ŷ, −E_ℓᵀ ŷ) is one product for all ℓ;
     with s_ℓ = sign(μ_ℓ · ŷ), c_ℓ = |μ_ℓ · ŷ| = cos θ_ℓ, Log_ŷ(μ_ℓ) = 2 (θ_ℓ / sin θ_ℓ) E(ŷ)ᵀ s_ℓ μ_ℓ and
     P_ℓ g_ℓ = E(ŷ)ᵀ s_ℓ (E_ℓ g_ℓ − μ_ℓ (E_ℓᵀ ŷ) · g_ℓ / (1 + c_ℓ)) (the sphere's transport; E(ŷ)ᵀ ŷ = 0), so
     Σ_ℓ h_ℓ ξ_ℓ = E(ŷ)ᵀ U = vec(U ⊗ ŷ*), U = Σ_ℓ h_ℓ [(2 s_ℓ θ_ℓ / sin θ_ℓ − (E_ℓᵀ ŷ) · g_ℓ / (1 + c_ℓ)) μ_ℓ
-    + s_ℓ E_ℓ g_ℓ]: two products with (4 C, N) arrays per step, the iterates of the tangent-space formulas to
-    rounding. The start, the chordal mean of the first-order conditional quaternions μ_ℓ + E_ℓ g_ℓ / 2 with the
-    signs of the most responsible one's base, only sets how many steps are taken. ``plan``: what depends on the bases
-    alone (computed when None; :class:`PoseGMR` keeps it).
+    + s_ℓ E_ℓ g_ℓ]: two products with (4 C, N) arrays per evaluation, the tangent-space formulas to rounding. The
+    start, the chordal mean of the first-order conditional quaternions μ_ℓ + E_ℓ g_ℓ / 2 with the signs of the most
+    responsible one's base, only sets how many steps are taken. ``plan``: what depends on the bases alone (computed
+    when None; :class:`PoseGMR` keeps it).
     """
     c, n = h.shape
     g = np.ascontiguousarray(offset.transpose(2, 0, 1))  # entry-first (3, C, N)
@@ -220,9 +224,11 @@ class PoseGMR:
     gmm : PoseGMM
         Fitted; its first ``gmm.n_inputs`` columns are the inputs.
     max_iter : int
-        Gauss-Newton iterations of the mean quaternion (default 30).
+        Evaluations of the mean quaternion's equation in its Newton iteration (default 30; three reach 1e-13 rad on
+        the Baxter data). 1: one Newton step from the chordal start, without the check (faster, within 2e-6 rad of
+        the converged mean on the Baxter data, docs/pose.md "Cost").
     tol : float
-        They stop when the update is below ``tol`` rad at every input (default 1e-13).
+        The iteration stops when Σ_ℓ h_ℓ ξ_ℓ is below ``tol`` rad at every input (default 1e-13).
 
     Attributes
     ----------
