@@ -8,6 +8,7 @@ import warnings
 
 import numpy as np
 import pytest
+from test_docs_figures import data, page, table
 from test_pose import BAXTER
 from test_pose_wide_rotation import VIA, axis_angle, wide_demos
 
@@ -143,3 +144,38 @@ def test_one_step_mean_quaternion_within_its_stated_bound_on_the_baxter_data():
     dense = np.linspace(t.min(), t.max(), 1000)[:, None]
     for angle, shift, rel in one_step_errors(gmm, dense, (t[via], demos.demos[0][via], 1e-5)):
         assert angle < ONE_STEP_BAXTER and rel < ONE_STEP_BAXTER and shift < 1e-3 * ONE_STEP_BAXTER
+    # docs/pose.md: Newton's steps converge quadratically (two within 1e-13 rad), the plain step linearly
+    gmr = PoseGMR(gmm)
+    h = gmr.gmr.responsibilities(dense).T
+    offset = gmr.gmr.component_means(dense).transpose(1, 0, 2)[:, :, 3:]
+    reference = gauss_newton_reference(h, gmm.orientations_, offset)
+    two = pose_gmr.mean_quaternion(h, gmm.orientations_, offset, max_iter=2, tol=0.0)
+    assert M.geodesic_angle(two, reference).max() < 1e-13
+    five = M.canonical(gauss_newton_reference(h, gmm.orientations_, offset, n_steps=5))
+    assert M.geodesic_angle(five, reference).max() > 1e-13
+
+
+def test_the_cost_table_and_the_benchmarks_row_are_the_runs_files():
+    """docs/pose.md's "Cost" table and docs/benchmarks.md's row quote docs/data/bench_pose.json (and the run on the
+    code before, bench_pose_before.json) at their printed precision."""
+    run, before = data("bench_pose.json"), data("bench_pose_before.json")
+    rows = table(page("pose.md"), "posterior, N = 1000")
+    keys = {"full pose, the defaults": ("posterior_1000_pose", "ratio"),
+            "full pose, coupled kernel": ("posterior_1000_pose_coupled", "ratio_coupled"),
+            "full pose, defaults with the one-step": ("posterior_1000_pose_one_step", "ratio_one_step"),
+            "position only": ("posterior_1000_position", None)}
+    for label, cells in rows.items():
+        time_key, ratio_key = next(v for k, v in keys.items() if label.startswith(k))
+        assert cells[0] == f"{1e3 * run[time_key]['cpu_median_s']:.2f} ms"
+        assert cells[1] == ("1" if ratio_key is None else f"{run[ratio_key]:.1f}")
+    text = page("pose.md")
+    assert f"{1e3 * before['posterior_1000_pose']['cpu_median_s']:.2f} ms against" in text
+    assert f"{1e3 * before['posterior_1000_position']['cpu_median_s']:.2f} ms, **{before['ratio']:.1f}**" in text
+    assert f"load average {run['machine']['load_average'][0]:.0f} on" in text
+    row = next(line for line in page("benchmarks.md").splitlines() if line.startswith("| full-pose posterior"))
+    for value in (f"{1e3 * run['posterior_1000_pose']['cpu_median_s']:.2f} ms", f"**{run['ratio']:.1f}**",
+                  f"{1e3 * run['posterior_1000_position']['cpu_median_s']:.2f} ms", f"ratio {before['ratio']:.1f}",
+                  f"coupled kernel {run['ratio_coupled']:.1f}", f"one-step mean quaternion {run['ratio_one_step']:.1f}",
+                  f"{1e3 * before['posterior_1000_pose']['cpu_median_s']:.2f} ms"):
+        assert value in row, value
+    assert run["met"] == (run["ratio"] <= run["goal"]) and not run["met"]  # the page says: not met
