@@ -5,6 +5,7 @@ built in (never handed out), and the error bound of the one-step mean quaternion
 from __future__ import annotations
 
 import warnings
+from functools import lru_cache
 
 import numpy as np
 import pytest
@@ -22,9 +23,10 @@ ONE_STEP_BAXTER = 2e-6
 ONE_STEP_WIDE = 1e-8
 
 
+@lru_cache(maxsize=1)
 def wide_mixture(n_components: int = 4):
     """A mixture of the wide-rotation demonstrations (280° about z, across the double cover's seam), EM to a fixed
-    number of iterations."""
+    number of iterations (fitted once; the tests only read it)."""
     rng = np.random.default_rng(0)
     demos = wide_demos(5, rng)
     held_out = wide_demos(1, rng)[0]
