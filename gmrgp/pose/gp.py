@@ -29,11 +29,16 @@ from .._engine.linalg import distance
 from .._engine.via import ViaPointModel, ViaPoints, via_points
 from ..kernels import Kernel, Stationary
 from .gmm import check_pose_rows, pose_exp, pose_log
-from .gmr import PoseGMR, exp_columns, rotate_tangent_block, rotate_tangent_entries, transported_sum
+from .gmr import (
+    PoseGMR,
+    exp_coefficients,
+    exp_columns,
+    rotate_tangent_block,
+    rotate_tangent_entries,
+    transported_sum,
+)
 from .manifolds import (
     continuous,
-    quaternion_conjugate,
-    quaternion_product,
     transport_matrix,
     transport_matrix_entries,
 )
@@ -340,6 +345,13 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         correction. Their Euclidean columns are summed with the weights w_vℓ(x) = h_ℓ(x) k_ℓ(x, x_v) (one product,
         ``_gain_e``); their rotation columns b with the weights w_vℓ(x) P_ℓ(x)[a, b] (``_gain_r``), which carry the
         transport A_ℓ(x)ᵀ = diag(I, P_ℓ(x)ᵀ) of every component into the same product.
+
+        When the kernel's Σ̂_ℓ and every via-pose noise are block-diagonal (position, rotation; the default
+        ``block_diagonal=True`` with a scalar or block-diagonal ``via_variance``), K_vv + Σ is block-diagonal up to
+        the order of its rows, so are L and L⁻¹ (exactly: their cross entries are sums of products with a zero
+        factor), and B's Euclidean columns are zero on the rotation rows and its rotation columns on the position
+        rows. Each column block then keeps only its own rows (``_rows_e``, ``_rows_r``): half the products, the
+        same numbers, and no position–rotation terms in Bᵀ B.
         """
         xv, hv, av = self._split(self._x_obs)
         cov = self._covariances
@@ -350,11 +362,20 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         linv = self._factor.inv.reshape(v * d, v, d)  # L⁻¹ columns by via-point
         gamma = np.concatenate([np.einsum("kve,cvae->cvka", linv, g),  # L⁻¹[:, v] G_ℓvᵀ, (C, V, V D, D)
                                 np.einsum("cvad,vd->cva", g, alpha)[:, :, None]], axis=2)  # + G_ℓv α_v
-        rows = v * d + 1
-        self._gain_e = np.ascontiguousarray(gamma[..., :ne].transpose(3, 2, 0, 1).reshape(ne * rows, c * v))
-        self._gain_r = (None if not self.gmr.orientation else  # columns (v, ℓ, b): L⁻¹ is lower triangular, so
-                        # the rows of via-point block g use only the first (g + 1) C 3 columns
-                        np.ascontiguousarray(gamma[..., ne:].transpose(2, 1, 0, 3).reshape(rows, v * c * 3)))
+        rows = np.arange(v * d + 1)
+        self._rows_e = self._rows_r = rows
+        self._split_blocks = False
+        if self.gmr.orientation and ne:
+            position = np.r_[np.arange(v * d) % d < ne, False]  # the rows of position dimensions (mean row last)
+            full, pos = linv.reshape(v * d, v * d), position[:-1]
+            if not (np.any(cov[:, :ne, ne:]) or np.any(full[np.ix_(pos, ~pos)]) or np.any(full[np.ix_(~pos, pos)])):
+                self._rows_e, self._rows_r = rows[position | (rows == v * d)], rows[~position]
+                self._split_blocks = True
+        ge = gamma[:, :, self._rows_e, :ne]  # (C, V, rows_e, ne)
+        self._gain_e = np.ascontiguousarray(ge.transpose(3, 2, 0, 1).reshape(ne * self._rows_e.size, c * v))
+        self._gain_r = (None if not self.gmr.orientation else  # columns (v, ℓ, b)
+                        np.ascontiguousarray(gamma[:, :, self._rows_r, ne:].transpose(2, 1, 0, 3)
+                                             .reshape(self._rows_r.size, v * c * 3)))
 
     @property
     def _kernel_plan(self) -> tuple[np.ndarray | None, np.ndarray]:
@@ -372,13 +393,23 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
     def _workspace(self, n: int) -> dict[str, np.ndarray]:
         """Scratch arrays of the marginal posterior at n points, per thread, reused across calls (fresh arrays of a
         few hundred kB page-fault on every allocation, which costs more than their arithmetic)."""
-        cache = self._local.__dict__
+        cache = self._local.__dict__.setdefault("via", {})
         if n not in cache:
             if len(cache) > 2:
                 cache.clear()
-            v, c, d = self.x_via_.shape[0], self.n_components, self.n_outputs
-            rows = v * d + 1
-            cache[n] = {"b": np.empty((d, rows, n)), "u": np.empty((v, c, 3, 3, n)), "rot": np.empty((rows, 3 * n))}
+            v, c, ne = self.x_via_.shape[0], self.n_components, self.gmr.n_euclidean_outputs
+            re, rr = self._rows_e.size, self._rows_r.size
+            cache[n] = {"be": np.empty((ne, re, n)), "u": np.empty((v, c, 3, 3, n)), "rot": np.empty((rr, 3 * n)),
+                        "w": np.empty((c, v, n)), "work": np.empty((c, v, n))}
+        return cache[n]
+
+    def _prior_scratch(self, n: int) -> dict:
+        """The per-thread scratch arrays of the transported prior covariance at n points (reused, see below)."""
+        cache = self._local.__dict__.setdefault("prior", {})
+        if n not in cache:
+            if len(cache) > 2:
+                cache.clear()
+            cache[n] = {}
         return cache[n]
 
     def _residual_marginals(self, x: np.ndarray):
@@ -393,30 +424,33 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
         h, mean_pose, pt = gmr.prior_terms(x)  # transports (3, 3, C, N)
         ne, d, n = gmr.n_euclidean_outputs, self.n_outputs, x.shape[0]
         inv_ls, k0 = self._kernel_plan
-        cov = transported_sum(h * h * k0, self._covariances, pt, ne)  # (D, D, N)
+        cov = transported_sum(h * h * k0, self._covariances, pt, ne, self._prior_scratch(n))  # (D, D, N)
         if self.x_via_ is None:
             return np.zeros((n, d)), cov, mean_pose
-        v = self.x_via_.shape[0]
-        rows = v * d + 1
         r = distance(self.x_via_, x)
-        w = self.kernels_[0].profile(r * inv_ls) if inv_ls is not None else self._scalar_kernels(r)
-        w *= h[:, None, :]  # h_ℓ(x) k_ℓ(x_v, x), (C, V, N)
         ws = self._workspace(n)
-        b = ws["b"]  # [B rows (g, k) | mean], by column of Bᵀ
-        np.matmul(self._gain_e, w.reshape(-1, n), out=b[:ne].reshape(ne * rows, n))
+        if inv_ls is not None:  # one stationary kernel type: in place on the workspace
+            sigma = np.multiply(r[None], self.kernels_[0].neg_scale * inv_ls, out=ws["w"])  # σ = scale r / ℓ_ℓ
+            w = self.kernels_[0].profile_inplace(sigma, ws["work"])
+        else:
+            w = self._scalar_kernels(r)
+        w *= h[:, None, :]  # h_ℓ(x) k_ℓ(x_v, x), (C, V, N)
+        be = ws["be"]  # the Euclidean columns of [B | mean] on their rows, (ne, rows_e, N)
+        np.matmul(self._gain_e, w.reshape(-1, n), out=be.reshape(-1, n))
+        parts = [be]
         if pt is not None:  # weights w_vℓ P_ℓ[a, b] in rows (v, ℓ, b), columns (a, n)
             u = np.multiply(w.transpose(1, 0, 2)[:, :, None, None, :], pt.transpose(2, 1, 0, 3)[None], out=ws["u"])
             u = u.reshape(-1, 3 * n)  # (V C 3, 3 N)
-            rot, gain, width = ws["rot"], self._gain_r, 3 * self.n_components
-            for g in range(v - 1):  # block g of B: via-points v <= g
-                np.matmul(gain[g * d:(g + 1) * d, :(g + 1) * width], u[:(g + 1) * width], out=rot[g * d:(g + 1) * d])
-            np.matmul(gain[(v - 1) * d:], u, out=rot[(v - 1) * d:])  # the last block and the mean row
-            b[ne:] = rot.reshape(rows, 3, n).transpose(1, 0, 2)
+            rot = np.matmul(self._gain_r, u, out=ws["rot"])  # one product: u is read once (blocks by via-point
+            parts.append(rot.reshape(-1, 3, n).transpose(1, 0, 2))  # would skip L⁻¹'s zeros but read it V times)
+        if len(parts) == 2 and self._split_blocks:  # block-diagonal: each column block on its own rows
+            mean = np.vstack([parts[0][:, -1], parts[1][:, -1]]).T
+            for blk, sl in zip(parts, (slice(0, ne), slice(ne, d))):
+                _subtract_gram(cov[sl, sl], blk[:, :-1])  # Bᵀ B of the block
+            return mean, cov, mean_pose
+        b = np.concatenate(parts, axis=0)  # (D, rows, N)
         mean = np.ascontiguousarray(b[:, -1].T)
-        for i in range(d):  # Bᵀ B, lower triangle, mirrored
-            for j in range(i + 1):
-                cov[i, j] -= np.einsum("kn,kn->n", b[i, :-1], b[j, :-1])
-                cov[j, i] = cov[i, j]
+        _subtract_gram(cov, b[:, :-1])  # Bᵀ B
         return mean, cov, mean_pose
 
     def predict(self, x: ArrayLike, full_cov: bool = False,
@@ -450,14 +484,17 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
                 cov_r[np.diag_indices(cov_r.shape[0])] += np.tile(self.noise_variance_, x.shape[0])
             else:
                 cov_r += np.diag(self.noise_variance_)[:, :, None]
-        mean = self._retract(mean_r, prior)
         if full_cov:
-            return mean, cov_r
-        if self.gmr.orientation:  # from the prior mean's tangent space to the posterior mean's
-            rel = quaternion_product(prior[:, -4:], quaternion_conjugate(mean[:, -4:])).T
-            rel *= np.where(rel[0] < 0, -1.0, 1.0)  # canonical
-            cov_r = rotate_tangent_entries(cov_r, transport_matrix_entries(rel), self.gmr.n_euclidean_outputs)
-        return mean, np.ascontiguousarray(cov_r.transpose(2, 0, 1))
+            return self._retract(mean_r, prior), cov_r
+        if not self.gmr.orientation:
+            return prior + mean_r, cov_r.transpose(2, 0, 1).copy()
+        ne = self.gmr.n_euclidean_outputs
+        mean, back = _retract_back(mean_r, prior, ne)
+        if ne and not np.any(cov_r[:ne, ne:]):  # block-diagonal: only the rotation block moves
+            rotate_tangent_entries(cov_r[ne:, ne:], back, 0)
+        else:
+            cov_r = rotate_tangent_entries(cov_r, back, ne)  # to the posterior mean's tangent space
+        return mean, cov_r.transpose(2, 0, 1).copy()  # a new array (cov_r may be the workspace's)
 
     def _residual_joint(self, x: np.ndarray):
         pts, _ = self._points(x)
@@ -571,6 +608,27 @@ class PoseGMRGP(Derived, GPConditioning, ViaPointModel):
     def __repr__(self) -> str:
         via = "prior" if self.x_via_ is None else f"{self.x_via_.shape[0]} via-poses"
         return f"PoseGMRGP(n_components={self.n_components}, orientation={self.gmr.orientation}, {via})"
+
+
+def _subtract_gram(cov: np.ndarray, b: np.ndarray) -> None:
+    """cov −= Bᵀ B per point, in place: cov (m, m, N), the columns of B entry-first b (m, K, N); lower triangle, then
+    mirrored (m (m + 1) / 2 one-axis contractions cost less than numpy's batched forms)."""
+    for i in range(b.shape[0]):
+        for j in range(i + 1):
+            cov[i, j] -= np.einsum("kn,kn->n", b[i], b[j])
+            cov[j, i] = cov[i, j]
+
+
+def _retract_back(mean_r: np.ndarray, prior: np.ndarray, ne: int) -> tuple[np.ndarray, np.ndarray]:
+    """The posterior mean pose [ŷ_E + r_E, Exp(r_R) ⊗ ŷ_q] (N, n_outputs, continuous signs) of residuals r (N, D) at
+    the prior mean ŷ, and the transport (3, 3, N) from ŷ's tangent space to the mean's, from canonical(ŷ ⊗ m*) =
+    ±Exp(r_R)* = ±(cos(|r|/2), −sin(|r|/2) r/|r|): no quaternion products (the signs of ŷ and m drop out)."""
+    rv = np.ascontiguousarray(mean_r[:, ne:].T)
+    cw, half = coefficients = exp_coefficients(rv)
+    q = exp_columns(rv, np.ascontiguousarray(prior[:, ne:].T), coefficients).T
+    sign = np.where(cw < 0, -1.0, 1.0)
+    back = transport_matrix_entries(np.vstack([cw * sign, rv * (-half * sign)]))
+    return np.hstack([prior[:, :ne] + mean_r[:, :ne], continuous(q)]), back
 
 
 # ---------------------------------------------------------------------------------------------- one chart for planning
