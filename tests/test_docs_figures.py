@@ -3,6 +3,7 @@ compared, cell by cell, with the run's JSON in docs/data/ (at the precision prin
 the file's value rounded to its last printed digit), and so are the run times and counts quoted in the text."""
 
 import json
+import os
 import re
 from pathlib import Path
 
@@ -152,8 +153,7 @@ def test_the_baxter_task_frames_tables_are_the_runs_file():
     run = data("task_frames.json")["summary"]
     text = page("task_frames.md")
     rows = table(text, "method")  # positions: the page's first "| method |" table
-    names = {label: label.split(" (= ")[0].replace(": `PoseGMR`", "").replace(": `TaskParameterizedPoseGMR`", "")
-             for label in rows}
+    names = {label: re.sub(r": `\w+`$", "", label.split(" (= ")[0]) for label in rows}  # without the class name
     assert set(names.values()) == set(run)
     for label, cells in rows.items():
         m = run[names[label]]
@@ -169,9 +169,126 @@ def test_the_baxter_task_frames_tables_are_the_runs_file():
         assert agrees(cells[1], m["angle_median_deg_median"]) and agrees(cells[2], m["angle_mean_deg_mean"]), label
 
 
+def test_the_cost_pages_measured_table_is_the_runs_file():
+    """docs/cost.md's "Measured" table against bench_statespace.py's JSON: each engine's MLE (CPU and wall), its
+    evaluations, one evaluation (and the numpy filter's, same run) and the peak memory; the fits without warm starts
+    and the numpy filter's fit."""
+    run = data("statespace.json")["runs"]
+    text = page("cost.md")
+    by_label = {}
+    for line in text[text.index("| engine | T | MLE, CPU |"):].splitlines()[2:]:
+        if not line.startswith("|"):
+            break
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        by_label[(cells[0], int(cells[1].replace(",", "")))] = cells[2:]
+    assert len(by_label) == len(run) + sum(bool(r.get("direct")) for r in run) + sum(
+        "mle_cpu_s" in (r.get("numpy_filter") or {}) for r in run)  # no row without its run
+    for r in run:
+        label = r["engine"] + (" (compiled)" if r.get("filter") == "compiled" else "")
+        cells = by_label[(label, r["samples_per_demo"])]
+        assert agrees(cells[0], r["mle_cpu_s"]) and agrees(cells[1], r["mle_s"]), (label, cells)
+        assert cells[2].split()[0] == str(r["evaluations"]), (label, cells[2])
+        assert agrees(cells[3], 1e3 * r["evaluation_cpu_s"]), (label, cells[3])  # ms
+        assert agrees(cells[5], r["peak_bytes"] / 1e6), (label, cells[5])  # MB
+        if r.get("numpy_filter"):
+            assert agrees(cells[4], 1e3 * r["numpy_filter"]["evaluation_cpu_s"]), (label, cells[4])
+            if "mle_cpu_s" in r["numpy_filter"]:
+                ref = by_label[("statespace, numpy filter", r["samples_per_demo"])]
+                assert agrees(ref[0], r["numpy_filter"]["mle_cpu_s"]) and agrees(ref[1], r["numpy_filter"]["mle_s"])
+        if r.get("direct"):
+            direct = by_label[("… without warm starts", r["samples_per_demo"])]
+            assert agrees(direct[0], r["direct"]["mle_cpu_s"]) and agrees(direct[1], r["direct"]["mle_s"])
+            assert direct[2] == str(r["direct"]["evaluations"])
+
+
+def test_the_pipeline_rows_are_the_runs_files():
+    """The real-B pipeline's hot-path row (docs/cost.md) and the letter-B row (docs/benchmarks.md) against the
+    bench_gmrgp.py runs they quote: the ratio to the paper's 111 s and the CPU times."""
+    real = data("bench_gmrgp_real_b.json")["pipeline"]
+    row = next(line for line in page("cost.md").splitlines() if line.startswith("| real-B pipeline (EM C = 6"))
+    measured = row.split("|")[3]
+    ratio, rest = measured.split("× in CPU time (", 1)
+    assert agrees(ratio, 111.0 / real["total_cpu_s"]), measured
+    assert agrees(rest.split(" ms")[0], 1e3 * real["total_cpu_s"]), measured
+    assert agrees(rest.split("EM ")[1].split(" ms")[0], 1e3 * real["em_cpu_s"]), measured
+    assert agrees(rest.split("MLE ")[1].split(" ms")[0], 1e3 * real["mle_cpu_s"]), measured
+    synthetic = data("bench_gmrgp.json")["pipeline"]
+    row = next(line for line in page("benchmarks.md").splitlines() if line.startswith("| letter-B pipeline: EM"))
+    cell = row.split("|")[2]
+    assert agrees(cell.split(" ms CPU")[0], 1e3 * synthetic["total_cpu_s"]), cell
+    assert f"{synthetic['em_iterations']:.0f} iterations" in row
+    assert f"({synthetic['mle_evaluations']:.0f} evaluations" in row
+
+
+def test_the_baxter_pose_frames_ratios_are_the_runs_file():
+    """The targets' ratios of the task-parameterized pose GMR-based GP, over the whole motion and per window."""
+    file = data("task_frames.json")
+    ratios, windows = file["target_ratios"], list(file["windows"])
+    text = page("task_frames.md")
+    rows = table(text[text.index("| ratio | whole motion"):], "ratio")
+    expected = {"position / GMR-based GP + start + origin": (
+                    ratios["position_rmse_mean"], ratios["position_rmse_median"],
+                    *[ratios["position_rmse_window"][w] for w in windows]),
+                "orientation / GMR-based GP (pose) + start + origin": (
+                    ratios["orientation_mean"], ratios["orientation_median"],
+                    *[ratios["orientation_window"][w] for w in windows])}
+    assert set(rows) == set(expected)
+    for label, cells in rows.items():
+        values = [numbers(c)[0][0] for c in cells]
+        assert len(values) == len(expected[label])
+        for cell, v in zip(cells, expected[label]):
+            assert agrees(cell.replace("×", ""), v), (label, cell, v)
+
+
 @pytest.mark.parametrize("cell, values", [("1400 / 2780 / 1590 N/m", (1396.0, 2776.0, 1587.0)), ("65 %", (0.65,)),
                                           ("−3.4 cm (collides)", (-0.034,)), ("1 680 / 7 580", (1681.6, 7576.8)),
                                           ("95.7", (95.726,)), ("0.3°, 0.6 mm", (0.2806, 5.56e-4))])
 def test_a_printed_number_agrees_with_its_value_at_the_printed_precision(cell, values):
     assert agrees(cell, *values)
     assert not agrees(cell, *[1.4 * v for v in values])  # a value beyond the printed precision does not
+
+
+VALVE = Path(os.environ.get("GMRGP_BAXTER_VALVE", REPO.parent / "shared" / "data" / "baxter_valve")) / \
+    "BaxterValveDemos2.mat"
+
+
+@pytest.mark.skipif(not VALVE.exists(), reason="the Baxter valve data (../shared/data/baxter_valve) is absent")
+def test_the_baxter_spread_per_window_is_the_datas():
+    """The demonstrations' spread per 5 s window seen from the world and from each frame (RMS distance to the mean
+    position over the 8 demonstrations; mean geodesic angle to the Fréchet mean orientation), as the page prints."""
+    import gmrgp
+    from gmrgp.pose.manifolds import frechet_mean, geodesic_angle
+
+    demos = gmrgp.read_task_demos(VALVE, output_rows=(1, 2, 3, 4, 5, 6, 7))
+    frames = [gmrgp.pose_frames_from_affine(f) for f in demos.frames]
+    world = np.stack(demos.y)
+    local = np.stack([f.to_local(y) for f, y in zip(frames, demos.y)]).transpose(1, 0, 2, 3)  # (2, 8, 200, 7)
+    views = {"world": world, "frame 1 (valve)": local[0], "frame 2 (fixed)": local[1]}
+    windows = list(data("task_frames.json")["windows"].values())
+    text = page("task_frames.md")
+    rows = table(text[text.index("| seen from | 0–5 s"):], "seen from")
+    assert set(rows) == set(views)
+    for name, cells in rows.items():
+        v = views[name]
+        dist = np.linalg.norm(v[..., :3] - v[..., :3].mean(0), axis=2)
+        angle = np.stack([geodesic_angle(v[:, k, 3:], frechet_mean(v[:, k, 3:])[None]) for k in range(v.shape[1])], 1)
+        for cell, (a, b) in zip(cells, windows):
+            assert agrees(cell.replace("/", " "), float(np.sqrt(np.mean(dist[:, a:b] ** 2))),
+                          float(np.degrees(angle[:, a:b].mean()))), (name, cell)
+
+
+@pytest.mark.skipif(not VALVE.exists(), reason="the Baxter valve data (../shared/data/baxter_valve) is absent")
+def test_the_baxter_bound_of_the_whole_motion_is_the_datas():
+    """Exact up to 15 s and the other 7 demonstrations' mean after: the whole-motion RMSE (mean over the folds) and
+    its ratio to the plain GMR-based GP's, as the page prints."""
+    import gmrgp
+
+    y = np.stack(gmrgp.read_task_demos(VALVE).y)  # (8, 200, 3)
+    err = np.stack([np.linalg.norm(y[i] - np.delete(y, i, 0).mean(0), axis=1) for i in range(len(y))])
+    err[:, :150] = 0.0
+    bound = float(np.mean(np.sqrt(np.mean(err ** 2, axis=1))))
+    reference = data("task_frames.json")["summary"]["GMR-based GP + start + origin"]["rmse_m_mean"]
+    text = page("task_frames.md")
+    cells = table(text[text.index("| bound (leave one out)"):], "bound (leave one out)")[
+        "exact until 15 s, then the other 7 demonstrations' mean"]
+    assert agrees(cells[0], 100 * bound) and agrees(cells[1].replace("×", ""), bound / reference)
