@@ -31,7 +31,7 @@ import inspect
 import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -73,6 +73,7 @@ class ModelCandidate:
     kernel: str = "matern52"
     noise: str = "per-output"
     options: tuple = field(default=())
+    lengthscale_factor: float = 1.0
 
     def __post_init__(self):
         integer(self.n_components, "n_components", minimum=1)
@@ -80,10 +81,18 @@ class ModelCandidate:
         choice(self.noise, "noise", NOISE_MODELS)
         if not isinstance(self.options, tuple):
             raise TypeError(f"options must be a tuple of (name, value) pairs, got {type(self.options).__name__}")
+        object.__setattr__(self, "lengthscale_factor",
+                           real(self.lengthscale_factor, "lengthscale_factor", low=0.0, low_open=True))
+
+    @property
+    def fitted_part(self) -> ModelCandidate:
+        """The candidate whose maximum-likelihood fit this one scales: the same with ``lengthscale_factor=1``."""
+        return replace(self, lengthscale_factor=1.0)
 
     def label(self) -> str:
         extra = "".join(f", {k}={v!r}" for k, v in self.options)
-        return f"C={self.n_components}, {self.kernel}, {self.noise} noise{extra}"
+        scaled = "" if self.lengthscale_factor == 1.0 else f", lengthscales × {self.lengthscale_factor:g}"
+        return f"C={self.n_components}, {self.kernel}, {self.noise} noise{scaled}{extra}"
 
 
 @dataclass(frozen=True)
@@ -136,9 +145,9 @@ class ModelSelection:
 
     def rows(self) -> list[dict]:
         """The table of scores: one dict per candidate (``n_components``, ``kernel``, ``noise``, ``options``,
-        ``rmse_mean``, ``rmse_median``, ``log_density_mean``, ``chosen``)."""
+        ``lengthscale_factor``, ``rmse_mean``, ``rmse_median``, ``log_density_mean``, ``chosen``)."""
         return [{"n_components": c.n_components, "kernel": c.kernel, "noise": c.noise, "options": dict(c.options),
-                 "rmse_mean": float(np.mean(r)), "rmse_median": float(np.median(r)),
+                 "lengthscale_factor": c.lengthscale_factor, "rmse_mean": float(np.mean(r)), "rmse_median": float(np.median(r)),
                  "log_density_mean": float(np.mean(ld)), "chosen": i == self.best_index}
                 for i, (c, r, ld) in enumerate(zip(self.candidates, self.rmse, self.log_density))]
 
@@ -195,6 +204,8 @@ def fit_candidate(candidate: ModelCandidate, demos: Sequence[ArrayLike], dt: flo
     gmr : GMR, optional
         The mixture's regression of these demonstrations with ``candidate.n_components`` (fitted when None).
     """
+    if not isinstance(candidate, ModelCandidate):
+        raise TypeError(f"candidate must be a ModelCandidate, got {type(candidate).__name__}")
     if candidate.noise not in ("per-output", "shared"):
         raise ValueError(f"candidate.noise {candidate.noise!r} is a pose model's: give select_model a fitter for it")
     demos = demo_list(demos)
@@ -208,7 +219,16 @@ def fit_candidate(candidate: ModelCandidate, demos: Sequence[ArrayLike], dt: flo
         fit_options["noise_bounds"] = (shared, shared)
         gp = GMRGP(gmr, lengthscales=gp.lengthscales_, noise_variance=shared,
                    kernels=candidate.kernel, **dict(candidate.options)).fit(x, y, **fit_options)
-    return gp
+    return scaled_candidate(gp, candidate)
+
+
+def scaled_candidate(gp: GMRGP, candidate: ModelCandidate) -> GMRGP:
+    """The model of ``candidate`` from the maximum-likelihood fit ``gp`` of its :attr:`ModelCandidate.fitted_part`:
+    the lengthscales × ``candidate.lengthscale_factor``, the noise as fitted (``gp`` itself at factor 1)."""
+    if candidate.lengthscale_factor == 1.0:
+        return gp
+    return GMRGP(gp.gmr, lengthscales=gp.lengthscales_ * candidate.lengthscale_factor,
+                 noise_variance=gp.noise_variance_, kernels=candidate.kernel, **dict(candidate.options))
 
 
 def via_indices(n_points: int, fractions: Sequence[float]) -> np.ndarray:
@@ -228,6 +248,7 @@ def _fold(k: int, demos: list[np.ndarray], dt: float, candidates: tuple, via_fra
     logd = np.full(len(candidates), -np.inf)
     means = np.full((len(candidates),) + test.shape, np.nan)
     mixtures: dict[int, GMR] = {}
+    fits: dict[ModelCandidate, GMRGP] = {}  # one maximum-likelihood fit per fitted part, for every factor
     for i, cand in enumerate(candidates):  # loop over candidates (short axis)
         try:
             with warnings.catch_warnings():  # a fold's fit on a bound or not converged is scored as it is
@@ -238,7 +259,14 @@ def _fold(k: int, demos: list[np.ndarray], dt: float, candidates: tuple, via_fra
                 else:
                     if cand.n_components not in mixtures:
                         mixtures[cand.n_components] = _gmr(train, dt, cand.n_components, gmm_options)
-                    model = fit_candidate(cand, train, dt, fit_options=fit_options, gmr=mixtures[cand.n_components])
+                    base = cand.fitted_part
+                    if base not in fits:  # a failed fit is remembered: its factors are never chosen
+                        fits[base] = None
+                        fits[base] = fit_candidate(base, train, dt, fit_options=fit_options,
+                                                   gmr=mixtures[cand.n_components])
+                    if fits[base] is None:
+                        continue
+                    model = scaled_candidate(fits[base], cand)
                 post = model.condition(x_test[via], test[via], via_variance=via_variance)
                 rmse[i], logd[i], means[i] = scorer(post, x_test, test)
         except (ValueError, np.linalg.LinAlgError):  # a degenerate fit (e.g. too many components): never chosen
@@ -263,12 +291,14 @@ def _checked_folds(demos, dt, via_fractions, via_variance) -> tuple[list, float,
     return demos, dt, fractions, via_variance
 
 
-def _candidate_list(candidates, n_components, kernels, noise) -> tuple[ModelCandidate, ...]:
+def _candidate_list(candidates, n_components, kernels, noise, lengthscale_factors) -> tuple[ModelCandidate, ...]:
     """The candidates of :func:`select_model`: those given, checked, or every combination of the grid."""
     if candidates is None:
         for kern in kernels:
             choice(kern, "kernels", KERNEL_FAMILIES)
-        cands = tuple(ModelCandidate(int(c), k, nz) for c in n_components for k in kernels for nz in noise)
+        factors = [real(f, "lengthscale_factors", low=0.0, low_open=True) for f in lengthscale_factors]
+        cands = tuple(ModelCandidate(int(c), k, nz, lengthscale_factor=f)
+                      for c in n_components for k in kernels for nz in noise for f in factors)
     else:
         cands = tuple(candidates)
         for c in cands:
@@ -276,7 +306,22 @@ def _candidate_list(candidates, n_components, kernels, noise) -> tuple[ModelCand
                 raise TypeError(f"candidates must hold ModelCandidate, got {type(c).__name__}")
     if not cands:
         raise ValueError("no candidates to score")
+    if len(set(cands)) < len(cands):
+        raise ValueError("candidates must be distinct")
     return cands
+
+
+def _order_key(candidate: ModelCandidate) -> tuple:
+    """A total order of candidates that does not depend on the order they were given in (for ties)."""
+    return (candidate.n_components, candidate.kernel, candidate.noise, candidate.lengthscale_factor,
+            repr(candidate.options))
+
+
+def _n_fits(cands: tuple, n_demos: int, fitter: Callable | None) -> int:
+    """Model fits of a selection: one per fitted part (every candidate with a custom fitter) and fold, plus the
+    final one."""
+    n_fitted = len(cands) if fitter is not None else len({c.fitted_part for c in cands})
+    return n_fitted * n_demos + 1
 
 
 def _run_folds(args: tuple, n_demos: int, n_jobs: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -312,6 +357,7 @@ def select_model(
     n_components: Sequence[int] = (4, 6, 8),
     kernels: Sequence[str] = ("matern52",),
     noise: Sequence[str] = ("per-output",),
+    lengthscale_factors: Sequence[float] = (1.0,),
     candidates: Sequence[ModelCandidate] | None = None,
     criterion: str = "rmse",
     via_fractions: Sequence[float] = VIA_FRACTIONS,
@@ -369,7 +415,7 @@ def select_model(
     demos, dt, fractions, via_variance = _checked_folds(demos, dt, via_fractions, via_variance)
     criterion = choice(criterion, "criterion", ("rmse", "log_density"))
     n_jobs = integer(n_jobs, "n_jobs", minimum=1)
-    cands = _candidate_list(candidates, n_components, kernels, noise)
+    cands = _candidate_list(candidates, n_components, kernels, noise, lengthscale_factors)
     if not callable(scorer):
         raise TypeError(f"scorer must be callable, got {type(scorer).__name__}")
     args = (demos, dt, cands, fractions, via_variance, fitter, scorer, dict(gmm_options or {}),
@@ -378,7 +424,8 @@ def select_model(
     scores = _scores(rmse, logd, criterion)
     if not np.isfinite(scores).any():
         raise ValueError("every candidate failed on some fold: give fewer components or other kernels")
-    best = int(np.argmin(scores))
+    tied = np.flatnonzero(scores == scores.min())  # a tie goes to the same candidate whatever the order given
+    best = int(min(tied, key=lambda i: _order_key(cands[i])))
     model = _fit_chosen(cands[best], demos, dt, fitter, gmm_options, fit_options)
     return ModelSelection(cands, rmse, logd, means, criterion, best, cands[best], model, fractions, via_variance,
-                          len(cands) * len(demos) + 1, time.perf_counter() - t_start)
+                          _n_fits(cands, len(demos), fitter), time.perf_counter() - t_start)
