@@ -84,12 +84,13 @@ def run_set(demos: list[np.ndarray], args, with_mogp: bool) -> tuple[dict, dict,
     t = gmrgp.time_input(n, dt)
     via = gmrgp.data.model_selection.via_indices(n, args.via_fractions)
     via_variance = float((args.via_std * np.vstack(demos).std()) ** 2)
-    candidates = [gmrgp.ModelCandidate(c, k) for c in args.components for k in args.kernels]
+    candidates = [gmrgp.ModelCandidate(c, k, lengthscale_factor=f) for c in args.components for k in args.kernels
+                  for f in args.lengthscale_factors]
     fixed = gmrgp.ModelCandidate(6, "matern52")
     if fixed not in candidates:
         candidates.append(fixed)
     selection = gmrgp.select_model(demos, dt, candidates=candidates, via_fractions=args.via_fractions,
-                                   via_variance=via_variance)
+                                   via_variance=via_variance, n_jobs=args.jobs)
     preds = {m: [] for m in METHODS}
     preds["gmrgp"] = list(selection.predictions[selection.best_index])
     preds["gmrgp_c6"] = list(selection.predictions[candidates.index(fixed)])
@@ -110,15 +111,77 @@ def run_set(demos: list[np.ndarray], args, with_mogp: bool) -> tuple[dict, dict,
                 models["mogp"] = gmrgp.MOGP(3).fit(x, y, max_iter=args.mogp_iter)
         for m, model in models.items():
             preds[m].append(model.condition(t[via], test[via], via_variance).predict(t)[0])
-    errors = {m: [rmse(p, d) * args.scale for p, d in zip(preds[m], demos)] for m in METHODS if preds[m]}
+        for m, p in swapped_priors(selection.best, gmr, models["promp"], train, dt, t, via, test,
+                                   via_variance).items():
+            preds.setdefault(m, []).append(p)
+    errors = {m: [rmse(p, d) * args.scale for p, d in zip(preds[m], demos)] for m in preds if preds[m]}
+    profile = error_profile({m: p for m, p in preds.items() if p}, demos, args.scale)
     chosen = {"best": selection.best.label(), "n_fits": selection.n_fits, "seconds": selection.seconds,
-              "rows": selection.rows()}
+              "rows": selection.rows(),
+              "best_per_fold": selection.rmse.min(axis=0).tolist(),  # each fold's best candidate, seen the fold
+              "blind_per_fold": blind_choice(selection.rmse).tolist()}
     return errors, {m: np.array(p) for m, p in preds.items() if p}, chosen | {"demos": np.array(demos),
-                                                                              "via": via}
+                                                                              "via": via, "profile": profile}
+
+
+def swapped_priors(best, gmr, promp, train, dt, t, via, test, via_variance) -> dict:
+    """The posterior means of one fold with the prior means swapped: the GMR mean conditioned through the ProMP's
+    trajectory covariance, and the ProMP's mean through the chosen GMR-based GP's kernel (refitted on the fold:
+    the same model as the selection's). Both posteriors are linear in the via-points' values, so a swap is the
+    posterior at shifted values plus the difference of the means: it separates what the prior mean and what the
+    covariance contribute."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        gp = gmrgp.data.model_selection.fit_candidate(best, train, dt, gmr=gmr)
+    m_gmr, m_promp = gmr.predict_mean(t), promp.predict(t)[0]
+    shift = m_promp[via] - m_gmr[via]
+    return {"gmrgp_refit": gp.condition(t[via], test[via], via_variance).predict(t)[0],
+            "gmr_mean_promp_cov": promp.condition(t[via], test[via] + shift, via_variance).predict(t)[0]
+            + m_gmr - m_promp,
+            "promp_mean_gmrgp_cov": gp.condition(t[via], test[via] - shift, via_variance).predict(t)[0]
+            + m_promp - m_gmr}
+
+
+def blind_choice(scores: np.ndarray) -> np.ndarray:
+    """Each fold's error (n_candidates, n_folds) under the candidate chosen by the mean over the other folds: the
+    choice made without the fold's own score."""
+    n = scores.shape[1]
+    others = (scores.sum(axis=1, keepdims=True) - scores) / (n - 1)  # (n_candidates, n_folds)
+    return scores[np.argmin(others, axis=0), np.arange(n)]
+
+
+def selection_bound(selections: dict, scale: float) -> dict:
+    """Over all folds, the median and mean of each fold's best candidate (chosen with the held-out demonstration's
+    error, which no selection has: what any choice among these candidates reaches at best), and of the candidate
+    chosen without the fold's own score (``blind``: the selection's optimism is the gap to ``gmrgp``)."""
+    best = np.concatenate([s["best_per_fold"] for s in selections.values()]) * scale
+    blind = np.concatenate([s["blind_per_fold"] for s in selections.values()]) * scale
+    return {"median": float(np.median(best)), "mean": float(np.mean(best)), "n_folds": int(best.size),
+            "blind_median": float(np.median(blind)), "blind_mean": float(np.mean(blind)),
+            "n_candidates": len(next(iter(selections.values()))["rows"])}
 
 
 def rmse(prediction: np.ndarray, truth: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.sum((prediction - truth) ** 2, axis=1))))
+
+
+def error_profile(preds: dict, demos: list[np.ndarray], scale: float, parts: int = 10) -> dict:
+    """Per method, the sum of squared errors over the folds in each of ``parts`` equal stretches of the trajectory
+    (with their sample counts): where along the motion each method misses."""
+    n = demos[0].shape[0]
+    edges = np.linspace(0, n, parts + 1).round().astype(int)
+    out = {}
+    for m, p in preds.items():
+        sq = ((np.asarray(p) - np.asarray(demos)) ** 2).sum(axis=-1) * scale ** 2  # (folds, n)
+        out[m] = [float(sq[:, a:b].sum()) for a, b in zip(edges[:-1], edges[1:])]
+    return {"sse": out, "counts": [int(len(demos) * (b - a)) for a, b in zip(edges[:-1], edges[1:])]}
+
+
+def pooled_profile(profiles: list[dict]) -> dict:
+    """RMSE per stretch of the trajectory, pooled over every set's folds (methods run on every set only)."""
+    counts = np.sum([p["counts"] for p in profiles], axis=0)
+    methods = set.intersection(*(set(p["sse"]) for p in profiles))
+    return {m: (np.sqrt(np.sum([p["sse"][m] for p in profiles], axis=0) / counts)).tolist() for m in sorted(methods)}
 
 
 def summarise(per_set: dict) -> dict:
@@ -143,22 +206,28 @@ def run(args, kind: str, sets: dict) -> dict:
         from tqdm import tqdm
 
         iterator = tqdm(names, desc="sets", file=sys.stderr)
-    per_set, selections, arrays = {}, {}, {}
+    per_set, diagnosis, selections, arrays, profiles = {}, {}, {}, {}, []
     t0 = time.perf_counter()
     for i, name in enumerate(iterator):
         errors, preds, chosen = run_set(sets[name], args, with_mogp=i < args.mogp_sets)
-        per_set[name] = errors
+        per_set[name] = {m: e for m, e in errors.items() if m in METHODS}
+        diagnosis[name] = {m: e for m, e in errors.items() if m not in METHODS}
         for m, p in preds.items():
             for k, pk in enumerate(p):
                 arrays[f"{name}/{m}/{k}"] = pk
         for k, d in enumerate(chosen.pop("demos")):
             arrays[f"{name}/held_out/{k}"] = d
         via = chosen.pop("via")
+        profiles.append(chosen.pop("profile"))
         selections[name] = chosen
     result = {"data": kind, "sets": names, "n_points": args.n_points, "via_fractions": list(args.via_fractions),
               "via_indices": via.tolist(), "via_std_relative": args.via_std, "n_basis": args.n_basis,
               "components": list(args.components), "kernels": list(args.kernels), "mogp_sets": names[: args.mogp_sets],
+              "lengthscale_factors": list(args.lengthscale_factors), "jobs": args.jobs,
               "error_scale": args.scale, "reference": REFERENCE, "summary": summarise(per_set),
+              "selection_bound": selection_bound(selections, args.scale),
+              "diagnosis": summarise(diagnosis), "per_set_diagnosis": diagnosis,
+              "error_profile_tenths": pooled_profile(profiles),
               "per_set": per_set, "selection": selections, "seconds": time.perf_counter() - t0,
               "machine": machine()}
     args.out.mkdir(parents=True, exist_ok=True)
@@ -202,6 +271,11 @@ def main(argv=None) -> dict:
     parser.add_argument("--kernels", nargs="+", default=["matern52"], choices=list(gmrgp.data.model_selection
                                                                                   .KERNEL_FAMILIES),
                         help="select_model's kernel families (default matern52)")
+    parser.add_argument("--lengthscale-factors", type=positive_float, nargs="+",
+                        default=list(gmrgp.data.model_selection.LENGTHSCALE_FACTORS),
+                        help="select_model's factors on the maximum-likelihood lengthscales (default "
+                             f"{' '.join(f'{f:g}' for f in gmrgp.data.model_selection.LENGTHSCALE_FACTORS)})")
+    parser.add_argument("--jobs", type=positive_int, default=1, help="processes for the selection's folds (joblib)")
     parser.add_argument("--sets", type=positive_int, default=None, help="only the first this many sets")
     parser.add_argument("--mogp-sets", type=int, default=3, help="MOGP on the first this many sets (default 3)")
     parser.add_argument("--mogp-iter", type=positive_int, default=100, help="MOGP's optimiser iterations")

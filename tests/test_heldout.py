@@ -54,6 +54,23 @@ def test_the_errors_are_recomputed_from_the_predictions(tmp_path):
         for method in ("gmrgp", "promp", "kmp"):
             assert np.abs(arrays[f"{name}/{method}/{k}"][via] - demos[k][via]).max() < 0.5
     assert result["summary"]["promp_sample_cov"]["median_ratio"] == 1.0
+    # the diagnosis: the chosen candidate refitted on each fold is the selection's model; the swapped priors pass
+    # the via-points too; the bound is each fold's best candidate, never above the choice
+    diag = result["per_set_diagnosis"][name]
+    assert set(diag) == {"gmrgp_refit", "gmr_mean_promp_cov", "promp_mean_gmrgp_cov"}
+    for k in range(4):
+        np.testing.assert_allclose(arrays[f"{name}/gmrgp_refit/{k}"], arrays[f"{name}/gmrgp/{k}"], atol=1e-8)
+        for method in ("gmr_mean_promp_cov", "promp_mean_gmrgp_cov"):
+            assert np.abs(arrays[f"{name}/{method}/{k}"][via] - demos[k][via]).max() < 0.5
+    rows = result["selection"][name]["rows"]
+    assert len(rows) == 2 * len(result["lengthscale_factors"]) + 1  # the grid and C = 6
+    best = np.min([[r["rmse_mean"]] for r in rows])
+    assert result["selection_bound"]["mean"] <= best + 1e-12 <= result["summary"]["gmrgp"]["mean"] + 2e-12
+    profile = result["error_profile_tenths"]
+    for method in ("gmrgp", "promp"):
+        again = np.array([[np.sum((arrays[f"{name}/{method}/{k}"] - arrays[f"{name}/held_out/{k}"])[i * 3:(i + 1) * 3]
+                                  ** 2, 1) for i in range(10)] for k in range(4)])  # (folds, tenths, 3)
+        np.testing.assert_allclose(profile[method], np.sqrt(again.mean(axis=(0, 2))), rtol=1e-10)
 
 
 @pytest.mark.slow

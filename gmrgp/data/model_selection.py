@@ -44,12 +44,14 @@ from ..models.gp import GMRGP
 from .demos import stack_demos, time_input
 
 __all__ = ["select_model", "ModelCandidate", "ModelSelection", "KERNEL_FAMILIES", "NOISE_MODELS",
-           "heldout_scores", "fit_candidate", "via_indices"]
+           "LENGTHSCALE_FACTORS", "heldout_scores", "fit_candidate", "scaled_candidate", "via_indices"]
 
 #: the kernel families of the GMR-based GP a candidate may have
 KERNEL_FAMILIES = ("matern12", "matern32", "matern52", "rbf")
 #: the noise models of a candidate ("isotropic" / "per-axis" are the pose models', fitted by their own fitter)
 NOISE_MODELS = ("per-output", "shared", "isotropic", "per-axis")
+#: the default factors on the maximum-likelihood lengthscales (every factor shares its candidate's one fit per fold)
+LENGTHSCALE_FACTORS = (1.0,)
 #: the default via-points: fractions of the held-out demonstration's samples (its start, middle and end)
 VIA_FRACTIONS = (0.0, 0.5, 1.0)
 
@@ -357,7 +359,7 @@ def select_model(
     n_components: Sequence[int] = (4, 6, 8),
     kernels: Sequence[str] = ("matern52",),
     noise: Sequence[str] = ("per-output",),
-    lengthscale_factors: Sequence[float] = (1.0,),
+    lengthscale_factors: Sequence[float] = LENGTHSCALE_FACTORS,
     candidates: Sequence[ModelCandidate] | None = None,
     criterion: str = "rmse",
     via_fractions: Sequence[float] = VIA_FRACTIONS,
