@@ -266,8 +266,10 @@ def main(argv=None) -> dict:
     parser.add_argument("--via-std", type=positive_float, default=0.01,
                         help="via-point standard deviation, × the set's overall standard deviation (default 0.01)")
     parser.add_argument("--n-basis", type=positive_int, default=20, help="ProMP basis functions (default 20)")
-    parser.add_argument("--components", type=positive_int, nargs="+", default=[4, 6, 8],
-                        help="select_model's numbers of components (default 4 6 8)")
+    parser.add_argument("--components", type=positive_int, nargs="+",
+                        default=list(gmrgp.data.model_selection.N_COMPONENTS),
+                        help="select_model's numbers of components (default "
+                             f"{' '.join(map(str, gmrgp.data.model_selection.N_COMPONENTS))})")
     parser.add_argument("--kernels", nargs="+", default=["matern52"], choices=list(gmrgp.data.model_selection
                                                                                   .KERNEL_FAMILIES),
                         help="select_model's kernel families (default matern52)")

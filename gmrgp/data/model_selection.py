@@ -12,16 +12,21 @@ The candidate with the lowest mean RMSE over the folds (``criterion="rmse"``), o
 (``criterion="log_density"``), is chosen and fitted to all the demonstrations.
 
 A candidate (:class:`ModelCandidate`) of the GMR-based GP is the number of components, the kernel family
-(Matérn 1/2, 3/2, 5/2 or RBF) and the noise model: ``"per-output"`` (one maximum-likelihood variance per output,
+(Matérn 1/2, 3/2, 5/2 or RBF), the noise model: ``"per-output"`` (one maximum-likelihood variance per output,
 :meth:`gmrgp.GMRGP.fit`) or ``"shared"`` (one variance for every output: the geometric mean of the per-output
 maximum-likelihood variances, with the lengthscales fitted again at it; an approximation of the tied
-maximum-likelihood fit, which the engine does not have). ``options`` carries what other families need (e.g. a
-pose model's ``isotropic_noise``); a family other than the GMR-based GP is fitted by the ``fitter`` given to
-:func:`select_model`.
+maximum-likelihood fit, which the engine does not have), and a factor on the maximum-likelihood lengthscales
+(``lengthscale_factor``, 1 by default): a hyperparameter chosen by the conditioning score itself rather than by the
+likelihood of the demonstrations. Every candidate is the paper's model: the GMR mean, the kernel
+Σ_ℓ h_ℓ h_ℓ' Σ̂_ℓ k_ℓ, conditioned on the via-points only. ``options`` carries what other families need
+(e.g. a pose model's ``isotropic_noise``); a family other than the GMR-based GP is fitted by the ``fitter``
+given to :func:`select_model`.
 
 Cost: one fit per candidate and fold, plus one on all the demonstrations. What is exact to share is shared: the
 mixture of a fold and a number of components is fitted once and used by every kernel and noise model (EM does not
-depend on them), and the per-output fit of a kernel is the warm start of its shared-noise fit. With joblib
+depend on them), the per-output fit of a kernel is the warm start of its shared-noise fit, and the candidates that
+differ only in their lengthscale factor share one maximum-likelihood fit per fold (a factor costs a conditioning
+and a prediction, no fit). With joblib
 installed, ``n_jobs`` runs the folds in parallel processes (joblib is optional: without it the folds run in turn).
 """
 
@@ -44,21 +49,23 @@ from ..models.gp import GMRGP
 from .demos import stack_demos, time_input
 
 __all__ = ["select_model", "ModelCandidate", "ModelSelection", "KERNEL_FAMILIES", "NOISE_MODELS",
-           "LENGTHSCALE_FACTORS", "heldout_scores", "fit_candidate", "scaled_candidate", "via_indices"]
+           "N_COMPONENTS", "LENGTHSCALE_FACTORS", "heldout_scores", "fit_candidate", "scaled_candidate", "via_indices"]
 
 #: the kernel families of the GMR-based GP a candidate may have
 KERNEL_FAMILIES = ("matern12", "matern32", "matern52", "rbf")
 #: the noise models of a candidate ("isotropic" / "per-axis" are the pose models', fitted by their own fitter)
 NOISE_MODELS = ("per-output", "shared", "isotropic", "per-axis")
+#: the default numbers of components of :func:`select_model`
+N_COMPONENTS = (4, 6, 8, 10, 12)
 #: the default factors on the maximum-likelihood lengthscales (every factor shares its candidate's one fit per fold)
-LENGTHSCALE_FACTORS = (1.0,)
+LENGTHSCALE_FACTORS = (0.5, 1.0, 4.0)
 #: the default via-points: fractions of the held-out demonstration's samples (its start, middle and end)
 VIA_FRACTIONS = (0.0, 0.5, 1.0)
 
 
 @dataclass(frozen=True)
 class ModelCandidate:
-    """One model to score: the number of components, the kernel family and the noise model.
+    """One model to score: the number of components, the kernel family, the noise model and the lengthscale factor.
 
     Attributes
     ----------
@@ -69,6 +76,9 @@ class ModelCandidate:
         "per-output" or "shared" (the GMR-based GP); "isotropic" or "per-axis" for a pose model's fitter.
     options : tuple of (str, value) pairs
         Further keywords for a custom ``fitter`` (e.g. ``(("isotropic_noise", False),)``); sorted, hashable.
+    lengthscale_factor : float
+        The model's lengthscales are the maximum-likelihood ones times this (> 0; 1: as fitted). The kernel stays
+        the paper's; only the range of its correlations within a component changes.
     """
 
     n_components: int
@@ -122,7 +132,7 @@ class ModelSelection:
     via_variance : float or None
         Their variance (None: each model's own default noise).
     n_fits : int
-        Model fits done (candidates × folds, plus the final one).
+        Model fits done (distinct fitted parts × folds, plus the final one: the factors share their fits).
     seconds : float
         Wall time of the selection.
     """
@@ -149,7 +159,8 @@ class ModelSelection:
         """The table of scores: one dict per candidate (``n_components``, ``kernel``, ``noise``, ``options``,
         ``lengthscale_factor``, ``rmse_mean``, ``rmse_median``, ``log_density_mean``, ``chosen``)."""
         return [{"n_components": c.n_components, "kernel": c.kernel, "noise": c.noise, "options": dict(c.options),
-                 "lengthscale_factor": c.lengthscale_factor, "rmse_mean": float(np.mean(r)), "rmse_median": float(np.median(r)),
+                 "lengthscale_factor": c.lengthscale_factor, "rmse_mean": float(np.mean(r)),
+                 "rmse_median": float(np.median(r)),
                  "log_density_mean": float(np.mean(ld)), "chosen": i == self.best_index}
                 for i, (c, r, ld) in enumerate(zip(self.candidates, self.rmse, self.log_density))]
 
@@ -356,7 +367,7 @@ def select_model(
     demos: Sequence[ArrayLike],
     dt: float = 0.01,
     *,
-    n_components: Sequence[int] = (4, 6, 8),
+    n_components: Sequence[int] = N_COMPONENTS,
     kernels: Sequence[str] = ("matern52",),
     noise: Sequence[str] = ("per-output",),
     lengthscale_factors: Sequence[float] = LENGTHSCALE_FACTORS,
@@ -378,10 +389,11 @@ def select_model(
         At least 3 demonstrations of equal length (resample them first: :func:`gmrgp.resample_demos`).
     dt : float
         Sampling period (sample i, from 1, at i · dt).
-    n_components, kernels, noise : sequences
+    n_components, kernels, noise, lengthscale_factors : sequences
         The grid of candidates (every combination), used when ``candidates`` is None. The defaults, for a quick
-        start: 3 candidates, C in (4, 6, 8) with the Matérn 5/2 kernel and per-output noise;
-        ``kernels=KERNEL_FAMILIES`` adds Matérn 1/2, 3/2 and RBF (4 × the cost).
+        start: C in :data:`N_COMPONENTS` with the Matérn 5/2 kernel, per-output noise and the maximum-likelihood
+        lengthscales × each of :data:`LENGTHSCALE_FACTORS`; ``kernels=KERNEL_FAMILIES`` adds Matérn 1/2, 3/2 and
+        RBF (4 × the fits). A factor costs no fit (above).
     candidates : sequence of ModelCandidate, optional
         The candidates, instead of the grid.
     criterion : {'rmse', 'log_density'}
@@ -409,9 +421,10 @@ def select_model(
 
     Notes
     -----
-    Cost: (n_candidates × n_demos + 1) model fits; the mixtures are fitted once per fold and number of
-    components. On 7 demonstrations of 100 samples in 2-D one fit takes about 0.4 s of CPU, so the default
-    grid (22 fits) about 9 s and the four kernel families (85 fits) about 35 s.
+    Cost: (n_fitted × n_demos + 1) model fits, n_fitted the candidates with distinct (C, kernel, noise, options)
+    (every candidate with a custom ``fitter``); the mixtures are fitted once per fold and number of components.
+    On 7 LASA demonstrations of 100 samples in 2-D the default grid is 36 fits and 105 conditionings
+    (docs/heldout.md gives the measured time).
     """
     t_start = time.perf_counter()
     demos, dt, fractions, via_variance = _checked_folds(demos, dt, via_fractions, via_variance)
