@@ -98,3 +98,31 @@ def test_docs_tables_are_the_json_a_run_wrote(heading, name):
     for method, (median, mean) in rows.items():
         assert median == pytest.approx(result["summary"][method]["median"], abs=0.0051)
         assert mean == pytest.approx(result["summary"][method]["mean"], abs=0.0051)
+
+
+def _rows(section: str) -> dict:
+    """Every row | `name` | number | number | ... of a Markdown section: {name: [numbers]}."""
+    out = {}
+    for m in re.finditer(r"^\| `(\w+)` \|(.*)\|$", section, re.M):
+        out[m.group(1)] = [float(v) for v in re.findall(r"(?<![\w.])(\d+\.\d+)(?![\w.])", m.group(2))]
+    return out
+
+
+def test_the_limits_of_the_gmr_based_gp_are_the_json_a_run_wrote():
+    result = json.loads((REPO / "docs" / "data" / "heldout_lasa.json").read_text())
+    text = (REPO / "docs" / "heldout.md").read_text(encoding="utf-8")
+    section = text.split("## What limits the GMR-based GP\n", 1)[1].split("\n## ", 1)[0]
+    tables = section.split("\n\n| ")
+    rows = _rows(tables[1])
+    bound = result["selection_bound"]
+    expected = {"gmrgp": result["summary"]["gmrgp"], "promp": result["summary"]["promp"],
+                "blind": {"median": bound["blind_median"], "mean": bound["blind_mean"]}, "bound": bound,
+                **result["diagnosis"]}
+    assert set(rows) == set(expected) - {"gmrgp_refit"}
+    for name, (median, mean) in rows.items():
+        assert median == pytest.approx(expected[name]["median"], abs=0.0051)
+        assert mean == pytest.approx(expected[name]["mean"], abs=0.0051)
+    profile = _rows(tables[2])
+    assert profile and set(profile) <= set(result["error_profile_tenths"])
+    for name, values in profile.items():
+        np.testing.assert_allclose(values, result["error_profile_tenths"][name], atol=0.051)

@@ -330,6 +330,12 @@ def _order_key(candidate: ModelCandidate) -> tuple:
             repr(candidate.options))
 
 
+def _best(scores: np.ndarray, cands: tuple) -> int:
+    """The lowest score's candidate; a tie goes to the same candidate whatever the order given."""
+    tied = np.flatnonzero(scores == scores.min())
+    return int(min(tied, key=lambda i: _order_key(cands[i])))
+
+
 def _n_fits(cands: tuple, n_demos: int, fitter: Callable | None) -> int:
     """Model fits of a selection: one per fitted part (every candidate with a custom fitter) and fold, plus the
     final one."""
@@ -439,8 +445,7 @@ def select_model(
     scores = _scores(rmse, logd, criterion)
     if not np.isfinite(scores).any():
         raise ValueError("every candidate failed on some fold: give fewer components or other kernels")
-    tied = np.flatnonzero(scores == scores.min())  # a tie goes to the same candidate whatever the order given
-    best = int(min(tied, key=lambda i: _order_key(cands[i])))
+    best = _best(scores, cands)
     model = _fit_chosen(cands[best], demos, dt, fitter, gmm_options, fit_options)
     return ModelSelection(cands, rmse, logd, means, criterion, best, cands[best], model, fractions, via_variance,
                           _n_fits(cands, len(demos), fitter), time.perf_counter() - t_start)
