@@ -19,15 +19,23 @@ demonstration k (its samples at ``--via-fractions`` of its length, default start
 posterior mean on demonstration k: (mean over samples of ‖y_t − ŷ_t‖²)^½, in the data's units (LASA: mm).
 
 Methods: ``gmr`` (the GMR prior, not conditioned: the reference of no adaptation), ``gmrgp`` (the GMR-based GP
-that :func:`gmrgp.select_model` chooses on the set by the same leave-one-out conditioning: its scores are this
+that :func:`gmrgp.select_model` chooses on the set by the same leave-one-out conditioning, among ``--components``
+× ``--lengthscale-factors`` (its default grid): its scores are this
 table's folds, so the choice has seen the held-out demonstrations: see docs/heldout.md), ``gmrgp_c6`` (the fixed
 candidate C = 6, Matérn 5/2), ``promp`` (:class:`gmrgp.ProMP`, ``--n-basis``, its default Ledoit-Wolf shrinkage),
 ``promp_sample_cov`` (the sample covariance and movement_primitives' basis width, overlap 0.7: the reference
 implementation's formulas), ``kmp`` (:class:`gmrgp.KMP` on the set's GMR) and ``mogp`` (:class:`gmrgp.MOGP`, 3
 kernels, on the first ``--mogp-sets`` sets only: it costs the most).
 
+Diagnosis (not methods: what limits the GMR-based GP): ``gmrgp_refit`` (the chosen candidate refitted on each fold,
+equal to ``gmrgp``), ``gmr_mean_promp_cov`` (the GMR mean conditioned through the ProMP's trajectory covariance)
+and ``promp_mean_gmrgp_cov`` (the ProMP's mean through the GMR-based GP's kernel); the selection's bound (each
+fold's best candidate, chosen with the fold's own error) and its choice made without the fold's own score; the
+RMSE in each tenth of the motion, per method.
+
 Writes ``heldout.json`` (the protocol, per set and method the RMSE of every fold, the summary: median and mean over
-all folds, and each method's ratio to ``promp_sample_cov``) and ``predictions.npz`` (key ``"{set}/{method}/{k}"``:
+all folds, and each method's ratio to ``promp_sample_cov``; ``diagnosis``, ``per_set_diagnosis``,
+``selection_bound``, ``error_profile_tenths``) and ``predictions.npz`` (key ``"{set}/{method}/{k}"``:
 the posterior mean on held-out demonstration k, (n_points, n_outputs); ``"{set}/held_out/{k}"``: that
 demonstration as resampled; ``via_indices``), so the errors can be recomputed from the files.
 """
