@@ -159,6 +159,57 @@ def test_the_baxter_task_frames_tables_are_the_runs_file():
         assert agrees(cells[1], m["angle_median_deg_median"]) and agrees(cells[2], m["angle_mean_deg_mean"]), label
 
 
+def test_the_cost_pages_measured_table_is_the_runs_file():
+    """docs/cost.md's "Measured" table against bench_statespace.py's JSON: each engine's MLE (CPU and wall), its
+    evaluations, one evaluation (and the numpy filter's, same run) and the peak memory; the fits without warm starts
+    and the numpy filter's fit."""
+    run = data("statespace.json")["runs"]
+    text = page("cost.md")
+    by_label = {}
+    for line in text[text.index("| engine | T | MLE, CPU |"):].splitlines()[2:]:
+        if not line.startswith("|"):
+            break
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        by_label[(cells[0], int(cells[1].replace(",", "")))] = cells[2:]
+    assert len(by_label) == len(run) + sum(bool(r.get("direct")) for r in run) + sum(
+        "mle_cpu_s" in (r.get("numpy_filter") or {}) for r in run)  # no row without its run
+    for r in run:
+        label = r["engine"] + (" (compiled)" if r.get("filter") == "compiled" else "")
+        cells = by_label[(label, r["samples_per_demo"])]
+        assert agrees(cells[0], r["mle_cpu_s"]) and agrees(cells[1], r["mle_s"]), (label, cells)
+        assert cells[2].split()[0] == str(r["evaluations"]), (label, cells[2])
+        assert agrees(cells[3], 1e3 * r["evaluation_cpu_s"]), (label, cells[3])  # ms
+        assert agrees(cells[5], r["peak_bytes"] / 1e6), (label, cells[5])  # MB
+        if r.get("numpy_filter"):
+            assert agrees(cells[4], 1e3 * r["numpy_filter"]["evaluation_cpu_s"]), (label, cells[4])
+            if "mle_cpu_s" in r["numpy_filter"]:
+                ref = by_label[("statespace, numpy filter", r["samples_per_demo"])]
+                assert agrees(ref[0], r["numpy_filter"]["mle_cpu_s"]) and agrees(ref[1], r["numpy_filter"]["mle_s"])
+        if r.get("direct"):
+            direct = by_label[("… without warm starts", r["samples_per_demo"])]
+            assert agrees(direct[0], r["direct"]["mle_cpu_s"]) and agrees(direct[1], r["direct"]["mle_s"])
+            assert direct[2] == str(r["direct"]["evaluations"])
+
+
+def test_the_pipeline_rows_are_the_runs_files():
+    """The real-B pipeline's hot-path row (docs/cost.md) and the letter-B row (docs/benchmarks.md) against the
+    bench_gmrgp.py runs they quote: the ratio to the paper's 111 s and the CPU times."""
+    real = data("bench_gmrgp_real_b.json")["pipeline"]
+    row = next(line for line in page("cost.md").splitlines() if line.startswith("| real-B pipeline (EM C = 6"))
+    measured = row.split("|")[3]
+    ratio, rest = measured.split("× in CPU time (", 1)
+    assert agrees(ratio, 111.0 / real["total_cpu_s"]), measured
+    assert agrees(rest.split(" ms")[0], 1e3 * real["total_cpu_s"]), measured
+    assert agrees(rest.split("EM ")[1].split(" ms")[0], 1e3 * real["em_cpu_s"]), measured
+    assert agrees(rest.split("MLE ")[1].split(" ms")[0], 1e3 * real["mle_cpu_s"]), measured
+    synthetic = data("bench_gmrgp.json")["pipeline"]
+    row = next(line for line in page("benchmarks.md").splitlines() if line.startswith("| letter-B pipeline: EM"))
+    cell = row.split("|")[2]
+    assert agrees(cell.split(" ms CPU")[0], 1e3 * synthetic["total_cpu_s"]), cell
+    assert f"{synthetic['em_iterations']:.0f} iterations" in row
+    assert f"({synthetic['mle_evaluations']:.0f} evaluations" in row
+
+
 def test_the_baxter_pose_frames_ratios_are_the_runs_file():
     """The targets' ratios of the task-parameterized pose GMR-based GP, over the whole motion and per window."""
     file = data("task_frames.json")
