@@ -22,12 +22,14 @@ likelihood of the demonstrations. Every candidate is the paper's model: the GMR 
 (e.g. a pose model's ``isotropic_noise``); a family other than the GMR-based GP is fitted by the ``fitter``
 given to :func:`select_model`.
 
-Cost: one fit per candidate and fold, plus one on all the demonstrations. What is exact to share is shared: the
+Cost: one fit per candidate and fold (candidates that differ only in their lengthscale factor count once), plus
+one on all the demonstrations. What is exact to share is shared: the
 mixture of a fold and a number of components is fitted once and used by every kernel and noise model (EM does not
 depend on them), the per-output fit of a kernel is the warm start of its shared-noise fit, and the candidates that
 differ only in their lengthscale factor share one maximum-likelihood fit per fold (a factor costs a conditioning
-and a prediction, no fit). With joblib
-installed, ``n_jobs`` runs the folds in parallel processes (joblib is optional: without it the folds run in turn).
+and a prediction, no fit). With joblib installed, ``n_jobs`` runs the folds in parallel processes (joblib is
+optional: without it the folds run in turn). A scaled candidate's model is built from the fit's values, so it has
+no ``fit_result_`` of its own.
 """
 
 from __future__ import annotations
