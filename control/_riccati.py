@@ -356,7 +356,7 @@ class RiccatiFunction:
         t_start = time.perf_counter()
         if key.kind == "affine":
             inputs, outputs = _affine_graph(key)
-            names_in, names_out = ["Q", "r", "F", "params"], ["k", "X", "U", "cost"]
+            names_in, names_out = ["Q", "r", "F", "K", "params"], ["plan"]
         else:
             inputs, outputs = _graph(key)
             names_in, names_out = ["Q", "r", "R", "params"], ["K", "k", "X", "U", "cost", "failures"]
@@ -373,9 +373,7 @@ class RiccatiFunction:
         # outputs read under the lock and not handed out: bound once
         self._cost = np.empty(1)
         self._failures = np.zeros(key.T)
-        if key.kind == "affine":
-            self._buffer.set_res(3, memoryview(self._cost))
-        else:
+        if key.kind != "affine":
             self._buffer.set_res(4, memoryview(self._cost))
             self._buffer.set_res(5, memoryview(self._failures))
 
@@ -386,15 +384,14 @@ class RiccatiFunction:
         array (row 0 is for the caller), controls (T, m), cost (float) and ``invalid_Q``: the first index t
         whose Q[t] failed the symmetry / semi-definiteness check, or None; with ``kind`` "factors" also
         ``factors`` (T, :func:`n_factors`) and ``cost_to_go`` (T, n (n + 1) / 2). The affine function (``kind``
-        "affine") takes the factors in place of R and returns no gains (they are the first n m numbers of each
-        step's factors) and checks no Q.
+        "affine") is called through :meth:`affine`.
         """
+        if self.key.kind == "affine":
+            raise RuntimeError("the affine Riccati function is called through RiccatiFunction.affine")
         n, m, T = self.key.n, self.key.m, self.key.T
-        out = {"feedforward": np.empty((T, m)), "states": np.empty((T + 1, n)), "controls": np.empty((T, m))}
-        results = (out["feedforward"], out["states"][1:], out["controls"])
-        if self.key.kind != "affine":
-            out["gains"] = np.empty((T, m, n))
-            results = (out["gains"],) + results
+        out = {"gains": np.empty((T, m, n)), "feedforward": np.empty((T, m)), "states": np.empty((T + 1, n)),
+               "controls": np.empty((T, m))}
+        results = (out["gains"], out["feedforward"], out["states"][1:], out["controls"])
         if self.key.kind == "factors":
             out["factors"] = np.empty((T, n_factors(n, m)))
             out["cost_to_go"] = np.empty((T, n * (n + 1) // 2))  # P̃_t's lower triangle (column-major)
@@ -415,6 +412,31 @@ class RiccatiFunction:
         if status != 0:
             raise FloatingPointError(f"the compiled LQR function failed (return code {status})")
         return out
+
+
+    def affine(self, Q: np.ndarray, r: np.ndarray, F: np.ndarray, gains: np.ndarray, params: np.ndarray) -> dict:
+        """Evaluate the affine function (kind "affine", :func:`_affine_graph`) on C-contiguous float64 arrays (the
+        layouts of :func:`_affine_graph`; views of kept arrays, bound without copies).
+
+        Returns feedforward (T, m), states (T + 1, n) with x0 in row 0, controls (T, m) (views of one new array),
+        cost (float) and ``invalid_Q`` None (the function checks no Q: the kept ones were checked).
+        """
+        n, m, T = self.key.n, self.key.m, self.key.T
+        plan = np.empty(T * (2 * m + n) + n + 1)
+        with self._lock:
+            buffer = self._buffer
+            for i, (a, size) in enumerate(zip((Q, r, F, gains, params), self._sizes_in)):
+                if a.size != size:  # a programming error of the caller, not a user input error
+                    raise RuntimeError(f"Riccati function input {i} has {a.size} values, expected {size}")
+                buffer.set_arg(i, memoryview(a.reshape(-1)))
+            buffer.set_res(0, memoryview(plan))
+            self._evaluate()  # the buffer now points into this call's arrays: always rebind before evaluating
+            status = buffer.ret()
+        if status != 0:
+            raise FloatingPointError(f"the compiled LQR function failed (return code {status})")
+        a, b = T * m, T * m + (T + 1) * n
+        return {"feedforward": plan[:a].reshape(T, m), "states": plan[a:b].reshape(T + 1, n),
+                "controls": plan[b : b + a].reshape(T, m), "cost": float(plan[-1]), "invalid_Q": None}
 
 
 def _block_index(blocks: np.ndarray, within: np.ndarray, block_size: int) -> list[int]:
@@ -486,30 +508,43 @@ def _reversed_problem(key: RiccatiKey, Q: ca.MX, r: ca.MX, Q_f: ca.MX) -> tuple[
     return blocks, pad, Q_lower, r_rev
 
 
+@functools.lru_cache(maxsize=64)
+def affine_layout(n: int, m: int, T: int) -> tuple[int, np.ndarray]:
+    """(steps, lower) of the affine function of horizon T: the backward pass's padded length (a multiple of
+    ``_UNROLL``) and the positions of Q's lower triangle in a row-major (n, n) matrix, the order in which the
+    function reads each step's precision (that of CasADi's column-major lower sparsity)."""
+    rows, cols = np.tril_indices(n)
+    lower = np.sort(cols * n + rows)
+    lower.setflags(write=False)
+    return -(-T // _UNROLL) * _UNROLL, lower
+
+
 def _affine_graph(key: RiccatiKey) -> tuple[list[ca.MX], list[ca.MX]]:
-    """The affine pass (:func:`affine_step`) and the rollout from the factors of a "factors" function:
-    (Q, r, F (n_factors, T), params = [x0, nz(A), nz(B), vec(Q_f), P̃_0's lower triangle]) -> (k, X, U, cost)."""
+    """The affine pass (:func:`affine_step`) and the rollout from the factors of a "factors" function, on inputs
+    laid out for them so that the graph copies nothing on the way in: Q's lower triangles (:func:`affine_layout`),
+    the reference and the factors in the order the backward pass consumes them (the padded far end first, then
+    step T − 1 down to step 0: columns j ↔ step ``steps`` − 1 − j), the gains K_t in forward order (T, m, n) and
+    params = [x0, nz(A), nz(B), P̃_0's lower triangle]. One output, [vec(k) (T m), x0, vec(x_1..x_T) (T n),
+    vec(u) (T m), cost]: one buffer to bind, whose pieces are the plan's arrays (the states with x0 in row 0)."""
     n, m, T = key.n, key.m, key.T
-    nf = n_factors(n, m)
+    nf, n_lower = n_factors(n, m), n * (n + 1) // 2
+    steps, _ = affine_layout(n, m, T)
+    blocks = steps // _UNROLL
     sp_A, sp_B = _sparsity((n, n), key.A_nonzeros), _sparsity((n, m), key.B_nonzeros)
-    Q, r, F = ca.MX.sym("Q", n, n * T), ca.MX.sym("r", n, T), ca.MX.sym("F", nf, T)
-    n_lower = n * (n + 1) // 2
-    params = ca.MX.sym("params", n + sp_A.nnz() + sp_B.nnz() + n * n + n_lower)
-    x0, A_nz, B_nz, Q_f, P_0 = ca.vertsplit(params, np.cumsum([0, n, sp_A.nnz(), sp_B.nnz(), n * n, n_lower]).tolist())
+    Q, r, F = ca.MX.sym("Q", n_lower, steps), ca.MX.sym("r", n, steps), ca.MX.sym("F", nf, steps)
+    gains = ca.MX.sym("K", n * m, T)
+    params = ca.MX.sym("params", n + sp_A.nnz() + sp_B.nnz() + n_lower)
+    x0, A_nz, B_nz, P_0 = ca.vertsplit(params, np.cumsum([0, n, sp_A.nnz(), sp_B.nnz(), n_lower]).tolist())
     A, B = ca.sparsity_cast(A_nz, sp_A), ca.sparsity_cast(B_nz, sp_B)
-    blocks, pad, Q_lower, r_rev = _reversed_problem(key, Q, r, Q_f)
-    F_rev = ca.vertcat(ca.MX.zeros(pad * nf), F.nz[_block_index(np.arange(T - 1, -1, -1), np.arange(nf), nf)])
     backward = affine_block(n, m, sp_A, sp_B, _UNROLL).mapaccum("affine", blocks, 2, {"base": _MAPACCUM_BASE})
-    p, c, k_rev = backward(ca.MX.zeros(n), 0, ca.sparsity_cast(Q_lower, ca.repmat(ca.Sparsity.lower(n), 1, T + pad)),
-                           ca.reshape(r_rev, n, T + pad), ca.reshape(F_rev, nf, T + pad), A, B)
+    p, c, k_rev = backward(ca.MX.zeros(n), 0, ca.sparsity_cast(ca.vec(Q), ca.repmat(ca.Sparsity.lower(n), 1, steps)),
+                           r, F, A, B)
     P_0 = ca.tril2symm(ca.sparsity_cast(P_0, ca.Sparsity.lower(n)))
     cost = ca.bilin(P_0, x0, x0) - 2 * ca.dot(p[:, blocks - 1], x0) + c[:, blocks - 1]  # V_0(x0)
-    steps_back = T + pad - 1 - np.arange(T)
-    k = ca.reshape(k_rev.nz[_block_index(steps_back, np.arange(m), m)], m, T)
-    K_T = ca.reshape(F[: n * m, :], n, m * T)
+    k = ca.reshape(k_rev.nz[_block_index(steps - 1 - np.arange(T), np.arange(m), m)], m, T)
     forward = rollout_step(n, m, sp_A, sp_B).mapaccum("rollout", T, 1, {"base": _MAPACCUM_BASE})
-    X, U = forward(x0, K_T, k, A, B)
-    return [Q, r, F, params], [k, X, U, cost]
+    X, U = forward(x0, ca.reshape(gains, n, m * T), k, A, B)
+    return [Q, r, F, gains, params], [ca.vertcat(ca.vec(k), x0, ca.vec(X), ca.vec(U), cost)]
 
 
 def _compiler() -> str | None:

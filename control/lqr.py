@@ -195,6 +195,32 @@ def _control_weight(R: ArrayLike, m: int) -> np.ndarray:
     return R
 
 
+def _frozen(a: np.ndarray) -> bool:
+    """Whether no one can change ``a``'s numbers: it and every array it is a view of are read-only."""
+    while isinstance(a, np.ndarray):
+        if a.flags.writeable:
+            return False
+        a = a.base
+    return a is None
+
+
+def _frozen_copy(a: np.ndarray) -> np.ndarray:
+    copy = a.copy()
+    copy.setflags(write=False)
+    return copy
+
+
+def _holds_end(kept: np.ndarray, shift: int, Q: np.ndarray) -> bool:
+    """Whether Q has the numbers of kept[shift:] (``kept`` frozen): the same read-only memory (a view of the end of
+    it, as a receding planner's precision cache hands out: no comparison needed), or equal values."""
+    end = kept[shift:]
+    if end.shape != Q.shape:
+        return False
+    if end.strides == Q.strides and end.__array_interface__["data"] == Q.__array_interface__["data"] and _frozen(Q):
+        return True
+    return np.array_equal(end, Q)
+
+
 def _raise_on_fault(out: dict, reference: np.ndarray, Q: np.ndarray) -> None:
     """Raise for an invalid Q flagged by the compiled function or a non-finite solution (naming the culprit)."""
     if out["invalid_Q"] is not None:  # also catches non-finite Q
@@ -342,36 +368,47 @@ class TrackingLQR:
         """The compiled solve through ``cache`` (:meth:`solve`'s ``factor_cache``): the affine pass from the kept
         factors when Q is the end of the kept Q with the same terminal weight, else the recursion that keeps them.
 
-        The kept arrays run T + T_fn rows, zero after the T steps of the solve that kept them (the terminal weight
-        on its last Q): the affine pass of a problem of T' <= T steps, the end of that one, takes rows
-        T − T' … T − T' + T_fn' − 1 of them as they are (views: zero factors and Q after its end are zero-cost steps).
+        The kept arrays run ``rows`` = T + (T_fn padded) rows, zero after the T steps of the solve that kept them (the
+        terminal weight on its last Q); the factors and Q's lower triangles are kept last step first, as the affine
+        function reads them (:func:`control._riccati._affine_graph`), the gains in forward order. A problem of T' <= T
+        steps, the end of that one (shift = T − T'), takes its rows as they are (views: zero factors and Q after its
+        end are zero-cost steps).
         """
         T, n, m = Q.shape[0], self.system.n_states, self.system.n_controls
         entry = cache.get("entry")
-        kept = None if entry is None or entry["lqr"] is not self else entry["Q"]
-        if kept is not None and kept.shape[0] >= T and kept.shape[0] - T + T_fn <= entry["factors"].shape[0] \
-                and np.array_equal(entry["Q_f"], Q_f) and np.array_equal(kept[kept.shape[0] - T:], Q):
-            shift = kept.shape[0] - T
-            r_in = np.zeros((T_fn, n))
-            r_in[:T] = reference
-            params = np.concatenate((x0, self._A_nz, self._B_nz, np.zeros(n * n), entry["cost_to_go"][shift]))
-            function, time_axis = self._riccati_function(T_fn, "affine")
-            out = function(entry["Q_in"][shift : shift + T_fn], r_in, entry["factors"][shift : shift + T_fn], params)
-            out["gains"] = entry["gains"][shift : shift + T_fn]  # read-only: the plans' views of it
-            return out, time_axis
+        if entry is not None and entry["lqr"] is self:
+            shift, rows = entry["T"] - T, entry["rows"]
+            steps, _ = _riccati.affine_layout(n, m, T_fn)
+            if shift >= 0 and shift + steps <= rows and (entry["Q_f"] is Q_f or np.array_equal(entry["Q_f"], Q_f)) \
+                    and _holds_end(entry["Q"], shift, Q):
+                r_in = np.zeros((steps, n))
+                r_in[steps - T:] = reference[::-1]  # last step first, after the padding
+                params = np.concatenate((x0, self._A_nz, self._B_nz, entry["cost_to_go"][shift]))
+                function, time_axis = self._riccati_function(T_fn, "affine")
+                lo = rows - shift - steps
+                gains = entry["gains"][shift : shift + T_fn]  # read-only: the plans' views of it
+                out = function.affine(entry["Q_rev"][lo : lo + steps], r_in, entry["F_rev"][lo : lo + steps], gains,
+                                      params)
+                out["gains"] = gains
+                return out, time_axis
         Q_in, r_in, R_in, Q_f_in = self._padded(Q, reference, Q_f, T_fn)
         function, time_axis = self._riccati_function(T_fn, "factors")
         out = function(Q_in, r_in, R_in, np.concatenate((x0, self._A_nz, self._B_nz, Q_f_in.ravel())))
         if out["invalid_Q"] is None and np.isfinite(out["cost"]):
-            rows = T + T_fn
+            steps, lower = _riccati.affine_layout(n, m, T_fn)
+            rows = T + steps
             factors, gains, Q_kept = np.zeros((rows, out["factors"].shape[1])), np.zeros((rows, m, n)), \
                 np.zeros((rows, n, n))
             factors[:T], gains[:T], Q_kept[:T] = out["factors"][:T], out["gains"][:T], Q
             Q_kept[T - 1] += Q_f  # the terminal weight on Q_T, as _padded puts it
-            for array in (factors, gains, Q_kept):
+            Q_rev = np.ascontiguousarray(Q_kept.reshape(rows, n * n)[::-1, lower])
+            F_rev = np.ascontiguousarray(factors[::-1])
+            for array in (F_rev, gains, Q_rev):
                 array.setflags(write=False)
-            cache["entry"] = {"lqr": self, "Q": Q if not Q.flags.writeable else Q.copy(), "Q_f": Q_f.copy(),
-                              "factors": factors, "gains": gains, "Q_in": Q_kept, "cost_to_go": out["cost_to_go"]}
+            cache["entry"] = {"lqr": self, "Q": Q if _frozen(Q) else _frozen_copy(Q),
+                              "Q_f": Q_f if _frozen(Q_f) else _frozen_copy(Q_f), "T": T,
+                              "rows": rows, "F_rev": F_rev, "gains": gains, "Q_rev": Q_rev,
+                              "cost_to_go": out["cost_to_go"]}
         return out, time_axis
 
     def _checked_problem(self, x0: ArrayLike, reference: ArrayLike,
@@ -426,10 +463,12 @@ class TrackingLQR:
         if Q_f.shape != (n, n):
             raise ValueError(f"terminal_weight has shape {Q_f.shape}, expected ({n}, {n})")
         checked = self._checked_terminal  # a receding planner passes the same weight at every cycle: checked once
+        if checked is Q_f:  # (the frozen copy handed back: see below)
+            return Q_f
         if checked is None or not np.array_equal(checked, Q_f):
             _check_symmetric_psd(Q_f, "terminal_weight")
-            self._checked_terminal = Q_f.copy()
-        return Q_f
+            self._checked_terminal = checked = Q_f if _frozen(Q_f) else _frozen_copy(Q_f)
+        return checked  # the same numbers, frozen: a later call with it needs no comparison
 
     def __repr__(self) -> str:
         return f"TrackingLQR({self.system!r}, R shape {self.R.shape}, jit={self.jit})"

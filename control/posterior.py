@@ -352,7 +352,7 @@ def tracking_plan(lqr: TrackingLQR, times: np.ndarray, mean: np.ndarray, cov: np
         Q, top, kind, lowest = _precision_terms(cov[1:], *settings)
         if precision_cache is not None:
             Q.setflags(write=False)  # shared by the plans that take its end
-            precision_cache["entry"] = _KeptPrecision(cov[1:].copy(), Q, settings, top, kind, lowest)
+            precision_cache["entry"] = _KeptPrecision.of(cov[1:].copy(), Q, settings, top, kind, lowest)
     derivatives = [mean]
     for _ in range(order - 1):
         derivatives.append(_gradient(derivatives[-1], lqr.system.dt))  # finite differences of the mean
@@ -363,13 +363,15 @@ def tracking_plan(lqr: TrackingLQR, times: np.ndarray, mean: np.ndarray, cov: np
         if terminal_weight != "hold":
             raise ValueError(f"terminal_weight is {terminal_weight!r}, expected 'hold', a scalar or a matrix")
         cached = None if hold_cache is None else hold_cache.get("Q")
-        if cached is not None and np.abs(Q[-1] - cached).max() <= _HOLD_RTOL * np.abs(cached).max():
-            terminal_weight = hold_cache["weight"]  # the same final precision up to rounding
+        if cached is not None and (Q[-1].tolist() == hold_cache["rows"]
+                                   or np.abs(Q[-1] - cached).max() <= _HOLD_RTOL * np.abs(cached).max()):
+            terminal_weight = hold_cache["weight"]  # the same final precision (up to rounding)
         else:
             terminal_weight = holding_weight(lqr.system.A, lqr.system.B, Q[-1],
                                              lqr.R if lqr.R.ndim == 2 else lqr.R[-1])
             if hold_cache is not None:
-                hold_cache.update(Q=Q[-1].copy(), weight=terminal_weight)
+                terminal_weight.setflags(write=False)  # the same object at every cycle: the LQR checks it once
+                hold_cache.update(Q=Q[-1].copy(), rows=Q[-1].tolist(), weight=terminal_weight)
     return lqr.solve(x0, reference, Q, terminal_weight=terminal_weight, t0=times[0], horizon=horizon,
                      factor_cache=factor_cache)
 
@@ -395,6 +397,14 @@ class _KeptPrecision:
     top: float
     kind: np.ndarray
     lowest: np.ndarray
+    row_top: np.ndarray  # the largest |entry| of each covariance (their maximum is ``top``)
+
+    @classmethod
+    def of(cls, cov: np.ndarray, Q: np.ndarray, settings: tuple, top: float, kind: np.ndarray,
+           lowest: np.ndarray) -> _KeptPrecision:
+        """The entry for covariances ``cov`` (kept as given: pass a copy) and what :func:`_precision_terms` made of
+        them."""
+        return cls(cov, Q, settings, top, kind, lowest, np.abs(cov).max(axis=(1, 2), initial=0.0))
 
 
 def _cached_precision(cache: dict | None, cov: np.ndarray, settings: tuple) -> np.ndarray | None:
@@ -414,7 +424,7 @@ def _cached_precision(cache: dict | None, cov: np.ndarray, settings: tuple) -> n
     m = kept.shape[0] - n
     if m < 0 or kept.shape[1:] != cov.shape[1:] or not np.array_equal(kept[m:], cov):
         return None
-    top = float(np.abs(cov).max(initial=0.0))
+    top = float(entry.row_top[m:].max(initial=0.0))  # the largest entry of cov (equal to the end of the kept ones)
     if top == entry.top:
         return entry.Q[m:]
     scale, min_variance, max_precision, _, _ = settings
@@ -441,7 +451,7 @@ def _cached_precision(cache: dict | None, cov: np.ndarray, settings: tuple) -> n
             lowest[redo] = _clipped_precision(cov, redo, top, scale, min_variance, max_precision, Q, np.arange(n))
             kind[redo] = _EIGEN_LOW
         Q.setflags(write=False)
-    cache["entry"] = _KeptPrecision(entry.cov[m:], Q, settings, top, kind, lowest)
+    cache["entry"] = _KeptPrecision(entry.cov[m:], Q, settings, top, kind, lowest, entry.row_top[m:])
     return Q
 
 

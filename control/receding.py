@@ -275,6 +275,7 @@ class RecedingPlanner:
         self._precision_cache: dict = {}  # the last covariances and precisions (tracking_plan)
         self._factor_cache: dict = {}  # the recursion's factors of the last full solve (TrackingLQR.solve)
         self._last_update_time: float | None = None
+        self._rows_of_accepted: tuple | None = None  # (x_via_, y_via_, their rows as lists: _accepted_rows)
 
     @property
     def noise_variance(self) -> float | None:
@@ -397,7 +398,7 @@ class RecedingPlanner:
         state = float_array(state, "state")
         if state.shape != (self.n_states,):
             raise ValueError(f"state has shape {state.shape}, expected ({self.n_states},)")
-        if not np.isfinite(state).all():
+        if not all(map(math.isfinite, state.tolist())):  # a few floats: Python beats numpy's per-call overhead
             raise ValueError("state contains non-finite values")
         return t, state
 
@@ -458,7 +459,7 @@ class RecedingPlanner:
         if yv.shape != (xv.shape[0], D):
             raise _Rejected(f"y_via has shape {yv.shape}, expected ({xv.shape[0]}, {D})")
         for name, a in (("x_via", xv), ("y_via", yv)):
-            if not np.isfinite(a).all():
+            if not all(map(math.isfinite, a.ravel().tolist())):  # a few floats: Python beats numpy's overhead
                 bad = int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])
                 raise _Rejected(f"{name}[{bad}] contains non-finite values")
         return xv, yv
@@ -467,44 +468,52 @@ class RecedingPlanner:
         """Keep the accepted version of every via-point before t (+ min_lead) that changed; drop new ones there.
 
         The first accepted set is taken whole. Via-points are matched by index when the count is unchanged, else
-        by value.
+        by value. (A few via-points: compared as Python floats, cheaper than numpy's per-call overhead.)
         """
         cutoff = t + self.min_lead - _PAST_RTOL * self.dt
-        past = xv[:, 0] < cutoff
-        if not past.any() or self.x_via_ is None:  # the first set is taken whole: there is nothing to change
+        past = [x < cutoff for x in xv[:, 0].tolist()]
+        if not any(past) or self.x_via_ is None:  # the first set is taken whole: there is nothing to change
             return xv, yv, [], []
         accepted = (self.x_via_, self.y_via_)
-        same_count = accepted[0].shape[0] == xv.shape[0]
-        if same_count and not (past & ~((xv == accepted[0]).all(axis=1) & (yv == accepted[1]).all(axis=1))).any():
-            return xv, yv, [], []  # the past ones as accepted: nothing to keep or drop
+        rows, old_rows = np.hstack((xv, yv)).tolist(), self._accepted_rows()
+        same_count = len(old_rows) == len(rows)
+        if same_count:  # only the past via-points that changed need a look
+            past = [p and row != old for p, row, old in zip(past, rows, old_rows)]
+            if not any(past):
+                return xv, yv, [], []  # the past ones as accepted: nothing to keep or drop
         xv, yv = xv.copy(), yv.copy()
-        keep = np.ones(xv.shape[0], dtype=bool)
+        keep = [True] * len(rows)
         ignored, reasons = [], []
-        rows = np.hstack((xv, yv))
-        old_rows = np.hstack(accepted)
-        if same_count:  # only the past via-points that changed need a look (one comparison for all)
-            past &= ~(rows == old_rows).all(axis=1)
-        for i in np.flatnonzero(past):
+        within = " or within min_lead" if self.min_lead else ""
+        for i in (i for i, p in enumerate(past) if p):
             row = rows[i]
             if same_count:
                 xv[i], yv[i] = accepted[0][i], accepted[1][i]
-                if accepted[0][i, 0] >= cutoff:  # moved from the future into the past
+                if old_rows[i][0] >= cutoff:  # moved from the future into the past
                     reasons.append(f"via-point {i} moved to t = {row[0]:.6g} s, before the current time"
                                    f"{' + min_lead' if self.min_lead else ''}: ignored, the accepted one kept")
                 else:
-                    reasons.append(f"via-point {i} (t = {row[0]:.6g} s) is in the past"
-                                   f"{' or within min_lead' if self.min_lead else ''}: its change is ignored")
-                ignored.append(int(i))
+                    reasons.append(f"via-point {i} (t = {row[0]:.6g} s) is in the past{within}: its change is "
+                                   "ignored")
+                ignored.append(i)
             else:
-                if old_rows.shape[0] and (old_rows == row).all(axis=1).any():
+                if row in old_rows:
                     continue
                 keep[i] = False
-                ignored.append(int(i))
-                reasons.append(f"via-point {i} (t = {row[0]:.6g} s) is new and in the past"
-                               f"{' or within min_lead' if self.min_lead else ''}: dropped")
-        if not keep.any():
+                ignored.append(i)
+                reasons.append(f"via-point {i} (t = {row[0]:.6g} s) is new and in the past{within}: dropped")
+        if not any(keep):
             raise _Rejected("every via-point of the update is in the past")
-        return xv[keep], yv[keep], ignored, reasons
+        if not all(keep):
+            xv, yv = xv[keep], yv[keep]
+        return xv, yv, ignored, reasons
+
+    def _accepted_rows(self) -> list[list[float]]:
+        """The accepted via-points as rows [x, y] of Python floats (computed once per accepted set)."""
+        kept = self._rows_of_accepted
+        if kept is None or kept[0] is not self.x_via_ or kept[1] is not self.y_via_:
+            kept = self._rows_of_accepted = (self.x_via_, self.y_via_, np.hstack((self.x_via_, self.y_via_)).tolist())
+        return kept[2]
 
     def _check_reachable(self, t: float, xv: np.ndarray, yv: np.ndarray, what: str = "via-point ") -> None:
         if self.reachable is None:
@@ -533,11 +542,12 @@ class RecedingPlanner:
             if previous is not None and self.x_via_ is not None:
                 n_old = self.x_via_.shape[0]
                 grows = xv.shape[0] >= n_old
-                changed = np.flatnonzero(~((self.x_via_ == xv[:n_old]).all(axis=1)
-                                           & (self.y_via_ == yv[:n_old]).all(axis=1))) if grows else None
-                if grows and changed.size == 0 and xv.shape[0] == n_old:
+                changed = [i for i, (row, old) in enumerate(zip(np.hstack((xv[:n_old], yv[:n_old])).tolist(),
+                                                                self._accepted_rows())) if row != old] \
+                    if grows else None
+                if grows and not changed and xv.shape[0] == n_old:
                     return previous, list(self._model_index), False
-                if grows and hasattr(previous, "replace_via_point") and changed.size <= self.max_incremental:
+                if grows and hasattr(previous, "replace_via_point") and len(changed) <= self.max_incremental:
                     posterior, index = previous, list(self._model_index)
                     for i in changed:
                         j = index[i]
@@ -567,7 +577,8 @@ class RecedingPlanner:
         k = int(math.floor((t - old.times[0]) / old.dt + 1e-6))
         if not 0 <= k < old.horizon:
             return math.nan
-        return float(np.linalg.norm(plan.controls[0] - old.control_at(k, state)))
+        jump = plan.controls[0] - old.controls[k] + old.gains[k] @ (state - old.states[k])  # u_new − u_old(x)
+        return math.sqrt(float(jump @ jump))
 
     def __repr__(self) -> str:
         return (f"RecedingPlanner({type(self.model).__name__}, T={self.times.shape[0] - 1}, dt={self.dt:g}, "

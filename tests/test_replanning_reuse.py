@@ -126,7 +126,7 @@ def kept(cov, settings=SETTINGS):
     cache = {}
     Q, top, kind, lowest = cp._precision_terms(cov, *settings)
     Q.setflags(write=False)
-    cache["entry"] = cp._KeptPrecision(cov.copy(), Q, settings, top, kind, lowest)
+    cache["entry"] = cp._KeptPrecision.of(cov.copy(), Q, settings, top, kind, lowest)
     return cache
 
 

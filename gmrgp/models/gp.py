@@ -339,7 +339,8 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         n, d = x.shape[0], self.n_outputs
         if n <= BLOCK and self._set is not None:
             mean, cov = self._shared_marginals_t(x)
-        elif n <= BLOCK:
+            return np.ascontiguousarray(mean.T), np.array(cov.T, order="C").reshape(n, d, d)  # (copies of the kept)
+        if n <= BLOCK:
             mean, cov = self._marginals_t(x)
         else:  # blocks of points keep the temporaries small and in cache
             mean, cov = np.empty((d, n)), np.empty((d * d, n))
@@ -460,7 +461,7 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
             s = last[0].shape[0] - n
             mean = self._mean_gain @ last[2][:, s:]
             mean += last[1][:, s:]  # m(x) + K(x, x_v) (K_vv + Σ)⁻¹ (y_v − m(x_v)), eq. 5
-            return mean, last[3][:, s:].copy()
+            return mean, last[3][:, s:]  # (a view: _predict_marginal hands out a copy)
         prior, h, cov = self._prior_t(x)
         d = prior.shape[0]
         ws = self._workspace(n)
@@ -469,8 +470,8 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         mean = prior + b[-d:]  # eq. 5
         g_rows = b[:-d].reshape(-1, d, d, n)
         cov -= np.einsum("gdkn,gekn->den", g_rows, g_rows, out=ws["red"]).reshape(d * d, n)  # eq. 6
-        self._set.prediction = (x.copy(), prior, w, cov.copy())
-        return mean, cov
+        self._set.prediction = (x.copy(), prior, w, cov)
+        return mean, cov  # (kept: _predict_marginal hands out a copy)
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
