@@ -359,21 +359,55 @@ def tracking_plan(lqr: TrackingLQR, times: np.ndarray, mean: np.ndarray, cov: np
     reference = np.concatenate(derivatives, axis=1)[1:]
     if x0 is None:
         x0 = np.concatenate((mean[0], np.zeros((order - 1) * mean.shape[1])))
-    if isinstance(terminal_weight, str):
-        if terminal_weight != "hold":
-            raise ValueError(f"terminal_weight is {terminal_weight!r}, expected 'hold', a scalar or a matrix")
-        cached = None if hold_cache is None else hold_cache.get("Q")
-        if cached is not None and (Q[-1].tolist() == hold_cache["rows"]
-                                   or np.abs(Q[-1] - cached).max() <= _HOLD_RTOL * np.abs(cached).max()):
-            terminal_weight = hold_cache["weight"]  # the same final precision (up to rounding)
-        else:
-            terminal_weight = holding_weight(lqr.system.A, lqr.system.B, Q[-1],
-                                             lqr.R if lqr.R.ndim == 2 else lqr.R[-1])
-            if hold_cache is not None:
-                terminal_weight.setflags(write=False)  # the same object at every cycle: the LQR checks it once
-                hold_cache.update(Q=Q[-1].copy(), rows=Q[-1].tolist(), weight=terminal_weight)
-    return lqr.solve(x0, reference, Q, terminal_weight=terminal_weight, t0=times[0], horizon=horizon,
-                     factor_cache=factor_cache)
+    return lqr.solve(x0, reference, Q, terminal_weight=_terminal(lqr, Q[-1], terminal_weight, hold_cache),
+                     t0=times[0], horizon=horizon, factor_cache=factor_cache)
+
+
+def _terminal(lqr: TrackingLQR, Q_last: np.ndarray, terminal_weight: ArrayLike | str | None,
+              hold_cache: dict | None) -> ArrayLike | None:
+    """The terminal weight of a plan whose last precision is ``Q_last``: :func:`holding_weight` for "hold" (kept
+    in ``hold_cache`` for the same final precision, up to rounding), else ``terminal_weight`` as given."""
+    if not isinstance(terminal_weight, str):
+        return terminal_weight
+    if terminal_weight != "hold":
+        raise ValueError(f"terminal_weight is {terminal_weight!r}, expected 'hold', a scalar or a matrix")
+    cached = None if hold_cache is None else hold_cache.get("Q")
+    if cached is not None and (Q_last.tolist() == hold_cache["rows"]
+                               or np.abs(Q_last - cached).max() <= _HOLD_RTOL * np.abs(cached).max()):
+        return hold_cache["weight"]  # the same final precision (up to rounding)
+    weight = holding_weight(lqr.system.A, lqr.system.B, Q_last, lqr.R if lqr.R.ndim == 2 else lqr.R[-1])
+    if hold_cache is not None:
+        weight.setflags(write=False)  # the same object at every cycle: the LQR checks it once
+        hold_cache.update(Q=Q_last.copy(), rows=Q_last.tolist(), weight=weight)
+    return weight
+
+
+def tail_plan(lqr: TrackingLQR, plan: TrackingPlan, shift: int, x0: np.ndarray, t0: float, *, scale: float,
+              min_variance: float, max_precision: float, velocity_precision: float,
+              terminal_weight: ArrayLike | str | None, horizon: int | None, hold_cache: dict | None,
+              precision_cache: dict, factor_cache: dict | None) -> TrackingPlan | None:
+    """The plan :func:`tracking_plan` makes from ``x0`` at ``plan.times[shift]`` (given as ``t0``: the caller's grid)
+    for the same posterior at the end of ``plan``'s times (a receding planner whose posterior did not change), without predicting again; None when
+    ``precision_cache`` does not hold ``plan``'s covariances (then predict and call :func:`tracking_plan`).
+
+    ``plan`` must come from :func:`tracking_plan` (or this function) with the same ``precision_cache`` and settings:
+    the cache then holds its covariances at its end (a GP's covariance does not depend on the via-points' values).
+    The precisions are those of the end of them, judged for the end's largest entry (:func:`_cached_precision`), as
+    from scratch. The reference is the end of ``plan``'s: for order 2 every velocity but the two at the ends of a
+    prediction is a central difference of the mean, the same in both (the one-sided one at the start belongs to the
+    dropped first time, the one at the end is the same). Not for order 3 (its accelerations at the start differ).
+    """
+    order = lqr.system.n_states // plan.position_dim
+    entry = precision_cache.get("entry")
+    n = plan.horizon - shift
+    if order != 2 or entry is None or entry.cov.shape[0] < plan.horizon or not 1 <= n <= plan.horizon:
+        return None
+    settings = (scale, min_variance, max_precision, velocity_precision, order)
+    Q = _cached_precision(precision_cache, entry.cov[entry.cov.shape[0] - n:], settings)
+    if Q is None:
+        return None
+    return lqr.solve(x0, plan.reference[shift:], Q, terminal_weight=_terminal(lqr, Q[-1], terminal_weight, hold_cache),
+                     t0=t0, horizon=horizon, factor_cache=factor_cache)
 
 
 def _gradient(f: np.ndarray, dt: float) -> np.ndarray:

@@ -57,6 +57,7 @@ from .posterior import (
     checked_prediction,
     precision_from_covariance,
     predict_pair,
+    tail_plan,
     tracking_plan,
     uniform_times,
 )
@@ -415,9 +416,15 @@ class RecedingPlanner:
         else:
             posterior, model_index, incremental = self._conditioned(prior, xv, yv), list(range(xv.shape[0])), False
         timings["condition_s"] = time.perf_counter() - clock
-        plan_times = t + self.dt * np.arange(steps + 1)
+        horizon = next(h for h in self.horizons if h >= steps)
         start = self.times.shape[0] - 1 - steps
-        if abs(self.times[start] - t) <= _PAST_RTOL * self.dt:  # t on the grid: predict at the grid's own times,
+        on_grid = abs(self.times[start] - t) <= _PAST_RTOL * self.dt
+        if on_grid and prior is None and posterior is self.posterior_:
+            plan = self._tail_plan(start, state, horizon, timings)
+            if plan is not None:
+                return posterior, model_index, incremental, plan
+        plan_times = t + self.dt * np.arange(steps + 1)
+        if on_grid:  # t on the grid: predict at the grid's own times,
             plan_times = self.times[start:]  # the same from cycle to cycle (a model may keep what they cost)
         clock = time.perf_counter()
         try:
@@ -430,7 +437,6 @@ class RecedingPlanner:
             self._check_reachable(t, plan_times[:, None], mean, "the new prior's mean at t = ")
         timings["predict_s"] = time.perf_counter() - clock
         clock = time.perf_counter()
-        horizon = next(h for h in self.horizons if h >= steps)
         try:
             plan = tracking_plan(self._lqr, plan_times, mean, cov, state, scale=self.scale,
                                   min_variance=self.min_variance, max_precision=self.max_precision,
@@ -443,6 +449,28 @@ class RecedingPlanner:
             raise _Rejected(f"planning failed: {exc}") from None
         timings["solve_s"] = time.perf_counter() - clock
         return posterior, model_index, incremental, plan
+    def _tail_plan(self, start: int, state: np.ndarray, horizon: int, timings: dict[str, float]) -> TrackingPlan | None:
+        """With ``reuse``, the plan from ``state`` at ``times[start]`` for the last cycle's posterior, from the end of
+        the last plan when it was planned on the grid (:func:`~control.posterior.tail_plan`: no prediction, the
+        precisions judged as from scratch); None when it cannot serve (then the cycle predicts)."""
+        old = self.plan_
+        if not self.reuse or old is None:
+            return None
+        last = int(round((float(old.times[0]) - self.times[0]) / self.dt))
+        if not 0 <= last <= start or self.times[last] != old.times[0]:  # (an off-grid plan starts elsewhere)
+            return None
+        clock = time.perf_counter()
+        try:
+            plan = tail_plan(self._lqr, old, start - last, state, self.times[start], scale=self.scale,
+                             min_variance=self.min_variance,
+                             max_precision=self.max_precision, velocity_precision=self.velocity_precision,
+                             terminal_weight=self.terminal_weight, horizon=horizon, hold_cache=self._hold_cache,
+                             precision_cache=self._precision_cache, factor_cache=self._factor_cache)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            raise _Rejected(f"planning failed: {exc}") from None
+        timings["solve_s"] = time.perf_counter() - clock
+        return plan
+
     def _checked_via(self, x_via, y_via) -> tuple[np.ndarray, np.ndarray]:
         """Via-points as float arrays (V, 1) and (V, D), finite; a fault of perception otherwise."""
         if x_via is None or y_via is None:

@@ -321,9 +321,21 @@ def test_unchanged_via_points_reuse_the_posterior(model):
     x_via, y_via = scene(model)
     p.update(0.0, np.r_[y_via[0], 0, 0, 0], x_via, y_via)
     before = dict(TinyGP.calls)
-    result = p.update(0.1, p.plan_.states[10], x_via.copy(), y_via.copy())
-    assert TinyGP.calls["condition"] == before["condition"] and TinyGP.calls["predict"] == before["predict"] + 1
+    state = p.plan_.states[10] + 1e-3
+    result = p.update(0.1, state, x_via.copy(), y_via.copy())
+    # neither conditioned nor predicted again: the end of the last plan's reference and covariances serve
+    assert TinyGP.calls["condition"] == before["condition"] and TinyGP.calls["predict"] == before["predict"]
     assert result.timings.solve_s > 0 and result.latency >= result.timings.solve_s
+    assert_same_plan(result.plan, fresh_plan(model, x_via, y_via, 0.1, state))
+    calls = TinyGP.calls["predict"]
+    off_grid = p.update(0.1 + DT / 3, state, x_via.copy(), y_via.copy())  # another grid: predicted
+    assert TinyGP.calls["predict"] == calls + 1
+    assert_same_plan(off_grid.plan, fresh_plan(model, x_via, y_via, 0.1 + DT / 3, state))
+    no_reuse = planner(model, reuse=False)
+    no_reuse.update(0.0, np.r_[y_via[0], 0, 0, 0], x_via, y_via)
+    calls = TinyGP.calls["predict"]
+    no_reuse.update(0.1, state, x_via.copy(), y_via.copy())
+    assert TinyGP.calls["predict"] == calls + 1
 
 
 # ------------------------------------------------------------------ with gmrgp's GMR-based GP

@@ -259,3 +259,28 @@ def test_a_compiled_planner_that_reuses_plans_as_one_that_does_not(prior):
     scratch = cycles(control.RecedingPlanner(fresh(model), TIMES, reuse=False, **kwargs), x_via, y_via)
     for a, b in zip(reusing, scratch):
         assert_same_plan(a, b)
+
+
+def test_cycles_of_an_unchanged_posterior_plan_as_from_scratch(prior):
+    """Via-points that do not change: every cycle after the first takes the end of the last plan (no prediction);
+    its precisions are those of the remaining covariances from scratch (judged for their own largest entry, which
+    leaves the horizon several times) and its plans those of a planner that reuses nothing."""
+    model, x_via, y_via = prior
+    kwargs = dict(via_variance=1e-8, R=0.1, max_precision=1e6, jit=False)
+    reusing = control.RecedingPlanner(fresh(model), TIMES, **kwargs)
+    scratch = control.RecedingPlanner(fresh(model), TIMES, reuse=False, **kwargs)
+    rng = np.random.default_rng(7)
+    state = np.r_[y_via[0], 0.0, 0.0, 0.0]
+    reusing.update(0.0, state, x_via, y_via)
+    scratch.update(0.0, state, x_via, y_via)
+    posterior, tops = reusing.posterior_, set()
+    for k in range(2, 299, 9):
+        t = float(TIMES[k])
+        x = state + rng.normal(0.0, 1e-3, 6)
+        a, b = reusing.update(t, x, x_via, y_via), scratch.update(t, x, x_via, y_via)
+        assert a.replanned and a.timings.predict_s == 0.0 and reusing.posterior_ is posterior
+        assert_same_plan(a.plan, b.plan)
+        cov = fresh(model).condition(x_via, y_via, 1e-8).predict(TIMES[k:, None])[1]
+        assert np.array_equal(a.plan.Q, control.precision_from_covariance(cov[1:], 1.0, 1e-6, 1e6))
+        tops.add(float(np.abs(cov[1:]).max()))
+    assert len(tops) >= 3  # the largest entry left the horizon: rows judged again at the new tolerance
