@@ -80,3 +80,29 @@ def flag(value, name: str) -> bool:
     if not isinstance(value, (bool, np.bool_)):
         raise TypeError(f"{name} must be True or False, got {type(value).__name__} {value!r}")
     return bool(value)
+
+
+def frozen(a: np.ndarray) -> bool:
+    """Whether no one can change ``a``'s numbers: it and every array it is a view of are read-only."""
+    while isinstance(a, np.ndarray):
+        if a.flags.writeable:
+            return False
+        a = a.base
+    return a is None
+
+
+def frozen_copy(a: np.ndarray) -> np.ndarray:
+    """A read-only copy of ``a``."""
+    copy = a.copy()
+    copy.setflags(write=False)
+    return copy
+
+
+def same_numbers(kept: np.ndarray, a: np.ndarray) -> bool:
+    """Whether ``a`` holds the numbers of ``kept`` (which is :func:`frozen`): the same read-only memory (a view of
+    it handed back: no comparison needed), or equal values."""
+    if kept.shape != a.shape:
+        return False
+    if kept.strides == a.strides and kept.__array_interface__["data"] == a.__array_interface__["data"] and frozen(a):
+        return True
+    return bool(np.array_equal(kept, a))

@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from . import _riccati
-from ._checks import flag, float_array, integer, real
+from ._checks import flag, float_array, frozen, frozen_copy, integer, real, same_numbers
 from .systems import LinearSystem
 
 __all__ = ["DEFAULT_CONTROL_WEIGHT", "RiccatiFunctionInfo", "TrackingLQR", "TrackingPlan", "riccati_functions_built",
@@ -195,32 +195,6 @@ def _control_weight(R: ArrayLike, m: int) -> np.ndarray:
     return R
 
 
-def _frozen(a: np.ndarray) -> bool:
-    """Whether no one can change ``a``'s numbers: it and every array it is a view of are read-only."""
-    while isinstance(a, np.ndarray):
-        if a.flags.writeable:
-            return False
-        a = a.base
-    return a is None
-
-
-def _frozen_copy(a: np.ndarray) -> np.ndarray:
-    copy = a.copy()
-    copy.setflags(write=False)
-    return copy
-
-
-def _holds_end(kept: np.ndarray, shift: int, Q: np.ndarray) -> bool:
-    """Whether Q has the numbers of kept[shift:] (``kept`` frozen): the same read-only memory (a view of the end of
-    it, as a receding planner's precision cache hands out: no comparison needed), or equal values."""
-    end = kept[shift:]
-    if end.shape != Q.shape:
-        return False
-    if end.strides == Q.strides and end.__array_interface__["data"] == Q.__array_interface__["data"] and _frozen(Q):
-        return True
-    return np.array_equal(end, Q)
-
-
 def _raise_on_fault(out: dict, reference: np.ndarray, Q: np.ndarray) -> None:
     """Raise for an invalid Q flagged by the compiled function or a non-finite solution (naming the culprit)."""
     if out["invalid_Q"] is not None:  # also catches non-finite Q
@@ -380,7 +354,7 @@ class TrackingLQR:
             shift, rows = entry["T"] - T, entry["rows"]
             steps, _ = _riccati.affine_layout(n, m, T_fn)
             if shift >= 0 and shift + steps <= rows and (entry["Q_f"] is Q_f or np.array_equal(entry["Q_f"], Q_f)) \
-                    and _holds_end(entry["Q"], shift, Q):
+                    and same_numbers(entry["Q"][shift:], Q):
                 r_in = np.zeros((steps, n))
                 r_in[steps - T:] = reference[::-1]  # last step first, after the padding
                 params = np.concatenate((x0, self._A_nz, self._B_nz, entry["cost_to_go"][shift]))
@@ -405,8 +379,8 @@ class TrackingLQR:
             F_rev = np.ascontiguousarray(factors[::-1])
             for array in (F_rev, gains, Q_rev):
                 array.setflags(write=False)
-            cache["entry"] = {"lqr": self, "Q": Q if _frozen(Q) else _frozen_copy(Q),
-                              "Q_f": Q_f if _frozen(Q_f) else _frozen_copy(Q_f), "T": T,
+            cache["entry"] = {"lqr": self, "Q": Q if frozen(Q) else frozen_copy(Q),
+                              "Q_f": Q_f if frozen(Q_f) else frozen_copy(Q_f), "T": T,
                               "rows": rows, "F_rev": F_rev, "gains": gains, "Q_rev": Q_rev,
                               "cost_to_go": out["cost_to_go"]}
         return out, time_axis
@@ -467,7 +441,7 @@ class TrackingLQR:
             return Q_f
         if checked is None or not np.array_equal(checked, Q_f):
             _check_symmetric_psd(Q_f, "terminal_weight")
-            self._checked_terminal = checked = Q_f if _frozen(Q_f) else _frozen_copy(Q_f)
+            self._checked_terminal = checked = Q_f if frozen(Q_f) else frozen_copy(Q_f)
         return checked  # the same numbers, frozen: a later call with it needs no comparison
 
     def __repr__(self) -> str:

@@ -13,7 +13,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._checks import float_array, integer, real
+from ._checks import float_array, integer, real, same_numbers
 from .lqr import DEFAULT_CONTROL_WEIGHT, TrackingLQR, TrackingPlan
 from .settings import DEFAULT_MAX_PRECISION, DEFAULT_MIN_VARIANCE, UNSET, PlanSettings, resolve_settings
 from .systems import DoubleIntegrator
@@ -438,6 +438,7 @@ class _KeptPrecision:
            lowest: np.ndarray) -> _KeptPrecision:
         """The entry for covariances ``cov`` (kept as given: pass a copy) and what :func:`_precision_terms` made of
         them."""
+        cov.setflags(write=False)  # (tail_plan hands back views of it)
         return cls(cov, Q, settings, top, kind, lowest, np.abs(cov).max(axis=(1, 2), initial=0.0))
 
 
@@ -456,7 +457,7 @@ def _cached_precision(cache: dict | None, cov: np.ndarray, settings: tuple) -> n
         return None
     kept, n = entry.cov, cov.shape[0]
     m = kept.shape[0] - n
-    if m < 0 or kept.shape[1:] != cov.shape[1:] or not np.array_equal(kept[m:], cov):
+    if m < 0 or kept.shape[1:] != cov.shape[1:] or not same_numbers(kept[m:], cov):
         return None
     top = float(entry.row_top[m:].max(initial=0.0))  # the largest entry of cov (equal to the end of the kept ones)
     if top == entry.top:

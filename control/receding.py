@@ -126,6 +126,9 @@ class ReplanResult:
         Whether the posterior was updated incrementally (``replace_via_point`` / ``condition`` on the last
         posterior) instead of conditioning the prior from scratch.
     timings : CycleTimings
+    cpu_time : float
+        CPU time of this thread over the whole cycle (``time.thread_time``), seconds: what the cycle cost when the
+        thread was pre-empted (``latency`` then includes the wait).
     """
 
     plan: TrackingPlan | None
@@ -137,6 +140,7 @@ class ReplanResult:
     ignored_via_points: tuple[int, ...] = ()
     incremental: bool = False
     timings: CycleTimings = field(default_factory=CycleTimings)
+    cpu_time: float = math.nan
 
     @property
     def replanned(self) -> bool:
@@ -346,14 +350,14 @@ class RecedingPlanner:
             For a wrong ``t`` or ``state`` (a programming error, not a fault of perception). Faults of the
             via-points or of planning never raise: they are reported in the result.
         """
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.thread_time()
         self.prepare()
         t, state = self._checked_time_and_state(t, state)
         self.n_cycles_ += 1
 
         def kept(status: PlanStatus, reasons: tuple[str, ...], ignored=(), timings=CycleTimings()) -> ReplanResult:
             return ReplanResult(self.plan_, status, time.perf_counter() - start, reasons, t, math.nan,
-                                tuple(ignored), False, timings)
+                                tuple(ignored), False, timings, time.thread_time() - cpu)
 
         if prior is not None:
             _check_model(prior, "prior")
@@ -388,7 +392,7 @@ class RecedingPlanner:
         if prior is not None:
             self.model = prior
         return ReplanResult(plan, PlanStatus.REPLANNED, time.perf_counter() - start, tuple(reasons), t, jump,
-                            tuple(ignored), incremental, CycleTimings(**timings))
+                            tuple(ignored), incremental, CycleTimings(**timings), time.thread_time() - cpu)
 
     # ------------------------------------------------------------------ parts of a cycle
     def _checked_time_and_state(self, t: float, state: ArrayLike) -> tuple[float, np.ndarray]:

@@ -138,6 +138,7 @@ def replanning_cycle(repeat: int, jit: bool, max_incremental: int = 0, model_kin
     reference = timeit(lambda: lqr.solve(plan.states[0], plan.reference, plan.Q, horizon=300), 50)
     return {"median_s": float(np.median(latency)), "p99_s": float(np.percentile(latency, 99)),
             "median_cpu_s": float(np.median(cpu)), "p99_cpu_s": float(np.percentile(cpu, 99)),
+            "cycles_without_prediction": int(sum(r.timings.predict_s == 0.0 for r in results)),
             "period_s": REPLAN_PERIOD_S, "cycles": len(results), "parts_median_s": parts,
             "lqr_solve_median_s": reference["median_s"],
             "median_over_period": float(np.median(latency)) / REPLAN_PERIOD_S,
@@ -247,7 +248,9 @@ def main(argv=None) -> dict:
           f"{ms(scratch['median_cpu_s']).strip()} CPU, p99 {ms(scratch['p99_cpu_s']).strip()}; with reuse "
           f"{ms(replanning['median_cpu_s']).strip()} and {ms(replanning['p99_cpu_s']).strip()} CPU "
           f"({replanning['median_cpu_s'] / scratch['median_cpu_s']:.2f}x and "
-          f"{replanning['p99_cpu_s'] / scratch['p99_cpu_s']:.2f}x)")
+          f"{replanning['p99_cpu_s'] / scratch['p99_cpu_s']:.2f}x); {replanning['cycles_without_prediction']} of the "
+          f"{replanning['cycles']} cycles had the last posterior (the via-points that moved were behind) and planned "
+          "the end of the last plan without predicting")
     print(f"  parts (median): condition {ms(parts['condition_s']).strip()}, predict {ms(parts['predict_s']).strip()}, "
           f"precision + LQR {ms(parts['solve_s']).strip()}; moving points incrementally (replace_via_point): "
           f"{replanning['incremental_median_s'] / replanning['median_s']:.2f}x the from-scratch cycle")

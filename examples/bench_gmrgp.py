@@ -10,6 +10,10 @@ Prints a table and writes the numbers as JSON. BLAS is pinned to one thread (sma
   (n D × n D) kernel matrix of the 200 distinct times assembled with np.kron, np.linalg.cholesky for the value and
   np.linalg.inv for the gradient's W = ααᵀ − K⁻¹ (Rasmussen & Williams eq. 5.9) and its 8 traces. The CPU's SIMD
   flags (avx2, avx512f) are printed with it: numpy's exp is vectorised only with AVX-512.
+- The posterior at N = 1000 (D = 3, C = 6, V = 5) against its arithmetic floor (the kernel exponentials and the
+  gain products as bare numpy/BLAS calls), in CPU time (``time.thread_time``: the machine may be shared), every query
+  at inputs the posterior has not just predicted (a query at the end of the last one's inputs takes its kept terms:
+  timed apart).
 - Table 1 (time of one test-point prediction, mean ± standard deviation over repetitions): on the letter B and, as
   the paper measures it, on the peg-in-hole (robot) demonstrations (examples/peg_in_hole.py, seed 0: 3
   demonstrations of 100 samples, C = 4; MOGP with Q = 4 kernels conditioned on the demonstrations and the start,
@@ -19,6 +23,7 @@ Prints a table and writes the numbers as JSON. BLAS is pinned to one thread (sma
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import time
 import warnings
@@ -28,7 +33,7 @@ import numpy as np
 from _cli import check_outputs, cpu_flags, positive_int, update_bench, write_json
 from _common import PAPER_BOUNDS, timeit
 from _letters import via_points
-from _timing import format_table1, one_point_times
+from _timing import format_table1, one_point_times, wall_and_cpu
 from _timing import table1 as baseline_table1
 from threadpoolctl import threadpool_limits
 
@@ -167,7 +172,27 @@ def posterior_floor(post: gmrgp.GMRGP, n: int, repeat: int) -> dict:
         for g, gain in enumerate(gains):
             np.matmul(gain, w[: (g + 1) * c], out=outs[g])
 
-    return timeit(floor, repeat)
+    return timed(floor, repeat)
+
+
+def timed(fn, repeat: int) -> dict:
+    """Median and minimum wall time of ``fn`` and its median CPU time (``time.thread_time``, what pre-emption on a
+    shared machine does not inflate), seconds, after one warm-up call."""
+    wall, cpu = wall_and_cpu(fn, repeat)
+    return {"median_s": float(np.median(wall)), "min_s": float(np.min(wall)), "median_cpu_s": float(np.median(cpu))}
+
+
+def fresh_queries(post: gmrgp.GMRGP, x: np.ndarray, repeat: int) -> dict:
+    """:func:`timed` of ``post.predict`` at inputs it has not just predicted: the grid ``x`` and the grid shifted by
+    1e-7, in turn (a prediction at the end of the last one's inputs reuses the kept terms of that prediction: the
+    receding planner's case, timed apart)."""
+    grids, turn = (x, x + 1e-7), [0]
+
+    def query():
+        turn[0] ^= 1
+        return post.predict(grids[turn[0]])
+
+    return timed(query, repeat)
 
 
 # ---------------------------------------------------------------------------------------------- Table 1
@@ -251,10 +276,11 @@ def main(argv=None) -> dict:
         post = query_model()
         t1000 = np.linspace(0.01, 2.0, 1000)[:, None]
         one = np.array([[1.234]])
-        batch = timeit(lambda: post.predict(t1000), 50 * args.repeat)
-        dense = timeit(lambda: numpy_posterior(post, t1000), 5 * args.repeat)
+        batch = fresh_queries(post, t1000, 50 * args.repeat)
+        repeated = timed(lambda: post.predict(t1000), 50 * args.repeat)  # the kept terms of the last prediction
+        dense = timed(lambda: numpy_posterior(post, t1000), 5 * args.repeat)
         n_exp = post.n_components * post.x_via_.shape[0] * t1000.shape[0]
-        exp_floor = timeit(lambda a=np.linspace(-3.0, 0.0, n_exp): np.exp(a), 50 * args.repeat)
+        exp_floor = timed(lambda a=np.linspace(-3.0, 0.0, n_exp): np.exp(a), 50 * args.repeat)
         floor = posterior_floor(post, t1000.shape[0], 50 * args.repeat)
         agreement = float(np.max(np.abs(np.asarray(numpy_posterior(post, t1000)[1])
                                         - post.predict(t1000)[1])) / np.max(np.abs(post.predict(t1000)[1])))
@@ -290,7 +316,7 @@ def main(argv=None) -> dict:
     print(f"posterior N=1000: {batch['median_s'] / dense['median_s']:.3f} x the dense numpy reference "
           f"(agreement {agreement:.1e} relative), {batch['median_s'] / exp_floor['median_s']:.1f} x the time of its "
           f"{n_exp} kernel exponentials")
-    floor_ratio = batch["median_s"] / floor["median_s"]
+    floor_ratio = batch["median_cpu_s"] / floor["median_cpu_s"]
     paper_ratio = PAPER_CODE_S / pipeline["total_s"]
     paper_ratio_cpu = PAPER_CODE_S / pipeline["total_cpu_s"]
     goal_rows = [
@@ -308,8 +334,10 @@ def main(argv=None) -> dict:
         {"name": "real-B pipeline: plain numpy/scipy version / this project, same run, CPU time",
          "value": 1.0 / ratio["total_cpu_s"], "reference": reference["total_cpu_s"], "target": None, "met": None},
     ]
-    print(f"posterior N=1000: {floor_ratio:.2f} x its arithmetic floor (the exponentials and the gain products as "
-          f"bare numpy/BLAS calls, {floor['median_s'] * 1e6:.1f} µs; target <= {TARGET_FLOOR_RATIO:g})")
+    print(f"posterior N=1000: {floor_ratio:.2f} x its arithmetic floor in CPU time (the exponentials and the gain "
+          f"products as bare numpy/BLAS calls, {floor['median_cpu_s'] * 1e6:.1f} µs; target <= {TARGET_FLOOR_RATIO:g}; "
+          f"every query at new inputs: at the end of the last one's it takes {repeated['median_cpu_s'] * 1e6:.1f} µs, "
+          f"its kept terms)")
     print(f"pipeline on {letter[4]}: {pipeline['total_s'] * 1e3:.1f} ms (EM {pipeline['em_s'] * 1e3:.1f}, MLE "
           f"{pipeline['mle_s'] * 1e3:.1f} [{pipeline['engine']} engine], posterior "
           f"{pipeline['posterior_s'] * 1e3:.1f}); "
@@ -323,11 +351,13 @@ def main(argv=None) -> dict:
                          "peg-in-hole (3 x 100, 4 via)": table1["peg-in-hole"]}))
     result = {
         "machine": {"python": platform.python_version(), "numpy": np.__version__, "processor": platform.machine(),
-                    "cpu_flags": flags},
+                    "cpu_flags": flags, "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None},
         "pipeline": pipeline,
         "numpy_reference": reference,
         "pipeline_over_reference": ratio,
         "posterior_1000": batch,
+        "posterior_1000_repeated_inputs": repeated,
+        "posterior_1000_floor_ratio_cpu": floor_ratio,
         "posterior_1000_numpy_reference": dense,
         "posterior_1000_exp_floor": exp_floor,
         "posterior_1000_over_reference": batch["median_s"] / dense["median_s"],

@@ -17,8 +17,10 @@ scenario: perception drops out for 0.3 s (the last plan is kept), one burst of r
 
 - ``DIR/online.json``: per method task success, insertion, collision, clearance, end error, stiffness per phase;
   the re-planning latency per cycle (median, 99th percentile, as a fraction of the period; ``latency`` over the
-  cycles of every re-planning method, ``latency.per_method`` each; the planner's ``update`` alone, and
-  ``with_switch``: the whole cycle with the via-point rule and the controller's ``set_plan``), the faults seen,
+  cycles of every re-planning method, ``latency.per_method`` each; the planner's ``update`` alone in wall time,
+  its ``cpu``: median and p99 of the update's CPU time (``time.thread_time``: what a cycle costs when the machine is
+  shared and the process pre-empted), and ``with_switch``: the whole cycle with the via-point rule and the
+  controller's ``set_plan``), the faults seen,
   ``riccati_functions_built_in_loop`` (Riccati functions built or compiled after ``prepare``, over every run: 0)
   and ``seed0`` (its cycles, its initial via-points, the prior mean's clearance to the box at t = 0 and at the end);
 - ``DIR/online_paths.png`` (seed 0, with the moving objects), ``DIR/online_stiffness.png``,
@@ -244,9 +246,12 @@ def print_table(metrics: dict) -> None:
     for r in rows:
         print("  ".join(c.ljust(w) if i == 0 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))))
     for name, lat in metrics["latency"]["per_method"].items():
+        cpu = lat.get("cpu")
+        cpu_text = "" if cpu is None else (f"; CPU time median {1e3 * cpu['median_s']:.2f} ms, p99 "
+                                           f"{1e3 * cpu['p99_s']:.2f} ms")
         print(f"re-planning latency, {name}: median {1e3 * lat['median_s']:.2f} ms, p99 {1e3 * lat['p99_s']:.2f} ms"
               f" = {lat['median_over_period']:.1%} / {lat['p99_over_period']:.1%} of the "
-              f"{1e3 * lat['period_s']:.0f} ms period ({lat['cycles']} cycles)")
+              f"{1e3 * lat['period_s']:.0f} ms period ({lat['cycles']} cycles){cpu_text}")
 
 
 def main(argv=None) -> dict:

@@ -19,6 +19,7 @@ names both and the remedy — whatever a Cholesky factorisation would have done 
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from typing import TypeVar
@@ -127,6 +128,11 @@ def _via_variance_blocks(via_variance: ArrayLike | None, default: np.ndarray, n_
     if via_variance is None:
         out = np.zeros((n_via, n_out, n_out))
         np.einsum("vii->vi", out)[...] = default  # Σ_ε on every diagonal
+        return out
+    if isinstance(via_variance, (float, int)) and not isinstance(via_variance, bool) \
+            and 0.0 <= float(via_variance) < math.inf:  # one variance for all (a re-planner's every cycle): σ² I
+        out = np.zeros((n_via, n_out, n_out))
+        out.reshape(n_via, n_out * n_out)[:, :: n_out + 1] = float(via_variance)
         return out
     arr = float_array(via_variance, "via_variance")
     if not np.isfinite(arr).all():

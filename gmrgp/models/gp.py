@@ -134,7 +134,7 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
 
     _derived_names = frozenset({"_kernels", "noise_variance_", "_inv_ls", "_sigma_scale", "_k0", "_point",
                                 "_point_path", "_factor", "_x_obs", "_local", "_cov", "_cov_flat", "_cov_flat_t",
-                                "_set", "_last_set"})
+                                "_set", "_last_set", "_via_top"})
 
     def _derive(self) -> None:
         """The initial kernels and noise from the constructor's arguments (the data's scales, from the GMR's
@@ -160,6 +160,7 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         self._cov = gmr.conditional_covariances_  # Σ̂_ℓ, (C, D, D)
         self._cov_flat = self._cov.reshape(gmr.n_components, -1)
         self._cov_flat_t = np.ascontiguousarray(self._cov_flat.T)  # (D², C)
+        self._via_top = float(np.diagonal(self._cov, axis1=1, axis2=2).max())  # the prior variance scale
 
     # ------------------------------------------------------------------ hyperparameters
     n_components = forwarded("gmr.n_components", "Number of components of the mixture (one kernel each).")
@@ -233,7 +234,7 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         return self.noise_variance_
 
     def _via_scale(self) -> float:
-        return float(np.diagonal(self._cov, axis1=1, axis2=2).max())
+        return self._via_top
 
     def _points(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rows [x | h(x)ᵀ] of the conditioning set (responsibilities evaluated once per via-point) and m(x)."""
@@ -288,8 +289,18 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         h_v = np.ascontiguousarray(self._x_obs[:, self.n_inputs:].T)  # h_ℓ(x_v), (C, V)
         mean_gain = np.einsum("cde,ve,cv->dvc", self._cov, self._factor.alpha.reshape(v, d), h_v).reshape(d, -1)
         self._tri_blocks = blocks
-        self._tri_gains = blocks[:-1] + [np.vstack([blocks[-1], mean_gain])]
         self._mean_gain = mean_gain
+        self.__dict__.pop("_stacked_gains", None)  # (of the model this one was copied from)
+
+    @property
+    def _tri_gains(self) -> list[np.ndarray]:
+        """The covariance gains with the mean gain Σ̂ α stacked under the last block, built on first use (a
+        prediction at the end of its conditioning set's last one needs the mean gain alone)."""
+        gains = self.__dict__.get("_stacked_gains")
+        if gains is None:
+            blocks = self._tri_blocks
+            gains = self.__dict__["_stacked_gains"] = blocks[:-1] + [np.vstack([blocks[-1], self._mean_gain])]
+        return gains
 
     def _cov_blocks(self, start: int = 0) -> list[np.ndarray]:
         """The covariance gains of the marginal and one-point paths, from the factor L of K_vv + Σ.

@@ -128,7 +128,9 @@ class Scenario:
 
 @dataclass(frozen=True)
 class Cycle:
-    """One re-planning cycle: planner latency (``latency``, s) and the whole cycle incl. the controller switch."""
+    """One re-planning cycle: planner latency (``latency``, s: wall time) and the whole cycle incl. the controller
+    switch; ``cpu_s`` is the planner's CPU time (its thread's, when the planner reports ``cpu_time``: what the cycle
+    cost on a loaded machine, where the wall time includes pre-emption)."""
 
     t: float
     status: str
@@ -139,6 +141,7 @@ class Cycle:
     switch_jump: float = float("nan")
     outlier: bool = False
     plan_from: float = float("nan")  # start time of the plan followed after the cycle (the last feasible one)
+    cpu_s: float = float("nan")
 
 
 #: One method's run (its log, evaluation and cycles): :class:`robots.peg.runs.MethodRun`, from
@@ -180,7 +183,7 @@ def replanning_run(panda: Panda, planner, via_of: Callable, perception: Percepti
             controller.set_plan(CartesianPlan.from_lqr(result.plan), k, scenario.blend_steps)
         cycles.append(Cycle(t, result.status.value, result.latency, time.perf_counter() - clock, result.reasons,
                             result.ignored_via_points, result.switch_jump, bool(report is not None and report.outlier),
-                            float(result.plan.times[0])))
+                            float(result.plan.times[0]), float(getattr(result, "cpu_time", float("nan")))))
 
     log = simulate(panda, CartesianPlan.from_lqr(first.plan), controller, callback=callback)
     return log, cycles, first.plan
@@ -343,8 +346,12 @@ def latency_summary(all_runs: list[SeedRun], period: float) -> dict:
     def stats(cs: list[Cycle]) -> dict:
         lat, full = np.array([c.latency for c in cs]), np.array([c.cycle_s for c in cs])
         median, p99 = float(np.median(lat)), float(np.percentile(lat, 99))
+        cpu = np.array([c.cpu_s for c in cs])
+        cpu_stats = ({"median_s": float(np.median(cpu)), "p99_s": float(np.percentile(cpu, 99)),
+                      "what": "the planner's update, CPU time of its thread (time.thread_time)"}
+                     if cpu.size and np.isfinite(cpu).all() else None)
         return {"median_s": median, "p99_s": p99, "period_s": period, "median_over_period": median / period,
-                "p99_over_period": p99 / period, "cycles": int(lat.size),
+                "p99_over_period": p99 / period, "cycles": int(lat.size), "cpu": cpu_stats,
                 "with_switch": {"median_s": float(np.median(full)), "p99_s": float(np.percentile(full, 99)),
                                 "what": "perception poll + via-point rule + planner cycle + CartesianPlan + set_plan"}}
 
