@@ -432,6 +432,7 @@ class _KeptPrecision:
     kind: np.ndarray
     lowest: np.ndarray
     row_top: np.ndarray  # the largest |entry| of each covariance (their maximum is ``top``)
+    safe: np.ndarray | None = None  # rows held at every smaller largest entry (_surely_held), computed when first needed
 
     @classmethod
     def of(cls, cov: np.ndarray, Q: np.ndarray, settings: tuple, top: float, kind: np.ndarray,
@@ -469,8 +470,12 @@ def _cached_precision(cache: dict | None, cov: np.ndarray, settings: tuple) -> n
     kind, lowest, Q = entry.kind[m:], entry.lowest[m:], entry.Q[m:]
     held = min(scale / min_variance, max_precision)
     flat = again = np.zeros(0, dtype=int)
+    safe = entry.safe if entry.safe is not None or D != 3 else _surely_held(entry.cov, entry.kind, entry.top)
     if D <= 3 and held >= np.finfo(float).tiny:  # the rows with no eigenvalue above the bound: the tolerance
-        candidates = np.flatnonzero((kind == _HELD) | (kind == _EIGEN_LOW))  # decides (a τ-free test decided the rest)
+        # decides (a τ-free test decided the rest); rows surely held at any smaller tolerance need no test
+        doubt = (kind == _EIGEN_LOW) | ((kind == _HELD) if safe is None else (kind == _HELD) & ~safe[m:])
+        candidates = np.flatnonzero(doubt)
+    if D <= 3 and held >= np.finfo(float).tiny and candidates.size:
         e = _power_of_four(top)
         unit = np.ldexp(cov[candidates], -e)
         tolerated = _tolerated(0.5 * unit + 0.5 * unit.transpose(0, 2, 1), math.ldexp(COVARIANCE_RTOL * top, -e))
@@ -486,8 +491,38 @@ def _cached_precision(cache: dict | None, cov: np.ndarray, settings: tuple) -> n
             lowest[redo] = _clipped_precision(cov, redo, top, scale, min_variance, max_precision, Q, np.arange(n))
             kind[redo] = _EIGEN_LOW
         Q.setflags(write=False)
-    cache["entry"] = _KeptPrecision(entry.cov[m:], Q, settings, top, kind, lowest, entry.row_top[m:])
+    cache["entry"] = _KeptPrecision(entry.cov[m:], Q, settings, top, kind, lowest, entry.row_top[m:],
+                                    None if safe is None else safe[m:])
     return Q
+
+
+_SURE = 1e-4  # a held row whose lowest eigenvalue exceeds this times its largest entry stays tolerated (_surely_held)
+
+
+def _surely_held(cov: np.ndarray, kind: np.ndarray, top: float) -> np.ndarray:
+    """Which rows of a kept trajectory (D = 3) are held (every eigenvalue clipped) and pass the tolerance test of
+    :func:`_tolerated` at every largest entry up to ``top``, as computed in floating point: those need no test when
+    the largest entry falls (it never rises: the covariances are the ends of the kept ones).
+
+    The test is Sylvester's criterion on M = unit + τ I (unit: the symmetrised covariance divided exactly by a power
+    of four, τ <= that of ``top``). The leading minors of M are at least λ_min(M), λ_min(M)², λ_min(M)³ (Cauchy's
+    interlacing) and are computed with errors below 2 ε ‖M‖, 6 ε ‖M‖² and 120 ε ‖M‖³ (‖M‖ the largest entry; M's
+    entries themselves are rounded by at most ε ‖M‖): so every computed minor is positive when λ_min(M) > (120 ε)^(1/3)
+    ‖M‖ ≈ 3e-5 ‖M‖. With λ_min(M) >= λ_min(unit) − ε ‖M‖ and the eigenvalue computed to 64 · 3 ε of the matrix's
+    largest entry (LAPACK's backward stability, generously), a held row whose computed lowest eigenvalue, less that
+    error, exceeds ``_SURE`` = 1e-4 times (its largest entry + the tolerance) passes the test at every such τ.
+    ``tests/test_replanning_reuse.py`` checks the precisions against those from scratch over receding horizons.
+    """
+    safe = np.zeros(kind.shape, dtype=bool)
+    rows = np.flatnonzero(kind == _HELD)
+    if rows.size:
+        c = cov[rows]
+        c = 0.5 * c + 0.5 * c.transpose(0, 2, 1)
+        size = np.abs(c).max(axis=(1, 2))
+        low = np.linalg.eigvalsh(c)[:, 0] - 64 * 3 * np.finfo(float).eps * size
+        safe[rows] = low > _SURE * (size + COVARIANCE_RTOL * top)
+    safe.setflags(write=False)
+    return safe
 
 
 def holding_weight(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> np.ndarray:

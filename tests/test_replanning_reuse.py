@@ -154,6 +154,26 @@ def test_a_row_the_new_tolerance_rejects_raises_as_from_scratch():
     assert str(err.value) == str(scratch.value)
 
 
+def test_a_held_row_near_the_tolerance_is_judged_again():
+    """A row held at the first largest entry only thanks to its tolerance (a lowest eigenvalue of -5e-12) is not
+    taken as surely held: when the largest entry leaves, it is judged again and raises as from scratch; rows far
+    from the tolerance are surely held (no test at a smaller largest entry)."""
+    rng = np.random.default_rng(8)
+    V = np.linalg.qr(rng.standard_normal((3, 3)))[0]
+    near = V @ np.diag([-5e-12, 1e-8, 2e-8]) @ V.T
+    cov = np.stack([np.eye(3) * 1e-2, 3e-8 * np.eye(3), near, np.eye(3) * 1e-4])
+    cache = kept(cov)
+    entry = cache["entry"]
+    assert list(entry.kind[1:3]) == [cp._HELD, cp._HELD]
+    safe = cp._surely_held(entry.cov, entry.kind, entry.top)
+    assert safe[1] and not safe[2]
+    with pytest.raises(ValueError) as err:
+        cp._cached_precision(cache, cov[1:], SETTINGS)
+    with pytest.raises(ValueError) as scratch:
+        control.precision_from_covariance(cov[1:], *SETTINGS[:3])
+    assert str(err.value) == str(scratch.value)
+
+
 def test_precisions_are_not_reused_for_other_covariances_or_settings(prior):
     cov = posterior_covariances(prior)
     cache = kept(cov)
