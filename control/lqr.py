@@ -47,6 +47,9 @@ or ``min_variance``, when it exceeds what the robot's controller accepts.
 
 _SYMMETRY_RTOL = 1e-9
 
+AFFINE_HALF_MIN = 64
+"""From this horizon on, ``TrackingLQR.prepare(T, reuse=True)`` also compiles the affine pass of half the horizon."""
+
 
 @dataclass(frozen=True, repr=False)
 class TrackingPlan:
@@ -260,12 +263,15 @@ class TrackingLQR:
     def prepare(self, T: int, *, reuse: bool = False) -> RiccatiFunctionInfo:
         """Build (and compile) the Riccati function for horizon T now instead of at the first :meth:`solve`.
 
-        ``reuse``: the two functions that :meth:`solve` with a ``factor_cache`` uses instead (the recursion that
-        keeps its factors, and the affine pass from them); the times reported are their sums.
+        ``reuse``: the functions that :meth:`solve` with a ``factor_cache`` uses instead (the recursion that
+        keeps its factors, and the affine pass from them, also for half the horizon from ``AFFINE_HALF_MIN`` steps:
+        a receding horizon's later problems run half the padded steps); the times reported are their sums.
         """
         T = integer(T, "T", minimum=1)
-        kinds = ("factors", "affine") if flag(reuse, "reuse") and self.R.ndim == 2 else ("full",)
-        functions = [self._riccati_function(T, kind)[0] for kind in kinds]
+        plan = [(T, "full")]
+        if flag(reuse, "reuse") and self.R.ndim == 2:
+            plan = [(T, "factors"), (T, "affine")] + ([(-(-T // 2), "affine")] if T >= AFFINE_HALF_MIN else [])
+        functions = [self._riccati_function(h, kind)[0] for h, kind in plan]
         return RiccatiFunctionInfo(T, all(f.jit for f in functions), sum(f.build_time for f in functions),
                                    sum(f.compile_time for f in functions))
 
@@ -352,6 +358,9 @@ class TrackingLQR:
         entry = cache.get("entry")
         if entry is not None and entry["lqr"] is self:
             shift, rows = entry["T"] - T, entry["rows"]
+            # the shortest prepared affine function that holds the T steps (zero-cost steps after them: the same
+            # numbers whatever the padding)
+            T_fn = min((h for h, kind in self._horizons if kind == "affine" and T <= h <= T_fn), default=T_fn)
             steps, _ = _riccati.affine_layout(n, m, T_fn)
             if shift >= 0 and shift + steps <= rows and (entry["Q_f"] is Q_f or np.array_equal(entry["Q_f"], Q_f)) \
                     and same_numbers(entry["Q"][shift:], Q):

@@ -221,6 +221,27 @@ def test_the_affine_pass_from_kept_factors_equals_a_full_solve(lqr_problem):
         assert rel(plan.gains, g) < 1e-10 and rel(plan.feedforward, f) < 1e-10
 
 
+def test_a_short_problem_takes_the_prepared_half_horizon(lqr_problem, monkeypatch):
+    """prepare(T, reuse=True) also compiles the affine pass of half the horizon: a problem that fits in it runs
+    there (fewer padded steps), with the plan of a full solve."""
+    from control import _riccati
+
+    lqr, Q, reference, Q_f = lqr_problem
+    lqr.prepare(128, reuse=True)
+    ran = []
+    affine = _riccati.RiccatiFunction.affine
+    monkeypatch.setattr(_riccati.RiccatiFunction, "affine", lambda self, *a: ran.append(self.key.T) or affine(self, *a))
+    cache = {}
+    lqr.solve(reference[0], reference, Q, terminal_weight=Q_f, horizon=128, factor_cache=cache)
+    rng = np.random.default_rng(9)
+    for k in (30, 60, 100, 119):
+        r = reference[k:] + rng.normal(0.0, 0.05, reference[k:].shape)
+        x0 = r[0] + rng.normal(0.0, 0.01, 6)
+        plan = lqr.solve(x0, r, Q[k:], terminal_weight=Q_f, horizon=128, factor_cache=cache)
+        assert ran[-1] == (64 if 120 - k <= 64 else 128)
+        assert_same_plan(plan, lqr.solve(x0, r, Q[k:], terminal_weight=Q_f, horizon=128))
+
+
 def test_factors_are_not_reused_for_other_precisions_or_terminal_weights(lqr_problem):
     lqr, Q, reference, Q_f = lqr_problem
     cache = {}
