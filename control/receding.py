@@ -280,7 +280,7 @@ class RecedingPlanner:
         self._precision_cache: dict = {}  # the last covariances and precisions (tracking_plan)
         self._factor_cache: dict = {}  # the recursion's factors of the last full solve (TrackingLQR.solve)
         self._last_update_time: float | None = None
-        self._rows_of_accepted: tuple | None = None  # (x_via_, y_via_, their rows as lists: _accepted_rows)
+        self._rows_of: list[tuple] = []  # the last two (x, y, rows as lists) of _rows
 
     @property
     def noise_variance(self) -> float | None:
@@ -507,7 +507,7 @@ class RecedingPlanner:
         if not any(past) or self.x_via_ is None:  # the first set is taken whole: there is nothing to change
             return xv, yv, [], []
         accepted = (self.x_via_, self.y_via_)
-        rows, old_rows = np.hstack((xv, yv)).tolist(), self._accepted_rows()
+        rows, old_rows = self._rows(xv, yv), self._rows(*accepted)
         same_count = len(old_rows) == len(rows)
         if same_count:  # only the past via-points that changed need a look
             past = [p and row != old for p, row, old in zip(past, rows, old_rows)]
@@ -536,16 +536,21 @@ class RecedingPlanner:
                 reasons.append(f"via-point {i} (t = {row[0]:.6g} s) is new and in the past{within}: dropped")
         if not any(keep):
             raise _Rejected("every via-point of the update is in the past")
+        rows = [old_rows[i] if same_count and p else row for i, (p, row) in enumerate(zip(past, rows)) if keep[i]]
         if not all(keep):
             xv, yv = xv[keep], yv[keep]
+        self._rows_of = [(xv, yv, rows)] + self._rows_of[:1]
         return xv, yv, ignored, reasons
 
-    def _accepted_rows(self) -> list[list[float]]:
-        """The accepted via-points as rows [x, y] of Python floats (computed once per accepted set)."""
-        kept = self._rows_of_accepted
-        if kept is None or kept[0] is not self.x_via_ or kept[1] is not self.y_via_:
-            kept = self._rows_of_accepted = (self.x_via_, self.y_via_, np.hstack((self.x_via_, self.y_via_)).tolist())
-        return kept[2]
+    def _rows(self, xv: np.ndarray, yv: np.ndarray) -> list[list[float]]:
+        """Via-points as rows [x, y] of Python floats, computed once per pair of arrays (the last two pairs are
+        kept: the update's and the accepted ones)."""
+        for x, y, rows in self._rows_of:
+            if x is xv and y is yv:
+                return rows
+        rows = np.hstack((xv, yv)).tolist()
+        self._rows_of = [(xv, yv, rows)] + self._rows_of[:1]
+        return rows
 
     def _check_reachable(self, t: float, xv: np.ndarray, yv: np.ndarray, what: str = "via-point ") -> None:
         if self.reachable is None:
@@ -574,8 +579,8 @@ class RecedingPlanner:
             if previous is not None and self.x_via_ is not None:
                 n_old = self.x_via_.shape[0]
                 grows = xv.shape[0] >= n_old
-                changed = [i for i, (row, old) in enumerate(zip(np.hstack((xv[:n_old], yv[:n_old])).tolist(),
-                                                                self._accepted_rows())) if row != old] \
+                changed = [i for i, (row, old) in enumerate(zip(self._rows(xv, yv)[:n_old],
+                                                                self._rows(self.x_via_, self.y_via_))) if row != old] \
                     if grows else None
                 if grows and not changed and xv.shape[0] == n_old:
                     return previous, list(self._model_index), False
