@@ -177,7 +177,8 @@ def as_points(a: ArrayLike, name: str, n_cols: int | None = None, what: str = ""
 
 
 def check_finite(arr: np.ndarray, name: str) -> None:
-    if not np.isfinite(arr).all():
+    # a few numbers (via-points) as Python floats: cheaper than numpy's per-call overhead
+    if not (all(map(math.isfinite, arr.ravel().tolist())) if arr.size <= 32 else np.isfinite(arr).all()):
         bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))
         raise ValueError(f"{name} contains {bad} non-finite value(s) (NaN or inf)")
 

@@ -205,11 +205,12 @@ def merge_via_points(old: ViaPoints | None, new: ViaPoints, scale: float = 1.0) 
     """
     n_old = 0 if old is None else len(old)
     full = new if old is None else old.then(new)
-    tol = X_RTOL * max(1.0, float(np.abs(full.x).max()))
     if full.x.shape[1] == 1:  # held via-points never duplicate each other: any duplicate involves a new one
         xs = sorted(full.x[:, 0].tolist())  # a few floats: Python beats numpy's per-call overhead
+        tol = X_RTOL * max(1.0, -xs[0], xs[-1])  # (the largest |x|)
         clear = all(b - a > tol for a, b in zip(xs, xs[1:]))
     else:
+        tol = X_RTOL * max(1.0, float(np.abs(full.x).max()))
         gap = np.sqrt(((full.x[n_old:, None, :] - full.x[None, :, :]) ** 2).sum(-1))  # new (rows) to all
         gap[np.arange(len(new)), n_old + np.arange(len(new))] = np.inf
         clear = not (gap <= tol).any()

@@ -286,8 +286,9 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
             blocks = self._cov_blocks(start)
             if shared is not None:
                 shared.blocks = blocks
-        h_v = np.ascontiguousarray(self._x_obs[:, self.n_inputs:].T)  # h_ℓ(x_v), (C, V)
-        mean_gain = np.einsum("cde,ve,cv->dvc", self._cov, self._factor.alpha.reshape(v, d), h_v).reshape(d, -1)
+        gain = self._cov @ self._factor.alpha.reshape(v, d).T  # Σ̂_ℓ α_v, (C, D, V)
+        gain *= self._x_obs[:, None, self.n_inputs:].T  # h_ℓ(x_v)
+        mean_gain = np.ascontiguousarray(gain.transpose(1, 2, 0)).reshape(d, -1)  # (D, V C), v-major
         self._tri_blocks = blocks
         self._mean_gain = mean_gain
         self.__dict__.pop("_stacked_gains", None)  # (of the model this one was copied from)
