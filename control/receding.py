@@ -10,7 +10,9 @@ What a cycle costs: one ``condition`` of the prior on V via-points (or an increm
 plus O(T' D³) numpy work for the precision. With ``reuse`` (the default) a cycle whose remaining horizon is the end
 of the last one (via-points that moved only in value, a GP's covariance unchanged) reuses that cycle's work: the
 model's conditioning set and prediction terms (``gmrgp.GMRGP``), the precisions and the Riccati recursion's factors,
-so that the LQR runs only its affine pass and the rollout; the plans are those from scratch, to rounding. Nothing
+so that the LQR runs only its affine pass and the rollout; a cycle whose posterior did not change (the via-points
+as accepted, or moved only behind the current time) does not even predict: it plans the end of the last plan
+(:func:`~control.posterior.tail_plan`). The plans are those from scratch, to rounding. Nothing
 is built or compiled inside the loop: :meth:`prepare` compiles the Riccati functions of every horizon length once,
 and later cycles pad the remaining horizon up to one of them (zero-cost steps after the end, exact). On the
 peg-in-hole sizes (T = 300 steps of 10 ms, D = 3, 5 via-points, GMR-based GP), from scratch, the precision (T'

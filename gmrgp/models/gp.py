@@ -419,8 +419,10 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
                         "b": np.empty((v * d * d + d, n)), "red": np.empty((d, d, n))}
         return cache[n]
 
-    def _via_kernels_t(self, x: np.ndarray, h: np.ndarray, ws: dict[str, np.ndarray]) -> np.ndarray:
-        """h_ℓ(x) k_ℓ(x_v, x), v-major: shape (V C, N), row v C + ℓ."""
+    def _via_kernels_t(self, x: np.ndarray, h: np.ndarray, ws: dict[str, np.ndarray],
+                       out: np.ndarray | None = None) -> np.ndarray:
+        """h_ℓ(x) k_ℓ(x_v, x), v-major: shape (V C, N), row v C + ℓ; in the workspace, or in ``out`` (V, C, N) when
+        given (a prediction that keeps them)."""
         v, n = self.x_via_.shape[0], x.shape[0]
         if self._sigma_scale is not None:  # one stationary kernel type: in place on the workspace
             r = ws["r"]
@@ -429,7 +431,8 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
                 np.abs(r, out=r)
             else:
                 r[...] = distance(self.x_via_, x)
-            sigma = np.multiply(r[:, None, :], self._sigma_scale, out=ws["w"])  # σ = scale · r / ℓ_ℓ, (V, C, N)
+            out = ws["w"] if out is None else out
+            sigma = np.multiply(r[:, None, :], self._sigma_scale, out=out)  # σ = scale · r / ℓ_ℓ, (V, C, N)
             w = self._kernels[0].profile_inplace(sigma, ws["work"])
         else:
             r = distance(self.x_via_, x)
@@ -477,7 +480,7 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         prior, h, cov = self._prior_t(x)
         d = prior.shape[0]
         ws = self._workspace(n)
-        w = self._via_kernels_t(x, h, ws).copy()
+        w = self._via_kernels_t(x, h, ws, out=np.empty((self.x_via_.shape[0], self.n_components, n)))  # (kept)
         b = self._via_products_of(w, n, ws)
         mean = prior + b[-d:]  # eq. 5
         g_rows = b[:-d].reshape(-1, d, d, n)
