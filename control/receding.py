@@ -282,7 +282,7 @@ class RecedingPlanner:
         self._precision_cache: dict = {}  # the last covariances and precisions (tracking_plan)
         self._factor_cache: dict = {}  # the recursion's factors of the last full solve (TrackingLQR.solve)
         self._last_update_time: float | None = None
-        self._rows_of: list[tuple] = []  # the last two (x, y, rows as lists) of _rows
+        self._rows_of: list[tuple] = []  # the last three (x, y, rows as lists) of _rows
 
     @property
     def noise_variance(self) -> float | None:
@@ -541,17 +541,17 @@ class RecedingPlanner:
         rows = [old_rows[i] if same_count and p else row for i, (p, row) in enumerate(zip(past, rows)) if keep[i]]
         if not all(keep):
             xv, yv = xv[keep], yv[keep]
-        self._rows_of = [(xv, yv, rows)] + self._rows_of[:1]
+        self._rows_of = [(xv, yv, rows)] + self._rows_of[:2]
         return xv, yv, ignored, reasons
 
     def _rows(self, xv: np.ndarray, yv: np.ndarray) -> list[list[float]]:
-        """Via-points as rows [x, y] of Python floats, computed once per pair of arrays (the last two pairs are
+        """Via-points as rows [x, y] of Python floats, computed once per pair of arrays (the last three pairs are
         kept: the update's and the accepted ones)."""
         for x, y, rows in self._rows_of:
             if x is xv and y is yv:
                 return rows
         rows = np.hstack((xv, yv)).tolist()
-        self._rows_of = [(xv, yv, rows)] + self._rows_of[:1]
+        self._rows_of = [(xv, yv, rows)] + self._rows_of[:2]
         return rows
 
     def _check_reachable(self, t: float, xv: np.ndarray, yv: np.ndarray, what: str = "via-point ") -> None:
@@ -616,8 +616,10 @@ class RecedingPlanner:
         k = int(math.floor((t - old.times[0]) / old.dt + 1e-6))
         if not 0 <= k < old.horizon:
             return math.nan
-        jump = plan.controls[0] - old.controls[k] + old.gains[k] @ (state - old.states[k])  # u_new − u_old(x)
-        return math.sqrt(float(jump @ jump))
+        deviation = (state - old.states[k]).tolist()  # a few floats: Python beats numpy's per-call overhead
+        jump = [new - u + sum(g * d for g, d in zip(row, deviation))  # u_new − u_old(x), u_old(x) = u − K (x − x*)
+                for new, u, row in zip(plan.controls[0].tolist(), old.controls[k].tolist(), old.gains[k].tolist())]
+        return math.sqrt(sum(j * j for j in jump))
 
     def __repr__(self) -> str:
         return (f"RecedingPlanner({type(self.model).__name__}, T={self.times.shape[0] - 1}, dt={self.dt:g}, "
