@@ -231,3 +231,31 @@ def test_the_baxter_bound_of_the_whole_motion_is_the_datas():
     cells = table(text[text.index("| bound (leave one out)"):], "bound (leave one out)")[
         "exact until 15 s, then the other 7 demonstrations' mean"]
     assert agrees(cells[0], 100 * bound) and agrees(cells[1].replace("×", ""), bound / reference)
+
+
+def test_the_online_cpu_latency_table_is_the_runs_file():
+    run = data("online_latency.json")
+    rows = table(page("online.md"), "model (CPU time)")
+    assert set(rows) == set(run["latency"]["per_method"])
+    for method, cells in rows.items():
+        cpu = run["latency"]["per_method"][method]["cpu"]
+        assert agrees(cells[0], 1e3 * cpu["median_s"]) and agrees(cells[1], 1e3 * cpu["p99_s"]), method
+
+
+def test_the_reuse_and_posterior_benchmark_rows_are_the_runs_files():
+    control, core = data("bench_control.json"), data("bench_gmrgp.json")
+    rows = table(page("benchmarks.md"), "what")
+    cycle = next(cells for name, cells in rows.items() if name.startswith("re-planning cycle"))
+    r = control["replanning"]
+    def first(cell: str, *values: float) -> bool:  # the leading numbers ("p99" is one too)
+        return all(abs(v - n) <= tol for (n, tol), v in zip(numbers(cell), values))
+
+    assert first(cycle[0], 1e3 * r["median_cpu_s"], 1e3 * r["p99_cpu_s"])
+    assert first(cycle[1], 1e3 * r["from_scratch"]["median_cpu_s"])
+    assert first(cycle[2], r["median_cpu_s"] / r["from_scratch"]["median_cpu_s"], 99, r["p99_cpu_s"] / 0.004)
+    posterior = next(cells for name, cells in rows.items() if name.startswith("GMR-based GP posterior mean"))
+    assert agrees(posterior[0], 1e3 * core["posterior_1000"]["median_cpu_s"])
+    assert agrees(posterior[2], core["posterior_1000_floor_ratio_cpu"])
+    flat = " ".join(page("benchmarks.md").split())
+    assert f"is {core['posterior_1000_floor_ratio_cpu']:.2f} × its arithmetic floor" in flat
+    assert f"{core['posterior_1000_repeated_inputs']['median_cpu_s'] * 1e6:.0f} µs" in flat
