@@ -360,16 +360,16 @@ class TrackingLQR:
             shift, rows = entry["T"] - T, entry["rows"]
             # the shortest prepared affine function that holds the T steps (zero-cost steps after them: the same
             # numbers whatever the padding)
-            T_fn = min((h for h, kind in self._horizons if kind == "affine" and T <= h <= T_fn), default=T_fn)
-            steps, _ = _riccati.affine_layout(n, m, T_fn)
+            T_affine = min((h for h, kind in self._horizons if kind == "affine" and T <= h <= T_fn), default=T_fn)
+            steps, _ = _riccati.affine_layout(n, m, T_affine)
             if shift >= 0 and shift + steps <= rows and (entry["Q_f"] is Q_f or np.array_equal(entry["Q_f"], Q_f)) \
                     and same_numbers(entry["Q"][shift:], Q):
                 r_in = np.zeros((steps, n))
                 r_in[steps - T:] = reference[::-1]  # last step first, after the padding
                 params = np.concatenate((x0, self._A_nz, self._B_nz, entry["cost_to_go"][shift]))
-                function, time_axis = self._riccati_function(T_fn, "affine")
+                function, time_axis = self._riccati_function(T_affine, "affine")
                 lo = rows - shift - steps
-                gains = entry["gains"][shift : shift + T_fn]  # read-only: the plans' views of it
+                gains = entry["gains"][shift : shift + T_affine]  # read-only: the plans' views of it
                 out = function.affine(entry["Q_rev"][lo : lo + steps], r_in, entry["F_rev"][lo : lo + steps], gains,
                                       params)
                 out["gains"] = gains

@@ -240,6 +240,11 @@ def test_a_short_problem_takes_the_prepared_half_horizon(lqr_problem, monkeypatc
         plan = lqr.solve(x0, r, Q[k:], terminal_weight=Q_f, horizon=128, factor_cache=cache)
         assert ran[-1] == (64 if 120 - k <= 64 else 128)
         assert_same_plan(plan, lqr.solve(x0, r, Q[k:], terminal_weight=Q_f, horizon=128))
+    built = control.riccati_functions_built()
+    other = 2.0 * Q[100:]  # a short problem with other precisions: the recursion of the horizon asked for, prepared
+    plan = lqr.solve(reference[100], reference[100:], other, terminal_weight=Q_f, horizon=128, factor_cache=cache)
+    assert control.riccati_functions_built() == built
+    assert_same_plan(plan, lqr.solve(reference[100], reference[100:], other, terminal_weight=Q_f, horizon=128))
 
 
 def test_factors_are_not_reused_for_other_precisions_or_terminal_weights(lqr_problem):
