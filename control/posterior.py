@@ -387,8 +387,9 @@ def tail_plan(lqr: TrackingLQR, plan: TrackingPlan, shift: int, x0: np.ndarray, 
               terminal_weight: ArrayLike | str | None, horizon: int | None, hold_cache: dict | None,
               precision_cache: dict, factor_cache: dict | None) -> TrackingPlan | None:
     """The plan :func:`tracking_plan` makes from ``x0`` at ``plan.times[shift]`` (given as ``t0``: the caller's grid)
-    for the same posterior at the end of ``plan``'s times (a receding planner whose posterior did not change), without predicting again; None when
-    ``precision_cache`` does not hold ``plan``'s covariances (then predict and call :func:`tracking_plan`).
+    for the same posterior at the end of ``plan``'s times (a receding planner whose posterior did not change),
+    without predicting again; None when ``precision_cache`` does not hold ``plan``'s covariances (then predict and
+    call :func:`tracking_plan`).
 
     ``plan`` must come from :func:`tracking_plan` (or this function) with the same ``precision_cache`` and settings:
     the cache then holds its covariances at its end (a GP's covariance does not depend on the via-points' values).
@@ -432,7 +433,7 @@ class _KeptPrecision:
     kind: np.ndarray
     lowest: np.ndarray
     row_top: np.ndarray  # the largest |entry| of each covariance (their maximum is ``top``)
-    safe: np.ndarray | None = None  # rows held at every smaller largest entry (_surely_held), computed when first needed
+    safe: np.ndarray | None = None  # rows held at every smaller largest entry (_surely_held), when first needed
 
     @classmethod
     def of(cls, cov: np.ndarray, Q: np.ndarray, settings: tuple, top: float, kind: np.ndarray,

@@ -455,6 +455,7 @@ class RecedingPlanner:
             raise _Rejected(f"planning failed: {exc}") from None
         timings["solve_s"] = time.perf_counter() - clock
         return posterior, model_index, incremental, plan
+
     def _tail_plan(self, start: int, state: np.ndarray, horizon: int, timings: dict[str, float]) -> TrackingPlan | None:
         """With ``reuse``, the plan from ``state`` at ``times[start]`` for the last cycle's posterior, from the end of
         the last plan when it was planned on the grid (:func:`~control.posterior.tail_plan`: no prediction, the
@@ -468,8 +469,8 @@ class RecedingPlanner:
         clock = time.perf_counter()
         try:
             plan = tail_plan(self._lqr, old, start - last, state, self.times[start], scale=self.scale,
-                             min_variance=self.min_variance,
-                             max_precision=self.max_precision, velocity_precision=self.velocity_precision,
+                             min_variance=self.min_variance, max_precision=self.max_precision,
+                             velocity_precision=self.velocity_precision,
                              terminal_weight=self.terminal_weight, horizon=horizon, hold_cache=self._hold_cache,
                              precision_cache=self._precision_cache, factor_cache=self._factor_cache)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
