@@ -23,14 +23,12 @@ Prints a table and writes the numbers as JSON. BLAS is pinned to one thread (sma
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import time
 import warnings
 from pathlib import Path
 
 import numpy as np
-from _cli import check_outputs, cpu_flags, positive_int, update_bench, write_json
+from _cli import check_outputs, cpu_flags, filter_kind, machine, numpy_filter, positive_int, update_bench, write_json
 from _common import PAPER_BOUNDS, timeit
 from _letters import via_points
 from _timing import format_table1, one_point_times, wall_and_cpu
@@ -63,15 +61,16 @@ def letter_b_pipeline(x, y, t_via, y_via):
     given the 3 via-points."""
     t0, c0 = time.perf_counter(), time.thread_time()
     gmm = gmrgp.GaussianMixture(6, max_iter=500, reg=1e-8).fit(np.hstack([x, y]), n_demos=5)  # EM to convergence
-    t1 = time.perf_counter()
+    t1, c1 = time.perf_counter(), time.thread_time()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", gmrgp.BoundWarning)  # the paper's noise box binds on the letters
         gp = gmrgp.GMRGP(gmrgp.GMR(gmm, 1), lengthscales=1.0, noise_variance=1e-4).fit(x, y, **PAPER_BOUNDS)
-    t2 = time.perf_counter()
+    t2, c2 = time.perf_counter(), time.thread_time()
     post = gp.condition(t_via, y_via)
     post.predict(np.linspace(0.01, 2.5, 250)[:, None])
     t3, c3 = time.perf_counter(), time.thread_time()
     return {"em_s": t1 - t0, "mle_s": t2 - t1, "posterior_s": t3 - t2, "total_s": t3 - t0, "total_cpu_s": c3 - c0,
+            "em_cpu_s": c1 - c0, "mle_cpu_s": c2 - c1, "posterior_cpu_s": c3 - c2,
             "em_iterations": gmm.n_iter_, "em_converged": bool(gmm.converged_),
             "mle_evaluations": int(gp.fit_result_.nfev), "engine": gp.fit_result_.engine}
 
@@ -270,6 +269,9 @@ def main(argv=None) -> dict:
         runs = [letter_b_pipeline(*letter[:4]) for _ in range(args.repeat)]
         pipeline = {k: float(np.median([r[k] for r in runs])) for k in runs[0] if k != "engine"}
         pipeline["engine"] = runs[0]["engine"]
+        with numpy_filter():  # the same pipeline on the state-space engine's blocked numpy filter, same run
+            plain = [letter_b_pipeline(*letter[:4]) for _ in range(args.repeat)]
+        pipeline_numpy_filter = {k: float(np.median([r[k] for r in plain])) for k in plain[0] if k != "engine"}
         refs = [numpy_reference(letter[0], letter[1], int(pipeline["em_iterations"]), int(pipeline["mle_evaluations"]))
                 for _ in range(max(1, args.repeat // 2))]
         reference = {k: float(np.median([r[k] for r in refs])) for k in refs[0]}
@@ -344,15 +346,23 @@ def main(argv=None) -> dict:
           f"the paper's code took {PAPER_CODE_S:g} s (stored figure, GPy 1.13, its MLE 111.4 s): {paper_ratio:.0f}x "
           f"(target >= {TARGET_PAPER_RATIO:g}x); the plain numpy/scipy version of the same algorithm, same run: "
           f"{1.0 / ratio['total_s']:.2f}x; in CPU time: {pipeline['total_cpu_s'] * 1e3:.1f} ms, "
-          f"{paper_ratio_cpu:.0f}x the paper's code, {1.0 / ratio['total_cpu_s']:.2f}x the plain version")
+          f"{paper_ratio_cpu:.0f}x the paper's code, {1.0 / ratio['total_cpu_s']:.2f}x the plain version "
+          f"(EM {pipeline['em_cpu_s'] * 1e3:.1f}, MLE {pipeline['mle_cpu_s'] * 1e3:.1f}, posterior "
+          f"{pipeline['posterior_cpu_s'] * 1e3:.1f} ms CPU; state-space filter: {filter_kind()})")
+    print(f"the same pipeline on the numpy filter, same run: {pipeline_numpy_filter['total_cpu_s'] * 1e3:.1f} ms CPU "
+          f"(MLE {pipeline_numpy_filter['mle_cpu_s'] * 1e3:.1f} ms), "
+          f"{PAPER_CODE_S / pipeline_numpy_filter['total_cpu_s']:.0f}x the paper's code; compiled / numpy filter "
+          f"{pipeline['total_cpu_s'] / pipeline_numpy_filter['total_cpu_s']:.2f} (MLE "
+          f"{pipeline['mle_cpu_s'] / pipeline_numpy_filter['mle_cpu_s']:.2f})")
     update_bench(args.bench_json, "gmrgp", goal_rows)
     print(f"Table 1: one test point, mean ± sd of {args.table1_repeat} samples of 200 calls, one BLAS thread")
     print(format_table1({"letter B (5 x 200, 3 via)": table1["letter B"],
                          "peg-in-hole (3 x 100, 4 via)": table1["peg-in-hole"]}))
     result = {
-        "machine": {"python": platform.python_version(), "numpy": np.__version__, "processor": platform.machine(),
-                    "cpu_flags": flags, "load_average": os.getloadavg() if hasattr(os, "getloadavg") else None},
+        "machine": machine(),
         "pipeline": pipeline,
+        "statespace_filter": filter_kind(),
+        "pipeline_numpy_filter": pipeline_numpy_filter,
         "numpy_reference": reference,
         "pipeline_over_reference": ratio,
         "posterior_1000": batch,
