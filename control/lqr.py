@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from . import _riccati
-from ._checks import flag, float_array, integer, real
+from ._checks import flag, float_array, frozen, frozen_copy, integer, real, same_numbers
 from .systems import LinearSystem
 
 __all__ = ["DEFAULT_CONTROL_WEIGHT", "RiccatiFunctionInfo", "TrackingLQR", "TrackingPlan", "riccati_functions_built",
@@ -46,6 +46,9 @@ or ``min_variance``, when it exceeds what the robot's controller accepts.
 """
 
 _SYMMETRY_RTOL = 1e-9
+
+AFFINE_HALF_MIN = 64
+"""From this horizon on, ``TrackingLQR.prepare(T, reuse=True)`` also compiles the affine pass of half the horizon."""
 
 
 @dataclass(frozen=True, repr=False)
@@ -260,12 +263,15 @@ class TrackingLQR:
     def prepare(self, T: int, *, reuse: bool = False) -> RiccatiFunctionInfo:
         """Build (and compile) the Riccati function for horizon T now instead of at the first :meth:`solve`.
 
-        ``reuse``: the two functions that :meth:`solve` with a ``factor_cache`` uses instead (the recursion that
-        keeps its factors, and the affine pass from them); the times reported are their sums.
+        ``reuse``: the functions that :meth:`solve` with a ``factor_cache`` uses instead (the recursion that
+        keeps its factors, and the affine pass from them, also for half the horizon from ``AFFINE_HALF_MIN`` steps:
+        a receding horizon's later problems run half the padded steps); the times reported are their sums.
         """
         T = integer(T, "T", minimum=1)
-        kinds = ("factors", "affine") if flag(reuse, "reuse") and self.R.ndim == 2 else ("full",)
-        functions = [self._riccati_function(T, kind)[0] for kind in kinds]
+        plan = [(T, "full")]
+        if flag(reuse, "reuse") and self.R.ndim == 2:
+            plan = [(T, "factors"), (T, "affine")] + ([(-(-T // 2), "affine")] if T >= AFFINE_HALF_MIN else [])
+        functions = [self._riccati_function(h, kind)[0] for h, kind in plan]
         return RiccatiFunctionInfo(T, all(f.jit for f in functions), sum(f.build_time for f in functions),
                                    sum(f.compile_time for f in functions))
 
@@ -342,36 +348,50 @@ class TrackingLQR:
         """The compiled solve through ``cache`` (:meth:`solve`'s ``factor_cache``): the affine pass from the kept
         factors when Q is the end of the kept Q with the same terminal weight, else the recursion that keeps them.
 
-        The kept arrays run T + T_fn rows, zero after the T steps of the solve that kept them (the terminal weight
-        on its last Q): the affine pass of a problem of T' <= T steps, the end of that one, takes rows
-        T − T' … T − T' + T_fn' − 1 of them as they are (views: zero factors and Q after its end are zero-cost steps).
+        The kept arrays run ``rows`` = T + (T_fn padded) rows, zero after the T steps of the solve that kept them (the
+        terminal weight on its last Q); the factors and Q's lower triangles are kept last step first, as the affine
+        function reads them (:func:`control._riccati._affine_graph`), the gains in forward order. A problem of T' <= T
+        steps, the end of that one (shift = T − T'), takes its rows as they are (views: zero factors and Q after its
+        end are zero-cost steps).
         """
         T, n, m = Q.shape[0], self.system.n_states, self.system.n_controls
         entry = cache.get("entry")
-        kept = None if entry is None or entry["lqr"] is not self else entry["Q"]
-        if kept is not None and kept.shape[0] >= T and kept.shape[0] - T + T_fn <= entry["factors"].shape[0] \
-                and np.array_equal(entry["Q_f"], Q_f) and np.array_equal(kept[kept.shape[0] - T:], Q):
-            shift = kept.shape[0] - T
-            r_in = np.zeros((T_fn, n))
-            r_in[:T] = reference
-            params = np.concatenate((x0, self._A_nz, self._B_nz, np.zeros(n * n), entry["cost_to_go"][shift]))
-            function, time_axis = self._riccati_function(T_fn, "affine")
-            out = function(entry["Q_in"][shift : shift + T_fn], r_in, entry["factors"][shift : shift + T_fn], params)
-            out["gains"] = entry["gains"][shift : shift + T_fn]  # read-only: the plans' views of it
-            return out, time_axis
+        if entry is not None and entry["lqr"] is self:
+            shift, rows = entry["T"] - T, entry["rows"]
+            # the shortest prepared affine function that holds the T steps (zero-cost steps after them: the same
+            # numbers whatever the padding)
+            T_affine = min((h for h, kind in self._horizons if kind == "affine" and T <= h <= T_fn), default=T_fn)
+            steps, _ = _riccati.affine_layout(n, m, T_affine)
+            if shift >= 0 and shift + steps <= rows and (entry["Q_f"] is Q_f or np.array_equal(entry["Q_f"], Q_f)) \
+                    and same_numbers(entry["Q"][shift:], Q):
+                r_in = np.zeros((steps, n))
+                r_in[steps - T:] = reference[::-1]  # last step first, after the padding
+                params = np.concatenate((x0, self._A_nz, self._B_nz, entry["cost_to_go"][shift]))
+                function, time_axis = self._riccati_function(T_affine, "affine")
+                lo = rows - shift - steps
+                gains = entry["gains"][shift : shift + T_affine]  # read-only: the plans' views of it
+                out = function.affine(entry["Q_rev"][lo : lo + steps], r_in, entry["F_rev"][lo : lo + steps], gains,
+                                      params)
+                out["gains"] = gains
+                return out, time_axis
         Q_in, r_in, R_in, Q_f_in = self._padded(Q, reference, Q_f, T_fn)
         function, time_axis = self._riccati_function(T_fn, "factors")
         out = function(Q_in, r_in, R_in, np.concatenate((x0, self._A_nz, self._B_nz, Q_f_in.ravel())))
         if out["invalid_Q"] is None and np.isfinite(out["cost"]):
-            rows = T + T_fn
+            steps, lower = _riccati.affine_layout(n, m, T_fn)
+            rows = T + steps
             factors, gains, Q_kept = np.zeros((rows, out["factors"].shape[1])), np.zeros((rows, m, n)), \
                 np.zeros((rows, n, n))
             factors[:T], gains[:T], Q_kept[:T] = out["factors"][:T], out["gains"][:T], Q
             Q_kept[T - 1] += Q_f  # the terminal weight on Q_T, as _padded puts it
-            for array in (factors, gains, Q_kept):
+            Q_rev = np.ascontiguousarray(Q_kept.reshape(rows, n * n)[::-1, lower])
+            F_rev = np.ascontiguousarray(factors[::-1])
+            for array in (F_rev, gains, Q_rev):
                 array.setflags(write=False)
-            cache["entry"] = {"lqr": self, "Q": Q if not Q.flags.writeable else Q.copy(), "Q_f": Q_f.copy(),
-                              "factors": factors, "gains": gains, "Q_in": Q_kept, "cost_to_go": out["cost_to_go"]}
+            cache["entry"] = {"lqr": self, "Q": Q if frozen(Q) else frozen_copy(Q),
+                              "Q_f": Q_f if frozen(Q_f) else frozen_copy(Q_f), "T": T,
+                              "rows": rows, "F_rev": F_rev, "gains": gains, "Q_rev": Q_rev,
+                              "cost_to_go": out["cost_to_go"]}
         return out, time_axis
 
     def _checked_problem(self, x0: ArrayLike, reference: ArrayLike,
@@ -426,10 +446,12 @@ class TrackingLQR:
         if Q_f.shape != (n, n):
             raise ValueError(f"terminal_weight has shape {Q_f.shape}, expected ({n}, {n})")
         checked = self._checked_terminal  # a receding planner passes the same weight at every cycle: checked once
+        if checked is Q_f:  # (the frozen copy handed back: see below)
+            return Q_f
         if checked is None or not np.array_equal(checked, Q_f):
             _check_symmetric_psd(Q_f, "terminal_weight")
-            self._checked_terminal = Q_f.copy()
-        return Q_f
+            self._checked_terminal = checked = Q_f if frozen(Q_f) else frozen_copy(Q_f)
+        return checked  # the same numbers, frozen: a later call with it needs no comparison
 
     def __repr__(self) -> str:
         return f"TrackingLQR({self.system!r}, R shape {self.R.shape}, jit={self.jit})"
