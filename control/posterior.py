@@ -13,7 +13,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._checks import float_array, integer, real
+from ._checks import float_array, integer, real, same_numbers
 from .lqr import DEFAULT_CONTROL_WEIGHT, TrackingLQR, TrackingPlan
 from .settings import DEFAULT_MAX_PRECISION, DEFAULT_MIN_VARIANCE, UNSET, PlanSettings, resolve_settings
 from .systems import DoubleIntegrator
@@ -352,26 +352,63 @@ def tracking_plan(lqr: TrackingLQR, times: np.ndarray, mean: np.ndarray, cov: np
         Q, top, kind, lowest = _precision_terms(cov[1:], *settings)
         if precision_cache is not None:
             Q.setflags(write=False)  # shared by the plans that take its end
-            precision_cache["entry"] = _KeptPrecision(cov[1:].copy(), Q, settings, top, kind, lowest)
+            precision_cache["entry"] = _KeptPrecision.of(cov[1:].copy(), Q, settings, top, kind, lowest)
     derivatives = [mean]
     for _ in range(order - 1):
         derivatives.append(_gradient(derivatives[-1], lqr.system.dt))  # finite differences of the mean
     reference = np.concatenate(derivatives, axis=1)[1:]
     if x0 is None:
         x0 = np.concatenate((mean[0], np.zeros((order - 1) * mean.shape[1])))
-    if isinstance(terminal_weight, str):
-        if terminal_weight != "hold":
-            raise ValueError(f"terminal_weight is {terminal_weight!r}, expected 'hold', a scalar or a matrix")
-        cached = None if hold_cache is None else hold_cache.get("Q")
-        if cached is not None and np.abs(Q[-1] - cached).max() <= _HOLD_RTOL * np.abs(cached).max():
-            terminal_weight = hold_cache["weight"]  # the same final precision up to rounding
-        else:
-            terminal_weight = holding_weight(lqr.system.A, lqr.system.B, Q[-1],
-                                             lqr.R if lqr.R.ndim == 2 else lqr.R[-1])
-            if hold_cache is not None:
-                hold_cache.update(Q=Q[-1].copy(), weight=terminal_weight)
-    return lqr.solve(x0, reference, Q, terminal_weight=terminal_weight, t0=times[0], horizon=horizon,
-                     factor_cache=factor_cache)
+    return lqr.solve(x0, reference, Q, terminal_weight=_terminal(lqr, Q[-1], terminal_weight, hold_cache),
+                     t0=times[0], horizon=horizon, factor_cache=factor_cache)
+
+
+def _terminal(lqr: TrackingLQR, Q_last: np.ndarray, terminal_weight: ArrayLike | str | None,
+              hold_cache: dict | None) -> ArrayLike | None:
+    """The terminal weight of a plan whose last precision is ``Q_last``: :func:`holding_weight` for "hold" (kept
+    in ``hold_cache`` for the same final precision, up to rounding), else ``terminal_weight`` as given."""
+    if not isinstance(terminal_weight, str):
+        return terminal_weight
+    if terminal_weight != "hold":
+        raise ValueError(f"terminal_weight is {terminal_weight!r}, expected 'hold', a scalar or a matrix")
+    cached = None if hold_cache is None else hold_cache.get("Q")
+    if cached is not None and (Q_last.tolist() == hold_cache["rows"]
+                               or np.abs(Q_last - cached).max() <= _HOLD_RTOL * np.abs(cached).max()):
+        return hold_cache["weight"]  # the same final precision (up to rounding)
+    weight = holding_weight(lqr.system.A, lqr.system.B, Q_last, lqr.R if lqr.R.ndim == 2 else lqr.R[-1])
+    if hold_cache is not None:
+        weight.setflags(write=False)  # the same object at every cycle: the LQR checks it once
+        hold_cache.update(Q=Q_last.copy(), rows=Q_last.tolist(), weight=weight)
+    return weight
+
+
+def tail_plan(lqr: TrackingLQR, plan: TrackingPlan, shift: int, x0: np.ndarray, t0: float, *, scale: float,
+              min_variance: float, max_precision: float, velocity_precision: float,
+              terminal_weight: ArrayLike | str | None, horizon: int | None, hold_cache: dict | None,
+              precision_cache: dict, factor_cache: dict | None) -> TrackingPlan | None:
+    """The plan :func:`tracking_plan` makes from ``x0`` at ``plan.times[shift]`` (given as ``t0``: the caller's grid)
+    for the same posterior at the end of ``plan``'s times (a receding planner whose posterior did not change),
+    without predicting again; None when ``precision_cache`` does not hold ``plan``'s covariances (then predict and
+    call :func:`tracking_plan`).
+
+    ``plan`` must come from :func:`tracking_plan` (or this function) with the same ``precision_cache`` and settings:
+    the cache then holds its covariances at its end (a GP's covariance does not depend on the via-points' values).
+    The precisions are those of the end of them, judged for the end's largest entry (:func:`_cached_precision`), as
+    from scratch. The reference is the end of ``plan``'s: for order 2 every velocity but the two at the ends of a
+    prediction is a central difference of the mean, the same in both (the one-sided one at the start belongs to the
+    dropped first time, the one at the end is the same). Not for order 3 (its accelerations at the start differ).
+    """
+    order = lqr.system.n_states // plan.position_dim
+    entry = precision_cache.get("entry")
+    n = plan.horizon - shift
+    if order != 2 or entry is None or entry.cov.shape[0] < plan.horizon or not 1 <= n <= plan.horizon:
+        return None
+    settings = (scale, min_variance, max_precision, velocity_precision, order)
+    Q = _cached_precision(precision_cache, entry.cov[entry.cov.shape[0] - n:], settings)
+    if Q is None:
+        return None
+    return lqr.solve(x0, plan.reference[shift:], Q, terminal_weight=_terminal(lqr, Q[-1], terminal_weight, hold_cache),
+                     t0=t0, horizon=horizon, factor_cache=factor_cache)
 
 
 def _gradient(f: np.ndarray, dt: float) -> np.ndarray:
@@ -395,6 +432,16 @@ class _KeptPrecision:
     top: float
     kind: np.ndarray
     lowest: np.ndarray
+    row_top: np.ndarray  # the largest |entry| of each covariance (their maximum is ``top``)
+    safe: np.ndarray | None = None  # rows held at every smaller largest entry (_surely_held), when first needed
+
+    @classmethod
+    def of(cls, cov: np.ndarray, Q: np.ndarray, settings: tuple, top: float, kind: np.ndarray,
+           lowest: np.ndarray) -> _KeptPrecision:
+        """The entry for covariances ``cov`` (kept as given: pass a copy) and what :func:`_precision_terms` made of
+        them."""
+        cov.setflags(write=False)  # (tail_plan hands back views of it)
+        return cls(cov, Q, settings, top, kind, lowest, np.abs(cov).max(axis=(1, 2), initial=0.0))
 
 
 def _cached_precision(cache: dict | None, cov: np.ndarray, settings: tuple) -> np.ndarray | None:
@@ -412,9 +459,9 @@ def _cached_precision(cache: dict | None, cov: np.ndarray, settings: tuple) -> n
         return None
     kept, n = entry.cov, cov.shape[0]
     m = kept.shape[0] - n
-    if m < 0 or kept.shape[1:] != cov.shape[1:] or not np.array_equal(kept[m:], cov):
+    if m < 0 or kept.shape[1:] != cov.shape[1:] or not same_numbers(kept[m:], cov):
         return None
-    top = float(np.abs(cov).max(initial=0.0))
+    top = float(entry.row_top[m:].max(initial=0.0))  # the largest entry of cov (equal to the end of the kept ones)
     if top == entry.top:
         return entry.Q[m:]
     scale, min_variance, max_precision, _, _ = settings
@@ -424,8 +471,12 @@ def _cached_precision(cache: dict | None, cov: np.ndarray, settings: tuple) -> n
     kind, lowest, Q = entry.kind[m:], entry.lowest[m:], entry.Q[m:]
     held = min(scale / min_variance, max_precision)
     flat = again = np.zeros(0, dtype=int)
+    safe = entry.safe if entry.safe is not None or D != 3 else _surely_held(entry.cov, entry.kind, entry.top)
     if D <= 3 and held >= np.finfo(float).tiny:  # the rows with no eigenvalue above the bound: the tolerance
-        candidates = np.flatnonzero((kind == _HELD) | (kind == _EIGEN_LOW))  # decides (a τ-free test decided the rest)
+        # decides (a τ-free test decided the rest); rows surely held at any smaller tolerance need no test
+        doubt = (kind == _EIGEN_LOW) | ((kind == _HELD) if safe is None else (kind == _HELD) & ~safe[m:])
+        candidates = np.flatnonzero(doubt)
+    if D <= 3 and held >= np.finfo(float).tiny and candidates.size:
         e = _power_of_four(top)
         unit = np.ldexp(cov[candidates], -e)
         tolerated = _tolerated(0.5 * unit + 0.5 * unit.transpose(0, 2, 1), math.ldexp(COVARIANCE_RTOL * top, -e))
@@ -441,8 +492,38 @@ def _cached_precision(cache: dict | None, cov: np.ndarray, settings: tuple) -> n
             lowest[redo] = _clipped_precision(cov, redo, top, scale, min_variance, max_precision, Q, np.arange(n))
             kind[redo] = _EIGEN_LOW
         Q.setflags(write=False)
-    cache["entry"] = _KeptPrecision(entry.cov[m:], Q, settings, top, kind, lowest)
+    cache["entry"] = _KeptPrecision(entry.cov[m:], Q, settings, top, kind, lowest, entry.row_top[m:],
+                                    None if safe is None else safe[m:])
     return Q
+
+
+_SURE = 1e-4  # a held row whose lowest eigenvalue exceeds this times its largest entry stays tolerated (_surely_held)
+
+
+def _surely_held(cov: np.ndarray, kind: np.ndarray, top: float) -> np.ndarray:
+    """Which rows of a kept trajectory (D = 3) are held (every eigenvalue clipped) and pass the tolerance test of
+    :func:`_tolerated` at every largest entry up to ``top``, as computed in floating point: those need no test when
+    the largest entry falls (it never rises: the covariances are the ends of the kept ones).
+
+    The test is Sylvester's criterion on M = unit + τ I (unit: the symmetrised covariance divided exactly by a power
+    of four, τ <= that of ``top``). The leading minors of M are at least λ_min(M), λ_min(M)², λ_min(M)³ (Cauchy's
+    interlacing) and are computed with errors below 2 ε ‖M‖, 6 ε ‖M‖² and 120 ε ‖M‖³ (‖M‖ the largest entry; M's
+    entries themselves are rounded by at most ε ‖M‖): so every computed minor is positive when λ_min(M) > (120 ε)^(1/3)
+    ‖M‖ ≈ 3e-5 ‖M‖. With λ_min(M) >= λ_min(unit) − ε ‖M‖ and the eigenvalue computed to 64 · 3 ε of the matrix's
+    largest entry (LAPACK's backward stability, generously), a held row whose computed lowest eigenvalue, less that
+    error, exceeds ``_SURE`` = 1e-4 times (its largest entry + the tolerance) passes the test at every such τ.
+    ``tests/test_replanning_reuse.py`` checks the precisions against those from scratch over receding horizons.
+    """
+    safe = np.zeros(kind.shape, dtype=bool)
+    rows = np.flatnonzero(kind == _HELD)
+    if rows.size:
+        c = cov[rows]
+        c = 0.5 * c + 0.5 * c.transpose(0, 2, 1)
+        size = np.abs(c).max(axis=(1, 2))
+        low = np.linalg.eigvalsh(c)[:, 0] - 64 * 3 * np.finfo(float).eps * size
+        safe[rows] = low > _SURE * (size + COVARIANCE_RTOL * top)
+    safe.setflags(write=False)
+    return safe
 
 
 def holding_weight(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> np.ndarray:

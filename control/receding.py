@@ -10,7 +10,9 @@ What a cycle costs: one ``condition`` of the prior on V via-points (or an increm
 plus O(T' D³) numpy work for the precision. With ``reuse`` (the default) a cycle whose remaining horizon is the end
 of the last one (via-points that moved only in value, a GP's covariance unchanged) reuses that cycle's work: the
 model's conditioning set and prediction terms (``gmrgp.GMRGP``), the precisions and the Riccati recursion's factors,
-so that the LQR runs only its affine pass and the rollout; the plans are those from scratch, to rounding. Nothing
+so that the LQR runs only its affine pass and the rollout; a cycle whose posterior did not change (the via-points
+as accepted, or moved only behind the current time) does not even predict: it plans the end of the last plan
+(:func:`~control.posterior.tail_plan`). The plans are those from scratch, to rounding. Nothing
 is built or compiled inside the loop: :meth:`prepare` compiles the Riccati functions of every horizon length once,
 and later cycles pad the remaining horizon up to one of them (zero-cost steps after the end, exact). On the
 peg-in-hole sizes (T = 300 steps of 10 ms, D = 3, 5 via-points, GMR-based GP), from scratch, the precision (T'
@@ -57,6 +59,7 @@ from .posterior import (
     checked_prediction,
     precision_from_covariance,
     predict_pair,
+    tail_plan,
     tracking_plan,
     uniform_times,
 )
@@ -125,6 +128,9 @@ class ReplanResult:
         Whether the posterior was updated incrementally (``replace_via_point`` / ``condition`` on the last
         posterior) instead of conditioning the prior from scratch.
     timings : CycleTimings
+    cpu_time : float
+        CPU time of this thread over the whole cycle (``time.thread_time``), seconds: what the cycle cost when the
+        thread was pre-empted (``latency`` then includes the wait).
     """
 
     plan: TrackingPlan | None
@@ -136,6 +142,7 @@ class ReplanResult:
     ignored_via_points: tuple[int, ...] = ()
     incremental: bool = False
     timings: CycleTimings = field(default_factory=CycleTimings)
+    cpu_time: float = math.nan
 
     @property
     def replanned(self) -> bool:
@@ -275,6 +282,7 @@ class RecedingPlanner:
         self._precision_cache: dict = {}  # the last covariances and precisions (tracking_plan)
         self._factor_cache: dict = {}  # the recursion's factors of the last full solve (TrackingLQR.solve)
         self._last_update_time: float | None = None
+        self._rows_of: list[tuple] = []  # the last three (x, y, rows as lists) of _rows
 
     @property
     def noise_variance(self) -> float | None:
@@ -344,14 +352,14 @@ class RecedingPlanner:
             For a wrong ``t`` or ``state`` (a programming error, not a fault of perception). Faults of the
             via-points or of planning never raise: they are reported in the result.
         """
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.thread_time()
         self.prepare()
         t, state = self._checked_time_and_state(t, state)
         self.n_cycles_ += 1
 
         def kept(status: PlanStatus, reasons: tuple[str, ...], ignored=(), timings=CycleTimings()) -> ReplanResult:
             return ReplanResult(self.plan_, status, time.perf_counter() - start, reasons, t, math.nan,
-                                tuple(ignored), False, timings)
+                                tuple(ignored), False, timings, time.thread_time() - cpu)
 
         if prior is not None:
             _check_model(prior, "prior")
@@ -386,7 +394,7 @@ class RecedingPlanner:
         if prior is not None:
             self.model = prior
         return ReplanResult(plan, PlanStatus.REPLANNED, time.perf_counter() - start, tuple(reasons), t, jump,
-                            tuple(ignored), incremental, CycleTimings(**timings))
+                            tuple(ignored), incremental, CycleTimings(**timings), time.thread_time() - cpu)
 
     # ------------------------------------------------------------------ parts of a cycle
     def _checked_time_and_state(self, t: float, state: ArrayLike) -> tuple[float, np.ndarray]:
@@ -397,7 +405,7 @@ class RecedingPlanner:
         state = float_array(state, "state")
         if state.shape != (self.n_states,):
             raise ValueError(f"state has shape {state.shape}, expected ({self.n_states},)")
-        if not np.isfinite(state).all():
+        if not all(map(math.isfinite, state.tolist())):  # a few floats: Python beats numpy's per-call overhead
             raise ValueError("state contains non-finite values")
         return t, state
 
@@ -414,9 +422,15 @@ class RecedingPlanner:
         else:
             posterior, model_index, incremental = self._conditioned(prior, xv, yv), list(range(xv.shape[0])), False
         timings["condition_s"] = time.perf_counter() - clock
-        plan_times = t + self.dt * np.arange(steps + 1)
+        horizon = next(h for h in self.horizons if h >= steps)
         start = self.times.shape[0] - 1 - steps
-        if abs(self.times[start] - t) <= _PAST_RTOL * self.dt:  # t on the grid: predict at the grid's own times,
+        on_grid = abs(self.times[start] - t) <= _PAST_RTOL * self.dt
+        if on_grid and prior is None and posterior is self.posterior_:
+            plan = self._tail_plan(start, state, horizon, timings)
+            if plan is not None:
+                return posterior, model_index, incremental, plan
+        plan_times = t + self.dt * np.arange(steps + 1)
+        if on_grid:  # t on the grid: predict at the grid's own times,
             plan_times = self.times[start:]  # the same from cycle to cycle (a model may keep what they cost)
         clock = time.perf_counter()
         try:
@@ -429,7 +443,6 @@ class RecedingPlanner:
             self._check_reachable(t, plan_times[:, None], mean, "the new prior's mean at t = ")
         timings["predict_s"] = time.perf_counter() - clock
         clock = time.perf_counter()
-        horizon = next(h for h in self.horizons if h >= steps)
         try:
             plan = tracking_plan(self._lqr, plan_times, mean, cov, state, scale=self.scale,
                                   min_variance=self.min_variance, max_precision=self.max_precision,
@@ -442,6 +455,29 @@ class RecedingPlanner:
             raise _Rejected(f"planning failed: {exc}") from None
         timings["solve_s"] = time.perf_counter() - clock
         return posterior, model_index, incremental, plan
+
+    def _tail_plan(self, start: int, state: np.ndarray, horizon: int, timings: dict[str, float]) -> TrackingPlan | None:
+        """With ``reuse``, the plan from ``state`` at ``times[start]`` for the last cycle's posterior, from the end of
+        the last plan when it was planned on the grid (:func:`~control.posterior.tail_plan`: no prediction, the
+        precisions judged as from scratch); None when it cannot serve (then the cycle predicts)."""
+        old = self.plan_
+        if not self.reuse or old is None:
+            return None
+        last = int(round((float(old.times[0]) - self.times[0]) / self.dt))
+        if not 0 <= last <= start or self.times[last] != old.times[0]:  # (an off-grid plan starts elsewhere)
+            return None
+        clock = time.perf_counter()
+        try:
+            plan = tail_plan(self._lqr, old, start - last, state, self.times[start], scale=self.scale,
+                             min_variance=self.min_variance, max_precision=self.max_precision,
+                             velocity_precision=self.velocity_precision,
+                             terminal_weight=self.terminal_weight, horizon=horizon, hold_cache=self._hold_cache,
+                             precision_cache=self._precision_cache, factor_cache=self._factor_cache)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
+            raise _Rejected(f"planning failed: {exc}") from None
+        timings["solve_s"] = time.perf_counter() - clock
+        return plan
+
     def _checked_via(self, x_via, y_via) -> tuple[np.ndarray, np.ndarray]:
         """Via-points as float arrays (V, 1) and (V, D), finite; a fault of perception otherwise."""
         if x_via is None or y_via is None:
@@ -458,7 +494,7 @@ class RecedingPlanner:
         if yv.shape != (xv.shape[0], D):
             raise _Rejected(f"y_via has shape {yv.shape}, expected ({xv.shape[0]}, {D})")
         for name, a in (("x_via", xv), ("y_via", yv)):
-            if not np.isfinite(a).all():
+            if not all(map(math.isfinite, a.ravel().tolist())):  # a few floats: Python beats numpy's overhead
                 bad = int(np.flatnonzero(~np.isfinite(a).all(axis=1))[0])
                 raise _Rejected(f"{name}[{bad}] contains non-finite values")
         return xv, yv
@@ -467,44 +503,57 @@ class RecedingPlanner:
         """Keep the accepted version of every via-point before t (+ min_lead) that changed; drop new ones there.
 
         The first accepted set is taken whole. Via-points are matched by index when the count is unchanged, else
-        by value.
+        by value. (A few via-points: compared as Python floats, cheaper than numpy's per-call overhead.)
         """
         cutoff = t + self.min_lead - _PAST_RTOL * self.dt
-        past = xv[:, 0] < cutoff
-        if not past.any() or self.x_via_ is None:  # the first set is taken whole: there is nothing to change
+        past = [x < cutoff for x in xv[:, 0].tolist()]
+        if not any(past) or self.x_via_ is None:  # the first set is taken whole: there is nothing to change
             return xv, yv, [], []
         accepted = (self.x_via_, self.y_via_)
-        same_count = accepted[0].shape[0] == xv.shape[0]
-        if same_count and not (past & ~((xv == accepted[0]).all(axis=1) & (yv == accepted[1]).all(axis=1))).any():
-            return xv, yv, [], []  # the past ones as accepted: nothing to keep or drop
+        rows, old_rows = self._rows(xv, yv), self._rows(*accepted)
+        same_count = len(old_rows) == len(rows)
+        if same_count:  # only the past via-points that changed need a look
+            past = [p and row != old for p, row, old in zip(past, rows, old_rows)]
+            if not any(past):
+                return xv, yv, [], []  # the past ones as accepted: nothing to keep or drop
         xv, yv = xv.copy(), yv.copy()
-        keep = np.ones(xv.shape[0], dtype=bool)
+        keep = [True] * len(rows)
         ignored, reasons = [], []
-        rows = np.hstack((xv, yv))
-        old_rows = np.hstack(accepted)
-        if same_count:  # only the past via-points that changed need a look (one comparison for all)
-            past &= ~(rows == old_rows).all(axis=1)
-        for i in np.flatnonzero(past):
+        within = " or within min_lead" if self.min_lead else ""
+        for i in (i for i, p in enumerate(past) if p):
             row = rows[i]
             if same_count:
                 xv[i], yv[i] = accepted[0][i], accepted[1][i]
-                if accepted[0][i, 0] >= cutoff:  # moved from the future into the past
+                if old_rows[i][0] >= cutoff:  # moved from the future into the past
                     reasons.append(f"via-point {i} moved to t = {row[0]:.6g} s, before the current time"
                                    f"{' + min_lead' if self.min_lead else ''}: ignored, the accepted one kept")
                 else:
-                    reasons.append(f"via-point {i} (t = {row[0]:.6g} s) is in the past"
-                                   f"{' or within min_lead' if self.min_lead else ''}: its change is ignored")
-                ignored.append(int(i))
+                    reasons.append(f"via-point {i} (t = {row[0]:.6g} s) is in the past{within}: its change is "
+                                   "ignored")
+                ignored.append(i)
             else:
-                if old_rows.shape[0] and (old_rows == row).all(axis=1).any():
+                if row in old_rows:
                     continue
                 keep[i] = False
-                ignored.append(int(i))
-                reasons.append(f"via-point {i} (t = {row[0]:.6g} s) is new and in the past"
-                               f"{' or within min_lead' if self.min_lead else ''}: dropped")
-        if not keep.any():
+                ignored.append(i)
+                reasons.append(f"via-point {i} (t = {row[0]:.6g} s) is new and in the past{within}: dropped")
+        if not any(keep):
             raise _Rejected("every via-point of the update is in the past")
-        return xv[keep], yv[keep], ignored, reasons
+        rows = [old_rows[i] if same_count and p else row for i, (p, row) in enumerate(zip(past, rows)) if keep[i]]
+        if not all(keep):
+            xv, yv = xv[keep], yv[keep]
+        self._rows_of = [(xv, yv, rows)] + self._rows_of[:2]
+        return xv, yv, ignored, reasons
+
+    def _rows(self, xv: np.ndarray, yv: np.ndarray) -> list[list[float]]:
+        """Via-points as rows [x, y] of Python floats, computed once per pair of arrays (the last three pairs are
+        kept: the update's and the accepted ones)."""
+        for x, y, rows in self._rows_of:
+            if x is xv and y is yv:
+                return rows
+        rows = np.hstack((xv, yv)).tolist()
+        self._rows_of = [(xv, yv, rows)] + self._rows_of[:2]
+        return rows
 
     def _check_reachable(self, t: float, xv: np.ndarray, yv: np.ndarray, what: str = "via-point ") -> None:
         if self.reachable is None:
@@ -533,11 +582,12 @@ class RecedingPlanner:
             if previous is not None and self.x_via_ is not None:
                 n_old = self.x_via_.shape[0]
                 grows = xv.shape[0] >= n_old
-                changed = np.flatnonzero(~((self.x_via_ == xv[:n_old]).all(axis=1)
-                                           & (self.y_via_ == yv[:n_old]).all(axis=1))) if grows else None
-                if grows and changed.size == 0 and xv.shape[0] == n_old:
+                changed = [i for i, (row, old) in enumerate(zip(self._rows(xv, yv)[:n_old],
+                                                                self._rows(self.x_via_, self.y_via_))) if row != old] \
+                    if grows else None
+                if grows and not changed and xv.shape[0] == n_old:
                     return previous, list(self._model_index), False
-                if grows and hasattr(previous, "replace_via_point") and changed.size <= self.max_incremental:
+                if grows and hasattr(previous, "replace_via_point") and len(changed) <= self.max_incremental:
                     posterior, index = previous, list(self._model_index)
                     for i in changed:
                         j = index[i]
@@ -567,7 +617,10 @@ class RecedingPlanner:
         k = int(math.floor((t - old.times[0]) / old.dt + 1e-6))
         if not 0 <= k < old.horizon:
             return math.nan
-        return float(np.linalg.norm(plan.controls[0] - old.control_at(k, state)))
+        deviation = (state - old.states[k]).tolist()  # a few floats: Python beats numpy's per-call overhead
+        jump = [new - u + sum(g * d for g, d in zip(row, deviation))  # u_new − u_old(x), u_old(x) = u − K (x − x*)
+                for new, u, row in zip(plan.controls[0].tolist(), old.controls[k].tolist(), old.gains[k].tolist())]
+        return math.sqrt(sum(j * j for j in jump))
 
     def __repr__(self) -> str:
         return (f"RecedingPlanner({type(self.model).__name__}, T={self.times.shape[0] - 1}, dt={self.dt:g}, "

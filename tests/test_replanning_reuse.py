@@ -126,7 +126,7 @@ def kept(cov, settings=SETTINGS):
     cache = {}
     Q, top, kind, lowest = cp._precision_terms(cov, *settings)
     Q.setflags(write=False)
-    cache["entry"] = cp._KeptPrecision(cov.copy(), Q, settings, top, kind, lowest)
+    cache["entry"] = cp._KeptPrecision.of(cov.copy(), Q, settings, top, kind, lowest)
     return cache
 
 
@@ -148,6 +148,26 @@ def test_a_row_the_new_tolerance_rejects_raises_as_from_scratch():
     cov = np.stack([np.eye(3) * 1e-2, V @ np.diag([-5e-12, 1e-4, 2e-4]) @ V.T, np.eye(3) * 1e-4])
     cache = kept(cov)  # row 1's negative eigenvalue is rounding against 1e-2, not against 2e-4
     with pytest.raises(ValueError, match=r"cov\[0\] is not positive semi-definite") as err:
+        cp._cached_precision(cache, cov[1:], SETTINGS)
+    with pytest.raises(ValueError) as scratch:
+        control.precision_from_covariance(cov[1:], *SETTINGS[:3])
+    assert str(err.value) == str(scratch.value)
+
+
+def test_a_held_row_near_the_tolerance_is_judged_again():
+    """A row held at the first largest entry only thanks to its tolerance (a lowest eigenvalue of -5e-12) is not
+    taken as surely held: when the largest entry leaves, it is judged again and raises as from scratch; rows far
+    from the tolerance are surely held (no test at a smaller largest entry)."""
+    rng = np.random.default_rng(8)
+    V = np.linalg.qr(rng.standard_normal((3, 3)))[0]
+    near = V @ np.diag([-5e-12, 1e-8, 2e-8]) @ V.T
+    cov = np.stack([np.eye(3) * 1e-2, 3e-8 * np.eye(3), near, np.eye(3) * 1e-4])
+    cache = kept(cov)
+    entry = cache["entry"]
+    assert list(entry.kind[1:3]) == [cp._HELD, cp._HELD]
+    safe = cp._surely_held(entry.cov, entry.kind, entry.top)
+    assert safe[1] and not safe[2]
+    with pytest.raises(ValueError) as err:
         cp._cached_precision(cache, cov[1:], SETTINGS)
     with pytest.raises(ValueError) as scratch:
         control.precision_from_covariance(cov[1:], *SETTINGS[:3])
@@ -199,6 +219,32 @@ def test_the_affine_pass_from_kept_factors_equals_a_full_solve(lqr_problem):
         assert_same_plan(plan, lqr.solve(x0, r, Q[k:], terminal_weight=Q_f))  # unpadded
         g, f = control.riccati_numpy(lqr.system.A, lqr.system.B, Q[k:], r, lqr.R, Q_f)
         assert rel(plan.gains, g) < 1e-10 and rel(plan.feedforward, f) < 1e-10
+
+
+def test_a_short_problem_takes_the_prepared_half_horizon(lqr_problem, monkeypatch):
+    """prepare(T, reuse=True) also compiles the affine pass of half the horizon: a problem that fits in it runs
+    there (fewer padded steps), with the plan of a full solve."""
+    from control import _riccati
+
+    lqr, Q, reference, Q_f = lqr_problem
+    lqr.prepare(128, reuse=True)
+    ran = []
+    affine = _riccati.RiccatiFunction.affine
+    monkeypatch.setattr(_riccati.RiccatiFunction, "affine", lambda self, *a: ran.append(self.key.T) or affine(self, *a))
+    cache = {}
+    lqr.solve(reference[0], reference, Q, terminal_weight=Q_f, horizon=128, factor_cache=cache)
+    rng = np.random.default_rng(9)
+    for k in (30, 60, 100, 119):
+        r = reference[k:] + rng.normal(0.0, 0.05, reference[k:].shape)
+        x0 = r[0] + rng.normal(0.0, 0.01, 6)
+        plan = lqr.solve(x0, r, Q[k:], terminal_weight=Q_f, horizon=128, factor_cache=cache)
+        assert ran[-1] == (64 if 120 - k <= 64 else 128)
+        assert_same_plan(plan, lqr.solve(x0, r, Q[k:], terminal_weight=Q_f, horizon=128))
+    built = control.riccati_functions_built()
+    other = 2.0 * Q[100:]  # a short problem with other precisions: the recursion of the horizon asked for, prepared
+    plan = lqr.solve(reference[100], reference[100:], other, terminal_weight=Q_f, horizon=128, factor_cache=cache)
+    assert control.riccati_functions_built() == built
+    assert_same_plan(plan, lqr.solve(reference[100], reference[100:], other, terminal_weight=Q_f, horizon=128))
 
 
 def test_factors_are_not_reused_for_other_precisions_or_terminal_weights(lqr_problem):
@@ -259,3 +305,28 @@ def test_a_compiled_planner_that_reuses_plans_as_one_that_does_not(prior):
     scratch = cycles(control.RecedingPlanner(fresh(model), TIMES, reuse=False, **kwargs), x_via, y_via)
     for a, b in zip(reusing, scratch):
         assert_same_plan(a, b)
+
+
+def test_cycles_of_an_unchanged_posterior_plan_as_from_scratch(prior):
+    """Via-points that do not change: every cycle after the first takes the end of the last plan (no prediction);
+    its precisions are those of the remaining covariances from scratch (judged for their own largest entry, which
+    leaves the horizon several times) and its plans those of a planner that reuses nothing."""
+    model, x_via, y_via = prior
+    kwargs = dict(via_variance=1e-8, R=0.1, max_precision=1e6, jit=False)
+    reusing = control.RecedingPlanner(fresh(model), TIMES, **kwargs)
+    scratch = control.RecedingPlanner(fresh(model), TIMES, reuse=False, **kwargs)
+    rng = np.random.default_rng(7)
+    state = np.r_[y_via[0], 0.0, 0.0, 0.0]
+    reusing.update(0.0, state, x_via, y_via)
+    scratch.update(0.0, state, x_via, y_via)
+    posterior, tops = reusing.posterior_, set()
+    for k in range(2, 299, 9):
+        t = float(TIMES[k])
+        x = state + rng.normal(0.0, 1e-3, 6)
+        a, b = reusing.update(t, x, x_via, y_via), scratch.update(t, x, x_via, y_via)
+        assert a.replanned and a.timings.predict_s == 0.0 and reusing.posterior_ is posterior
+        assert_same_plan(a.plan, b.plan)
+        cov = fresh(model).condition(x_via, y_via, 1e-8).predict(TIMES[k:, None])[1]
+        assert np.array_equal(a.plan.Q, control.precision_from_covariance(cov[1:], 1.0, 1e-6, 1e6))
+        tops.add(float(np.abs(cov[1:]).max()))
+    assert len(tops) >= 3  # the largest entry left the horizon: rows judged again at the new tolerance

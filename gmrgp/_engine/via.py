@@ -19,6 +19,7 @@ names both and the remedy — whatever a Cholesky factorisation would have done 
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from typing import TypeVar
@@ -128,6 +129,11 @@ def _via_variance_blocks(via_variance: ArrayLike | None, default: np.ndarray, n_
         out = np.zeros((n_via, n_out, n_out))
         np.einsum("vii->vi", out)[...] = default  # Σ_ε on every diagonal
         return out
+    if isinstance(via_variance, (float, int)) and not isinstance(via_variance, bool) \
+            and 0.0 <= float(via_variance) < math.inf:  # one variance for all (a re-planner's every cycle): σ² I
+        out = np.zeros((n_via, n_out, n_out))
+        out.reshape(n_via, n_out * n_out)[:, :: n_out + 1] = float(via_variance)
+        return out
     arr = float_array(via_variance, "via_variance")
     if not np.isfinite(arr).all():
         raise ValueError("via_variance contains non-finite value(s) (NaN or inf)")
@@ -199,11 +205,12 @@ def merge_via_points(old: ViaPoints | None, new: ViaPoints, scale: float = 1.0) 
     """
     n_old = 0 if old is None else len(old)
     full = new if old is None else old.then(new)
-    tol = X_RTOL * max(1.0, float(np.abs(full.x).max()))
     if full.x.shape[1] == 1:  # held via-points never duplicate each other: any duplicate involves a new one
         xs = sorted(full.x[:, 0].tolist())  # a few floats: Python beats numpy's per-call overhead
+        tol = X_RTOL * max(1.0, -xs[0], xs[-1])  # (the largest |x|)
         clear = all(b - a > tol for a, b in zip(xs, xs[1:]))
     else:
+        tol = X_RTOL * max(1.0, float(np.abs(full.x).max()))
         gap = np.sqrt(((full.x[n_old:, None, :] - full.x[None, :, :]) ** 2).sum(-1))  # new (rows) to all
         gap[np.arange(len(new)), n_old + np.arange(len(new))] = np.inf
         clear = not (gap <= tol).any()

@@ -12,17 +12,24 @@ The candidate with the lowest mean RMSE over the folds (``criterion="rmse"``), o
 (``criterion="log_density"``), is chosen and fitted to all the demonstrations.
 
 A candidate (:class:`ModelCandidate`) of the GMR-based GP is the number of components, the kernel family
-(Matérn 1/2, 3/2, 5/2 or RBF) and the noise model: ``"per-output"`` (one maximum-likelihood variance per output,
+(Matérn 1/2, 3/2, 5/2 or RBF), the noise model: ``"per-output"`` (one maximum-likelihood variance per output,
 :meth:`gmrgp.GMRGP.fit`) or ``"shared"`` (one variance for every output: the geometric mean of the per-output
 maximum-likelihood variances, with the lengthscales fitted again at it; an approximation of the tied
-maximum-likelihood fit, which the engine does not have). ``options`` carries what other families need (e.g. a
-pose model's ``isotropic_noise``); a family other than the GMR-based GP is fitted by the ``fitter`` given to
-:func:`select_model`.
+maximum-likelihood fit, which the engine does not have), and a factor on the maximum-likelihood lengthscales
+(``lengthscale_factor``, 1 by default): a hyperparameter chosen by the conditioning score itself rather than by the
+likelihood of the demonstrations. Every candidate is the paper's model: the GMR mean, the kernel
+Σ_ℓ h_ℓ h_ℓ' Σ̂_ℓ k_ℓ, conditioned on the via-points only. ``options`` carries what other families need
+(e.g. a pose model's ``isotropic_noise``); a family other than the GMR-based GP is fitted by the ``fitter``
+given to :func:`select_model`.
 
-Cost: one fit per candidate and fold, plus one on all the demonstrations. What is exact to share is shared: the
+Cost: one fit per candidate and fold (candidates that differ only in their lengthscale factor count once), plus
+one on all the demonstrations. What is exact to share is shared: the
 mixture of a fold and a number of components is fitted once and used by every kernel and noise model (EM does not
-depend on them), and the per-output fit of a kernel is the warm start of its shared-noise fit. With joblib
-installed, ``n_jobs`` runs the folds in parallel processes (joblib is optional: without it the folds run in turn).
+depend on them), the per-output fit of a kernel is the warm start of its shared-noise fit, and the candidates that
+differ only in their lengthscale factor share one maximum-likelihood fit per fold (a factor costs a conditioning
+and a prediction, no fit). With joblib installed, ``n_jobs`` runs the folds in parallel processes (joblib is
+optional: without it the folds run in turn). A scaled candidate's model is built from the fit's values, so it has
+no ``fit_result_`` of its own.
 """
 
 from __future__ import annotations
@@ -31,7 +38,7 @@ import inspect
 import time
 import warnings
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -44,19 +51,23 @@ from ..models.gp import GMRGP
 from .demos import stack_demos, time_input
 
 __all__ = ["select_model", "ModelCandidate", "ModelSelection", "KERNEL_FAMILIES", "NOISE_MODELS",
-           "heldout_scores", "fit_candidate", "via_indices"]
+           "N_COMPONENTS", "LENGTHSCALE_FACTORS", "heldout_scores", "fit_candidate", "scaled_candidate", "via_indices"]
 
 #: the kernel families of the GMR-based GP a candidate may have
 KERNEL_FAMILIES = ("matern12", "matern32", "matern52", "rbf")
 #: the noise models of a candidate ("isotropic" / "per-axis" are the pose models', fitted by their own fitter)
 NOISE_MODELS = ("per-output", "shared", "isotropic", "per-axis")
+#: the default numbers of components of :func:`select_model`
+N_COMPONENTS = (4, 6, 8, 10, 12)
+#: the default factors on the maximum-likelihood lengthscales (every factor shares its candidate's one fit per fold)
+LENGTHSCALE_FACTORS = (0.5, 1.0, 4.0)
 #: the default via-points: fractions of the held-out demonstration's samples (its start, middle and end)
 VIA_FRACTIONS = (0.0, 0.5, 1.0)
 
 
 @dataclass(frozen=True)
 class ModelCandidate:
-    """One model to score: the number of components, the kernel family and the noise model.
+    """One model to score: the number of components, the kernel family, the noise model and the lengthscale factor.
 
     Attributes
     ----------
@@ -67,12 +78,16 @@ class ModelCandidate:
         "per-output" or "shared" (the GMR-based GP); "isotropic" or "per-axis" for a pose model's fitter.
     options : tuple of (str, value) pairs
         Further keywords for a custom ``fitter`` (e.g. ``(("isotropic_noise", False),)``); sorted, hashable.
+    lengthscale_factor : float
+        The model's lengthscales are the maximum-likelihood ones times this (> 0; 1: as fitted). The kernel stays
+        the paper's; only the range of its correlations within a component changes.
     """
 
     n_components: int
     kernel: str = "matern52"
     noise: str = "per-output"
     options: tuple = field(default=())
+    lengthscale_factor: float = 1.0
 
     def __post_init__(self):
         integer(self.n_components, "n_components", minimum=1)
@@ -80,10 +95,18 @@ class ModelCandidate:
         choice(self.noise, "noise", NOISE_MODELS)
         if not isinstance(self.options, tuple):
             raise TypeError(f"options must be a tuple of (name, value) pairs, got {type(self.options).__name__}")
+        object.__setattr__(self, "lengthscale_factor",
+                           real(self.lengthscale_factor, "lengthscale_factor", low=0.0, low_open=True))
+
+    @property
+    def fitted_part(self) -> ModelCandidate:
+        """The candidate whose maximum-likelihood fit this one scales: the same with ``lengthscale_factor=1``."""
+        return replace(self, lengthscale_factor=1.0)
 
     def label(self) -> str:
         extra = "".join(f", {k}={v!r}" for k, v in self.options)
-        return f"C={self.n_components}, {self.kernel}, {self.noise} noise{extra}"
+        scaled = "" if self.lengthscale_factor == 1.0 else f", lengthscales × {self.lengthscale_factor:g}"
+        return f"C={self.n_components}, {self.kernel}, {self.noise} noise{scaled}{extra}"
 
 
 @dataclass(frozen=True)
@@ -111,7 +134,7 @@ class ModelSelection:
     via_variance : float or None
         Their variance (None: each model's own default noise).
     n_fits : int
-        Model fits done (candidates × folds, plus the final one).
+        Model fits done (distinct fitted parts × folds, plus the final one: the factors share their fits).
     seconds : float
         Wall time of the selection.
     """
@@ -136,9 +159,10 @@ class ModelSelection:
 
     def rows(self) -> list[dict]:
         """The table of scores: one dict per candidate (``n_components``, ``kernel``, ``noise``, ``options``,
-        ``rmse_mean``, ``rmse_median``, ``log_density_mean``, ``chosen``)."""
+        ``lengthscale_factor``, ``rmse_mean``, ``rmse_median``, ``log_density_mean``, ``chosen``)."""
         return [{"n_components": c.n_components, "kernel": c.kernel, "noise": c.noise, "options": dict(c.options),
-                 "rmse_mean": float(np.mean(r)), "rmse_median": float(np.median(r)),
+                 "lengthscale_factor": c.lengthscale_factor, "rmse_mean": float(np.mean(r)),
+                 "rmse_median": float(np.median(r)),
                  "log_density_mean": float(np.mean(ld)), "chosen": i == self.best_index}
                 for i, (c, r, ld) in enumerate(zip(self.candidates, self.rmse, self.log_density))]
 
@@ -195,6 +219,8 @@ def fit_candidate(candidate: ModelCandidate, demos: Sequence[ArrayLike], dt: flo
     gmr : GMR, optional
         The mixture's regression of these demonstrations with ``candidate.n_components`` (fitted when None).
     """
+    if not isinstance(candidate, ModelCandidate):
+        raise TypeError(f"candidate must be a ModelCandidate, got {type(candidate).__name__}")
     if candidate.noise not in ("per-output", "shared"):
         raise ValueError(f"candidate.noise {candidate.noise!r} is a pose model's: give select_model a fitter for it")
     demos = demo_list(demos)
@@ -208,7 +234,16 @@ def fit_candidate(candidate: ModelCandidate, demos: Sequence[ArrayLike], dt: flo
         fit_options["noise_bounds"] = (shared, shared)
         gp = GMRGP(gmr, lengthscales=gp.lengthscales_, noise_variance=shared,
                    kernels=candidate.kernel, **dict(candidate.options)).fit(x, y, **fit_options)
-    return gp
+    return scaled_candidate(gp, candidate)
+
+
+def scaled_candidate(gp: GMRGP, candidate: ModelCandidate) -> GMRGP:
+    """The model of ``candidate`` from the maximum-likelihood fit ``gp`` of its :attr:`ModelCandidate.fitted_part`:
+    the lengthscales × ``candidate.lengthscale_factor``, the noise as fitted (``gp`` itself at factor 1)."""
+    if candidate.lengthscale_factor == 1.0:
+        return gp
+    return GMRGP(gp.gmr, lengthscales=gp.lengthscales_ * candidate.lengthscale_factor,
+                 noise_variance=gp.noise_variance_, kernels=candidate.kernel, **dict(candidate.options))
 
 
 def via_indices(n_points: int, fractions: Sequence[float]) -> np.ndarray:
@@ -228,6 +263,7 @@ def _fold(k: int, demos: list[np.ndarray], dt: float, candidates: tuple, via_fra
     logd = np.full(len(candidates), -np.inf)
     means = np.full((len(candidates),) + test.shape, np.nan)
     mixtures: dict[int, GMR] = {}
+    fits: dict[ModelCandidate, GMRGP] = {}  # one maximum-likelihood fit per fitted part, for every factor
     for i, cand in enumerate(candidates):  # loop over candidates (short axis)
         try:
             with warnings.catch_warnings():  # a fold's fit on a bound or not converged is scored as it is
@@ -238,7 +274,14 @@ def _fold(k: int, demos: list[np.ndarray], dt: float, candidates: tuple, via_fra
                 else:
                     if cand.n_components not in mixtures:
                         mixtures[cand.n_components] = _gmr(train, dt, cand.n_components, gmm_options)
-                    model = fit_candidate(cand, train, dt, fit_options=fit_options, gmr=mixtures[cand.n_components])
+                    base = cand.fitted_part
+                    if base not in fits:  # a failed fit is remembered: its factors are never chosen
+                        fits[base] = None
+                        fits[base] = fit_candidate(base, train, dt, fit_options=fit_options,
+                                                   gmr=mixtures[cand.n_components])
+                    if fits[base] is None:
+                        continue
+                    model = scaled_candidate(fits[base], cand)
                 post = model.condition(x_test[via], test[via], via_variance=via_variance)
                 rmse[i], logd[i], means[i] = scorer(post, x_test, test)
         except (ValueError, np.linalg.LinAlgError):  # a degenerate fit (e.g. too many components): never chosen
@@ -263,12 +306,14 @@ def _checked_folds(demos, dt, via_fractions, via_variance) -> tuple[list, float,
     return demos, dt, fractions, via_variance
 
 
-def _candidate_list(candidates, n_components, kernels, noise) -> tuple[ModelCandidate, ...]:
+def _candidate_list(candidates, n_components, kernels, noise, lengthscale_factors) -> tuple[ModelCandidate, ...]:
     """The candidates of :func:`select_model`: those given, checked, or every combination of the grid."""
     if candidates is None:
         for kern in kernels:
             choice(kern, "kernels", KERNEL_FAMILIES)
-        cands = tuple(ModelCandidate(int(c), k, nz) for c in n_components for k in kernels for nz in noise)
+        factors = [real(f, "lengthscale_factors", low=0.0, low_open=True) for f in lengthscale_factors]
+        cands = tuple(ModelCandidate(int(c), k, nz, lengthscale_factor=f)
+                      for c in n_components for k in kernels for nz in noise for f in factors)
     else:
         cands = tuple(candidates)
         for c in cands:
@@ -276,7 +321,28 @@ def _candidate_list(candidates, n_components, kernels, noise) -> tuple[ModelCand
                 raise TypeError(f"candidates must hold ModelCandidate, got {type(c).__name__}")
     if not cands:
         raise ValueError("no candidates to score")
+    if len(set(cands)) < len(cands):
+        raise ValueError("candidates must be distinct")
     return cands
+
+
+def _order_key(candidate: ModelCandidate) -> tuple:
+    """A total order of candidates that does not depend on the order they were given in (for ties)."""
+    return (candidate.n_components, candidate.kernel, candidate.noise, candidate.lengthscale_factor,
+            repr(candidate.options))
+
+
+def _best(scores: np.ndarray, cands: tuple) -> int:
+    """The lowest score's candidate; a tie goes to the same candidate whatever the order given."""
+    tied = np.flatnonzero(scores == scores.min())
+    return int(min(tied, key=lambda i: _order_key(cands[i])))
+
+
+def _n_fits(cands: tuple, n_demos: int, fitter: Callable | None) -> int:
+    """Model fits of a selection: one per fitted part (every candidate with a custom fitter) and fold, plus the
+    final one."""
+    n_fitted = len(cands) if fitter is not None else len({c.fitted_part for c in cands})
+    return n_fitted * n_demos + 1
 
 
 def _run_folds(args: tuple, n_demos: int, n_jobs: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -309,9 +375,10 @@ def select_model(
     demos: Sequence[ArrayLike],
     dt: float = 0.01,
     *,
-    n_components: Sequence[int] = (4, 6, 8),
+    n_components: Sequence[int] = N_COMPONENTS,
     kernels: Sequence[str] = ("matern52",),
     noise: Sequence[str] = ("per-output",),
+    lengthscale_factors: Sequence[float] = LENGTHSCALE_FACTORS,
     candidates: Sequence[ModelCandidate] | None = None,
     criterion: str = "rmse",
     via_fractions: Sequence[float] = VIA_FRACTIONS,
@@ -330,10 +397,11 @@ def select_model(
         At least 3 demonstrations of equal length (resample them first: :func:`gmrgp.resample_demos`).
     dt : float
         Sampling period (sample i, from 1, at i · dt).
-    n_components, kernels, noise : sequences
+    n_components, kernels, noise, lengthscale_factors : sequences
         The grid of candidates (every combination), used when ``candidates`` is None. The defaults, for a quick
-        start: 3 candidates, C in (4, 6, 8) with the Matérn 5/2 kernel and per-output noise;
-        ``kernels=KERNEL_FAMILIES`` adds Matérn 1/2, 3/2 and RBF (4 × the cost).
+        start: C in :data:`N_COMPONENTS` with the Matérn 5/2 kernel, per-output noise and the maximum-likelihood
+        lengthscales × each of :data:`LENGTHSCALE_FACTORS`; ``kernels=KERNEL_FAMILIES`` adds Matérn 1/2, 3/2 and
+        RBF (4 × the fits). A factor costs no fit (above).
     candidates : sequence of ModelCandidate, optional
         The candidates, instead of the grid.
     criterion : {'rmse', 'log_density'}
@@ -361,15 +429,16 @@ def select_model(
 
     Notes
     -----
-    Cost: (n_candidates × n_demos + 1) model fits; the mixtures are fitted once per fold and number of
-    components. On 7 demonstrations of 100 samples in 2-D one fit takes about 0.4 s of CPU, so the default
-    grid (22 fits) about 9 s and the four kernel families (85 fits) about 35 s.
+    Cost: (n_fitted × n_demos + 1) model fits, n_fitted the candidates with distinct (C, kernel, noise, options)
+    (every candidate with a custom ``fitter``); the mixtures are fitted once per fold and number of components.
+    On 7 LASA demonstrations of 100 samples in 2-D the default grid is 36 fits and 105 conditionings
+    (docs/heldout.md gives the measured time).
     """
     t_start = time.perf_counter()
     demos, dt, fractions, via_variance = _checked_folds(demos, dt, via_fractions, via_variance)
     criterion = choice(criterion, "criterion", ("rmse", "log_density"))
     n_jobs = integer(n_jobs, "n_jobs", minimum=1)
-    cands = _candidate_list(candidates, n_components, kernels, noise)
+    cands = _candidate_list(candidates, n_components, kernels, noise, lengthscale_factors)
     if not callable(scorer):
         raise TypeError(f"scorer must be callable, got {type(scorer).__name__}")
     args = (demos, dt, cands, fractions, via_variance, fitter, scorer, dict(gmm_options or {}),
@@ -378,7 +447,7 @@ def select_model(
     scores = _scores(rmse, logd, criterion)
     if not np.isfinite(scores).any():
         raise ValueError("every candidate failed on some fold: give fewer components or other kernels")
-    best = int(np.argmin(scores))
+    best = _best(scores, cands)
     model = _fit_chosen(cands[best], demos, dt, fitter, gmm_options, fit_options)
     return ModelSelection(cands, rmse, logd, means, criterion, best, cands[best], model, fractions, via_variance,
-                          len(cands) * len(demos) + 1, time.perf_counter() - t_start)
+                          _n_fits(cands, len(demos), fitter), time.perf_counter() - t_start)
