@@ -54,6 +54,23 @@ def test_the_errors_are_recomputed_from_the_predictions(tmp_path):
         for method in ("gmrgp", "promp", "kmp"):
             assert np.abs(arrays[f"{name}/{method}/{k}"][via] - demos[k][via]).max() < 0.5
     assert result["summary"]["promp_sample_cov"]["median_ratio"] == 1.0
+    # the diagnosis: the chosen candidate refitted on each fold is the selection's model; the swapped priors pass
+    # the via-points too; the bound is each fold's best candidate, never above the choice
+    diag = result["per_set_diagnosis"][name]
+    assert set(diag) == {"gmrgp_refit", "gmr_mean_promp_cov", "promp_mean_gmrgp_cov"}
+    for k in range(4):
+        np.testing.assert_allclose(arrays[f"{name}/gmrgp_refit/{k}"], arrays[f"{name}/gmrgp/{k}"], atol=1e-8)
+        for method in ("gmr_mean_promp_cov", "promp_mean_gmrgp_cov"):
+            assert np.abs(arrays[f"{name}/{method}/{k}"][via] - demos[k][via]).max() < 0.5
+    rows = result["selection"][name]["rows"]
+    assert len(rows) == 2 * len(result["lengthscale_factors"]) + 1  # the grid and C = 6
+    best = np.min([[r["rmse_mean"]] for r in rows])
+    assert result["selection_bound"]["mean"] <= best + 1e-12 <= result["summary"]["gmrgp"]["mean"] + 2e-12
+    profile = result["error_profile_tenths"]
+    for method in ("gmrgp", "promp"):
+        again = np.array([[np.sum((arrays[f"{name}/{method}/{k}"] - arrays[f"{name}/held_out/{k}"])[i * 3:(i + 1) * 3]
+                                  ** 2, 1) for i in range(10)] for k in range(4)])  # (folds, tenths, 3)
+        np.testing.assert_allclose(profile[method], np.sqrt(again.mean(axis=(0, 2))), rtol=1e-10)
 
 
 @pytest.mark.slow
@@ -81,3 +98,31 @@ def test_docs_tables_are_the_json_a_run_wrote(heading, name):
     for method, (median, mean) in rows.items():
         assert median == pytest.approx(result["summary"][method]["median"], abs=0.0051)
         assert mean == pytest.approx(result["summary"][method]["mean"], abs=0.0051)
+
+
+def _rows(section: str) -> dict:
+    """Every row | `name` | number | number | ... of a Markdown section: {name: [numbers]}."""
+    out = {}
+    for m in re.finditer(r"^\| `(\w+)` \|(.*)\|$", section, re.M):
+        out[m.group(1)] = [float(v) for v in re.findall(r"(?<![\w.])(\d+\.\d+)(?![\w.])", m.group(2))]
+    return out
+
+
+def test_the_limits_of_the_gmr_based_gp_are_the_json_a_run_wrote():
+    result = json.loads((REPO / "docs" / "data" / "heldout_lasa.json").read_text())
+    text = (REPO / "docs" / "heldout.md").read_text(encoding="utf-8")
+    section = text.split("## What limits the GMR-based GP\n", 1)[1].split("\n## ", 1)[0]
+    tables = section.split("\n\n| ")
+    rows = _rows(tables[1])
+    bound = result["selection_bound"]
+    expected = {"gmrgp": result["summary"]["gmrgp"], "promp": result["summary"]["promp"],
+                "blind": {"median": bound["blind_median"], "mean": bound["blind_mean"]}, "bound": bound,
+                **result["diagnosis"]}
+    assert set(rows) == set(expected) - {"gmrgp_refit"}
+    for name, (median, mean) in rows.items():
+        assert median == pytest.approx(expected[name]["median"], abs=0.0051)
+        assert mean == pytest.approx(expected[name]["mean"], abs=0.0051)
+    profile = _rows(tables[2])
+    assert profile and set(profile) <= set(result["error_profile_tenths"])
+    for name, values in profile.items():
+        np.testing.assert_allclose(values, result["error_profile_tenths"][name], atol=0.051)

@@ -134,7 +134,7 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
 
     _derived_names = frozenset({"_kernels", "noise_variance_", "_inv_ls", "_sigma_scale", "_k0", "_point",
                                 "_point_path", "_factor", "_x_obs", "_local", "_cov", "_cov_flat", "_cov_flat_t",
-                                "_set", "_last_set"})
+                                "_set", "_last_set", "_via_top"})
 
     def _derive(self) -> None:
         """The initial kernels and noise from the constructor's arguments (the data's scales, from the GMR's
@@ -160,6 +160,7 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         self._cov = gmr.conditional_covariances_  # Σ̂_ℓ, (C, D, D)
         self._cov_flat = self._cov.reshape(gmr.n_components, -1)
         self._cov_flat_t = np.ascontiguousarray(self._cov_flat.T)  # (D², C)
+        self._via_top = float(np.diagonal(self._cov, axis1=1, axis2=2).max())  # the prior variance scale
 
     # ------------------------------------------------------------------ hyperparameters
     n_components = forwarded("gmr.n_components", "Number of components of the mixture (one kernel each).")
@@ -233,7 +234,7 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         return self.noise_variance_
 
     def _via_scale(self) -> float:
-        return float(np.diagonal(self._cov, axis1=1, axis2=2).max())
+        return self._via_top
 
     def _points(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rows [x | h(x)ᵀ] of the conditioning set (responsibilities evaluated once per via-point) and m(x)."""
@@ -285,11 +286,22 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
             blocks = self._cov_blocks(start)
             if shared is not None:
                 shared.blocks = blocks
-        h_v = np.ascontiguousarray(self._x_obs[:, self.n_inputs:].T)  # h_ℓ(x_v), (C, V)
-        mean_gain = np.einsum("cde,ve,cv->dvc", self._cov, self._factor.alpha.reshape(v, d), h_v).reshape(d, -1)
+        gain = self._cov @ self._factor.alpha.reshape(v, d).T  # Σ̂_ℓ α_v, (C, D, V)
+        gain *= self._x_obs[:, None, self.n_inputs:].T  # h_ℓ(x_v)
+        mean_gain = np.ascontiguousarray(gain.transpose(1, 2, 0)).reshape(d, -1)  # (D, V C), v-major
         self._tri_blocks = blocks
-        self._tri_gains = blocks[:-1] + [np.vstack([blocks[-1], mean_gain])]
         self._mean_gain = mean_gain
+        self.__dict__.pop("_stacked_gains", None)  # (of the model this one was copied from)
+
+    @property
+    def _tri_gains(self) -> list[np.ndarray]:
+        """The covariance gains with the mean gain Σ̂ α stacked under the last block, built on first use (a
+        prediction at the end of its conditioning set's last one needs the mean gain alone)."""
+        gains = self.__dict__.get("_stacked_gains")
+        if gains is None:
+            blocks = self._tri_blocks
+            gains = self.__dict__["_stacked_gains"] = blocks[:-1] + [np.vstack([blocks[-1], self._mean_gain])]
+        return gains
 
     def _cov_blocks(self, start: int = 0) -> list[np.ndarray]:
         """The covariance gains of the marginal and one-point paths, from the factor L of K_vv + Σ.
@@ -339,7 +351,8 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
         n, d = x.shape[0], self.n_outputs
         if n <= BLOCK and self._set is not None:
             mean, cov = self._shared_marginals_t(x)
-        elif n <= BLOCK:
+            return np.ascontiguousarray(mean.T), np.array(cov.T, order="C").reshape(n, d, d)  # (copies of the kept)
+        if n <= BLOCK:
             mean, cov = self._marginals_t(x)
         else:  # blocks of points keep the temporaries small and in cache
             mean, cov = np.empty((d, n)), np.empty((d * d, n))
@@ -406,8 +419,10 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
                         "b": np.empty((v * d * d + d, n)), "red": np.empty((d, d, n))}
         return cache[n]
 
-    def _via_kernels_t(self, x: np.ndarray, h: np.ndarray, ws: dict[str, np.ndarray]) -> np.ndarray:
-        """h_ℓ(x) k_ℓ(x_v, x), v-major: shape (V C, N), row v C + ℓ."""
+    def _via_kernels_t(self, x: np.ndarray, h: np.ndarray, ws: dict[str, np.ndarray],
+                       out: np.ndarray | None = None) -> np.ndarray:
+        """h_ℓ(x) k_ℓ(x_v, x), v-major: shape (V C, N), row v C + ℓ; in the workspace, or in ``out`` (V, C, N) when
+        given (a prediction that keeps them)."""
         v, n = self.x_via_.shape[0], x.shape[0]
         if self._sigma_scale is not None:  # one stationary kernel type: in place on the workspace
             r = ws["r"]
@@ -416,7 +431,8 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
                 np.abs(r, out=r)
             else:
                 r[...] = distance(self.x_via_, x)
-            sigma = np.multiply(r[:, None, :], self._sigma_scale, out=ws["w"])  # σ = scale · r / ℓ_ℓ, (V, C, N)
+            out = ws["w"] if out is None else out
+            sigma = np.multiply(r[:, None, :], self._sigma_scale, out=out)  # σ = scale · r / ℓ_ℓ, (V, C, N)
             w = self._kernels[0].profile_inplace(sigma, ws["work"])
         else:
             r = distance(self.x_via_, x)
@@ -460,17 +476,17 @@ class GMRGP(Derived, GPConditioning, ViaPointModel):
             s = last[0].shape[0] - n
             mean = self._mean_gain @ last[2][:, s:]
             mean += last[1][:, s:]  # m(x) + K(x, x_v) (K_vv + Σ)⁻¹ (y_v − m(x_v)), eq. 5
-            return mean, last[3][:, s:].copy()
+            return mean, last[3][:, s:]  # (a view: _predict_marginal hands out a copy)
         prior, h, cov = self._prior_t(x)
         d = prior.shape[0]
         ws = self._workspace(n)
-        w = self._via_kernels_t(x, h, ws).copy()
+        w = self._via_kernels_t(x, h, ws, out=np.empty((self.x_via_.shape[0], self.n_components, n)))  # (kept)
         b = self._via_products_of(w, n, ws)
         mean = prior + b[-d:]  # eq. 5
         g_rows = b[:-d].reshape(-1, d, d, n)
         cov -= np.einsum("gdkn,gekn->den", g_rows, g_rows, out=ws["red"]).reshape(d * d, n)  # eq. 6
-        self._set.prediction = (x.copy(), prior, w, cov.copy())
-        return mean, cov
+        self._set.prediction = (x.copy(), prior, w, cov)
+        return mean, cov  # (kept: _predict_marginal hands out a copy)
 
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
