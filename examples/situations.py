@@ -290,18 +290,19 @@ def run(out: Path, cells: list[dict], n_seeds: int = 20, workers: int = 2, backe
 def mechanism_one(seed: int, hole_lateral: float = 0.0) -> dict:
     """The numbers behind the methods' behaviour in one run of the paper's setting (or the hole moved sideways).
 
-    The demonstrations' spread at the alignment, the prior's and the posteriors' means at the alignment and at the
+    In the legacy timing (the paper's 3 s reproductions, which docs/situations.md discusses). The demonstrations' spread at the alignment, the prior's and the posteriors' means at the alignment and at the
     end, when MOGP's mean passes the demonstrated final depth, the GMR-based GP's lengthscales, MOGP's standard
     deviation. Heights are relative to the new rim, m; spreads are standard deviations across the demonstrations.
     """
     sit = situation(hole_lateral=hole_lateral, part="sweep")
     kwargs = situation_kwargs(sit)
-    run = experiment.run_seed_in_process(task.SeedSpec(seed=seed), keep=True, **kwargs)
+    # the paper's setting and its 3 s timing: the times below (2.0-3.0 s) are the legacy timing's
+    run = experiment.run_seed_in_process(task.SeedSpec(seed=seed, timing="legacy"), keep=True, **kwargs)
     scene, old = kwargs["scene"], task.demonstration_scene()
     rim, old_rim = task.rim(scene), task.rim(old)
-    t = task.plan_times()
+    t = task.plan_times("legacy")
     demos = np.stack(run.draw.demos)  # (3, 100, 3)
-    td = task.demo_times()
+    td = task.demo_times("legacy")
     i_align = int(np.argmin(np.abs(td - task.ALIGN_TIME)))
     free = (td > 0.5) & (td < 1.5)
     spread = demos.std(axis=0)  # (100, 3)
@@ -388,7 +389,7 @@ def _shift_figure(seed0: list[dict], path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    t, td = task.plan_times(), task.demo_times()
+    t, td = task.plan_times("legacy"), task.demo_times("legacy")  # the mechanism runs in the legacy timing
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.8))
     paper = next(r for r in seed0 if r["hole_lateral_m"] == 0.0)
     side = next(r for r in seed0 if r["hole_lateral_m"] > 0.0)

@@ -67,7 +67,7 @@ def test_same_torques_same_tip_motion_without_extras(panda):
 @pytest.mark.slow
 def test_closed_loop_with_extras_agrees_over_the_whole_task(panda):
     """Extras on (damping, armature, dry friction), the same controller law and the task's plan (the GMR of the
-    peg demonstrations, 3 s): the MuJoCo and Pinocchio tip paths agree within 1 mm."""
+    peg demonstrations, in the default timing): the MuJoCo and Pinocchio tip paths agree within 1 mm."""
     gmrgp = pytest.importorskip("gmrgp")
     control = pytest.importorskip("control")
     demos = task.make_demos(3, 0)
@@ -78,7 +78,7 @@ def test_closed_loop_with_extras_agrees_over_the_whole_task(panda):
     plan = robots.CartesianPlan.from_lqr(lqr)
     ref = robots.simulate(panda, plan)
     physical = robots.simulate(panda, plan, plant=MujocoPlant(panda, None, extras=PlantExtras()))
-    assert physical.t[-1] == pytest.approx(task.DURATION)
+    assert physical.t[-1] == pytest.approx(task.plan_times()[-1])  # the default timing's plan duration
     assert np.abs(physical.tool_position - ref.tool_position).max() <= 1e-3
     assert physical.contacts.n_contacts.max() == 0  # free space
 

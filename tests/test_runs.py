@@ -53,8 +53,9 @@ def test_run_seed_is_the_composition_of_its_pieces(panda):
     draw = task.draw_seed(spec)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        gmr, gp = learners["prior"](draw.demos, task.DEMO_DT), learners["gp"](draw.demos, task.DEMO_DT)
-        mogp = learners["mogp"](draw.demos, task.DEMO_DT)
+        dt = experiment.demo_dt(spec.timing)  # the default timing's sampling step
+        gmr, gp = learners["prior"](draw.demos, dt), learners["gp"](draw.demos, dt)
+        mogp = learners["mogp"](draw.demos, dt)
     via = task.via_point_rule(gmr.predict_mean, draw.start, scene, jitter=draw.via_jitter)
     np.testing.assert_allclose(run.via.positions, via.positions, atol=1e-12)
     base = via.without("above-hole")
