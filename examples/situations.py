@@ -290,9 +290,10 @@ def run(out: Path, cells: list[dict], n_seeds: int = 20, workers: int = 2, backe
 def mechanism_one(seed: int, hole_lateral: float = 0.0) -> dict:
     """The numbers behind the methods' behaviour in one run of the paper's setting (or the hole moved sideways).
 
-    In the legacy timing (the paper's 3 s reproductions, which docs/situations.md discusses). The demonstrations' spread at the alignment, the prior's and the posteriors' means at the alignment and at the
-    end, when MOGP's mean passes the demonstrated final depth, the GMR-based GP's lengthscales, MOGP's standard
-    deviation. Heights are relative to the new rim, m; spreads are standard deviations across the demonstrations.
+    In the legacy timing (the paper's 3 s reproductions, which docs/situations.md discusses). The demonstrations'
+    spread at the alignment, the prior's and the posteriors' means at the alignment and at the end, when MOGP's mean
+    passes the demonstrated final depth, the GMR-based GP's lengthscales, MOGP's standard deviation. Heights are
+    relative to the new rim, m; spreads are standard deviations across the demonstrations.
     """
     sit = situation(hole_lateral=hole_lateral, part="sweep")
     kwargs = situation_kwargs(sit)
