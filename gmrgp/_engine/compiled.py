@@ -47,6 +47,15 @@ __all__ = ["ENV_VAR", "enabled", "filter_backward", "filter_forward", "kernels"]
 ENV_VAR = "GMRGP_NUMBA"
 
 
+def phi3(ph, e, transposed):
+    """The nine entries of c = ph[:, :, e] (p = 3), or of its transpose, row by row."""
+    if transposed:
+        return (ph[0, 0, e], ph[1, 0, e], ph[2, 0, e], ph[0, 1, e], ph[1, 1, e], ph[2, 1, e],
+                ph[0, 2, e], ph[1, 2, e], ph[2, 2, e])
+    return (ph[0, 0, e], ph[0, 1, e], ph[0, 2, e], ph[1, 0, e], ph[1, 1, e], ph[1, 2, e],
+            ph[2, 0, e], ph[2, 1, e], ph[2, 2, e])
+
+
 def phi_rows(out, src, ph, transposed, out_t):
     """out[(q, ch), :] = Σ_k c[q, k] src[(k, ch), :] with c = ph[:, :, ℓ] (Φ src) or its transpose (Φᵀ src), ℓ the
     component of chain ch: rows of the same chain, contiguous (unrolled for p = 3, the Matérn 5/2 order). With
@@ -59,14 +68,7 @@ def phi_rows(out, src, ph, transposed, out_t):
         for ch in range(n_ch):
             e = ch // n_d
             u0, u1, u2 = src[ch], src[n_ch + ch], src[2 * n_ch + ch]
-            if transposed:
-                f00, f01, f02 = ph[0, 0, e], ph[1, 0, e], ph[2, 0, e]
-                f10, f11, f12 = ph[0, 1, e], ph[1, 1, e], ph[2, 1, e]
-                f20, f21, f22 = ph[0, 2, e], ph[1, 2, e], ph[2, 2, e]
-            else:
-                f00, f01, f02 = ph[0, 0, e], ph[0, 1, e], ph[0, 2, e]
-                f10, f11, f12 = ph[1, 0, e], ph[1, 1, e], ph[1, 2, e]
-                f20, f21, f22 = ph[2, 0, e], ph[2, 1, e], ph[2, 2, e]
+            f00, f01, f02, f10, f11, f12, f20, f21, f22 = phi3(ph, e, transposed)
             for col in range(s_dim):
                 a, b, c = u0[col], u1[col], u2[col]
                 o = out[col]
@@ -79,14 +81,7 @@ def phi_rows(out, src, ph, transposed, out_t):
             e = ch // n_d
             u0, u1, u2 = src[ch], src[n_ch + ch], src[2 * n_ch + ch]
             o0, o1, o2 = out[ch], out[n_ch + ch], out[2 * n_ch + ch]
-            if transposed:
-                f00, f01, f02 = ph[0, 0, e], ph[1, 0, e], ph[2, 0, e]
-                f10, f11, f12 = ph[0, 1, e], ph[1, 1, e], ph[2, 1, e]
-                f20, f21, f22 = ph[0, 2, e], ph[1, 2, e], ph[2, 2, e]
-            else:
-                f00, f01, f02 = ph[0, 0, e], ph[0, 1, e], ph[0, 2, e]
-                f10, f11, f12 = ph[1, 0, e], ph[1, 1, e], ph[1, 2, e]
-                f20, f21, f22 = ph[2, 0, e], ph[2, 1, e], ph[2, 2, e]
+            f00, f01, f02, f10, f11, f12, f20, f21, f22 = phi3(ph, e, transposed)
             for col in range(s_dim):
                 a, b, c = u0[col], u1[col], u2[col]
                 o0[col] = f00 * a + f01 * b + f02 * c
@@ -421,8 +416,8 @@ def filter_backward(phi, dphi, hc, u_tape, b_tape, kt_tape, l_tape, a_tape, m_ta
         mbar[:] = mbm
 
 
-_HELPERS = ("phi_rows", "phi_vec", "pack", "unpack", "gain", "update", "innovation_adjoint", "observation_adjoint",
-            "transition_adjoint")
+_HELPERS = ("phi3", "phi_rows", "phi_vec", "pack", "unpack", "gain", "update", "innovation_adjoint",
+            "observation_adjoint", "transition_adjoint")
 _STATE: dict = {}
 _LOCK = threading.Lock()
 
